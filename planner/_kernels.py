@@ -1,0 +1,563 @@
+"""Compiled inner loops. Private: they take contiguous arrays and scalars, trust their inputs, and return
+arrays or status codes; the typed wrappers in ``search``/``keynodes``/``smoothing`` validate and raise.
+
+All grids here are the *padded* ``[H+2, W+2]`` arrays of :mod:`planner.grid` (border blocked), and every
+coordinate passed in is already shifted by +1 into that frame, so no kernel needs a bounds check.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+SQRT2 = math.sqrt(2.0)
+
+# A* status codes
+FOUND, NO_PATH, PAUSED, HEAP_FULL = 0, 1, 2, 3
+# heuristic codes
+H_EUCLIDEAN, H_OCTILE, H_MANHATTAN = 0, 1, 2
+# APF leg status codes
+ARRIVED, SWITCHED, COLLIDED, STALLED, ITERATIONS = 0, 1, 2, 3, 4
+
+_JIT = dict(cache=True, nogil=True)
+
+
+# --------------------------------------------------------------------------------------------- A* search
+@njit(**_JIT)
+def _heuristic(node, goal_x, goal_y, width, kind):
+    dx = abs(node % width - goal_x)
+    dy = abs(node // width - goal_y)
+    if kind == H_EUCLIDEAN:
+        return math.sqrt(dx * dx + dy * dy)
+    if kind == H_OCTILE:
+        return max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
+    return float(dx + dy)
+
+
+@njit(**_JIT)
+def _before(f_a, h_a, f_b, h_b):
+    # Order by f, then by smaller h (= larger g): among equal-cost candidates the one nearest the goal goes
+    # first, which keeps the search narrow on open maps and makes ties deterministic.
+    return f_a < f_b or (f_a == f_b and h_a < h_b)
+
+
+@njit(**_JIT)
+def _heap_push(hf, hh, hn, size, f, h, node):
+    i = size
+    while i > 0:
+        parent = (i - 1) >> 1
+        if not _before(f, h, hf[parent], hh[parent]):
+            break
+        hf[i] = hf[parent]
+        hh[i] = hh[parent]
+        hn[i] = hn[parent]
+        i = parent
+    hf[i] = f
+    hh[i] = h
+    hn[i] = node
+    return size + 1
+
+
+@njit(**_JIT)
+def _heap_pop(hf, hh, hn, size):
+    """Remove the root; returns (node, new size). The caller checks size > 0."""
+    top = hn[0]
+    size -= 1
+    f, h, node = hf[size], hh[size], hn[size]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        if child + 1 < size and _before(hf[child + 1], hh[child + 1], hf[child], hh[child]):
+            child += 1
+        if not _before(hf[child], hh[child], f, h):
+            break
+        hf[i] = hf[child]
+        hh[i] = hh[child]
+        hn[i] = hn[child]
+        i = child
+    hf[i] = f
+    hh[i] = h
+    hn[i] = node
+    return top, size
+
+
+@njit(**_JIT)
+def astar_run(passable, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
+    """Run (or resume) an 8-connected A* without corner cutting on the flattened padded grid.
+
+    ``stamp[n] == 2*gen`` marks n as open (g[n] valid), ``2*gen + 1`` as closed; other values mean unseen, so
+    the per-map workspace is never cleared between queries. ``heap_size < 0`` starts a new search.
+    Returns (status, heap_size, expansions_done_in_this_call).
+    """
+    width = passable.shape[1]
+    flat = passable.ravel()
+    open_mark = 2 * gen
+    closed_mark = open_mark + 1
+    goal_x = goal % width
+    goal_y = goal // width
+    if heap_size < 0:
+        g[start] = 0.0
+        parent[start] = -1
+        stamp[start] = open_mark
+        h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
+    capacity = hf.shape[0]
+    offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
+    expansions = 0
+    while heap_size > 0:
+        if expansions >= max_expansions:
+            return PAUSED, heap_size, expansions
+        if heap_size + 8 > capacity:
+            return HEAP_FULL, heap_size, expansions
+        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+        if stamp[node] == closed_mark:
+            continue  # a stale duplicate: the node was already expanded with its best cost
+        stamp[node] = closed_mark
+        if node == goal:
+            return FOUND, heap_size, expansions
+        expansions += 1
+        g_node = g[node]
+        for k in range(8):
+            nb = node + offsets[k]
+            if flat[nb] == 0:
+                continue
+            step_cost = 1.0
+            if k >= 4:
+                # diagonal: both orthogonal neighbours must be free (no corner cutting)
+                dx_off = 1 if (k == 5 or k == 7) else -1
+                dy_off = width if k >= 6 else -width
+                if flat[node + dx_off] == 0 or flat[node + dy_off] == 0:
+                    continue
+                step_cost = SQRT2
+            s = stamp[nb]
+            if s == closed_mark:
+                continue
+            ng = g_node + step_cost
+            if s == open_mark and ng >= g[nb]:
+                continue
+            g[nb] = ng
+            parent[nb] = node
+            stamp[nb] = open_mark
+            h = _heuristic(nb, goal_x, goal_y, width, kind)
+            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, nb)
+    return NO_PATH, 0, expansions
+
+
+@njit(**_JIT)
+def trace_path(parent, goal, width):
+    """Cells from start to goal as unpadded ``[x, y]`` int32 rows.
+
+    Consecutive parents may be several cells apart along one of the 8 directions (jump point search), so
+    the straight or diagonal run between them is filled in.
+    """
+    total = 1
+    node = goal
+    while parent[node] != -1:
+        p = parent[node]
+        total += max(abs(node % width - p % width), abs(node // width - p // width))
+        node = p
+    out = np.empty((total, 2), dtype=np.int32)
+    i = total - 1
+    node = goal
+    out[i, 0] = node % width - 1
+    out[i, 1] = node // width - 1
+    while parent[node] != -1:
+        p = parent[node]
+        x = node % width
+        y = node // width
+        dx = p % width - x
+        dy = p // width - y
+        steps = max(abs(dx), abs(dy))
+        sx = (dx > 0) - (dx < 0)
+        sy = (dy > 0) - (dy < 0)
+        for _ in range(steps):
+            x += sx
+            y += sy
+            i -= 1
+            out[i, 0] = x - 1
+            out[i, 1] = y - 1
+        node = p
+    return out
+
+
+# ---------------------------------------------------------------------------------- jump point search
+# Harabor & Grastien's pruning for 8-connected grids without corner cutting ("Improving Jump Point
+# Search", ICAPS 2014): optimal like A*, but only "jump points" enter the open list; the cells between two
+# jump points lie on one straight or diagonal run. A straight move past a wall's end is the only place a
+# neighbour becomes forced; diagonal moves have no forced neighbours and instead look straight ahead.
+
+
+@njit(**_JIT)
+def _jump_straight(flat, c, step, side, goal):
+    """Scan from cell c in direction ``step`` (a flat offset); ``side`` is the perpendicular offset."""
+    while True:
+        if flat[c] == 0:
+            return -1
+        if c == goal:
+            return c
+        back = c - step
+        if (flat[c + side] != 0 and flat[back + side] == 0) or (flat[c - side] != 0 and flat[back - side] == 0):
+            return c
+        c += step
+
+
+@njit(**_JIT)
+def _jump(flat, width, c, dx, dy, goal):
+    """The next jump point from cell c (already entered) moving in direction (dx, dy), or -1."""
+    if dx != 0 and dy != 0:
+        vstep = dy * width
+        while True:
+            if flat[c] == 0:
+                return -1
+            if c == goal:
+                return c
+            if _jump_straight(flat, c + dx, dx, width, goal) != -1 or _jump_straight(flat, c + vstep, vstep, 1,
+                                                                                        goal) != -1:
+                return c
+            if flat[c + dx] == 0 or flat[c + vstep] == 0:
+                return -1
+            c += dx + vstep
+    if dx != 0:
+        return _jump_straight(flat, c, dx, width, goal)
+    return _jump_straight(flat, c, dy * width, 1, goal)
+
+
+@njit(**_JIT)
+def _sign(v):
+    return (v > 0) - (v < 0)
+
+
+@njit(**_JIT)
+def jps_run(passable, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
+    """Jump point search with the same contract as :func:`astar_run` (expansions count jump points)."""
+    width = passable.shape[1]
+    flat = passable.ravel()
+    open_mark = 2 * gen
+    closed_mark = open_mark + 1
+    goal_x = goal % width
+    goal_y = goal // width
+    if heap_size < 0:
+        g[start] = 0.0
+        parent[start] = -1
+        stamp[start] = open_mark
+        h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
+    capacity = hf.shape[0]
+    dirs_x = np.empty(8, dtype=np.int64)
+    dirs_y = np.empty(8, dtype=np.int64)
+    expansions = 0
+    while heap_size > 0:
+        if expansions >= max_expansions:
+            return PAUSED, heap_size, expansions
+        if heap_size + 8 > capacity:
+            return HEAP_FULL, heap_size, expansions
+        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+        if stamp[node] == closed_mark:
+            continue
+        stamp[node] = closed_mark
+        if node == goal:
+            return FOUND, heap_size, expansions
+        expansions += 1
+        x = node % width
+        y = node // width
+        # successors' directions, pruned by the direction we arrived from
+        nd = 0
+        p = parent[node]
+        if p == -1:
+            for ddy in range(-1, 2):
+                for ddx in range(-1, 2):
+                    if ddx != 0 or ddy != 0:
+                        dirs_x[nd] = ddx
+                        dirs_y[nd] = ddy
+                        nd += 1
+        else:
+            dx = _sign(x - p % width)
+            dy = _sign(y - p // width)
+            if dx != 0 and dy != 0:
+                dirs_x[0] = dx
+                dirs_y[0] = 0
+                dirs_x[1] = 0
+                dirs_y[1] = dy
+                dirs_x[2] = dx
+                dirs_y[2] = dy
+                nd = 3
+            elif dx != 0:
+                dirs_x[0] = dx
+                dirs_y[0] = 0
+                nd = 1
+                for side in (-1, 1):
+                    if flat[node + side * width] != 0 and flat[node - dx + side * width] == 0:
+                        dirs_x[nd] = 0
+                        dirs_y[nd] = side
+                        dirs_x[nd + 1] = dx
+                        dirs_y[nd + 1] = side
+                        nd += 2
+            else:
+                dirs_x[0] = 0
+                dirs_y[0] = dy
+                nd = 1
+                for side in (-1, 1):
+                    if flat[node + side] != 0 and flat[node + side - dy * width] == 0:
+                        dirs_x[nd] = side
+                        dirs_y[nd] = 0
+                        dirs_x[nd + 1] = side
+                        dirs_y[nd + 1] = dy
+                        nd += 2
+        g_node = g[node]
+        for i in range(nd):
+            ddx = dirs_x[i]
+            ddy = dirs_y[i]
+            first = node + ddx + ddy * width
+            if flat[first] == 0:
+                continue
+            if ddx != 0 and ddy != 0 and (flat[node + ddx] == 0 or flat[node + ddy * width] == 0):
+                continue  # no corner cutting
+            jp = _jump(flat, width, first, ddx, ddy, goal)
+            if jp == -1:
+                continue
+            s = stamp[jp]
+            if s == closed_mark:
+                continue
+            run = max(abs(jp % width - x), abs(jp // width - y))
+            ng = g_node + (run * SQRT2 if ddx != 0 and ddy != 0 else float(run))
+            if s == open_mark and ng >= g[jp]:
+                continue
+            g[jp] = ng
+            parent[jp] = node
+            stamp[jp] = open_mark
+            h = _heuristic(jp, goal_x, goal_y, width, kind)
+            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
+    return NO_PATH, 0, expansions
+
+
+# ------------------------------------------------------------------------------------------ line of sight
+@njit(**_JIT)
+def los_cells(passable, x0, y0, x1, y1):
+    """Exact line of sight between two cell centres (padded integer coordinates).
+
+    Walks every cell whose closed square the segment meets; where it passes exactly through a cell corner
+    the two side cells are checked too, so touching a blocked corner blocks (as for diagonal moves).
+    Integer arithmetic: the crossing of the next vertical boundary is at t = (2*ix+1) / (2*dx), of the next
+    horizontal one at (2*iy+1) / (2*dy), compared by cross-multiplying.
+    """
+    dx = abs(x1 - x0)
+    dy = abs(y1 - y0)
+    sx = 1 if x1 > x0 else -1
+    sy = 1 if y1 > y0 else -1
+    x = x0
+    y = y0
+    if passable[y, x] == 0:
+        return False
+    ix = 0
+    iy = 0
+    while ix < dx or iy < dy:
+        lhs = (2 * ix + 1) * dy
+        rhs = (2 * iy + 1) * dx
+        if lhs == rhs:
+            if passable[y, x + sx] == 0 or passable[y + sy, x] == 0:
+                return False
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif lhs < rhs:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        if passable[y, x] == 0:
+            return False
+    return True
+
+
+@njit(**_JIT)
+def segment_clear(passable, ax, ay, bx, by):
+    """Whether the segment between two real points (padded coordinates) stays in passable cells.
+
+    Same rule as :func:`los_cells` for arbitrary endpoints (cell i spans [i - 0.5, i + 0.5]): an
+    Amanatides-Woo traversal, with both side cells checked where the segment crosses a corner.
+    """
+    h = passable.shape[0]
+    w = passable.shape[1]
+    px = ax + 0.5
+    py = ay + 0.5
+    qx = bx + 0.5
+    qy = by + 0.5
+    cx = int(math.floor(px))
+    cy = int(math.floor(py))
+    ex = int(math.floor(qx))
+    ey = int(math.floor(qy))
+    if cx < 0 or cy < 0 or cx >= w or cy >= h or ex < 0 or ey < 0 or ex >= w or ey >= h:
+        return False
+    if passable[cy, cx] == 0:
+        return False
+    dx = qx - px
+    dy = qy - py
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    inf = 1e300
+    if dx != 0.0:
+        t_max_x = ((cx + 1 - px) if dx > 0 else (px - cx)) / abs(dx)
+        t_dx = 1.0 / abs(dx)
+    else:
+        t_max_x = inf
+        t_dx = inf
+    if dy != 0.0:
+        t_max_y = ((cy + 1 - py) if dy > 0 else (py - cy)) / abs(dy)
+        t_dy = 1.0 / abs(dy)
+    else:
+        t_max_y = inf
+        t_dy = inf
+    steps = abs(ex - cx) + abs(ey - cy)
+    for _ in range(steps + 2):
+        if cx == ex and cy == ey:
+            return True
+        tx = t_max_x
+        ty = t_max_y
+        if min(tx, ty) > 1.0:
+            return True
+        if abs(tx - ty) <= 1e-12 * max(1.0, tx):
+            if passable[cy, cx + sx] == 0 or passable[cy + sy, cx] == 0:
+                return False
+            cx += sx
+            cy += sy
+            t_max_x += t_dx
+            t_max_y += t_dy
+        elif tx < ty:
+            cx += sx
+            t_max_x += t_dx
+        else:
+            cy += sy
+            t_max_y += t_dy
+        if cx < 0 or cy < 0 or cx >= w or cy >= h or passable[cy, cx] == 0:
+            return False
+    return True
+
+
+@njit(**_JIT)
+def key_node_indices(passable, path):
+    """Greedy reduction: from each key node keep the farthest later path node in line of sight.
+
+    ``path`` holds unpadded cells; returns indices into it (first and last always kept).
+    """
+    n = path.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    keep[0] = 0
+    k = 1
+    i = 0
+    while i < n - 1:
+        x0 = path[i, 0] + 1
+        y0 = path[i, 1] + 1
+        nxt = i + 1  # the next path cell is always visible: A* moves are valid segments
+        for j in range(n - 1, i + 1, -1):
+            if los_cells(passable, x0, y0, path[j, 0] + 1, path[j, 1] + 1):
+                nxt = j
+                break
+        keep[k] = nxt
+        k += 1
+        i = nxt
+    return keep[:k]
+
+
+# ------------------------------------------------------------------------------------ potential field
+@njit(**_JIT)
+def _field_at(field, x, y):
+    """Bilinear distance and its gradient at a padded real point."""
+    x0 = int(math.floor(x))
+    y0 = int(math.floor(y))
+    fx = x - x0
+    fy = y - y0
+    d00 = field[y0, x0]
+    d10 = field[y0, x0 + 1]
+    d01 = field[y0 + 1, x0]
+    d11 = field[y0 + 1, x0 + 1]
+    d = (1 - fy) * ((1 - fx) * d00 + fx * d10) + fy * ((1 - fx) * d01 + fx * d11)
+    gx = (1 - fy) * (d10 - d00) + fy * (d11 - d01)
+    gy = (1 - fx) * (d01 - d00) + fx * (d11 - d10)
+    return d, gx, gy
+
+
+@njit(**_JIT)
+def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
+            k_att, k_rep, rho0, n_exp, step, switch_radius, max_turn, stall_steps, max_iters, out):
+    """Drive from p towards local goal g with the improved APF; padded coordinates.
+
+    Each step moves ``step`` along the heading, which turns towards the resultant force by at most
+    ``max_turn`` radians (a steering limit: this is what rounds the corners). The leg ends when
+    - the goal is reached (ARRIVED; the goal itself is the last point written), or
+    - ``has_next`` and the robot is within ``switch_radius`` of g with the next goal n in sight (SWITCHED;
+      the caller continues towards n), or
+    - a step would leave the passable cells (COLLIDED), the distance to g has not improved for
+      ``stall_steps`` steps (STALLED: a local minimum or an orbit), or ``max_iters`` ran out (ITERATIONS).
+    Returns (status, points_written, px, py, hx, hy).
+    """
+    count = 0
+    best = 1e300
+    since_best = 0
+    for _ in range(max_iters):
+        dgx = gx - px
+        dgy = gy - py
+        dg = math.sqrt(dgx * dgx + dgy * dgy)
+        if has_next and dg <= switch_radius and segment_clear(passable, px, py, nx, ny):
+            return SWITCHED, count, px, py, hx, hy
+        if dg <= step:
+            if not segment_clear(passable, px, py, gx, gy):
+                return COLLIDED, count, px, py, hx, hy
+            out[count, 0] = gx
+            out[count, 1] = gy
+            count += 1
+            if dg > 0.0:
+                hx = dgx / dg
+                hy = dgy / dg
+            return ARRIVED, count, gx, gy, hx, hy
+        ugx = dgx / dg
+        ugy = dgy / dg
+        fx = k_att * dg * ugx
+        fy = k_att * dg * ugy
+        d0, ddx, ddy = _field_at(field, px, py)
+        if d0 < rho0:
+            d0 = max(d0, 0.25)
+            near = 1.0 / d0 - 1.0 / rho0
+            f_r1 = k_rep * near * dg ** n_exp / (d0 * d0)
+            f_r2 = 0.5 * n_exp * k_rep * near * near * dg ** (n_exp - 1.0)
+            gnorm = math.sqrt(ddx * ddx + ddy * ddy)
+            if gnorm > 1e-9:
+                fx += f_r1 * ddx / gnorm
+                fy += f_r1 * ddy / gnorm
+            fx += f_r2 * ugx
+            fy += f_r2 * ugy
+        fnorm = math.sqrt(fx * fx + fy * fy)
+        if fnorm > 1e-12:
+            fx /= fnorm
+            fy /= fnorm
+            # turn the heading towards the force by at most max_turn
+            ang = math.atan2(hx * fy - hy * fx, hx * fx + hy * fy)
+            if ang > max_turn:
+                ang = max_turn
+            elif ang < -max_turn:
+                ang = -max_turn
+            c = math.cos(ang)
+            s = math.sin(ang)
+            hx, hy = c * hx - s * hy, s * hx + c * hy
+        qx = px + step * hx
+        qy = py + step * hy
+        if not segment_clear(passable, px, py, qx, qy):
+            return COLLIDED, count, px, py, hx, hy
+        px = qx
+        py = qy
+        out[count, 0] = px
+        out[count, 1] = py
+        count += 1
+        if dg < best - 1e-9:
+            best = dg
+            since_best = 0
+        else:
+            since_best += 1
+            if since_best > stall_steps:
+                return STALLED, count, px, py, hx, hy
+    return ITERATIONS, count, px, py, hx, hy

@@ -1,0 +1,77 @@
+"""``fusion-planner plan``: plan once on a map file and print times and lengths, like the paper."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import PlannerError
+from .grid import load_map
+from .options import HEURISTICS, SEARCHES, SMOOTHINGS
+from .plan import plan
+
+
+def parse_point(text: str) -> tuple[int, int]:
+    try:
+        x, y = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y integers, got {text!r}") from None
+    return x, y
+
+
+def add_plan_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", type=Path, help="PNG/JPEG/BMP/PGM image (dark = obstacle) or Moving AI .map file")
+    p.add_argument("--start", type=parse_point, required=True, metavar="X,Y")
+    p.add_argument("--goal", type=parse_point, required=True, metavar="X,Y")
+    p.add_argument("--heuristic", choices=HEURISTICS, default="euclidean")
+    p.add_argument("--search", choices=SEARCHES, default="jps")
+    p.add_argument("--smoothing", choices=SMOOTHINGS, default="apf")
+    p.add_argument("--robot-radius", type=float, default=0.0, metavar="PX")
+    p.add_argument("--out", type=Path, help="write a PNG of the map with the grid path, key nodes and smoothed path")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    try:
+        grid = load_map(args.map)
+        result = plan(grid, args.start, args.goal, heuristic=args.heuristic, search=args.search,
+                      smoothing=args.smoothing, robot_radius=args.robot_radius)
+    except PlannerError as exc:
+        print(f"error ({exc.code}): {exc}", file=sys.stderr)
+        return 2
+    if args.out:
+        from .render import encode_png, render
+
+        args.out.write_bytes(encode_png(render(grid, result)))
+    if args.json:
+        print(json.dumps({
+            "map_id": result.map_id, "waypoints": result.waypoints.round(3).tolist(),
+            "key_nodes": result.key_nodes.tolist(), "path_length": result.path_length,
+            "grid_path_length": result.grid_path_length, "key_path_length": result.key_path_length,
+            "expansions": result.expansions, "apf_fallbacks": result.apf_fallbacks, "timings": result.timings}))
+        return 0
+    t = result.timings
+    print(f"map {args.map.name}: {grid.width}x{grid.height}, id {grid.map_id}")
+    print(f"start {list(result.start)} -> goal {list(result.goal)}")
+    print(f"running time      {t['total']:.2f} ms  (field {t['field']:.2f}, search {t['astar']:.2f}, "
+          f"key nodes {t['keynodes']:.2f}, smoothing {t['smoothing']:.2f})")
+    print(f"grid path length  {result.grid_path_length:.2f} px  ({len(result.grid_path)} cells, "
+          f"{result.expansions} expansions)")
+    print(f"key-node length   {result.key_path_length:.2f} px  ({len(result.key_nodes)} key nodes)")
+    print(f"final path length {result.path_length:.2f} px  ({len(result.waypoints)} waypoints, "
+          f"{result.apf_fallbacks} APF fallbacks, sharpest turn {result.max_turn_deg:.1f} deg)")
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m planner.cli", description=__doc__)
+    add_plan_arguments(parser)
+    return run_plan(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""Occupancy grids: loading maps and the per-map data every query shares.
+
+A :class:`Grid` is immutable. The derived arrays the planner needs (the Euclidean distance field and the
+passable mask for a given robot radius) are computed on first use, kept on the grid and shared by every
+query on it, so a service that caches grids by ``map_id`` caches the fields with them.
+
+Internally those arrays are *padded* by one blocked cell on every side: the map's edge is a wall for the
+distance field and for the robot radius, and the compiled kernels need no bounds checks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Union
+
+import cv2
+import numpy as np
+
+from .errors import InvalidMapError
+
+MapSource = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, np.ndarray]
+
+#: Fixed threshold used when Otsu's method cannot apply (an image of a single grey level).
+DEFAULT_THRESHOLD = 127
+#: Robot radii whose passable masks a grid keeps at once (each costs H*W bytes).
+_MAX_CACHED_RADII = 8
+_MOVINGAI_PASSABLE = np.frombuffer(b".GS", dtype=np.uint8)
+
+
+def _map_id(free: np.ndarray) -> str:
+    """Content hash of the occupancy alone: the same cells give the same id whatever the file format."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(b"fusion-grid-v1:%d:%d:" % free.shape)
+    h.update(np.packbits(free, axis=None).tobytes())
+    return h.hexdigest()
+
+
+class _Derived:
+    """Lazily computed per-map arrays (thread-safe; computed at most once each)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.field: np.ndarray | None = None
+        self.passable: OrderedDict[float, np.ndarray] = OrderedDict()
+
+
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """A binary occupancy grid. ``free[y, x]`` is True where cell ``(x, y)`` is passable.
+
+    Coordinates are ``(x, y)`` = (column, row), origin top-left; cell ``(x, y)`` is centred at point ``(x, y)``.
+    ``resolution`` (metres per cell) is set when the map format gives one, else ``None``.
+    """
+
+    free: np.ndarray
+    map_id: str
+    resolution: float | None = None
+    _derived: _Derived = field(default_factory=_Derived, repr=False, compare=False)
+
+    @classmethod
+    def from_free(cls, free: np.ndarray, *, resolution: float | None = None) -> Grid:
+        free = np.ascontiguousarray(free, dtype=bool)
+        if free.ndim != 2 or free.shape[0] == 0 or free.shape[1] == 0:
+            raise InvalidMapError(f"a map must be a non-empty 2-D grid, got shape {free.shape}", shape=list(free.shape))
+        free = free.copy()
+        free.setflags(write=False)
+        return cls(free=free, map_id=_map_id(free), resolution=resolution)
+
+    @property
+    def width(self) -> int:
+        return int(self.free.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.free.shape[0])
+
+    @property
+    def free_fraction(self) -> float:
+        return float(np.count_nonzero(self.free)) / self.free.size
+
+    @property
+    def has_field(self) -> bool:
+        """Whether the distance field is already computed (a cache hit for the next plan)."""
+        return self._derived.field is not None
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by this grid and its derived arrays, for byte-bounded caches."""
+        d = self._derived
+        total = self.free.nbytes
+        if d.field is not None:
+            total += d.field.nbytes
+        total += sum(a.nbytes for a in d.passable.values())
+        return total
+
+    def contains(self, x: int, y: int) -> bool:
+        return 0 <= x < self.width and 0 <= y < self.height
+
+    def distance_field(self) -> np.ndarray:
+        """Euclidean distance from each cell centre to the nearest blocked cell centre (map edge = blocked).
+
+        float32 ``[H, W]``, read-only; 0 on blocked cells.
+        """
+        return self._padded_field()[1:-1, 1:-1]
+
+    def _padded_field(self) -> np.ndarray:
+        d = self._derived
+        if d.field is None:
+            with d.lock:
+                if d.field is None:
+                    padded = np.zeros((self.height + 2, self.width + 2), dtype=np.uint8)
+                    padded[1:-1, 1:-1] = self.free
+                    # DIST_MASK_PRECISE is the exact Euclidean transform (Felzenszwalb & Huttenlocher).
+                    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+                    dist = np.ascontiguousarray(dist, dtype=np.float32)
+                    dist.setflags(write=False)
+                    d.field = dist
+        return d.field
+
+    def _padded_passable(self, robot_radius: float) -> np.ndarray:
+        """uint8 ``[H+2, W+2]``: 1 where a cell centre is farther than ``robot_radius`` from every blocked centre."""
+        d = self._derived
+        key = float(robot_radius)
+        with d.lock:
+            mask = d.passable.get(key)
+            if mask is not None:
+                d.passable.move_to_end(key)
+                return mask
+        field_ = self._padded_field()
+        if key <= 0.0:
+            mask = np.zeros(field_.shape, dtype=np.uint8)
+            mask[1:-1, 1:-1] = self.free
+        else:
+            mask = (field_ > key).astype(np.uint8)
+        mask.setflags(write=False)
+        with d.lock:
+            d.passable[key] = mask
+            while len(d.passable) > _MAX_CACHED_RADII:
+                d.passable.popitem(last=False)
+        return mask
+
+
+def _threshold(gray: np.ndarray, threshold: float | None) -> np.ndarray:
+    if threshold is None:
+        if gray.min() == gray.max():
+            threshold = DEFAULT_THRESHOLD
+        else:
+            threshold, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return gray > threshold
+
+
+def _parse_movingai(data: bytes) -> np.ndarray:
+    lines = data.decode("ascii", errors="replace").splitlines()
+    header: dict[str, str] = {}
+    i = 0
+    while i < len(lines) and lines[i].strip() != "map":
+        parts = lines[i].split()
+        if len(parts) == 2:
+            header[parts[0].lower()] = parts[1]
+        i += 1
+    try:
+        height, width = int(header["height"]), int(header["width"])
+    except (KeyError, ValueError):
+        raise InvalidMapError("Moving AI map: missing or bad 'height'/'width' header lines") from None
+    rows = [ln.rstrip("\r") for ln in lines[i + 1 : i + 1 + height]]
+    if i >= len(lines) or len(rows) != height or height <= 0 or width <= 0:
+        raise InvalidMapError(f"Moving AI map: expected {height} rows after 'map', found {len(rows)}",
+                              height=height, rows=len(rows))
+    bad = [r for r, row in enumerate(rows) if len(row) < width]
+    if bad:
+        raise InvalidMapError(f"Moving AI map: row {bad[0]} has fewer than width={width} characters",
+                              row=bad[0], width=width)
+    cells = np.frombuffer("".join(row[:width] for row in rows).encode("ascii", "replace"), dtype=np.uint8)
+    return np.isin(cells, _MOVINGAI_PASSABLE).reshape(height, width)
+
+
+def _decode_image(data: bytes, threshold: float | None) -> np.ndarray:
+    buf = np.frombuffer(data, dtype=np.uint8)
+    gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    if gray is None or gray.size == 0:
+        raise InvalidMapError(f"could not decode the map: not a PNG/JPEG/BMP/PGM image or Moving AI map "
+                              f"({len(data)} bytes)", size=len(data))
+    return _threshold(gray, threshold)
+
+
+def _looks_like_movingai(data: bytes) -> bool:
+    return data.lstrip()[:5].lower() == b"type "
+
+
+def load_map(source: MapSource, *, threshold: float | None = None, invert: bool = False,
+             resolution: float | None = None) -> Grid:
+    """Load an occupancy grid.
+
+    ``source`` is a file path or the bytes of a PNG/JPEG/BMP/PGM image or a Moving AI ``.map`` file, or a
+    numpy array (bool: True = free; uint8: a grey image). Images are read as grayscale and a pixel is free
+    when it is brighter than ``threshold``; by default the threshold is Otsu's (127 for a single-level image),
+    so dark pixels are obstacles. ``invert=True`` swaps free and blocked. In Moving AI maps ``.``, ``G``, ``S``
+    are passable and every other character is blocked (``threshold`` does not apply).
+    """
+    if threshold is not None and not (0 <= threshold <= 255):
+        raise InvalidMapError(f"threshold must be within [0, 255], got {threshold!r}", field="threshold",
+                              value=threshold)
+    if isinstance(source, np.ndarray):
+        free = _from_array(source, threshold)
+    else:
+        if isinstance(source, (str, os.PathLike)):
+            try:
+                with open(source, "rb") as fh:
+                    data = fh.read()
+            except OSError as exc:
+                raise InvalidMapError(f"cannot read map file {os.fspath(source)!r}: {exc.strerror}",
+                                      path=os.fspath(source)) from exc
+        elif isinstance(source, (bytes, bytearray, memoryview)):
+            data = bytes(source)
+        else:
+            raise InvalidMapError(f"unsupported map source of type {type(source).__name__}")
+        if not data:
+            raise InvalidMapError("the map is empty (0 bytes)", size=0)
+        free = _parse_movingai(data) if _looks_like_movingai(data) else _decode_image(data, threshold)
+    if invert:
+        free = ~free
+    return Grid.from_free(free, resolution=resolution)
+
+
+def _from_array(arr: np.ndarray, threshold: float | None) -> np.ndarray:
+    if arr.ndim != 2:
+        raise InvalidMapError(f"a map array must be 2-D [H, W], got shape {arr.shape}", shape=list(arr.shape))
+    if arr.size == 0:
+        raise InvalidMapError(f"the map array is empty, shape {arr.shape}", shape=list(arr.shape))
+    if arr.dtype == bool:
+        return arr
+    if arr.dtype == np.uint8:
+        return _threshold(np.ascontiguousarray(arr), threshold)
+    raise InvalidMapError(f"a map array must be bool (True = free) or uint8 (grey image), got dtype {arr.dtype}",
+                          dtype=str(arr.dtype))

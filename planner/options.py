@@ -1,0 +1,104 @@
+"""Every tunable of a plan, with its default, in one place."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+from .errors import InvalidArgumentError
+
+Heuristic = Literal["euclidean", "octile", "manhattan"]
+Smoothing = Literal["apf", "none"]
+Search = Literal["jps", "astar"]
+HEURISTICS: tuple[str, ...] = ("euclidean", "octile", "manhattan")
+SMOOTHINGS: tuple[str, ...] = ("apf", "none")
+SEARCHES: tuple[str, ...] = ("jps", "astar")
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Options of :func:`planner.plan`. Lengths are in pixels (cells).
+
+    Search
+      heuristic        "euclidean" (the paper's), "octile" (tightest admissible), or "manhattan" (the paper's
+                       "conventional A*": it overestimates on an 8-connected grid, so its paths may be longer)
+      search           "jps" (jump point search: same optimal paths as A*, far fewer heap operations) or
+                       "astar" (plain A*, every cell through the open list)
+      robot_radius     plan for a disc robot: a cell is usable only if its centre is farther than this from
+                       every blocked cell centre (the map edge counts as blocked)
+      max_expansions   expansion budget (None: unlimited); past it, BudgetExceededError
+      timeout_s        wall-time budget for the plan, checked during the search (None: unlimited); past it,
+                       BudgetExceededError
+    Smoothing ("apf": artificial potential field through the key nodes; "none": the key-node path)
+      attractive_gain     G in F_att = G * d_g
+      repulsive_gain      a in the improved repulsive field
+      influence_distance  rho0: obstacles farther than this do not repel
+      goal_exponent       n: the repulsion scales with d_g^n, so it vanishes at the local goal
+      step_size           distance travelled per APF step
+      switch_radius       head for the next key node once this close to the current one (and it is in sight)
+      max_turn_deg        steering limit: the most the heading may turn in one step
+    """
+
+    heuristic: Heuristic = "euclidean"
+    smoothing: Smoothing = "apf"
+    search: Search = "jps"
+    robot_radius: float = 0.0
+    max_expansions: int | None = None
+    timeout_s: float | None = None
+    attractive_gain: float = 1.0
+    repulsive_gain: float = 1.0
+    influence_distance: float = 1.5
+    goal_exponent: float = 2.0
+    step_size: float = 1.0
+    switch_radius: float = 3.0
+    max_turn_deg: float = 8.0
+
+    def __post_init__(self) -> None:
+        _choice("heuristic", self.heuristic, HEURISTICS)
+        _choice("smoothing", self.smoothing, SMOOTHINGS)
+        _choice("search", self.search, SEARCHES)
+        _number("robot_radius", self.robot_radius, low=0.0, high=1e4)
+        if self.max_expansions is not None:
+            if isinstance(self.max_expansions, bool) or not isinstance(self.max_expansions, int) \
+                    or self.max_expansions < 1:
+                raise _bad("max_expansions", self.max_expansions, "a positive integer or None")
+        if self.timeout_s is not None:
+            _number("timeout_s", self.timeout_s, low=0.0, high=3600.0, open_low=True)
+        _number("attractive_gain", self.attractive_gain, low=0.0, high=1e6, open_low=True)
+        _number("repulsive_gain", self.repulsive_gain, low=0.0, high=1e6)
+        _number("influence_distance", self.influence_distance, low=0.0, high=1e3, open_low=True)
+        _number("goal_exponent", self.goal_exponent, low=1.0, high=4.0)
+        _number("step_size", self.step_size, low=0.0, high=10.0, open_low=True)
+        _number("switch_radius", self.switch_radius, low=0.0, high=1e3)
+        _number("max_turn_deg", self.max_turn_deg, low=0.0, high=180.0, open_low=True)
+
+    @classmethod
+    def from_kwargs(cls, options: dict[str, Any]) -> PlanOptions:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise InvalidArgumentError(f"unknown option {unknown[0]!r}; known options: {', '.join(sorted(known))}",
+                                       field=unknown[0])
+        return cls(**options)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _bad(name: str, value: Any, expected: str) -> InvalidArgumentError:
+    return InvalidArgumentError(f"option {name}={value!r} is invalid: expected {expected}", field=name,
+                                value=value if isinstance(value, (int, float, str, type(None))) else repr(value))
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise _bad(name, value, "one of " + ", ".join(repr(a) for a in allowed))
+
+
+def _number(name: str, value: Any, *, low: float, high: float, open_low: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value > low if open_low else value >= low) and value <= high
+    if not ok:
+        bound = f"({low}" if open_low else f"[{low}"
+        raise _bad(name, value, f"a finite number in {bound}, {high}]")

@@ -1,0 +1,52 @@
+"""Draw a plan on its map (OpenCV): the picture the CLI writes and the service returns."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .grid import Grid
+from .plan import PlanResult
+
+# BGR colours, chosen to stay apart for colour-blind readers
+FREE, BLOCKED = (255, 255, 255), (40, 40, 40)
+GRID_PATH = (230, 160, 60)     # light blue: the A* cells
+KEY_PATH = (40, 120, 240)      # orange: key nodes and their straight segments
+SMOOTH_PATH = (60, 170, 20)    # green: the smoothed path
+START, GOAL = (200, 60, 200), (30, 30, 220)
+
+
+def auto_scale(grid: Grid, target: int = 800) -> int:
+    """An integer upscale so the picture is about ``target`` pixels on its longer side (1 for big maps)."""
+    return max(1, min(8, target // max(grid.width, grid.height)))
+
+
+def render(grid: Grid, result: PlanResult | None = None, *, scale: int | None = None) -> np.ndarray:
+    """The map (and the plan, if given) as a BGR ``uint8`` image, upscaled ``scale`` times."""
+    s = auto_scale(grid) if scale is None else int(scale)
+    img = np.where(grid.free[..., None], np.uint8(FREE), np.uint8(BLOCKED)).astype(np.uint8)
+    img = cv2.resize(img, (grid.width * s, grid.height * s), interpolation=cv2.INTER_NEAREST)
+    if result is None:
+        return img
+    width = max(1, s // 2)
+
+    def px(points: np.ndarray) -> np.ndarray:
+        # cell (x, y) covers image pixels [x*s, (x+1)*s): its centre is at (x + 0.5) * s
+        return np.round((np.asarray(points, dtype=np.float64) + 0.5) * s).astype(np.int32).reshape(-1, 1, 2)
+
+    cv2.polylines(img, [px(result.grid_path)], False, GRID_PATH, width, cv2.LINE_AA)
+    cv2.polylines(img, [px(result.key_nodes)], False, KEY_PATH, width, cv2.LINE_AA)
+    cv2.polylines(img, [px(result.waypoints)], False, SMOOTH_PATH, width + 1, cv2.LINE_AA)
+    for (x, y) in px(result.key_nodes)[:, 0]:
+        cv2.circle(img, (int(x), int(y)), width + 2, KEY_PATH, -1, cv2.LINE_AA)
+    for point, colour in ((result.start, START), (result.goal, GOAL)):
+        (x, y), = px(np.array([point]))[:, 0]
+        cv2.circle(img, (int(x), int(y)), width + 4, colour, -1, cv2.LINE_AA)
+    return img
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:  # pragma: no cover - OpenCV always encodes a uint8 image
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()

@@ -1,0 +1,165 @@
+"""A* on the 8-connected grid (straight cost 1, diagonal sqrt(2), no corner cutting)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as k
+from .errors import (
+    BudgetExceededError,
+    GoalOccupiedError,
+    GoalOutsideMapError,
+    InvalidArgumentError,
+    NoPathError,
+    StartOccupiedError,
+    StartOutsideMapError,
+)
+from .grid import Grid
+from .options import HEURISTICS, SEARCHES
+
+_HEURISTIC_CODES = {"euclidean": k.H_EUCLIDEAN, "octile": k.H_OCTILE, "manhattan": k.H_MANHATTAN}
+#: Expansions between two looks at the clock when a time budget is set (about a millisecond of search).
+_CLOCK_CHUNK = 1 << 14
+_INITIAL_HEAP = 1 << 15
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    path: np.ndarray  # (N, 2) int32 cells [x, y], start first, goal last
+    expansions: int
+
+
+class _Workspace:
+    """Per-thread search arrays for one grid size, reused by every query so none is allocated per plan.
+
+    ``stamp`` tells which entries of ``g``/``parent`` belong to the current query (see astar_run).
+    """
+
+    def __init__(self, cells: int) -> None:
+        self.g = np.empty(cells, dtype=np.float64)
+        self.parent = np.empty(cells, dtype=np.int32)
+        self.stamp = np.zeros(cells, dtype=np.int32)
+        self.gen = 0
+        self.heap_f = np.empty(_INITIAL_HEAP, dtype=np.float64)
+        self.heap_h = np.empty(_INITIAL_HEAP, dtype=np.float64)
+        self.heap_n = np.empty(_INITIAL_HEAP, dtype=np.int32)
+
+    def next_generation(self) -> int:
+        self.gen += 1
+        if 2 * self.gen + 1 >= np.iinfo(np.int32).max:
+            self.stamp.fill(0)
+            self.gen = 1
+        return self.gen
+
+    def grow_heap(self) -> None:
+        self.heap_f = np.concatenate([self.heap_f, np.empty_like(self.heap_f)])
+        self.heap_h = np.concatenate([self.heap_h, np.empty_like(self.heap_h)])
+        self.heap_n = np.concatenate([self.heap_n, np.empty_like(self.heap_n)])
+
+
+_local = threading.local()
+
+
+def _workspace(cells: int) -> _Workspace:
+    spaces: dict[int, _Workspace] = getattr(_local, "spaces", None) or {}
+    _local.spaces = spaces
+    ws = spaces.get(cells)
+    if ws is None:
+        if len(spaces) >= 2:  # keep at most two map sizes per thread
+            spaces.pop(next(iter(spaces)))
+        ws = spaces[cells] = _Workspace(cells)
+    return ws
+
+
+def as_cell(point: Sequence[float], name: str) -> tuple[int, int]:
+    """Validate a user point: two finite integer-valued numbers."""
+    try:
+        x, y = point  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(f"{name} must be a pair [x, y], got {point!r}", field=name,
+                                   value=repr(point)) from None
+    out = []
+    for v in (x, y):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(v) or float(v) != int(v):
+            raise InvalidArgumentError(f"{name} must be integer cell coordinates [x, y], got [{x!r}, {y!r}]",
+                                       field=name, value=[repr(x), repr(y)])
+        out.append(int(v))
+    return out[0], out[1]
+
+
+def check_endpoints(grid: Grid, passable: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
+                    robot_radius: float) -> None:
+    size = f"{grid.width}x{grid.height} (x in [0, {grid.width - 1}], y in [0, {grid.height - 1}])"
+    for point, name, outside, occupied in (
+        (start, "start", StartOutsideMapError, StartOccupiedError),
+        (goal, "goal", GoalOutsideMapError, GoalOccupiedError),
+    ):
+        x, y = point
+        if not grid.contains(x, y):
+            raise outside(f"{name} [{x}, {y}] is outside the map of size {size}", field=name, value=[x, y])
+        if not passable[y + 1, x + 1]:
+            why = "an obstacle" if not grid.free[y, x] else f"within robot_radius={robot_radius} of an obstacle"
+            raise occupied(f"{name} [{x}, {y}] is on {why} (map {grid.width}x{grid.height})", field=name,
+                           value=[x, y])
+
+
+def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristic: str = "euclidean",
+          search: str = "jps", robot_radius: float = 0.0, max_expansions: int | None = None,
+          timeout_s: float | None = None) -> SearchResult:
+    """Shortest 8-connected path from ``start`` to ``goal`` (cells ``[x, y]``).
+
+    ``search="jps"`` (jump point search) and ``"astar"`` (plain A*) both return an optimal path for
+    "euclidean" and "octile"; "manhattan" overestimates and may return a longer path. With "jps",
+    ``expansions`` counts jump points.
+    Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
+    BudgetExceededError.
+    """
+    if heuristic not in HEURISTICS:
+        raise InvalidArgumentError(f"heuristic={heuristic!r} is not one of {', '.join(HEURISTICS)}",
+                                   field="heuristic", value=heuristic)
+    if search not in SEARCHES:
+        raise InvalidArgumentError(f"search={search!r} is not one of {', '.join(SEARCHES)}", field="search",
+                                   value=search)
+    run = k.jps_run if search == "jps" else k.astar_run
+    s, g = as_cell(start, "start"), as_cell(goal, "goal")
+    passable = grid._padded_passable(robot_radius)
+    check_endpoints(grid, passable, s, g, robot_radius)
+    width = passable.shape[1]
+    s_node = (s[1] + 1) * width + s[0] + 1
+    g_node = (g[1] + 1) * width + g[0] + 1
+    ws = _workspace(passable.size)
+    gen = ws.next_generation()
+    deadline = None if timeout_s is None else time.perf_counter() + timeout_s
+    budget = max_expansions if max_expansions is not None else np.iinfo(np.int64).max
+    heap_size, expansions = -1, 0
+    code = _HEURISTIC_CODES[heuristic]
+    while True:
+        if deadline is not None and time.perf_counter() > deadline:
+            raise BudgetExceededError(f"search stopped after timeout_s={timeout_s} s ({expansions} expansions) "
+                                      f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="timeout_s",
+                                      value=timeout_s, expansions=expansions)
+        chunk = budget - expansions
+        if deadline is not None:
+            chunk = min(chunk, _CLOCK_CHUNK)
+        status, heap_size, done = run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
+                                              ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        expansions += done
+        if status == k.FOUND:
+            return SearchResult(k.trace_path(ws.parent, g_node, width), expansions)
+        if status == k.NO_PATH:
+            raise NoPathError(f"no path from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}] on the "
+                              f"{grid.width}x{grid.height} map (robot_radius={robot_radius}); "
+                              f"{expansions} cells searched", start=list(s), goal=list(g), expansions=expansions)
+        if status == k.HEAP_FULL:
+            ws.grow_heap()
+            continue
+        if expansions >= budget:
+            raise BudgetExceededError(f"search stopped after max_expansions={max_expansions} expansions "
+                                      f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="max_expansions",
+                                      value=max_expansions, expansions=expansions)

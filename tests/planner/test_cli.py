@@ -1,0 +1,26 @@
+import cv2
+import numpy as np
+
+from planner.cli import main
+
+
+def test_plan_command_prints_and_draws(tmp_path, capsys):
+    free = np.full((40, 50), 255, dtype=np.uint8)
+    free[10:30, 20:25] = 0
+    path = tmp_path / "map.png"
+    cv2.imwrite(str(path), free)
+    out = tmp_path / "overlay.png"
+    assert main([str(path), "--start", "2,20", "--goal", "45,20", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "running time" in text and "final path length" in text
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > 40
+    green = (img[:, :, 1] > 150) & (img[:, :, 0] < 100) & (img[:, :, 2] < 100)
+    assert green.sum() > 50  # the smoothed path is drawn
+
+
+def test_plan_command_reports_errors(tmp_path, capsys):
+    path = tmp_path / "map.png"
+    cv2.imwrite(str(path), np.full((10, 10), 255, dtype=np.uint8))
+    assert main([str(path), "--start", "0,0", "--goal", "20,0"]) == 2
+    assert "goal_outside_map" in capsys.readouterr().err

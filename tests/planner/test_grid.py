@@ -1,0 +1,89 @@
+import cv2
+import numpy as np
+import pytest
+
+import planner
+from planner import InvalidMapError
+
+
+def png(gray: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", gray)
+    assert ok
+    return buf.tobytes()
+
+
+FREE = np.array([[1, 1, 0], [1, 0, 1]], dtype=bool)
+GRAY = np.where(FREE, 255, 0).astype(np.uint8)
+MOVINGAI = b"type octile\nheight 2\nwidth 3\nmap\n..@\nG@S\n"
+
+
+def test_formats_agree_on_cells_and_id(tmp_path):
+    path = tmp_path / "m.png"
+    path.write_bytes(png(GRAY))
+    grids = [planner.load_map(FREE), planner.load_map(GRAY), planner.load_map(png(GRAY)),
+             planner.load_map(str(path)), planner.load_map(path), planner.load_map(MOVINGAI)]
+    for g in grids:
+        assert g.width == 3 and g.height == 2
+        np.testing.assert_array_equal(g.free, FREE)
+        assert g.map_id == grids[0].map_id
+
+
+def test_ids_differ_for_different_cells_and_shapes():
+    a = planner.load_map(FREE)
+    b = planner.load_map(~FREE)
+    c = planner.load_map(np.ones((3, 2), dtype=bool))
+    d = planner.load_map(np.ones((2, 3), dtype=bool))
+    assert len({a.map_id, b.map_id, c.map_id, d.map_id}) == 4
+
+
+def test_jpeg_colour_and_threshold():
+    colour = cv2.cvtColor(np.kron(GRAY, np.ones((8, 8), dtype=np.uint8)), cv2.COLOR_GRAY2BGR)
+    ok, buf = cv2.imencode(".jpg", colour)
+    g = planner.load_map(buf.tobytes())
+    np.testing.assert_array_equal(g.free[::8, ::8], FREE)
+    mid = np.full((2, 2), 100, dtype=np.uint8)
+    assert planner.load_map(mid, threshold=50).free.all()
+    assert not planner.load_map(mid, threshold=150).free.any()
+    assert planner.load_map(np.full((2, 2), 255, np.uint8)).free.all()  # single level: fixed 127
+    np.testing.assert_array_equal(planner.load_map(FREE, invert=True).free, ~FREE)
+
+
+def test_grid_is_immutable():
+    g = planner.load_map(FREE)
+    with pytest.raises(ValueError):
+        g.free[0, 0] = False
+    with pytest.raises(ValueError):
+        g.distance_field()[0, 0] = 5
+
+
+def test_distance_field_counts_map_edge_as_blocked():
+    free = np.ones((5, 7), dtype=bool)
+    free[2, 3] = False
+    d = planner.load_map(free).distance_field()
+    assert d[2, 3] == 0
+    assert d[2, 2] == pytest.approx(1.0)
+    assert d[1, 2] == pytest.approx(np.sqrt(2), rel=1e-5)
+    assert d[0, 0] == pytest.approx(1.0)  # next to the edge
+    assert d[2, 0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("source, needle", [
+    (b"", "empty"),
+    (b"\x89PNG\r\n\x1a\n broken", "could not decode"),
+    (bytes(range(256)) * 4, "could not decode"),
+    (b"type octile\nheight 3\nwidth 3\nmap\n...\n", "expected 3 rows"),
+    (b"type octile\nwidth 3\nmap\n...\n", "height"),
+    (np.zeros((2, 2, 2), dtype=bool), "2-D"),
+    (np.zeros((0, 3), dtype=bool), "empty"),
+    (np.zeros((2, 2), dtype=np.float32), "dtype float32"),
+    ("/nonexistent/map.png", "cannot read"),
+])
+def test_invalid_maps_raise_invalid_map(source, needle):
+    with pytest.raises(InvalidMapError, match=needle) as info:
+        planner.load_map(source)
+    assert info.value.code == "invalid_map"
+
+
+def test_movingai_other_characters_are_blocked():
+    g = planner.load_map(b"type octile\nheight 1\nwidth 6\nmap\n.GSTW@\n")
+    assert g.free.tolist() == [[True, True, True, False, False, False]]

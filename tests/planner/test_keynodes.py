@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+
+import planner
+from planner import _kernels as k
+from tests.naive import line_of_sight as naive_los
+from tests.planner.strategies import grids_with_endpoints
+
+
+def test_corner_touch_blocks():
+    free = np.ones((3, 3), dtype=bool)
+    free[1, 0] = False  # cell (0, 1)
+    g = planner.load_map(free)
+    assert not planner.line_of_sight(g, (0, 0), (2, 2))  # touches the corner of (0, 1) at (0.5, 0.5)
+    assert planner.line_of_sight(g, (0, 0), (2, 0))
+    assert planner.line_of_sight(g, (0, 0), (2, 1))  # crosses the edge between (1, 0) and (1, 1) only
+    assert not planner.line_of_sight(g, (0, 0), (0, 2))
+    assert not planner.line_of_sight(g, (0, 0), (5, 0))  # outside the map
+
+
+def test_real_valued_segments():
+    free = np.ones((3, 3), dtype=bool)
+    free[1, 1] = False
+    g = planner.load_map(free)
+    assert planner.line_of_sight(g, (0.0, 0.0), (2.0, 0.4))
+    assert not planner.line_of_sight(g, (0.0, 0.1), (2.0, 1.9))
+    assert not planner.line_of_sight(g, (0.2, 0.0), (3.2, 0.0))  # leaves the map
+
+
+@settings(max_examples=200, deadline=None)
+@given(grids_with_endpoints(max_side=9))
+def test_los_matches_exact_reference(case):
+    free, a, b = case
+    g = planner.load_map(free)
+    want = naive_los(free, a, b)
+    assert planner.line_of_sight(g, a, b) == want
+    # the real-valued traversal used for smoothing agrees on cell centres (corners within its tolerance)
+    passable = g._padded_passable(0.0)
+    assert bool(k.segment_clear(passable, a[0] + 1.0, a[1] + 1.0, b[0] + 1.0, b[1] + 1.0)) == want
+
+
+@settings(max_examples=150, deadline=None)
+@given(grids_with_endpoints())
+def test_key_nodes_properties(case):
+    free, s, goal = case
+    g = planner.load_map(free)
+    try:
+        path = planner.astar(g, s, goal).path
+    except planner.NoPathError:
+        return
+    keys = planner.key_nodes(g, path)
+    assert keys[0].tolist() == path[0].tolist() and keys[-1].tolist() == path[-1].tolist()
+    index = {tuple(c): i for i, c in enumerate(path.tolist())}
+    idx = [index[tuple(k)] for k in keys.tolist()]
+    assert idx == sorted(idx)  # key nodes are path cells, in order
+    for i, j in zip(idx[:-1], idx[1:]):
+        assert naive_los(free, path[i], path[j])
+        # greedy-farthest: no later path cell beyond the next key node is in sight
+        for later in range(j + 1, len(path)):
+            assert not naive_los(free, path[i], path[later])
+    assert planner.path_length(keys) <= planner.path_length(path) + 1e-9
+
+
+def test_key_nodes_respect_robot_radius():
+    free = np.ones((21, 21), dtype=bool)
+    free[5:16, 10] = False
+    g = planner.load_map(free)
+    r = planner.plan(g, (2, 10), (18, 10), robot_radius=2.0, smoothing="none")
+    d = g.distance_field()
+    assert (d[r.grid_path[:, 1], r.grid_path[:, 0]] > 2.0).all()
+    for a, b in zip(r.key_nodes[:-1], r.key_nodes[1:]):
+        assert planner.line_of_sight(g, tuple(a), tuple(b), robot_radius=2.0)
+    with pytest.raises(planner.StartOccupiedError, match="robot_radius"):
+        planner.plan(g, (9, 10), (18, 10), robot_radius=2.0)
