@@ -494,9 +494,10 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
       the caller continues towards n), or
     - a step would leave the passable cells (COLLIDED), the distance to g has not improved for
       ``stall_steps`` steps (STALLED: a local minimum or an orbit), or ``max_iters`` ran out (ITERATIONS).
-    Returns (status, points_written, px, py, hx, hy).
+    Returns (status, points_written, px, py, hx, hy, length_walked).
     """
     count = 0
+    walked = 0.0
     best = 1e300
     since_best = 0
     for _ in range(max_iters):
@@ -504,17 +505,18 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
         dgy = gy - py
         dg = math.sqrt(dgx * dgx + dgy * dgy)
         if has_next and dg <= switch_radius and segment_clear(passable, px, py, nx, ny):
-            return SWITCHED, count, px, py, hx, hy
-        if dg <= step:
+            return SWITCHED, count, px, py, hx, hy, walked
+        # the last step onto the goal obeys the steering limit too, or the robot would pivot on the spot
+        if dg <= step and (dg < 1e-9 or math.acos(min(1.0, max(-1.0, (hx * dgx + hy * dgy) / dg))) <= max_turn):
             if not segment_clear(passable, px, py, gx, gy):
-                return COLLIDED, count, px, py, hx, hy
+                return COLLIDED, count, px, py, hx, hy, walked
             out[count, 0] = gx
             out[count, 1] = gy
             count += 1
             if dg > 0.0:
                 hx = dgx / dg
                 hy = dgy / dg
-            return ARRIVED, count, gx, gy, hx, hy
+            return ARRIVED, count, gx, gy, hx, hy, walked + dg
         ugx = dgx / dg
         ugy = dgy / dg
         fx = k_att * dg * ugx
@@ -547,9 +549,10 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
         qx = px + step * hx
         qy = py + step * hy
         if not segment_clear(passable, px, py, qx, qy):
-            return COLLIDED, count, px, py, hx, hy
+            return COLLIDED, count, px, py, hx, hy, walked
         px = qx
         py = qy
+        walked += step
         out[count, 0] = px
         out[count, 1] = py
         count += 1
@@ -559,5 +562,64 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
         else:
             since_best += 1
             if since_best > stall_steps:
-                return STALLED, count, px, py, hx, hy
-    return ITERATIONS, count, px, py, hx, hy
+                return STALLED, count, px, py, hx, hy, walked
+    return ITERATIONS, count, px, py, hx, hy, walked
+
+
+# ------------------------------------------------------------------------------------------------ metrics
+@njit(**_JIT)
+def polyline_length(points):
+    total = 0.0
+    for i in range(points.shape[0] - 1):
+        total += math.hypot(points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1])
+    return total
+
+
+@njit(**_JIT)
+def turn_stats(points, window):
+    """(sharpest heading change at a vertex, largest total heading change over any arc [s, s + window))
+    in radians; repeated points are skipped (they have no heading)."""
+    n = points.shape[0]
+    turns = np.empty(n, dtype=np.float64)
+    at = np.empty(n, dtype=np.float64)
+    m = 0
+    s = 0.0
+    prev = 0.0
+    have_prev = False
+    for i in range(n - 1):
+        dx = points[i + 1, 0] - points[i, 0]
+        dy = points[i + 1, 1] - points[i, 1]
+        seg = math.hypot(dx, dy)
+        if seg <= 1e-9:
+            continue
+        heading = math.atan2(dy, dx)
+        if have_prev:
+            d = abs((heading - prev + math.pi) % (2 * math.pi) - math.pi)
+            turns[m] = d
+            at[m] = s
+            m += 1
+        prev = heading
+        have_prev = True
+        s += seg
+    sharpest = 0.0
+    worst = 0.0
+    acc = 0.0
+    lo = 0
+    for hi in range(m):
+        acc += turns[hi]
+        sharpest = max(sharpest, turns[hi])
+        while at[hi] - at[lo] > window - 1e-9:
+            acc -= turns[lo]
+            lo += 1
+        worst = max(worst, acc)
+    return sharpest, worst
+
+
+@njit(**_JIT)
+def min_field(field, points):
+    """Smallest bilinear field value at the points (unpadded coordinates, padded field)."""
+    best = 1e300
+    for i in range(points.shape[0]):
+        d, _, _ = _field_at(field, points[i, 0] + 1.0, points[i, 1] + 1.0)
+        best = min(best, d)
+    return best

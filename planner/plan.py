@@ -79,12 +79,9 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
     t3 = time.perf_counter()
     grid_length = path_length(search.path)
     if opts.smoothing == "apf":
-        smooth = smooth_apf(grid, keys, opts)
+        # smoothing must not undo what planning won: never longer than the A* path
+        smooth = smooth_apf(grid, keys, opts, max_length=grid_length)
         waypoints, fallbacks = smooth.waypoints, smooth.fallbacks
-        if path_length(waypoints) > grid_length:
-            # Smoothing must not undo what planning won: if the field's detours made the path longer than
-            # the A* path, every leg falls back to its straight key-node segment.
-            waypoints, fallbacks = keys.astype(np.float64), len(keys) - 1
     else:
         waypoints, fallbacks = keys.astype(np.float64), 0
     t4 = time.perf_counter()
@@ -97,5 +94,5 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
         grid_path_length=grid_length, key_path_length=path_length(keys),
         path_length=path_length(waypoints), expansions=search.expansions, apf_fallbacks=fallbacks,
         max_turn_deg=max_turn_deg(waypoints), max_turn_per_px=max_turn_per_px(waypoints),
-        min_clearance=min_clearance(grid.distance_field(), waypoints) if needs_field else float("nan"),
+        min_clearance=min_clearance(grid, waypoints) if needs_field else float("nan"),
         field_cached=field_cached or not needs_field, options=opts, timings=timings)

@@ -26,6 +26,8 @@ _HEURISTIC_CODES = {"euclidean": k.H_EUCLIDEAN, "octile": k.H_OCTILE, "manhattan
 #: Expansions between two looks at the clock when a time budget is set (about a millisecond of search).
 _CLOCK_CHUNK = 1 << 14
 _INITIAL_HEAP = 1 << 15
+_INT32_MAX = 2**31 - 1
+_UNLIMITED = 2**62
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,7 @@ class _Workspace:
 
     def next_generation(self) -> int:
         self.gen += 1
-        if 2 * self.gen + 1 >= np.iinfo(np.int32).max:
+        if 2 * self.gen + 1 >= _INT32_MAX:
             self.stamp.fill(0)
             self.gen = 1
         return self.gen
@@ -136,7 +138,7 @@ def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristi
     ws = _workspace(passable.size)
     gen = ws.next_generation()
     deadline = None if timeout_s is None else time.perf_counter() + timeout_s
-    budget = max_expansions if max_expansions is not None else np.iinfo(np.int64).max
+    budget = max_expansions if max_expansions is not None else _UNLIMITED
     heap_size, expansions = -1, 0
     code = _HEURISTIC_CODES[heuristic]
     while True:

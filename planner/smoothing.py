@@ -26,6 +26,7 @@ import numpy as np
 
 from . import _kernels as k
 from .grid import Grid
+from .metrics import max_turn_per_px
 from .options import PlanOptions
 
 #: A leg may take this many times its straight length in steps (plus a constant) before it is given up.
@@ -33,8 +34,9 @@ _ITERATION_FACTOR = 4.0
 _ITERATION_SLACK = 64
 #: Steps without getting closer to the local goal before the leg counts as stalled.
 _STALL_STEPS = 48
-#: A leg that fails is tried again with the steering limit multiplied by these (capped at 90 deg per step).
-_RETRY_TURN_FACTORS = (1.0, 2.0, 4.0, 8.0)
+#: A leg that fails is tried again with the steering limit multiplied by these (up to 90 deg per step);
+#: sharper than that is no smoother than the key-node corner it replaces.
+_RETRY_TURN_FACTORS = (1.0, 2.0, 4.0)
 
 
 @dataclass(frozen=True)
@@ -43,50 +45,110 @@ class SmoothResult:
     fallbacks: int
 
 
-def smooth_apf(grid: Grid, key_nodes: np.ndarray, options: PlanOptions | None = None) -> SmoothResult:
-    """Smooth a key-node path with the APF (see the module docstring); ``options`` default to PlanOptions()."""
+def smooth_apf(grid: Grid, key_nodes: np.ndarray, options: PlanOptions | None = None, *,
+               max_length: float | None = None) -> SmoothResult:
+    """Smooth a key-node path with the APF (see the module docstring); ``options`` default to PlanOptions().
+
+    With ``max_length`` (at least the key path's length) the result is never longer: a leg is kept only if,
+    after it, going straight along the key nodes would still fit (that straight way is always clear, see
+    above), so the budget holds by induction and the end result fits.
+    """
     options = options or PlanOptions()
     keys = np.asarray(key_nodes, dtype=np.float64)
     if len(keys) < 2:
         return SmoothResult(keys.copy(), 0)
-    field = grid._padded_field()
-    passable = grid._padded_passable(options.robot_radius)
-    padded = keys + 1.0  # the kernels work in the padded frame
-    max_turn = math.radians(options.max_turn_deg)
-    pieces = [padded[:1]]
-    fallbacks = 0
-    px, py = padded[0]
-    hx, hy = _unit(padded[1] - padded[0])
-    target = 1
-    last = len(padded) - 1
-    while target <= last:
-        gx, gy = padded[target]
-        has_next = target < last
-        nx, ny = padded[target + 1] if has_next else (gx, gy)
-        leg = math.hypot(gx - px, gy - py)
-        max_iters = int(_ITERATION_FACTOR * leg / options.step_size) + _ITERATION_SLACK
-        out = np.empty((max_iters + 1, 2), dtype=np.float64)
-        for turn in _steering_limits(max_turn):
-            status, count, qx, qy, qhx, qhy = k.apf_leg(
-                field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
-                options.attractive_gain, options.repulsive_gain, options.influence_distance,
-                options.goal_exponent, options.step_size, options.switch_radius, turn, _STALL_STEPS,
-                max_iters, out)
-            if status == k.SWITCHED or status == k.ARRIVED:
-                pieces.append(out[:count].copy())
-                px, py, hx, hy = qx, qy, qhx, qhy
-                break
-        else:
-            # Straight to this leg's key node from where the leg began.
-            fallbacks += 1
-            pieces.append(padded[target:target + 1])
-            hx, hy = _unit(padded[target] - np.array([px, py]))
-            px, py = gx, gy
-        target += 1
-    points = np.concatenate(pieces) - 1.0
+    run = _LegRunner(grid, keys + 1.0, options, max_length)  # the kernels work in the padded frame
+    points = run.smooth() - 1.0
     points[0] = keys[0]
     points[-1] = keys[-1]
-    return SmoothResult(points, fallbacks)
+    if run.fallbacks and max_turn_per_px(points) > max_turn_per_px(keys):
+        # Where few legs could be curved (narrow corridors), joining curves to straight fallbacks can turn
+        # harder than the key-node path itself: then the key-node path is the smoother answer.
+        return SmoothResult(keys.copy(), len(keys) - 1)
+    return SmoothResult(points, run.fallbacks)
+
+
+class _Leg:
+    """One accepted stretch of the output: its points, length, and where it left the robot."""
+
+    __slots__ = ("points", "length", "end", "heading", "switched", "start", "start_heading")
+
+    def __init__(self, points, length, end, heading, switched, start, start_heading):
+        self.points, self.length, self.end, self.heading = points, length, end, heading
+        self.switched, self.start, self.start_heading = switched, start, start_heading
+
+
+class _LegRunner:
+    def __init__(self, grid: Grid, keys: np.ndarray, options: PlanOptions, max_length: float | None) -> None:
+        self.field = grid._padded_field()
+        self.passable = grid._padded_passable(options.robot_radius)
+        self.keys = keys
+        self.o = options
+        self.turns = _steering_limits(math.radians(options.max_turn_deg))
+        seg = np.hypot(*np.diff(keys, axis=0).T)
+        self.to_go = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # key length from node i to the end
+        self.budget = math.inf if max_length is None else max_length + 1e-9
+        self.fallbacks = 0
+        o = options
+        self.gains = (o.attractive_gain, o.repulsive_gain, o.influence_distance, o.goal_exponent, o.step_size,
+                      o.switch_radius)
+        self.out = np.empty((256, 2), dtype=np.float64)  # reused by every leg, grown when a leg needs more
+
+    def smooth(self) -> np.ndarray:
+        keys, last = self.keys, len(self.keys) - 1
+        legs: list[_Leg] = []
+        travelled = 0.0
+        pos, heading = (keys[0][0], keys[0][1]), _unit(keys[1] - keys[0])
+        target = 1
+        while target <= last:
+            leg = self._apf(pos, heading, target, allow_switch=target < last, travelled=travelled)
+            if leg is None and legs and legs[-1].switched:
+                # This leg began where the previous one switched early and no curve fits from there: redo
+                # the previous leg so it arrives at its key node, then try this one again from that node.
+                prev = legs.pop()
+                travelled -= prev.length
+                redo = self._apf(prev.start, prev.start_heading, target - 1, allow_switch=False,
+                                 travelled=travelled) or self._straight(prev.start, target - 1)
+                legs.append(redo)
+                travelled += redo.length
+                pos, heading = redo.end, redo.heading
+                continue
+            if leg is None:
+                leg = self._straight(pos, target)
+            legs.append(leg)
+            travelled += leg.length
+            pos, heading = leg.end, leg.heading
+            target += 1
+        return np.concatenate([keys[:1]] + [leg.points for leg in legs])
+
+    def _apf(self, pos, heading, target, *, allow_switch, travelled) -> _Leg | None:
+        keys = self.keys
+        gx, gy = keys[target]
+        nx, ny = keys[target + 1] if allow_switch else (gx, gy)
+        chord = math.hypot(gx - pos[0], gy - pos[1])
+        max_iters = int(_ITERATION_FACTOR * chord / self.o.step_size) + _ITERATION_SLACK
+        if len(self.out) <= max_iters:
+            self.out = np.empty((2 * max_iters, 2), dtype=np.float64)
+        for turn in self.turns:
+            status, count, qx, qy, qhx, qhy, walked = k.apf_leg(
+                self.field, self.passable, pos[0], pos[1], heading[0], heading[1], gx, gy, nx, ny, allow_switch,
+                *self.gains, turn, _STALL_STEPS, max_iters, self.out)
+            if status != k.SWITCHED and status != k.ARRIVED:
+                continue
+            switched = status == k.SWITCHED
+            # the straight way on from where the leg ended: to the next key node (in sight after a switch)
+            rest = math.hypot(nx - qx, ny - qy) + self.to_go[target + 1] if switched else self.to_go[target]
+            if travelled + walked + rest <= self.budget:
+                return _Leg(self.out[:count].copy(), walked, (qx, qy), (qhx, qhy), switched, pos, heading)
+        return None
+
+    def _straight(self, pos, target) -> _Leg:
+        """The fallback: straight to the key node, clear because the leg began at the previous key node or at
+        a switch point from which this one was in sight."""
+        self.fallbacks += 1
+        end = self.keys[target]
+        return _Leg(end[None, :].copy(), math.hypot(end[0] - pos[0], end[1] - pos[1]), (end[0], end[1]),
+                    _unit(end - np.asarray(pos)), False, pos, (0.0, 0.0))
 
 
 def _steering_limits(max_turn: float) -> tuple[float, ...]:

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+import planner
 from planner import max_turn_deg, max_turn_per_px, min_clearance, path_length
 
 
@@ -23,7 +24,9 @@ def test_turns():
 
 
 def test_min_clearance():
-    field = np.array([[0, 1, 2], [1, 2, 3]], dtype=np.float32)
-    # bilinear: (1.5, 0.5) is the mean of 1, 2, 2, 3
-    assert min_clearance(field, np.array([[2, 1], [1.5, 0.5]])) == pytest.approx(2.0)
-    assert min_clearance(field, np.array([[2, 1], [0.5, 0]])) == pytest.approx(0.5)
+    free = np.ones((5, 9), dtype=bool)
+    free[2, 4] = False
+    g = planner.load_map(free)
+    assert min_clearance(g, np.array([[0, 2], [2, 2]])) == pytest.approx(1.0)  # (0, 2) is next to the map edge
+    assert min_clearance(g, np.array([[4, 1.5]])) == pytest.approx(0.5)  # halfway into the blocked cell
+    assert min_clearance(g, np.array([[6.5, 2.0]])) == pytest.approx(2.0)  # between (6,2)=2 and (7,2)=2

@@ -1,0 +1,131 @@
+"""Planner benchmark on the shared Moving AI maps: the full fusion plan vs pyastar2d, in one run.
+
+    python -m bench.planner [--repeat 3] [--maps AR0500SR Milan_1_1024]
+
+For every query of every map (all 200) it times planner.plan with default options and pyastar2d on the
+same query, interleaved so both see the same machine noise (each time is the best of --repeat runs),
+checks every path with the independent checker, and writes the tables to docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+
+import numpy as np
+
+import planner
+from bench._report import MAPS, require_data, stamp, table, write_section
+from bench.checker import corner_cuts, count_collisions
+
+try:
+    import pyastar2d
+except ImportError:  # the peer is optional: pip install -e '.[bench]'
+    pyastar2d = None
+
+
+def load_queries(data, name):
+    scen = [ln.split("\t") for ln in (data / f"{name}.map.scen").read_text().splitlines()[1:] if ln.strip()]
+    with open(data / f"{name}.anyangle.csv") as fh:
+        anya = [float(r["anya_optimal_anyangle"]) for r in csv.DictReader(fh)]
+    return [((int(f[4]), int(f[5])), (int(f[6]), int(f[7])), float(f[8]), a) for f, a in zip(scen, anya)]
+
+
+def best_of(repeat, fn):
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best * 1e3, out
+
+
+def run_map(data, name, repeat):
+    grid = planner.load_map(data / f"{name}.map")
+    t = time.perf_counter()
+    grid.distance_field()
+    field_ms = (time.perf_counter() - t) * 1e3
+    weights = np.where(grid.free, 1.0, np.inf).astype(np.float32)
+    queries = load_queries(data, name)
+    planner.plan(grid, queries[0][0], queries[0][1])  # compile / load the kernels outside the timing
+    rows = []
+    for start, goal, optimum, anya in queries:
+        ours_ms, r = best_of(repeat, lambda s=start, g=goal: planner.plan(grid, s, g))
+        peer_ms, peer_len, peer_cuts = float("nan"), float("nan"), 0
+        if pyastar2d is not None:
+            peer_ms, path = best_of(repeat, lambda s=start, g=goal: pyastar2d.astar_path(
+                weights, (s[1], s[0]), (g[1], g[0]), allow_diagonal=True))
+            cells = path[:, ::-1]  # (row, col) -> [x, y]
+            peer_len, peer_cuts = planner.path_length(cells), corner_cuts(grid.free, cells)
+        key_turn = planner.max_turn_per_px(r.key_nodes)
+        rows.append(dict(
+            ours=ours_ms, peer=peer_ms, astar=r.timings["astar"], keynodes=r.timings["keynodes"],
+            smoothing=r.timings["smoothing"], expansions=r.expansions, optimal=abs(r.grid_path_length - optimum) < 1e-6,
+            key_vs_anya=r.key_path_length / anya - 1, final_vs_anya=r.path_length / anya - 1,
+            final_longer=r.path_length > r.grid_path_length + 1e-9, turn=r.max_turn_per_px, key_turn=key_turn,
+            turn_ratio=r.max_turn_per_px / key_turn if key_turn > 0 else np.nan, max_turn=r.max_turn_deg,
+            fallbacks=r.apf_fallbacks, legs=len(r.key_nodes) - 1,
+            collisions=count_collisions(grid.free, r.waypoints) + count_collisions(grid.free, r.key_nodes)
+            + corner_cuts(grid.free, r.grid_path),
+            peer_vs_opt=peer_len / optimum - 1 if optimum > 0 else 0.0, peer_cuts=peer_cuts))
+    return grid, field_ms, rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--maps", nargs="+", default=list(MAPS))
+    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    args = ap.parse_args(argv)
+    data = require_data()
+    if pyastar2d is None:
+        print("pyastar2d is not installed (pip install -e '.[bench]'): its columns are empty", file=sys.stderr)
+    speed, stages, quality = [], [], []
+    for name in args.maps:
+        grid, field_ms, rows = run_map(data, name, args.repeat)
+        col = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
+        med = {k: float(np.nanmedian(v)) for k, v in col.items()}
+        speed.append([name, f"{grid.width}x{grid.height}", len(rows), med["ours"],
+                      float(np.percentile(col["ours"], 95)), med["peer"],
+                      float(np.percentile(col["peer"], 95)) if pyastar2d else float("nan"),
+                      med["ours"] / med["peer"], field_ms])
+        stages.append([name, med["astar"], med["keynodes"], med["smoothing"], int(med["expansions"]),
+                       int(col["expansions"].max())])
+        quality.append([
+            name, f"{int(col['optimal'].sum())}/{len(rows)}", 100 * float(col["key_vs_anya"].mean()),
+            100 * float(col["final_vs_anya"].mean()), int(col["final_longer"].sum()), med["key_turn"], med["turn"],
+            med["turn_ratio"], med["max_turn"], f"{int(col['fallbacks'].sum())}/{int(col['legs'].sum())}",
+            int(col["collisions"].sum()), 100 * float(col["peer_vs_opt"].mean()), int(col["peer_cuts"].sum())])
+        print(f"{name}: done", file=sys.stderr)
+    command = "python -m bench.planner " + " ".join(argv if argv is not None else sys.argv[1:])
+    body = "\n".join([
+        "## Planner: the fusion plan vs pyastar2d on the Moving AI maps", "", stamp(command.strip()),
+        "Every query of every map (200 each); each time is the best of "
+        f"{args.repeat} runs, fusion and pyastar2d interleaved per query; the distance field is computed once "
+        "per map before timing (its cost is the last column) and reused, as the service does.", "",
+        "### Time per plan (ms)", "",
+        table(["map", "size", "queries", "fusion median", "fusion p95", "pyastar2d median", "pyastar2d p95",
+               "ratio fusion/pyastar2d (medians)", "distance field, once"], speed),
+        "### Stages (median ms) and search effort", "",
+        table(["map", "search", "key nodes", "smoothing", "median expansions (jump points)", "max expansions"],
+              stages),
+        "### Path quality", "",
+        "Lengths vs the `.scen` optimum (8-connected) and the Anya any-angle optimum (computed between cell "
+        "corners, so a lower reference). Turn per px: the largest heading change over any pixel of travel "
+        "(`planner.max_turn_per_px`); ratio: median over queries of smoothed / key-node. Collisions: grid "
+        "corner cuts plus key-node and final segments touching a blocked cell, by the independent checker "
+        "(`bench/checker.py`).", "",
+        table(["map", "grid = optimum", "key vs any-angle (mean %)", "final vs any-angle (mean %)",
+               "final longer than grid", "key turn/px (median deg)", "final turn/px (median deg)",
+               "turn/px ratio (median)", "final max turn (median deg)", "APF fallbacks / legs", "collisions",
+               "pyastar2d vs optimum (mean %)", "pyastar2d corner cuts"], quality),
+    ])
+    print(body)
+    if not args.no_write:
+        print(f"wrote {write_section('benchmarks.md', 'planner', body)}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
