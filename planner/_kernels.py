@@ -440,22 +440,31 @@ def segment_clear(passable, ax, ay, bx, by):
 
 
 @njit(**_JIT)
-def key_node_indices(passable, path):
+def key_node_indices(passable, path, optimal):
     """Greedy reduction: from each key node keep the farthest later path node in line of sight.
 
     ``path`` holds unpadded cells; returns indices into it (first and last always kept).
+    If ``optimal`` (the path is a shortest path), a candidate j is skipped without walking the segment when
+    the path from i to j is longer than |dx| + |dy|: cells in sight of each other are joined by a
+    4-connected run of free cells along the segment, so the shortest path between them is at most that long.
     """
     n = path.shape[0]
+    along = np.empty(n, dtype=np.float64)
+    along[0] = 0.0
+    for i in range(1, n):
+        along[i] = along[i - 1] + (SQRT2 if path[i, 0] != path[i - 1, 0] and path[i, 1] != path[i - 1, 1] else 1.0)
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
     k = 1
     i = 0
     while i < n - 1:
-        x0 = path[i, 0] + 1
-        y0 = path[i, 1] + 1
-        nxt = i + 1  # the next path cell is always visible: A* moves are valid segments
+        x0 = path[i, 0]
+        y0 = path[i, 1]
+        nxt = i + 1  # the next path cell is always visible: grid moves are valid segments
         for j in range(n - 1, i + 1, -1):
-            if los_cells(passable, x0, y0, path[j, 0] + 1, path[j, 1] + 1):
+            if optimal and along[j] - along[i] > abs(path[j, 0] - x0) + abs(path[j, 1] - y0) + 1e-9:
+                continue
+            if los_cells(passable, x0 + 1, y0 + 1, path[j, 0] + 1, path[j, 1] + 1):
                 nxt = j
                 break
         keep[k] = nxt

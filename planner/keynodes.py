@@ -8,8 +8,11 @@ from . import _kernels as k
 from .grid import Grid
 
 
-def key_nodes(grid: Grid, path: np.ndarray, *, robot_radius: float = 0.0) -> np.ndarray:
+def key_nodes(grid: Grid, path: np.ndarray, *, robot_radius: float = 0.0, optimal: bool = False) -> np.ndarray:
     """Reduce a grid path to key nodes: from each key node keep the farthest later path cell in sight.
+
+    ``optimal=True`` promises that ``path`` is a shortest path (as from an admissible heuristic), which lets
+    the reduction skip most line-of-sight checks; the result is the same.
 
     Line of sight is exact between cell centres and blocked by touching a blocked cell, corners included
     (see :func:`line_of_sight`). Returns ``(K, 2)`` int32 ``[x, y]``; first and last equal the path's.
@@ -19,7 +22,7 @@ def key_nodes(grid: Grid, path: np.ndarray, *, robot_radius: float = 0.0) -> np.
         raise ValueError(f"path must be a non-empty (N, 2) array of [x, y], got shape {path.shape}")
     if len(path) <= 2:
         return path.copy()
-    return path[k.key_node_indices(grid._padded_passable(robot_radius), path)]
+    return path[k.key_node_indices(grid._padded_passable(robot_radius), path, optimal)]
 
 
 def line_of_sight(grid: Grid, a: tuple[float, float], b: tuple[float, float], *, robot_radius: float = 0.0) -> bool:

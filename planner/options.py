@@ -12,6 +12,8 @@ Heuristic = Literal["euclidean", "octile", "manhattan"]
 Smoothing = Literal["apf", "none"]
 Search = Literal["jps", "astar"]
 HEURISTICS: tuple[str, ...] = ("euclidean", "octile", "manhattan")
+#: Heuristics that never overestimate on the 8-connected grid, so the search returns a shortest path.
+ADMISSIBLE: frozenset[str] = frozenset({"euclidean", "octile"})
 SMOOTHINGS: tuple[str, ...] = ("apf", "none")
 SEARCHES: tuple[str, ...] = ("jps", "astar")
 

@@ -12,7 +12,7 @@ import numpy as np
 from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
 from .metrics import max_turn_deg, max_turn_per_px, min_clearance, path_length
-from .options import PlanOptions
+from .options import ADMISSIBLE, PlanOptions
 from .search import as_cell, astar
 from .smoothing import smooth_apf
 
@@ -75,7 +75,8 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
     search = astar(grid, s, g, heuristic=opts.heuristic, search=opts.search, robot_radius=opts.robot_radius,
                    max_expansions=opts.max_expansions, timeout_s=remaining)
     t2 = time.perf_counter()
-    keys = reduce_to_key_nodes(grid, search.path, robot_radius=opts.robot_radius)
+    keys = reduce_to_key_nodes(grid, search.path, robot_radius=opts.robot_radius,
+                               optimal=opts.heuristic in ADMISSIBLE)
     t3 = time.perf_counter()
     grid_length = path_length(search.path)
     if opts.smoothing == "apf":

@@ -60,6 +60,8 @@ def test_key_nodes_properties(case):
         for later in range(j + 1, len(path)):
             assert not naive_los(free, path[i], path[later])
     assert planner.path_length(keys) <= planner.path_length(path) + 1e-9
+    # the shortcut for shortest paths changes nothing
+    np.testing.assert_array_equal(planner.key_nodes(g, path, optimal=True), keys)
 
 
 def test_key_nodes_respect_robot_radius():
