@@ -22,6 +22,7 @@ from .keynodes import key_nodes, line_of_sight
 from .metrics import max_turn_deg, max_turn_per_px, min_clearance, path_length
 from .options import PlanOptions
 from .plan import PlanResult, plan
+from .rosmap import load_ros_map
 from .search import SearchResult, astar
 from .smoothing import SmoothResult, smooth_apf
 
@@ -29,6 +30,6 @@ __all__ = [
     "BudgetExceededError", "GoalOccupiedError", "GoalOutsideMapError", "Grid", "InvalidArgumentError",
     "InvalidMapError", "NoPathError", "PlanOptions", "PlanResult", "PlannerError", "PointError",
     "SearchResult", "SmoothResult", "StartOccupiedError", "StartOutsideMapError", "astar", "key_nodes",
-    "line_of_sight", "load_map", "max_turn_deg", "max_turn_per_px", "min_clearance", "path_length", "plan",
+    "line_of_sight", "load_map", "load_ros_map", "max_turn_deg", "max_turn_per_px", "min_clearance", "path_length", "plan",
     "smooth_apf",
 ]

@@ -20,7 +20,7 @@ from typing import Union
 import cv2
 import numpy as np
 
-from .errors import InvalidMapError
+from .errors import InvalidArgumentError, InvalidMapError
 
 MapSource = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, np.ndarray]
 
@@ -31,11 +31,14 @@ _MAX_CACHED_RADII = 8
 _MOVINGAI_PASSABLE = np.frombuffer(b".GS", dtype=np.uint8)
 
 
-def _map_id(free: np.ndarray) -> str:
-    """Content hash of the occupancy alone: the same cells give the same id whatever the file format."""
+def _map_id(free: np.ndarray, resolution: float | None, origin: tuple[float, float, float] | None) -> str:
+    """Content hash of the occupancy: the same cells give the same id whatever the file format. A map with
+    a resolution (a ROS map) also hashes its resolution and origin, which give its cells a place in metres."""
     h = hashlib.blake2b(digest_size=16)
     h.update(b"fusion-grid-v1:%d:%d:" % free.shape)
     h.update(np.packbits(free, axis=None).tobytes())
+    if resolution is not None:
+        h.update(repr((float(resolution), tuple(float(v) for v in origin or (0.0, 0.0, 0.0)))).encode())
     return h.hexdigest()
 
 
@@ -46,29 +49,66 @@ class _Derived:
         self.lock = threading.Lock()
         self.field: np.ndarray | None = None
         self.passable: OrderedDict[float, np.ndarray] = OrderedDict()
+        self.components: OrderedDict[float, np.ndarray] = OrderedDict()
 
 
 @dataclass(frozen=True, eq=False)
 class Grid:
     """A binary occupancy grid. ``free[y, x]`` is True where cell ``(x, y)`` is passable.
 
-    Coordinates are ``(x, y)`` = (column, row), origin top-left; cell ``(x, y)`` is centred at point ``(x, y)``.
-    ``resolution`` (metres per cell) is set when the map format gives one, else ``None``.
+    Coordinates are ``(x, y)`` = (column, row), origin top-left; cell ``(x, y)`` is centred at point
+    ``(x, y)``. ``resolution`` (metres per cell) and ``origin`` (the world pose ``(x, y, yaw)`` of the
+    lower-left corner of the lower-left cell, ROS map_server convention, y up) are set when the map format
+    gives them, else ``None``.
     """
 
     free: np.ndarray
     map_id: str
     resolution: float | None = None
+    origin: tuple[float, float, float] | None = None
     _derived: _Derived = field(default_factory=_Derived, repr=False, compare=False)
 
     @classmethod
-    def from_free(cls, free: np.ndarray, *, resolution: float | None = None) -> Grid:
+    def from_free(cls, free: np.ndarray, *, resolution: float | None = None,
+                  origin: tuple[float, float, float] | None = None) -> Grid:
         free = np.ascontiguousarray(free, dtype=bool)
         if free.ndim != 2 or free.shape[0] == 0 or free.shape[1] == 0:
-            raise InvalidMapError(f"a map must be a non-empty 2-D grid, got shape {free.shape}", shape=list(free.shape))
+            raise InvalidMapError(f"a map must be a non-empty 2-D grid, got shape {free.shape}",
+                                  shape=list(free.shape))
+        if resolution is not None and not (np.isfinite(resolution) and resolution > 0):
+            raise InvalidMapError(f"resolution must be a positive number of metres per cell, got {resolution!r}",
+                                  field="resolution", value=repr(resolution))
+        if resolution is not None and origin is None:
+            origin = (0.0, 0.0, 0.0)
         free = free.copy()
         free.setflags(write=False)
-        return cls(free=free, map_id=_map_id(free), resolution=resolution)
+        return cls(free=free, map_id=_map_id(free, resolution, origin), resolution=resolution,
+                   origin=None if origin is None else tuple(float(v) for v in origin))
+
+    def cell_to_world(self, points: np.ndarray) -> np.ndarray:
+        """Pixel points ``[x, y]`` to world metres (needs a resolution)."""
+        res, (ox, oy, yaw) = self._georef()
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        mx = (p[:, 0] + 0.5) * res
+        my = (self.height - 0.5 - p[:, 1]) * res
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.column_stack((ox + c * mx - s * my, oy + s * mx + c * my))
+
+    def world_to_cell(self, points: np.ndarray) -> np.ndarray:
+        """World metres to (real-valued) pixel points ``[x, y]``; round them for the cell."""
+        res, (ox, oy, yaw) = self._georef()
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        dx, dy = p[:, 0] - ox, p[:, 1] - oy
+        c, s = np.cos(yaw), np.sin(yaw)
+        mx, my = c * dx + s * dy, -s * dx + c * dy
+        return np.column_stack((mx / res - 0.5, self.height - 0.5 - my / res))
+
+    def _georef(self) -> tuple[float, tuple[float, float, float]]:
+        if self.resolution is None:
+            raise InvalidArgumentError("this map has no resolution, so it has no world frame: plan in pixels "
+                                       "or load a map with a resolution (a ROS map YAML)", field="frame",
+                                       value="world")
+        return self.resolution, self.origin or (0.0, 0.0, 0.0)
 
     @property
     def width(self) -> int:
@@ -95,6 +135,7 @@ class Grid:
         if d.field is not None:
             total += d.field.nbytes
         total += sum(a.nbytes for a in d.passable.values())
+        total += sum(a.nbytes for a in d.components.values())
         return total
 
     def contains(self, x: int, y: int) -> bool:
@@ -142,6 +183,27 @@ class Grid:
             while len(d.passable) > _MAX_CACHED_RADII:
                 d.passable.popitem(last=False)
         return mask
+
+
+    def _components(self, robot_radius: float) -> np.ndarray:
+        """int32 ``[H+2, W+2]`` labels of the regions a robot of this radius can move within.
+
+        Without corner cutting a diagonal move needs both side cells, so 4-connected regions are exactly
+        the 8-connected moves' regions. Label 0 is blocked.
+        """
+        d = self._derived
+        key = float(robot_radius)
+        with d.lock:
+            labels = d.components.get(key)
+            if labels is not None:
+                return labels
+        _, labels = cv2.connectedComponents(self._padded_passable(key), connectivity=4, ltype=cv2.CV_32S)
+        labels.setflags(write=False)
+        with d.lock:
+            d.components[key] = labels
+            while len(d.components) > _MAX_CACHED_RADII:
+                d.components.popitem(last=False)
+        return labels
 
 
 def _threshold(gray: np.ndarray, threshold: float | None) -> np.ndarray:
@@ -199,7 +261,8 @@ def load_map(source: MapSource, *, threshold: float | None = None, invert: bool 
     numpy array (bool: True = free; uint8: a grey image). Images are read as grayscale and a pixel is free
     when it is brighter than ``threshold``; by default the threshold is Otsu's (127 for a single-level image),
     so dark pixels are obstacles. ``invert=True`` swaps free and blocked. In Moving AI maps ``.``, ``G``, ``S``
-    are passable and every other character is blocked (``threshold`` does not apply).
+    are passable and every other character is blocked (``threshold`` does not apply). A ``.yaml`` path or a
+    zip is a ROS map_server map (see :mod:`planner.rosmap`; there its own thresholds apply).
     """
     if threshold is not None and not (0 <= threshold <= 255):
         raise InvalidMapError(f"threshold must be within [0, 255], got {threshold!r}", field="threshold",
@@ -220,6 +283,14 @@ def load_map(source: MapSource, *, threshold: float | None = None, invert: bool 
             raise InvalidMapError(f"unsupported map source of type {type(source).__name__}")
         if not data:
             raise InvalidMapError("the map is empty (0 bytes)", size=0)
+        if isinstance(source, (str, os.PathLike)) and os.fspath(source).lower().endswith((".yaml", ".yml")):
+            from .rosmap import load_ros_map
+
+            return load_ros_map(source)
+        if data[:4] == b"PK\x03\x04":
+            from .rosmap import load_ros_zip
+
+            return load_ros_zip(data)
         free = _parse_movingai(data) if _looks_like_movingai(data) else _decode_image(data, threshold)
     if invert:
         free = ~free

@@ -11,17 +11,25 @@ from .errors import InvalidArgumentError
 Heuristic = Literal["euclidean", "octile", "manhattan"]
 Smoothing = Literal["apf", "none"]
 Search = Literal["jps", "astar"]
+Frame = Literal["pixel", "world"]
 HEURISTICS: tuple[str, ...] = ("euclidean", "octile", "manhattan")
 #: Heuristics that never overestimate on the 8-connected grid, so the search returns a shortest path.
 ADMISSIBLE: frozenset[str] = frozenset({"euclidean", "octile"})
 SMOOTHINGS: tuple[str, ...] = ("apf", "none")
 SEARCHES: tuple[str, ...] = ("jps", "astar")
+FRAMES: tuple[str, ...] = ("pixel", "world")
 
 
 @dataclass(frozen=True)
 class PlanOptions:
-    """Options of :func:`planner.plan`. Lengths are in pixels (cells).
+    """Options of :func:`planner.plan`. Lengths are in pixels (cells), or metres with ``frame="world"``.
 
+    Frame
+      frame            "pixel": start/goal are cells [x, y] (column, row), origin top-left; "world": they are
+                       metres in the map's world frame (ROS convention, y up; needs a map with a resolution),
+                       and robot_radius and goal_tolerance are metres too
+      goal_tolerance   if the goal is blocked or cannot be reached, plan to the nearest reachable usable cell
+                       within this distance instead (the result says so); 0: never
     Search
       heuristic        "euclidean" (the paper's), "octile" (tightest admissible), or "manhattan" (the paper's
                        "conventional A*": it overestimates on an 8-connected grid, so its paths may be longer)
@@ -42,6 +50,8 @@ class PlanOptions:
       max_turn_deg        steering limit: the most the heading may turn in one step
     """
 
+    frame: Frame = "pixel"
+    goal_tolerance: float = 0.0
     heuristic: Heuristic = "euclidean"
     smoothing: Smoothing = "apf"
     search: Search = "jps"
@@ -57,6 +67,8 @@ class PlanOptions:
     max_turn_deg: float = 8.0
 
     def __post_init__(self) -> None:
+        _choice("frame", self.frame, FRAMES)
+        _number("goal_tolerance", self.goal_tolerance, low=0.0, high=1e6)
         _choice("heuristic", self.heuristic, HEURISTICS)
         _choice("smoothing", self.smoothing, SMOOTHINGS)
         _choice("search", self.search, SEARCHES)

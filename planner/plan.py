@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from .errors import InvalidArgumentError
 from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
 from .metrics import max_turn_deg, max_turn_per_px, min_clearance, path_length
@@ -28,6 +29,9 @@ class PlanResult:
     ``max_turn_deg`` is the sharpest heading change at a vertex of ``waypoints``; ``max_turn_per_px`` the
     largest heading change over any pixel of travel (degrees per pixel); ``min_clearance`` the smallest
     distance from a waypoint to the nearest blocked cell centre.
+    ``goal`` is the cell planned to: the requested one (``requested_goal``) unless ``goal_tolerance`` moved
+    it (``goal_adjusted``). On a map with a resolution the ``*_world`` and ``*_m`` fields give the path in
+    metres (world points of the cell centres; a world-frame start or goal is snapped to its nearest cell).
     """
 
     map_id: str
@@ -47,6 +51,14 @@ class PlanResult:
     field_cached: bool
     options: PlanOptions
     timings: dict[str, float] = field(default_factory=dict)
+    requested_goal: tuple[int, int] | None = None
+    goal_adjusted: bool = False
+    # in metres, when the map has a resolution (None otherwise)
+    waypoints_world: np.ndarray | None = None
+    key_nodes_world: np.ndarray | None = None
+    path_length_m: float | None = None
+    grid_path_length_m: float | None = None
+    key_path_length_m: float | None = None
 
     @property
     def run_time_ms(self) -> float:
@@ -64,7 +76,16 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
     if overrides:
         opts = PlanOptions.from_kwargs({**opts.as_dict(), **overrides})
     t0 = time.perf_counter()
-    s, g = as_cell(start, "start"), as_cell(goal, "goal")
+    requested = opts
+    if opts.frame == "world":  # from here on, everything is in cells
+        res = grid._georef()[0]
+        s, g = _world_cell(grid, start, "start"), _world_cell(grid, goal, "goal")
+        opts = replace(opts, robot_radius=opts.robot_radius / res, goal_tolerance=opts.goal_tolerance / res)
+    else:
+        s, g = as_cell(start, "start"), as_cell(goal, "goal")
+    requested_goal = g
+    if opts.goal_tolerance > 0:
+        g = _reachable_goal(grid, s, g, opts.robot_radius, opts.goal_tolerance)
     needs_field = opts.smoothing == "apf" or opts.robot_radius > 0
     field_cached = grid.has_field
     if needs_field:
@@ -96,4 +117,55 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
         path_length=path_length(waypoints), expansions=search.expansions, apf_fallbacks=fallbacks,
         max_turn_deg=max_turn_deg(waypoints), max_turn_per_px=max_turn_per_px(waypoints),
         min_clearance=min_clearance(grid, waypoints) if needs_field else float("nan"),
-        field_cached=field_cached or not needs_field, options=opts, timings=timings)
+        field_cached=field_cached or not needs_field, options=requested, timings=timings,
+        requested_goal=requested_goal, goal_adjusted=g != requested_goal, **_in_metres(grid, search.path, keys,
+                                                                                    waypoints))
+
+
+def _in_metres(grid: Grid, cells: np.ndarray, keys: np.ndarray, waypoints: np.ndarray) -> dict[str, Any]:
+    if grid.resolution is None:
+        return {}
+    res = grid.resolution
+    return {"waypoints_world": grid.cell_to_world(waypoints), "key_nodes_world": grid.cell_to_world(keys),
+            "path_length_m": path_length(waypoints) * res, "grid_path_length_m": path_length(cells) * res,
+            "key_path_length_m": path_length(keys) * res}
+
+
+def _world_cell(grid: Grid, point: Sequence[float], name: str) -> tuple[int, int]:
+    """A world point (metres) to its nearest cell."""
+    try:
+        x, y = (float(v) for v in point)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(f"{name} must be a pair [x, y] of metres, got {point!r}", field=name,
+                                   value=repr(point)) from None
+    if not (np.isfinite(x) and np.isfinite(y)):
+        raise InvalidArgumentError(f"{name} must be finite metres, got [{x}, {y}]", field=name, value=[x, y])
+    (cx, cy), = np.rint(grid.world_to_cell([[x, y]]))
+    if not (abs(cx) < 2**31 and abs(cy) < 2**31):
+        raise InvalidArgumentError(f"{name} [{x}, {y}] m is far outside the map", field=name, value=[x, y])
+    return int(cx), int(cy)
+
+
+def _reachable_goal(grid: Grid, start: tuple[int, int], goal: tuple[int, int], radius: float,
+                    tolerance: float) -> tuple[int, int]:
+    """The goal, or the nearest usable cell within ``tolerance`` that the start can reach (ties: lowest row,
+    then column). Where there is none, the usual error is raised by the search that follows."""
+    if not (grid.contains(*start) and grid.contains(*goal)):
+        return goal
+    labels = grid._components(radius)
+    region = labels[start[1] + 1, start[0] + 1]
+    if region == 0 or labels[goal[1] + 1, goal[0] + 1] == region:
+        return goal
+    t = int(np.floor(tolerance))
+    x0, x1 = max(goal[0] - t, 0), min(goal[0] + t, grid.width - 1)
+    y0, y1 = max(goal[1] - t, 0), min(goal[1] + t, grid.height - 1)
+    ys, xs = np.nonzero(labels[y0 + 1:y1 + 2, x0 + 1:x1 + 2] == region)
+    if len(xs) == 0:
+        return goal
+    xs, ys = xs + x0, ys + y0
+    d2 = (xs - goal[0]) ** 2 + (ys - goal[1]) ** 2
+    ok = d2 <= tolerance * tolerance + 1e-9
+    if not ok.any():
+        return goal
+    best = np.lexsort((xs[ok], ys[ok], d2[ok]))[0]
+    return int(xs[ok][best]), int(ys[ok][best])
