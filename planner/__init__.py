@@ -30,6 +30,6 @@ __all__ = [
     "BudgetExceededError", "GoalOccupiedError", "GoalOutsideMapError", "Grid", "InvalidArgumentError",
     "InvalidMapError", "NoPathError", "PlanOptions", "PlanResult", "PlannerError", "PointError",
     "SearchResult", "SmoothResult", "StartOccupiedError", "StartOutsideMapError", "astar", "key_nodes",
-    "line_of_sight", "load_map", "load_ros_map", "max_turn_deg", "max_turn_per_px", "min_clearance", "path_length", "plan",
-    "smooth_apf",
+    "line_of_sight", "load_map", "load_ros_map", "max_turn_deg", "max_turn_per_px", "min_clearance",
+    "path_length", "plan", "smooth_apf",
 ]
