@@ -1,0 +1,173 @@
+"""Wire models of the fusion-planner HTTP API (pydantic v2), shared by the service and its clients.
+
+This module imports nothing from the project (only pydantic and the standard library), so a client can
+use it without numpy, numba or OpenCV. Points are ``[x, y]`` = [column, row], origin top-left, in cells.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Point = tuple[int, int]
+FloatPoint = tuple[float, float]
+
+
+class _Wire(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PlanOptions(_Wire):
+    """The planner's options. Every field left out (or null) means "the planner's default"; the defaults
+    and the range checks live in the planner (``planner.PlanOptions``), so they are not repeated here."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"heuristic": "octile", "smoothing": "apf", "robot_radius": 1.5}]})
+
+    heuristic: Literal["euclidean", "octile", "manhattan"] | None = Field(
+        None, description="A* heuristic (planner default: euclidean)")
+    smoothing: Literal["apf", "none"] | None = Field(
+        None, description="apf: artificial potential field through the key nodes; none: the key-node path")
+    search: Literal["jps", "astar"] | None = Field(None, description="jump point search or plain A*")
+    robot_radius: float | None = Field(None, description="disc robot radius in cells")
+    max_expansions: int | None = Field(None, description="search expansion budget")
+    timeout_s: float | None = Field(None, description="search wall-time budget in seconds "
+                                                         "(the service's deadline applies as well)")
+    attractive_gain: float | None = None
+    repulsive_gain: float | None = None
+    influence_distance: float | None = None
+    goal_exponent: float | None = None
+    step_size: float | None = None
+    switch_radius: float | None = None
+    max_turn_deg: float | None = None
+
+    def planner_kwargs(self) -> dict[str, Any]:
+        """Only the fields the caller set, so every other option keeps the planner's default."""
+        return {k: v for k, v in self.model_dump(exclude_unset=True).items() if v is not None}
+
+
+class PlanQuery(_Wire):
+    """A plan request without the map (the ``request`` part of a multipart single-shot plan)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"start": [25, 25], "goal": [180, 280], "options": {"smoothing": "apf"}}]})
+
+    start: Point = Field(description="[x, y] start cell")
+    goal: Point = Field(description="[x, y] goal cell")
+    options: PlanOptions = Field(default_factory=PlanOptions)
+    include_grid_path: bool = Field(False, description="also return the A* cell path (can be long)")
+
+
+class PlanRequest(PlanQuery):
+    """``POST /v1/plan`` with JSON: plan on a map uploaded before."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "start": [25, 25], "goal": [180, 280],
+                      "options": {"heuristic": "octile"}}]})
+
+    map_id: str = Field(description="the id returned by POST /v1/maps")
+
+
+class PlanResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "start": [25, 25], "goal": [180, 280],
+        "waypoints": [[25.0, 25.0], [26.0, 26.0], [180.0, 280.0]], "key_nodes": [[25, 25], [180, 280]],
+        "grid_path": None, "path_length": 298.1, "grid_path_length": 301.7, "key_path_length": 297.4,
+        "run_time_ms": 4.2, "timings": {"field": 0.0, "astar": 3.1, "keynodes": 0.2, "smoothing": 0.9,
+                                        "total": 4.2},
+        "expansions": 1234, "apf_fallbacks": 0, "max_turn_deg": 14.8, "min_clearance": 1.0, "cache": "hit"}]})
+
+    map_id: str
+    start: Point
+    goal: Point
+    waypoints: list[FloatPoint] = Field(description="the final path; first and last are start and goal")
+    key_nodes: list[Point]
+    grid_path: list[Point] | None = Field(None, description="only when include_grid_path is true")
+    path_length: float
+    grid_path_length: float
+    key_path_length: float
+    run_time_ms: float = Field(description="planning time in the worker, milliseconds")
+    timings: dict[str, float] = Field(description="milliseconds per stage: field, astar, keynodes, smoothing, "
+                                                  "total")
+    expansions: int
+    apf_fallbacks: int
+    max_turn_deg: float
+    min_clearance: float | None = Field(None, description="null when no distance field was needed")
+    cache: Literal["hit", "miss"] = Field(description="hit: the map and its distance field were already "
+                                                      "in the worker that planned")
+
+
+class ErrorDetail(BaseModel):
+    """``code`` is stable (clients switch on it); extra keys name the offending field and value."""
+
+    model_config = ConfigDict(extra="allow")
+
+    code: str
+    message: str
+    request_id: str | None = None
+
+
+class ErrorResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"error": {
+        "code": "start_outside_map", "message": "start [400, 10] is outside the map of size 320x320",
+        "request_id": "5b0c8e5f2a8a4d4c9a51b0b0f0d2a1c3", "field": "start", "value": [400, 10]}}]})
+
+    error: ErrorDetail
+
+
+class BatchQuery(_Wire):
+    start: Point
+    goal: Point
+
+
+class BatchRequest(_Wire):
+    """Many start/goal pairs on one map with one set of options (at most the server's max_batch)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "queries": [
+            {"start": [25, 25], "goal": [180, 280]}, {"start": [30, 40], "goal": [50, 60]}],
+        "options": {"smoothing": "none"}}]})
+
+    map_id: str
+    queries: list[BatchQuery] = Field(min_length=1)
+    options: PlanOptions = Field(default_factory=PlanOptions)
+    include_grid_path: bool = False
+
+
+class BatchItem(BaseModel):
+    """Exactly one of ``result`` and ``error`` is set."""
+
+    index: int
+    result: PlanResponse | None = None
+    error: ErrorDetail | None = None
+
+
+class BatchResponse(BaseModel):
+    map_id: str
+    items: list[BatchItem]
+    succeeded: int
+    failed: int
+
+
+class MapInfo(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "width": 320, "height": 320, "free_fraction": 0.62,
+        "resolution": None, "nbytes": 115200}]})
+
+    map_id: str = Field(description="content hash of the occupancy: the same cells always get the same id")
+    width: int
+    height: int
+    free_fraction: float
+    resolution: float | None = Field(None, description="metres per cell when the format gives one")
+    nbytes: int = Field(description="bytes the service holds for this map")
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "starting"]
+    workers: int
+    workers_ready: int

@@ -1,0 +1,91 @@
+"""The FastAPI app: ``create_app(settings)`` builds it; the lifespan starts the pool (and its warm-up)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib.resources import files
+
+from fastapi import FastAPI, Request
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+from . import errors
+from .config import Settings, get_settings
+from .deps import AppState
+from .metrics import Metrics
+from .middleware import RouteTemplates, ServiceMiddleware
+from .pool import WorkerPool
+from .routes import api, health
+from .store import MemoryMapStore
+
+log = logging.getLogger("service")
+DOCS_ASSETS = "/static/docs"
+# multipart framing and the JSON request part come on top of the map file itself
+_BODY_SLACK = 64 * 1024
+
+DESCRIPTION = """Path planning on 2-D occupancy grids: A* (or JPS) -> key nodes -> artificial potential field.
+
+Upload a map once (`POST /v1/maps`), then plan on its `map_id`. Points are `[x, y]` = [column, row], origin
+top-left. Every error body is `{"error": {"code", "message", "request_id", ...}}`.
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    # OpenCV reads its decode limit from the environment; set it before any decode in this process.
+    os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(settings.max_map_pixels)
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        pool = WorkerPool(settings.workers, backlog=settings.backlog, kill_grace_s=settings.kill_grace_s,
+                          worker_cache_bytes=settings.worker_cache_bytes, max_pixels=settings.max_map_pixels,
+                          start_method=settings.start_method)
+        app.state.fusion = AppState(settings=settings, store=MemoryMapStore(settings.store_bytes), pool=pool,
+                                    metrics=metrics)
+        # Start in the background: /healthz answers at once, /readyz turns ready after the warm-up.
+        starting = asyncio.create_task(pool.start())
+        try:
+            yield
+        finally:
+            starting.cancel()
+            await pool.close()
+
+    app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
+    errors.install(app)
+    app.include_router(api)
+    app.include_router(health.router)
+    if settings.debug_endpoints:
+        app.include_router(health.debug_router)
+    _mount_docs(app)
+    templates = RouteTemplates(lambda: [*app.openapi()["paths"], "/docs", "/redoc", app.openapi_url or "",
+                                        f"{DOCS_ASSETS}/{{path}}", "/v1/_debug/workers"])
+    app.add_middleware(ServiceMiddleware, metrics=metrics, max_body_bytes=settings.max_upload_bytes + _BODY_SLACK,
+                       templates=templates)
+    return app
+
+
+def _mount_docs(app: FastAPI) -> None:
+    """Swagger UI and ReDoc from the service itself (the assets ship in the fastapi-offline wheel)."""
+    app.mount(DOCS_ASSETS, StaticFiles(directory=str(files("fastapi_offline") / "static")), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_swagger_ui_html(openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - Swagger UI",
+                                   swagger_js_url=f"{root}{DOCS_ASSETS}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{root}{DOCS_ASSETS}/swagger-ui.css",
+                                   swagger_favicon_url=f"{root}{DOCS_ASSETS}/favicon.png")
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_redoc_html(openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - ReDoc",
+                              redoc_js_url=f"{root}{DOCS_ASSETS}/redoc.standalone.js",
+                              redoc_favicon_url=f"{root}{DOCS_ASSETS}/favicon.png", with_google_fonts=False)

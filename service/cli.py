@@ -1,0 +1,91 @@
+"""``fusion-planner``: ``serve`` (the HTTP service) and ``plan`` (one plan from the shell).
+
+The ``client`` subcommand comes from ``clients.cli.add_client_commands(subparsers)`` when that module
+exists (it sets ``args.func`` like the commands here); the service never needs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import sys
+from collections.abc import Callable
+from typing import Any
+
+
+def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
+    # Defaults are None so that an unset flag falls back to FUSION_* and then to Settings' default.
+    p.add_argument("--host", help="address to listen on (FUSION_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port (FUSION_PORT, default 8000; 0 picks a free one)")
+    p.add_argument("--workers", type=int, help="planner worker processes (FUSION_WORKERS, default: CPU count)")
+    p.add_argument("--backlog", type=int, help="plans that may wait before 503 (FUSION_BACKLOG)")
+    p.add_argument("--request-timeout", type=float, dest="request_timeout_s",
+                   help="per-request planning deadline in seconds (FUSION_REQUEST_TIMEOUT_S)")
+    p.add_argument("--log-level", help="uvicorn log level (FUSION_LOG_LEVEL)")
+
+
+def _run_serve(args: argparse.Namespace) -> int:
+    from .config import Settings
+
+    overrides = {k: v for k, v in vars(args).items()
+                 if k in Settings.model_fields and v is not None}
+    settings = Settings(**overrides)
+    # before anything imports cv2 in this process (the worker processes inherit it)
+    os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(settings.max_map_pixels)
+    import uvicorn
+
+    from .app import create_app
+
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
+                timeout_graceful_shutdown=5)
+    return 0
+
+
+def _run_plan(args: argparse.Namespace) -> int:
+    from planner.cli import run_plan
+
+    return run_plan(args)
+
+
+def _add_plan_arguments(p: argparse.ArgumentParser) -> None:
+    from planner.cli import add_plan_arguments
+
+    add_plan_arguments(p)
+
+
+Subcommand = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
+
+
+def _subcommands() -> list[Subcommand]:
+    commands: list[Subcommand] = [
+        ("serve", "run the HTTP planning service", _add_serve_arguments, _run_serve),
+        ("plan", "plan once on a map file", _add_plan_arguments, _run_plan),
+    ]
+    return commands
+
+
+def _add_client_commands(sub: argparse._SubParsersAction) -> None:
+    """The hook for ``fusion-planner client ...`` (owned by clients/, imported only if it is there)."""
+    if importlib.util.find_spec("clients.cli") is None:
+        return
+    from clients.cli import add_client_commands
+
+    add_client_commands(sub)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="fusion-planner", description="Path planning service and tools.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, help_, add, run in _subcommands():
+        p = sub.add_parser(name, help=help_, description=help_)
+        add(p)
+        p.set_defaults(func=run)
+    _add_client_commands(sub)
+    args = parser.parse_args(argv)
+    func: Any = args.func
+    return int(func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

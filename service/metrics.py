@@ -1,0 +1,42 @@
+"""Prometheus metrics, one registry per app instance (so tests can build many apps)."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+
+_LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30)
+_STAGE_BUCKETS = (0.0001, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 10)
+
+
+class Metrics:
+    def __init__(self) -> None:
+        r = self.registry = CollectorRegistry()
+        self.requests = Counter("fusion_http_requests", "HTTP requests by route template, method and status",
+                                ["route", "method", "status"], registry=r)
+        self.latency = Histogram("fusion_http_request_duration_seconds", "HTTP request latency",
+                                 ["route", "method"], buckets=_LATENCY_BUCKETS, registry=r)
+        self.stages = Histogram("fusion_plan_stage_duration_seconds", "planning time per stage (in the worker)",
+                                ["stage"], buckets=_STAGE_BUCKETS, registry=r)
+        self.plans = Counter("fusion_plans", "plans by outcome code (ok or an error code)", ["outcome"],
+                             registry=r)
+        self.cache = Counter("fusion_cache_lookups", "worker cache lookups (map and distance field)",
+                             ["result"], registry=r)
+        self.cache_bytes = Gauge("fusion_cache_bytes", "bytes held by the map store and each worker's cache",
+                                 ["cache"], registry=r)
+        self.store_maps = Gauge("fusion_store_maps", "maps in the map store", registry=r)
+        self.queue_depth = Gauge("fusion_pool_queue_depth", "plans waiting for a free worker", registry=r)
+        self.busy = Gauge("fusion_pool_busy_workers", "workers running a task", registry=r)
+        self.workers_ready = Gauge("fusion_pool_ready_workers", "workers started and warmed up", registry=r)
+        self.restarts = Gauge("fusion_pool_worker_restarts", "workers replaced after dying or being killed",
+                                registry=r)
+        self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
+                                registry=r)
+
+    def observe_plan(self, result: dict) -> None:
+        self.plans.labels("ok").inc()
+        self.cache.labels(result["cache"]).inc()
+        for stage, ms in result["timings"].items():
+            self.stages.labels(stage).observe(ms / 1000.0)
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)

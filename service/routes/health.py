@@ -1,0 +1,56 @@
+"""Liveness, readiness, Prometheus metrics and (behind a setting) the pool's worker pids."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST
+
+from clients.models import Health, Readiness
+
+from ..deps import State
+from ..errors import ApiError
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health, summary="The process is alive")
+async def healthz() -> Health:
+    return Health(status="ok")
+
+
+@router.get("/readyz", response_model=Readiness, summary="Pool started and kernels compiled",
+            responses={503: {"model": Readiness, "description": "still starting"}})
+async def readyz(state: State) -> JSONResponse:
+    pool = state.pool
+    body = Readiness(status="ready" if pool.ready else "starting", workers=pool.size,
+                     workers_ready=pool.workers_ready)
+    return JSONResponse(body.model_dump(), status_code=200 if pool.ready else 503)
+
+
+@router.get("/metrics", summary="Prometheus metrics", response_class=Response,
+            responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}})
+async def metrics(state: State) -> Response:
+    m, pool = state.metrics, state.pool
+    m.queue_depth.set(pool.queue_depth)
+    m.busy.set(pool.busy)
+    m.workers_ready.set(pool.workers_ready)
+    m.restarts.set(pool.restarts)
+    m.store_maps.set(len(state.store) if hasattr(state.store, "__len__") else 0)
+    m.cache_bytes.labels("store").set(state.store.nbytes)
+    for i, n in enumerate(pool.cache_bytes):
+        m.cache_bytes.labels(f"worker-{i}").set(n)
+    return Response(m.render(), media_type=CONTENT_TYPE_LATEST)
+
+
+debug_router = APIRouter(prefix="/v1/_debug", tags=["debug"], include_in_schema=False)
+
+
+@debug_router.get("/workers")
+async def workers(state: State) -> dict:
+    """Only mounted with FUSION_DEBUG_ENDPOINTS=true (the tests kill a worker by its pid)."""
+    if not state.settings.debug_endpoints:  # pragma: no cover - the router is not mounted then
+        raise ApiError(404, "not_found", "debug endpoints are disabled")
+    pool = state.pool
+    return {"pids": pool.pids(), "busy": pool.busy_slots(), "restarts": pool.restarts,
+            "ready": pool.workers_ready}

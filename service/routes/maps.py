@@ -1,0 +1,91 @@
+"""``/v1/maps``: upload (idempotent by content hash), metadata, occupancy image, delete."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, File, Request, UploadFile
+from fastapi.responses import JSONResponse, Response
+
+from clients.models import ErrorResponse, MapInfo
+
+from ..deps import AppState, State, get_map
+from ..errors import ApiError
+from ..mapfile import check
+from ..store import StoredMap
+
+router = APIRouter(prefix="/maps", tags=["maps"])
+_ERRORS = {400: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 415: {"model": ErrorResponse},
+           422: {"model": ErrorResponse}}
+
+
+def info(stored: StoredMap) -> MapInfo:
+    return MapInfo(map_id=stored.map_id, width=stored.width, height=stored.height,
+                   free_fraction=stored.free_fraction, resolution=stored.resolution, nbytes=stored.nbytes)
+
+
+def require_multipart(request: Request) -> None:
+    ctype = request.headers.get("content-type", "")
+    if not ctype.startswith("multipart/form-data"):
+        raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported "
+                       "here: send multipart/form-data with the map in the field 'file'",
+                       field="content-type", value=ctype)
+
+
+def _decode(data: bytes) -> StoredMap:
+    import planner
+
+    grid = planner.load_map(data)
+    return StoredMap.from_free(grid.map_id, grid.free, grid.resolution)
+
+
+async def ingest(state: AppState, data: bytes) -> tuple[StoredMap, bool]:
+    """Check the limits from the header, decode off the event loop, store. (map, was it new)"""
+    s = state.settings
+    check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
+    stored = await asyncio.to_thread(_decode, data)
+    return stored, state.store.put(stored)
+
+
+@router.post("", response_model=MapInfo, status_code=201, summary="Upload a map",
+             dependencies=[Depends(require_multipart)],
+             responses={200: {"model": MapInfo, "description": "the map was already known"}, **_ERRORS})
+async def upload_map(file: Annotated[UploadFile, File(description="PNG, JPEG, BMP, PGM, or Moving AI .map")],
+                     state: State) -> JSONResponse:
+    """The ``map_id`` is the content hash of the occupancy: uploading the same map again answers 200 with
+    the same id. Images are thresholded (dark = obstacle)."""
+    data = await file.read(state.settings.max_upload_bytes + 1)
+    stored, new = await ingest(state, data)
+    return JSONResponse(info(stored).model_dump(), status_code=201 if new else 200,
+                        headers={"Location": f"/v1/maps/{stored.map_id}"})
+
+
+@router.get("/{map_id}", response_model=MapInfo, summary="A map's metadata",
+            responses={404: {"model": ErrorResponse}})
+async def get_map_info(map_id: str, state: State) -> MapInfo:
+    return info(get_map(state, map_id))
+
+
+def _occupancy_png(stored: StoredMap) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", stored.free().astype("uint8") * 255)
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+@router.get("/{map_id}/image", summary="The occupancy as PNG (white = free)", response_class=Response,
+            responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorResponse}})
+async def get_map_image(map_id: str, state: State) -> Response:
+    png = await asyncio.to_thread(_occupancy_png, get_map(state, map_id))
+    return Response(png, media_type="image/png")
+
+
+@router.delete("/{map_id}", status_code=204, summary="Forget a map", response_class=Response,
+               responses={404: {"model": ErrorResponse}})
+async def delete_map(map_id: str, state: State) -> Response:
+    if not state.store.delete(map_id):
+        get_map(state, map_id)  # raises the 404
+    return Response(status_code=204)

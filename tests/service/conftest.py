@@ -1,0 +1,78 @@
+"""Fixtures: in-process apps (TestClient runs the lifespan, so the pool is real) and a real uvicorn server."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from service_testlib import ROOT, png, wait_ready, wall_map
+
+from service.app import create_app
+from service.config import Settings
+
+
+def _client(**settings: object) -> Iterator[TestClient]:
+    app = create_app(Settings(**settings))  # type: ignore[arg-type]
+    with TestClient(app, raise_server_exceptions=False) as client:
+        wait_ready(client)
+        yield client
+
+
+@pytest.fixture(scope="session")
+def client() -> Iterator[TestClient]:
+    """Two workers, small limits so the limit errors are cheap to reach."""
+    yield from _client(workers=2, debug_endpoints=True, max_upload_bytes=300_000, max_map_pixels=600 * 600,
+                       max_batch=5, request_timeout_s=20)
+
+
+@pytest.fixture(scope="session")
+def tight_client() -> Iterator[TestClient]:
+    """One worker, no backlog, a short deadline: for 503 overloaded and 504 timeout."""
+    yield from _client(workers=1, backlog=0, request_timeout_s=0.4, kill_grace_s=0.0, debug_endpoints=True)
+
+
+@pytest.fixture
+def map_id(client: TestClient) -> str:
+    r = client.post("/v1/maps", files={"file": ("wall.png", png(wall_map()), "image/png")})
+    assert r.status_code in (200, 201), r.text
+    return r.json()["map_id"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A real ``fusion-planner serve`` on 127.0.0.1 (2 workers); always stopped at the end."""
+    port = _free_port()
+    log = (tmp_path_factory.mktemp("server") / "server.log").open("w+")
+    env = {**os.environ, "FUSION_DEBUG_ENDPOINTS": "true", "FUSION_REQUEST_TIMEOUT_S": "20"}
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
+                             str(port), "--workers", "2", "--log-level", "warning"],
+                            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        with httpx.Client(base_url=url, timeout=5) as c:
+            try:
+                wait_ready(c, timeout=90)
+            except TimeoutError:
+                log.seek(0)
+                pytest.fail(f"server did not start:\n{log.read()}")
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        log.close()

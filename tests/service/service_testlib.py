@@ -1,0 +1,68 @@
+"""Helpers shared by the service tests (a uniquely named module: tests/ has no packages)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+ROOT = Path(__file__).resolve().parents[2]
+MOVINGAI = ROOT / ".." / "shared" / "data" / "movingai"
+
+
+def png(free: np.ndarray) -> bytes:
+    """A map image: white = free, black = blocked."""
+    return cv2.imencode(".png", np.where(free, 255, 0).astype(np.uint8))[1].tobytes()
+
+
+def wall_map(size: int = 64, gap: bool = True) -> np.ndarray:
+    """Open square with a vertical wall at x = size // 2 (with a gap at the bottom when ``gap``)."""
+    free = np.ones((size, size), dtype=bool)
+    free[: size - 6 if gap else size, size // 2] = False
+    return free
+
+
+def movingai(name: str) -> Path:
+    path = MOVINGAI / name
+    if not path.exists():
+        pytest.skip(f"Moving AI data {path} is missing (check out ../shared/data/movingai)")
+    return path
+
+
+def longest_query(name: str) -> tuple[list[int], list[int]]:
+    rows = [ln.split("\t") for ln in movingai(name + ".map.scen").read_text().splitlines()[1:] if ln.strip()]
+    r = max(rows, key=lambda r: float(r[8]))
+    return [int(r[4]), int(r[5])], [int(r[6]), int(r[7])]
+
+
+def wait_ready(client: httpx.Client | TestClient, timeout: float = 60.0, workers: int | None = None) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            r = client.get("/readyz")
+            if r.status_code == 200 and (workers is None or r.json()["workers_ready"] == workers):
+                return
+        except httpx.TransportError:
+            pass
+        time.sleep(0.1)
+    raise TimeoutError("the service did not become ready")
+
+
+def serpentine(n: int = 1500, pitch: int = 4) -> np.ndarray:
+    """A maze of horizontal walls with alternating gaps: the path from (0, 0) to (0, n-1) zigzags through
+    every corridor (~n*n/4 cells long): a slow plan (seconds with SLOW_QUERY) without test-only code."""
+    free = np.ones((n, n), dtype=bool)
+    for i, y in enumerate(range(pitch - 1, n - 1, pitch)):
+        free[y, :] = False
+        free[y, 0 if i % 2 else n - 1] = True
+    return free
+
+
+# plain A* with the (inadmissible) Manhattan heuristic on serpentine(): about 6 s on a 2-core machine in
+# late 2026, mostly key-node reduction of the 560k-cell path; tests never wait for it to finish.
+SLOW_QUERY = {"start": [0, 0], "goal": [0, 1499], "options": {"search": "astar", "heuristic": "manhattan"}}

@@ -1,0 +1,107 @@
+"""Backlog (503), deadline (504) and the units behind uploads: header sniffing, the map store, the models."""
+
+from __future__ import annotations
+
+import ast
+import re
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from service_testlib import ROOT, SLOW_QUERY, png, serpentine, wait_ready
+
+from service.app import create_app
+from service.config import Settings
+from service.errors import ApiError
+from service.mapfile import check, sniff
+from service.store import MemoryMapStore, StoredMap
+
+
+def _busy(client: TestClient) -> bool:
+    return any(client.get("/v1/_debug/workers").json()["busy"])
+
+
+def test_overloaded_then_timeout(tight_client: TestClient) -> None:
+    """One worker, backlog 0, deadline 0.4 s: a slow plan holds the worker (and ends in 504); a second plan
+    meanwhile is refused at once with 503 and Retry-After; afterwards the service plans again."""
+    c = tight_client
+    map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine()))}).json()["map_id"]
+    slow = {"map_id": map_id, **SLOW_QUERY}  # seconds of planning
+    out: dict = {}
+    t = threading.Thread(target=lambda: out.setdefault("r", c.post("/v1/plan", json=slow)))
+    t0 = time.monotonic()
+    t.start()
+    while not _busy(c) and time.monotonic() - t0 < 5:
+        time.sleep(0.01)
+    r = c.post("/v1/plan", json={**slow, "options": {}})
+    assert r.status_code == 503 and r.json()["error"]["code"] == "overloaded", r.text[:500]
+    assert r.headers["retry-after"] == "1"
+    t.join(10)
+    slow_r = out["r"]
+    assert slow_r.status_code == 504 and slow_r.json()["error"]["code"] == "timeout", slow_r.text[:500]
+    assert time.monotonic() - t0 < 3  # answered at the deadline, not after the full search
+    # the worker stopped itself or was killed and replaced (kill_grace_s=0): either way it serves again
+    wait_ready(c, workers=1)
+    deadline = time.monotonic() + 30
+    while True:
+        r = c.post("/v1/plan", json={"map_id": map_id, "start": [0, 0], "goal": [5, 6]})
+        if r.status_code != 503 or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert r.status_code == 200, r.text[:500]
+    rejected = re.search(r"^fusion_pool_rejected_total (\S+)$", c.get("/metrics").text, re.M)
+    assert rejected and float(rejected.group(1)) >= 1
+
+
+def test_ready_only_after_warm_up() -> None:
+    app = create_app(Settings(workers=1))
+    with TestClient(app) as c:
+        first = c.get("/readyz")
+        assert c.get("/healthz").status_code == 200  # alive while the worker warms up
+        if first.status_code == 503:  # (unless the warm-up already finished)
+            assert first.json() == {"status": "starting", "workers": 1, "workers_ready": 0}
+        wait_ready(c)
+        assert c.get("/readyz").json()["status"] == "ready"
+
+
+def test_sniff_reads_sizes_from_headers() -> None:
+    img = np.zeros((30, 70), np.uint8)
+    for ext, kind in ((".png", "png"), (".bmp", "bmp"), (".pgm", "pnm"), (".jpg", "jpeg")):
+        data = cv2.imencode(ext, img)[1].tobytes()
+        assert sniff(data) == (kind, 70, 30), ext
+    assert sniff(b"P2\n# comment\n70 30\n255\n") == ("pnm", 70, 30)
+    assert sniff(b"type octile\nheight 30\nwidth 70\nmap\n") == ("movingai", 70, 30)
+    with pytest.raises(ApiError) as e:
+        sniff(b"GIF89a....")
+    assert e.value.status == 415
+    with pytest.raises(ApiError) as e:
+        check(cv2.imencode(".png", img)[1].tobytes(), max_bytes=10**6, max_pixels=100)
+    assert e.value.status == 413 and e.value.code == "payload_too_large"
+    with pytest.raises(ApiError) as e:
+        sniff(b"\x89PNG\r\n\x1a\n\x00")
+    assert e.value.code == "invalid_map"
+
+
+def test_store_is_a_byte_bounded_lru() -> None:
+    def item(i: int) -> StoredMap:
+        return StoredMap.from_free(f"m{i}", np.ones((80, 100), bool))  # 1000 bytes packed
+
+    store = MemoryMapStore(max_bytes=2500)
+    assert store.put(item(1)) and store.put(item(2)) and not store.put(item(1))
+    assert store.put(item(3))  # evicts m2, the least recently used
+    assert store.get("m2") is None and store.get("m1") is not None and store.nbytes == 2000
+    assert np.array_equal(item(1).free(), np.ones((80, 100), bool))
+    assert store.delete("m1") and not store.delete("m1")
+
+
+def test_models_import_only_pydantic_and_the_stdlib() -> None:
+    """clients/models.py is shared by the service and the SDK: it must not import the project or its stack."""
+    tree = ast.parse((ROOT / "clients" / "models.py").read_text())
+    names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module
+              and n.level == 0}
+    assert names <= {"__future__", "typing", "pydantic", "enum", "datetime"}, names
+    assert not any(isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree))  # no relative imports
