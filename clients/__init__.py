@@ -1,0 +1,60 @@
+"""fusion-planner client SDK: talk to the planning service from Python.
+
+>>> from clients import Planner, NoPathError
+>>> with Planner("http://127.0.0.1:8000") as planner:                      # doctest: +SKIP
+...     info = planner.upload_map("maps/office.png")           # once; later calls reuse the id
+...     result = planner.plan(info.map_id, start=(25, 25), goal=(180, 280), smoothing="apf")
+...     result.waypoints                                       # (N, 2) numpy array of [x, y]
+
+``AsyncPlanner`` has the same methods as coroutines. Errors form one tree rooted at ``PlannerError``
+(see ``clients.errors``), keyed by the server's error code. ``clients.models`` holds the wire models
+shared with the service; the SDK needs only httpx, pydantic and numpy. Also here: ``python -m clients.cli``
+(plan / upload from a shell) and ``python -m clients.loadtest`` (open- or closed-loop load tests).
+"""
+
+from ._async import AsyncPlanner
+from ._base import DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT, RetryPolicy, __version__
+from ._png import decode_png, encode_png
+from ._sync import Planner
+from .errors import (
+    APIConnectionError,
+    APIStatusError,
+    APITimeoutError,
+    BadRequestError,
+    BudgetExceededError,
+    GatewayTimeoutError,
+    GoalOccupiedError,
+    GoalOutsideMapError,
+    InternalServerError,
+    InvalidMapError,
+    InvalidRequestError,
+    MapNotFoundError,
+    NoPathError,
+    NotFoundError,
+    OverloadedError,
+    PayloadTooLargeError,
+    PlannerError,
+    PlanningError,
+    PlanTimeoutError,
+    ServerError,
+    ServiceUnavailableError,
+    StartOccupiedError,
+    StartOutsideMapError,
+    StoreUnavailableError,
+    UnauthorizedError,
+    UnprocessableEntityError,
+    UnsupportedMediaTypeError,
+)
+from .models import Health, MapInfo, PlanOptions, Readiness
+from .types import BatchResult, PlanResult
+
+__all__ = [
+    "Planner", "AsyncPlanner", "PlanResult", "BatchResult", "MapInfo", "Health", "Readiness", "PlanOptions",
+    "RetryPolicy", "DEFAULT_TIMEOUT", "DEFAULT_MAX_RETRIES", "encode_png", "decode_png", "__version__",
+    "PlannerError", "APIConnectionError", "APITimeoutError", "APIStatusError", "BadRequestError", "InvalidMapError",
+    "UnauthorizedError", "NotFoundError", "MapNotFoundError", "PayloadTooLargeError", "UnsupportedMediaTypeError",
+    "UnprocessableEntityError", "InvalidRequestError", "PlanningError", "StartOutsideMapError",
+    "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError", "NoPathError", "BudgetExceededError",
+    "ServerError", "InternalServerError", "ServiceUnavailableError", "OverloadedError", "StoreUnavailableError",
+    "GatewayTimeoutError", "PlanTimeoutError",
+]

@@ -1,0 +1,190 @@
+"""``AsyncPlanner``: the asyncio client (the same methods as ``Planner``, as coroutines)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Awaitable, Callable, Iterable, Sequence
+from typing import Any, TypeVar
+
+import httpx
+
+from ._base import NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
+from .errors import APIConnectionError, APITimeoutError, MapNotFoundError
+from .models import Health, MapInfo, Readiness
+from .types import BatchResult, PlanResult
+
+T = TypeVar("T")
+Point = Sequence[int]
+
+
+class AsyncPlanner(BasePlanner):
+    """An asyncio client of the fusion-planner service: ``Planner``'s methods, awaited.
+
+    ``map`` arguments take a ``map_id`` or a map itself (a path, the file's bytes, or a numpy array: bool
+    True = free, or uint8 grey); a map is uploaded once and its id reused for later calls with the same
+    content, and uploaded again by itself if the server has lost it (``map_not_found``).
+
+    >>> async with AsyncPlanner("http://127.0.0.1:8000") as planner:              # doctest: +SKIP
+    ...     result = await planner.plan("maps/office.png", start=(25, 25), goal=(180, 280), smoothing="apf")
+    ...     result.waypoints.shape
+    (57, 2)
+    """
+
+    def __init__(self, url: str, *, api_key: str | None = None, timeout: float | httpx.Timeout | None = NOT_GIVEN,
+                 max_retries: int = 2, http_client: httpx.AsyncClient | None = None, retry: RetryPolicy | None = None,
+                 headers: dict[str, str] | None = None) -> None:
+        super().__init__(url, api_key=api_key, timeout=timeout, max_retries=max_retries, retry=retry,
+                         headers=headers)
+        self._owns_client = http_client is None
+        self._client = http_client if http_client is not None else httpx.AsyncClient(timeout=self._client_timeout())
+        self._uploads: dict[str, asyncio.Future[MapInfo]] = {}
+
+    # -- life cycle ------------------------------------------------------------------------------------
+    async def close(self) -> None:
+        """Close the connection pool (only when the AsyncPlanner made it)."""
+        if self._owns_client:
+            await self._client.aclose()
+
+    aclose = close
+
+    async def __aenter__(self) -> AsyncPlanner:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # -- the API ---------------------------------------------------------------------------------------
+    async def health(self) -> Health:
+        """``GET /healthz``: the process is alive."""
+        call = Call("GET", "/healthz")
+        return self._health(call, await self._send(call))
+
+    async def ready(self) -> Readiness:
+        """``GET /readyz``: ``status`` is ``ready`` once the pool is started and its kernels compiled."""
+        call = Call("GET", "/readyz", ok=(200, 503))
+        return self._readiness(call, await self._send(call, retry=False))
+
+    async def wait_ready(self, timeout: float = 60.0, interval: float = 0.2) -> Readiness:
+        """Poll ``/readyz`` until ready; ``APITimeoutError`` past ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                state = await self.ready()
+                if state.status == "ready":
+                    return state
+            except APIConnectionError:
+                pass
+            if time.monotonic() > deadline:
+                raise APITimeoutError(f"{self.url} was not ready within {timeout} s")
+            await asyncio.sleep(interval)
+
+    async def upload_map(self, map: MapArg) -> MapInfo:
+        """``POST /v1/maps``: upload a map (path, bytes or numpy array) and remember its id. Given a
+        ``map_id``, its metadata (``MapNotFoundError`` when the server does not know it)."""
+        ref = resolve_map(map)
+        if isinstance(ref, str):
+            return await self.get_map(ref)
+        return await self._upload(ref)
+
+    async def get_map(self, map_id: str) -> MapInfo:
+        """``GET /v1/maps/{map_id}``."""
+        call = Call("GET", f"/v1/maps/{map_id}")
+        return self._map_info(call, await self._send(call))
+
+    async def map_image(self, map_id: str) -> bytes:
+        """``GET /v1/maps/{map_id}/image``: the occupancy as the server holds it, PNG (white = free)."""
+        call = Call("GET", f"/v1/maps/{map_id}/image", expect="bytes")
+        return self._png(call, await self._send(call))
+
+    async def delete_map(self, map_id: str) -> None:
+        """``DELETE /v1/maps/{map_id}``."""
+        await self._send(Call("DELETE", f"/v1/maps/{map_id}", expect="none", ok=(204,)))
+
+    async def plan(self, map: MapArg, start: Point, goal: Point, *, include_grid_path: bool = False,
+                   **options: Any) -> PlanResult:
+        """``POST /v1/plan``: one path from ``start`` to ``goal`` (``(x, y)`` cells). ``options`` are the
+        planner's (``heuristic``, ``search``, ``smoothing``, ``robot_radius``, ``max_expansions``, ``timeout_s``,
+        the APF gains, ...); an unknown option raises ``InvalidRequestError`` before anything is sent."""
+        self._plan_call("0" * 32, start, goal, options, include_grid_path)  # check the arguments up front
+        return await self._on_map(map, lambda map_id: self._plan_once(map_id, start, goal, options,
+                                                                      include_grid_path))
+
+    async def plan_batch(self, map: MapArg, pairs: Iterable[tuple[Point, Point]], *,
+                         include_grid_path: bool = False, **options: Any) -> BatchResult:
+        """``POST /v1/plan/batch``: many ``(start, goal)`` pairs on one map with one set of options; each item
+        of the result is a ``PlanResult`` or the ``PlannerError`` of that pair."""
+        pairs = list(pairs)
+        self._batch_call("0" * 32, pairs, options, include_grid_path)
+        return await self._on_map(map, lambda map_id: self._batch_once(map_id, pairs, options, include_grid_path))
+
+    async def render(self, map: MapArg, start: Point, goal: Point, *, scale: int | None = None,
+                     **options: Any) -> bytes:
+        """``GET /v1/plan/render``: the plan drawn on its map as PNG bytes (grid path, key nodes, smoothed
+        path); ``scale`` upsamples (1-8, default: about 800 px)."""
+        self._render_call("0" * 32, start, goal, options, scale)
+        return await self._on_map(map, lambda map_id: self._render_once(map_id, start, goal, options, scale))
+
+    # -- internals -------------------------------------------------------------------------------------
+    async def _plan_once(self, map_id: str, start: Point, goal: Point, options: dict[str, Any],
+                         grid: bool) -> PlanResult:
+        call = self._plan_call(map_id, start, goal, options, grid)
+        return self._plan_result(call, await self._send(call))
+
+    async def _batch_once(self, map_id: str, pairs: list, options: dict[str, Any],
+                          grid: bool) -> BatchResult:
+        call = self._batch_call(map_id, pairs, options, grid)
+        return self._batch_result(call, await self._send(call))
+
+    async def _render_once(self, map_id: str, start: Point, goal: Point, options: dict[str, Any],
+                           scale: int | None) -> bytes:
+        call = self._render_call(map_id, start, goal, options, scale)
+        return self._png(call, await self._send(call))
+
+    async def _upload(self, content: MapContent) -> MapInfo:
+        call = self._upload_call(content)
+        info = self._map_info(call, await self._send(call))
+        self._remember(content, info.map_id)
+        return info
+
+    async def _upload_shared(self, content: MapContent) -> str:
+        """Concurrent first calls with the same new map share one upload."""
+        task = self._uploads.get(content.key)
+        if task is None:
+            task = asyncio.ensure_future(self._upload(content))
+            self._uploads[content.key] = task
+            task.add_done_callback(lambda _: self._uploads.pop(content.key, None))
+        return (await asyncio.shield(task)).map_id
+
+    async def _on_map(self, map: MapArg, fn: Callable[[str], Awaitable[T]]) -> T:
+        """Run ``fn(map_id)``; a map given by content is uploaded first (once), and again once if the
+        server answers ``map_not_found`` for it (a restarted server, an evicted or expired map)."""
+        ref = resolve_map(map)
+        if isinstance(ref, str):
+            return await fn(ref)
+        map_id = self._cached_id(ref) or await self._upload_shared(ref)
+        try:
+            return await fn(map_id)
+        except MapNotFoundError:
+            self._forget(ref)
+            return await fn((await self._upload(ref)).map_id)
+
+    async def _send(self, call: Call, *, retry: bool = True) -> httpx.Response:
+        attempt = 0
+        while True:
+            try:
+                response = await self._client.request(**self._send_kwargs(call))
+            except httpx.HTTPError as exc:
+                if retry and self._should_retry(attempt, exc=exc):
+                    await asyncio.sleep(self._retry_delay(attempt))
+                    attempt += 1
+                    continue
+                raise self._transport_error(call, exc, attempt + 1) from exc
+            if retry and self._should_retry(attempt, status=response.status_code):
+                delay = self._retry_delay(attempt, response)
+                await response.aclose()
+                await asyncio.sleep(delay)
+                attempt += 1
+                continue
+            self._raise_for_status(call, response)
+            return response

@@ -1,0 +1,378 @@
+"""What ``Planner`` and ``AsyncPlanner`` share: configuration, map handling, request building, the
+status -> exception mapping and the retry policy. The two classes differ only in I/O."""
+
+from __future__ import annotations
+
+import email.utils
+import hashlib
+import json
+import operator
+import os
+import random
+import re
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Union
+
+import httpx
+import numpy as np
+from pydantic import ValidationError
+
+from ._png import encode_png
+from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, PlannerError, error_from_body
+from .models import BatchResponse, Health, MapInfo, PlanOptions, PlanResponse, Readiness
+from .types import BatchResult, PlanResult
+
+# The one place for defaults. The read timeout is above the service's default deadline (30 s), so the
+# server's 504 arrives before the client gives up.
+DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
+DEFAULT_MAX_RETRIES = 2
+__version__ = "0.1.0"
+USER_AGENT = f"fusion-planner-client/{__version__}"
+MAP_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+RETRY_STATUSES = frozenset({503, 504})
+# Errors where the request cannot have been planned twice in a harmful way: every call of the API is
+# idempotent (planning is pure, uploads are keyed by content), so a dropped connection is retried too.
+RETRY_EXCEPTIONS: tuple[type[Exception], ...] = (httpx.NetworkError, httpx.RemoteProtocolError,
+                                                 httpx.ConnectTimeout, httpx.PoolTimeout)
+
+MapArg = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, np.ndarray]
+
+
+class _NotGiven:
+    def __repr__(self) -> str:
+        return "NOT_GIVEN"
+
+
+NOT_GIVEN: Any = _NotGiven()
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """Exponential backoff with jitter: attempt ``n`` (0-based) waits a random time in
+    ``[b/2, b]`` with ``b = min(max_backoff, initial_backoff * 2**n)``; a ``Retry-After`` header (seconds or
+    an HTTP date) up to ``max_retry_after`` is honoured instead (plus up to 10% jitter)."""
+
+    max_retries: int = DEFAULT_MAX_RETRIES
+    initial_backoff: float = 0.25
+    max_backoff: float = 8.0
+    max_retry_after: float = 60.0
+
+    def retry_status(self, status: int) -> bool:
+        return status in RETRY_STATUSES
+
+    def retry_exception(self, exc: Exception) -> bool:
+        return isinstance(exc, RETRY_EXCEPTIONS)
+
+    def delay(self, attempt: int, retry_after: float | None = None) -> float:
+        if retry_after is not None and 0 <= retry_after <= self.max_retry_after:
+            return retry_after * (1 + 0.1 * random.random())
+        base = min(self.max_backoff, self.initial_backoff * (2 ** attempt))
+        return base * (1 - 0.5 * random.random())
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """Seconds from a ``Retry-After`` header (delta-seconds or HTTP date); None when absent or unreadable."""
+    if not value:
+        return None
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    return max(0.0, when.timestamp() - time.time())
+
+
+@dataclass(frozen=True)
+class MapContent:
+    """A map given by content: ``key`` is the digest the upload cache is keyed on; the bytes are made on
+    demand (an array is PNG-encoded only when it has to be uploaded)."""
+
+    key: str
+    filename: str
+    _data: Callable[[], bytes] = field(repr=False)
+
+    def data(self) -> bytes:
+        return self._data()
+
+
+def _digest(*parts: bytes) -> str:
+    h = hashlib.blake2b(digest_size=20)
+    for p in parts:
+        h.update(p)
+    return h.hexdigest()
+
+
+def _sniff_name(data: bytes) -> str:
+    if data.startswith(b"\x89PNG"):
+        return "map.png"
+    if data.startswith(b"\xff\xd8"):
+        return "map.jpg"
+    if data.startswith(b"BM"):
+        return "map.bmp"
+    if data[:1] == b"P" and data[1:2] in b"123456":
+        return "map.pgm"
+    if data.lstrip()[:5].lower() == b"type ":
+        return "map.map"
+    return "map.bin"
+
+
+def resolve_map(map: MapArg) -> str | MapContent:
+    """A ``map_id`` (32 hex characters that are not an existing file's name) or the map's content."""
+    if isinstance(map, np.ndarray):
+        arr = np.ascontiguousarray(map)
+        if arr.ndim != 2 or arr.size == 0:
+            raise InvalidRequestError(f"a map array must be a non-empty 2-D [H, W] array, got shape {arr.shape}",
+                                      details={"field": "map", "shape": list(arr.shape)})
+        if arr.dtype != bool and arr.dtype != np.uint8:
+            raise InvalidRequestError(f"a map array must be bool (True = free) or uint8 (grey image, dark = "
+                                      f"obstacle), got dtype {arr.dtype}; convert it, e.g. `arr > 0` or "
+                                      f"`arr.astype(np.uint8)`", details={"field": "map", "dtype": str(arr.dtype)})
+        key = "array:" + _digest(str(arr.dtype).encode(), repr(arr.shape).encode(), arr.tobytes())
+        return MapContent(key, "map.png", lambda: encode_png(arr))
+    if isinstance(map, (bytes, bytearray, memoryview)):
+        data = bytes(map)
+        if not data:
+            raise InvalidRequestError("the map is empty (0 bytes)", details={"field": "map"})
+        return MapContent("bytes:" + _digest(data), _sniff_name(data), lambda: data)
+    if isinstance(map, (str, os.PathLike)):
+        path = os.fspath(map)
+        if isinstance(map, str) and MAP_ID_RE.match(map) and not os.path.exists(path):
+            return map
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            raise InvalidRequestError(f"cannot read map file {path!r}: {exc.strerror} (pass a map_id of 32 hex "
+                                      f"characters, a path, bytes or a numpy array)",
+                                      details={"field": "map", "value": path}) from exc
+        if not data:
+            raise InvalidRequestError(f"the map file {path!r} is empty", details={"field": "map", "value": path})
+        return MapContent("bytes:" + _digest(data), os.path.basename(path) or "map", lambda: data)
+    raise TypeError(f"map must be a map_id, a path, bytes or a numpy array, not {type(map).__name__}")
+
+
+def point(value: Any, name: str) -> list[int]:
+    """``(x, y)`` as two ints; numpy integers and integral floats are accepted, anything else is refused."""
+    try:
+        items = list(value)
+    except TypeError:
+        items = None
+    if items is None or len(items) != 2:
+        raise InvalidRequestError(f"{name} must be (x, y), got {value!r}", details={"field": name, "value": value})
+    out = []
+    for v in items:
+        try:
+            out.append(operator.index(v))
+        except TypeError:
+            if isinstance(v, (float, np.floating)) and float(v).is_integer():
+                out.append(int(v))
+            else:
+                raise InvalidRequestError(f"{name} must be integer cells (x, y), got {value!r}",
+                                          details={"field": name, "value": repr(value)}) from None
+    return out
+
+
+def plan_options(options: dict[str, Any]) -> dict[str, Any]:
+    """Check the options against the wire model before sending (unknown names and wrong types)."""
+    try:
+        model = PlanOptions.model_validate(options)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first.get("loc", ())) or "options"
+        raise InvalidRequestError(f"option {loc}: {first.get('msg')} (got {first.get('input')!r})",
+                                  details={"field": f"options.{loc}", "errors": exc.errors(include_url=False)}
+                                  ) from exc
+    return model.planner_kwargs()
+
+
+@dataclass
+class Call:
+    """One API call, built once and sent (again, on a retry) by the I/O layer."""
+
+    method: str
+    path: str
+    json: Any = None
+    params: dict[str, Any] | None = None
+    files: dict[str, Any] | None = None
+    expect: str = "json"  # json | bytes | none
+    ok: tuple[int, ...] = (200, 201)
+    request_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+
+
+class BasePlanner:
+    """Configuration and everything that is not I/O."""
+
+    def __init__(self, url: str, *, api_key: str | None = None, timeout: float | httpx.Timeout | None = NOT_GIVEN,
+                 max_retries: int = DEFAULT_MAX_RETRIES, retry: RetryPolicy | None = None,
+                 headers: dict[str, str] | None = None, map_cache_size: int = 256) -> None:
+        if not isinstance(url, str) or not url.startswith(("http://", "https://")):
+            raise ValueError(f"url must start with http:// or https://, got {url!r}")
+        if max_retries < 0:
+            raise ValueError(f"max_retries must be >= 0, got {max_retries}")
+        self.url = url.rstrip("/")
+        self.api_key = api_key
+        self.timeout = timeout
+        self.retry = retry if retry is not None else RetryPolicy(max_retries=max_retries)
+        self._headers = {"User-Agent": USER_AGENT, "Accept": "application/json", **(headers or {})}
+        if api_key:
+            self._headers["Authorization"] = f"Bearer {api_key}"
+        self._map_ids: OrderedDict[str, str] = OrderedDict()
+        self._map_cache_size = map_cache_size
+        self._lock = threading.Lock()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.url!r})"
+
+    def _client_timeout(self) -> float | httpx.Timeout | None:
+        return DEFAULT_TIMEOUT if self.timeout is NOT_GIVEN else self.timeout
+
+    # -- the upload cache ------------------------------------------------------------------------------
+    def _cached_id(self, content: MapContent) -> str | None:
+        with self._lock:
+            map_id = self._map_ids.get(content.key)
+            if map_id is not None:
+                self._map_ids.move_to_end(content.key)
+            return map_id
+
+    def _remember(self, content: MapContent, map_id: str) -> None:
+        with self._lock:
+            self._map_ids[content.key] = map_id
+            self._map_ids.move_to_end(content.key)
+            while len(self._map_ids) > self._map_cache_size:
+                self._map_ids.popitem(last=False)
+
+    def _forget(self, content: MapContent) -> None:
+        with self._lock:
+            self._map_ids.pop(content.key, None)
+
+    # -- building calls --------------------------------------------------------------------------------
+    def _send_kwargs(self, call: Call) -> dict[str, Any]:
+        kw: dict[str, Any] = {"method": call.method, "url": self.url + call.path,
+                              "headers": {**self._headers, "X-Request-ID": call.request_id}}
+        if call.expect == "bytes":
+            kw["headers"]["Accept"] = "image/png, application/json"
+        if call.json is not None:
+            kw["json"] = call.json
+        if call.params is not None:
+            kw["params"] = call.params
+        if call.files is not None:
+            kw["files"] = call.files
+        if self.timeout is not NOT_GIVEN:
+            kw["timeout"] = self.timeout
+        return kw
+
+    @staticmethod
+    def _upload_call(content: MapContent) -> Call:
+        return Call("POST", "/v1/maps", files={"file": (content.filename, content.data(),
+                                                        "application/octet-stream")})
+
+    @staticmethod
+    def _plan_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], include_grid_path: bool) -> Call:
+        body = {"map_id": map_id, "start": point(start, "start"), "goal": point(goal, "goal"),
+                "options": plan_options(options)}
+        if include_grid_path:
+            body["include_grid_path"] = True
+        return Call("POST", "/v1/plan", json=body)
+
+    @staticmethod
+    def _batch_call(map_id: str, pairs: Any, options: dict[str, Any], include_grid_path: bool) -> Call:
+        queries = []
+        for i, pair in enumerate(pairs):
+            try:
+                start, goal = pair
+            except (TypeError, ValueError):
+                raise InvalidRequestError(f"pairs[{i}] must be (start, goal), got {pair!r}",
+                                          details={"field": f"pairs[{i}]"}) from None
+            queries.append({"start": point(start, f"pairs[{i}].start"), "goal": point(goal, f"pairs[{i}].goal")})
+        if not queries:
+            raise InvalidRequestError("pairs is empty: give at least one (start, goal)", details={"field": "pairs"})
+        body: dict[str, Any] = {"map_id": map_id, "queries": queries, "options": plan_options(options)}
+        if include_grid_path:
+            body["include_grid_path"] = True
+        return Call("POST", "/v1/plan/batch", json=body)
+
+    @staticmethod
+    def _render_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], scale: int | None) -> Call:
+        s, g = point(start, "start"), point(goal, "goal")
+        params: dict[str, Any] = {"map_id": map_id, "start": f"{s[0]},{s[1]}", "goal": f"{g[0]},{g[1]}"}
+        opts = plan_options(options)
+        if opts:
+            params["options"] = json.dumps(opts, separators=(",", ":"))
+        if scale is not None:
+            params["scale"] = int(scale)
+        return Call("GET", "/v1/plan/render", params=params, expect="bytes")
+
+    # -- answers ---------------------------------------------------------------------------------------
+    def _should_retry(self, attempt: int, *, status: int | None = None, exc: Exception | None = None) -> bool:
+        if attempt >= self.retry.max_retries:
+            return False
+        if exc is not None:
+            return self.retry.retry_exception(exc)
+        return status is not None and self.retry.retry_status(status)
+
+    def _retry_delay(self, attempt: int, response: httpx.Response | None = None) -> float:
+        after = parse_retry_after(response.headers.get("retry-after")) if response is not None else None
+        return self.retry.delay(attempt, after)
+
+    @staticmethod
+    def _transport_error(call: Call, exc: Exception, attempts: int) -> PlannerError:
+        tries = f" after {attempts} attempts" if attempts > 1 else ""
+        what = f"{call.method} {call.path}"
+        if isinstance(exc, httpx.TimeoutException):
+            return APITimeoutError(f"{what}: no answer in time{tries} ({type(exc).__name__}: {exc or 'timed out'})",
+                                   request_id=call.request_id)
+        return APIConnectionError(f"{what}: cannot reach the server{tries} ({type(exc).__name__}: {exc})",
+                                  request_id=call.request_id)
+
+    @staticmethod
+    def _raise_for_status(call: Call, response: httpx.Response) -> None:
+        if response.status_code in call.ok:
+            return
+        try:
+            body = response.json()
+        except ValueError:
+            body = None
+        rid = response.headers.get("x-request-id") or call.request_id
+        raise error_from_body(response.status_code, body, request_id=rid, fallback_text=response.text)
+
+    @staticmethod
+    def _parse(call: Call, response: httpx.Response, model: Any) -> Any:
+        try:
+            return model.model_validate_json(response.content)
+        except ValidationError as exc:
+            raise PlannerError(f"{call.method} {call.path}: the server's answer does not fit {model.__name__}: "
+                               f"{exc.errors()[0].get('msg')}", code="bad_response", status=response.status_code,
+                               request_id=response.headers.get("x-request-id")) from exc
+
+    def _plan_result(self, call: Call, response: httpx.Response) -> PlanResult:
+        return PlanResult.from_response(self._parse(call, response, PlanResponse),
+                                        response.headers.get("x-request-id"))
+
+    def _batch_result(self, call: Call, response: httpx.Response) -> BatchResult:
+        return BatchResult.from_response(self._parse(call, response, BatchResponse),
+                                         response.headers.get("x-request-id"))
+
+    def _map_info(self, call: Call, response: httpx.Response) -> MapInfo:
+        return self._parse(call, response, MapInfo)
+
+    def _health(self, call: Call, response: httpx.Response) -> Health:
+        return self._parse(call, response, Health)
+
+    def _readiness(self, call: Call, response: httpx.Response) -> Readiness:
+        return self._parse(call, response, Readiness)
+
+    @staticmethod
+    def _png(call: Call, response: httpx.Response) -> bytes:
+        if not response.content.startswith(b"\x89PNG"):
+            raise PlannerError(f"{call.method} {call.path}: expected a PNG, got "
+                               f"{response.headers.get('content-type')!r}", code="bad_response",
+                               status=response.status_code, request_id=response.headers.get("x-request-id"))
+        return response.content

@@ -1,0 +1,112 @@
+"""The SDK's result types: the wire models of ``clients.models`` with the paths as numpy arrays."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import PlannerError, error_from_body
+from .models import BatchResponse, MapInfo, PlanResponse
+
+__all__ = ["PlanResult", "BatchResult", "MapInfo"]
+
+
+def _points(rows: list | None, dtype: type) -> np.ndarray:
+    arr = np.asarray(rows if rows is not None else [], dtype=dtype)
+    return arr.reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """One planned path. Points are ``[x, y]`` = [column, row] in cells, origin top-left.
+
+    ``waypoints``: ``(N, 2)`` float64, the final (smoothed) path from start to goal; ``key_nodes``: ``(K, 2)``
+    int64; ``grid_path``: ``(M, 2)`` int64 or None (only with ``include_grid_path=True``). Lengths are in
+    cells, ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
+    ``response`` is the wire model as received.
+    """
+
+    map_id: str
+    start: tuple[int, int]
+    goal: tuple[int, int]
+    waypoints: np.ndarray
+    key_nodes: np.ndarray
+    grid_path: np.ndarray | None
+    path_length: float
+    grid_path_length: float
+    key_path_length: float
+    run_time_ms: float
+    timings: dict[str, float]
+    expansions: int
+    apf_fallbacks: int
+    max_turn_deg: float
+    min_clearance: float | None
+    cache: str
+    request_id: str | None = None
+    response: PlanResponse | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def from_response(cls, resp: PlanResponse, request_id: str | None = None) -> PlanResult:
+        return cls(
+            map_id=resp.map_id, start=tuple(resp.start), goal=tuple(resp.goal),
+            waypoints=_points(resp.waypoints, np.float64), key_nodes=_points(resp.key_nodes, np.int64),
+            grid_path=None if resp.grid_path is None else _points(resp.grid_path, np.int64),
+            path_length=resp.path_length, grid_path_length=resp.grid_path_length,
+            key_path_length=resp.key_path_length, run_time_ms=resp.run_time_ms, timings=dict(resp.timings),
+            expansions=resp.expansions, apf_fallbacks=resp.apf_fallbacks, max_turn_deg=resp.max_turn_deg,
+            min_clearance=resp.min_clearance, cache=resp.cache, request_id=request_id, response=resp)
+
+
+BatchItemResult = PlanResult | PlannerError
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """The answer of ``plan_batch``: ``items[i]`` is the ``PlanResult`` of pair ``i``, or the
+    ``PlannerError`` it got (not raised: one bad pair does not hide the others; ``raise_for_errors()``
+    raises the first)."""
+
+    map_id: str
+    items: list[BatchItemResult]
+    succeeded: int
+    failed: int
+    request_id: str | None = None
+
+    @classmethod
+    def from_response(cls, resp: BatchResponse, request_id: str | None = None) -> BatchResult:
+        items: list[BatchItemResult] = []
+        for item in sorted(resp.items, key=lambda it: it.index):
+            if item.result is not None:
+                items.append(PlanResult.from_response(item.result, request_id))
+            else:
+                detail = item.error.model_dump() if item.error is not None else {
+                    "code": "internal", "message": "batch item without result or error"}
+                items.append(error_from_body(None, {"error": detail}, request_id=request_id))
+        return cls(map_id=resp.map_id, items=items, succeeded=resp.succeeded, failed=resp.failed,
+                   request_id=request_id)
+
+    @property
+    def results(self) -> list[PlanResult | None]:
+        """The results in pair order, None where the pair failed."""
+        return [it if isinstance(it, PlanResult) else None for it in self.items]
+
+    @property
+    def errors(self) -> dict[int, PlannerError]:
+        return {i: it for i, it in enumerate(self.items) if isinstance(it, PlannerError)}
+
+    def raise_for_errors(self) -> BatchResult:
+        for it in self.items:
+            if isinstance(it, PlannerError):
+                raise it
+        return self
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __iter__(self) -> Iterator[BatchItemResult]:
+        return iter(self.items)
+
+    def __getitem__(self, i: int) -> BatchItemResult:
+        return self.items[i]

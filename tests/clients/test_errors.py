@@ -1,0 +1,97 @@
+"""Every server error code becomes its own exception (sync and async), keeping the server's message."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+import clients
+from clients import errors as E
+
+from .support import FakeServer, SyncOrAsync, error
+
+MAP_ID = "0123456789abcdef0123456789abcdef"
+
+CODES = [
+    ("invalid_map", 400, E.InvalidMapError, E.BadRequestError),
+    ("unauthorized", 401, E.UnauthorizedError, E.APIStatusError),
+    ("map_not_found", 404, E.MapNotFoundError, E.NotFoundError),
+    ("payload_too_large", 413, E.PayloadTooLargeError, E.APIStatusError),
+    ("unsupported_media_type", 415, E.UnsupportedMediaTypeError, E.APIStatusError),
+    ("validation_error", 422, E.InvalidRequestError, E.UnprocessableEntityError),
+    ("start_outside_map", 422, E.StartOutsideMapError, E.PlanningError),
+    ("goal_outside_map", 422, E.GoalOutsideMapError, E.PlanningError),
+    ("start_occupied", 422, E.StartOccupiedError, E.PlanningError),
+    ("goal_occupied", 422, E.GoalOccupiedError, E.PlanningError),
+    ("no_path", 422, E.NoPathError, E.PlanningError),
+    ("budget_exceeded", 422, E.BudgetExceededError, E.PlanningError),
+    ("internal", 500, E.InternalServerError, E.ServerError),
+    ("overloaded", 503, E.OverloadedError, E.ServiceUnavailableError),
+    ("store_unavailable", 503, E.StoreUnavailableError, E.ServiceUnavailableError),
+    ("timeout", 504, E.PlanTimeoutError, E.GatewayTimeoutError),
+]
+
+
+@pytest.mark.parametrize(("code", "status", "cls", "base"), CODES, ids=[c[0] for c in CODES])
+def test_each_code_maps_to_its_class(client: SyncOrAsync, fake: FakeServer, code: str, status: int,
+                                     cls: type, base: type) -> None:
+    message = f"the server says {code} for field start"
+    fake.queue("POST", "/v1/plan", *[error(status, code, message, field="start", value=[1, 2])] * 3)
+    with pytest.raises(cls) as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    exc = info.value
+    assert type(exc) is cls and isinstance(exc, base) and isinstance(exc, clients.PlannerError)
+    assert (exc.code, exc.status, exc.message) == (code, status, message)
+    assert exc.request_id == "rid-" + code
+    assert exc.details == {"field": "start", "value": [1, 2]}
+    assert message in str(exc) and code in str(exc)
+
+
+@pytest.mark.parametrize(("status", "cls"), [(400, E.BadRequestError), (404, E.NotFoundError),
+                                             (405, E.APIStatusError), (409, E.APIStatusError),
+                                             (422, E.UnprocessableEntityError), (500, E.InternalServerError),
+                                             (502, E.ServerError), (503, E.ServiceUnavailableError),
+                                             (504, E.GatewayTimeoutError)])
+def test_unknown_code_maps_by_status(client: SyncOrAsync, fake: FakeServer, status: int, cls: type) -> None:
+    fake.queue("POST", "/v1/plan", *[error(status, "something_new", "new in a later server")] * 3)
+    with pytest.raises(cls) as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert type(info.value) is cls
+    assert info.value.code == "something_new" and info.value.message == "new in a later server"
+
+
+def test_body_that_is_not_our_shape(client: SyncOrAsync, fake: FakeServer) -> None:
+    fake.queue("POST", "/v1/plan", httpx.Response(502, text="<html>Bad gateway</html>"))
+    with pytest.raises(E.ServerError) as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert info.value.code == "http_502" and "Bad gateway" in info.value.message
+    assert fake.count("POST", "/v1/plan") == 1  # 502 is not retried
+
+
+def test_request_id_from_header_when_body_has_none(client: SyncOrAsync, fake: FakeServer) -> None:
+    fake.queue("POST", "/v1/plan", httpx.Response(422, json={"error": {"code": "no_path", "message": "none"}},
+                                                  headers={"x-request-id": "from-header"}))
+    with pytest.raises(E.NoPathError) as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert info.value.request_id == "from-header"
+
+
+def test_options_checked_before_sending(client: SyncOrAsync, fake: FakeServer) -> None:
+    with pytest.raises(E.InvalidRequestError, match="bogus"):
+        client.plan(MAP_ID, (1, 2), (3, 4), bogus=1)
+    with pytest.raises(E.InvalidRequestError, match="heuristic"):
+        client.plan(MAP_ID, (1, 2), (3, 4), heuristic="nope")
+    with pytest.raises(E.InvalidRequestError, match="start"):
+        client.plan(MAP_ID, (1.5, 2), (3, 4))
+    with pytest.raises(E.InvalidRequestError, match="goal"):
+        client.plan(MAP_ID, (1, 2), (3, 4, 5))
+    assert fake.calls == []
+
+
+def test_error_tree_is_exported() -> None:
+    for name in clients.errors.__all__:
+        if name[0].isupper():
+            assert getattr(clients, name) is getattr(E, name)
+            assert issubclass(getattr(E, name), clients.PlannerError)
+    assert issubclass(E.APITimeoutError, E.APIConnectionError)
+    assert not issubclass(E.APIConnectionError, E.APIStatusError)

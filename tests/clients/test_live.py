@@ -1,0 +1,148 @@
+"""The SDK and the command line against a real service on 127.0.0.1 (see conftest.server)."""
+
+from __future__ import annotations
+
+import asyncio
+import uuid
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from clients import (
+    AsyncPlanner,
+    GoalOccupiedError,
+    InvalidMapError,
+    InvalidRequestError,
+    MapNotFoundError,
+    NoPathError,
+    Planner,
+    PlanResult,
+    StartOccupiedError,
+    StartOutsideMapError,
+    UnsupportedMediaTypeError,
+    decode_png,
+)
+from clients.cli import main as cli_main
+
+START, GOAL = (103, 292), (271, 178)  # the first query of AR0500SR.map.scen
+
+
+def walled(gap: bool) -> np.ndarray:
+    free = np.ones((40, 40), dtype=bool)
+    free[: 34 if gap else 40, 20] = False
+    return free
+
+
+@pytest.fixture(scope="module")
+def ar0500(movingai_dir: Path) -> Path:
+    return movingai_dir / "AR0500SR.map"
+
+
+def test_sync_flow(server: str, ar0500: Path) -> None:
+    with Planner(server) as p:
+        assert p.health().status == "ok" and p.ready().status == "ready"
+        info = p.upload_map(ar0500)
+        assert (info.width, info.height) == (320, 320) and len(info.map_id) == 32
+        assert p.upload_map(ar0500.read_bytes()).map_id == info.map_id
+        r = p.plan(ar0500, START, GOAL, smoothing="apf", include_grid_path=True)
+        assert isinstance(r, PlanResult) and r.map_id == info.map_id
+        assert r.waypoints.shape[1] == 2 and np.allclose(r.waypoints[0], START) and np.allclose(r.waypoints[-1], GOAL)
+        assert r.key_nodes[0].tolist() == list(START) and r.key_nodes[-1].tolist() == list(GOAL)
+        assert r.grid_path is not None and r.grid_path.shape[1] == 2
+        assert r.grid_path_length == pytest.approx(425.97265472, abs=1e-3)  # the .scen's optimal length
+        assert 0 < r.path_length <= r.grid_path_length + 1e-6 and r.run_time_ms > 0 and "total" in r.timings
+        again = p.plan(info.map_id, START, GOAL, smoothing="apf")
+        assert again.cache == "hit" or again.cache == "miss"  # which worker answered is not ours to say
+        assert np.allclose(again.waypoints, r.waypoints)
+
+        batch = p.plan_batch(ar0500, [(START, GOAL), ((0, 0), GOAL), (GOAL, START)], smoothing="none")
+        assert (batch.succeeded, batch.failed) == (2, 1)
+        assert isinstance(batch[0], PlanResult) and isinstance(batch.errors[1], StartOccupiedError)
+        assert batch[2].grid_path_length == pytest.approx(r.grid_path_length, abs=1e-3)
+
+        png = p.render(ar0500, START, GOAL, smoothing="apf")
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        assert image is not None and image.shape[0] >= 320
+        occupancy = decode_png(p.map_image(info.map_id))
+        assert occupancy.shape == (320, 320) and occupancy[START[1], START[0]] > 127
+
+
+def test_sync_errors(server: str, ar0500: Path) -> None:
+    with Planner(server) as p:
+        with pytest.raises(StartOccupiedError) as info:
+            p.plan(ar0500, (0, 0), GOAL)
+        assert "start" in info.value.message and info.value.status == 422 and info.value.request_id
+        with pytest.raises(GoalOccupiedError):
+            p.plan(ar0500, START, (0, 0))
+        with pytest.raises(StartOutsideMapError, match="outside"):
+            p.plan(ar0500, (400, 10), GOAL)
+        with pytest.raises(NoPathError):
+            p.plan(walled(gap=False), (2, 2), (37, 2))
+        assert p.plan(walled(gap=True), (2, 2), (37, 2)).path_length > 35
+        with pytest.raises(MapNotFoundError):
+            p.plan(uuid.uuid4().hex, START, GOAL)
+        with pytest.raises(InvalidRequestError) as info:
+            p.plan(ar0500, START, GOAL, robot_radius=-1.0)  # the range is the planner's: checked by the server
+        assert info.value.status == 422
+        with pytest.raises(InvalidMapError):
+            p.upload_map(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)
+        with pytest.raises(UnsupportedMediaTypeError):
+            p.upload_map(b"GIF89a not a map we read")
+
+
+def test_reupload_after_the_server_forgets(server: str) -> None:
+    free = walled(gap=True)
+    with Planner(server) as p:
+        first = p.plan(free, (2, 2), (37, 2))
+        p.delete_map(first.map_id)
+        with pytest.raises(MapNotFoundError):
+            p.get_map(first.map_id)
+        again = p.plan(free, (2, 2), (37, 2))  # the SDK uploads it again by itself
+        assert again.map_id == first.map_id and p.get_map(first.map_id).width == 40
+
+
+def test_async_flow(server: str, ar0500: Path) -> None:
+    async def scenario() -> None:
+        async with AsyncPlanner(server) as p:
+            assert (await p.health()).status == "ok"
+            results = await asyncio.gather(*[p.plan(ar0500, START, GOAL) for _ in range(4)])
+            assert len({r.map_id for r in results}) == 1
+            assert all(np.allclose(r.waypoints, results[0].waypoints) for r in results)
+            batch = await p.plan_batch(results[0].map_id, [(START, GOAL), (GOAL, (0, 0))])
+            assert batch.succeeded == 1 and isinstance(batch.errors[1], GoalOccupiedError)
+            assert (await p.render(ar0500, START, GOAL)).startswith(b"\x89PNG")
+            with pytest.raises(StartOccupiedError):
+                await p.plan(ar0500, (0, 0), GOAL)
+            with pytest.raises(MapNotFoundError):
+                await p.plan_batch(uuid.uuid4().hex, [(START, GOAL)])
+
+    asyncio.run(scenario())
+
+
+def test_cli_plan_and_upload(server: str, ar0500: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "overlay.png"
+    code = cli_main(["plan", "--url", server, str(ar0500), "--start", "103,292", "--goal", "271,178",
+                     "--out", str(out), "--smoothing", "apf", "-o", "attractive_gain=1.0"])
+    text = capsys.readouterr().out
+    assert code == 0 and "path" in text and "planning" in text
+    assert out.read_bytes().startswith(b"\x89PNG")
+    assert cli_main(["upload", "--url", server, str(ar0500)]) == 0
+    printed = capsys.readouterr().out.strip()
+    assert len(printed) == 32
+    assert cli_main(["client", "plan", "--url", server, printed, "--start", "0,0", "--goal", "271,178"]) == 2
+    err = capsys.readouterr().err
+    assert "start [0, 0] is on an obstacle" in err and "start_occupied" in err and "422" in err
+    assert cli_main(["plan", "--url", server, str(ar0500), "--start", "1,1", "--goal", "2,2", "-o", "nope=1"]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_cli_unreachable_server(ar0500: Path, capsys: pytest.CaptureFixture) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert cli_main(["upload", "--url", f"http://127.0.0.1:{port}", str(ar0500)]) == 1
+    assert "cannot reach the server" in capsys.readouterr().err
