@@ -160,6 +160,8 @@ class MapInfo(BaseModel):
     height: int
     free_fraction: float
     resolution: float | None = Field(None, description="metres per cell when the format gives one")
+    origin: list[float] | None = Field(None, description="world pose [x, y, yaw] of the lower-left corner of "
+                                                         "the lower-left cell (ROS maps)")
     nbytes: int = Field(description="bytes the service holds for this map")
 
 
@@ -171,3 +173,5 @@ class Readiness(BaseModel):
     status: Literal["ready", "starting"]
     workers: int
     workers_ready: int
+    store: dict[str, Any] = Field(default_factory=dict, description="the map store: kind (memory or redis), "
+                                                                     "available, and the error if not")

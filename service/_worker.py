@@ -62,9 +62,10 @@ class _Worker:
             return grid, True
         if task["map"] is None:  # the main process thought we had it; it resends on "need_map"
             return None, False
-        packed, width, height, resolution = task["map"]
+        packed, width, height, resolution, origin = task["map"]
         bits = np.unpackbits(np.frombuffer(packed, dtype=np.uint8), count=width * height)
-        grid = self.planner.Grid.from_free(bits.reshape(height, width).astype(bool), resolution=resolution)
+        grid = self.planner.Grid.from_free(bits.reshape(height, width).astype(bool), resolution=resolution,
+                                           origin=origin)
         self.grids[map_id] = grid
         return grid, False
 

@@ -21,7 +21,7 @@ from .metrics import Metrics
 from .middleware import RouteTemplates, ServiceMiddleware
 from .pool import WorkerPool
 from .routes import api, health
-from .store import MemoryMapStore
+from .store import make_store
 
 log = logging.getLogger("service")
 DOCS_ASSETS = "/static/docs"
@@ -46,8 +46,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool = WorkerPool(settings.workers, backlog=settings.backlog, kill_grace_s=settings.kill_grace_s,
                           worker_cache_bytes=settings.worker_cache_bytes, max_pixels=settings.max_map_pixels,
                           start_method=settings.start_method)
-        app.state.fusion = AppState(settings=settings, store=MemoryMapStore(settings.store_bytes), pool=pool,
-                                    metrics=metrics)
+        store = make_store(settings.redis_url, ttl_s=settings.map_ttl_s, local_bytes=settings.store_bytes,
+                           timeout_s=settings.store_timeout_s)
+        app.state.fusion = AppState(settings=settings, store=store, pool=pool, metrics=metrics)
         # Start in the background: /healthz answers at once, /readyz turns ready after the warm-up.
         starting = asyncio.create_task(pool.start())
         try:

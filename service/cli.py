@@ -31,8 +31,6 @@ def _run_serve(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in vars(args).items()
                  if k in Settings.model_fields and v is not None}
     settings = Settings(**overrides)
-    # before anything imports cv2 in this process (the worker processes inherit it)
-    os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(settings.max_map_pixels)
     import uvicorn
 
     from .app import create_app
@@ -74,7 +72,17 @@ def _add_client_commands(sub: argparse._SubParsersAction) -> None:
     add_client_commands(sub)
 
 
+def _limit_image_decoding() -> None:
+    """OpenCV reads its decode limit from the environment once, when cv2 is first imported (building the
+    ``plan`` parser imports it), so ``serve`` sets it from the settings before anything else."""
+    from .config import Settings
+
+    os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(Settings().max_map_pixels)
+
+
 def main(argv: list[str] | None = None) -> int:
+    if (sys.argv[1:] if argv is None else argv)[:1] == ["serve"]:
+        _limit_image_decoding()
     parser = argparse.ArgumentParser(prog="fusion-planner", description="Path planning service and tools.")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, help_, add, run in _subcommands():

@@ -28,7 +28,13 @@ class Settings(BaseSettings):
     max_map_pixels: int = Field(16_000_000, ge=1, description="largest map (width x height), checked from "
                                                               "the image header before decoding")
     max_batch: int = Field(256, ge=1, description="most queries in one POST /v1/plan/batch")
-    store_bytes: int = Field(512 * 2**20, ge=1, description="map store LRU bound (main process), bytes")
+    store_bytes: int = Field(512 * 2**20, ge=1, description="map store LRU bound (main process), bytes; with "
+                                                            "Redis, the local LRU in front of it")
+    redis_url: str | None = Field(None, description="share uploaded maps between replicas through this Redis "
+                                                    "(e.g. redis://redis:6379/0); unset: in-memory store")
+    map_ttl_s: int = Field(86400, ge=0, description="with Redis: seconds an uploaded map lives (0: forever); "
+                                                    "uploading it again restarts the clock")
+    store_timeout_s: float = Field(0.5, gt=0, description="with Redis: connect/read timeout per call")
     worker_cache_bytes: int = Field(512 * 2**20, ge=1, description="per-worker LRU of decoded maps and "
                                                                    "distance fields, bytes")
     start_method: Literal["spawn", "forkserver"] = Field("spawn", description="multiprocessing start method")

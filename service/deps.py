@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -29,8 +30,12 @@ def get_state(request: Request) -> AppState:
 State = Annotated[AppState, Depends(get_state)]
 
 
-def get_map(state: AppState, map_id: str) -> StoredMap:
-    stored = state.store.get(map_id)
+async def get_map(state: AppState, map_id: str) -> StoredMap:
+    """The stored map, or 404 map_not_found (503 store_unavailable if the shared store is down)."""
+    store = state.store
+    stored = store.peek(map_id)
+    if stored is None and store.remote:
+        stored = await asyncio.to_thread(store.get, map_id)
     if stored is None:
         raise ApiError(404, "map_not_found", f"map_id {map_id!r} is not known (upload it with POST /v1/maps; "
                        f"maps may also be evicted from the store)", field="map_id", value=map_id)

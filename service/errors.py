@@ -77,6 +77,8 @@ def install(app: FastAPI) -> None:
     """Exception handlers for the service's, the planner's and FastAPI's own errors."""
     from planner import PlannerError
 
+    from .store import StoreUnavailable
+
     @app.exception_handler(ApiError)
     async def _api(request: Request, exc: ApiError) -> JSONResponse:
         return error_response(request, exc)
@@ -84,6 +86,11 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(PlannerError)
     async def _planner(request: Request, exc: PlannerError) -> JSONResponse:
         return error_response(request, from_planner(exc.code, exc.message, _jsonable(exc.details)))
+
+    @app.exception_handler(StoreUnavailable)
+    async def _store(request: Request, exc: StoreUnavailable) -> JSONResponse:
+        return error_response(request, ApiError(503, "store_unavailable", f"{exc}; maps this replica already "
+                                                "holds can still be planned on", headers={"Retry-After": "1"}))
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

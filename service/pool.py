@@ -273,7 +273,8 @@ class WorkerPool:
     def _send(self, slot: _Slot, task: dict[str, Any], stored: StoredMap) -> asyncio.Future[dict[str, Any]]:
         assert self._loop is not None and slot.conn is not None
         has_map = stored.map_id in slot.maps
-        task["map"] = None if has_map else (stored.packed, stored.width, stored.height, stored.resolution)
+        task["map"] = None if has_map else (stored.packed, stored.width, stored.height, stored.resolution,
+                                            stored.origin)
         fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
         # nobody may be waiting when a worker dies after a 504: keep asyncio quiet about it
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())

@@ -1,12 +1,17 @@
-"""The map store: decoded maps by ``map_id``, in the main process.
+"""The map store: maps by ``map_id`` in the main process, optionally shared between replicas via Redis.
 
-``MapStore`` is the interface the routes use; ``MemoryMapStore`` is the embedded default (an LRU bounded
-in bytes). A shared store (say Redis) would implement the same four methods over ``StoredMap.packed``.
+``MapStore`` is the interface the routes use. ``MemoryMapStore`` is the embedded default: an LRU bounded in
+bytes. ``RedisMapStore`` keeps maps (compressed) in Redis under their id with a TTL, so any replica can plan
+on a map uploaded to any other, and keeps its own ``MemoryMapStore`` in front of Redis (with the same
+expiry), so maps this replica already has keep working while Redis is down.
 """
 
 from __future__ import annotations
 
+import json
 import threading
+import time
+import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Protocol
@@ -14,10 +19,14 @@ from typing import Protocol
 import numpy as np
 
 
+class StoreUnavailable(Exception):
+    """The shared store cannot be reached (503 store_unavailable)."""
+
+
 @dataclass(frozen=True)
 class StoredMap:
     """What the service keeps per map: the metadata and the occupancy packed 8 cells a byte (what a worker
-    needs to rebuild the grid; it is also all a remote store would have to hold)."""
+    needs to rebuild the grid; it is also all a remote store holds)."""
 
     map_id: str
     width: int
@@ -25,6 +34,7 @@ class StoredMap:
     free_fraction: float
     resolution: float | None
     packed: bytes
+    origin: tuple[float, float, float] | None = None
 
     @property
     def nbytes(self) -> int:
@@ -35,56 +45,97 @@ class StoredMap:
         return bits.reshape(self.height, self.width).astype(bool)
 
     @classmethod
-    def from_free(cls, map_id: str, free: np.ndarray, resolution: float | None = None) -> StoredMap:
+    def from_free(cls, map_id: str, free: np.ndarray, resolution: float | None = None,
+                  origin: tuple[float, float, float] | None = None) -> StoredMap:
         h, w = free.shape
         return cls(map_id=map_id, width=int(w), height=int(h),
                    free_fraction=float(np.count_nonzero(free)) / free.size, resolution=resolution,
-                   packed=np.packbits(free, axis=None).tobytes())
+                   packed=np.packbits(free, axis=None).tobytes(), origin=origin)
+
+    def encode(self) -> bytes:
+        """One JSON line of metadata, then the zlib-compressed packed cells (maps compress well)."""
+        meta = {"map_id": self.map_id, "width": self.width, "height": self.height,
+                "free_fraction": self.free_fraction, "resolution": self.resolution, "origin": self.origin}
+        return json.dumps(meta).encode() + b"\n" + zlib.compress(self.packed, 6)
+
+    @classmethod
+    def decode(cls, data: bytes) -> StoredMap:
+        head, _, body = data.partition(b"\n")
+        meta = json.loads(head)
+        origin = meta.get("origin")
+        return cls(map_id=meta["map_id"], width=meta["width"], height=meta["height"],
+                   free_fraction=meta["free_fraction"], resolution=meta["resolution"],
+                   packed=zlib.decompress(body), origin=None if origin is None else tuple(origin))
 
 
 class MapStore(Protocol):
+    #: True when ``get``/``put``/``delete`` may wait on the network (the routes then call them in a thread)
+    remote: bool
+
+    def peek(self, map_id: str) -> StoredMap | None: ...  # in-process only: never blocks
     def get(self, map_id: str) -> StoredMap | None: ...
     def put(self, item: StoredMap) -> bool: ...  # True when the map was new
     def delete(self, map_id: str) -> bool: ...
+    def status(self) -> dict[str, object]: ...
     @property
     def nbytes(self) -> int: ...
 
 
 class MemoryMapStore:
-    """An in-process LRU bounded by ``max_bytes`` (the newest map is always kept, even if larger)."""
+    """An in-process LRU bounded by ``max_bytes`` (the newest map is always kept, even if larger); entries
+    may carry an expiry time (``ttl_s``)."""
+
+    remote = False
 
     def __init__(self, max_bytes: int) -> None:
         self.max_bytes = max_bytes
-        self._items: OrderedDict[str, StoredMap] = OrderedDict()
+        self._items: OrderedDict[str, tuple[StoredMap, float]] = OrderedDict()
         self._bytes = 0
         self._lock = threading.Lock()  # routes decode in threads
 
     def get(self, map_id: str) -> StoredMap | None:
         with self._lock:
-            item = self._items.get(map_id)
-            if item is not None:
-                self._items.move_to_end(map_id)
-            return item
+            entry = self._items.get(map_id)
+            if entry is None:
+                return None
+            if entry[1] <= time.monotonic():
+                self._drop(map_id)
+                return None
+            self._items.move_to_end(map_id)
+            return entry[0]
 
-    def put(self, item: StoredMap) -> bool:
+    peek = get
+
+    def put(self, item: StoredMap, ttl_s: float | None = None) -> bool:
+        expires = time.monotonic() + ttl_s if ttl_s else float("inf")
         with self._lock:
-            if item.map_id in self._items:
+            entry = self._items.get(item.map_id)
+            if entry is not None and entry[1] > time.monotonic():
+                self._items[item.map_id] = (entry[0], max(entry[1], expires))
                 self._items.move_to_end(item.map_id)
                 return False
-            self._items[item.map_id] = item
+            if entry is not None:
+                self._drop(item.map_id)
+            self._items[item.map_id] = (item, expires)
             self._bytes += item.nbytes
             while self._bytes > self.max_bytes and len(self._items) > 1:
-                _, old = self._items.popitem(last=False)
+                _, (old, _) = self._items.popitem(last=False)
                 self._bytes -= old.nbytes
             return True
 
     def delete(self, map_id: str) -> bool:
         with self._lock:
-            item = self._items.pop(map_id, None)
-            if item is None:
-                return False
-            self._bytes -= item.nbytes
-            return True
+            return self._drop(map_id)
+
+    def _drop(self, map_id: str) -> bool:
+        entry = self._items.pop(map_id, None)
+        if entry is None:
+            return False
+        self._bytes -= entry[0].nbytes
+        return True
+
+    def status(self) -> dict[str, object]:
+        return {"kind": "memory", "available": True}
 
     @property
     def nbytes(self) -> int:
@@ -92,3 +143,96 @@ class MemoryMapStore:
 
     def __len__(self) -> int:
         return len(self._items)
+
+
+class RedisMapStore:
+    """Maps in Redis under ``fusion:map:<id>`` with a TTL (0: none), behind a local LRU.
+
+    A failed Redis call opens a short circuit (``retry_s``): calls in it fail fast with StoreUnavailable
+    instead of each waiting for a timeout; the next call after it tries Redis again, so the store recovers
+    by itself when Redis returns. A map first seen in Redis is cached locally until its Redis expiry.
+    """
+
+    remote = True
+    PREFIX = "fusion:map:"
+
+    def __init__(self, url: str, *, ttl_s: int, local_bytes: int, timeout_s: float = 0.5,
+                 retry_s: float = 1.0) -> None:
+        import redis  # the optional extra: pip install -e '.[redis]'
+
+        self._errors = (redis.RedisError, OSError)
+        self._redis = redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
+        self.url, self.ttl_s, self.retry_s = url, ttl_s, retry_s
+        self.local = MemoryMapStore(local_bytes)
+        self._down_until = 0.0
+        self._last_error: str | None = None
+
+    def _call(self, fn, *args):  # type: ignore[no-untyped-def]
+        if time.monotonic() < self._down_until:
+            raise StoreUnavailable(f"the map store (Redis) is unavailable: {self._last_error}")
+        try:
+            out = fn(*args)
+        except self._errors as exc:
+            self._last_error = f"{type(exc).__name__}: {exc}"
+            self._down_until = time.monotonic() + self.retry_s
+            raise StoreUnavailable(f"the map store (Redis) is unavailable: {self._last_error}") from exc
+        self._down_until = 0.0
+        return out
+
+    def peek(self, map_id: str) -> StoredMap | None:
+        return self.local.get(map_id)
+
+    def get(self, map_id: str) -> StoredMap | None:
+        item = self.local.get(map_id)
+        if item is not None:
+            return item
+
+        def fetch():  # type: ignore[no-untyped-def]
+            pipe = self._redis.pipeline()
+            pipe.get(self.PREFIX + map_id)
+            pipe.pttl(self.PREFIX + map_id)
+            return pipe.execute()
+
+        raw, pttl = self._call(fetch)
+        if raw is None:
+            return None
+        item = StoredMap.decode(raw)
+        self.local.put(item, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)
+        return item
+
+    def put(self, item: StoredMap) -> bool:
+        key = self.PREFIX + item.map_id
+
+        def store():  # type: ignore[no-untyped-def]
+            new = self._redis.set(key, item.encode(), nx=True, ex=self.ttl_s or None)
+            if not new and self.ttl_s:
+                self._redis.expire(key, self.ttl_s)  # uploading again extends the map's life
+            return bool(new)
+
+        new = self._call(store)
+        self.local.put(item, ttl_s=self.ttl_s or None)
+        return new
+
+    def delete(self, map_id: str) -> bool:
+        removed = self._call(self._redis.delete, self.PREFIX + map_id)
+        return bool(self.local.delete(map_id) or removed)
+
+    def status(self) -> dict[str, object]:
+        try:
+            self._call(self._redis.ping)
+            return {"kind": "redis", "available": True}
+        except StoreUnavailable as exc:
+            return {"kind": "redis", "available": False, "error": str(exc)}
+
+    @property
+    def nbytes(self) -> int:
+        return self.local.nbytes
+
+    def __len__(self) -> int:
+        return len(self.local)
+
+
+def make_store(redis_url: str | None, *, ttl_s: int, local_bytes: int, timeout_s: float) -> MapStore:
+    if redis_url:
+        return RedisMapStore(redis_url, ttl_s=ttl_s, local_bytes=local_bytes, timeout_s=timeout_s)
+    return MemoryMapStore(local_bytes)

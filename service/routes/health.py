@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
@@ -23,8 +25,10 @@ async def healthz() -> Health:
             responses={503: {"model": Readiness, "description": "still starting"}})
 async def readyz(state: State) -> JSONResponse:
     pool = state.pool
+    store = await asyncio.to_thread(state.store.status) if state.store.remote else state.store.status()
+    # A replica with Redis down still plans on the maps it holds, so it stays ready and says so.
     body = Readiness(status="ready" if pool.ready else "starting", workers=pool.size,
-                     workers_ready=pool.workers_ready)
+                     workers_ready=pool.workers_ready, store=store)
     return JSONResponse(body.model_dump(), status_code=200 if pool.ready else 503)
 
 

@@ -22,7 +22,8 @@ _ERRORS = {400: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 415: {"
 
 def info(stored: StoredMap) -> MapInfo:
     return MapInfo(map_id=stored.map_id, width=stored.width, height=stored.height,
-                   free_fraction=stored.free_fraction, resolution=stored.resolution, nbytes=stored.nbytes)
+                   free_fraction=stored.free_fraction, resolution=stored.resolution,
+                   origin=list(stored.origin) if stored.origin else None, nbytes=stored.nbytes)
 
 
 def require_multipart(request: Request) -> None:
@@ -37,7 +38,7 @@ def _decode(data: bytes) -> StoredMap:
     import planner
 
     grid = planner.load_map(data)
-    return StoredMap.from_free(grid.map_id, grid.free, grid.resolution)
+    return StoredMap.from_free(grid.map_id, grid.free, grid.resolution, grid.origin)
 
 
 async def ingest(state: AppState, data: bytes) -> tuple[StoredMap, bool]:
@@ -45,7 +46,8 @@ async def ingest(state: AppState, data: bytes) -> tuple[StoredMap, bool]:
     s = state.settings
     check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
     stored = await asyncio.to_thread(_decode, data)
-    return stored, state.store.put(stored)
+    store = state.store
+    return stored, (await asyncio.to_thread(store.put, stored)) if store.remote else store.put(stored)
 
 
 @router.post("", response_model=MapInfo, status_code=201, summary="Upload a map",
@@ -64,7 +66,7 @@ async def upload_map(file: Annotated[UploadFile, File(description="PNG, JPEG, BM
 @router.get("/{map_id}", response_model=MapInfo, summary="A map's metadata",
             responses={404: {"model": ErrorResponse}})
 async def get_map_info(map_id: str, state: State) -> MapInfo:
-    return info(get_map(state, map_id))
+    return info(await get_map(state, map_id))
 
 
 def _occupancy_png(stored: StoredMap) -> bytes:
@@ -79,13 +81,15 @@ def _occupancy_png(stored: StoredMap) -> bytes:
 @router.get("/{map_id}/image", summary="The occupancy as PNG (white = free)", response_class=Response,
             responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorResponse}})
 async def get_map_image(map_id: str, state: State) -> Response:
-    png = await asyncio.to_thread(_occupancy_png, get_map(state, map_id))
+    png = await asyncio.to_thread(_occupancy_png, await get_map(state, map_id))
     return Response(png, media_type="image/png")
 
 
 @router.delete("/{map_id}", status_code=204, summary="Forget a map", response_class=Response,
                responses={404: {"model": ErrorResponse}})
 async def delete_map(map_id: str, state: State) -> Response:
-    if not state.store.delete(map_id):
-        get_map(state, map_id)  # raises the 404
+    store = state.store
+    removed = (await asyncio.to_thread(store.delete, map_id)) if store.remote else store.delete(map_id)
+    if not removed:
+        await get_map(state, map_id)  # raises the 404
     return Response(status_code=204)

@@ -120,7 +120,7 @@ async def plan(request: Request, state: State) -> JSONResponse:
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
         req = _parse(PlanRequest, await request.body(), "body")
-        stored = get_map(state, req.map_id)
+        stored = await get_map(state, req.map_id)
     elif ctype.startswith("multipart/form-data"):
         form = await request.form(max_files=1, max_fields=1, max_part_size=1 << 20)
         upload, raw = form.get("map"), form.get("request")
@@ -151,7 +151,7 @@ async def plan_batch(body: BatchRequest, request: Request, state: State) -> JSON
     if len(body.queries) > limit:
         raise ApiError(422, "validation_error", f"queries has {len(body.queries)} items, more than "
                        f"max_batch={limit}", field="queries", value=len(body.queries), limit=limit)
-    stored = get_map(state, body.map_id)
+    stored = await get_map(state, body.map_id)
     items = await _run(state, request, stored, [(q.start, q.goal) for q in body.queries], body.options,
                        grid_path=body.include_grid_path)
     rid = request_id(request)
@@ -181,7 +181,7 @@ async def plan_render(request: Request, state: State, map_id: str, start: str = 
                       ) -> Response:
     """A GET so a browser can show it: grid path (light blue), key nodes (orange), smoothed path (green)."""
     opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
-    stored = get_map(state, map_id)
+    stored = await get_map(state, map_id)
     png = _one(await _run(state, request, stored, [(_point(start, "start"), _point(goal, "goal"))], opts,
                           op="render", scale=scale))
     return Response(png, media_type="image/png")

@@ -2,16 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
 from collections.abc import Iterator
 
-import httpx
 import pytest
 from fastapi.testclient import TestClient
-from service_testlib import ROOT, png, wait_ready, wall_map
+from service_testlib import png, run_server, wait_ready, wall_map
 
 from service.app import create_app
 from service.config import Settings
@@ -44,35 +39,8 @@ def map_id(client: TestClient) -> str:
     return r.json()["map_id"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="session")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A real ``fusion-planner serve`` on 127.0.0.1 (2 workers); always stopped at the end."""
-    port = _free_port()
-    log = (tmp_path_factory.mktemp("server") / "server.log").open("w+")
-    env = {**os.environ, "FUSION_DEBUG_ENDPOINTS": "true", "FUSION_REQUEST_TIMEOUT_S": "20"}
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-                             str(port), "--workers", "2", "--log-level", "warning"],
-                            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        with httpx.Client(base_url=url, timeout=5) as c:
-            try:
-                wait_ready(c, timeout=90)
-            except TimeoutError:
-                log.seek(0)
-                pytest.fail(f"server did not start:\n{log.read()}")
+    with run_server(tmp_path_factory.mktemp("server")) as (url, _):
         yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-        log.close()

@@ -231,6 +231,7 @@ def test_internal_error_is_logged(client: TestClient, map_id: str, monkeypatch: 
         raise RuntimeError("store is broken")
 
     monkeypatch.setattr(store, "get", broken)
+    monkeypatch.setattr(store, "peek", broken)  # the routes look in-process first
     with caplog.at_level(logging.ERROR, logger="service"):
         r = client.get(f"/v1/maps/{map_id}")
     body = error(r, 500, "internal")

@@ -62,7 +62,8 @@ def test_ready_only_after_warm_up() -> None:
         first = c.get("/readyz")
         assert c.get("/healthz").status_code == 200  # alive while the worker warms up
         if first.status_code == 503:  # (unless the warm-up already finished)
-            assert first.json() == {"status": "starting", "workers": 1, "workers_ready": 0}
+            assert first.json() == {"status": "starting", "workers": 1, "workers_ready": 0,
+                                    "store": {"kind": "memory", "available": True}}
         wait_ready(c)
         assert c.get("/readyz").json()["status"] == "ready"
 

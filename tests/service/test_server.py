@@ -41,7 +41,9 @@ def test_killed_worker_is_replaced(server: str) -> None:
     """SIGKILL the worker running a slow plan: that request alone fails (503 worker_crashed), a new worker
     takes the slot, and the service keeps planning."""
     with httpx.Client(base_url=server, timeout=30) as c:
-        map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine()))}).json()["map_id"]
+        up = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine()))})
+        assert up.status_code in (200, 201), up.text
+        map_id = up.json()["map_id"]
         before = c.get("/v1/_debug/workers").json()
         slow = {"map_id": map_id, **SLOW_QUERY}
         quick = {"map_id": map_id, "start": [0, 0], "goal": [5, 6]}
@@ -74,3 +76,15 @@ def test_killed_worker_is_replaced(server: str) -> None:
         assert victim not in after["pids"] and all(after["pids"])
         for _ in range(3):
             assert c.post("/v1/plan", json=quick).status_code == 200
+
+
+def test_serve_sets_the_decode_limit_before_opencv_loads(tmp_path) -> None:
+    """An inherited OPENCV_IO_MAX_IMAGE_PIXELS smaller than the setting must not break uploads: OpenCV reads
+    it once at import, so ``serve`` has to set it from FUSION_MAX_MAP_PIXELS before cv2 is imported."""
+    from service_testlib import run_server
+
+    big = serpentine(800)
+    with run_server(tmp_path, workers=1, env={"OPENCV_IO_MAX_IMAGE_PIXELS": "1000"}) as (url, _), \
+            httpx.Client(base_url=url, timeout=30) as c:
+        r = c.post("/v1/maps", files={"file": ("big.png", png(big))})
+        assert r.status_code == 201, r.text

@@ -1,0 +1,88 @@
+"""The shared map store against a real redis-server: two service instances on 127.0.0.1, faults included."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import numpy as np
+import pytest
+from service_testlib import RedisServer, png, run_server, wall_map
+
+from service.store import RedisMapStore, StoredMap, StoreUnavailable
+
+PLAN = {"start": [2, 30], "goal": [60, 30]}
+
+
+@pytest.fixture()
+def redis_server(tmp_path):
+    server = RedisServer(tmp_path)
+    server.start()
+    yield server
+    server.stop()
+
+
+def upload(c: httpx.Client, free: np.ndarray) -> httpx.Response:
+    return c.post("/v1/maps", files={"file": ("m.png", png(free), "image/png")})
+
+
+def test_store_round_trip_and_ttl(redis_server):
+    store = RedisMapStore(redis_server.url, ttl_s=1, local_bytes=1 << 20)
+    item = StoredMap.from_free("a" * 32, wall_map(), resolution=0.05, origin=(1.0, 2.0, 0.0))
+    assert store.put(item) and not store.put(item)  # new, then known
+    other = RedisMapStore(redis_server.url, ttl_s=1, local_bytes=1 << 20)  # another replica
+    got = other.get(item.map_id)
+    assert got == item and np.array_equal(got.free(), wall_map())
+    assert other.status() == {"kind": "redis", "available": True}
+    time.sleep(1.2)
+    assert other.get(item.map_id) is None and store.get(item.map_id) is None  # expired everywhere
+    redis_server.stop()
+    with pytest.raises(StoreUnavailable):
+        other.get("b" * 32)
+    assert other.status()["available"] is False
+
+
+def test_two_replicas_share_maps_and_survive_faults(redis_server, tmp_path):
+    env = {"FUSION_REDIS_URL": redis_server.url, "FUSION_MAP_TTL_S": "0"}
+    with run_server(tmp_path, workers=1, env=env) as (a_url, a_proc), \
+            run_server(tmp_path, workers=1, env=env) as (b_url, _):
+        a, b = httpx.Client(base_url=a_url, timeout=20), httpx.Client(base_url=b_url, timeout=20)
+        with a, b:
+            r = upload(a, wall_map())
+            assert r.status_code == 201
+            map_id = r.json()["map_id"]
+            assert upload(b, wall_map()).status_code == 200  # B knows it through Redis
+            r = b.post("/v1/plan", json={"map_id": map_id, **PLAN})
+            assert r.status_code == 200, r.text
+            assert b.get("/readyz").json()["store"] == {"kind": "redis", "available": True}
+
+            a_proc.terminate()  # replica A goes away: B carries on
+            a_proc.wait(15)
+            assert b.post("/v1/plan", json={"map_id": map_id, **PLAN}).status_code == 200
+
+            redis_server.stop()  # Redis goes down
+            assert b.post("/v1/plan", json={"map_id": map_id, **PLAN}).status_code == 200  # cached here
+            other = wall_map(gap=False)
+            other[10, 10] = False
+            for r in (upload(b, other), b.post("/v1/plan", json={"map_id": "f" * 32, **PLAN})):
+                assert r.status_code == 503, r.text
+                assert r.json()["error"]["code"] == "store_unavailable" and r.headers["Retry-After"]
+            ready = b.get("/readyz")
+            assert ready.status_code == 200 and ready.json()["store"]["available"] is False
+
+            redis_server.start()  # back, and empty
+            time.sleep(1.1)  # past the store's short circuit
+            assert b.post("/v1/plan", json={"map_id": map_id, **PLAN}).status_code == 200
+            r = upload(b, other)
+            assert r.status_code == 201, r.text
+            assert b.get("/readyz").json()["store"]["available"] is True
+
+
+def test_ttl_expiry_gives_map_not_found(redis_server, tmp_path):
+    env = {"FUSION_REDIS_URL": redis_server.url, "FUSION_MAP_TTL_S": "1"}
+    with run_server(tmp_path, workers=1, env=env) as (url, _), httpx.Client(base_url=url, timeout=20) as c:
+        map_id = upload(c, wall_map()).json()["map_id"]
+        assert c.post("/v1/plan", json={"map_id": map_id, **PLAN}).status_code == 200
+        time.sleep(1.3)
+        r = c.post("/v1/plan", json={"map_id": map_id, **PLAN})
+        assert r.status_code == 404 and r.json()["error"]["code"] == "map_not_found"
