@@ -22,6 +22,7 @@ from .middleware import RouteTemplates, ServiceMiddleware
 from .pool import WorkerPool
 from .routes import api, health
 from .store import make_store
+from .web import router as web_router
 
 log = logging.getLogger("service")
 DOCS_ASSETS = "/static/docs"
@@ -62,6 +63,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     errors.install(app)
     app.include_router(api)
     app.include_router(health.router)
+    app.include_router(web_router)
     if settings.debug_endpoints:
         app.include_router(health.debug_router)
     _mount_docs(app)
