@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import email.utils
 import hashlib
+import io
 import json
+import math
 import operator
 import os
 import random
@@ -13,6 +15,7 @@ import re
 import threading
 import time
 import uuid
+import zipfile
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -146,6 +149,9 @@ def resolve_map(map: MapArg) -> str | MapContent:
         path = os.fspath(map)
         if isinstance(map, str) and MAP_ID_RE.match(map) and not os.path.exists(path):
             return map
+        if path.lower().endswith((".yaml", ".yml")):
+            data = _ros_zip(path)
+            return MapContent("bytes:" + _digest(data), os.path.basename(path) + ".zip", lambda: data)
         try:
             with open(path, "rb") as fh:
                 data = fh.read()
@@ -159,8 +165,47 @@ def resolve_map(map: MapArg) -> str | MapContent:
     raise TypeError(f"map must be a map_id, a path, bytes or a numpy array, not {type(map).__name__}")
 
 
-def point(value: Any, name: str) -> list[int]:
-    """``(x, y)`` as two ints; numpy integers and integral floats are accepted, anything else is refused."""
+def _ros_zip(path: str) -> bytes:
+    """A ROS map_server map (its YAML and the image its ``image:`` line names) as one zip for the upload."""
+    folder = os.path.dirname(path)
+    try:
+        with open(path, "rb") as fh:
+            yaml = fh.read()
+        image_name = next((ln.split(":", 1)[1].split("#", 1)[0].strip().strip("'\"")
+                           for ln in yaml.decode("utf-8", "replace").splitlines()
+                           if ln.strip().startswith("image:")), None)
+        if not image_name:
+            raise InvalidRequestError(f"the map YAML {path!r} has no 'image:' line", details={"field": "map"})
+        with open(os.path.join(folder, image_name), "rb") as fh:
+            image = fh.read()
+    except OSError as exc:
+        raise InvalidRequestError(f"cannot read the ROS map {path!r}: {exc.strerror} ({exc.filename})",
+                                  details={"field": "map", "value": path}) from exc
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr(os.path.basename(path), yaml)
+        z.writestr(os.path.basename(image_name), image)
+    return buf.getvalue()
+
+
+def world_point(value: Any, name: str) -> list[float]:
+    """``(x, y)`` in metres: two finite numbers."""
+    try:
+        x, y = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InvalidRequestError(f"{name} must be (x, y) metres, got {value!r}",
+                                  details={"field": name, "value": repr(value)}) from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InvalidRequestError(f"{name} must be finite metres, got {value!r}",
+                                  details={"field": name, "value": repr(value)})
+    return [x, y]
+
+
+def point(value: Any, name: str, options: dict[str, Any] | None = None) -> list[int] | list[float]:
+    """``(x, y)`` as two ints (numpy integers and integral floats are accepted, anything else is refused),
+    or two floats (metres) when the options say ``frame="world"``."""
+    if options and options.get("frame") == "world":
+        return world_point(value, name)
     try:
         items = list(value)
     except TypeError:
@@ -276,7 +321,7 @@ class BasePlanner:
 
     @staticmethod
     def _plan_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], include_grid_path: bool) -> Call:
-        body = {"map_id": map_id, "start": point(start, "start"), "goal": point(goal, "goal"),
+        body = {"map_id": map_id, "start": point(start, "start", options), "goal": point(goal, "goal", options),
                 "options": plan_options(options)}
         if include_grid_path:
             body["include_grid_path"] = True
@@ -291,7 +336,8 @@ class BasePlanner:
             except (TypeError, ValueError):
                 raise InvalidRequestError(f"pairs[{i}] must be (start, goal), got {pair!r}",
                                           details={"field": f"pairs[{i}]"}) from None
-            queries.append({"start": point(start, f"pairs[{i}].start"), "goal": point(goal, f"pairs[{i}].goal")})
+            queries.append({"start": point(start, f"pairs[{i}].start", options),
+                            "goal": point(goal, f"pairs[{i}].goal", options)})
         if not queries:
             raise InvalidRequestError("pairs is empty: give at least one (start, goal)", details={"field": "pairs"})
         body: dict[str, Any] = {"map_id": map_id, "queries": queries, "options": plan_options(options)}
@@ -301,7 +347,7 @@ class BasePlanner:
 
     @staticmethod
     def _render_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], scale: int | None) -> Call:
-        s, g = point(start, "start"), point(goal, "goal")
+        s, g = point(start, "start", options), point(goal, "goal", options)
         params: dict[str, Any] = {"map_id": map_id, "start": f"{s[0]},{s[1]}", "goal": f"{g[0]},{g[1]}"}
         opts = plan_options(options)
         if opts:

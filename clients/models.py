@@ -25,12 +25,19 @@ class PlanOptions(_Wire):
     model_config = ConfigDict(extra="forbid", json_schema_extra={
         "examples": [{"heuristic": "octile", "smoothing": "apf", "robot_radius": 1.5}]})
 
+    frame: Literal["pixel", "world"] | None = Field(
+        None, description="pixel: start/goal are cells [x, y]; world: metres in the map's frame (ROS, y up; "
+                          "needs a map with a resolution), and robot_radius / goal_tolerance are metres too")
+    goal_tolerance: float | None = Field(
+        None, description="a blocked or unreachable goal moves to the nearest reachable cell within this "
+                          "distance (in the request's units); 0: never")
     heuristic: Literal["euclidean", "octile", "manhattan"] | None = Field(
         None, description="A* heuristic (planner default: euclidean)")
     smoothing: Literal["apf", "none"] | None = Field(
         None, description="apf: artificial potential field through the key nodes; none: the key-node path")
     search: Literal["jps", "astar"] | None = Field(None, description="jump point search or plain A*")
-    robot_radius: float | None = Field(None, description="disc robot radius in cells")
+    robot_radius: float | None = Field(None, description="disc robot radius in cells (metres in the world "
+                                                         "frame)")
     max_expansions: int | None = Field(None, description="search expansion budget")
     timeout_s: float | None = Field(None, description="search wall-time budget in seconds "
                                                          "(the service's deadline applies as well)")
@@ -53,8 +60,8 @@ class PlanQuery(_Wire):
     model_config = ConfigDict(extra="forbid", json_schema_extra={
         "examples": [{"start": [25, 25], "goal": [180, 280], "options": {"smoothing": "apf"}}]})
 
-    start: Point = Field(description="[x, y] start cell")
-    goal: Point = Field(description="[x, y] goal cell")
+    start: FloatPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
+    goal: FloatPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
     options: PlanOptions = Field(default_factory=PlanOptions)
     include_grid_path: bool = Field(False, description="also return the A* cell path (can be long)")
 
@@ -67,6 +74,18 @@ class PlanRequest(PlanQuery):
                       "options": {"heuristic": "octile"}}]})
 
     map_id: str = Field(description="the id returned by POST /v1/maps")
+
+
+class WorldPath(BaseModel):
+    """The path in metres, for a map with a resolution (world points of the cell centres)."""
+
+    start: FloatPoint
+    goal: FloatPoint
+    waypoints: list[FloatPoint]
+    key_nodes: list[FloatPoint]
+    path_length: float
+    grid_path_length: float
+    key_path_length: float
 
 
 class PlanResponse(BaseModel):
@@ -93,7 +112,13 @@ class PlanResponse(BaseModel):
     expansions: int
     apf_fallbacks: int
     max_turn_deg: float
+    max_turn_per_px: float | None = Field(None, description="largest heading change over any pixel of travel, "
+                                                            "degrees per pixel")
     min_clearance: float | None = Field(None, description="null when no distance field was needed")
+    requested_goal: Point | None = Field(None, description="the goal cell asked for (``goal`` is the one "
+                                                           "planned to)")
+    goal_adjusted: bool = Field(False, description="goal_tolerance moved the goal to a reachable cell")
+    world: WorldPath | None = Field(None, description="the path in metres, when the map has a resolution")
     cache: Literal["hit", "miss"] = Field(description="hit: the map and its distance field were already "
                                                       "in the worker that planned")
 
@@ -117,8 +142,8 @@ class ErrorResponse(BaseModel):
 
 
 class BatchQuery(_Wire):
-    start: Point
-    goal: Point
+    start: FloatPoint
+    goal: FloatPoint
 
 
 class BatchRequest(_Wire):

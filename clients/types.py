@@ -25,6 +25,8 @@ class PlanResult:
     ``waypoints``: ``(N, 2)`` float64, the final (smoothed) path from start to goal; ``key_nodes``: ``(K, 2)``
     int64; ``grid_path``: ``(M, 2)`` int64 or None (only with ``include_grid_path=True``). Lengths are in
     cells, ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
+    On a map with a resolution, ``waypoints_world`` (metres) and ``path_length_m`` give the path in the
+    world frame; ``goal_adjusted`` says whether ``goal_tolerance`` moved the goal (``requested_goal``).
     ``response`` is the wire model as received.
     """
 
@@ -44,6 +46,10 @@ class PlanResult:
     max_turn_deg: float
     min_clearance: float | None
     cache: str
+    goal_adjusted: bool = False
+    requested_goal: tuple[int, int] | None = None
+    waypoints_world: np.ndarray | None = None
+    path_length_m: float | None = None
     request_id: str | None = None
     response: PlanResponse | None = field(default=None, repr=False, compare=False)
 
@@ -56,7 +62,11 @@ class PlanResult:
             path_length=resp.path_length, grid_path_length=resp.grid_path_length,
             key_path_length=resp.key_path_length, run_time_ms=resp.run_time_ms, timings=dict(resp.timings),
             expansions=resp.expansions, apf_fallbacks=resp.apf_fallbacks, max_turn_deg=resp.max_turn_deg,
-            min_clearance=resp.min_clearance, cache=resp.cache, request_id=request_id, response=resp)
+            min_clearance=resp.min_clearance, cache=resp.cache, goal_adjusted=resp.goal_adjusted,
+            requested_goal=None if resp.requested_goal is None else tuple(resp.requested_goal),
+            waypoints_world=None if resp.world is None else _points(resp.world.waypoints, np.float64),
+            path_length_m=None if resp.world is None else resp.world.path_length,
+            request_id=request_id, response=resp)
 
 
 BatchItemResult = PlanResult | PlannerError

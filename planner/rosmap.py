@@ -112,8 +112,8 @@ def load_ros_map(yaml: str | os.PathLike[str] | bytes, image: str | os.PathLike[
     return Grid.from_free(free, resolution=resolution, origin=tuple(float(v) for v in origin))
 
 
-def load_ros_zip(data: bytes, *, allow_unknown: bool = False) -> Grid:
-    """A zip with one map YAML and the image it names."""
+def read_ros_zip(data: bytes) -> tuple[bytes, bytes]:
+    """The (YAML, image) bytes of a zip holding one map YAML and the image it names (sizes bounded)."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
     except zipfile.BadZipFile as exc:
@@ -131,7 +131,13 @@ def load_ros_zip(data: bytes, *, allow_unknown: bool = False) -> Grid:
         if not images:
             raise InvalidMapError(f"the map zip has no image {name!r} named by its YAML", field="image",
                                   value=repr(name))
-        return load_ros_map(text, _member(archive, images[0]), allow_unknown=allow_unknown)
+        return text, _member(archive, images[0])
+
+
+def load_ros_zip(data: bytes, *, allow_unknown: bool = False) -> Grid:
+    """A zip with one map YAML and the image it names."""
+    yaml, image = read_ros_zip(data)
+    return load_ros_map(yaml, image, allow_unknown=allow_unknown)
 
 
 def _member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:

@@ -40,6 +40,13 @@ def _result_dict(result: Any, include_grid_path: bool, hit: bool) -> dict[str, A
         "timings": result.timings, "expansions": int(result.expansions),
         "apf_fallbacks": int(result.apf_fallbacks), "max_turn_deg": result.max_turn_deg,
         "min_clearance": None if clearance != clearance else clearance,  # NaN is not JSON
+        "max_turn_per_px": result.max_turn_per_px,
+        "requested_goal": list(result.requested_goal or result.goal), "goal_adjusted": result.goal_adjusted,
+        "world": None if result.waypoints_world is None else {
+            "start": result.waypoints_world[0].tolist(), "goal": result.waypoints_world[-1].tolist(),
+            "waypoints": result.waypoints_world.round(4).tolist(), "key_nodes": result.key_nodes_world.tolist(),
+            "path_length": result.path_length_m, "grid_path_length": result.grid_path_length_m,
+            "key_path_length": result.key_path_length_m},
         "cache": "hit" if hit else "miss",
     }
 

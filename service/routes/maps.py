@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, File, Request, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
 from clients.models import ErrorResponse, MapInfo
@@ -34,31 +34,62 @@ def require_multipart(request: Request) -> None:
                        field="content-type", value=ctype)
 
 
-def _decode(data: bytes) -> StoredMap:
+def _decode(data: bytes, ros: tuple[bytes, bytes] | None, allow_unknown: bool) -> StoredMap:
     import planner
 
-    grid = planner.load_map(data)
+    grid = planner.load_ros_map(*ros, allow_unknown=allow_unknown) if ros else planner.load_map(data)
     return StoredMap.from_free(grid.map_id, grid.free, grid.resolution, grid.origin)
 
 
-async def ingest(state: AppState, data: bytes) -> tuple[StoredMap, bool]:
-    """Check the limits from the header, decode off the event loop, store. (map, was it new)"""
+async def ingest(state: AppState, data: bytes, *, yaml: bytes | None = None, allow_unknown: bool = False,
+                 ) -> tuple[StoredMap, bool]:
+    """Check the limits from the header, decode off the event loop, store. (map, was it new)
+
+    ``data`` is a map file, or a zip with a ROS map (YAML + image), or (with ``yaml``) a ROS map's image."""
     s = state.settings
-    check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
-    stored = await asyncio.to_thread(_decode, data)
+    ros = None
+    if yaml is not None:
+        ros = (yaml, data)
+    elif data[:4] == b"PK\x03\x04":
+        from planner.rosmap import read_ros_zip
+
+        if len(data) > s.max_upload_bytes:
+            check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
+        ros = await asyncio.to_thread(read_ros_zip, data)
+    check(ros[1] if ros else data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
+    stored = await asyncio.to_thread(_decode, data, ros, allow_unknown)
     store = state.store
     return stored, (await asyncio.to_thread(store.put, stored)) if store.remote else store.put(stored)
+
+
+async def _read(part: UploadFile | None, limit: int) -> bytes | None:
+    return None if part is None else await part.read(limit + 1)
 
 
 @router.post("", response_model=MapInfo, status_code=201, summary="Upload a map",
              dependencies=[Depends(require_multipart)],
              responses={200: {"model": MapInfo, "description": "the map was already known"}, **_ERRORS})
-async def upload_map(file: Annotated[UploadFile, File(description="PNG, JPEG, BMP, PGM, or Moving AI .map")],
-                     state: State) -> JSONResponse:
-    """The ``map_id`` is the content hash of the occupancy: uploading the same map again answers 200 with
-    the same id. Images are thresholded (dark = obstacle)."""
-    data = await file.read(state.settings.max_upload_bytes + 1)
-    stored, new = await ingest(state, data)
+async def upload_map(
+    state: State,
+    file: Annotated[UploadFile | None, File(description="PNG, JPEG, BMP, PGM, Moving AI .map, or a zip "
+                                                        "holding a ROS map (YAML + its image)")] = None,
+    yaml: Annotated[UploadFile | None, File(description="a ROS map_server YAML (with `image`)")] = None,
+    image: Annotated[UploadFile | None, File(description="the ROS map's PGM/PNG (with `yaml`)")] = None,
+    allow_unknown: Annotated[bool, Form(description="ROS maps: unknown cells are passable")] = False,
+) -> JSONResponse:
+    """The ``map_id`` is the content hash of the occupancy (and, for ROS maps, of resolution and origin):
+    uploading the same map again answers 200 with the same id. Images are thresholded (dark = obstacle);
+    ROS maps follow their YAML (negate, occupied_thresh, free_thresh; unknown cells blocked unless
+    ``allow_unknown``)."""
+    limit = state.settings.max_upload_bytes
+    data, yaml_data, image_data = await _read(file, limit), await _read(yaml, limit), await _read(image, limit)
+    if data is not None and (yaml_data is None and image_data is None):
+        stored, new = await ingest(state, data, allow_unknown=allow_unknown)
+    elif data is None and yaml_data is not None and image_data is not None:
+        stored, new = await ingest(state, image_data, yaml=yaml_data, allow_unknown=allow_unknown)
+    else:
+        raise ApiError(422, "validation_error", "send the map as the multipart field 'file', or a ROS map as "
+                       "the two fields 'yaml' and 'image'", field="file")
     return JSONResponse(info(stored).model_dump(), status_code=201 if new else 200,
                         headers={"Location": f"/v1/maps/{stored.map_id}"})
 

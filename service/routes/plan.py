@@ -162,11 +162,12 @@ async def plan_batch(body: BatchRequest, request: Request, state: State) -> JSON
                          "failed": failed})
 
 
-def _point(text: str, name: str) -> tuple[int, int]:
+def _point(text: str, name: str) -> tuple[float, float]:
+    """'X,Y': cells, or metres with frame=world (the planner checks which)."""
     try:
-        x, y = (int(v) for v in text.split(","))
+        x, y = (float(v) for v in text.split(","))
     except ValueError:
-        raise ApiError(422, "validation_error", f"{name} {text!r} is not 'X,Y' integers", field=name,
+        raise ApiError(422, "validation_error", f"{name} {text!r} is not 'X,Y' numbers", field=name,
                        value=text) from None
     return x, y
 

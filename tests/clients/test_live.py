@@ -54,7 +54,7 @@ def test_sync_flow(server: str, ar0500: Path) -> None:
         assert r.grid_path_length == pytest.approx(425.97265472, abs=1e-3)  # the .scen's optimal length
         assert 0 < r.path_length <= r.grid_path_length + 1e-6 and r.run_time_ms > 0 and "total" in r.timings
         again = p.plan(info.map_id, START, GOAL, smoothing="apf")
-        assert again.cache == "hit" or again.cache == "miss"  # which worker answered is not ours to say
+        assert again.cache == "hit"  # the pool sends a map's requests to an idle worker that holds it
         assert np.allclose(again.waypoints, r.waypoints)
 
         batch = p.plan_batch(ar0500, [(START, GOAL), ((0, 0), GOAL), (GOAL, START)], smoothing="none")
@@ -146,3 +146,20 @@ def test_cli_unreachable_server(ar0500: Path, capsys: pytest.CaptureFixture) -> 
         port = s.getsockname()[1]
     assert cli_main(["upload", "--url", f"http://127.0.0.1:{port}", str(ar0500)]) == 1
     assert "cannot reach the server" in capsys.readouterr().err
+
+
+def test_ros_map_and_world_frame_live(server: str, tmp_path: Path) -> None:
+    """A ROS map (YAML + PGM on disk) uploaded by the SDK as one zip, planned on in metres."""
+    gray = np.full((20, 30), 254, dtype=np.uint8)
+    gray[4:, 15] = 0
+    cv2.imwrite(str(tmp_path / "lab.pgm"), gray)
+    (tmp_path / "lab.yaml").write_text("image: lab.pgm\nresolution: 0.5\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+                                       "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    with Planner(server) as p:
+        info = p.upload_map(tmp_path / "lab.yaml")
+        assert info.resolution == 0.5
+        r = p.plan(map=tmp_path / "lab.yaml", start=(1.25, 2.25), goal=(13.75, 2.25), frame="world")
+        assert r.map_id == info.map_id and r.start == (2, 15) and r.goal == (27, 15)
+        assert r.path_length_m == pytest.approx(r.path_length * 0.5)
+        np.testing.assert_allclose(r.waypoints_world[0], (1.25, 2.25))
+        np.testing.assert_allclose(r.waypoints_world[-1], (13.75, 2.25))
