@@ -26,11 +26,12 @@ from .models import PlanOptions
 DEFAULT_URL = "http://127.0.0.1:8000"
 
 
-def parse_point(text: str) -> tuple[int, int]:
+def parse_point(text: str) -> tuple[float, float]:
+    """``X,Y``: cells (integers), or metres with ``--frame world``; the SDK checks which."""
     try:
-        x, y = (int(v) for v in text.replace(" ", "").split(","))
+        x, y = (float(v) for v in text.replace(" ", "").split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected X,Y numbers, got {text!r}") from None
     return x, y
 
 
@@ -68,6 +69,10 @@ def add_connection_arguments(p: argparse.ArgumentParser) -> None:
 def add_option_arguments(p: argparse.ArgumentParser) -> None:
     """The planner options as flags; left out means the server's default."""
     g = p.add_argument_group("planner options (default: the server's)")
+    g.add_argument("--frame", choices=_choices("frame"), help="world: --start/--goal and lengths in metres "
+                   "(maps with a resolution, e.g. ROS YAML maps)")
+    g.add_argument("--goal-tolerance", type=float, metavar="D", help="plan to the nearest reachable cell "
+                   "within D of a blocked or unreachable goal")
     g.add_argument("--heuristic", choices=_choices("heuristic"))
     g.add_argument("--search", choices=_choices("search"))
     g.add_argument("--smoothing", choices=_choices("smoothing"))
@@ -79,8 +84,9 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def options_from(args: argparse.Namespace) -> dict[str, Any]:
-    opts = {k: getattr(args, k) for k in ("heuristic", "search", "smoothing", "robot_radius", "max_expansions",
-                                          "timeout_s") if getattr(args, k, None) is not None}
+    opts = {k: getattr(args, k) for k in ("frame", "goal_tolerance", "heuristic", "search", "smoothing",
+                                          "robot_radius", "max_expansions", "timeout_s")
+            if getattr(args, k, None) is not None}
     opts.update(dict(getattr(args, "extra", []) or []))
     return opts
 
@@ -98,7 +104,8 @@ def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.Argu
 
     plan = sub.add_parser("plan", help="plan a path on a map (uploaded once, by content)",
                           description="Plan one path; prints lengths and times, optionally writes the overlay.")
-    plan.add_argument("map", type=_map_arg, metavar="MAP", help="map file (PNG/JPEG/BMP/PGM/.map) or a map_id")
+    plan.add_argument("map", type=_map_arg, metavar="MAP",
+                      help="map file (PNG/JPEG/BMP/PGM/.map, or a ROS .yaml) or a map_id")
     plan.add_argument("--start", type=parse_point, required=True, metavar="X,Y")
     plan.add_argument("--goal", type=parse_point, required=True, metavar="X,Y")
     plan.add_argument("--out", type=Path, metavar="PNG", help="also write the plan drawn on the map (PNG)")

@@ -9,26 +9,33 @@ from pathlib import Path
 
 from .errors import PlannerError
 from .grid import load_map
-from .options import HEURISTICS, SEARCHES, SMOOTHINGS
+from .options import FRAMES, HEURISTICS, SEARCHES, SMOOTHINGS
 from .plan import plan
 
 
-def parse_point(text: str) -> tuple[int, int]:
+def parse_point(text: str) -> tuple[float, float]:
+    """``X,Y``: cells, or metres with ``--frame world`` (the planner checks which)."""
     try:
-        x, y = (int(v) for v in text.split(","))
+        x, y = (float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected X,Y numbers, got {text!r}") from None
     return x, y
 
 
 def add_plan_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("map", type=Path, help="PNG/JPEG/BMP/PGM image (dark = obstacle) or Moving AI .map file")
+    p.add_argument("map", type=Path, help="PNG/JPEG/BMP/PGM image (dark = obstacle), Moving AI .map file, "
+                   "or ROS map_server .yaml")
     p.add_argument("--start", type=parse_point, required=True, metavar="X,Y")
     p.add_argument("--goal", type=parse_point, required=True, metavar="X,Y")
     p.add_argument("--heuristic", choices=HEURISTICS, default="euclidean")
     p.add_argument("--search", choices=SEARCHES, default="jps")
     p.add_argument("--smoothing", choices=SMOOTHINGS, default="apf")
-    p.add_argument("--robot-radius", type=float, default=0.0, metavar="PX")
+    p.add_argument("--robot-radius", type=float, default=0.0, metavar="R", help="pixels (metres with --frame "
+                   "world)")
+    p.add_argument("--frame", choices=FRAMES, default="pixel", help="world: points and lengths in metres "
+                   "(maps with a resolution)")
+    p.add_argument("--goal-tolerance", type=float, default=0.0, metavar="D",
+                   help="plan to the nearest reachable cell within D of a blocked or unreachable goal")
     p.add_argument("--out", type=Path, help="write a PNG of the map with the grid path, key nodes and smoothed path")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
@@ -37,7 +44,8 @@ def run_plan(args: argparse.Namespace) -> int:
     try:
         grid = load_map(args.map)
         result = plan(grid, args.start, args.goal, heuristic=args.heuristic, search=args.search,
-                      smoothing=args.smoothing, robot_radius=args.robot_radius)
+                      smoothing=args.smoothing, robot_radius=args.robot_radius, frame=args.frame,
+                      goal_tolerance=args.goal_tolerance)
     except PlannerError as exc:
         print(f"error ({exc.code}): {exc}", file=sys.stderr)
         return 2
@@ -62,6 +70,11 @@ def run_plan(args: argparse.Namespace) -> int:
     print(f"key-node length   {result.key_path_length:.2f} px  ({len(result.key_nodes)} key nodes)")
     print(f"final path length {result.path_length:.2f} px  ({len(result.waypoints)} waypoints, "
           f"{result.apf_fallbacks} APF fallbacks, sharpest turn {result.max_turn_deg:.1f} deg)")
+    if result.goal_adjusted:
+        print(f"goal moved from {list(result.requested_goal)} to {list(result.goal)} (goal tolerance)")
+    if result.path_length_m is not None:
+        print(f"in metres         final {result.path_length_m:.3f} m, grid {result.grid_path_length_m:.3f} m, "
+              f"key nodes {result.key_path_length_m:.3f} m (resolution {grid.resolution} m/px)")
     if args.out:
         print(f"wrote {args.out}")
     return 0

@@ -24,3 +24,15 @@ def test_plan_command_reports_errors(tmp_path, capsys):
     cv2.imwrite(str(path), np.full((10, 10), 255, dtype=np.uint8))
     assert main([str(path), "--start", "0,0", "--goal", "20,0"]) == 2
     assert "goal_outside_map" in capsys.readouterr().err
+
+
+def test_plan_command_in_metres_on_a_ros_map(tmp_path, capsys):
+    gray = np.full((20, 30), 254, dtype=np.uint8)
+    gray[:15, 15] = 0
+    cv2.imwrite(str(tmp_path / "lab.pgm"), gray)
+    (tmp_path / "lab.yaml").write_text("image: lab.pgm\nresolution: 0.5\norigin: [0.0, 0.0, 0.0]\n")
+    # cell (2, 5) is centred at (1.25, 7.25) m; the goal's cell (15, 5) is in the wall
+    assert main([str(tmp_path / "lab.yaml"), "--frame", "world", "--start", "1.25,7.25", "--goal", "7.75,7.25",
+                 "--goal-tolerance", "1.0"]) == 0
+    text = capsys.readouterr().out
+    assert "goal moved from [15, 5] to [14, 5]" in text and "in metres" in text
