@@ -131,6 +131,10 @@ class WorkerPool:
         slot.maps, slot.future, slot.task_map, slot.cache_bytes = set(), None, None, 0
         assert self._loop is not None
         self._loop.add_reader(parent.fileno(), self._on_readable, slot, parent)
+        # uvloop's add_reader makes the fd non-blocking; then recv() of a reply that has not fully arrived
+        # raises BlockingIOError mid-message (and looked like a dead worker). Readiness still comes from the
+        # loop; once a reply starts arriving, reading the rest of it blocks only for that message.
+        os.set_blocking(parent.fileno(), True)
 
     async def close(self) -> None:
         self._closing = True

@@ -106,3 +106,32 @@ def test_models_import_only_pydantic_and_the_stdlib() -> None:
               and n.level == 0}
     assert names <= {"__future__", "typing", "pydantic", "enum", "datetime"}, names
     assert not any(isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree))  # no relative imports
+
+
+def test_large_replies_under_uvloop() -> None:
+    """uvloop makes watched fds non-blocking; a reply larger than the pipe buffer must still arrive whole
+    (it used to fail mid-message and read as a dead worker)."""
+    uvloop = pytest.importorskip("uvloop")
+    import asyncio
+
+    from service.pool import WorkerPool
+
+    free = serpentine(300, pitch=3)
+    stored = StoredMap.from_free("u" * 32, free)
+    task = {"op": "plan", "queries": [((0, 0), (0, 299))], "options": {"smoothing": "none"}, "grid_path": True,
+            "scale": None}
+
+    async def main() -> list[dict]:
+        pool = WorkerPool(1, backlog=2, kill_grace_s=5.0, worker_cache_bytes=1 << 26, max_pixels=10**7)
+        await pool.start()
+        try:
+            loop = asyncio.get_running_loop()
+            return [await pool.run(task, stored, loop.time() + 60) for _ in range(3)]
+        finally:
+            await pool.close()
+
+    replies = uvloop.run(main())
+    for reply in replies:
+        (status, result), = reply["results"]
+        assert status == "ok", result
+        assert len(result["grid_path"]) > 20_000  # ~30k cells: hundreds of KB through the pipe
