@@ -14,7 +14,10 @@ step, and it heads for the next key node once within ``switch_radius`` of the cu
 sight, so corners are rounded. Every step is checked against the (inflated) grid. A leg that would collide,
 stalls in a local minimum, or runs out of iterations is replaced by the straight segment to its key node
 (``fallbacks`` counts them): that segment is always clear, because the leg started either at the previous
-key node or at a switch point from which this key node was in sight.
+key node or at a switch point from which this key node was in sight. Given a length budget (the A* path's
+length, from :func:`planner.plan`), a leg is also replaced when keeping it could make the whole path longer
+than the budget; and where the mix of curves and fallbacks would turn harder per pixel than the key-node
+path itself (narrow corridors), the key-node path is returned.
 """
 
 from __future__ import annotations
@@ -68,14 +71,18 @@ def smooth_apf(grid: Grid, key_nodes: np.ndarray, options: PlanOptions | None = 
     return SmoothResult(points, run.fallbacks)
 
 
+@dataclass(frozen=True, slots=True)
 class _Leg:
-    """One accepted stretch of the output: its points, length, and where it left the robot."""
+    """One accepted stretch of the output: its points and length, where it left the robot (and heading),
+    whether it ended by switching early to the next key node, and where it began."""
 
-    __slots__ = ("points", "length", "end", "heading", "switched", "start", "start_heading")
-
-    def __init__(self, points, length, end, heading, switched, start, start_heading):
-        self.points, self.length, self.end, self.heading = points, length, end, heading
-        self.switched, self.start, self.start_heading = switched, start, start_heading
+    points: np.ndarray
+    length: float
+    end: tuple[float, float]
+    heading: tuple[float, float]
+    switched: bool
+    start: tuple[float, float]
+    start_heading: tuple[float, float]
 
 
 class _LegRunner:
