@@ -40,6 +40,9 @@ _STALL_STEPS = 48
 #: A leg that fails is tried again with the steering limit multiplied by these (up to 90 deg per step);
 #: sharper than that is no smoother than the key-node corner it replaces.
 _RETRY_TURN_FACTORS = (1.0, 2.0, 4.0)
+#: After this many legs, a path where most legs fell back stops trying: its curves and fallbacks would turn
+#: harder than the key-node path, which is then the answer anyway (saves the time on maze-like maps).
+_GIVE_UP_AFTER_LEGS = 16
 
 
 @dataclass(frozen=True)
@@ -61,7 +64,10 @@ def smooth_apf(grid: Grid, key_nodes: np.ndarray, options: PlanOptions | None = 
     if len(keys) < 2:
         return SmoothResult(keys.copy(), 0)
     run = _LegRunner(grid, keys + 1.0, options, max_length)  # the kernels work in the padded frame
-    points = run.smooth() - 1.0
+    smoothed = run.smooth()
+    if smoothed is None:
+        return SmoothResult(keys.copy(), len(keys) - 1)
+    points = smoothed - 1.0
     points[0] = keys[0]
     points[-1] = keys[-1]
     if run.fallbacks and max_turn_per_px(points) > max_turn_per_px(keys):
@@ -101,7 +107,8 @@ class _LegRunner:
                       o.switch_radius)
         self.out = np.empty((256, 2), dtype=np.float64)  # reused by every leg, grown when a leg needs more
 
-    def smooth(self) -> np.ndarray:
+    def smooth(self) -> np.ndarray | None:
+        """The smoothed path (padded frame), or None when most legs fell back (see _GIVE_UP_AFTER_LEGS)."""
         keys, last = self.keys, len(self.keys) - 1
         legs: list[_Leg] = []
         travelled = 0.0
@@ -122,6 +129,8 @@ class _LegRunner:
                 continue
             if leg is None:
                 leg = self._straight(pos, target)
+                if target >= _GIVE_UP_AFTER_LEGS and 2 * self.fallbacks > target:
+                    return None
             legs.append(leg)
             travelled += leg.length
             pos, heading = leg.end, leg.heading
