@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -87,11 +88,20 @@ def as_cell(point: Sequence[float], name: str) -> tuple[int, int]:
                                    value=repr(point)) from None
     out = []
     for v in (x, y):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                or not np.isfinite(v) or float(v) != int(v):
+        try:
+            # float() first: a huge int (10**30) is then inf or an OverflowError, never an int to index with
+            f = float(v) if not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) \
+                else math.nan
+        except OverflowError:
+            f = math.inf
+        if not (math.isfinite(f) and f.is_integer()):
             raise InvalidArgumentError(f"{name} must be integer cell coordinates [x, y], got [{x!r}, {y!r}]",
                                        field=name, value=[repr(x), repr(y)])
-        out.append(int(v))
+        if abs(f) >= 2**31:
+            outside = StartOutsideMapError if name == "start" else GoalOutsideMapError
+            raise outside(f"{name} [{x!r}, {y!r}] is outside the map (beyond any map size)", field=name,
+                          value=[repr(x), repr(y)])
+        out.append(int(f))
     return out[0], out[1]
 
 

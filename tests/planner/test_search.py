@@ -175,3 +175,10 @@ def test_invalid_points(point):
     g = grid(["..."])
     with pytest.raises(planner.InvalidArgumentError, match="start"):
         planner.plan(g, point, (2, 0))
+
+
+@pytest.mark.parametrize("point", [(10**30, 0), (1e300, 0), (-(10**30), 5), (2**40, 0)])
+def test_huge_points_are_outside(point):
+    g = grid(["..."])
+    with pytest.raises(planner.StartOutsideMapError, match="outside the map"):
+        planner.plan(g, point, (2, 0))
