@@ -18,6 +18,12 @@ Queries come from a Moving AI ``.scen`` file (cycled in order) or, without one, 
 drawn from free cells of the map *as the server holds it* (``GET /v1/maps/{id}/image``), all in one
 4-connected free region, so every pair has a path (for a robot radius of 0). The map is uploaded once.
 
+**Invalid traffic** (``--invalid-fraction F``): a fraction F of the scheduled requests (every request
+whose seeded coin comes up, so runs are repeatable) is replaced by one the server must refuse with a 4xx,
+in turn: a start outside the map (422), an unknown ``map_id`` (404), an out-of-range option (422). Those
+are counted apart, under ``invalid`` (``sent``, ``by_status``, ``by_code``, ``unexpected``: answers that
+were not the expected 4xx); ``ok``, ``errors``, ``error_rate`` and the latencies are of the valid ones.
+
 ``results.json``: ``requests`` (sent), ``ok`` (2xx), ``errors`` (by HTTP status, or ``connection_error`` /
 ``timeout`` for no answer), ``errors_by_code`` (the server's error codes), ``dropped``, ``scheduled``,
 ``error_rate`` = (errors + dropped) / scheduled, ``throughput_rps`` = ok / (time from the first scheduled
@@ -117,6 +123,10 @@ class Stats:
     ok_latency: list[float] = field(default_factory=list)
     all_latency: list[float] = field(default_factory=list)
     last_answer: float = 0.0
+    invalid_sent: int = 0
+    invalid_status: Counter = field(default_factory=Counter)
+    invalid_codes: Counter = field(default_factory=Counter)
+    invalid_unexpected: int = 0
 
     @property
     def failed(self) -> int:
@@ -157,11 +167,13 @@ class Progress:
 class LoadTest:
     def __init__(self, planner: AsyncPlanner, map_id: str, queries: list[Query], *, options: dict[str, Any],
                  rate: float, duration: float, concurrency: int, mode: str, max_lateness: float,
-                 timeout: float, progress: Progress) -> None:
+                 timeout: float, progress: Progress, invalid_fraction: float = 0.0, seed: int = 0) -> None:
         self.planner, self.map_id, self.queries, self.options = planner, map_id, queries, options
         self.rate, self.duration, self.concurrency, self.mode = rate, duration, concurrency, mode
         self.max_lateness, self.timeout, self.progress = max_lateness, timeout, progress
         self.stats = Stats()
+        self.invalid_fraction = invalid_fraction
+        self._coin = random.Random(seed + 1)
         self.loop = asyncio.get_running_loop()
         self.t0 = 0.0
 
@@ -174,8 +186,39 @@ class LoadTest:
         return (f"[{self.mode}] {now:5.1f}/{self.duration:g}s  sent {s.sent}  ok {s.ok}  err {s.failed}  "
                 f"dropped {s.dropped}  in-flight {s.in_flight}  p50 {p50} ms  p99 {p99} ms (last 500)")
 
+    # (what the request does wrong, its arguments to plan(), the status it must get)
+    INVALID = (("start outside the map", lambda m: (m, (-5, -5), (0, 0), {}), 422),
+               ("unknown map_id", lambda m: ("0" * 32, (0, 0), (1, 1), {}), 404),
+               ("out-of-range option", lambda m: (m, (0, 0), (1, 1), {"robot_radius": -1.0}), 422))
+
+    async def _invalid(self, i: int) -> None:
+        s = self.stats
+        _, make, want = self.INVALID[s.invalid_sent % len(self.INVALID)]
+        map_id, start, goal, options = make(self.map_id)
+        s.invalid_sent += 1
+        s.in_flight += 1
+        status: int | str = "ok"
+        try:
+            await self.planner.plan(map_id, start, goal, **{**self.options, **options})
+        except APIStatusError as exc:
+            status = exc.status if exc.status is not None else exc.code
+            s.invalid_codes[exc.code] += 1
+        except APITimeoutError:
+            status = "timeout"
+        except PlannerError:
+            status = "connection_error"
+        finally:
+            s.in_flight -= 1
+        s.invalid_status[str(status)] += 1
+        if status != want:
+            s.invalid_unexpected += 1
+        self.progress.update(self._status_line())
+
     async def _one(self, i: int, since: float) -> None:
         """Send query ``i``; its latency counts from ``since`` (the scheduled time in the open loop)."""
+        if self.invalid_fraction and self._coin.random() < self.invalid_fraction:
+            await self._invalid(i)
+            return
         s = self.stats
         start, goal = self.queries[i % len(self.queries)]
         s.sent += 1
@@ -277,6 +320,9 @@ def summary(results: dict[str, Any]) -> str:
         ("ok", str(results["ok"])),
         ("errors", errors + (f"  ({codes})" if codes else "")),
         ("error rate", f"{results['error_rate']:.2%} (max {st['max_error_rate']:.2%})"),
+        *([("invalid", f"{results['invalid']['sent']} sent: " + ", ".join(
+            f"{k}: {v}" for k, v in sorted(results['invalid']['by_status'].items()))
+            + f"; {results['invalid']['unexpected']} unexpected")] if results.get("invalid", {}).get("sent") else []),
         ("throughput", f"{results['throughput_rps']:.1f} ok/s"),
         ("latency", f"p50 {ms(lat['p50'])}   p90 {ms(lat['p90'])}   p99 {ms(lat['p99'])}   max {ms(lat['max'])}"),
     ]
@@ -305,7 +351,8 @@ async def run(args: argparse.Namespace, *, stream: TextIO = sys.stderr,
         progress = Progress(stream, enabled=args.progress if args.progress is not None else stream.isatty())
         test = LoadTest(planner, info.map_id, queries, options=options, rate=args.rate, duration=args.duration,
                         concurrency=args.concurrency, mode=args.mode, max_lateness=args.max_lateness,
-                        timeout=args.timeout, progress=progress)
+                        timeout=args.timeout, progress=progress, invalid_fraction=args.invalid_fraction,
+                        seed=args.seed)
         started = datetime.now(timezone.utc)
         if args.mode == "open":
             await test.run_open()
@@ -317,15 +364,18 @@ async def run(args: argparse.Namespace, *, stream: TextIO = sys.stderr,
     if unanswered > 0:
         s.errors["unanswered"] += unanswered
     elapsed = max(s.last_answer - test.t0, 1e-9) if s.sent else 0.0
+    valid = s.scheduled - s.invalid_sent  # the error rate is of the valid requests
     failed = s.failed
     results = {
         "requests": s.sent, "ok": s.ok, "errors": dict(s.errors), "errors_by_code": dict(s.codes),
         "dropped": s.dropped, "dropped_reasons": {"concurrency_cap": s.dropped_cap, "late": s.dropped_late},
         "scheduled": s.scheduled,
-        "error_rate": round((failed + s.dropped) / s.scheduled, 6) if s.scheduled else 0.0,
+        "error_rate": round((failed + s.dropped) / valid, 6) if valid else 0.0,
         "throughput_rps": round(s.ok / elapsed, 3) if elapsed else 0.0,
         "elapsed_s": round(elapsed, 3),
         "latency_ms": percentiles(s.ok_latency), "latency_ms_all": percentiles(s.all_latency),
+        "invalid": {"sent": s.invalid_sent, "by_status": dict(s.invalid_status), "by_code": dict(s.invalid_codes),
+                    "unexpected": s.invalid_unexpected},
         "started_at": started.isoformat(timespec="seconds"),
         "settings": {
             "url": args.url, "map": str(args.map), "map_id": info.map_id,
@@ -333,7 +383,7 @@ async def run(args: argparse.Namespace, *, stream: TextIO = sys.stderr,
             "query_source": source, "queries": len(queries), "mode": args.mode, "rate": args.rate,
             "duration": args.duration, "concurrency": args.concurrency, "max_lateness": args.max_lateness,
             "timeout": args.timeout, "max_error_rate": args.max_error_rate, "options": options,
-            "seed": args.seed, "api_key": bool(args.api_key)},
+            "seed": args.seed, "api_key": bool(args.api_key), "invalid_fraction": args.invalid_fraction},
     }
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
@@ -369,7 +419,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--option", "-o", type=parse_option, action="append", default=[], metavar="KEY=VALUE",
                    help="planner option for every request, e.g. -o smoothing=none (repeatable)")
     p.add_argument("--pairs", type=positive(int), default=1000, help="random pairs to draw without --scen")
-    p.add_argument("--seed", type=int, default=0, help="seed for the random pairs")
+    p.add_argument("--seed", type=int, default=0, help="seed for the random pairs (and the invalid mix)")
+    p.add_argument("--invalid-fraction", type=float, default=0.0, metavar="F",
+                   help="replace this fraction of the requests by invalid ones that must get a 4xx (default 0)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="live progress line (default: when stderr is a terminal)")
     p.add_argument("--out", type=Path, help="write the results as JSON here")

@@ -6,12 +6,18 @@ use it without numpy, numba or OpenCV. Points are ``[x, y]`` = [column, row], or
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 Point = tuple[int, int]
 FloatPoint = tuple[float, float]
+# what a request may say: finite, and small enough for any integer conversion (a map is at most a few
+# ten thousand cells wide; metres in the world frame are bounded the same way)
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-1e9, le=1e9)]
+InPoint = tuple[Coordinate, Coordinate]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
 
 
 class _Wire(BaseModel):
@@ -28,7 +34,7 @@ class PlanOptions(_Wire):
     frame: Literal["pixel", "world"] | None = Field(
         None, description="pixel: start/goal are cells [x, y]; world: metres in the map's frame (ROS, y up; "
                           "needs a map with a resolution), and robot_radius / goal_tolerance are metres too")
-    goal_tolerance: float | None = Field(
+    goal_tolerance: Finite | None = Field(
         None, description="a blocked or unreachable goal moves to the nearest reachable cell within this "
                           "distance (in the request's units); 0: never")
     heuristic: Literal["euclidean", "octile", "manhattan"] | None = Field(
@@ -36,18 +42,18 @@ class PlanOptions(_Wire):
     smoothing: Literal["apf", "none"] | None = Field(
         None, description="apf: artificial potential field through the key nodes; none: the key-node path")
     search: Literal["jps", "astar"] | None = Field(None, description="jump point search or plain A*")
-    robot_radius: float | None = Field(None, description="disc robot radius in cells (metres in the world "
+    robot_radius: Finite | None = Field(None, description="disc robot radius in cells (metres in the world "
                                                          "frame)")
-    max_expansions: int | None = Field(None, description="search expansion budget")
-    timeout_s: float | None = Field(None, description="search wall-time budget in seconds "
+    max_expansions: Int64 | None = Field(None, description="search expansion budget")
+    timeout_s: Finite | None = Field(None, description="search wall-time budget in seconds "
                                                          "(the service's deadline applies as well)")
-    attractive_gain: float | None = None
-    repulsive_gain: float | None = None
-    influence_distance: float | None = None
-    goal_exponent: float | None = None
-    step_size: float | None = None
-    switch_radius: float | None = None
-    max_turn_deg: float | None = None
+    attractive_gain: Finite | None = None
+    repulsive_gain: Finite | None = None
+    influence_distance: Finite | None = None
+    goal_exponent: Finite | None = None
+    step_size: Finite | None = None
+    switch_radius: Finite | None = None
+    max_turn_deg: Finite | None = None
 
     def planner_kwargs(self) -> dict[str, Any]:
         """Only the fields the caller set, so every other option keeps the planner's default."""
@@ -60,8 +66,8 @@ class PlanQuery(_Wire):
     model_config = ConfigDict(extra="forbid", json_schema_extra={
         "examples": [{"start": [25, 25], "goal": [180, 280], "options": {"smoothing": "apf"}}]})
 
-    start: FloatPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
-    goal: FloatPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
+    start: InPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
+    goal: InPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
     options: PlanOptions = Field(default_factory=PlanOptions)
     include_grid_path: bool = Field(False, description="also return the A* cell path (can be long)")
 
@@ -142,8 +148,8 @@ class ErrorResponse(BaseModel):
 
 
 class BatchQuery(_Wire):
-    start: FloatPoint
-    goal: FloatPoint
+    start: InPoint
+    goal: InPoint
 
 
 class BatchRequest(_Wire):
@@ -188,6 +194,12 @@ class MapInfo(BaseModel):
     origin: list[float] | None = Field(None, description="world pose [x, y, yaw] of the lower-left corner of "
                                                          "the lower-left cell (ROS maps)")
     nbytes: int = Field(description="bytes the service holds for this map")
+
+
+class MapList(BaseModel):
+    """``GET /v1/maps``: the caller's maps (with API keys, the maps uploaded under the caller's key)."""
+
+    maps: list[MapInfo]
 
 
 class Health(BaseModel):

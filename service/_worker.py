@@ -105,6 +105,16 @@ class _Worker:
             return ("err", exc.code, exc.message, exc.details)
         except planner.PlannerError as exc:
             return ("err", exc.code, exc.message, exc.details)
+        limit = task.get("max_waypoints")
+        if limit and task["op"] == "plan":
+            for name, points in (("waypoints", result.waypoints),
+                                 ("grid_path", result.grid_path if task["grid_path"] else ())):
+                if len(points) > limit:
+                    # refused rather than thinned out: dropping points of a smoothed path could cut corners
+                    return ("err", "invalid_argument", f"the plan has {len(points)} {name}, more than the limit "
+                            f"max_waypoints={limit}; raise options.step_size (fewer smoothing steps), use "
+                            f"smoothing='none' (the key-node path) or leave include_grid_path off",
+                            {"field": name, "value": len(points), "limit": limit})
         if task["op"] == "render":
             from planner.render import encode_png, render
 

@@ -15,6 +15,7 @@ from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from . import errors
+from .auth import ApiKeys
 from .config import Settings, get_settings
 from .deps import AppState
 from .metrics import Metrics
@@ -33,6 +34,9 @@ DESCRIPTION = """Path planning on 2-D occupancy grids: A* (or JPS) -> key nodes 
 
 Upload a map once (`POST /v1/maps`), then plan on its `map_id`. Points are `[x, y]` = [column, row], origin
 top-left. Every error body is `{"error": {"code", "message", "request_id", ...}}`.
+
+When the service has API keys (`FUSION_API_KEYS`), every `/v1` route needs `Authorization: Bearer <key>`
+(401 `unauthorized` otherwise), and a map can be used by id only with the key of one of its uploaders.
 """
 
 
@@ -41,6 +45,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # OpenCV reads its decode limit from the environment; set it before any decode in this process.
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(settings.max_map_pixels)
     metrics = Metrics()
+    keys = ApiKeys(settings.api_keys, metrics_require_key=settings.metrics_require_key)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -49,7 +54,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                           start_method=settings.start_method)
         store = make_store(settings.redis_url, ttl_s=settings.map_ttl_s, local_bytes=settings.store_bytes,
                            timeout_s=settings.store_timeout_s)
-        app.state.fusion = AppState(settings=settings, store=store, pool=pool, metrics=metrics)
+        app.state.fusion = AppState(settings=settings, store=store, pool=pool, metrics=metrics, keys=keys)
         # Start in the background: /healthz answers at once, /readyz turns ready after the warm-up.
         starting = asyncio.create_task(pool.start())
         try:
@@ -70,7 +75,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     templates = RouteTemplates(lambda: [*app.openapi()["paths"], "/docs", "/redoc", app.openapi_url or "",
                                         f"{DOCS_ASSETS}/{{path}}", "/v1/_debug/workers"])
     app.add_middleware(ServiceMiddleware, metrics=metrics, max_body_bytes=settings.max_upload_bytes + _BODY_SLACK,
-                       templates=templates)
+                       templates=templates, keys=keys, max_json_bytes=settings.max_json_bytes,
+                       max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s)
     return app
 
 

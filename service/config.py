@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import os
 from functools import lru_cache
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
 class Settings(BaseSettings):
@@ -28,6 +28,21 @@ class Settings(BaseSettings):
     max_map_pixels: int = Field(16_000_000, ge=1, description="largest map (width x height), checked from "
                                                               "the image header before decoding")
     max_batch: int = Field(256, ge=1, description="most queries in one POST /v1/plan/batch")
+    max_json_bytes: int = Field(2**20, ge=1, description="largest JSON request body in bytes (413 past it)")
+    max_json_depth: int = Field(32, ge=2, le=1000, description="deepest nesting of a JSON request body (422 "
+                                                              "past it, checked before parsing)")
+    max_waypoints: int = Field(100_000, ge=2, description="most points in one answer's waypoints (and "
+                                                          "grid_path); a longer plan is a 422")
+    api_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="comma-separated API keys; when set, /v1 needs "
+                                          "'Authorization: Bearer <key>' and maps belong to the keys that upload them")
+    metrics_require_key: bool = Field(False, description="with api_keys: /metrics needs a key too")
+    keep_alive_s: float = Field(5.0, gt=0, description="close an idle keep-alive connection after this many "
+                                                       "seconds")
+    client_timeout_s: float = Field(15.0, gt=0, description="a client must send its request headers, and then "
+                                                            "each body chunk, within this many seconds (408 / "
+                                                            "connection closed otherwise)")
+    max_header_bytes: int = Field(16384, ge=1024, description="largest request head (request line + headers)")
     store_bytes: int = Field(512 * 2**20, ge=1, description="map store LRU bound (main process), bytes; with "
                                                             "Redis, the local LRU in front of it")
     redis_url: str | None = Field(None, description="share uploaded maps between replicas through this Redis "
@@ -40,6 +55,13 @@ class Settings(BaseSettings):
     start_method: Literal["spawn", "forkserver"] = Field("spawn", description="multiprocessing start method")
     debug_endpoints: bool = Field(False, description="expose GET /v1/_debug/workers (worker pids), for tests")
     log_level: str = Field("info", description="uvicorn/service log level")
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, value: object) -> object:
+        if isinstance(value, str):  # FUSION_API_KEYS=key1,key2
+            return [k.strip() for k in value.split(",") if k.strip()]
+        return value
 
 
 @lru_cache

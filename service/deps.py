@@ -8,6 +8,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
+from .auth import ANONYMOUS, ApiKeys
 from .config import Settings
 from .errors import ApiError
 from .metrics import Metrics
@@ -21,22 +22,40 @@ class AppState:
     store: MapStore
     pool: WorkerPool
     metrics: Metrics
+    keys: ApiKeys
 
 
 def get_state(request: Request) -> AppState:
     return request.app.state.fusion
 
 
+def get_principal(request: Request) -> str:
+    """Who is calling: the hash of the caller's API key (set by the middleware), or ANONYMOUS without keys."""
+    return getattr(request.state, "principal", None) or ANONYMOUS
+
+
 State = Annotated[AppState, Depends(get_state)]
+Principal = Annotated[str, Depends(get_principal)]
 
 
-async def get_map(state: AppState, map_id: str) -> StoredMap:
-    """The stored map, or 404 map_not_found (503 store_unavailable if the shared store is down)."""
+def map_not_found(map_id: str) -> ApiError:
+    shown = map_id if len(map_id) <= 80 else map_id[:77] + "..."
+    return ApiError(404, "map_not_found", f"map_id {shown!r} is not known (upload it with POST /v1/maps; "
+                    f"maps may also be evicted from the store)", field="map_id", value=shown)
+
+
+async def get_map(state: AppState, map_id: str, *, principal: str) -> StoredMap:
+    """The stored map, or 404 map_not_found (503 store_unavailable if the shared store is down). With API
+    keys, a map the caller does not own is "not found" too (not 403: ids cannot be probed)."""
     store = state.store
     stored = store.peek(map_id)
     if stored is None and store.remote:
         stored = await asyncio.to_thread(store.get, map_id)
+    if stored is not None and state.keys.enabled:
+        owns = await asyncio.to_thread(store.owns, map_id, principal) if store.remote else store.owns(
+            map_id, principal)
+        if not owns:
+            stored = None
     if stored is None:
-        raise ApiError(404, "map_not_found", f"map_id {map_id!r} is not known (upload it with POST /v1/maps; "
-                       f"maps may also be evicted from the store)", field="map_id", value=map_id)
+        raise map_not_found(map_id)
     return stored

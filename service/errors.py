@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -27,8 +28,8 @@ PLANNER_ERRORS: dict[str, tuple[int, str]] = {
 }
 
 # Starlette's own HTTP errors (unknown route, wrong method, ...) get a code too.
-_HTTP_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "payload_too_large",
-               415: "unsupported_media_type"}
+_HTTP_CODES = {400: "bad_request", 401: "unauthorized", 404: "not_found", 405: "method_not_allowed",
+               408: "request_timeout", 413: "payload_too_large", 415: "unsupported_media_type"}
 
 
 class ApiError(Exception):
@@ -42,7 +43,7 @@ class ApiError(Exception):
 
 def from_planner(code: str, message: str, details: dict[str, Any]) -> ApiError:
     status, api_code = PLANNER_ERRORS.get(code, (500, "internal"))
-    return ApiError(status, api_code, message, **details)
+    return ApiError(status, api_code, message, **_jsonable(details))
 
 
 def error_body(code: str, message: str, request_id: str | None, **details: Any) -> dict[str, Any]:
@@ -112,7 +113,12 @@ def install(app: FastAPI) -> None:
 
 
 def _jsonable(details: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in details.items():
-        out[k] = v if isinstance(v, (str, int, float, bool, type(None), list)) else repr(v)
-    return out
+    """Details as strict JSON: NaN and infinities (not JSON) and other objects become their repr."""
+    def one(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return repr(v)
+        if isinstance(v, (list, tuple)):
+            return [one(x) for x in v]
+        return v if isinstance(v, (str, int, float, bool, type(None))) else repr(v)
+
+    return {k: one(v) for k, v in details.items()}

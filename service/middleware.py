@@ -3,6 +3,7 @@ and the last-resort 500 (logged with its traceback and the request id)."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import re
@@ -11,16 +12,23 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from .auth import ANONYMOUS, ApiKeys
 from .errors import error_body
 from .metrics import Metrics
 
 log = logging.getLogger("service")
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
 
 class _TooLarge(Exception):
+    pass
+
+
+class _Stalled(Exception):
     pass
 
 
@@ -42,9 +50,32 @@ class RouteTemplates:
         return "unmatched"  # not the raw path: unknown URLs must not grow the label set
 
 
+def json_depth(body: bytes) -> int:
+    """The deepest nesting of ``[`` / ``{`` in a JSON text, without parsing it (strings are skipped), in
+    vectorised numpy: a 1 MiB body takes a few milliseconds, and nothing recurses."""
+    if b'"' in body:
+        body = _JSON_STRING.sub(b'""', body)
+    chars = np.frombuffer(body, dtype=np.uint8)
+    step = np.zeros(chars.size, dtype=np.int32)
+    step[(chars == 0x5B) | (chars == 0x7B)] = 1  # [ {
+    step[(chars == 0x5D) | (chars == 0x7D)] = -1  # ] }
+    return int(np.cumsum(step).max(initial=0))
+
+
 class ServiceMiddleware:
-    def __init__(self, app: ASGIApp, *, metrics: Metrics, max_body_bytes: int, templates: RouteTemplates) -> None:
+    """``max_body_bytes`` caps every body while it streams in; JSON bodies (``application/json``) are also
+    capped at ``max_json_bytes``, read whole (they are small) and refused past ``max_json_depth`` before
+    anything parses them. A client that stops sending its body for ``client_timeout_s`` gets 408. With
+    API keys, protected paths need a valid key (401 otherwise) and the caller's principal is put in
+    ``scope["state"]["principal"]``."""
+
+    def __init__(self, app: ASGIApp, *, metrics: Metrics, max_body_bytes: int, templates: RouteTemplates,
+                 keys: ApiKeys | None = None, max_json_bytes: int | None = None, max_json_depth: int = 32,
+                 client_timeout_s: float | None = None) -> None:
         self.app, self.metrics, self.max_body_bytes, self.templates = app, metrics, max_body_bytes, templates
+        self.keys = keys or ApiKeys([])
+        self.max_json_bytes = max_json_bytes or max_body_bytes
+        self.max_json_depth, self.client_timeout_s = max_json_depth, client_timeout_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -54,10 +85,14 @@ class ServiceMiddleware:
         headers = dict(scope.get("headers") or [])
         given = headers.get(b"x-request-id", b"").decode("latin-1")
         rid = given if _REQUEST_ID.match(given) else uuid.uuid4().hex
-        scope.setdefault("state", {})["request_id"] = rid
+        state = scope.setdefault("state", {})
+        state["request_id"] = rid
         status = {"code": 500, "sent": False}
-        over = {"flag": False}
-        limit = self.max_body_bytes
+        over: dict[str, Any] = {"flag": False, "why": None}  # why: "large" or "stalled"
+        ctype = headers.get(b"content-type", b"").split(b";", 1)[0].strip().lower()
+        is_json = ctype == b"application/json" or ctype.endswith(b"+json")
+        limit, limit_name = ((self.max_json_bytes, "max_json_bytes") if is_json and self.max_json_bytes <
+                             self.max_body_bytes else (self.max_body_bytes, "max_upload_bytes"))
 
         async def send_wrapper(message: Message) -> None:
             if over["flag"]:
@@ -69,40 +104,98 @@ class ServiceMiddleware:
             await send(message)
 
         received = 0
+        body_done = False
 
         async def receive_wrapper() -> Message:
-            nonlocal received
-            message = await receive()
+            nonlocal received, body_done
+            if body_done or self.client_timeout_s is None:
+                message = await receive()  # after the body: only the disconnect, which may take its time
+            else:
+                try:
+                    message = await asyncio.wait_for(receive(), self.client_timeout_s)
+                except asyncio.TimeoutError:
+                    over["flag"], over["why"] = True, "stalled"
+                    raise _Stalled() from None
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
+                body_done = not message.get("more_body", False)
                 if received > limit:
-                    over["flag"] = True
+                    over["flag"], over["why"] = True, "large"
                     raise _TooLarge()
             return message
 
-        async def reply(code: int, error: str, message: str, extra_headers: list[Any] = ()) -> None:
+        async def reply(code: int, error: str, message: str, extra_headers: list[Any] = (), **details: Any) -> None:
             status["code"] = code
-            body = json.dumps(error_body(error, message, rid)).encode()
+            body = json.dumps(error_body(error, message, rid, **details)).encode()
             await send({"type": "http.response.start", "status": code, "headers": [
                 (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
                 (b"x-request-id", rid.encode()), *extra_headers]})
             await send({"type": "http.response.body", "body": body})
 
+        async def too_large(declared: int | None = None) -> None:
+            what = f"has {declared} bytes, more" if declared is not None else "is larger"
+            # close the connection: the rest of the body is not read (uvicorn would otherwise drain it)
+            await reply(413, "payload_too_large", f"the request body {what} than the limit {limit_name}={limit}",
+                        field="body", limit=limit, extra_headers=[(b"connection", b"close")])
+
+        async def stalled() -> None:
+            await reply(408, "request_timeout", f"the request body stopped arriving for client_timeout_s="
+                        f"{self.client_timeout_s} s", field="body", limit_s=self.client_timeout_s,
+                        extra_headers=[(b"connection", b"close")])
+
         try:
-            declared = int(headers.get(b"content-length", b"0") or 0)
-            if declared > limit:
-                await reply(413, "payload_too_large", f"the request body has {declared} bytes, more than the "
-                            f"limit max_upload_bytes={limit}")
+            path = scope.get("path", "")
+            if self.keys.enabled:
+                principal = self.keys.principal(headers.get(b"authorization"))
+                state["principal"] = principal
+                if principal is None and self.keys.protects(path):
+                    await reply(401, "unauthorized", "this route needs an API key: send 'Authorization: Bearer "
+                                "<key>' with one of the service's keys (FUSION_API_KEYS)",
+                                extra_headers=[(b"www-authenticate", b'Bearer realm="fusion-planner"')],
+                                field="authorization")
+                    return
             else:
-                await self.app(scope, receive_wrapper, send_wrapper)
-                if over["flag"]:
-                    await reply(413, "payload_too_large", f"the request body is larger than the limit "
-                                f"max_upload_bytes={limit}")
-        except Exception as exc:
-            if over["flag"] or isinstance(exc, _TooLarge):
+                state["principal"] = ANONYMOUS
+            try:
+                declared = int(headers.get(b"content-length", b"0") or 0)
+            except ValueError:
+                declared = 0
+            if declared > limit:
+                await too_large(declared)
+                return
+            app_receive: Receive = receive_wrapper
+            if is_json and scope.get("method") in ("POST", "PUT", "PATCH"):
+                chunks = []
+                while True:
+                    message = await receive_wrapper()
+                    if message["type"] != "http.request":
+                        return  # the client went away
+                    chunks.append(message.get("body", b""))
+                    if not message.get("more_body", False):
+                        break
+                body = b"".join(chunks)
+                depth = json_depth(body)
+                if depth > self.max_json_depth:
+                    await reply(422, "validation_error", f"body: the JSON is nested {depth} levels deep, more than "
+                                f"max_json_depth={self.max_json_depth}", field="body", value=depth,
+                                limit=self.max_json_depth)
+                    return
+                replayed = False
+
+                async def app_receive() -> Message:
+                    nonlocal replayed
+                    if not replayed:
+                        replayed = True
+                        return {"type": "http.request", "body": body, "more_body": False}
+                    return await receive()
+
+            await self.app(scope, app_receive, send_wrapper)
+            if over["flag"] and not status["sent"]:
+                await (stalled() if over["why"] == "stalled" else too_large())
+        except Exception:
+            if over["flag"]:
                 if not status["sent"]:
-                    await reply(413, "payload_too_large", f"the request body is larger than the limit "
-                                f"max_upload_bytes={limit}")
+                    await (stalled() if over["why"] == "stalled" else too_large())
             else:
                 log.exception("internal error in %s %s (request_id=%s)", scope.get("method"), scope.get("path"),
                               rid)

@@ -74,8 +74,12 @@ class MapStore(Protocol):
 
     def peek(self, map_id: str) -> StoredMap | None: ...  # in-process only: never blocks
     def get(self, map_id: str) -> StoredMap | None: ...
-    def put(self, item: StoredMap) -> bool: ...  # True when the map was new
-    def delete(self, map_id: str) -> bool: ...
+    def put(self, item: StoredMap, owner: str | None = None) -> bool: ...  # True when the map was new
+    def delete(self, map_id: str) -> bool: ...  # for everyone
+    # ownership (service/auth.py): owners are principals (hashes of API keys), never keys
+    def owns(self, map_id: str, owner: str) -> bool: ...
+    def disown(self, map_id: str, owner: str) -> bool: ...  # the map goes with its last owner
+    def owned(self, owner: str, limit: int) -> list[StoredMap]: ...  # newest first
     def status(self) -> dict[str, object]: ...
     @property
     def nbytes(self) -> int: ...
@@ -90,6 +94,7 @@ class MemoryMapStore:
     def __init__(self, max_bytes: int) -> None:
         self.max_bytes = max_bytes
         self._items: OrderedDict[str, tuple[StoredMap, float]] = OrderedDict()
+        self._owners: dict[str, set[str]] = {}
         self._bytes = 0
         self._lock = threading.Lock()  # routes decode in threads
 
@@ -106,28 +111,60 @@ class MemoryMapStore:
 
     peek = get
 
-    def put(self, item: StoredMap, ttl_s: float | None = None) -> bool:
+    def put(self, item: StoredMap, owner: str | None = None, ttl_s: float | None = None) -> bool:
         expires = time.monotonic() + ttl_s if ttl_s else float("inf")
         with self._lock:
             entry = self._items.get(item.map_id)
             if entry is not None and entry[1] > time.monotonic():
                 self._items[item.map_id] = (entry[0], max(entry[1], expires))
                 self._items.move_to_end(item.map_id)
+                if owner is not None:
+                    self._owners.setdefault(item.map_id, set()).add(owner)
                 return False
             if entry is not None:
                 self._drop(item.map_id)
             self._items[item.map_id] = (item, expires)
+            if owner is not None:
+                self._owners.setdefault(item.map_id, set()).add(owner)
             self._bytes += item.nbytes
             while self._bytes > self.max_bytes and len(self._items) > 1:
-                _, (old, _) = self._items.popitem(last=False)
+                old_id, (old, _) = self._items.popitem(last=False)
+                self._owners.pop(old_id, None)
                 self._bytes -= old.nbytes
             return True
+
+    def owns(self, map_id: str, owner: str) -> bool:
+        with self._lock:
+            return owner in self._owners.get(map_id, ())
+
+    def add_owner(self, map_id: str, owner: str) -> None:
+        """Remember an owner learned elsewhere (Redis) for a map held here."""
+        with self._lock:
+            if map_id in self._items:
+                self._owners.setdefault(map_id, set()).add(owner)
+
+    def disown(self, map_id: str, owner: str) -> bool:
+        with self._lock:
+            owners = self._owners.get(map_id)
+            if not owners or owner not in owners:
+                return False
+            owners.discard(owner)
+            if not owners:
+                self._drop(map_id)
+            return True
+
+    def owned(self, owner: str, limit: int) -> list[StoredMap]:
+        now = time.monotonic()
+        with self._lock:
+            return [item for map_id, (item, expires) in reversed(self._items.items())
+                    if expires > now and owner in self._owners.get(map_id, ())][:limit]
 
     def delete(self, map_id: str) -> bool:
         with self._lock:
             return self._drop(map_id)
 
     def _drop(self, map_id: str) -> bool:
+        self._owners.pop(map_id, None)
         entry = self._items.pop(map_id, None)
         if entry is None:
             return False
@@ -148,6 +185,10 @@ class MemoryMapStore:
 class RedisMapStore:
     """Maps in Redis under ``fusion:map:<id>`` with a TTL (0: none), behind a local LRU.
 
+    Owners (principals, see service/auth.py) live next to each map: the set ``fusion:owners:<id>`` with the
+    map's TTL, and per principal the set ``fusion:maps-of:<principal>`` (for listing; ids of maps that have
+    expired are dropped from it when it is read). An upload refreshes all three TTLs.
+
     A failed Redis call opens a short circuit (``retry_s``): calls in it fail fast with StoreUnavailable
     instead of each waiting for a timeout; the next call after it tries Redis again, so the store recovers
     by itself when Redis returns. A map first seen in Redis is cached locally until its Redis expiry.
@@ -155,6 +196,15 @@ class RedisMapStore:
 
     remote = True
     PREFIX = "fusion:map:"
+    OWNERS = "fusion:owners:"
+    MAPS_OF = "fusion:maps-of:"
+    # remove one owner; the map and its owner set go with the last one (atomic in Redis)
+    _DISOWN = """
+    local removed = redis.call('SREM', KEYS[2], ARGV[1])
+    redis.call('SREM', KEYS[3], ARGV[2])
+    if redis.call('SCARD', KEYS[2]) == 0 then redis.call('DEL', KEYS[1]) end
+    return removed
+    """
 
     def __init__(self, url: str, *, ttl_s: int, local_bytes: int, timeout_s: float = 0.5,
                  retry_s: float = 1.0) -> None:
@@ -200,22 +250,59 @@ class RedisMapStore:
         self.local.put(item, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)
         return item
 
-    def put(self, item: StoredMap) -> bool:
-        key = self.PREFIX + item.map_id
+    def put(self, item: StoredMap, owner: str | None = None) -> bool:
+        key, owners = self.PREFIX + item.map_id, self.OWNERS + item.map_id
 
         def store():  # type: ignore[no-untyped-def]
-            new = self._redis.set(key, item.encode(), nx=True, ex=self.ttl_s or None)
-            if not new and self.ttl_s:
-                self._redis.expire(key, self.ttl_s)  # uploading again extends the map's life
-            return bool(new)
+            pipe = self._redis.pipeline(transaction=True)
+            pipe.set(key, item.encode(), nx=True, ex=self.ttl_s or None)
+            if self.ttl_s:
+                pipe.expire(key, self.ttl_s)  # uploading again extends the map's life
+            if owner is not None:
+                pipe.sadd(owners, owner)
+                pipe.sadd(self.MAPS_OF + owner, item.map_id)
+                if self.ttl_s:
+                    pipe.expire(owners, self.ttl_s)
+                    pipe.expire(self.MAPS_OF + owner, self.ttl_s)
+            return bool(pipe.execute()[0])
 
         new = self._call(store)
-        self.local.put(item, ttl_s=self.ttl_s or None)
+        self.local.put(item, owner, ttl_s=self.ttl_s or None)
         return new
 
     def delete(self, map_id: str) -> bool:
-        removed = self._call(self._redis.delete, self.PREFIX + map_id)
+        removed = self._call(self._redis.delete, self.PREFIX + map_id, self.OWNERS + map_id)
         return bool(self.local.delete(map_id) or removed)
+
+    def owns(self, map_id: str, owner: str) -> bool:
+        if self.local.owns(map_id, owner):
+            return True
+        if not self._call(self._redis.sismember, self.OWNERS + map_id, owner):
+            return False
+        self.local.add_owner(map_id, owner)
+        return True
+
+    def disown(self, map_id: str, owner: str) -> bool:
+        removed = self._call(self._redis.eval, self._DISOWN, 3, self.PREFIX + map_id, self.OWNERS + map_id,
+                             self.MAPS_OF + owner, owner, map_id)
+        local = self.local.disown(map_id, owner)
+        if removed and self.local.get(map_id) is not None and not self._call(self._redis.exists,
+                                                                              self.PREFIX + map_id):
+            self.local.delete(map_id)  # the last owner let go
+        return bool(removed or local)
+
+    def owned(self, owner: str, limit: int) -> list[StoredMap]:
+        ids = sorted(m.decode() if isinstance(m, bytes) else m
+                     for m in self._call(self._redis.smembers, self.MAPS_OF + owner))
+        out, stale = [], []
+        for map_id in ids:
+            if len(out) >= limit:
+                break
+            item = self.get(map_id) if self.owns(map_id, owner) else None
+            (out.append(item) if item is not None else stale.append(map_id))
+        if stale:
+            self._call(self._redis.srem, self.MAPS_OF + owner, *stale)
+        return out
 
     def status(self) -> dict[str, object]:
         try:

@@ -8,7 +8,7 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
-from clients.models import Health, Readiness
+from clients.models import ErrorResponse, Health, Readiness
 
 from ..deps import State
 from ..errors import ApiError
@@ -33,7 +33,9 @@ async def readyz(state: State) -> JSONResponse:
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response,
-            responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}})
+            responses={200: {"content": {CONTENT_TYPE_LATEST: {}}},
+                       401: {"model": ErrorResponse, "description": "no valid API key (only with "
+                             "FUSION_API_KEYS and FUSION_METRICS_REQUIRE_KEY)"}})
 async def metrics(state: State) -> Response:
     m, pool = state.metrics, state.pool
     m.queue_depth.set(pool.queue_depth)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Query, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
-from clients.models import ErrorResponse, MapInfo
+from clients.models import ErrorResponse, MapInfo, MapList
 
-from ..deps import AppState, State, get_map
+from ..deps import AppState, Principal, State, get_map, map_not_found
 from ..errors import ApiError
 from ..mapfile import check
 from ..store import StoredMap
@@ -41,9 +41,10 @@ def _decode(data: bytes, ros: tuple[bytes, bytes] | None, allow_unknown: bool) -
     return StoredMap.from_free(grid.map_id, grid.free, grid.resolution, grid.origin)
 
 
-async def ingest(state: AppState, data: bytes, *, yaml: bytes | None = None, allow_unknown: bool = False,
-                 ) -> tuple[StoredMap, bool]:
-    """Check the limits from the header, decode off the event loop, store. (map, was it new)
+async def ingest(state: AppState, data: bytes, *, owner: str, yaml: bytes | None = None,
+                 allow_unknown: bool = False) -> tuple[StoredMap, bool]:
+    """Check the limits from the header, decode off the event loop, store with ``owner`` as one of its
+    owners (whoever has a map's content may use it). (map, was it new)
 
     ``data`` is a map file, or a zip with a ROS map (YAML + image), or (with ``yaml``) a ROS map's image."""
     s = state.settings
@@ -59,7 +60,8 @@ async def ingest(state: AppState, data: bytes, *, yaml: bytes | None = None, all
     check(ros[1] if ros else data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
     stored = await asyncio.to_thread(_decode, data, ros, allow_unknown)
     store = state.store
-    return stored, (await asyncio.to_thread(store.put, stored)) if store.remote else store.put(stored)
+    new = (await asyncio.to_thread(store.put, stored, owner)) if store.remote else store.put(stored, owner)
+    return stored, new
 
 
 async def _read(part: UploadFile | None, limit: int) -> bytes | None:
@@ -71,6 +73,7 @@ async def _read(part: UploadFile | None, limit: int) -> bytes | None:
              responses={200: {"model": MapInfo, "description": "the map was already known"}, **_ERRORS})
 async def upload_map(
     state: State,
+    principal: Principal,
     file: Annotated[UploadFile | None, File(description="PNG, JPEG, BMP, PGM, Moving AI .map, or a zip "
                                                         "holding a ROS map (YAML + its image)")] = None,
     yaml: Annotated[UploadFile | None, File(description="a ROS map_server YAML (with `image`)")] = None,
@@ -84,9 +87,9 @@ async def upload_map(
     limit = state.settings.max_upload_bytes
     data, yaml_data, image_data = await _read(file, limit), await _read(yaml, limit), await _read(image, limit)
     if data is not None and (yaml_data is None and image_data is None):
-        stored, new = await ingest(state, data, allow_unknown=allow_unknown)
+        stored, new = await ingest(state, data, owner=principal, allow_unknown=allow_unknown)
     elif data is None and yaml_data is not None and image_data is not None:
-        stored, new = await ingest(state, image_data, yaml=yaml_data, allow_unknown=allow_unknown)
+        stored, new = await ingest(state, image_data, owner=principal, yaml=yaml_data, allow_unknown=allow_unknown)
     else:
         raise ApiError(422, "validation_error", "send the map as the multipart field 'file', or a ROS map as "
                        "the two fields 'yaml' and 'image'", field="file")
@@ -94,10 +97,21 @@ async def upload_map(
                         headers={"Location": f"/v1/maps/{stored.map_id}"})
 
 
+@router.get("", response_model=MapList, summary="The caller's maps")
+async def list_maps(state: State, principal: Principal,
+                    limit: Annotated[int, Query(ge=1, le=1000, description="at most this many")] = 100) -> MapList:
+    """The maps this caller owns (with API keys: uploaded under its key; without keys: every map uploaded),
+    as far as this replica's store knows them (with Redis: every replica's)."""
+    store = state.store
+    items = (await asyncio.to_thread(store.owned, principal, limit)) if store.remote else store.owned(principal,
+                                                                                                      limit)
+    return MapList(maps=[info(m) for m in items])
+
+
 @router.get("/{map_id}", response_model=MapInfo, summary="A map's metadata",
             responses={404: {"model": ErrorResponse}})
-async def get_map_info(map_id: str, state: State) -> MapInfo:
-    return info(await get_map(state, map_id))
+async def get_map_info(map_id: str, state: State, principal: Principal) -> MapInfo:
+    return info(await get_map(state, map_id, principal=principal))
 
 
 def _occupancy_png(stored: StoredMap) -> bytes:
@@ -111,16 +125,22 @@ def _occupancy_png(stored: StoredMap) -> bytes:
 
 @router.get("/{map_id}/image", summary="The occupancy as PNG (white = free)", response_class=Response,
             responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorResponse}})
-async def get_map_image(map_id: str, state: State) -> Response:
-    png = await asyncio.to_thread(_occupancy_png, await get_map(state, map_id))
+async def get_map_image(map_id: str, state: State, principal: Principal) -> Response:
+    png = await asyncio.to_thread(_occupancy_png, await get_map(state, map_id, principal=principal))
     return Response(png, media_type="image/png")
 
 
 @router.delete("/{map_id}", status_code=204, summary="Forget a map", response_class=Response,
                responses={404: {"model": ErrorResponse}})
-async def delete_map(map_id: str, state: State) -> Response:
+async def delete_map(map_id: str, state: State, principal: Principal) -> Response:
+    """Without API keys the map is forgotten. With keys, the caller stops owning it, and the map is
+    forgotten when no owner is left (another key that uploaded it keeps it)."""
     store = state.store
-    removed = (await asyncio.to_thread(store.delete, map_id)) if store.remote else store.delete(map_id)
+    if state.keys.enabled:
+        removed = (await asyncio.to_thread(store.disown, map_id, principal)) if store.remote else store.disown(
+            map_id, principal)
+    else:
+        removed = (await asyncio.to_thread(store.delete, map_id)) if store.remote else store.delete(map_id)
     if not removed:
-        await get_map(state, map_id)  # raises the 404
+        raise map_not_found(map_id)
     return Response(status_code=204)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from typing import Any
 
@@ -14,7 +15,7 @@ from pydantic import ValidationError
 
 from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptions, PlanQuery, PlanRequest, PlanResponse
 
-from ..deps import AppState, State, get_map
+from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError, error_body, from_planner, request_id
 from ..pool import DeadlineExceeded, Overloaded, PoolClosed, WorkerCrashed
 from ..store import StoredMap
@@ -57,7 +58,7 @@ async def _run(state: AppState, request: Request, stored: StoredMap, queries: li
     """Plan on a worker; each item is a result (dict or PNG bytes) or an ApiError."""
     s, pool = state.settings, state.pool
     task = {"op": op, "queries": queries, "options": _check_options(options), "grid_path": grid_path,
-            "scale": scale}
+            "scale": scale, "max_waypoints": s.max_waypoints}
     loop = asyncio.get_running_loop()
     retry = {"Retry-After": str(s.retry_after_s)}
     t0 = time.perf_counter()
@@ -113,14 +114,14 @@ def _parse(model: type, raw: bytes | str, loc: str) -> Any:
 
 @router.post("", response_model=PlanResponse, openapi_extra=_PLAN_BODY, responses=_ERRORS,
              summary="Plan a path (JSON with map_id, or multipart with the map)")
-async def plan(request: Request, state: State) -> JSONResponse:
+async def plan(request: Request, state: State, principal: Principal) -> JSONResponse:
     """JSON: a ``PlanRequest``. Multipart single-shot: a ``map`` file part and a ``request`` part holding a
     ``PlanQuery`` (the same JSON without ``map_id``); the map is stored, so later plans can use its id."""
     started = time.perf_counter()
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
         req = _parse(PlanRequest, await request.body(), "body")
-        stored = await get_map(state, req.map_id)
+        stored = await get_map(state, req.map_id, principal=principal)
     elif ctype.startswith("multipart/form-data"):
         form = await request.form(max_files=1, max_fields=1, max_part_size=1 << 20)
         upload, raw = form.get("map"), form.get("request")
@@ -131,7 +132,7 @@ async def plan(request: Request, state: State) -> JSONResponse:
             raise ApiError(422, "validation_error", "multipart part 'request' (PlanQuery JSON) is missing",
                            field="request")
         req = _parse(PlanQuery, raw, "request")
-        stored, _ = await ingest(state, await upload.read(state.settings.max_upload_bytes + 1))
+        stored, _ = await ingest(state, await upload.read(state.settings.max_upload_bytes + 1), owner=principal)
     else:
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported: "
                        "send application/json or multipart/form-data", field="content-type", value=ctype)
@@ -145,13 +146,13 @@ async def plan(request: Request, state: State) -> JSONResponse:
 
 
 @router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map")
-async def plan_batch(body: BatchRequest, request: Request, state: State) -> JSONResponse:
+async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> JSONResponse:
     """One worker plans the queries in order under one deadline; each item gets its result or its error."""
     limit = state.settings.max_batch
     if len(body.queries) > limit:
         raise ApiError(422, "validation_error", f"queries has {len(body.queries)} items, more than "
                        f"max_batch={limit}", field="queries", value=len(body.queries), limit=limit)
-    stored = await get_map(state, body.map_id)
+    stored = await get_map(state, body.map_id, principal=principal)
     items = await _run(state, request, stored, [(q.start, q.goal) for q in body.queries], body.options,
                        grid_path=body.include_grid_path)
     rid = request_id(request)
@@ -168,13 +169,17 @@ def _point(text: str, name: str) -> tuple[float, float]:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
         raise ApiError(422, "validation_error", f"{name} {text!r} is not 'X,Y' numbers", field=name,
-                       value=text) from None
+                       value=text[:80]) from None
+    if not all(math.isfinite(v) and abs(v) <= 1e9 for v in (x, y)):  # the bounds of the JSON routes
+        raise ApiError(422, "validation_error", f"{name} {text!r} must be finite numbers within +-1e9",
+                       field=name, value=text[:80])
     return x, y
 
 
 @router.get("/render", response_class=Response, summary="The plan drawn on its map, as PNG",
             responses={200: {"content": {"image/png": {}}}, **_ERRORS})
-async def plan_render(request: Request, state: State, map_id: str, start: str = Query(..., examples=["25,25"]),
+async def plan_render(request: Request, state: State, principal: Principal, map_id: str,
+                      start: str = Query(..., examples=["25,25"]),
                       goal: str = Query(..., examples=["180,280"]),
                       options: str | None = Query(None, description="PlanOptions as JSON",
                                                   examples=['{"smoothing": "apf"}']),
@@ -182,7 +187,7 @@ async def plan_render(request: Request, state: State, map_id: str, start: str = 
                       ) -> Response:
     """A GET so a browser can show it: grid path (light blue), key nodes (orange), smoothed path (green)."""
     opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
-    stored = await get_map(state, map_id)
+    stored = await get_map(state, map_id, principal=principal)
     png = _one(await _run(state, request, stored, [(_point(start, "start"), _point(goal, "goal"))], opts,
                           op="render", scale=scale))
     return Response(png, media_type="image/png")

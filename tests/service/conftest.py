@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 from collections.abc import Iterator
 
 import pytest
@@ -23,7 +24,7 @@ def _client(**settings: object) -> Iterator[TestClient]:
 def client() -> Iterator[TestClient]:
     """Two workers, small limits so the limit errors are cheap to reach."""
     yield from _client(workers=2, debug_endpoints=True, max_upload_bytes=300_000, max_map_pixels=600 * 600,
-                       max_batch=5, request_timeout_s=20)
+                       max_batch=5, request_timeout_s=20, max_json_bytes=100_000)
 
 
 @pytest.fixture(scope="session")
@@ -40,7 +41,12 @@ def map_id(client: TestClient) -> str:
 
 
 @pytest.fixture(scope="session")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A real ``fusion-planner serve`` on 127.0.0.1 (2 workers); always stopped at the end."""
-    with run_server(tmp_path_factory.mktemp("server")) as (url, _):
-        yield url
+def server_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, subprocess.Popen]]:
+    """A real ``fusion-planner serve`` on 127.0.0.1 (2 workers), (url, process); always stopped at the end."""
+    with run_server(tmp_path_factory.mktemp("server")) as (url, proc):
+        yield url, proc
+
+
+@pytest.fixture(scope="session")
+def server(server_process: tuple[str, subprocess.Popen]) -> str:
+    return server_process[0]

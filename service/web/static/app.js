@@ -39,13 +39,32 @@
     }
   }
 
-  async function request(url, init) {
+  // With FUSION_API_KEYS on the server, the API needs "Authorization: Bearer <key>": the page asks for the
+  // key on the first 401 and keeps it for this browser tab only (sessionStorage).
+  const KEY_ITEM = "fusion-planner-api-key";
+
+  function withKey(init) {
+    const key = window.sessionStorage.getItem(KEY_ITEM);
+    if (!key) return init;
+    const headers = new Headers((init && init.headers) || {});
+    headers.set("Authorization", "Bearer " + key);
+    return Object.assign({}, init || {}, { headers: headers });
+  }
+
+  async function request(url, init, retried) {
     let response;
     try {
-      response = await fetch(url, init);
+      response = await fetch(url, withKey(init));
     } catch (exc) {
       throw new ApiProblem("Could not reach the service (" + (exc && exc.message ? exc.message : exc) + ").",
                            "network_error");
+    }
+    if (response.status === 401 && !retried) {
+      const key = window.prompt("This service needs an API key:");
+      if (key) {
+        window.sessionStorage.setItem(KEY_ITEM, key.trim());
+        return request(url, init, true);
+      }
     }
     if (response.ok) return response;
     let body = null;

@@ -1,0 +1,480 @@
+"""The bad-input corpus: hostile or broken uploads and requests, each with the answer the service owes.
+
+Everything is generated here (no large files in the repository): the decompression bomb is a valid PNG
+whose IHDR claims 50000 x 50000 pixels over a few bytes of IDAT. ``cases(...)`` builds the corpus for a
+service with the given limits; each ``Case`` is one request and the 4xx (status, error code, and the
+field or text the message must name) it must get.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import struct
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def png_with_header(
+    width: int, height: int, *, bit_depth: int = 8, colour: int = 0, idat: bytes | None = None
+) -> bytes:
+    """A PNG whose IHDR says ``width x height``, with a tiny (valid zlib) IDAT: a decompression bomb when
+    the size is large (decoding would allocate width * height bytes)."""
+    ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, colour, 0, 0, 0)
+    body = idat if idat is not None else zlib.compress(b"\x00" * 1024, 9)
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", body) + _chunk(b"IEND", b"")
+
+
+def _img(ext: str, img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(ext, img)
+    assert ok
+    return buf.tobytes()
+
+
+def _grey(h: int = 24, w: int = 32) -> np.ndarray:
+    img = np.full((h, w), 255, np.uint8)
+    img[:, w // 2] = 0
+    return img
+
+
+@dataclass
+class Upload:
+    """A map upload that must be accepted (converted) with this size."""
+
+    name: str
+    data: bytes
+    width: int
+    height: int
+
+
+def convertible_uploads() -> list[Upload]:
+    """Images that are not 8-bit grey but must be converted: colour, alpha, 16-bit, 1-bit, other formats."""
+    g = _grey()
+    colour = cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)
+    colour[2, 2] = (0, 0, 255)
+    rgba = cv2.cvtColor(g, cv2.COLOR_GRAY2BGRA)
+    rgba[..., 3] = 255
+    rgba[:4, :4, 3] = 0  # transparent corner
+    return [
+        Upload("colour.png", _img(".png", colour), 32, 24),
+        Upload("alpha.png", _img(".png", rgba), 32, 24),
+        Upload("grey16.png", _img(".png", g.astype(np.uint16) * 257), 32, 24),
+        Upload("grey16.pgm", _img(".pgm", g.astype(np.uint16) * 257), 32, 24),
+        Upload("colour.ppm", _img(".ppm", colour), 32, 24),
+        Upload("colour.jpg", _img(".jpg", colour), 32, 24),
+        Upload("colour.bmp", _img(".bmp", colour), 32, 24),
+        Upload("bilevel.pbm", b"P1\n4 3\n0 0 0 0\n0 1 1 0\n0 0 0 0\n", 4, 3),
+    ]
+
+
+@dataclass
+class Case:
+    name: str
+    method: str
+    path: str  # may hold {map_id}
+    status: int
+    code: str
+    names: str | None = None  # the message or the field must name this
+    kwargs: dict[str, Any] = field(default_factory=dict)  # httpx request arguments (json, files, ...)
+
+    def request(self, client: Any, map_id: str) -> Any:
+        kw = dict(self.kwargs)
+        if "json" in kw:  # sent as text: NaN and Infinity are not JSON, so no encoder would produce them
+            text = json.dumps(kw.pop("json"), allow_nan=True).replace("{map_id}", map_id)
+            kw["content"] = text.encode()
+            kw["headers"] = {"content-type": "application/json", **kw.get("headers", {})}
+        if "params" in kw:
+            kw["params"] = {
+                k: (v.replace("{map_id}", map_id) if isinstance(v, str) else v) for k, v in kw["params"].items()
+            }
+        return client.request(self.method, self.path.replace("{map_id}", map_id), **kw)
+
+
+def _file(name: str, data: bytes, ctype: str = "application/octet-stream") -> dict[str, Any]:
+    return {"files": {"file": (name, data, ctype)}}
+
+
+def _zip(members: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def upload_cases(*, max_map_pixels: int) -> list[Case]:
+    good = _img(".png", _grey())
+    rng = np.random.default_rng(6)
+    side = int(max_map_pixels**0.5) + 10  # just over the pixel limit
+    jpeg_head = _img(".jpg", _grey())
+    bmp_huge = bytearray(_img(".bmp", _grey()))
+    bmp_huge[18:26] = struct.pack("<ii", 60000, -60000)  # top-down rows, 3.6 gigapixels
+    u = "/v1/maps"
+    return [
+        Case("upload-empty", "POST", u, 400, "invalid_map", "empty", _file("e.png", b"")),
+        Case("upload-truncated-png", "POST", u, 400, "invalid_map", "PNG", _file("t.png", good[:20])),
+        Case(
+            "upload-png-garbage-body", "POST", u, 400, "invalid_map", None, _file("g.png", good[:33] + rng.bytes(200))
+        ),
+        Case(
+            "upload-random-bytes",
+            "POST",
+            u,
+            415,
+            "unsupported_media_type",
+            "not a PNG",
+            _file("r.bin", b"\x13\x37" + rng.bytes(4096)),
+        ),
+        Case("upload-text", "POST", u, 415, "unsupported_media_type", "hello", _file("t.txt", b"hello map")),
+        Case("upload-gif", "POST", u, 415, "unsupported_media_type", "GIF", _file("m.gif", b"GIF89a" + rng.bytes(64))),
+        Case("upload-tiff", "POST", u, 415, "unsupported_media_type", None, _file("m.tif", b"II*\x00" + rng.bytes(64))),
+        Case(
+            "upload-webp",
+            "POST",
+            u,
+            415,
+            "unsupported_media_type",
+            None,
+            _file("m.webp", b"RIFF\x00\x01\x00\x00WEBPVP8 " + rng.bytes(64)),
+        ),
+        Case(
+            "upload-pdf", "POST", u, 415, "unsupported_media_type", None, _file("m.pdf", b"%PDF-1.7\n" + rng.bytes(64))
+        ),
+        Case(
+            "upload-bomb-png",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "50000x50000",
+            _file("bomb.png", png_with_header(50000, 50000)),
+        ),
+        Case(
+            "upload-bomb-png-16bit-rgba",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "max_map_pixels",
+            _file("bomb16.png", png_with_header(side, side, bit_depth=16, colour=6)),
+        ),
+        Case("upload-bomb-bmp", "POST", u, 413, "payload_too_large", "60000x60000", _file("bomb.bmp", bytes(bmp_huge))),
+        Case(
+            "upload-bomb-pgm",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "max_map_pixels",
+            _file("bomb.pgm", f"P5\n{side} {side}\n255\n".encode() + b"\x00" * 64),
+        ),
+        Case(
+            "upload-bomb-movingai",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "max_map_pixels",
+            _file("bomb.map", f"type octile\nheight {side}\nwidth {side}\nmap\n".encode() + b"." * 64),
+        ),
+        Case("upload-png-zero-size", "POST", u, 400, "invalid_map", "0x0", _file("z.png", png_with_header(0, 0))),
+        Case("upload-jpeg-truncated", "POST", u, 400, "invalid_map", "JPEG", _file("t.jpg", jpeg_head[:6])),
+        Case(
+            "upload-movingai-no-size", "POST", u, 400, "invalid_map", "height", _file("m.map", b"type octile\nmap\n...")
+        ),
+        Case("upload-pgm-no-size", "POST", u, 400, "invalid_map", "PGM", _file("m.pgm", b"P5\n#only a comment\n")),
+        Case(
+            "upload-zip-garbage", "POST", u, 400, "invalid_map", "zip", _file("m.zip", b"PK\x03\x04" + rng.bytes(100))
+        ),
+        Case("upload-zip-no-yaml", "POST", u, 400, "invalid_map", "yaml", _file("m.zip", _zip({"a.png": good}))),
+        Case("upload-json-body", "POST", u, 415, "unsupported_media_type", "multipart", {"json": {"file": "x"}}),
+        Case(
+            "upload-wrong-field",
+            "POST",
+            u,
+            422,
+            "validation_error",
+            "file",
+            {"files": {"image_file": ("m.png", good, "image/png")}},
+        ),
+        Case(
+            "upload-plain-text-ctype",
+            "POST",
+            u,
+            415,
+            "unsupported_media_type",
+            "text/plain",
+            {"content": good, "headers": {"content-type": "text/plain"}},
+        ),
+    ]
+
+
+def _plan(**over: Any) -> dict[str, Any]:
+    return {"json": {"map_id": "{map_id}", "start": [2, 30], "goal": [60, 30], **over}}
+
+
+def request_cases(*, max_batch: int, max_json_bytes: int) -> list[Case]:
+    p, b = "/v1/plan", "/v1/plan/batch"
+    nan, inf = float("nan"), float("inf")
+    deep = {"map_id": "{map_id}", "start": [2, 30], "goal": [60, 30], "options": {}}
+    node: Any = deep["options"]
+    for _ in range(200):
+        node["x"] = {}
+        node = node["x"]
+    huge = {"map_id": "{map_id}", "start": [2, 30], "goal": [60, 30], "pad": "x" * (max_json_bytes + 10)}
+    q = {"start": [2, 30], "goal": [60, 30]}
+    return [
+        Case("start-nan", "POST", p, 422, "validation_error", "start", _plan(start=[nan, 1])),
+        Case("goal-inf", "POST", p, 422, "validation_error", "goal", _plan(goal=[inf, 1])),
+        Case("start-minus-inf", "POST", p, 422, "validation_error", "start", _plan(start=[-inf, 1])),
+        Case("start-huge-float", "POST", p, 422, "validation_error", "start", _plan(start=[1e300, 1])),
+        Case("start-huge-int", "POST", p, 422, "validation_error", "start", _plan(start=[10**30, 1])),
+        Case("start-non-integer", "POST", p, 422, "validation_error", "start", _plan(start=[1.5, 1])),
+        Case("start-string", "POST", p, 422, "validation_error", "start", _plan(start=["a", 1])),
+        Case("start-three-numbers", "POST", p, 422, "validation_error", "start", _plan(start=[1, 2, 3])),
+        Case("start-negative", "POST", p, 422, "start_outside_map", "start", _plan(start=[-1, 5])),
+        Case("goal-outside", "POST", p, 422, "goal_outside_map", "goal", _plan(goal=[100000, 5])),
+        Case(
+            "missing-goal",
+            "POST",
+            p,
+            422,
+            "validation_error",
+            "goal",
+            {"json": {"map_id": "{map_id}", "start": [2, 30]}},
+        ),
+        Case(
+            "missing-map-id", "POST", p, 422, "validation_error", "map_id", {"json": {"start": [2, 30], "goal": [1, 1]}}
+        ),
+        Case("extra-field", "POST", p, 422, "validation_error", "colour", _plan(colour="red")),
+        Case("unknown-option", "POST", p, 422, "validation_error", "bogus", _plan(options={"bogus": 1})),
+        Case(
+            "negative-radius", "POST", p, 422, "validation_error", "robot_radius", _plan(options={"robot_radius": -1})
+        ),
+        Case("zero-step", "POST", p, 422, "validation_error", "step_size", _plan(options={"step_size": 0})),
+        Case("nan-timeout", "POST", p, 422, "validation_error", "timeout_s", _plan(options={"timeout_s": nan})),
+        Case(
+            "inf-gain", "POST", p, 422, "validation_error", "attractive_gain", _plan(options={"attractive_gain": inf})
+        ),
+        Case(
+            "huge-expansions",
+            "POST",
+            p,
+            422,
+            "validation_error",
+            "max_expansions",
+            _plan(options={"max_expansions": 10**30}),
+        ),
+        Case(
+            "negative-expansions",
+            "POST",
+            p,
+            422,
+            "validation_error",
+            "max_expansions",
+            _plan(options={"max_expansions": -5}),
+        ),
+        Case("bad-heuristic", "POST", p, 422, "validation_error", "heuristic", _plan(options={"heuristic": "x"})),
+        Case("options-not-object", "POST", p, 422, "validation_error", "options", _plan(options=[1, 2])),
+        Case("body-is-a-list", "POST", p, 422, "validation_error", None, {"json": [1, 2, 3]}),
+        Case(
+            "body-not-json",
+            "POST",
+            p,
+            422,
+            "validation_error",
+            "JSON",
+            {"content": b"{nope", "headers": {"content-type": "application/json"}},
+        ),
+        Case(
+            "body-not-utf8",
+            "POST",
+            p,
+            422,
+            "validation_error",
+            None,
+            {"content": b'{"map_id": "\xff\xfe"}', "headers": {"content-type": "application/json"}},
+        ),
+        Case("deep-json", "POST", p, 422, "validation_error", "max_json_depth", {"json": deep}),
+        Case(
+            "deep-json-arrays",
+            "POST",
+            b,
+            422,
+            "validation_error",
+            "max_json_depth",
+            {"content": b"[" * 50_000 + b"]" * 50_000, "headers": {"content-type": "application/json"}},
+        ),
+        Case("huge-json", "POST", p, 413, "payload_too_large", "max_json_bytes", {"json": huge}),
+        Case(
+            "wrong-content-type",
+            "POST",
+            p,
+            415,
+            "unsupported_media_type",
+            "text/plain",
+            {"content": b"start=1", "headers": {"content-type": "text/plain"}},
+        ),
+        Case("unknown-map", "POST", p, 404, "map_not_found", "map_id", _plan(map_id="0" * 32)),
+        Case("malformed-map-id", "POST", p, 404, "map_not_found", "map_id", _plan(map_id="../../etc/passwd")),
+        Case("very-long-map-id", "POST", p, 404, "map_not_found", "map_id", _plan(map_id="a" * 5000)),
+        Case("map-id-not-string", "POST", p, 422, "validation_error", "map_id", _plan(map_id=12)),
+        Case(
+            "batch-too-big",
+            "POST",
+            b,
+            422,
+            "validation_error",
+            "max_batch",
+            {"json": {"map_id": "{map_id}", "queries": [q] * (max_batch + 1)}},
+        ),
+        Case(
+            "batch-empty",
+            "POST",
+            b,
+            422,
+            "validation_error",
+            "queries",
+            {"json": {"map_id": "{map_id}", "queries": []}},
+        ),
+        Case(
+            "batch-nan",
+            "POST",
+            b,
+            422,
+            "validation_error",
+            "start",
+            {"json": {"map_id": "{map_id}", "queries": [{"start": [nan, 1], "goal": [1, 1]}]}},
+        ),
+        Case(
+            "batch-unknown-map",
+            "POST",
+            b,
+            404,
+            "map_not_found",
+            "map_id",
+            {"json": {"map_id": "f" * 32, "queries": [q]}},
+        ),
+        Case(
+            "render-nan",
+            "GET",
+            "/v1/plan/render",
+            422,
+            "validation_error",
+            "start",
+            {"params": {"map_id": "{map_id}", "start": "nan,1", "goal": "60,30"}},
+        ),
+        Case(
+            "render-huge",
+            "GET",
+            "/v1/plan/render",
+            422,
+            "validation_error",
+            "start",
+            {"params": {"map_id": "{map_id}", "start": "1e300,1", "goal": "60,30"}},
+        ),
+        Case(
+            "render-scale-zero",
+            "GET",
+            "/v1/plan/render",
+            422,
+            "validation_error",
+            "scale",
+            {"params": {"map_id": "{map_id}", "start": "2,30", "goal": "60,30", "scale": 0}},
+        ),
+        Case(
+            "render-bad-options",
+            "GET",
+            "/v1/plan/render",
+            422,
+            "validation_error",
+            "options",
+            {"params": {"map_id": "{map_id}", "start": "2,30", "goal": "60,30", "options": "[[[["}},
+        ),
+        Case(
+            "multipart-nan",
+            "POST",
+            p,
+            422,
+            "validation_error",
+            "start",
+            {
+                "files": {"map": ("m.png", _img(".png", _grey(64, 64)), "image/png")},
+                "data": {"request": '{"start": [NaN, 1], "goal": [1, 1]}'},
+            },
+        ),
+        Case(
+            "multipart-bomb",
+            "POST",
+            p,
+            413,
+            "payload_too_large",
+            "50000x50000",
+            {
+                "files": {"map": ("bomb.png", png_with_header(50000, 50000), "image/png")},
+                "data": {"request": '{"start": [1, 1], "goal": [2, 2]}'},
+            },
+        ),
+        Case("get-unknown-map", "GET", "/v1/maps/" + "e" * 32, 404, "map_not_found", "map_id"),
+        Case("get-map-path-traversal", "GET", "/v1/maps/%2E%2E%2Fx", 404, "not_found", "no route"),
+        Case("get-map-control-chars", "GET", "/v1/maps/%00%01%FF", 404, "map_not_found", "map_id"),
+        Case("image-unknown-map", "GET", "/v1/maps/nope/image", 404, "map_not_found", "map_id"),
+        Case("delete-unknown-map", "DELETE", "/v1/maps/nope", 404, "map_not_found", "map_id"),
+        Case("list-limit-zero", "GET", "/v1/maps", 422, "validation_error", "limit", {"params": {"limit": 0}}),
+    ]
+
+
+def cases(*, max_map_pixels: int, max_batch: int, max_json_bytes: int) -> list[Case]:
+    return upload_cases(max_map_pixels=max_map_pixels) + request_cases(
+        max_batch=max_batch, max_json_bytes=max_json_bytes
+    )
+
+
+def rss_kb(pid: int) -> int:
+    """VmRSS of a process, kB (Linux /proc)."""
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def tree_pids(pid: int) -> list[int]:
+    """``pid`` and all its descendants (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(children.get(p, []))
+    return out
+
+
+def zombies(pid: int) -> list[int]:
+    out = []
+    for p in tree_pids(pid):
+        try:
+            with open(f"/proc/{p}/stat") as fh:
+                if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    out.append(p)
+        except OSError:
+            pass
+    return out

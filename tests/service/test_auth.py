@@ -1,0 +1,167 @@
+"""API keys and map ownership: in process, with the Redis store against a real redis-server, and end to
+end with the SDK against a real server. The rule: you can use a map if you have its content or its owner's
+key; anyone else is told the map does not exist (404, so ids cannot be probed)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from service_testlib import RedisServer, png, run_server, wait_ready, wall_map
+
+from clients import MapNotFoundError, Planner, UnauthorizedError
+from service.app import create_app
+from service.auth import ApiKeys, principal_of
+from service.config import Settings
+from service.store import RedisMapStore, StoredMap
+
+A, B = {"Authorization": "Bearer key-a"}, {"Authorization": "Bearer key-b"}
+PLAN = {"start": [2, 30], "goal": [60, 30]}
+
+
+@pytest.fixture(scope="module")
+def keyed() -> TestClient:
+    app = create_app(Settings(workers=1, api_keys=["key-a", "key-b"], metrics_require_key=True))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        yield c
+
+
+def test_keys_parse_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FUSION_API_KEYS", " key-a, key-b ,,")
+    assert Settings().api_keys == ["key-a", "key-b"]
+    monkeypatch.delenv("FUSION_API_KEYS")
+    assert Settings().api_keys == []
+
+
+def test_key_checks() -> None:
+    keys = ApiKeys(["key-a", "key-b"])
+    assert keys.principal(b"Bearer key-b") == principal_of("key-b") == hashlib.sha256(b"key-b").hexdigest()
+    for bad in (None, b"", b"Bearer", b"Bearer key-", b"Bearer key-ab", b"Basic key-a", b"key-a"):
+        assert keys.principal(bad) is None, bad
+    assert keys.principal(b"bearer  key-a ") == principal_of("key-a")
+    assert ApiKeys([]).principal(None) == "anonymous" and not ApiKeys([]).protects("/v1/plan")
+
+
+def test_every_v1_route_needs_a_key(keyed: TestClient) -> None:
+    c = keyed
+    for method, path in (("GET", "/v1/maps"), ("POST", "/v1/maps"), ("GET", "/v1/maps/x"), ("DELETE", "/v1/maps/x"),
+                         ("GET", "/v1/maps/x/image"), ("POST", "/v1/plan"), ("POST", "/v1/plan/batch"),
+                         ("GET", "/v1/plan/render"), ("GET", "/v1/nowhere"), ("GET", "/metrics")):
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic a2V5LWE="}):
+            r = c.request(method, path, headers=headers)
+            assert r.status_code == 401, (method, path, r.text[:200])
+            assert r.headers["www-authenticate"].startswith("Bearer")
+            assert r.json()["error"]["code"] == "unauthorized" and r.json()["error"]["request_id"]
+    for path in ("/healthz", "/readyz", "/docs", "/redoc", "/openapi.json", "/", "/ui/examples"):
+        assert c.get(path).status_code == 200, path
+    assert c.get("/metrics", headers=A).status_code == 200
+    assert c.get("/v1/maps", headers=A).status_code == 200
+
+
+def test_metrics_stay_open_unless_asked() -> None:
+    app = create_app(Settings(workers=1, api_keys=["k"]))
+    with TestClient(app) as c:
+        assert c.get("/metrics").status_code == 200 and c.get("/v1/maps").status_code == 401
+
+
+def test_a_map_belongs_to_the_keys_that_uploaded_it(keyed: TestClient) -> None:
+    c = keyed
+    free = wall_map()
+    r = c.post("/v1/maps", files={"file": ("a.png", png(free))}, headers=A)
+    assert r.status_code == 201
+    map_id = r.json()["map_id"]
+    assert [m["map_id"] for m in c.get("/v1/maps", headers=A).json()["maps"]] == [map_id]
+    assert c.get("/v1/maps", headers=B).json()["maps"] == []
+    # B does not have it: everything by id is "not found", exactly like an unknown id
+    unknown = c.get("/v1/maps/" + "0" * 32, headers=B)
+    for method, path, kw in (("GET", f"/v1/maps/{map_id}", {}), ("GET", f"/v1/maps/{map_id}/image", {}),
+                             ("DELETE", f"/v1/maps/{map_id}", {}),
+                             ("POST", "/v1/plan", {"json": {"map_id": map_id, **PLAN}}),
+                             ("POST", "/v1/plan/batch", {"json": {"map_id": map_id, "queries": [PLAN]}}),
+                             ("GET", "/v1/plan/render", {"params": {"map_id": map_id, "start": "2,30",
+                                                                    "goal": "60,30"}})):
+        r = c.request(method, path, headers=B, **kw)
+        assert r.status_code == 404 and r.json()["error"]["code"] == "map_not_found", (method, path, r.text)
+        assert set(r.json()["error"]) == set(unknown.json()["error"])
+    assert c.post("/v1/plan", json={"map_id": map_id, **PLAN}, headers=A).status_code == 200
+    # B has the content: a single-shot plan with it works and makes B an owner too
+    r = c.post("/v1/plan", files={"map": ("b.png", png(free))}, data={"request": json.dumps(PLAN)}, headers=B)
+    assert r.status_code == 200 and r.json()["map_id"] == map_id
+    assert c.get(f"/v1/maps/{map_id}", headers=B).status_code == 200
+    assert c.post("/v1/plan", json={"map_id": map_id, **PLAN}, headers=B).status_code == 200
+    # deleting lets go of the caller's ownership; the map goes with its last owner
+    assert c.delete(f"/v1/maps/{map_id}", headers=B).status_code == 204
+    assert c.get(f"/v1/maps/{map_id}", headers=B).status_code == 404
+    assert c.get(f"/v1/maps/{map_id}", headers=A).status_code == 200
+    assert c.delete(f"/v1/maps/{map_id}", headers=A).status_code == 204
+    assert c.get(f"/v1/maps/{map_id}", headers=A).status_code == 404
+    # uploading again (the same content) by B: B owns it, A does not any more
+    assert c.post("/v1/maps", files={"file": ("b.png", png(free))}, headers=B).status_code == 201
+    assert c.get(f"/v1/maps/{map_id}", headers=A).status_code == 404
+
+
+def test_the_store_keeps_hashes_not_keys(keyed: TestClient) -> None:
+    c = keyed
+    r = c.post("/v1/maps", files={"file": ("h.png", png(wall_map(40)))}, headers=A)
+    store = c.app.state.fusion.store
+    owners = store._owners[r.json()["map_id"]]
+    assert owners == {principal_of("key-a")} and "key-a" not in repr(store._owners)
+
+
+@pytest.fixture(scope="module")
+def redis_server(tmp_path_factory: pytest.TempPathFactory):
+    server = RedisServer(tmp_path_factory.mktemp("redis-auth"))
+    server.start()
+    yield server
+    server.stop()
+
+
+def test_owners_live_in_redis_next_to_the_map(redis_server: RedisServer) -> None:
+    one = RedisMapStore(redis_server.url, ttl_s=30, local_bytes=1 << 20)
+    two = RedisMapStore(redis_server.url, ttl_s=30, local_bytes=1 << 20)  # another replica
+    item = StoredMap.from_free("c" * 32, wall_map())
+    a, b = principal_of("key-a"), principal_of("key-b")
+    assert one.put(item, a)
+    assert two.owns(item.map_id, a) and not two.owns(item.map_id, b)
+    assert [m.map_id for m in two.owned(a, 10)] == [item.map_id] and two.owned(b, 10) == []
+    r = one._redis
+    assert r.smembers(one.OWNERS + item.map_id) == {a.encode()}  # the hash, never the key
+    assert 0 < r.ttl(one.OWNERS + item.map_id) <= 30 and 0 < r.ttl(one.PREFIX + item.map_id) <= 30
+    assert not two.put(item, b) and one.owns(item.map_id, b)  # a second uploader, seen by the first replica
+    assert two.disown(item.map_id, a) and r.exists(one.PREFIX + item.map_id)  # b still owns it
+    assert not one.owns(item.map_id, a) or one.local.owns(item.map_id, a)  # (a's local cache may lag)
+    assert one.disown(item.map_id, b) and not r.exists(one.PREFIX + item.map_id, one.OWNERS + item.map_id)
+    assert one.get(item.map_id) is None and two.owned(b, 10) == []
+
+
+def test_keys_end_to_end_with_the_sdk_and_redis(redis_server: RedisServer, tmp_path) -> None:
+    """A real server with keys and the Redis store, driven by the SDK (which sends the key)."""
+    env = {"FUSION_API_KEYS": "key-a,key-b", "FUSION_REDIS_URL": redis_server.url, "FUSION_MAP_TTL_S": "60"}
+    free = wall_map(56)
+    free[5, 5] = False  # a map no other test uploads
+    with run_server(tmp_path, workers=1, env=env) as (url, _):
+        with Planner(url, api_key="key-a") as pa, Planner(url, api_key="key-b") as pb, Planner(url) as anon:
+            result = pa.plan(free, (2, 30), (50, 30))
+            assert result.path_length > 48
+            map_id = result.map_id
+            assert pa.get_map(map_id).width == 56
+            with pytest.raises(UnauthorizedError) as e:
+                anon.plan(map_id, (2, 30), (50, 30))
+            assert e.value.status == 401
+            with pytest.raises(MapNotFoundError):  # B has only the id: not enough
+                pb.get_map(map_id)
+            with pytest.raises(MapNotFoundError):
+                pb.plan(map_id, (2, 30), (50, 30))
+            assert pb.plan(free, (2, 30), (50, 30)).map_id == map_id  # B has the content: it uploads, then plans
+            assert pb.get_map(map_id).map_id == map_id
+            assert anon.health().status == "ok" and anon.ready().status == "ready"
+        with httpx.Client(base_url=url, timeout=10, headers=A) as c:
+            ids = [m["map_id"] for m in c.get("/v1/maps").json()["maps"]]
+            assert map_id in ids
+            owners = RedisMapStore(redis_server.url, ttl_s=60, local_bytes=1 << 20)._redis.smembers(
+                RedisMapStore.OWNERS + map_id)
+            assert owners == {principal_of("key-a").encode(), principal_of("key-b").encode()}

@@ -1,0 +1,192 @@
+"""Overload and faults against a real ``fusion-planner serve``: a burst of heavy plans past the backlog,
+deadlines, stalled and slow clients, and a body over the limit cut off while it streams."""
+
+from __future__ import annotations
+
+import re
+import socket
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from service_testlib import SLOW_QUERY, png, run_server, serpentine, wait_ready, wall_map
+
+from service.app import create_app
+from service.config import Settings
+
+QUICK = {"start": [0, 0], "goal": [5, 6]}
+ENV = {"FUSION_BACKLOG": "2", "FUSION_REQUEST_TIMEOUT_S": "3", "FUSION_KILL_GRACE_S": "0.5",
+       "FUSION_CLIENT_TIMEOUT_S": "1.5", "FUSION_KEEP_ALIVE_S": "1", "FUSION_MAX_UPLOAD_BYTES": "100000"}
+
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory: pytest.TempPathFactory):
+    """Two workers, backlog 2, 3 s deadline, 1.5 s client timeout, 1 s keep-alive, 100 kB uploads."""
+    with run_server(tmp_path_factory.mktemp("faults"), workers=2, env=ENV) as (url, proc):
+        with httpx.Client(base_url=url, timeout=30) as c:
+            map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine()))}).json()["map_id"]
+        yield url, map_id
+
+
+def gauge(text: str, name: str) -> float:
+    m = re.search(rf"^{name} (\S+)$", text, re.M)
+    assert m, name
+    return float(m.group(1))
+
+
+def wait_idle(c: httpx.Client, workers: int, timeout: float = 60) -> dict:
+    """Until the pool has nothing queued or running and every worker is up; the debug view then."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        text = c.get("/metrics").text
+        if (gauge(text, "fusion_pool_queue_depth") == 0 and gauge(text, "fusion_pool_busy_workers") == 0
+                and gauge(text, "fusion_pool_ready_workers") == workers):
+            return c.get("/v1/_debug/workers").json()
+        time.sleep(0.1)
+    raise AssertionError(f"the pool did not go idle: {c.get('/v1/_debug/workers').json()}")
+
+
+def test_burst_past_the_backlog_is_refused_at_once_and_leaves_nothing_behind(faulty) -> None:
+    url, map_id = faulty
+    slow = {"map_id": map_id, **SLOW_QUERY}
+    with httpx.Client(base_url=url, timeout=30) as c:
+        before = wait_idle(c, 2)
+
+        def one(_: int) -> tuple[int, float, httpx.Response]:
+            with httpx.Client(base_url=url, timeout=30) as c2:
+                t0 = time.monotonic()
+                r = c2.post("/v1/plan", json=slow)
+                return r.status_code, time.monotonic() - t0, r
+
+        with ThreadPoolExecutor(12) as ex:
+            results = list(ex.map(one, range(12)))
+        codes = sorted(code for code, _, _ in results)
+        # 2 plans run and 2 wait (backlog): those 4 end at the 3 s deadline; the other 8 are refused at once
+        assert codes.count(503) >= 6 and set(codes) <= {503, 504}, codes
+        for code, elapsed, r in results:
+            if code == 503:
+                assert r.json()["error"]["code"] == "overloaded" and r.headers["retry-after"] == "1"
+                assert elapsed < 1.0, f"503 after {elapsed:.2f} s"
+            else:
+                assert r.json()["error"]["code"] == "timeout" and elapsed < 6, (elapsed, r.text[:200])
+        after = wait_idle(c, 2)  # nothing queued, nothing running, every slot has a live worker
+        assert len(after["pids"]) == len(before["pids"]) == 2 and all(after["pids"])
+        text = c.get("/metrics").text
+        assert gauge(text, "fusion_pool_rejected_total") >= codes.count(503)
+        for _ in range(4):
+            r = c.post("/v1/plan", json={"map_id": map_id, **QUICK})
+            assert r.status_code == 200, r.text[:300]
+
+
+def test_deadline_is_504_and_the_same_worker_serves_on() -> None:
+    """A search still running at the deadline stops itself (its time budget is the deadline): 504, and the
+    same worker process (no kill, no restart) plans the next request."""
+    app = create_app(Settings(workers=1, request_timeout_s=0.3, kill_grace_s=3.0, debug_endpoints=True))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine(2000)))}).json()["map_id"]
+        before = c.get("/v1/_debug/workers").json()
+        t0 = time.monotonic()
+        r = c.post("/v1/plan", json={"map_id": map_id, "start": [0, 0], "goal": [0, 1999],
+                                     "options": {"search": "astar", "heuristic": "octile"}})
+        assert r.status_code == 504 and r.json()["error"]["code"] == "timeout", r.text[:300]
+        assert time.monotonic() - t0 < 2.5
+        ok = c.post("/v1/plan", json={"map_id": map_id, **QUICK})
+        assert ok.status_code == 200, ok.text[:300]
+        after = c.get("/v1/_debug/workers").json()
+        assert after["pids"] == before["pids"] and after["restarts"] == before["restarts"]
+
+
+def _connect(url: str) -> socket.socket:
+    host, port = url.removeprefix("http://").split(":")
+    s = socket.create_connection((host, int(port)), timeout=10)
+    return s
+
+
+def _closed_within(s: socket.socket, limit: float) -> tuple[float, bytes]:
+    """Read until the server closes; (seconds it took, what it sent)."""
+    t0, data = time.monotonic(), b""
+    s.settimeout(limit)
+    try:
+        while chunk := s.recv(65536):
+            data += chunk
+    except (TimeoutError, ConnectionResetError):
+        pass
+    return time.monotonic() - t0, data
+
+
+def test_stalled_clients_are_cut_off_and_block_no_one(faulty) -> None:
+    """Three stalled clients (nothing sent; half a request head; a complete head and part of the body) and
+    an idle keep-alive connection: other clients plan meanwhile, and each stalled one is disconnected
+    within client_timeout_s (1.5 s) or keep_alive_s (1 s), plus a margin."""
+    url, map_id = faulty
+    silent, half_head, half_body = _connect(url), _connect(url), _connect(url)
+    half_head.sendall(b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: appl")
+    half_body.sendall(b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                      b"Content-Length: 500\r\n\r\n{\"map_id\": \"")
+    out: dict = {}
+    threads = [threading.Thread(target=lambda n=n, s=s: out.setdefault(n, _closed_within(s, 8)))
+               for n, s in (("silent", silent), ("half_head", half_head), ("half_body", half_body))]
+    for t in threads:
+        t.start()
+    with httpx.Client(base_url=url, timeout=10) as c:
+        t0 = time.monotonic()
+        r = c.post("/v1/plan", json={"map_id": map_id, **QUICK})  # served while the three hang
+        assert r.status_code == 200 and time.monotonic() - t0 < 1.0, r.text[:200]
+    for t in threads:
+        t.join(10)
+    for name in ("silent", "half_head", "half_body"):
+        took, data = out[name]
+        assert took < 4.0, (name, took)
+    assert out["silent"][1] == b"" and out["half_head"][1] == b""
+    assert b" 408 " in out["half_body"][1].split(b"\r\n", 1)[0] and b"request_timeout" in out["half_body"][1]
+    # an idle keep-alive connection is closed after keep_alive_s
+    idle = _connect(url)
+    idle.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+    took, data = _closed_within(idle, 8)
+    assert data.startswith(b"HTTP/1.1 200") and took < 3.0, took
+    for s in (silent, half_head, half_body, idle):
+        s.close()
+
+
+def test_body_over_the_limit_is_refused_while_it_streams(faulty) -> None:
+    """A chunked upload of 20 MB (no Content-Length, so only counting can catch it) against a 100 kB limit,
+    sent at ~3 MB/s: the 413 comes back after the first ~100 kB, long before the body could be complete,
+    and the server stops reading (the connection is closed)."""
+    url, _ = faulty
+    s = _connect(url)
+    boundary = b"fusionboundary"
+    s.sendall(b"POST /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nTransfer-Encoding: chunked\r\n"
+              b"Content-Type: multipart/form-data; boundary=" + boundary + b"\r\n\r\n")
+    head = (b"--" + boundary + b"\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.bmp\"\r\n"
+            b"Content-Type: application/octet-stream\r\n\r\n")
+    answer: dict = {}
+
+    def read() -> None:
+        answer["took_data"] = _closed_within(s, 15)
+
+    reader = threading.Thread(target=read)
+    t0 = time.monotonic()
+    reader.start()
+    sent, chunk = 0, b"\x00" * 65536
+    s.sendall(b"%x\r\n%s\r\n" % (len(head), head))
+    try:
+        while sent < 20 * 2**20 and reader.is_alive():
+            s.sendall(b"%x\r\n%s\r\n" % (len(chunk), chunk))
+            sent += len(chunk)
+            time.sleep(0.02)
+            if time.monotonic() - t0 > 10:
+                break
+    except OSError:  # the server closed the connection: it stopped reading
+        pass
+    reader.join(15)
+    took, data = answer["took_data"]
+    assert data.split(b"\r\n", 1)[0].startswith(b"HTTP/1.1 413"), data[:200]
+    assert b"payload_too_large" in data
+    assert sent < 4 * 2**20 and took < 3.0, (sent, took)
+    s.close()
+    with httpx.Client(base_url=url, timeout=10) as c:  # and the service is fine
+        assert c.post("/v1/maps", files={"file": ("w.png", png(wall_map()))}).status_code in (200, 201)
