@@ -25,11 +25,12 @@ class AppState:
     keys: ApiKeys
 
 
-def get_state(request: Request) -> AppState:
+async def get_state(request: Request) -> AppState:
+    # async: FastAPI runs a plain def dependency in a thread pool, a thread hop on every request
     return request.app.state.fusion
 
 
-def get_principal(request: Request) -> str:
+async def get_principal(request: Request) -> str:
     """Who is calling: the hash of the caller's API key (set by the middleware), or ANONYMOUS without keys."""
     return getattr(request.state, "principal", None) or ANONYMOUS
 

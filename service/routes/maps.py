@@ -26,7 +26,7 @@ def info(stored: StoredMap) -> MapInfo:
                    origin=list(stored.origin) if stored.origin else None, nbytes=stored.nbytes)
 
 
-def require_multipart(request: Request) -> None:
+async def require_multipart(request: Request) -> None:
     ctype = request.headers.get("content-type", "")
     if not ctype.startswith("multipart/form-data"):
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported "

@@ -8,9 +8,10 @@ import math
 import time
 from typing import Any
 
+import orjson
 from fastapi import APIRouter, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 from pydantic import ValidationError
 
 from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptions, PlanQuery, PlanRequest, PlanResponse
@@ -114,7 +115,7 @@ def _parse(model: type, raw: bytes | str, loc: str) -> Any:
 
 @router.post("", response_model=PlanResponse, openapi_extra=_PLAN_BODY, responses=_ERRORS,
              summary="Plan a path (JSON with map_id, or multipart with the map)")
-async def plan(request: Request, state: State, principal: Principal) -> JSONResponse:
+async def plan(request: Request, state: State, principal: Principal) -> Response:
     """JSON: a ``PlanRequest``. Multipart single-shot: a ``map`` file part and a ``request`` part holding a
     ``PlanQuery`` (the same JSON without ``map_id``); the map is stored, so later plans can use its id."""
     started = time.perf_counter()
@@ -138,7 +139,7 @@ async def plan(request: Request, state: State, principal: Principal) -> JSONResp
                        "send application/json or multipart/form-data", field="content-type", value=ctype)
     result = _one(await _run(state, request, stored, [(req.start, req.goal)], req.options,
                              grid_path=req.include_grid_path))
-    response = JSONResponse(result)
+    response = Response(orjson.dumps(result), media_type="application/json")  # 5-10x json.dumps
     # where the time went: the handler, the pool round trip (queue + IPC + plan), the plan in the worker
     response.headers["Server-Timing"] = (f"app;dur={(time.perf_counter() - started) * 1000:.3f}, "
                                          f"pool;dur={request.state.pool_ms:.3f}, plan;dur={result['run_time_ms']:.3f}")
@@ -146,7 +147,7 @@ async def plan(request: Request, state: State, principal: Principal) -> JSONResp
 
 
 @router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map")
-async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> JSONResponse:
+async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> Response:
     """One worker plans the queries in order under one deadline; each item gets its result or its error."""
     limit = state.settings.max_batch
     if len(body.queries) > limit:
@@ -159,8 +160,8 @@ async def plan_batch(body: BatchRequest, request: Request, state: State, princip
     out = [{"index": i, "result": None, "error": error_body(r.code, r.message, rid, **r.details)["error"]}
            if isinstance(r, ApiError) else {"index": i, "result": r, "error": None} for i, r in enumerate(items)]
     failed = sum(isinstance(r, ApiError) for r in items)
-    return JSONResponse({"map_id": stored.map_id, "items": out, "succeeded": len(items) - failed,
-                         "failed": failed})
+    return Response(orjson.dumps({"map_id": stored.map_id, "items": out, "succeeded": len(items) - failed,
+                                  "failed": failed}), media_type="application/json")
 
 
 def _point(text: str, name: str) -> tuple[float, float]:
