@@ -14,6 +14,7 @@ import hashlib
 import os
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Union
 
@@ -50,6 +51,23 @@ class _Derived:
         self.field: np.ndarray | None = None
         self.passable: OrderedDict[float, np.ndarray] = OrderedDict()
         self.components: OrderedDict[float, np.ndarray] = OrderedDict()
+
+    def per_radius(self, cache: OrderedDict[float, np.ndarray], robot_radius: float,
+                   compute: Callable[[float], np.ndarray]) -> np.ndarray:
+        """A small LRU of read-only arrays by robot radius (a user may ask for many radii)."""
+        key = float(robot_radius)
+        with self.lock:
+            found = cache.get(key)
+            if found is not None:
+                cache.move_to_end(key)
+                return found
+        value = compute(key)  # outside the lock: it may take the field, which takes the lock
+        value.setflags(write=False)
+        with self.lock:
+            cache[key] = value
+            while len(cache) > _MAX_CACHED_RADII:
+                cache.popitem(last=False)
+        return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,26 +182,15 @@ class Grid:
 
     def _padded_passable(self, robot_radius: float) -> np.ndarray:
         """uint8 ``[H+2, W+2]``: 1 where a cell centre is farther than ``robot_radius`` from every blocked centre."""
-        d = self._derived
-        key = float(robot_radius)
-        with d.lock:
-            mask = d.passable.get(key)
-            if mask is not None:
-                d.passable.move_to_end(key)
-                return mask
-        field_ = self._padded_field()
-        if key <= 0.0:
-            mask = np.zeros(field_.shape, dtype=np.uint8)
-            mask[1:-1, 1:-1] = self.free
-        else:
-            mask = (field_ > key).astype(np.uint8)
-        mask.setflags(write=False)
-        with d.lock:
-            d.passable[key] = mask
-            while len(d.passable) > _MAX_CACHED_RADII:
-                d.passable.popitem(last=False)
-        return mask
 
+        def compute(r: float) -> np.ndarray:
+            if r <= 0.0:
+                mask = np.zeros((self.height + 2, self.width + 2), dtype=np.uint8)
+                mask[1:-1, 1:-1] = self.free
+                return mask
+            return (self._padded_field() > r).astype(np.uint8)
+
+        return self._derived.per_radius(self._derived.passable, robot_radius, compute)
 
     def _components(self, robot_radius: float) -> np.ndarray:
         """int32 ``[H+2, W+2]`` labels of the regions a robot of this radius can move within.
@@ -191,19 +198,11 @@ class Grid:
         Without corner cutting a diagonal move needs both side cells, so 4-connected regions are exactly
         the 8-connected moves' regions. Label 0 is blocked.
         """
-        d = self._derived
-        key = float(robot_radius)
-        with d.lock:
-            labels = d.components.get(key)
-            if labels is not None:
-                return labels
-        _, labels = cv2.connectedComponents(self._padded_passable(key), connectivity=4, ltype=cv2.CV_32S)
-        labels.setflags(write=False)
-        with d.lock:
-            d.components[key] = labels
-            while len(d.components) > _MAX_CACHED_RADII:
-                d.components.popitem(last=False)
-        return labels
+
+        def compute(r: float) -> np.ndarray:
+            return cv2.connectedComponents(self._padded_passable(r), connectivity=4, ltype=cv2.CV_32S)[1]
+
+        return self._derived.per_radius(self._derived.components, robot_radius, compute)
 
 
 def _threshold(gray: np.ndarray, threshold: float | None) -> np.ndarray:
