@@ -52,10 +52,9 @@ async def get_map(state: AppState, map_id: str, *, principal: str) -> StoredMap:
     stored = store.peek(map_id)
     if stored is None and store.remote:
         stored = await asyncio.to_thread(store.get, map_id)
-    if stored is not None and state.keys.enabled:
-        owns = await asyncio.to_thread(store.owns, map_id, principal) if store.remote else store.owns(
-            map_id, principal)
-        if not owns:
+    if stored is not None and state.keys.enabled and not store.knows_owner(map_id, principal):
+        # not known here: only a shared store can still say yes (in a thread: it may wait on the network)
+        if not (store.remote and await asyncio.to_thread(store.owns, map_id, principal)):
             stored = None
     if stored is None:
         raise map_not_found(map_id)

@@ -77,6 +77,7 @@ class MapStore(Protocol):
     def put(self, item: StoredMap, owner: str | None = None) -> bool: ...  # True when the map was new
     def delete(self, map_id: str) -> bool: ...  # for everyone
     # ownership (service/auth.py): owners are principals (hashes of API keys), never keys
+    def knows_owner(self, map_id: str, owner: str) -> bool: ...  # in-process only: never blocks
     def owns(self, map_id: str, owner: str) -> bool: ...
     def disown(self, map_id: str, owner: str) -> bool: ...  # the map goes with its last owner
     def owned(self, owner: str, limit: int) -> list[StoredMap]: ...  # newest first
@@ -136,6 +137,8 @@ class MemoryMapStore:
     def owns(self, map_id: str, owner: str) -> bool:
         with self._lock:
             return owner in self._owners.get(map_id, ())
+
+    knows_owner = owns
 
     def add_owner(self, map_id: str, owner: str) -> None:
         """Remember an owner learned elsewhere (Redis) for a map held here."""
@@ -273,6 +276,9 @@ class RedisMapStore:
     def delete(self, map_id: str) -> bool:
         removed = self._call(self._redis.delete, self.PREFIX + map_id, self.OWNERS + map_id)
         return bool(self.local.delete(map_id) or removed)
+
+    def knows_owner(self, map_id: str, owner: str) -> bool:
+        return self.local.owns(map_id, owner)
 
     def owns(self, map_id: str, owner: str) -> bool:
         if self.local.owns(map_id, owner):
