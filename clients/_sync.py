@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 import httpx
 
-from ._base import NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
+from ._base import DEFAULT_MAX_RETRIES, NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
 from .errors import APIConnectionError, APITimeoutError, MapNotFoundError
 from .models import Health, MapInfo, Readiness
 from .types import BatchResult, PlanResult
@@ -31,8 +31,8 @@ class Planner(BasePlanner):
     """
 
     def __init__(self, url: str, *, api_key: str | None = None, timeout: float | httpx.Timeout | None = NOT_GIVEN,
-                 max_retries: int = 2, http_client: httpx.Client | None = None, retry: RetryPolicy | None = None,
-                 headers: dict[str, str] | None = None) -> None:
+                 max_retries: int = DEFAULT_MAX_RETRIES, http_client: httpx.Client | None = None,
+                 retry: RetryPolicy | None = None, headers: dict[str, str] | None = None) -> None:
         super().__init__(url, api_key=api_key, timeout=timeout, max_retries=max_retries, retry=retry,
                          headers=headers)
         self._owns_client = http_client is None
