@@ -214,22 +214,66 @@ def _threshold(gray: np.ndarray, threshold: float | None) -> np.ndarray:
     return gray > threshold
 
 
+#: The Moving AI header (type, height, width, then "map") must end within this many bytes.
+MOVINGAI_HEADER_BYTES = 4096
+_MOVINGAI_KEYS = ("type", "height", "width")
+
+
+def movingai_header(data: bytes) -> tuple[int, int, int]:
+    """(height, width, offset of the first row) from a Moving AI map's header: ``type``, ``height`` and
+    ``width`` lines, each at most once, then ``map``. The one parser for the service's size check and the
+    load, so the size that is checked is the size that is parsed."""
+    seen: dict[str, str] = {}
+    pos, number = 0, 0
+    head = data[:MOVINGAI_HEADER_BYTES]
+    while True:
+        end = head.find(b"\n", pos)
+        if end < 0:
+            missing = [k for k in ("height", "width") if k not in seen]
+            what = f"no {'/'.join(repr(k) for k in missing)} line and " if missing else ""
+            raise InvalidMapError(f"Moving AI map: {what}no 'map' line in the first {MOVINGAI_HEADER_BYTES} "
+                                  f"bytes (the header is 'type', 'height', 'width', then 'map')",
+                                  field="header")
+        number += 1
+        raw = head[pos:end].decode("ascii", errors="replace").strip()
+        pos = end + 1
+        if not raw:
+            continue
+        if raw.lower() == "map":
+            break
+        parts = raw.split()
+        key = parts[0].lower()
+        if key not in _MOVINGAI_KEYS or len(parts) != 2:
+            raise InvalidMapError(f"Moving AI map: header line {number} {_quote(raw)} is not one of "
+                                  f"'type <name>', 'height <rows>', 'width <columns>' or 'map'",
+                                  field="header", line=number, value=_quote(raw))
+        if key in seen:
+            raise InvalidMapError(f"Moving AI map: header line {number} {_quote(raw)} repeats {key!r} "
+                                  f"(already {key} {seen[key]}): each header line may appear once",
+                                  field=key, line=number, value=_quote(raw))
+        seen[key] = parts[1]
+    sizes = []
+    for key in ("height", "width"):
+        if key not in seen:
+            raise InvalidMapError(f"Moving AI map: the header has no {key!r} line before 'map'", field=key)
+        value = seen[key]
+        if not (value.isascii() and value.isdigit() and len(value) <= 12 and int(value) > 0):
+            raise InvalidMapError(f"Moving AI map: {key} must be a positive integer, got {_quote(value)}",
+                                  field=key, value=_quote(value))
+        sizes.append(int(value))
+    return sizes[0], sizes[1], pos
+
+
+def _quote(text: str) -> str:
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
 def _parse_movingai(data: bytes) -> np.ndarray:
-    lines = data.decode("ascii", errors="replace").splitlines()
-    header: dict[str, str] = {}
-    i = 0
-    while i < len(lines) and lines[i].strip() != "map":
-        parts = lines[i].split()
-        if len(parts) == 2:
-            header[parts[0].lower()] = parts[1]
-        i += 1
-    try:
-        height, width = int(header["height"]), int(header["width"])
-    except (KeyError, ValueError):
-        raise InvalidMapError("Moving AI map: missing or bad 'height'/'width' header lines") from None
-    rows = [ln.rstrip("\r") for ln in lines[i + 1 : i + 1 + height]]
-    if i >= len(lines) or len(rows) != height or height <= 0 or width <= 0:
-        raise InvalidMapError(f"Moving AI map: expected {height} rows after 'map', found {len(rows)}",
+    height, width, body = movingai_header(data)
+    lines = data[body:].decode("ascii", errors="replace").splitlines()
+    rows = [ln.rstrip("\r") for ln in lines[:height]]
+    if len(rows) != height:
+        raise InvalidMapError(f"Moving AI map: expected {height} rows after 'map' (its height), found {len(rows)}",
                               height=height, rows=len(rows))
     bad = [r for r, row in enumerate(rows) if len(row) < width]
     if bad:
