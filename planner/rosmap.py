@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 import zipfile
+import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -17,8 +20,25 @@ from .grid import Grid
 #: map_server's defaults for the optional keys
 DEFAULTS = {"negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196, "mode": "trinary"}
 MODES = ("trinary", "scale")
-#: Largest member of a zip we read (its header says; the read is bounded too).
+#: Largest map YAML, bytes: a map_server YAML is a few hundred bytes, so a larger one is refused unparsed.
+MAX_YAML_BYTES = 64 << 10
+#: Default bound on the bytes a zip unpacks to, all members together (the service passes its upload limit).
 MAX_ZIP_MEMBER = 64 << 20
+#: Most members a map zip may list (its YAML, the image, perhaps a folder or a README) ...
+MAX_ZIP_MEMBERS = 64
+#: ... and the largest central directory, bytes, checked before it is parsed into one object per member.
+MAX_ZIP_DIRECTORY = 64 << 10
+#: Zip compression methods read: deflate's inflater takes an output bound; bzip2's and LZMA's in zipfile
+#: do not, so one small read could inflate to gigabytes.
+ZIP_METHODS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflate"}
+#: Bytes inflated per read; the image's header is checked after the first read.
+_CHUNK = 64 << 10
+#: Called with a zip image's member name and first bytes before the rest is inflated (the service's pixel
+#: limit); raises to refuse it.
+HeadCheck = Callable[[str, bytes], None]
+# what a corrupt member raises from zipfile: bad CRC, bad deflate data, truncated, unsupported, encrypted
+_MEMBER_ERRORS = (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, EOFError, ValueError,
+                  OSError, struct.error)
 
 
 def parse_map_yaml(text: str) -> dict[str, object]:
@@ -34,6 +54,15 @@ def parse_map_yaml(text: str) -> dict[str, object]:
                                   line=number)
         out[key.strip()] = _scalar(value.strip(), key.strip())
     return out
+
+
+def read_map_yaml(data: bytes, *, name: str = "yaml") -> dict[str, object]:
+    """A map YAML document (``name`` says which, for the message), refused unparsed past MAX_YAML_BYTES."""
+    if len(data) > MAX_YAML_BYTES:
+        raise InvalidMapError(f"the map YAML {name!r} has {len(data)} bytes, more than the {MAX_YAML_BYTES}-"
+                              f"byte limit (a map_server YAML is a few hundred bytes)", field=name,
+                              size=len(data), limit=MAX_YAML_BYTES)
+    return parse_map_yaml(bytes(data).decode("utf-8", errors="replace"))
 
 
 def _scalar(value: str, key: str) -> object:
@@ -85,21 +114,27 @@ def load_ros_map(yaml: str | os.PathLike[str] | bytes, image: str | os.PathLike[
     """Load a ROS map: ``yaml`` is the YAML file's path or bytes; ``image`` its image (path or bytes), by default
     the file the YAML's ``image`` key names next to the YAML. A zip holding both is read by :func:`load_map`."""
     base: Path | None = None
+    name = "yaml"
     if isinstance(yaml, (str, os.PathLike)):
-        base = Path(yaml).parent
-        yaml = _read(yaml)
-    meta = parse_map_yaml(bytes(yaml).decode("utf-8", errors="replace"))
+        base, name = Path(yaml).parent, os.fspath(yaml)
+        yaml = _read(yaml, limit=MAX_YAML_BYTES + 1)
+    meta = read_map_yaml(bytes(yaml), name=name)
     if image is None:
-        name = meta.get("image")
-        if not isinstance(name, str) or base is None:
+        file = meta.get("image")
+        if not isinstance(file, str) or base is None:
             raise InvalidMapError("map YAML: give the image (its 'image' key names a file next to the YAML)",
                                   field="image")
-        image = base / name
+        image = base / file
     data = _read(image) if isinstance(image, (str, os.PathLike)) else bytes(image)
-    gray = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE) if data else None
+    return ros_map_grid(meta, data, allow_unknown=allow_unknown)
+
+
+def ros_map_grid(meta: dict[str, object], image: bytes, *, allow_unknown: bool = False) -> Grid:
+    """The grid of a ROS map from its parsed YAML (:func:`read_map_yaml`) and its image bytes."""
+    gray = cv2.imdecode(np.frombuffer(image, dtype=np.uint8), cv2.IMREAD_GRAYSCALE) if image else None
     if gray is None:
-        raise InvalidMapError(f"could not decode the map image ({len(data)} bytes): expected PGM or PNG",
-                              field="image", size=len(data))
+        raise InvalidMapError(f"could not decode the map image ({len(image)} bytes): expected PGM or PNG",
+                              field="image", size=len(image))
     resolution = _number(meta, "resolution", 1e-9, 1e6) if "resolution" in meta else None
     if resolution is None:
         raise InvalidMapError("map YAML: resolution (metres per cell) is missing", field="resolution")
@@ -112,48 +147,102 @@ def load_ros_map(yaml: str | os.PathLike[str] | bytes, image: str | os.PathLike[
     return Grid.from_free(free, resolution=resolution, origin=tuple(float(v) for v in origin))
 
 
-def read_ros_zip(data: bytes) -> tuple[bytes, bytes]:
-    """The (YAML, image) bytes of a zip holding one map YAML and the image it names (sizes bounded)."""
+def read_ros_zip(data: bytes, *, max_bytes: int = MAX_ZIP_MEMBER,
+                 check_image: HeadCheck | None = None) -> tuple[dict[str, object], bytes]:
+    """The parsed YAML and the image bytes of a zip holding one map YAML and the image it names.
+
+    Bounded before anything is large: at most MAX_ZIP_MEMBERS members (and a MAX_ZIP_DIRECTORY-byte
+    central directory); the YAML at most MAX_YAML_BYTES; the members together unpack to at most
+    ``max_bytes``, counted while they inflate (a member stops at the first chunk past it, whatever its header
+    claims); ``check_image`` sees the image's first bytes before the rest is inflated. A corrupt member (bad
+    CRC or deflate data, an unsupported compression method, encryption) is an InvalidMapError naming it."""
+    _check_directory(data)
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-    except zipfile.BadZipFile as exc:
-        raise InvalidMapError(f"not a readable zip archive: {exc}") from exc
+    except (zipfile.BadZipFile, *_MEMBER_ERRORS) as exc:
+        raise InvalidMapError(f"not a readable zip archive: {exc}", field="file") from None
     with archive:
-        yamls = [i for i in archive.infolist() if i.filename.lower().endswith((".yaml", ".yml"))]
+        members = archive.infolist()
+        if len(members) > MAX_ZIP_MEMBERS:
+            raise InvalidMapError(f"the map zip has {len(members)} members, more than {MAX_ZIP_MEMBERS} (a map zip "
+                                  f"holds its YAML and its image)", field="file", members=len(members))
+        yamls = [i for i in members if i.filename.lower().endswith((".yaml", ".yml"))]
         if len(yamls) != 1:
             raise InvalidMapError(f"a map zip must hold exactly one .yaml file, found {len(yamls)}",
-                                  files=[i.filename for i in archive.infolist()][:20])
-        text = _member(archive, yamls[0])
-        name = parse_map_yaml(text.decode("utf-8", errors="replace")).get("image")
+                                  files=[i.filename for i in members][:20])
+        text = _member(archive, yamls[0], min(MAX_YAML_BYTES, max_bytes), "the limit for a map YAML (a map_server "
+                       "YAML is a few hundred bytes)" if max_bytes > MAX_YAML_BYTES else "the upload limit")
+        meta = read_map_yaml(text, name=yamls[0].filename)
+        name = meta.get("image")
+        if not isinstance(name, str) or not name:
+            raise InvalidMapError(f"the map YAML {yamls[0].filename!r} has no 'image' naming the image file, got "
+                                  f"{name!r}", field="image", value=repr(name))
         folder = os.path.dirname(yamls[0].filename)
-        wanted = {os.path.join(folder, str(name)), str(name), os.path.basename(str(name))}
-        images = [i for i in archive.infolist() if i.filename in wanted]
+        wanted = {os.path.join(folder, name), name, os.path.basename(name)}
+        images = [i for i in members if i.filename in wanted]
         if not images:
             raise InvalidMapError(f"the map zip has no image {name!r} named by its YAML", field="image",
                                   value=repr(name))
-        return text, _member(archive, images[0])
+        image = _member(archive, images[0], max_bytes - len(text), "the upload limit (all members together)",
+                        check_head=check_image)
+        return meta, image
 
 
 def load_ros_zip(data: bytes, *, allow_unknown: bool = False) -> Grid:
     """A zip with one map YAML and the image it names."""
-    yaml, image = read_ros_zip(data)
-    return load_ros_map(yaml, image, allow_unknown=allow_unknown)
+    meta, image = read_ros_zip(data)
+    return ros_map_grid(meta, image, allow_unknown=allow_unknown)
 
 
-def _member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:
-    if info.file_size > MAX_ZIP_MEMBER:
-        raise InvalidMapError(f"zip member {info.filename!r} unpacks to {info.file_size} bytes, over the "
-                              f"{MAX_ZIP_MEMBER}-byte limit", field="file", value=info.filename)
-    with archive.open(info) as fh:
-        data = fh.read(MAX_ZIP_MEMBER + 1)
-    if len(data) > MAX_ZIP_MEMBER:
-        raise InvalidMapError(f"zip member {info.filename!r} is over the {MAX_ZIP_MEMBER}-byte limit")
+def _check_directory(data: bytes) -> None:
+    """Refuse a zip whose central directory is too large before zipfile builds an object per entry."""
+    end = data.rfind(b"PK\x05\x06", max(0, len(data) - (22 + 0xFFFF)))
+    if end < 0 or end + 22 > len(data):
+        return  # no end record: zipfile says "not a zip"
+    entries, size = struct.unpack("<HI", data[end + 10:end + 16])
+    if entries > MAX_ZIP_MEMBERS or size > MAX_ZIP_DIRECTORY:
+        raise InvalidMapError(f"the map zip lists {entries} members in a {size}-byte central directory, more than "
+                              f"{MAX_ZIP_MEMBERS} members or {MAX_ZIP_DIRECTORY} bytes (a map zip holds its YAML "
+                              f"and its image)", field="file", members=entries, size=size)
+
+
+def _member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, what: str, *,
+            check_head: HeadCheck | None = None) -> bytes:
+    """A member's bytes, inflated in chunks and refused at the first chunk past ``limit``."""
+    name = info.filename
+    if info.compress_type not in ZIP_METHODS:
+        raise InvalidMapError(f"zip member {name!r} uses compression method {info.compress_type}: map zips may use "
+                              f"only {' or '.join(ZIP_METHODS.values())}", field="file", member=name,
+                              value=info.compress_type)
+    if info.flag_bits & 0x1:
+        raise InvalidMapError(f"zip member {name!r} is encrypted: map zips must not be", field="file", member=name)
+    if info.file_size > limit:
+        raise InvalidMapError(f"zip member {name!r} unpacks to {info.file_size} bytes (its header says), more than "
+                              f"{limit} bytes, {what}", field="file", member=name, size=info.file_size, limit=limit)
+    out, checked = io.BytesIO(), check_head is None
+    try:
+        with archive.open(info) as fh:
+            while chunk := fh.read(_CHUNK):
+                if out.tell() + len(chunk) > limit:
+                    raise InvalidMapError(f"zip member {name!r} unpacks to more than {limit} bytes, {what}",
+                                          field="file", member=name, limit=limit)
+                out.write(chunk)
+                if not checked:  # the first chunk holds the image header: refuse a bomb before inflating it
+                    check_head(name, out.getvalue())  # type: ignore[misc]
+                    checked = True
+    except _MEMBER_ERRORS as exc:
+        raise InvalidMapError(f"zip member {name!r} is corrupt or unreadable: {exc}", field="file",
+                              member=name) from None
+    data = out.getvalue()
+    if not checked:  # an empty member
+        check_head(name, data)  # type: ignore[misc]
     return data
 
 
-def _read(path: str | os.PathLike[str]) -> bytes:
+def _read(path: str | os.PathLike[str], *, limit: int = -1) -> bytes:
     try:
-        return Path(path).read_bytes()
+        with open(path, "rb") as fh:
+            return fh.read(limit)
     except OSError as exc:
         raise InvalidMapError(f"cannot read map file {os.fspath(path)!r}: {exc.strerror}",
                               path=os.fspath(path)) from exc

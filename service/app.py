@@ -17,6 +17,7 @@ from fastapi.staticfiles import StaticFiles
 from . import errors
 from .auth import ApiKeys
 from .config import Settings, get_settings
+from .decoder import MapDecoder
 from .deps import AppState
 from .metrics import Metrics
 from .middleware import RouteTemplates, ServiceMiddleware
@@ -55,12 +56,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         store = make_store(settings.redis_url, ttl_s=settings.map_ttl_s, local_bytes=settings.store_bytes,
                            timeout_s=settings.store_timeout_s)
         app.state.fusion = AppState(settings=settings, store=store, pool=pool, metrics=metrics, keys=keys)
+        # uploads decode on their own threads: a flood of them cannot hold up the threads other requests use
+        app.state.map_decoder = MapDecoder(settings.map_decode_threads, settings.map_decode_backlog,
+                                           retry_after_s=settings.retry_after_s)
         # Start in the background: /healthz answers at once, /readyz turns ready after the warm-up.
         starting = asyncio.create_task(pool.start())
         try:
             yield
         finally:
             starting.cancel()
+            app.state.map_decoder.close()
             await pool.close()
 
     app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,

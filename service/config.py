@@ -27,6 +27,10 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(32 * 2**20, ge=1, description="largest request body / map file in bytes")
     max_map_pixels: int = Field(16_000_000, ge=1, description="largest map (width x height), checked from "
                                                               "the image header before decoding")
+    map_decode_threads: int = Field(2, ge=1, le=64, description="threads that decode uploaded maps (unzip, YAML, "
+                                                                 "image), apart from every other request's")
+    map_decode_backlog: int = Field(8, ge=0, description="uploads that may wait for a decoding thread before 503 "
+                                                         "overloaded")
     max_batch: int = Field(256, ge=1, description="most queries in one POST /v1/plan/batch")
     max_json_bytes: int = Field(2**20, ge=1, description="largest JSON request body in bytes (413 past it)")
     max_json_depth: int = Field(32, ge=2, le=1000, description="deepest nesting of a JSON request body (422 "

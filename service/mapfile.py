@@ -69,13 +69,14 @@ def _pnm(data: bytes) -> tuple[int, int]:
 
 
 def _movingai(data: bytes) -> tuple[int, int]:
-    head = data[:4096].decode("ascii", errors="replace")
-    h = re.search(r"^\s*height\s+(\d+)", head, re.M | re.I)
-    w = re.search(r"^\s*width\s+(\d+)", head, re.M | re.I)
-    if not (h and w):
-        raise ApiError(400, "invalid_map", "Moving AI map: missing 'height'/'width' header lines",
-                       format="movingai")
-    return int(w.group(1)), int(h.group(1))
+    from planner import InvalidMapError
+    from planner.grid import movingai_header  # the loader's own parser: the size checked is the size loaded
+
+    try:
+        height, width, _ = movingai_header(data)
+    except InvalidMapError as exc:
+        raise ApiError(400, "invalid_map", exc.message, format="movingai", **exc.details) from None
+    return width, height
 
 
 def sniff(data: bytes) -> tuple[str, int, int]:
@@ -97,15 +98,46 @@ def sniff(data: bytes) -> tuple[str, int, int]:
                    f".map file", supported=["png", "jpeg", "bmp", "pgm", "movingai"])
 
 
-def check(data: bytes, *, max_bytes: int, max_pixels: int) -> tuple[str, int, int]:
-    """Sniff and enforce the byte and pixel limits (413 payload_too_large)."""
-    if len(data) > max_bytes:
-        raise ApiError(413, "payload_too_large", f"the map file has {len(data)} bytes, more than the limit "
-                       f"max_upload_bytes={max_bytes}", size=len(data), limit=max_bytes)
+def check(data: bytes, *, max_bytes: int, max_pixels: int, part: str = "file") -> tuple[str, int, int]:
+    """Sniff and enforce the byte and pixel limits (413 payload_too_large); ``part`` names the upload part."""
+    check_size(data, max_bytes=max_bytes, part=part)
     kind, w, h = sniff(data)
-    if w * h > max_pixels:
-        raise ApiError(413, "payload_too_large", f"the map is {w}x{h} = {w * h} pixels, more than the limit "
-                       f"max_map_pixels={max_pixels}", width=w, height=h, limit=max_pixels)
+    _check_pixels(w, h, max_pixels, part)
     if w == 0 or h == 0:
-        raise ApiError(400, "invalid_map", f"the map is {w}x{h}: empty", width=w, height=h)
+        raise ApiError(400, "invalid_map", f"the map is {w}x{h}: empty", field=part, width=w, height=h)
     return kind, w, h
+
+
+def check_size(data: bytes, *, max_bytes: int, part: str = "file") -> None:
+    if len(data) > max_bytes:
+        raise ApiError(413, "payload_too_large", f"the map file (part {part!r}) has {len(data)} bytes, more than "
+                       f"the limit max_upload_bytes={max_bytes}", field=part, size=len(data), limit=max_bytes)
+
+
+def check_head(head: bytes, *, max_pixels: int, part: str = "file", member: str | None = None) -> None:
+    """The pixel limit from the first bytes of an image that is still being inflated (from a zip): a bomb is
+    refused before the rest is unpacked. A header that needs more bytes is left to :func:`check`."""
+    try:
+        _, w, h = sniff(head)
+    except ApiError as exc:
+        if exc.status == 400:  # truncated here; the whole image is checked once it is read
+            return
+        raise
+    _check_pixels(w, h, max_pixels, part, member)
+
+
+def check_yaml(data: bytes, *, part: str = "yaml") -> None:
+    """A ROS map YAML part: at most MAX_YAML_BYTES (a map_server YAML is a few hundred bytes), refused unparsed."""
+    from planner.rosmap import MAX_YAML_BYTES
+
+    if len(data) > MAX_YAML_BYTES:
+        raise ApiError(413, "payload_too_large", f"the map YAML part {part!r} has more than {MAX_YAML_BYTES} "
+                       f"bytes (a map_server YAML is a few hundred bytes)", field=part, limit=MAX_YAML_BYTES)
+
+
+def _check_pixels(w: int, h: int, max_pixels: int, part: str, member: str | None = None) -> None:
+    if w * h > max_pixels:
+        where = f"part {part!r}" + (f", zip member {member!r}" if member else "")
+        raise ApiError(413, "payload_too_large", f"the map ({where}) is {w}x{h} = {w * h} pixels, more than the "
+                       f"limit max_map_pixels={max_pixels}", field=part, width=w, height=h, limit=max_pixels,
+                       **({"member": member} if member else {}))

@@ -11,8 +11,9 @@ from fastapi.responses import JSONResponse, Response
 from clients.models import ErrorResponse, MapInfo, MapList
 
 from ..deps import AppState, Principal, State, get_map, map_not_found
+from ..decoder import MapDecoder
 from ..errors import ApiError
-from ..mapfile import check
+from ..mapfile import check, check_head, check_size, check_yaml
 from ..store import StoredMap
 
 router = APIRouter(prefix="/maps", tags=["maps"])
@@ -34,31 +35,48 @@ async def require_multipart(request: Request) -> None:
                        field="content-type", value=ctype)
 
 
-def _decode(data: bytes, ros: tuple[bytes, bytes] | None, allow_unknown: bool) -> StoredMap:
+def _decode(data: bytes, yaml: bytes | None, allow_unknown: bool, max_bytes: int, max_pixels: int) -> StoredMap:
+    """On a decoding thread: the map's grid, each document parsed once, every unpacked byte bounded."""
     import planner
+    from planner.rosmap import read_map_yaml, read_ros_zip, ros_map_grid
 
-    grid = planner.load_ros_map(*ros, allow_unknown=allow_unknown) if ros else planner.load_map(data)
+    if yaml is not None:  # a ROS map as two parts: the image is checked already
+        grid = ros_map_grid(read_map_yaml(yaml, name="yaml"), data, allow_unknown=allow_unknown)
+    elif _is_zip(data):  # a ROS map in a zip: unpacked within the upload limit, its image checked as it inflates
+        def check_image(member: str, head: bytes) -> None:
+            check_head(head, max_pixels=max_pixels, member=member)
+
+        meta, image = read_ros_zip(data, max_bytes=max_bytes, check_image=check_image)
+        check(image, max_bytes=max_bytes, max_pixels=max_pixels, part="file")
+        grid = ros_map_grid(meta, image, allow_unknown=allow_unknown)
+    else:
+        grid = planner.load_map(data)
     return StoredMap.from_free(grid.map_id, grid.free, grid.resolution, grid.origin)
 
 
-async def ingest(state: AppState, data: bytes, *, owner: str, yaml: bytes | None = None,
-                 allow_unknown: bool = False) -> tuple[StoredMap, bool]:
-    """Check the limits from the header, decode off the event loop, store with ``owner`` as one of its
-    owners (whoever has a map's content may use it). (map, was it new)
+def _is_zip(data: bytes) -> bool:
+    return data[:4] == b"PK\x03\x04"
 
-    ``data`` is a map file, or a zip with a ROS map (YAML + image), or (with ``yaml``) a ROS map's image."""
+
+def map_decoder(request: Request) -> MapDecoder:
+    return request.app.state.map_decoder
+
+
+async def ingest(state: AppState, data: bytes, *, owner: str, decoder: MapDecoder, yaml: bytes | None = None,
+                 allow_unknown: bool = False, part: str = "file") -> tuple[StoredMap, bool]:
+    """Check the limits from the header, decode on the ``decoder``'s threads, store with ``owner`` as one of
+    its owners (whoever has a map's content may use it). (map, was it new)
+
+    ``data`` is a map file (the upload part ``part``), or a zip with a ROS map (YAML + image), or (with
+    ``yaml``) a ROS map's image."""
     s = state.settings
-    ros = None
     if yaml is not None:
-        ros = (yaml, data)
-    elif data[:4] == b"PK\x03\x04":
-        from planner.rosmap import read_ros_zip
-
-        if len(data) > s.max_upload_bytes:
-            check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
-        ros = await asyncio.to_thread(read_ros_zip, data)
-    check(ros[1] if ros else data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
-    stored = await asyncio.to_thread(_decode, data, ros, allow_unknown)
+        check_yaml(yaml)
+    if yaml is None and _is_zip(data):
+        check_size(data, max_bytes=s.max_upload_bytes, part=part)
+    else:
+        check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels, part=part)
+    stored = await decoder.run(_decode, data, yaml, allow_unknown, s.max_upload_bytes, s.max_map_pixels)
     store = state.store
     new = (await asyncio.to_thread(store.put, stored, owner)) if store.remote else store.put(stored, owner)
     return stored, new
@@ -74,6 +92,7 @@ async def _read(part: UploadFile | None, limit: int) -> bytes | None:
 async def upload_map(
     state: State,
     principal: Principal,
+    decoder: Annotated[MapDecoder, Depends(map_decoder)],
     file: Annotated[UploadFile | None, File(description="PNG, JPEG, BMP, PGM, Moving AI .map, or a zip "
                                                         "holding a ROS map (YAML + its image)")] = None,
     yaml: Annotated[UploadFile | None, File(description="a ROS map_server YAML (with `image`)")] = None,
@@ -84,12 +103,17 @@ async def upload_map(
     uploading the same map again answers 200 with the same id. Images are thresholded (dark = obstacle);
     ROS maps follow their YAML (negate, occupied_thresh, free_thresh; unknown cells blocked unless
     ``allow_unknown``)."""
+    from planner.rosmap import MAX_YAML_BYTES
+
     limit = state.settings.max_upload_bytes
-    data, yaml_data, image_data = await _read(file, limit), await _read(yaml, limit), await _read(image, limit)
+    # a YAML part is read only up to its own small bound (a 30 MB one is refused after 64 KiB)
+    data, yaml_data, image_data = (await _read(file, limit), await _read(yaml, MAX_YAML_BYTES),
+                                   await _read(image, limit))
     if data is not None and (yaml_data is None and image_data is None):
-        stored, new = await ingest(state, data, owner=principal, allow_unknown=allow_unknown)
+        stored, new = await ingest(state, data, owner=principal, decoder=decoder, allow_unknown=allow_unknown)
     elif data is None and yaml_data is not None and image_data is not None:
-        stored, new = await ingest(state, image_data, owner=principal, yaml=yaml_data, allow_unknown=allow_unknown)
+        stored, new = await ingest(state, image_data, owner=principal, decoder=decoder, yaml=yaml_data,
+                                   allow_unknown=allow_unknown, part="image")
     else:
         raise ApiError(422, "validation_error", "send the map as the multipart field 'file', or a ROS map as "
                        "the two fields 'yaml' and 'image'", field="file")

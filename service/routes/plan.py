@@ -133,7 +133,8 @@ async def plan(request: Request, state: State, principal: Principal) -> Response
             raise ApiError(422, "validation_error", "multipart part 'request' (PlanQuery JSON) is missing",
                            field="request")
         req = _parse(PlanQuery, raw, "request")
-        stored, _ = await ingest(state, await upload.read(state.settings.max_upload_bytes + 1), owner=principal)
+        stored, _ = await ingest(state, await upload.read(state.settings.max_upload_bytes + 1), owner=principal,
+                                 decoder=request.app.state.map_decoder, part="map")
     else:
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported: "
                        "send application/json or multipart/form-data", field="content-type", value=ctype)

@@ -112,6 +112,76 @@ def _zip(members: dict[str, bytes]) -> bytes:
     return buf.getvalue()
 
 
+ROS_YAML = b"image: room.png\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n"
+
+
+def ros_zip(image: bytes | None = None, *, yaml: bytes = ROS_YAML, method: int = zipfile.ZIP_DEFLATED) -> bytes:
+    """A ROS map zip: ``room.yaml`` and the image it names, ``room.png``."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", method) as z:
+        z.writestr("room.yaml", yaml)
+        z.writestr("room.png", image if image is not None else _img(".png", _grey()))
+    return buf.getvalue()
+
+
+def yaml_bomb_zip(size: int = 64 << 20) -> bytes:
+    """A zip of ~100 kB whose one YAML member inflates to ``size`` bytes of ``x: 1`` lines (written in
+    pieces: the test never holds the inflated text)."""
+    buf = io.BytesIO()
+    block = b"x: 1\n" * (1 << 16)
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as z:
+        with z.open("map.yaml", "w") as fh:
+            for _ in range(size // len(block)):
+                fh.write(block)
+        z.writestr("room.png", _img(".png", _grey()))
+    return buf.getvalue()
+
+
+def _headers(data: bytes, member: str) -> tuple[int, int, int]:
+    """(local header offset, central header offset, compressed data offset) of a zip member."""
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        info = z.getinfo(member)
+    local = info.header_offset
+    name_len, extra_len = struct.unpack("<HH", data[local + 26 : local + 30])
+    central = data.index(b"PK\x01\x02")
+    while data[central + 46 : central + 46 + len(member)] != member.encode():
+        central = data.index(b"PK\x01\x02", central + 4)
+    return local, central, local + 30 + name_len + extra_len
+
+
+def corrupt_zip(kind: str, member: str) -> bytes:
+    """A ROS map zip with ``member`` broken: "crc" (a wrong CRC-32 in both headers), "deflate" (invalid
+    deflate data: a reserved block type), "method" (compression method 99, unknown) or "encrypted" (the
+    encrypted flag)."""
+    data = bytearray(ros_zip())
+    local, central, body = _headers(bytes(data), member)
+    if kind == "crc":
+        for at in (local + 14, central + 16):
+            data[at : at + 4] = struct.pack("<I", struct.unpack("<I", data[at : at + 4])[0] ^ 0x5A5A5A5A)
+    elif kind == "deflate":
+        data[body] = 0xFF  # BFINAL=1, BTYPE=11: "invalid block type"
+    elif kind == "method":
+        data[local + 8 : local + 10] = data[central + 10 : central + 12] = struct.pack("<H", 99)
+    elif kind == "encrypted":
+        for at in (local + 6, central + 8):
+            data[at] |= 0x01
+    else:
+        raise ValueError(kind)
+    return bytes(data)
+
+
+def lying_size(data: bytes, member: str, size: int) -> bytes:
+    """The zip with ``member``'s uncompressed size in both headers replaced by ``size``."""
+    out = bytearray(data)
+    local, central, _ = _headers(data, member)
+    out[local + 22 : local + 26] = out[central + 24 : central + 28] = struct.pack("<I", size)
+    return bytes(out)
+
+
+def many_members_zip(n: int = 200) -> bytes:
+    return _zip({"room.yaml": ROS_YAML, "room.png": _img(".png", _grey()), **{f"f{i}.txt": b"" for i in range(n)}})
+
+
 def upload_cases(*, max_map_pixels: int) -> list[Case]:
     good = _img(".png", _grey())
     rng = np.random.default_rng(6)
@@ -197,6 +267,155 @@ def upload_cases(*, max_map_pixels: int) -> list[Case]:
             "upload-zip-garbage", "POST", u, 400, "invalid_map", "zip", _file("m.zip", b"PK\x03\x04" + rng.bytes(100))
         ),
         Case("upload-zip-no-yaml", "POST", u, 400, "invalid_map", "yaml", _file("m.zip", _zip({"a.png": good}))),
+        # a Moving AI header that checks one size and parses another (issue 11.3): one parser, no repeats
+        Case(
+            "upload-movingai-two-sizes",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "repeats 'height'",
+            _file("two.map", b"type octile\nheight 1\nwidth 1\nheight 5700\nwidth 5700\nmap\n" + b"." * 64),
+        ),
+        Case(
+            "upload-movingai-two-widths",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "repeats 'width'",
+            _file("two.map", b"type octile\nheight 1\nwidth 5700\nwidth 1\nmap\n."),
+        ),
+        Case(
+            "upload-movingai-two-types",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "repeats 'type'",
+            _file("two.map", b"type octile\ntype grid\nheight 1\nwidth 1\nmap\n."),
+        ),
+        Case(
+            "upload-movingai-non-integer",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "height",
+            _file("f.map", b"type octile\nheight 1.5e3\nwidth 1\nmap\n."),
+        ),
+        Case(
+            "upload-movingai-unknown-line",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "'depth 9'",
+            _file("u.map", b"type octile\nheight 1\nwidth 1\ndepth 9\nmap\n."),
+        ),
+        Case(
+            "upload-movingai-no-map-line",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "'map' line",
+            _file("n.map", b"type octile\nheight 1\nwidth 1\n" + b"." * 5000),
+        ),
+        # decompression amplification (issue 11.1): bounded documents, counted while they inflate
+        Case(
+            "upload-zip-yaml-bomb",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "map.yaml",
+            _file("bomb.zip", yaml_bomb_zip()),
+        ),
+        Case(
+            "upload-zip-yaml-bomb-lying-header",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "map.yaml",
+            _file("bomb.zip", lying_size(yaml_bomb_zip(), "map.yaml", 300)),
+        ),
+        Case(
+            "upload-zip-image-bomb",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "zip member 'room.png') is 50000x50000",
+            _file("bomb.zip", ros_zip(png_with_header(50000, 50000))),
+        ),
+        Case(
+            "upload-zip-pgm-bomb",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "max_map_pixels",
+            _file("bomb.zip", ros_zip(f"P5\n{side} {side}\n255\n".encode() + b"\x00" * 64)),
+        ),
+        Case("upload-zip-many-members", "POST", u, 400, "invalid_map", "members", _file("m.zip", many_members_zip())),
+        Case(
+            "upload-zip-bzip2",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "compression method 12",
+            _file("b.zip", ros_zip(method=zipfile.ZIP_BZIP2)),
+        ),
+        Case(
+            "upload-yaml-part-too-big",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "yaml",
+            {"files": {"yaml": ("room.yaml", b"x: 1\n" * 20_000), "image": ("room.png", good)}},
+        ),
+        Case(
+            "upload-yaml-part-image-bomb",
+            "POST",
+            u,
+            413,
+            "payload_too_large",
+            "part 'image') is 50000x50000",
+            {"files": {"yaml": ("room.yaml", ROS_YAML), "image": ("room.png", png_with_header(50000, 50000))}},
+        ),
+        # corrupt zip members (issue 11.2): 400 naming the member, never a 500
+        Case("upload-zip-bad-crc", "POST", u, 400, "invalid_map", "room.png", _file("c.zip", corrupt_zip("crc", "room.png"))),
+        Case(
+            "upload-zip-bad-deflate",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "room.yaml",
+            _file("d.zip", corrupt_zip("deflate", "room.yaml")),
+        ),
+        Case(
+            "upload-zip-unknown-method",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "compression method 99",
+            _file("m.zip", corrupt_zip("method", "room.png")),
+        ),
+        Case(
+            "upload-zip-encrypted",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "'room.yaml' is encrypted",
+            _file("e.zip", corrupt_zip("encrypted", "room.yaml")),
+        ),
         Case("upload-json-body", "POST", u, 415, "unsupported_media_type", "multipart", {"json": {"file": "x"}}),
         Case(
             "upload-wrong-field",
