@@ -80,7 +80,7 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
     if opts.frame == "world":  # from here on, everything is in cells
         res = grid._georef()[0]
         s, g = _world_cell(grid, start, "start"), _world_cell(grid, goal, "goal")
-        opts = replace(opts, robot_radius=opts.robot_radius / res, goal_tolerance=opts.goal_tolerance / res)
+        opts = _lengths_in_cells(opts, res)
     else:
         s, g = as_cell(start, "start"), as_cell(goal, "goal")
     requested_goal = g
@@ -129,6 +129,24 @@ def _in_metres(grid: Grid, cells: np.ndarray, keys: np.ndarray, waypoints: np.nd
     return {"waypoints_world": grid.cell_to_world(waypoints), "key_nodes_world": grid.cell_to_world(keys),
             "path_length_m": path_length(waypoints) * res, "grid_path_length_m": path_length(cells) * res,
             "key_path_length_m": path_length(keys) * res}
+
+
+def _lengths_in_cells(opts: PlanOptions, res: float) -> PlanOptions:
+    """robot_radius and goal_tolerance from metres to cells. They were validated in metres; one that is out
+    of range in cells is reported with the value the caller sent, in metres, not the converted one."""
+    cells = {"robot_radius": opts.robot_radius / res, "goal_tolerance": opts.goal_tolerance / res}
+    try:
+        return replace(opts, **cells)
+    except InvalidArgumentError as exc:
+        name = exc.details.get("field")
+        if name not in cells:
+            raise
+        sent = getattr(opts, name)
+        expected = exc.message.partition("expected ")[2] or "a smaller value"
+        raise InvalidArgumentError(
+            f"option {name}={sent!r} m (frame 'world') is too large for this map: at its resolution of {res!r} m "
+            f"per cell that is {cells[name]:.6g} cells, and {name} must be {expected} cells", field=name,
+            value=sent, unit="m", resolution=res) from None
 
 
 def _world_cell(grid: Grid, point: Sequence[float], name: str) -> tuple[int, int]:

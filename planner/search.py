@@ -116,8 +116,8 @@ def check_endpoints(grid: Grid, passable: np.ndarray, start: tuple[int, int], go
         if not grid.contains(x, y):
             raise outside(f"{name} [{x}, {y}] is outside the map of size {size}", field=name, value=[x, y])
         if not passable[y + 1, x + 1]:
-            why = "an obstacle" if not grid.free[y, x] else f"within robot_radius={robot_radius} of an obstacle"
-            raise occupied(f"{name} [{x}, {y}] is on {why} (map {grid.width}x{grid.height})", field=name,
+            why = "on an obstacle" if not grid.free[y, x] else f"within robot_radius={robot_radius} of an obstacle"
+            raise occupied(f"{name} [{x}, {y}] is {why} (map {grid.width}x{grid.height})", field=name,
                            value=[x, y])
 
 

@@ -106,10 +106,18 @@ def install(app: FastAPI) -> None:
         code = _HTTP_CODES.get(exc.status_code, "http_error")
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 404:
-            message = f"no route {request.method} {request.url.path}"
+            message = f"no route {request.method} {sent_path(request)}"
         elif exc.status_code == 405:
-            message = f"method {request.method} not allowed on {request.url.path}"
+            message = f"method {request.method} not allowed on {sent_path(request)}"
         return error_response(request, ApiError(exc.status_code, code, message, headers=exc.headers))
+
+
+def sent_path(request: Request) -> str:
+    """The path as the client sent it (``request.url.path`` reads ``//v1/maps`` as host ``v1``, path ``/maps``),
+    shortened for the message."""
+    raw = request.scope.get("raw_path")
+    path = raw.decode("latin-1") if isinstance(raw, bytes) else request.scope.get("path", "")
+    return path if len(path) <= 200 else path[:197] + "..."
 
 
 def _jsonable(details: dict[str, Any]) -> dict[str, Any]:
