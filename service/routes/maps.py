@@ -10,8 +10,8 @@ from fastapi.responses import JSONResponse, Response
 
 from clients.models import ErrorResponse, MapInfo, MapList
 
-from ..deps import AppState, Principal, State, get_map, map_not_found
 from ..decoder import MapDecoder
+from ..deps import AppState, Principal, State, get_map, map_not_found
 from ..errors import ApiError
 from ..mapfile import check, check_head, check_size, check_yaml
 from ..store import StoredMap

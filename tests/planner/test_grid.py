@@ -4,6 +4,7 @@ import pytest
 
 import planner
 from planner import InvalidMapError
+from planner.grid import MOVINGAI_HEADER_BYTES, movingai_header
 
 
 def png(gray: np.ndarray) -> bytes:
@@ -87,3 +88,40 @@ def test_invalid_maps_raise_invalid_map(source, needle):
 def test_movingai_other_characters_are_blocked():
     g = planner.load_map(b"type octile\nheight 1\nwidth 6\nmap\n.GSTW@\n")
     assert g.free.tolist() == [[True, True, True, False, False, False]]
+
+
+def test_movingai_header_is_the_size_that_is_loaded():
+    """One parser for the service's size check and the load (issue 11.3): height, width and where the rows
+    start, with CRLF line ends, blank lines and any case."""
+    data = b"type octile\r\n\r\nHEIGHT 2\r\nwidth 3\r\nmap\r\n.@.\r\n...\r\n"
+    height, width, body = movingai_header(data)
+    assert (height, width) == (2, 3) and data[body:].startswith(b".@.")
+    g = planner.load_map(data)
+    assert (g.height, g.width) == (2, 3) and not g.free[0, 1] and g.free[1].all()
+
+
+@pytest.mark.parametrize("header, needle, field", [
+    # the issue's example: checked as 1x1, parsed as 5700x5700
+    (b"type octile\nheight 1\nwidth 1\nheight 5700\nwidth 5700\n", "line 4 'height 5700' repeats 'height'", "height"),
+    (b"type octile\nheight 9\nwidth 1\nWidth 2\n", "line 4 'Width 2' repeats 'width'", "width"),
+    (b"type octile\nheight 1\ntype grid\nwidth 1\n", "line 3 'type grid' repeats 'type'", "type"),
+    (b"type octile\nheight 1\n", "no 'width' line", "width"),
+    (b"type octile\nheight -1\nwidth 1\n", "height must be a positive integer, got '-1'", "height"),
+    (b"type octile\nheight 0\nwidth 1\n", "height must be a positive integer, got '0'", "height"),
+    (b"type octile\nheight 2\nwidth 0x10\n", "width must be a positive integer, got '0x10'", "width"),
+    (b"type octile\nheight 2\nwidth 2 2\n", "line 3 'width 2 2' is not one of", "header"),
+    (b"type octile\nheight 2\nwidth 2\nlayers 3\n", "line 4 'layers 3' is not one of", "header"),
+])
+def test_movingai_bad_headers_name_the_line(header, needle, field):
+    data = header + b"map\n" + b"." * 64 + b"\n"
+    for parse in (movingai_header, planner.load_map):
+        with pytest.raises(InvalidMapError) as info:
+            parse(data)
+        assert needle in info.value.message and info.value.details["field"] == field
+
+
+def test_movingai_header_must_end_early():
+    """The 'map' line must come within MOVINGAI_HEADER_BYTES: a header is never scanned to the file's end."""
+    with pytest.raises(InvalidMapError, match="no 'map' line in the first 4096 bytes"):
+        movingai_header(b"type octile\nheight 1\nwidth 1\n" + b"\n" * 5000 + b"map\n.\n")
+    assert MOVINGAI_HEADER_BYTES == 4096

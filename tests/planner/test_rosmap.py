@@ -1,6 +1,8 @@
 """ROS map_server maps (YAML + PGM made here), world coordinates, and goal tolerance."""
 
 import io
+import struct
+import tracemalloc
 import zipfile
 
 import cv2
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 
 import planner
-from planner.rosmap import parse_map_yaml
+from planner.rosmap import MAX_YAML_BYTES, MAX_ZIP_MEMBERS, parse_map_yaml, read_ros_zip
 
 
 def pgm(gray: np.ndarray) -> bytes:
@@ -142,3 +144,152 @@ def test_goal_tolerance():
     assert not r.goal_adjusted and r.goal == (11, 11)
     with pytest.raises(planner.NoPathError):
         planner.plan(g, (0, 0), (11, 0))
+
+
+def _zip(members, method=zipfile.ZIP_DEFLATED):
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", method) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def test_yaml_documents_are_bounded(tmp_path):
+    """A map YAML past MAX_YAML_BYTES is refused unparsed: as bytes, as a file, and in a zip, where the
+    member's inflation stops at the bound (a 64 MiB YAML in ~100 kB: refused at once, memory flat)."""
+    big = YAML + b"x: 1\n" * (MAX_YAML_BYTES // 5)
+    with pytest.raises(planner.InvalidMapError, match=f"more than the {MAX_YAML_BYTES}-byte limit") as info:
+        planner.load_ros_map(big, pgm(GRAY))
+    assert info.value.details["field"] == "yaml"
+    (tmp_path / "big.yaml").write_bytes(big)
+    with pytest.raises(planner.InvalidMapError, match="big.yaml"):
+        planner.load_map(tmp_path / "big.yaml")
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as z:
+        with z.open("room.yaml", "w") as fh:
+            fh.write(YAML)
+            for _ in range(1024):
+                fh.write(b"x: 1\n" * 13108)  # 64 MiB
+        z.writestr("room.pgm", pgm(GRAY))
+    bomb = buf.getvalue()
+    assert len(bomb) < 150_000
+    tracemalloc.start()
+    with pytest.raises(planner.InvalidMapError, match="'room.yaml' unpacks to 67"):
+        planner.load_map(bomb)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 4 << 20, peak
+    # a header that understates the size does not help: zipfile stops at the size it claims, and the CRC fails
+    lying = _corrupt(bomb, "room.yaml", _claim_size(1000))
+    tracemalloc.start()
+    with pytest.raises(planner.InvalidMapError, match="'room.yaml' is corrupt or unreadable: Bad CRC-32"):
+        planner.load_map(lying)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 4 << 20, peak
+
+
+def test_zip_members_count_against_one_budget_and_the_image_is_checked_before_it_inflates():
+    image = pgm(np.full((1000, 1000), 254, np.uint8))  # 1 MB of PGM
+    data = _zip({"room.yaml": YAML, "room.pgm": image})
+    meta, got = read_ros_zip(data)
+    assert meta["resolution"] == 0.5 and got == image
+    # the members together (YAML + image), not each one, must fit the budget
+    with pytest.raises(planner.InvalidMapError, match="'room.pgm' unpacks to 1000017 bytes"):
+        read_ros_zip(data, max_bytes=len(image) + len(YAML) - 1)
+    assert read_ros_zip(data, max_bytes=len(image) + len(YAML))[1] == image
+
+    seen = []
+
+    def refuse(member, head):
+        seen.append((member, len(head)))
+        raise planner.InvalidMapError("too many pixels")
+
+    with pytest.raises(planner.InvalidMapError, match="too many pixels"):
+        read_ros_zip(data, check_image=refuse)
+    assert seen == [("room.pgm", 64 << 10)]  # one chunk inflated of the 1 MB image, no more
+
+
+def _corrupt(data, member, patch):
+    """``data`` with ``patch(buf, local, central, body)`` applied to ``member``'s headers."""
+    buf = bytearray(data)
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        info = z.getinfo(member)
+    local = info.header_offset
+    body = local + 30 + sum(struct.unpack("<HH", data[local + 26:local + 30]))
+    central = data.index(b"PK\x01\x02")
+    while data[central + 46:central + 46 + len(member)] != member.encode():
+        central = data.index(b"PK\x01\x02", central + 4)
+    patch(buf, local, central, body)
+    return bytes(buf)
+
+
+def _claim_size(size):
+    def patch(buf, local, central, body):
+        buf[local + 22:local + 26] = buf[central + 24:central + 28] = struct.pack("<I", size)
+    return patch
+
+
+def _flip_crc(buf, local, central, body):
+    for at in (local + 14, central + 16):
+        buf[at] ^= 0xFF
+
+
+def _bad_deflate(buf, local, central, body):
+    buf[body] = 0xFF  # a reserved block type
+
+
+def _method_99(buf, local, central, body):
+    buf[local + 8:local + 10] = buf[central + 10:central + 12] = struct.pack("<H", 99)
+
+
+def _encrypted(buf, local, central, body):
+    buf[local + 6] |= 1
+    buf[central + 8] |= 1
+
+
+@pytest.mark.parametrize("member", ["room.yaml", "room.pgm"])
+@pytest.mark.parametrize("patch, needle", [
+    (_flip_crc, "is corrupt or unreadable: Bad CRC-32"),
+    (_bad_deflate, "is corrupt or unreadable: Error -3"),
+    (_method_99, "uses compression method 99: map zips may use only stored or deflate"),
+    (_encrypted, "is encrypted"),
+])
+def test_corrupt_zip_members_are_invalid_maps_naming_the_member(member, patch, needle):
+    data = _corrupt(_zip({"room.yaml": YAML, "room.pgm": pgm(GRAY)}), member, patch)
+    with pytest.raises(planner.InvalidMapError) as info:
+        planner.load_map(data)
+    assert f"zip member {member!r} {needle}" in info.value.message and info.value.details["member"] == member
+
+
+@pytest.mark.parametrize("method", [zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA])
+def test_zip_methods_without_an_output_bound_are_refused(method):
+    """zipfile's bzip2 and LZMA readers inflate a whole compressed block per read, so a small read of a
+    crafted member could inflate to gigabytes: only stored and deflate members are read."""
+    with pytest.raises(planner.InvalidMapError, match=f"compression method {method}"):
+        planner.load_map(_zip({"room.yaml": YAML, "room.pgm": pgm(GRAY)}, method))
+    assert planner.load_map(_zip({"room.yaml": YAML, "room.pgm": pgm(GRAY)}, zipfile.ZIP_STORED)).width == 10
+
+
+def test_zip_directory_is_bounded_before_it_is_parsed():
+    many = {"room.yaml": YAML, "room.pgm": pgm(GRAY), **{f"{i}": b"" for i in range(MAX_ZIP_MEMBERS)}}
+    with pytest.raises(planner.InvalidMapError, match=f"lists {MAX_ZIP_MEMBERS + 2} members"):
+        planner.load_map(_zip(many))
+    long_names = {"room.yaml": YAML, "room.pgm": pgm(GRAY), **{f"{i}" * 2000: b"" for i in range(40)}}
+    with pytest.raises(planner.InvalidMapError, match="-byte central directory"):
+        planner.load_map(_zip(long_names))
+
+
+@pytest.mark.parametrize("name, sent, resolution", [("goal_tolerance", 1e6, 1e-9), ("robot_radius", 1e4, 0.5)])
+def test_world_frame_errors_quote_the_value_sent(name, sent, resolution):
+    """Valid in metres, too large once in cells: the error quotes the metres sent, not the cells."""
+    g = planner.Grid.from_free(np.ones((8, 8), dtype=bool), resolution=resolution, origin=(0.0, 0.0, 0.0))
+    start, goal = g.cell_to_world([[1, 1], [6, 6]])
+    with pytest.raises(planner.InvalidArgumentError) as info:
+        planner.plan(g, start, goal, frame="world", **{name: sent})
+    message = info.value.message
+    assert message.startswith(f"option {name}={sent!r} m (frame 'world') is too large for this map: at its "
+                              f"resolution of {resolution!r} m per cell that is {sent / resolution:.6g} cells")
+    assert info.value.details == {"field": name, "value": sent, "unit": "m", "resolution": resolution}
+    assert f"{name}={sent / resolution!r}" not in message

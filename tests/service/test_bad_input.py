@@ -3,15 +3,20 @@ shape that names the field or value, the service keeps serving, and its memory d
 
 from __future__ import annotations
 
+import asyncio
+import http.client
 import importlib.util
+import json
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from service_testlib import png, serpentine, wait_ready, wall_map
+from service_testlib import png, run_server, serpentine, wait_ready, wall_map
 
 from service.app import create_app
 from service.config import Settings
@@ -109,3 +114,145 @@ def test_an_answer_over_max_waypoints_is_a_clear_422() -> None:
         batch = c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [zigzag, along]})
         items = batch.json()["items"]
         assert items[0]["error"]["field"] == "waypoints" and items[1]["result"] is not None
+
+
+def test_map_decoding_has_its_own_bounded_threads() -> None:
+    """Uploads decode on the map decoder's threads (FUSION_MAP_DECODE_THREADS), with a bounded wait
+    (FUSION_MAP_DECODE_BACKLOG): past it an upload is 503 ``overloaded`` with Retry-After at once, while
+    health checks and plans go on; a bad header is still refused with its 4xx first."""
+    settings = Settings(workers=1, map_decode_threads=1, map_decode_backlog=1, retry_after_s=3)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("wall.png", png(wall_map()))}).json()["map_id"]
+        decoder = c.app.state.map_decoder
+        gate, running = threading.Event(), []
+
+        def hold() -> None:  # a long decode, through the decoder's own API
+            running.append(threading.current_thread().name)
+            gate.wait(30)
+
+        holders = [threading.Thread(target=asyncio.run, args=(decoder.run(hold),)) for _ in range(2)]
+        try:
+            for t in holders:
+                t.start()
+            end = time.monotonic() + 10
+            while not running and time.monotonic() < end:
+                time.sleep(0.01)
+            assert running == ["fusion-map-decode_0"]  # one thread: the second job waits in the backlog
+            time.sleep(0.1)
+            new_map = png(wall_map(48))
+            r = c.post("/v1/maps", files={"file": ("m.png", new_map)})
+            assert r.status_code == 503 and r.headers["retry-after"] == "3", r.text
+            err = r.json()["error"]
+            assert err["code"] == "overloaded" and "map_decode_threads=1, map_decode_backlog=1" in err["message"]
+            r = c.post("/v1/plan", files={"map": ("m.png", new_map)}, data={"request": json.dumps(VALID)})
+            assert r.status_code == 503 and r.json()["error"]["code"] == "overloaded", r.text
+            bomb = c.post("/v1/maps", files={"file": ("b.png", corpus.png_with_header(50000, 50000))})
+            assert bomb.status_code == 413  # from the header, before any decoding
+            assert c.get("/healthz").status_code == 200
+            assert c.post("/v1/plan", json={"map_id": map_id, **VALID}).status_code == 200
+        finally:
+            gate.set()
+            for t in holders:
+                t.join(30)
+        r = c.post("/v1/maps", files={"file": ("m.png", new_map)})
+        assert r.status_code == 201, r.text
+
+
+def test_upload_bombs_against_a_real_server_are_refused_fast_and_block_no_one(tmp_path: Path) -> None:
+    """Issue 11.1 against ``fusion-planner serve`` (default limits: 32 MiB uploads): three ~100 kB zips of a
+    64 MiB YAML and three 30 MB ``yaml`` parts at once. Each is refused with a 4xx naming the member or the
+    part, within seconds; meanwhile /healthz answers in < 0.5 s and the server's RSS (from /proc) grows
+    < 50 MB; afterwards a normal upload and a plan work."""
+    zip_bomb = corpus.yaml_bomb_zip()
+    yaml_part = b"x: 1\n" * 6_000_000  # 30 MB
+    image = png(wall_map())
+    assert len(zip_bomb) < 150_000
+
+    def upload(i: int) -> tuple[httpx.Response, float]:
+        with httpx.Client(base_url=url, timeout=60) as b:
+            t0 = time.perf_counter()
+            if i % 2:
+                r = b.post("/v1/maps", files={"file": ("bomb.zip", zip_bomb)})
+            else:
+                r = b.post("/v1/maps", files={"yaml": ("room.yaml", yaml_part), "image": ("room.png", image)})
+            return r, time.perf_counter() - t0
+
+    def check_refused(i: int, r: httpx.Response) -> None:
+        err = r.json()["error"]
+        if i % 2:
+            assert r.status_code == 400 and err["code"] == "invalid_map" and "'map.yaml'" in err["message"], r.text
+        else:
+            assert r.status_code == 413 and err["field"] == "yaml", r.text
+
+    with run_server(tmp_path, workers=1) as (url, proc):
+        for i in range(2):  # warm-up: the allocator, the multipart parser, the decoder threads
+            check_refused(i, upload(i)[0])
+        base = corpus.rss_kb(proc.pid)
+        peak, slowest, stop = [base], [0.0], threading.Event()
+
+        def watch() -> None:
+            with httpx.Client(base_url=url, timeout=10) as h:
+                while not stop.is_set():
+                    t0 = time.perf_counter()
+                    assert h.get("/healthz").status_code == 200
+                    slowest[0] = max(slowest[0], time.perf_counter() - t0)
+                    peak[0] = max(peak[0], corpus.rss_kb(proc.pid))
+                    time.sleep(0.02)
+
+        watcher = threading.Thread(target=watch)
+        watcher.start()
+        try:
+            with ThreadPoolExecutor(6) as pool:
+                results = list(pool.map(upload, range(6)))
+        finally:
+            stop.set()
+            watcher.join(30)
+        for i, (r, _) in enumerate(results):
+            check_refused(i, r)
+        took = max(t for _, t in results)
+        grew = (peak[0] - base) / 1024
+        print(f"6 bombs at once: slowest answer {took:.2f} s, slowest /healthz {slowest[0] * 1000:.0f} ms, "
+              f"server RSS {base / 1024:.0f} MB -> peak +{grew:.1f} MB")
+        assert took < 10.0, took
+        assert slowest[0] < 0.5, slowest
+        assert grew < 50, grew
+        with httpx.Client(base_url=url, timeout=30) as c:
+            r = c.post("/v1/maps", files={"file": ("wall.png", image)})
+            assert r.status_code in (200, 201), r.text
+            assert c.post("/v1/plan", json={"map_id": r.json()["map_id"], **VALID}).status_code == 200
+        assert proc.poll() is None
+
+
+def test_a_404_quotes_the_path_as_sent(server: str) -> None:
+    """``//v1/maps`` is not "GET /maps" (what a URL parser makes of it, with ``v1`` as the host)."""
+    host, port = server.removeprefix("http://").split(":")
+    for method, path in (("GET", "//v1/maps"), ("DELETE", "/v1//maps/x"), ("GET", "/v1/maps/%2E%2E%2Fx")):
+        conn = http.client.HTTPConnection(host, int(port), timeout=10)
+        try:
+            conn.request(method, path)
+            r = conn.getresponse()
+            err = json.loads(r.read())["error"]
+        finally:
+            conn.close()
+        assert r.status == 404 and err["code"] == "not_found", err
+        assert err["message"] == f"no route {method} {path}", err
+
+
+def test_world_frame_errors_quote_the_metres_sent(client: TestClient) -> None:
+    """On a map of 1e-9 m per cell, goal_tolerance=1e6 m is 1e15 cells: the error names the field, the value
+    sent, its unit and the resolution, not the converted value."""
+    yaml = b"image: m.png\nresolution: 1e-9\norigin: [0.0, 0.0, 0.0]\n"
+    r = client.post("/v1/maps", files={"yaml": ("m.yaml", yaml), "image": ("m.png", png(wall_map()))})
+    assert r.status_code in (200, 201), r.text
+    body = {"map_id": r.json()["map_id"], "start": [2e-9, 30e-9], "goal": [60e-9, 30e-9]}
+    for name, sent in (("goal_tolerance", 1e6), ("robot_radius", 1e4)):
+        r = client.post("/v1/plan", json={**body, "options": {"frame": "world", name: sent}})
+        assert r.status_code == 422, r.text
+        err = r.json()["error"]
+        assert err["field"] == name and err["value"] == sent and err["unit"] == "m", err
+        assert err["message"].startswith(f"option {name}={sent!r} m (frame 'world') is too large for this map: "
+                                          f"at its resolution of 1e-09 m per cell that is "), err
+        assert f"{name}=1e+" not in err["message"] and f"{name}={sent / 1e-9!r}" not in err["message"], err
+    ok = client.post("/v1/plan", json={**body, "options": {"frame": "world", "goal_tolerance": 1e-9}})
+    assert ok.status_code == 200, ok.text

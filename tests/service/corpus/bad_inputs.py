@@ -388,7 +388,15 @@ def upload_cases(*, max_map_pixels: int) -> list[Case]:
             {"files": {"yaml": ("room.yaml", ROS_YAML), "image": ("room.png", png_with_header(50000, 50000))}},
         ),
         # corrupt zip members (issue 11.2): 400 naming the member, never a 500
-        Case("upload-zip-bad-crc", "POST", u, 400, "invalid_map", "room.png", _file("c.zip", corrupt_zip("crc", "room.png"))),
+        Case(
+            "upload-zip-bad-crc",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "room.png",
+            _file("c.zip", corrupt_zip("crc", "room.png")),
+        ),
         Case(
             "upload-zip-bad-deflate",
             "POST",
@@ -543,6 +551,17 @@ def request_cases(*, max_batch: int, max_json_bytes: int) -> list[Case]:
             "unsupported_media_type",
             "text/plain",
             {"content": b"start=1", "headers": {"content-type": "text/plain"}},
+        ),
+        # the messages say what is wrong in plain words (issue 11.10)
+        Case("start-on-obstacle", "POST", p, 422, "start_occupied", "[32, 5] is on an obstacle", _plan(start=[32, 5])),
+        Case(
+            "goal-near-obstacle",
+            "POST",
+            p,
+            422,
+            "goal_occupied",
+            "goal [30, 5] is within robot_radius=3.0 of an obstacle",
+            _plan(start=[10, 30], goal=[30, 5], options={"robot_radius": 3}),
         ),
         Case("unknown-map", "POST", p, 404, "map_not_found", "map_id", _plan(map_id="0" * 32)),
         Case("malformed-map-id", "POST", p, 404, "map_not_found", "map_id", _plan(map_id="../../etc/passwd")),
