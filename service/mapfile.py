@@ -33,9 +33,16 @@ def _bmp(data: bytes) -> tuple[int, int]:
     return abs(w), abs(h)  # a negative height means top-down rows
 
 
+#: Markers read before a JPEG's frame header (real files have a few dozen: APPn, DQT, DHT, ...); a scan of
+#: every marker of a 32 MiB file (fill bytes or 2-byte segments) would hold the event loop for seconds.
+_JPEG_MAX_MARKERS = 1024
+
+
 def _jpeg(data: bytes) -> tuple[int, int]:
     i = 2
-    while i + 9 < len(data):
+    for _ in range(_JPEG_MAX_MARKERS):
+        if i + 9 >= len(data):
+            break
         if data[i] != 0xFF:
             raise _bad("JPEG")
         marker = data[i + 1]
@@ -54,13 +61,18 @@ def _jpeg(data: bytes) -> tuple[int, int]:
     raise _bad("JPEG")
 
 
-_PNM_TOKEN = re.compile(rb"(?:\s|#[^\n]*\n?)*(\d+)")
+#: Whitespace and comments, then a number of at most 12 digits. Unambiguous (a comment runs to its line's
+#: end), so a failed match does not backtrack exponentially (``P5 ####...x`` took minutes with
+#: ``#[^\n]*\n?``); read from the first _PNM_HEAD bytes only.
+_PNM_TOKEN = re.compile(rb"(?:\s|#[^\n]*(?:\n|\Z))*(\d{1,12})(?!\d)")
+_PNM_HEAD = 64 << 10
 
 
 def _pnm(data: bytes) -> tuple[int, int]:
+    head = data[:_PNM_HEAD]
     pos, out = 2, []
     for _ in range(2):
-        m = _PNM_TOKEN.match(data, pos)
+        m = _PNM_TOKEN.match(head, pos)
         if not m:
             raise _bad("PGM/PPM/PBM")
         out.append(int(m.group(1)))

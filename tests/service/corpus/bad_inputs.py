@@ -267,6 +267,43 @@ def upload_cases(*, max_map_pixels: int) -> list[Case]:
             "upload-zip-garbage", "POST", u, 400, "invalid_map", "zip", _file("m.zip", b"PK\x03\x04" + rng.bytes(100))
         ),
         Case("upload-zip-no-yaml", "POST", u, 400, "invalid_map", "yaml", _file("m.zip", _zip({"a.png": good}))),
+        # header scans are bounded: no exponential backtracking, no marker-by-marker walk through the file
+        Case(
+            "upload-pgm-comment-backtracking",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "PGM",
+            _file("b.pgm", b"P5 " + b"#" * 40 + b"x"),
+        ),
+        Case(
+            "upload-pgm-huge-number",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "PGM",
+            _file("n.pgm", b"P5 " + b"9" * 5000 + b" 3\n"),
+        ),
+        Case(
+            "upload-jpeg-fill-bytes",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "JPEG",
+            _file("f.jpg", b"\xff\xd8" + b"\xff" * 250_000 + b"\x00" * 16),
+        ),
+        Case(
+            "upload-jpeg-empty-segments",
+            "POST",
+            u,
+            400,
+            "invalid_map",
+            "JPEG",
+            _file("s.jpg", b"\xff\xd8" + b"\xff\xe0\x00\x02" * 60_000 + b"\x00" * 16),
+        ),
         # a Moving AI header that checks one size and parses another (issue 11.3): one parser, no repeats
         Case(
             "upload-movingai-two-sizes",
