@@ -35,7 +35,8 @@ async def require_multipart(request: Request) -> None:
                        field="content-type", value=ctype)
 
 
-def _decode(data: bytes, yaml: bytes | None, allow_unknown: bool, max_bytes: int, max_pixels: int) -> StoredMap:
+def _decode(data: bytes, yaml: bytes | None, allow_unknown: bool, max_bytes: int, max_pixels: int,
+            part: str) -> StoredMap:
     """On a decoding thread: the map's grid, each document parsed once, every unpacked byte bounded."""
     import planner
     from planner.rosmap import read_map_yaml, read_ros_zip, ros_map_grid
@@ -44,10 +45,10 @@ def _decode(data: bytes, yaml: bytes | None, allow_unknown: bool, max_bytes: int
         grid = ros_map_grid(read_map_yaml(yaml, name="yaml"), data, allow_unknown=allow_unknown)
     elif _is_zip(data):  # a ROS map in a zip: unpacked within the upload limit, its image checked as it inflates
         def check_image(member: str, head: bytes) -> None:
-            check_head(head, max_pixels=max_pixels, member=member)
+            check_head(head, max_pixels=max_pixels, part=part, member=member)
 
         meta, image = read_ros_zip(data, max_bytes=max_bytes, check_image=check_image)
-        check(image, max_bytes=max_bytes, max_pixels=max_pixels, part="file")
+        check(image, max_bytes=max_bytes, max_pixels=max_pixels, part=part)
         grid = ros_map_grid(meta, image, allow_unknown=allow_unknown)
     else:
         grid = planner.load_map(data)
@@ -76,7 +77,7 @@ async def ingest(state: AppState, data: bytes, *, owner: str, decoder: MapDecode
         check_size(data, max_bytes=s.max_upload_bytes, part=part)
     else:
         check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels, part=part)
-    stored = await decoder.run(_decode, data, yaml, allow_unknown, s.max_upload_bytes, s.max_map_pixels)
+    stored = await decoder.run(_decode, data, yaml, allow_unknown, s.max_upload_bytes, s.max_map_pixels, part)
     store = state.store
     new = (await asyncio.to_thread(store.put, stored, owner)) if store.remote else store.put(stored, owner)
     return stored, new
