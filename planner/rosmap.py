@@ -23,7 +23,7 @@ MODES = ("trinary", "scale")
 #: Largest map YAML, bytes: a map_server YAML is a few hundred bytes, so a larger one is refused unparsed.
 MAX_YAML_BYTES = 64 << 10
 #: Default bound on the bytes a zip unpacks to, all members together (the service passes its upload limit).
-MAX_ZIP_MEMBER = 64 << 20
+MAX_ZIP_BYTES = 64 << 20
 #: Most members a map zip may list (its YAML, the image, perhaps a folder or a README) ...
 MAX_ZIP_MEMBERS = 64
 #: ... and the largest central directory, bytes, checked before it is parsed into one object per member.
@@ -147,7 +147,7 @@ def ros_map_grid(meta: dict[str, object], image: bytes, *, allow_unknown: bool =
     return Grid.from_free(free, resolution=resolution, origin=tuple(float(v) for v in origin))
 
 
-def read_ros_zip(data: bytes, *, max_bytes: int = MAX_ZIP_MEMBER,
+def read_ros_zip(data: bytes, *, max_bytes: int = MAX_ZIP_BYTES,
                  check_image: HeadCheck | None = None) -> tuple[dict[str, object], bytes]:
     """The parsed YAML and the image bytes of a zip holding one map YAML and the image it names.
 
@@ -159,7 +159,7 @@ def read_ros_zip(data: bytes, *, max_bytes: int = MAX_ZIP_MEMBER,
     _check_directory(data)
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-    except (zipfile.BadZipFile, *_MEMBER_ERRORS) as exc:
+    except _MEMBER_ERRORS as exc:
         raise InvalidMapError(f"not a readable zip archive: {exc}", field="file") from None
     with archive:
         members = archive.infolist()
