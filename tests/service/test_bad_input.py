@@ -131,15 +131,23 @@ def test_map_decoding_has_its_own_bounded_threads() -> None:
             running.append(threading.current_thread().name)
             gate.wait(30)
 
-        holders = [threading.Thread(target=asyncio.run, args=(decoder.run(hold),)) for _ in range(2)]
+        entered = threading.Semaphore(0)
+
+        async def occupy() -> None:
+            job = asyncio.ensure_future(decoder.run(hold))
+            await asyncio.sleep(0)  # the job has taken its slot (or failed to)
+            entered.release()
+            await job
+
+        holders = [threading.Thread(target=asyncio.run, args=(occupy(),)) for _ in range(2)]
         try:
             for t in holders:
                 t.start()
+                assert entered.acquire(timeout=10)
             end = time.monotonic() + 10
             while not running and time.monotonic() < end:
                 time.sleep(0.01)
             assert running == ["fusion-map-decode_0"]  # one thread: the second job waits in the backlog
-            time.sleep(0.1)
             new_map = png(wall_map(48))
             r = c.post("/v1/maps", files={"file": ("m.png", new_map)})
             assert r.status_code == 503 and r.headers["retry-after"] == "3", r.text
