@@ -3,8 +3,12 @@
     grid = planner.load_map("map.png")
     result = planner.plan(grid, start=(25, 25), goal=(180, 280))
     result.waypoints, result.path_length, result.timings
+
+    prepared = grid.prepare(robot_radius=2, inflation_radius=5, cost_scaling_factor=0.5)  # a costmap, once
+    result = prepared.plan((25, 25), (180, 280), cost_travel_multiplier=2)
 """
 
+from .costmap import CostParams, PreparedMap, load_map
 from .errors import (
                      BudgetExceededError,
                      GoalOccupiedError,
@@ -17,9 +21,9 @@ from .errors import (
                      StartOccupiedError,
                      StartOutsideMapError,
 )
-from .grid import Grid, load_map
+from .grid import Grid
 from .keynodes import key_nodes, line_of_sight
-from .metrics import max_turn_deg, max_turn_per_px, min_clearance, path_length
+from .metrics import cost_stats, max_turn_deg, max_turn_per_px, min_clearance, path_clearance, path_cost, path_length
 from .options import PlanOptions
 from .plan import PlanResult, plan
 from .rosmap import load_ros_map
@@ -27,9 +31,9 @@ from .search import SearchResult, astar
 from .smoothing import SmoothResult, smooth_apf
 
 __all__ = [
-    "BudgetExceededError", "GoalOccupiedError", "GoalOutsideMapError", "Grid", "InvalidArgumentError",
-    "InvalidMapError", "NoPathError", "PlanOptions", "PlanResult", "PlannerError", "PointError",
-    "SearchResult", "SmoothResult", "StartOccupiedError", "StartOutsideMapError", "astar", "key_nodes",
-    "line_of_sight", "load_map", "load_ros_map", "max_turn_deg", "max_turn_per_px", "min_clearance",
-    "path_length", "plan", "smooth_apf",
+    "BudgetExceededError", "CostParams", "GoalOccupiedError", "GoalOutsideMapError", "Grid",
+    "InvalidArgumentError", "InvalidMapError", "NoPathError", "PlanOptions", "PlanResult", "PlannerError",
+    "PointError", "PreparedMap", "SearchResult", "SmoothResult", "StartOccupiedError", "StartOutsideMapError",
+    "astar", "cost_stats", "key_nodes", "line_of_sight", "load_map", "load_ros_map", "max_turn_deg",
+    "max_turn_per_px", "min_clearance", "path_clearance", "path_cost", "path_length", "plan", "smooth_apf",
 ]

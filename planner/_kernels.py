@@ -148,6 +148,67 @@ def astar_run(passable, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, he
 
 
 @njit(**_JIT)
+def astar_costed_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
+                     max_expansions):
+    """:func:`astar_run` on a costmap: an edge into cell c costs ``step * (1 + multiplier * costs[c] / 252)``
+    (Smac 2D's traversal cost). Every edge costs at least its length, so the euclidean and octile heuristics
+    stay consistent and the first expansion of the goal is a minimum-cost path."""
+    width = passable.shape[1]
+    flat = passable.ravel()
+    cflat = costs.ravel()
+    scale = multiplier / 252.0
+    open_mark = 2 * gen
+    closed_mark = open_mark + 1
+    goal_x = goal % width
+    goal_y = goal // width
+    if heap_size < 0:
+        g[start] = 0.0
+        parent[start] = -1
+        stamp[start] = open_mark
+        h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
+    capacity = hf.shape[0]
+    offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
+    expansions = 0
+    while heap_size > 0:
+        if expansions >= max_expansions:
+            return PAUSED, heap_size, expansions
+        if heap_size + 8 > capacity:
+            return HEAP_FULL, heap_size, expansions
+        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+        if stamp[node] == closed_mark:
+            continue
+        stamp[node] = closed_mark
+        if node == goal:
+            return FOUND, heap_size, expansions
+        expansions += 1
+        g_node = g[node]
+        for k in range(8):
+            nb = node + offsets[k]
+            if flat[nb] == 0:
+                continue
+            step_cost = 1.0
+            if k >= 4:
+                dx_off = 1 if (k == 5 or k == 7) else -1
+                dy_off = width if k >= 6 else -width
+                if flat[node + dx_off] == 0 or flat[node + dy_off] == 0:
+                    continue
+                step_cost = SQRT2
+            s = stamp[nb]
+            if s == closed_mark:
+                continue
+            ng = g_node + step_cost * (1.0 + scale * cflat[nb])
+            if s == open_mark and ng >= g[nb]:
+                continue
+            g[nb] = ng
+            parent[nb] = node
+            stamp[nb] = open_mark
+            h = _heuristic(nb, goal_x, goal_y, width, kind)
+            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, nb)
+    return NO_PATH, 0, expansions
+
+
+@njit(**_JIT)
 def trace_path(parent, goal, width):
     """Cells from start to goal as unpadded ``[x, y]`` int32 rows.
 
@@ -626,9 +687,226 @@ def turn_stats(points, window):
 
 @njit(**_JIT)
 def min_field(field, points):
-    """Smallest bilinear field value at the points (unpadded coordinates, padded field)."""
+    """Smallest bilinear field value at the points (padded frame)."""
     best = 1e300
     for i in range(points.shape[0]):
-        d, _, _ = _field_at(field, points[i, 0] + 1.0, points[i, 1] + 1.0)
+        d, _, _ = _field_at(field, points[i, 0], points[i, 1])
         best = min(best, d)
+    return best
+
+
+# ------------------------------------------------------------------------------------------------- costs
+@njit(**_JIT)
+def segment_cost(costs, ax, ay, bx, by):
+    """(integral of the cell cost along the segment, its length, the largest cost of a cell it runs through)
+    for a segment between real points (padded frame; cell i spans [i - 0.5, i + 0.5]). The segment is cut
+    at every cell boundary it crosses; each piece lies in the cell of its midpoint, so passing exactly
+    through a corner charges nothing to the two side cells (a piece of length 0). Returns -1 as the largest
+    cost for a zero-length segment."""
+    h = costs.shape[0]
+    w = costs.shape[1]
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:
+        return 0.0, 0.0, -1
+    inf = 1e300
+    if dx > 0:
+        tx = (math.floor(ax + 0.5) + 0.5 - ax) / dx
+        stx = 1.0 / dx
+    elif dx < 0:
+        tx = (math.floor(ax + 0.5) - 0.5 - ax) / dx
+        stx = -1.0 / dx
+    else:
+        tx = inf
+        stx = inf
+    if dy > 0:
+        ty = (math.floor(ay + 0.5) + 0.5 - ay) / dy
+        sty = 1.0 / dy
+    elif dy < 0:
+        ty = (math.floor(ay + 0.5) - 0.5 - ay) / dy
+        sty = -1.0 / dy
+    else:
+        ty = inf
+        sty = inf
+    t0 = 0.0
+    total = 0.0
+    worst = -1
+    while True:
+        t1 = min(tx, ty, 1.0)
+        if t1 > t0:
+            tm = 0.5 * (t0 + t1)
+            cx = int(math.floor(ax + tm * dx + 0.5))
+            cy = int(math.floor(ay + tm * dy + 0.5))
+            cx = min(max(cx, 0), w - 1)
+            cy = min(max(cy, 0), h - 1)
+            c = costs[cy, cx]
+            total += (t1 - t0) * length * c
+            if c > worst:
+                worst = c
+        if t1 >= 1.0:
+            break
+        t0 = t1
+        if tx <= t1:
+            tx += stx
+        if ty <= t1:
+            ty += sty
+    return total, length, worst
+
+
+@njit(**_JIT)
+def polyline_cost(costs, points):
+    """:func:`segment_cost` summed over a polyline (padded frame): (integral, length, largest cost)."""
+    total = 0.0
+    length = 0.0
+    worst = -1
+    n = points.shape[0]
+    if n == 1:
+        cx = int(math.floor(points[0, 0] + 0.5))
+        cy = int(math.floor(points[0, 1] + 0.5))
+        return 0.0, 0.0, int(costs[cy, cx])
+    for i in range(n - 1):
+        a, b, c = segment_cost(costs, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1])
+        total += a
+        length += b
+        worst = max(worst, c)
+    return total, length, worst
+
+
+@njit(**_JIT)
+def grid_path_prefix_costs(costs, path, multiplier):
+    """Prefix sums of :func:`segment_cost`'s path cost along a grid path (unpadded cells): a step of length L
+    between neighbouring centres spends L/2 in each of its two cells."""
+    n = path.shape[0]
+    out = np.empty(n, dtype=np.float64)
+    out[0] = 0.0
+    scale = multiplier / 252.0
+    for i in range(1, n):
+        ax = path[i - 1, 0] + 1
+        ay = path[i - 1, 1] + 1
+        bx = path[i, 0] + 1
+        by = path[i, 1] + 1
+        step = SQRT2 if ax != bx and ay != by else 1.0
+        out[i] = out[i - 1] + step * (1.0 + scale * 0.5 * (costs[ay, ax] + costs[by, bx]))
+    return out
+
+
+@njit(**_JIT)
+def key_node_indices_costed(passable, costs, multiplier, path):
+    """Key nodes on a costmap: from key node i keep the farthest later path cell j such that every cell in
+    between along the path is reachable in sight from i and the segment i-j costs no more than the path
+    from i to j (so the key path never costs more than the grid path). The scan from i stops at the first
+    cell out of sight (a shortest-path argument no longer bounds where sight can resume)."""
+    n = path.shape[0]
+    along = grid_path_prefix_costs(costs, path, multiplier)
+    scale = multiplier / 252.0
+    keep = np.empty(n, dtype=np.int64)
+    keep[0] = 0
+    k = 1
+    i = 0
+    while i < n - 1:
+        x0 = path[i, 0] + 1
+        y0 = path[i, 1] + 1
+        nxt = i + 1
+        for j in range(i + 2, n):
+            x1 = path[j, 0] + 1
+            y1 = path[j, 1] + 1
+            if not los_cells(passable, x0, y0, x1, y1):
+                break
+            integral, length, _ = segment_cost(costs, float(x0), float(y0), float(x1), float(y1))
+            if length + scale * integral <= along[j] - along[i] + 1e-9:
+                nxt = j
+        keep[k] = nxt
+        k += 1
+        i = nxt
+    return keep[:k]
+
+
+# ------------------------------------------------------------------------------------------- clearance
+@njit(**_JIT)
+def _point_segment_distance(px, py, ax, ay, bx, by):
+    dx = bx - ax
+    dy = by - ay
+    dd = dx * dx + dy * dy
+    t = 0.0
+    if dd > 0.0:
+        t = ((px - ax) * dx + (py - ay) * dy) / dd
+        t = min(1.0, max(0.0, t))
+    ex = ax + t * dx - px
+    ey = ay + t * dy - py
+    return math.sqrt(ex * ex + ey * ey)
+
+
+@njit(**_JIT)
+def _upper_distance(field, x, y):
+    """An upper bound on the distance from point (x, y) to the nearest blocked centre: the nearest centre's
+    exact field value plus the way to it."""
+    cx = int(math.floor(x + 0.5))
+    cy = int(math.floor(y + 0.5))
+    return field[cy, cx] + math.hypot(x - cx, y - cy)
+
+
+@njit(**_JIT)
+def _segment_clearance(field, ax, ay, bx, by, best):
+    """min(best, exact distance from the segment to the nearest blocked centre (field == 0)), padded frame.
+    A piece whose midpoint is provably farther than ``best`` plus half its length is skipped; a long piece
+    is halved; a short one scans the blocked centres in its bounding box grown by ``best``."""
+    h = field.shape[0]
+    w = field.shape[1]
+    stack = np.empty((256, 4), dtype=np.float64)
+    stack[0, 0] = ax
+    stack[0, 1] = ay
+    stack[0, 2] = bx
+    stack[0, 3] = by
+    top = 1
+    while top > 0:
+        top -= 1
+        px = stack[top, 0]
+        py = stack[top, 1]
+        qx = stack[top, 2]
+        qy = stack[top, 3]
+        length = math.hypot(qx - px, qy - py)
+        mx = 0.5 * (px + qx)
+        my = 0.5 * (py + qy)
+        cx = int(math.floor(mx + 0.5))
+        cy = int(math.floor(my + 0.5))
+        lower = field[cy, cx] - math.hypot(mx - cx, my - cy) - 0.5 * length
+        if lower >= best:
+            continue
+        if length > 4.0 and top + 2 <= stack.shape[0]:
+            stack[top, 0] = px
+            stack[top, 1] = py
+            stack[top, 2] = mx
+            stack[top, 3] = my
+            stack[top + 1, 0] = mx
+            stack[top + 1, 1] = my
+            stack[top + 1, 2] = qx
+            stack[top + 1, 3] = qy
+            top += 2
+            continue
+        best = min(best, _upper_distance(field, px, py), _upper_distance(field, qx, qy))
+        x0 = max(int(math.floor(min(px, qx) - best)), 0)
+        x1 = min(int(math.ceil(max(px, qx) + best)), w - 1)
+        y0 = max(int(math.floor(min(py, qy) - best)), 0)
+        y1 = min(int(math.ceil(max(py, qy) + best)), h - 1)
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                if field[y, x] == 0.0:
+                    d = _point_segment_distance(float(x), float(y), px, py, qx, qy)
+                    if d < best:
+                        best = d
+    return best
+
+
+@njit(**_JIT)
+def polyline_clearance(field, points):
+    """Exact smallest distance from any point of the polyline (padded frame) to a blocked cell centre."""
+    n = points.shape[0]
+    best = _upper_distance(field, points[0, 0], points[0, 1])
+    if n == 1:
+        x = points[0, 0]
+        y = points[0, 1]
+        return _segment_clearance(field, x, y, x, y, best)
+    for i in range(n - 1):
+        best = _segment_clearance(field, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], best)
     return best

@@ -4,8 +4,8 @@ A :class:`Grid` is immutable. The derived arrays the planner needs (the Euclidea
 passable mask for a given robot radius) are computed on first use, kept on the grid and shared by every
 query on it, so a service that caches grids by ``map_id`` caches the fields with them.
 
-Internally those arrays are *padded* by one blocked cell on every side: the map's edge is a wall for the
-distance field and for the robot radius, and the compiled kernels need no bounds checks.
+The per-robot state (passable mask, costs, components) lives in :class:`planner.costmap.PreparedMap`,
+built by :meth:`Grid.prepare` and cached on the grid.
 """
 
 from __future__ import annotations
@@ -14,21 +14,21 @@ import hashlib
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Union
 
 import cv2
 import numpy as np
 
+from .costmap import LETHAL, CostParams, PreparedMap, padded_distance_field
 from .errors import InvalidArgumentError, InvalidMapError
 
 MapSource = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, np.ndarray]
 
 #: Fixed threshold used when Otsu's method cannot apply (an image of a single grey level).
 DEFAULT_THRESHOLD = 127
-#: Robot radii whose passable masks a grid keeps at once (each costs H*W bytes).
-_MAX_CACHED_RADII = 8
+#: Prepared maps (robot radius, cost model) a grid keeps at once (each costs a few H*W bytes).
+_MAX_CACHED_PREPARED = 8
 _MOVINGAI_PASSABLE = np.frombuffer(b".GS", dtype=np.uint8)
 
 
@@ -44,40 +44,26 @@ def _map_id(free: np.ndarray, resolution: float | None, origin: tuple[float, flo
 
 
 class _Derived:
-    """Lazily computed per-map arrays (thread-safe; computed at most once each)."""
+    """Per-map state computed on first use (thread-safe): the distance field, and a small LRU of prepared
+    maps by their parameters, so repeated plans with the same options share one."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.field: np.ndarray | None = None
-        self.passable: OrderedDict[float, np.ndarray] = OrderedDict()
-        self.components: OrderedDict[float, np.ndarray] = OrderedDict()
-
-    def per_radius(self, cache: OrderedDict[float, np.ndarray], robot_radius: float,
-                   compute: Callable[[float], np.ndarray]) -> np.ndarray:
-        """A small LRU of read-only arrays by robot radius (a user may ask for many radii)."""
-        key = float(robot_radius)
-        with self.lock:
-            found = cache.get(key)
-            if found is not None:
-                cache.move_to_end(key)
-                return found
-        value = compute(key)  # outside the lock: it may take the field, which takes the lock
-        value.setflags(write=False)
-        with self.lock:
-            cache[key] = value
-            while len(cache) > _MAX_CACHED_RADII:
-                cache.popitem(last=False)
-        return value
+        self.prepared: OrderedDict[CostParams, PreparedMap] = OrderedDict()
 
 
 @dataclass(frozen=True, eq=False)
 class Grid:
-    """A binary occupancy grid. ``free[y, x]`` is True where cell ``(x, y)`` is passable.
+    """An occupancy grid. ``free[y, x]`` is False where cell ``(x, y)`` is an obstacle of the map (a source
+    of the distance field); on a binary grid the other cells are passable.
 
-    Coordinates are ``(x, y)`` = (column, row), origin top-left; cell ``(x, y)`` is centred at point
-    ``(x, y)``. ``resolution`` (metres per cell) and ``origin`` (the world pose ``(x, y, yaw)`` of the
-    lower-left corner of the lower-left cell, ROS map_server convention, y up) are set when the map format
-    gives them, else ``None``.
+    ``costs`` is the map's static cost layer when it has one (uint8 Nav2 costs ``[H, W]``: 0-252 grey costs
+    of a ROS ``scale``/``raw`` map or weights of a mask, 254 lethal (obstacles and keep-out), 255 unknown;
+    see :mod:`planner.costmap`), else None (binary). Coordinates are ``(x, y)`` = (column, row), origin
+    top-left; cell ``(x, y)`` is centred at point ``(x, y)``. ``resolution`` (metres per cell) and ``origin``
+    (the world pose ``(x, y, yaw)`` of the lower-left corner of the lower-left cell, ROS map_server
+    convention, y up) are set when the map format gives them, else ``None``.
     """
 
     free: np.ndarray
@@ -85,6 +71,7 @@ class Grid:
     resolution: float | None = None
     origin: tuple[float, float, float] | None = None
     _derived: _Derived = field(default_factory=_Derived, repr=False, compare=False)
+    costs: np.ndarray | None = None
 
     @classmethod
     def from_free(cls, free: np.ndarray, *, resolution: float | None = None,
@@ -102,6 +89,68 @@ class Grid:
         free.setflags(write=False)
         return cls(free=free, map_id=_map_id(free, resolution, origin), resolution=resolution,
                    origin=None if origin is None else tuple(float(v) for v in origin))
+
+    @classmethod
+    def from_costs(cls, costs: np.ndarray, *, obstacles: np.ndarray | None = None,
+                   resolution: float | None = None, origin: tuple[float, float, float] | None = None) -> Grid:
+        """A grid with a static cost layer (uint8 Nav2 costs, see the class docstring). ``obstacles`` (bool)
+        are the distance field's sources; by default the lethal cells (254)."""
+        costs = np.ascontiguousarray(costs, dtype=np.uint8)
+        obstacles = costs == LETHAL if obstacles is None else np.asarray(obstacles, dtype=bool)
+        if obstacles.shape != costs.shape:
+            raise InvalidMapError(f"costs {costs.shape} and obstacles {obstacles.shape} differ in shape",
+                                  field="costs")
+        base = cls.from_free(~obstacles, resolution=resolution, origin=origin)
+        costs = costs.copy()
+        costs.setflags(write=False)
+        h = hashlib.blake2b(digest_size=16)
+        h.update(b"fusion-costs-v1:" + base.map_id.encode())
+        h.update(costs.tobytes())
+        return cls(free=base.free, map_id=h.hexdigest(), resolution=base.resolution, origin=base.origin,
+                   costs=costs)
+
+    def with_costs(self, costs: np.ndarray, *, obstacles: np.ndarray | None = None) -> Grid:
+        """This map (same georeference) with the static cost layer ``costs``."""
+        return Grid.from_costs(costs, obstacles=~self.free if obstacles is None else obstacles,
+                               resolution=self.resolution, origin=self.origin)
+
+    def prepare(self, *, robot_radius: float = 0.0, inflation_radius: float = 0.0,
+                cost_scaling_factor: float | None = None, allow_unknown: bool = False,
+                frame: str = "pixel") -> PreparedMap:
+        """The map prepared for a robot and cost model (see :mod:`planner.costmap`), cached on the grid.
+
+        Lengths are pixels, or metres with ``frame="world"`` (``cost_scaling_factor`` is then per metre).
+        ``inflation_radius`` 0 (the default) means no inflation: with no static costs the map stays binary.
+        ``cost_scaling_factor`` None means 0.5 per pixel (Nav2's 10 per metre at 0.05 m per cell).
+        """
+        if frame not in ("pixel", "world"):
+            raise InvalidArgumentError(f"frame={frame!r} is not one of 'pixel', 'world'", field="frame",
+                                       value=repr(frame))
+        res = self._georef()[0] if frame == "world" else None
+        params = CostParams.make(robot_radius=robot_radius, inflation_radius=inflation_radius,
+                                 cost_scaling_factor=cost_scaling_factor, allow_unknown=allow_unknown,
+                                 resolution=res)
+        return self.prepared(params)
+
+    def prepared(self, params: CostParams) -> PreparedMap:
+        """The prepared map for validated pixel ``params`` (an LRU of _MAX_CACHED_PREPARED on the grid)."""
+        d = self._derived
+        with d.lock:
+            found = d.prepared.get(params)
+            if found is not None:
+                d.prepared.move_to_end(params)
+                return found
+        value = PreparedMap.build(self, params, self._field())  # outside the lock: it may take the field
+        with d.lock:
+            value = d.prepared.setdefault(params, value)
+            d.prepared.move_to_end(params)
+            while len(d.prepared) > _MAX_CACHED_PREPARED:
+                d.prepared.popitem(last=False)
+        return value
+
+    def is_prepared(self, params: CostParams) -> bool:
+        """Whether a prepared map for ``params`` is cached (the next plan with them is a cache hit)."""
+        return params in self._derived.prepared
 
     def cell_to_world(self, points: np.ndarray) -> np.ndarray:
         """Pixel points ``[x, y]`` to world metres (needs a resolution)."""
@@ -128,6 +177,10 @@ class Grid:
                                        value="world")
         return self.resolution, self.origin or (0.0, 0.0, 0.0)
 
+    def metres_per_cell(self) -> float:
+        """The resolution, or an InvalidArgumentError naming ``frame`` when the map has none."""
+        return self._georef()[0]
+
     @property
     def width(self) -> int:
         return int(self.free.shape[1])
@@ -147,14 +200,14 @@ class Grid:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by this grid and its derived arrays, for byte-bounded caches."""
+        """Memory held by this grid, its field and its prepared maps, for byte-bounded caches."""
         d = self._derived
-        total = self.free.nbytes
+        total = self.free.nbytes + (self.costs.nbytes if self.costs is not None else 0)
         if d.field is not None:
             total += d.field.nbytes
-        total += sum(a.nbytes for a in d.passable.values())
-        total += sum(a.nbytes for a in d.components.values())
-        return total
+        with d.lock:
+            prepared = list(d.prepared.values())
+        return total + sum(p.own_nbytes for p in prepared)
 
     def contains(self, x: int, y: int) -> bool:
         return 0 <= x < self.width and 0 <= y < self.height
@@ -164,45 +217,15 @@ class Grid:
 
         float32 ``[H, W]``, read-only; 0 on blocked cells.
         """
-        return self._padded_field()[1:-1, 1:-1]
+        return self._field()[1:-1, 1:-1]
 
-    def _padded_field(self) -> np.ndarray:
+    def _field(self) -> np.ndarray:
         d = self._derived
         if d.field is None:
             with d.lock:
                 if d.field is None:
-                    padded = np.zeros((self.height + 2, self.width + 2), dtype=np.uint8)
-                    padded[1:-1, 1:-1] = self.free
-                    # DIST_MASK_PRECISE is the exact Euclidean transform (Felzenszwalb & Huttenlocher).
-                    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-                    dist = np.ascontiguousarray(dist, dtype=np.float32)
-                    dist.setflags(write=False)
-                    d.field = dist
+                    d.field = padded_distance_field(self.free)
         return d.field
-
-    def _padded_passable(self, robot_radius: float) -> np.ndarray:
-        """uint8 ``[H+2, W+2]``: 1 where a cell centre is farther than ``robot_radius`` from every blocked centre."""
-
-        def compute(r: float) -> np.ndarray:
-            if r <= 0.0:
-                mask = np.zeros((self.height + 2, self.width + 2), dtype=np.uint8)
-                mask[1:-1, 1:-1] = self.free
-                return mask
-            return (self._padded_field() > r).astype(np.uint8)
-
-        return self._derived.per_radius(self._derived.passable, robot_radius, compute)
-
-    def _components(self, robot_radius: float) -> np.ndarray:
-        """int32 ``[H+2, W+2]`` labels of the regions a robot of this radius can move within.
-
-        Without corner cutting a diagonal move needs both side cells, so 4-connected regions are exactly
-        the 8-connected moves' regions. Label 0 is blocked.
-        """
-
-        def compute(r: float) -> np.ndarray:
-            return cv2.connectedComponents(self._padded_passable(r), connectivity=4, ltype=cv2.CV_32S)[1]
-
-        return self._derived.per_radius(self._derived.components, robot_radius, compute)
 
 
 def _threshold(gray: np.ndarray, threshold: float | None) -> np.ndarray:

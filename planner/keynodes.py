@@ -5,37 +5,51 @@ from __future__ import annotations
 import numpy as np
 
 from . import _kernels as k
+from .costmap import PreparedMap, as_prepared
 from .grid import Grid
 
 
-def key_nodes(grid: Grid, path: np.ndarray, *, robot_radius: float = 0.0, optimal: bool = False) -> np.ndarray:
+def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float = 0.0, optimal: bool = False,
+              cost_travel_multiplier: float = 0.0) -> np.ndarray:
     """Reduce a grid path to key nodes: from each key node keep the farthest later path cell in sight.
 
     ``optimal=True`` promises that ``path`` is a shortest path (as from an admissible heuristic), which lets
     the reduction skip most line-of-sight checks; the result is the same.
 
+    On a costed prepared map with ``cost_travel_multiplier > 0`` a segment is also kept only if its cost
+    (:func:`planner.metrics.path_cost`) is not above the grid sub-path's it replaces, so the key path never
+    costs more than the grid path; the scan from a key node then stops at the first cell out of sight.
+
     Line of sight is exact between cell centres and blocked by touching a blocked cell, corners included
     (see :func:`line_of_sight`). Returns ``(K, 2)`` int32 ``[x, y]``; first and last equal the path's.
     """
+    prepared = as_prepared(map_, robot_radius)
     path = np.ascontiguousarray(path, dtype=np.int32)
     if path.ndim != 2 or path.shape[1] != 2 or len(path) == 0:
         raise ValueError(f"path must be a non-empty (N, 2) array of [x, y], got shape {path.shape}")
     if len(path) <= 2:
         return path.copy()
-    return path[k.key_node_indices(grid._padded_passable(robot_radius), path, optimal)]
+    if prepared.costed and cost_travel_multiplier > 0:
+        keep = k.key_node_indices_costed(prepared.passable, prepared.costs, float(cost_travel_multiplier), path)
+    else:
+        keep = k.key_node_indices(prepared.passable, path, optimal)
+    return path[keep]
 
 
-def line_of_sight(grid: Grid, a: tuple[float, float], b: tuple[float, float], *, robot_radius: float = 0.0) -> bool:
+def line_of_sight(map_: Grid | PreparedMap, a: tuple[float, float], b: tuple[float, float], *,
+                  robot_radius: float = 0.0) -> bool:
     """Whether the segment from point ``a`` to point ``b`` crosses only usable cells.
 
     Cell ``(x, y)`` is the closed square ``[x - 0.5, x + 0.5] x [y - 0.5, y + 0.5]``; a segment that passes
     exactly through a corner also touches the two cells beside it. Points outside the map are blocked.
     """
-    passable = grid._padded_passable(robot_radius)
+    prepared = as_prepared(map_, robot_radius)
+    passable = prepared.passable
     if all(float(v).is_integer() for v in (*a, *b)):
-        ax, ay, bx, by = (int(v) + 1 for v in (*a, *b))
+        ax, ay, bx, by = (int(v) for v in prepared.to_padded([a, b]).ravel())
         h, w = passable.shape
         if not (0 < ax < w - 1 and 0 < bx < w - 1 and 0 < ay < h - 1 and 0 < by < h - 1):
             return False
         return bool(k.los_cells(passable, ax, ay, bx, by))
-    return bool(k.segment_clear(passable, a[0] + 1.0, a[1] + 1.0, b[0] + 1.0, b[1] + 1.0))
+    (pa, pb) = prepared.to_padded([a, b])
+    return bool(k.segment_clear(passable, pa[0], pa[1], pb[0], pb[1]))

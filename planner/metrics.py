@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from . import _kernels as k
+from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .grid import Grid
 
 
@@ -32,11 +33,58 @@ def max_turn_per_px(points: np.ndarray, window: float = 1.0) -> float:
     return math.degrees(k.turn_stats(_points(points), float(window))[1]) / window
 
 
-def min_clearance(grid: Grid, points: np.ndarray) -> float:
+def min_clearance(map_: Grid | PreparedMap, points: np.ndarray) -> float:
     """Smallest distance from a path point to the nearest blocked cell centre (pixels; the map edge counts
-    as blocked), sampling the grid's distance field bilinearly at every point."""
+    as blocked), sampling the grid's distance field bilinearly at every point (see :func:`path_clearance`
+    for the exact value along the whole polyline)."""
+    prepared = as_prepared(map_)
     p = _points(points)
     if len(p) == 0:
         return 0.0
-    p = np.clip(p, 0.0, [grid.width - 1, grid.height - 1])
-    return float(k.min_field(grid._padded_field(), np.ascontiguousarray(p)))
+    p = np.clip(p, 0.0, [prepared.width - 1, prepared.height - 1])
+    return float(k.min_field(prepared.field, np.ascontiguousarray(prepared.to_padded(p))))
+
+
+def path_clearance(map_: Grid | PreparedMap, points: np.ndarray) -> float:
+    """Exact smallest distance from any point of the polyline (its segments, not only its vertices) to the
+    nearest blocked cell centre (pixels; the map edge counts as blocked; keep-out cells of a mask do not).
+    Points are clipped to the map."""
+    prepared = as_prepared(map_)
+    p = _points(points)
+    if len(p) == 0:
+        return 0.0
+    p = np.clip(p, 0.0, [prepared.width - 1, prepared.height - 1])
+    return float(k.polyline_clearance(prepared.field, np.ascontiguousarray(prepared.to_padded(p))))
+
+
+def path_cost(map_: Grid | PreparedMap, points: np.ndarray, cost_travel_multiplier: float = 0.0) -> float:
+    """The cost of a polyline, the one definition every stage uses:
+
+        cost = integral over the path of (1 + m * c(s) / 252) ds
+
+    with ``c(s)`` the Nav2 cost of the cell the point at arc length ``s`` lies in (cells are the squares
+    ``[x - 0.5, x + 0.5] x [y - 0.5, y + 0.5]``; where a segment only touches a cell, at a corner, it pays
+    nothing there) and ``m`` the cost_travel_multiplier. With m = 0 it is the length.
+
+    For a grid path, a step of length L between neighbouring centres a -> b costs
+    ``L * (1 + m * (c_a + c_b) / 504)`` (half the step in each cell), whereas the search pays
+    ``L * (1 + m * c_b / 252)`` (the cell entered, Smac 2D); so this cost equals the search's edge-cost sum
+    minus ``m / 504 * sum(L_i * (c_b_i - c_a_i))``: for steps of one length the difference telescopes to
+    ``m * L / 504 * (c_goal - c_start)``. Key nodes and smoothing compare paths by this function only.
+    """
+    cost, _, _ = cost_stats(map_, points, cost_travel_multiplier)
+    return cost
+
+
+def cost_stats(map_: Grid | PreparedMap, points: np.ndarray, cost_travel_multiplier: float = 0.0
+               ) -> tuple[float, float, float]:
+    """(:func:`path_cost`, mean cell cost along the path weighted by length, largest cost of a cell the path
+    runs through). A single point has its cell's cost as mean and max."""
+    prepared = as_prepared(map_)
+    p = np.ascontiguousarray(prepared.to_padded(_points(points)))
+    if len(p) == 0:
+        return 0.0, 0.0, 0.0
+    integral, length, worst = k.polyline_cost(prepared.padded_costs(), p)
+    cost = length + cost_travel_multiplier * integral / MAX_NON_OBSTACLE
+    mean = integral / length if length > 0 else float(max(worst, 0))
+    return float(cost), float(mean), float(max(worst, 0))

@@ -48,6 +48,16 @@ class PlanOptions:
       step_size           distance travelled per APF step
       switch_radius       head for the next key node once this close to the current one (and it is in sight)
       max_turn_deg        steering limit: the most the heading may turn in one step
+    Costs (Nav2's model and names, see planner.costmap; lengths in the frame's unit like robot_radius)
+      inflation_radius        cells within this distance of an obstacle cost
+                              252 * exp(-cost_scaling_factor * (d - robot_radius)); 0 (default): no inflation,
+                              so a map without a cost layer stays binary (Nav2's default is 0.55 m)
+      cost_scaling_factor     the inflation's decay per unit length; None (default): 0.5 per pixel, which is
+                              Nav2's default 10 per metre on its 0.05 m maps
+      cost_travel_multiplier  edge cost step * (1 + m * c / 252), c the cost of the cell entered (Smac 2D);
+                              0 (default): costs do not steer the search, today's shortest paths exactly
+      allow_unknown           unknown cells (cost 255) are passable, at Nav2's cost 255 (Nav2's default is
+                              true; ours is false)
     """
 
     frame: Frame = "pixel"
@@ -65,6 +75,10 @@ class PlanOptions:
     step_size: float = 1.0
     switch_radius: float = 3.0
     max_turn_deg: float = 8.0
+    inflation_radius: float = 0.0
+    cost_scaling_factor: float | None = None
+    cost_travel_multiplier: float = 0.0
+    allow_unknown: bool = False
 
     def __post_init__(self) -> None:
         _choice("frame", self.frame, FRAMES)
@@ -86,6 +100,12 @@ class PlanOptions:
         _number("step_size", self.step_size, low=0.0, high=10.0, open_low=True)
         _number("switch_radius", self.switch_radius, low=0.0, high=1e3)
         _number("max_turn_deg", self.max_turn_deg, low=0.0, high=180.0, open_low=True)
+        _number("inflation_radius", self.inflation_radius, low=0.0, high=1e6)
+        if self.cost_scaling_factor is not None:
+            _number("cost_scaling_factor", self.cost_scaling_factor, low=0.0, high=1e6)
+        _number("cost_travel_multiplier", self.cost_travel_multiplier, low=0.0, high=1e3)
+        if not isinstance(self.allow_unknown, bool):
+            raise _bad("allow_unknown", self.allow_unknown, "true or false")
 
     @classmethod
     def from_kwargs(cls, options: dict[str, Any]) -> PlanOptions:
@@ -108,6 +128,11 @@ def _bad(name: str, value: Any, expected: str) -> InvalidArgumentError:
 def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise _bad(name, value, "one of " + ", ".join(repr(a) for a in allowed))
+
+
+def check_number(name: str, value: Any, *, low: float, high: float, open_low: bool = False) -> None:
+    """Raise InvalidArgumentError naming ``name`` unless ``value`` is a finite number in the range."""
+    _number(name, value, low=low, high=high, open_low=open_low)
 
 
 def _number(name: str, value: Any, *, low: float, high: float, open_low: bool = False) -> None:

@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError
 from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
-from .metrics import max_turn_deg, max_turn_per_px, min_clearance, path_length
+from .metrics import cost_stats, max_turn_deg, max_turn_per_px, path_clearance, path_cost, path_length
 from .options import ADMISSIBLE, PlanOptions
 from .search import as_cell, astar
 from .smoothing import smooth_apf
@@ -24,11 +25,16 @@ class PlanResult:
 
     ``waypoints`` is the final path (the smoothed one, or the key-node path with ``smoothing="none"``);
     its first and last points are exactly the start and the goal.
-    ``timings`` are milliseconds per stage: field (distance field; 0 when already cached on the grid),
+    ``timings`` are milliseconds per stage: field (preparing the map: distance field, mask, costs; 0 when
+    already cached on the grid, then ``field_cached``),
     astar, keynodes, smoothing, and total.
     ``max_turn_deg`` is the sharpest heading change at a vertex of ``waypoints``; ``max_turn_per_px`` the
-    largest heading change over any pixel of travel (degrees per pixel); ``min_clearance`` the smallest
-    distance from a waypoint to the nearest blocked cell centre.
+    largest heading change over any pixel of travel (degrees per pixel); ``min_clearance`` the exact smallest
+    distance from any point of the final path (segments included) to the nearest blocked cell centre.
+    ``path_cost`` is the final path's :func:`planner.metrics.path_cost` (with the plan's
+    cost_travel_multiplier: the length when it is 0), ``mean_cost`` / ``max_cost`` the length-weighted mean
+    and the largest Nav2 cell cost (0-254) along it; ``grid_path_cost`` the search's edge-cost sum (its
+    optimum).
     ``goal`` is the cell planned to: the requested one (``requested_goal``) unless ``goal_tolerance`` moved
     it (``goal_adjusted``). On a map with a resolution the ``*_world`` and ``*_m`` fields give the path in
     metres (world points of the cell centres; a world-frame start or goal is snapped to its nearest cell).
@@ -51,6 +57,10 @@ class PlanResult:
     field_cached: bool
     options: PlanOptions
     timings: dict[str, float] = field(default_factory=dict)
+    path_cost: float = 0.0
+    mean_cost: float = 0.0
+    max_cost: float = 0.0
+    grid_path_cost: float = 0.0
     requested_goal: tuple[int, int] | None = None
     goal_adjusted: bool = False
     # in metres, when the map has a resolution (None otherwise)
@@ -70,56 +80,97 @@ def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: 
     """Plan from ``start`` to ``goal`` (cells ``[x, y]``) on ``grid``.
 
     Options are the fields of :class:`PlanOptions`, given as keywords (``heuristic="octile"``) or as an
-    ``options`` object. Raises a :class:`planner.PlannerError` subclass for bad input, no path or budget.
+    ``options`` object. The map is prepared for the robot and cost options first (:meth:`Grid.prepare`,
+    cached on the grid, so repeated plans share it). Raises a :class:`planner.PlannerError` subclass for bad
+    input, no path or budget.
     """
+    opts = _merge(options, overrides)
+    t0 = time.perf_counter()
+    params = _cost_params(grid, opts)
+    cached = grid.is_prepared(params)
+    prepared = grid.prepared(params)
+    return _run(prepared, start, goal, opts, t0, time.perf_counter(), cached)
+
+
+def plan_prepared(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], *,
+                  options: PlanOptions | None = None, **overrides: Any) -> PlanResult:
+    """:meth:`PreparedMap.plan`: the preparing options default to the prepared map's; given ones must match."""
+    opts = _merge(options, overrides)
+    t0 = time.perf_counter()
+    scale = prepared.grid.metres_per_cell() if opts.frame == "world" else 1.0
+    own = prepared.params
+    filled = {"robot_radius": own.robot_radius * scale, "inflation_radius": own.inflation_radius * scale,
+              "allow_unknown": own.allow_unknown,
+              "cost_scaling_factor": own.cost_scaling_factor / scale}
+    given = {name: overrides[name] for name in PREPARE_OPTIONS if name in overrides}
+    opts = replace(opts, **{**filled, **given})
+    if _cost_params(prepared.grid, opts) != own:
+        raise InvalidArgumentError(f"options {sorted(given)} differ from this prepared map's {own}: prepare the "
+                                   f"map again with them (Grid.prepare)", field=sorted(given)[0] if given else
+                                   "robot_radius", value=repr(given))
+    return _run(prepared, start, goal, opts, t0, t0, True)
+
+
+def _merge(options: PlanOptions | None, overrides: dict[str, Any]) -> PlanOptions:
     opts = options if options is not None else PlanOptions()
     if overrides:
         opts = PlanOptions.from_kwargs({**opts.as_dict(), **overrides})
-    t0 = time.perf_counter()
+    return opts
+
+
+def _cost_params(grid: Grid, opts: PlanOptions) -> CostParams:
+    res = grid.metres_per_cell() if opts.frame == "world" else None
+    return CostParams.make(robot_radius=opts.robot_radius, inflation_radius=opts.inflation_radius,
+                           cost_scaling_factor=opts.cost_scaling_factor, allow_unknown=opts.allow_unknown,
+                           resolution=res)
+
+
+def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], opts: PlanOptions, t0: float,
+         t1: float, cached: bool) -> PlanResult:
+    """The stages on a prepared map. ``t0``..``t1`` was spent preparing it (0 when ``cached``)."""
+    grid = prepared.grid
     requested = opts
     if opts.frame == "world":  # from here on, everything is in cells
-        res = grid._georef()[0]
+        res = grid.metres_per_cell()
         s, g = _world_cell(grid, start, "start"), _world_cell(grid, goal, "goal")
         opts = replace(opts, robot_radius=opts.robot_radius / res, goal_tolerance=opts.goal_tolerance / res)
     else:
         s, g = as_cell(start, "start"), as_cell(goal, "goal")
     requested_goal = g
     if opts.goal_tolerance > 0:
-        g = _reachable_goal(grid, s, g, opts.robot_radius, opts.goal_tolerance)
-    needs_field = opts.smoothing == "apf" or opts.robot_radius > 0
-    field_cached = grid.has_field
-    if needs_field:
-        grid._padded_field()
-    t1 = time.perf_counter()
-    # the time budget covers the whole plan, so the field computed above counts against it
-    remaining = None if opts.timeout_s is None else max(0.0, opts.timeout_s - (t1 - t0))
-    search = astar(grid, s, g, heuristic=opts.heuristic, search=opts.search, robot_radius=opts.robot_radius,
-                   max_expansions=opts.max_expansions, timeout_s=remaining)
+        g = _reachable_goal(prepared, s, g, opts.goal_tolerance)
+    m = opts.cost_travel_multiplier
+    # the time budget covers the whole plan, so preparing the map above counts against it
+    remaining = None if opts.timeout_s is None else max(0.0, opts.timeout_s - (time.perf_counter() - t0))
+    t_search = time.perf_counter()
+    search = astar(prepared, s, g, heuristic=opts.heuristic, search=opts.search,
+                   max_expansions=opts.max_expansions, timeout_s=remaining, cost_travel_multiplier=m)
     t2 = time.perf_counter()
-    keys = reduce_to_key_nodes(grid, search.path, robot_radius=opts.robot_radius,
-                               optimal=opts.heuristic in ADMISSIBLE)
+    keys = reduce_to_key_nodes(prepared, search.path, optimal=opts.heuristic in ADMISSIBLE,
+                               cost_travel_multiplier=m)
     t3 = time.perf_counter()
     grid_length = path_length(search.path)
     if opts.smoothing == "apf":
-        # smoothing must not undo what planning won: never longer than the A* path
-        smooth = smooth_apf(grid, keys, opts, max_length=grid_length)
+        # smoothing must not undo what planning won: never longer (nor costlier) than the grid path
+        budget = path_cost(prepared, search.path, m) if prepared.costed and m > 0 else None
+        smooth = smooth_apf(prepared, keys, opts, max_length=grid_length, max_cost=budget)
         waypoints, fallbacks = smooth.waypoints, smooth.fallbacks
     else:
         waypoints, fallbacks = keys.astype(np.float64), 0
     t4 = time.perf_counter()
+    cost, mean_cost, max_cost = cost_stats(prepared, waypoints, m)
     ms = 1000.0
-    timings = {"field": (t1 - t0) * ms if needs_field and not field_cached else 0.0,
-               "astar": (t2 - t1) * ms, "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms,
-               "total": (t4 - t0) * ms}
+    timings = {"field": 0.0 if cached else (t1 - t0) * ms, "astar": (t2 - t_search) * ms,
+               "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "total": (t4 - t0) * ms}
     return PlanResult(
         map_id=grid.map_id, start=s, goal=g, grid_path=search.path, key_nodes=keys, waypoints=waypoints,
         grid_path_length=grid_length, key_path_length=path_length(keys),
         path_length=path_length(waypoints), expansions=search.expansions, apf_fallbacks=fallbacks,
         max_turn_deg=max_turn_deg(waypoints), max_turn_per_px=max_turn_per_px(waypoints),
-        min_clearance=min_clearance(grid, waypoints) if needs_field else float("nan"),
-        field_cached=field_cached or not needs_field, options=requested, timings=timings,
-        requested_goal=requested_goal, goal_adjusted=g != requested_goal, **_in_metres(grid, search.path, keys,
-                                                                                    waypoints))
+        min_clearance=path_clearance(prepared, waypoints), field_cached=cached, options=requested,
+        timings=timings, requested_goal=requested_goal, goal_adjusted=g != requested_goal,
+        path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost,
+        **_in_metres(grid, search.path, keys, waypoints))
 
 
 def _in_metres(grid: Grid, cells: np.ndarray, keys: np.ndarray, waypoints: np.ndarray) -> dict[str, Any]:
@@ -146,13 +197,14 @@ def _world_cell(grid: Grid, point: Sequence[float], name: str) -> tuple[int, int
     return int(cx), int(cy)
 
 
-def _reachable_goal(grid: Grid, start: tuple[int, int], goal: tuple[int, int], radius: float,
+def _reachable_goal(prepared: PreparedMap, start: tuple[int, int], goal: tuple[int, int],
                     tolerance: float) -> tuple[int, int]:
     """The goal, or the nearest usable cell within ``tolerance`` that the start can reach (ties: lowest row,
     then column). Where there is none, the usual error is raised by the search that follows."""
+    grid = prepared.grid
     if not (grid.contains(*start) and grid.contains(*goal)):
         return goal
-    labels = grid._components(radius)
+    labels = prepared.components()
     region = labels[start[1] + 1, start[0] + 1]
     if region == 0 or labels[goal[1] + 1, goal[0] + 1] == region:
         return goal

@@ -157,3 +157,34 @@ def _read(path: str | os.PathLike[str]) -> bytes:
     except OSError as exc:
         raise InvalidMapError(f"cannot read map file {os.fspath(path)!r}: {exc.strerror}",
                               path=os.fspath(path)) from exc
+
+
+def occupancy_values(gray: np.ndarray, meta: dict[str, object]) -> np.ndarray:
+    """map_server's OccupancyGrid values (int16: 0-100, -1 unknown) of a grey image for the YAML's mode:
+    trinary (100 above occupied_thresh, 0 below free_thresh, else -1), scale (the same ends, and
+    ``rint((p - free_thresh) / (occupied_thresh - free_thresh) * 100)`` between them), or raw (the pixel
+    value itself when it is 0-100, else -1; negate does not apply). p = 1 - v/255, or v/255 with negate.
+    (Images are read grey, so scale mode's "transparent is unknown" does not apply.)"""
+    mode = meta.get("mode", DEFAULTS["mode"])
+    if mode == "raw":
+        v = gray.astype(np.int16)
+        return np.where(v <= 100, v, -1).astype(np.int16)
+    if mode not in MODES:
+        raise InvalidMapError(f"map YAML: mode {mode!r} is not supported (use trinary, scale or raw)",
+                              field="mode", value=repr(mode))
+    negate = meta.get("negate", DEFAULTS["negate"])
+    if negate not in (0, 1, True, False):
+        raise InvalidMapError(f"map YAML: negate must be 0 or 1, got {negate!r}", field="negate", value=repr(negate))
+    occupied = _number(meta, "occupied_thresh", 0.0, 1.0)
+    free = _number(meta, "free_thresh", 0.0, 1.0)
+    if free > occupied:
+        raise InvalidMapError(f"map YAML: free_thresh={free} is above occupied_thresh={occupied}",
+                              field="free_thresh", value=free)
+    shade = gray.astype(np.float64) / 255.0
+    p = shade if negate else 1.0 - shade
+    out = np.full(gray.shape, -1, dtype=np.int16)
+    if mode == "scale" and occupied > free:
+        out = np.rint((p - free) / (occupied - free) * 100.0).astype(np.int16)
+    out[p > occupied] = 100
+    out[p < free] = 0
+    return out

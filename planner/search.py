@@ -1,4 +1,5 @@
-"""A* on the 8-connected grid (straight cost 1, diagonal sqrt(2), no corner cutting)."""
+"""A* on the 8-connected grid (straight cost 1, diagonal sqrt(2), no corner cutting), on a costmap each step
+also paid for by the cost of the cell it enters (Smac 2D's ``step * (1 + m * c / 252)``)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as k
+from .costmap import INSCRIBED, LETHAL, UNKNOWN, PreparedMap, as_prepared
 from .errors import (
     BudgetExceededError,
     GoalOccupiedError,
@@ -35,6 +37,7 @@ _UNLIMITED = 2**62
 class SearchResult:
     path: np.ndarray  # (N, 2) int32 cells [x, y], start first, goal last
     expansions: int
+    cost: float = math.nan  # the sum of the edge costs (the length when nothing is costed)
 
 
 class _Workspace:
@@ -121,14 +124,17 @@ def check_endpoints(grid: Grid, passable: np.ndarray, start: tuple[int, int], go
                            value=[x, y])
 
 
-def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristic: str = "euclidean",
+def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float], *, heuristic: str = "euclidean",
           search: str = "jps", robot_radius: float = 0.0, max_expansions: int | None = None,
-          timeout_s: float | None = None) -> SearchResult:
-    """Shortest 8-connected path from ``start`` to ``goal`` (cells ``[x, y]``).
+          timeout_s: float | None = None, cost_travel_multiplier: float = 0.0) -> SearchResult:
+    """Minimum-cost 8-connected path from ``start`` to ``goal`` (cells ``[x, y]``) on a grid or prepared map
+    (a grid is prepared here for ``robot_radius``; a prepared map has its own).
 
-    ``search="jps"`` (jump point search) and ``"astar"`` (plain A*) both return an optimal path for
-    "euclidean" and "octile"; "manhattan" overestimates and may return a longer path. With "jps",
-    ``expansions`` counts jump points.
+    Edge cost: ``step * (1 + cost_travel_multiplier * c / 252)``, c the cost of the cell entered; with
+    multiplier 0 (or no costs) the shortest path. ``search="jps"`` (jump point search) and ``"astar"`` (plain
+    A*) both return an optimal path for "euclidean" and "octile"; JPS is exact only for uniform costs, so
+    a costed search is always plain A*. "manhattan" overestimates and may return a costlier path. With
+    "jps", ``expansions`` counts jump points.
     Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
     BudgetExceededError.
     """
@@ -138,13 +144,15 @@ def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristi
     if search not in SEARCHES:
         raise InvalidArgumentError(f"search={search!r} is not one of {', '.join(SEARCHES)}", field="search",
                                    value=search)
-    run = k.jps_run if search == "jps" else k.astar_run
+    prepared = as_prepared(map_, robot_radius)
+    grid, robot_radius = prepared.grid, prepared.robot_radius
+    costed = prepared.costed and cost_travel_multiplier > 0
     s, g = as_cell(start, "start"), as_cell(goal, "goal")
-    passable = grid._padded_passable(robot_radius)
+    passable = prepared.passable
+    _check_costed_endpoints(prepared, s, g)
     check_endpoints(grid, passable, s, g, robot_radius)
     width = passable.shape[1]
-    s_node = (s[1] + 1) * width + s[0] + 1
-    g_node = (g[1] + 1) * width + g[0] + 1
+    s_node, g_node = prepared.node(s), prepared.node(g)
     ws = _workspace(passable.size)
     gen = ws.next_generation()
     deadline = None if timeout_s is None else time.perf_counter() + timeout_s
@@ -159,11 +167,17 @@ def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristi
         chunk = budget - expansions
         if deadline is not None:
             chunk = min(chunk, _CLOCK_CHUNK)
-        status, heap_size, done = run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
-                                              ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        if costed:
+            status, heap_size, done = k.astar_costed_run(
+                passable, prepared.costs, float(cost_travel_multiplier), s_node, g_node, code, ws.g, ws.parent,
+                ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        else:
+            run = k.jps_run if search == "jps" else k.astar_run
+            status, heap_size, done = run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
+                                          ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         expansions += done
         if status == k.FOUND:
-            return SearchResult(k.trace_path(ws.parent, g_node, width), expansions)
+            return SearchResult(k.trace_path(ws.parent, g_node, width), expansions, float(ws.g[g_node]))
         if status == k.NO_PATH:
             raise NoPathError(f"no path from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}] on the "
                               f"{grid.width}x{grid.height} map (robot_radius={robot_radius}); "
@@ -175,3 +189,19 @@ def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristi
             raise BudgetExceededError(f"search stopped after max_expansions={max_expansions} expansions "
                                       f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="max_expansions",
                                       value=max_expansions, expansions=expansions)
+
+
+def _check_costed_endpoints(prepared: PreparedMap, start: tuple[int, int], goal: tuple[int, int]) -> None:
+    """On a map with a cost layer, say why an endpoint is not passable when the obstacle map does not
+    (a keep-out cell, an unknown cell, an inscribed cell of a grey map)."""
+    if prepared.grid.costs is None:
+        return
+    costs = prepared.padded_costs()
+    for (x, y), name, occupied in ((start, "start", StartOccupiedError), (goal, "goal", GoalOccupiedError)):
+        if not prepared.grid.contains(x, y) or prepared.is_passable(x, y) or not prepared.grid.free[y, x]:
+            continue
+        c = int(costs[y + 1, x + 1])
+        why = {LETHAL: "a keep-out (lethal) cell", UNKNOWN: "an unknown cell (allow_unknown is false)",
+               INSCRIBED: f"within robot_radius={prepared.robot_radius} of an obstacle"}.get(c, f"a cell of cost {c}")
+        raise occupied(f"{name} [{x}, {y}] is on {why} (map {prepared.width}x{prepared.height})", field=name,
+                       value=[x, y], cost=c)

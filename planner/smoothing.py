@@ -16,8 +16,13 @@ stalls in a local minimum, or runs out of iterations is replaced by the straight
 (``fallbacks`` counts them): that segment is always clear, because the leg started either at the previous
 key node or at a switch point from which this key node was in sight. Given a length budget (the A* path's
 length, from :func:`planner.plan`), a leg is also replaced when keeping it could make the whole path longer
-than the budget; and where the mix of curves and fallbacks would turn harder per pixel than the key-node
-path itself (narrow corridors), the key-node path is returned.
+than the budget. A cost budget (the grid path's :func:`planner.metrics.path_cost`, on a costed map with
+``cost_travel_multiplier > 0``) works the same way: a leg is kept only if its cost plus the cost of the
+straight way on along the key nodes fits, and that straight way costs no more than the key path's rest,
+whose cost is at most the grid path's (see :func:`planner.key_nodes`); so the result never costs more than
+the grid path, and never enters an inscribed or lethal cell (those are not passable). Where the mix of
+curves and fallbacks would turn harder per pixel than the key-node path itself (narrow corridors), the
+key-node path is returned.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as k
+from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .grid import Grid
 from .metrics import max_turn_per_px
 from .options import PlanOptions
@@ -51,23 +57,25 @@ class SmoothResult:
     fallbacks: int
 
 
-def smooth_apf(grid: Grid, key_nodes: np.ndarray, options: PlanOptions | None = None, *,
-               max_length: float | None = None) -> SmoothResult:
+def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOptions | None = None, *,
+               max_length: float | None = None, max_cost: float | None = None) -> SmoothResult:
     """Smooth a key-node path with the APF (see the module docstring); ``options`` default to PlanOptions().
 
     With ``max_length`` (at least the key path's length) the result is never longer: a leg is kept only if,
     after it, going straight along the key nodes would still fit (that straight way is always clear, see
-    above), so the budget holds by induction and the end result fits.
+    above), so the budget holds by induction and the end result fits. ``max_cost`` (at least the key path's
+    :func:`planner.metrics.path_cost` with ``options.cost_travel_multiplier``) bounds the cost the same way.
     """
     options = options or PlanOptions()
+    prepared = as_prepared(map_, options.robot_radius)
     keys = np.asarray(key_nodes, dtype=np.float64)
     if len(keys) < 2:
         return SmoothResult(keys.copy(), 0)
-    run = _LegRunner(grid, keys + 1.0, options, max_length)  # the kernels work in the padded frame
+    run = _LegRunner(prepared, prepared.to_padded(keys), options, max_length, max_cost)
     smoothed = run.smooth()
     if smoothed is None:
         return SmoothResult(keys.copy(), len(keys) - 1)
-    points = smoothed - 1.0
+    points = prepared.from_padded(smoothed)
     points[0] = keys[0]
     points[-1] = keys[-1]
     if run.fallbacks and max_turn_per_px(points) > max_turn_per_px(keys):
@@ -84,6 +92,7 @@ class _Leg:
 
     points: np.ndarray
     length: float
+    cost: float
     end: tuple[float, float]
     heading: tuple[float, float]
     switched: bool
@@ -92,15 +101,25 @@ class _Leg:
 
 
 class _LegRunner:
-    def __init__(self, grid: Grid, keys: np.ndarray, options: PlanOptions, max_length: float | None) -> None:
-        self.field = grid._padded_field()
-        self.passable = grid._padded_passable(options.robot_radius)
+    def __init__(self, prepared: PreparedMap, keys: np.ndarray, options: PlanOptions, max_length: float | None,
+                 max_cost: float | None) -> None:
+        self.field = prepared.field
+        self.passable = prepared.passable
         self.keys = keys
         self.o = options
         self.turns = _steering_limits(math.radians(options.max_turn_deg))
         seg = np.hypot(*np.diff(keys, axis=0).T)
         self.to_go = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # key length from node i to the end
         self.budget = math.inf if max_length is None else max_length + 1e-9
+        # the cost budget, only where costs steer the plan (else cost = length, and the length budget rules)
+        self.costs = prepared.costs if prepared.costed and options.cost_travel_multiplier > 0 else None
+        self.cost_scale = options.cost_travel_multiplier / MAX_NON_OBSTACLE
+        self.cost_budget = math.inf if max_cost is None or self.costs is None else max_cost + 1e-9
+        if self.costs is not None:
+            seg_cost = np.array([self._cost(keys[i:i + 2]) for i in range(len(keys) - 1)])
+            self.cost_to_go = np.concatenate([np.cumsum(seg_cost[::-1])[::-1], [0.0]])
+        else:
+            self.cost_to_go = self.to_go
         self.fallbacks = 0
         o = options
         self.gains = (o.attractive_gain, o.repulsive_gain, o.influence_distance, o.goal_exponent, o.step_size,
@@ -111,20 +130,22 @@ class _LegRunner:
         """The smoothed path (padded frame), or None when most legs fell back (see _GIVE_UP_AFTER_LEGS)."""
         keys, last = self.keys, len(self.keys) - 1
         legs: list[_Leg] = []
-        travelled = 0.0
+        travelled, paid = 0.0, 0.0
         pos, heading = (keys[0][0], keys[0][1]), _unit(keys[1] - keys[0])
         target = 1
         while target <= last:
-            leg = self._apf(pos, heading, target, allow_switch=target < last, travelled=travelled)
+            leg = self._apf(pos, heading, target, allow_switch=target < last, travelled=travelled, paid=paid)
             if leg is None and legs and legs[-1].switched:
                 # This leg began where the previous one switched early and no curve fits from there: redo
                 # the previous leg so it arrives at its key node, then try this one again from that node.
                 prev = legs.pop()
                 travelled -= prev.length
+                paid -= prev.cost
                 redo = self._apf(prev.start, prev.start_heading, target - 1, allow_switch=False,
-                                 travelled=travelled) or self._straight(prev.start, target - 1)
+                                 travelled=travelled, paid=paid) or self._straight(prev.start, target - 1)
                 legs.append(redo)
                 travelled += redo.length
+                paid += redo.cost
                 pos, heading = redo.end, redo.heading
                 continue
             if leg is None:
@@ -133,11 +154,20 @@ class _LegRunner:
                     return None
             legs.append(leg)
             travelled += leg.length
+            paid += leg.cost
             pos, heading = leg.end, leg.heading
             target += 1
         return np.concatenate([keys[:1]] + [leg.points for leg in legs])
 
-    def _apf(self, pos, heading, target, *, allow_switch, travelled) -> _Leg | None:
+    def _cost(self, points: np.ndarray) -> float:
+        """:func:`planner.metrics.path_cost` of a padded-frame polyline (its length where nothing is costed)."""
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        if self.costs is None:
+            return float(k.polyline_length(p))
+        integral, length, _ = k.polyline_cost(self.costs, p)
+        return length + self.cost_scale * integral
+
+    def _apf(self, pos, heading, target, *, allow_switch, travelled, paid) -> _Leg | None:
         keys = self.keys
         gx, gy = keys[target]
         nx, ny = keys[target + 1] if allow_switch else (gx, gy)
@@ -154,8 +184,17 @@ class _LegRunner:
             switched = status == k.SWITCHED
             # the straight way on from where the leg ended: to the next key node (in sight after a switch)
             rest = math.hypot(nx - qx, ny - qy) + self.to_go[target + 1] if switched else self.to_go[target]
-            if travelled + walked + rest <= self.budget:
-                return _Leg(self.out[:count].copy(), walked, (qx, qy), (qhx, qhy), switched, pos, heading)
+            if travelled + walked + rest > self.budget:
+                continue
+            points = self.out[:count].copy()
+            cost = walked
+            if self.costs is not None:
+                cost = self._cost(np.concatenate([np.array([pos]), points]))
+                rest_cost = self._cost(np.array([[qx, qy], [nx, ny]])) + self.cost_to_go[target + 1] if switched \
+                    else self.cost_to_go[target]
+                if paid + cost + rest_cost > self.cost_budget:
+                    continue
+            return _Leg(points, walked, cost, (qx, qy), (qhx, qhy), switched, pos, heading)
         return None
 
     def _straight(self, pos, target) -> _Leg:
@@ -163,8 +202,10 @@ class _LegRunner:
         a switch point from which this one was in sight."""
         self.fallbacks += 1
         end = self.keys[target]
-        return _Leg(end[None, :].copy(), math.hypot(end[0] - pos[0], end[1] - pos[1]), (end[0], end[1]),
-                    _unit(end - np.asarray(pos)), False, pos, (0.0, 0.0))
+        length = math.hypot(end[0] - pos[0], end[1] - pos[1])
+        cost = self._cost(np.array([pos, end])) if self.costs is not None else length
+        return _Leg(end[None, :].copy(), length, cost, (end[0], end[1]), _unit(end - np.asarray(pos)), False, pos,
+                    (0.0, 0.0))
 
 
 def _steering_limits(max_turn: float) -> tuple[float, ...]:

@@ -36,7 +36,7 @@ def test_los_matches_exact_reference(case):
     want = naive_los(free, a, b)
     assert planner.line_of_sight(g, a, b) == want
     # the real-valued traversal used for smoothing agrees on cell centres (corners within its tolerance)
-    passable = g._padded_passable(0.0)
+    passable = g.prepare().passable
     assert bool(k.segment_clear(passable, a[0] + 1.0, a[1] + 1.0, b[0] + 1.0, b[1] + 1.0)) == want
 
 

@@ -1,0 +1,390 @@
+"""Costmaps: the per-map, per-robot state every stage of a plan shares, prepared once (:class:`PreparedMap`).
+
+Costs follow Nav2 (``nav2_costmap_2d``), so its users can bring their parameters:
+
+    254  lethal     an obstacle cell of the map (a source of the distance field), or a keep-out cell of a mask
+    253  inscribed  ``d <= robot_radius`` (``d``: distance from the cell centre to the nearest obstacle centre)
+    1-252           ``floor(252 * exp(-cost_scaling_factor * (d - robot_radius)))`` while ``d <= inflation_radius``
+                    (the inflation layer), or a grey cost of the map or of a weighted mask (the static layer)
+    0    free
+    255  unknown    passable only with ``allow_unknown`` (ours defaults to False; Nav2's to True), and then
+                    costed as Nav2's Smac planner costs it: 255 (its edge factor is 1 + m * 255/252)
+
+Layers combine by the maximum per cell, as Nav2's layered costmap does; an unknown cell keeps 255 unless the
+inflation makes it inscribed or lethal (Nav2's inflation layer). A cell is *passable* when its cost is below
+253 (or it is unknown and ``allow_unknown``). Keep-out cells are lethal but, as in Nav2 (filters run after the
+inflation layer), they are not inflated and do not count for the distance field or ``min_clearance``.
+
+The arrays here are *padded* by one blocked cell on every side (:func:`padded`, the only place the +1 lives):
+the map's edge is a wall for the distance field and the robot radius, and the compiled kernels need no bounds
+checks. :meth:`PreparedMap.to_padded` / :meth:`PreparedMap.cell` move points between the frames.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import cv2
+import numpy as np
+
+from .errors import InvalidArgumentError, InvalidMapError
+
+if TYPE_CHECKING:  # grid imports this module at run time
+    from .grid import Grid, MapSource
+    from .options import PlanOptions
+    from .plan import PlanResult
+
+FREE, MAX_NON_OBSTACLE, INSCRIBED, LETHAL, UNKNOWN = 0, 252, 253, 254, 255
+#: cost_scaling_factor's default per pixel: Nav2's 10 per metre on its 0.05 m maps.
+DEFAULT_COST_SCALING_PER_PX = 0.5
+#: The options that shape a prepared map (the rest are per query).
+PREPARE_OPTIONS = ("robot_radius", "inflation_radius", "cost_scaling_factor", "allow_unknown")
+
+
+def padded(array: np.ndarray, border: int | float | bool) -> np.ndarray:
+    """``array`` with one cell of ``border`` around it (the padded frame every kernel works in)."""
+    out = np.full((array.shape[0] + 2, array.shape[1] + 2), border, dtype=array.dtype)
+    out[1:-1, 1:-1] = array
+    return out
+
+
+def padded_distance_field(free: np.ndarray) -> np.ndarray:
+    """float32 ``[H+2, W+2]``: Euclidean distance from each cell centre to the nearest blocked centre (the
+    border is blocked), read-only; 0 on blocked cells."""
+    # DIST_MASK_PRECISE is the exact Euclidean transform (Felzenszwalb & Huttenlocher).
+    dist = cv2.distanceTransform(padded(free.astype(np.uint8), 0), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dist = np.ascontiguousarray(dist, dtype=np.float32)
+    dist.setflags(write=False)
+    return dist
+
+
+@dataclass(frozen=True)
+class CostParams:
+    """A prepared map's parameters, in pixels (see :meth:`Grid.prepare`)."""
+
+    robot_radius: float = 0.0
+    inflation_radius: float = 0.0
+    cost_scaling_factor: float = DEFAULT_COST_SCALING_PER_PX
+    allow_unknown: bool = False
+
+    @classmethod
+    def make(cls, *, robot_radius: float = 0.0, inflation_radius: float = 0.0,
+             cost_scaling_factor: float | None = None, allow_unknown: bool = False,
+             resolution: float | None = None) -> CostParams:
+        """Validated parameters; with ``resolution`` (frame "world") lengths are metres and the scaling factor
+        is per metre, converted here to pixels."""
+        from .options import check_number
+
+        check_number("robot_radius", robot_radius, low=0.0, high=1e6)
+        check_number("inflation_radius", inflation_radius, low=0.0, high=1e6)
+        if cost_scaling_factor is not None:
+            check_number("cost_scaling_factor", cost_scaling_factor, low=0.0, high=1e6)
+        if not isinstance(allow_unknown, (bool, np.bool_)):
+            raise InvalidArgumentError(f"option allow_unknown={allow_unknown!r} is invalid: expected true or false",
+                                       field="allow_unknown", value=repr(allow_unknown))
+        scale = 1.0 if resolution is None else float(resolution)
+        csf = DEFAULT_COST_SCALING_PER_PX if cost_scaling_factor is None else cost_scaling_factor * scale
+        return cls(float(robot_radius) / scale, float(inflation_radius) / scale, float(csf), bool(allow_unknown))
+
+
+class _Lazy:
+    """A value computed at most once, on first use (thread-safe)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.value: np.ndarray | None = None
+
+    def get(self, compute) -> np.ndarray:
+        if self.value is None:
+            with self.lock:
+                if self.value is None:
+                    value = compute()
+                    value.setflags(write=False)
+                    self.value = value
+        return self.value
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedMap:
+    """One map prepared for one robot and cost model: built once, immutable, shared by every query.
+
+    ``field``: padded distance field (float32, shared with the grid); ``passable``: padded uint8 mask of the
+    cells the robot's centre may occupy; ``costs``: padded uint8 Nav2 costs, or None when every passable cell
+    costs 0 (the binary default: then the search is plain JPS and nothing else is costed). ``components``
+    (padded int32 region labels) is computed on first use (goal tolerance). Obtain one with
+    :meth:`planner.Grid.prepare`; plan on it with :meth:`plan`.
+    """
+
+    grid: Grid
+    params: CostParams
+    field: np.ndarray
+    passable: np.ndarray
+    costs: np.ndarray | None
+    _components: _Lazy = field(default_factory=_Lazy, repr=False)
+    _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
+
+    @classmethod
+    def build(cls, grid: Grid, params: CostParams, field_padded: np.ndarray) -> PreparedMap:
+        r = params.robot_radius
+        inflated = params.inflation_radius > r
+        if grid.costs is None and not inflated:
+            # binary: exactly the passable mask of the uncosted planner
+            if r <= 0.0:
+                passable = padded(grid.free.astype(np.uint8), 0)
+            else:
+                passable = (field_padded > r).astype(np.uint8)
+            costs = None
+        else:
+            costs = _cost_grid(grid, params, field_padded)
+            passable = (costs < INSCRIBED).astype(np.uint8)
+            if params.allow_unknown:
+                passable |= costs == UNKNOWN
+            if not np.any(costs[passable.astype(bool)]):
+                costs = None  # nothing passable has a cost: the uncosted search is exact and faster
+        passable.setflags(write=False)
+        if costs is not None:
+            costs.setflags(write=False)
+        return cls(grid, params, field_padded, passable, costs)
+
+    # ------------------------------------------------------------------ what every stage reads
+    @property
+    def robot_radius(self) -> float:
+        return self.params.robot_radius
+
+    @property
+    def costed(self) -> bool:
+        """Whether some passable cell has a non-zero cost."""
+        return self.costs is not None
+
+    @property
+    def width(self) -> int:
+        return self.grid.width
+
+    @property
+    def height(self) -> int:
+        return self.grid.height
+
+    @property
+    def cost_grid(self) -> np.ndarray:
+        """uint8 ``[H, W]`` Nav2 costs of every cell (zeros where passable on a binary prepared map)."""
+        if self.costs is not None:
+            return self.costs[1:-1, 1:-1]
+        return np.where(self.passable[1:-1, 1:-1] != 0, FREE, LETHAL).astype(np.uint8)
+
+    def padded_costs(self) -> np.ndarray:
+        """The padded cost grid (computed for binary maps too, for the metrics)."""
+        if self.costs is not None:
+            return self.costs
+        return self._binary_costs.get(lambda: np.where(self.passable != 0, FREE, LETHAL).astype(np.uint8))
+
+    def components(self) -> np.ndarray:
+        """int32 ``[H+2, W+2]`` labels of the regions the robot can move within (0: not passable).
+
+        Without corner cutting a diagonal move needs both side cells, so 4-connected regions are exactly
+        the 8-connected moves' regions.
+        """
+        return self._components.get(
+            lambda: cv2.connectedComponents(self.passable, connectivity=4, ltype=cv2.CV_32S)[1])
+
+    def is_passable(self, x: int, y: int) -> bool:
+        return bool(self.passable[y + 1, x + 1])
+
+    def node(self, cell: tuple[int, int]) -> int:
+        """The flat index of a cell in the padded arrays."""
+        return (cell[1] + 1) * self.passable.shape[1] + cell[0] + 1
+
+    @staticmethod
+    def to_padded(points: np.ndarray) -> np.ndarray:
+        """Map points ``[x, y]`` to the padded frame the kernels use."""
+        return np.asarray(points, dtype=np.float64) + 1.0
+
+    @staticmethod
+    def from_padded(points: np.ndarray) -> np.ndarray:
+        return np.asarray(points, dtype=np.float64) - 1.0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components."""
+        total = self.field.nbytes + self.passable.nbytes
+        if self.costs is not None:
+            total += self.costs.nbytes
+        for lazy in (self._components, self._binary_costs):
+            if lazy.value is not None:
+                total += lazy.value.nbytes
+        return total
+
+    @property
+    def own_nbytes(self) -> int:
+        """Bytes held beyond the grid's shared distance field."""
+        return self.nbytes - self.field.nbytes
+
+    def plan(self, start: Sequence[float], goal: Sequence[float], *, options: PlanOptions | None = None,
+             **overrides: Any) -> PlanResult:
+        """Plan on this prepared map (options as for :func:`planner.plan`; the preparing options, if given,
+        must match this map's, in pixels)."""
+        from .plan import plan_prepared
+
+        return plan_prepared(self, start, goal, options=options, **overrides)
+
+
+def _cost_grid(grid: Grid, params: CostParams, field_padded: np.ndarray) -> np.ndarray:
+    """Padded uint8 Nav2 costs: the inflation layer from the field, max-combined with the grid's static layer."""
+    d = field_padded
+    r, radius, csf = params.robot_radius, params.inflation_radius, params.cost_scaling_factor
+    with np.errstate(over="ignore", under="ignore"):
+        decay = np.floor(MAX_NON_OBSTACLE * np.exp(-csf * (d.astype(np.float64) - r)))
+    inflation = np.where(d <= radius, np.minimum(decay, MAX_NON_OBSTACLE), 0.0).astype(np.uint8)
+    inflation[d <= r] = INSCRIBED
+    inflation[d == 0] = LETHAL
+    if grid.costs is None:
+        return inflation
+    static = padded(grid.costs, LETHAL)
+    out = np.maximum(inflation, np.where(static == UNKNOWN, 0, static).astype(np.uint8))
+    unknown = (static == UNKNOWN) & (inflation < INSCRIBED)
+    out[unknown] = UNKNOWN
+    return out
+
+
+def as_prepared(map_: Grid | PreparedMap, robot_radius: float = 0.0) -> PreparedMap:
+    """Every stage accepts a prepared map, or a grid (prepared here for ``robot_radius``, binary costs)."""
+    if isinstance(map_, PreparedMap):
+        return map_
+    return map_.prepare(robot_radius=robot_radius)
+
+
+# ---------------------------------------------------------------------------------- static layers
+def static_costs_from_occupancy(values: np.ndarray) -> np.ndarray:
+    """Nav2's static layer (``trinary_costmap: false``, ``lethal_threshold: 100``, ``track_unknown_space:
+    true``) on map_server occupancy values: -1 -> 255 unknown, 100 -> 254 lethal, v -> floor(v * 254 / 100)."""
+    v = np.asarray(values, dtype=np.int16)
+    out = np.floor(np.clip(v, 0, 100) * (LETHAL / 100.0)).astype(np.uint8)
+    out[v >= 100] = LETHAL
+    out[v < 0] = UNKNOWN
+    return out
+
+
+def mask_costs_from_occupancy(values: np.ndarray) -> np.ndarray:
+    """Nav2's keep-out/weighted filter on a map_server mask (0-100, -1): the mask becomes a costmap by
+    ``round(v * 254 / 100)`` (so 100 -> 254 keep-out = lethal, 1-99 -> 3-251 weights, never inscribed) and
+    -1 -> 255 (no information: the mask leaves the cell alone)."""
+    v = np.asarray(values, dtype=np.int16)
+    out = np.rint(np.clip(v, 0, 100) * (LETHAL / 100.0)).astype(np.uint8)
+    out[v < 0] = UNKNOWN
+    return out
+
+
+def combine_mask(static: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The keep-out filter over a layer: the mask's cost wins where it is higher or the cell is unknown;
+    a mask cell without information changes nothing."""
+    take = (mask != UNKNOWN) & ((mask > static) | (static == UNKNOWN))
+    return np.where(take, mask, static).astype(np.uint8)
+
+
+def mask_values(source: Any, shape: tuple[int, int], mask_yaml: Any = None) -> np.ndarray:
+    """A mask's map_server occupancy values (int16 0-100, -1 unknown), checked against the map's ``shape``.
+
+    ``source``: a path or bytes of an image (PNG/PGM/...), or an integer array. Without ``mask_yaml`` the
+    pixel values are the values: 0 free, 1-99 weight, 100 keep-out, 255 (or -1 in an array) unknown; other
+    values are refused. With ``mask_yaml`` (path or bytes of a map_server YAML) the image is converted by
+    map_server's rule for the YAML's mode (trinary/scale/raw, negate, thresholds), as Nav2 loads a mask.
+    """
+    from . import rosmap
+
+    if isinstance(source, np.ndarray):
+        if source.ndim != 2 or not np.issubdtype(source.dtype, np.integer):
+            raise InvalidMapError(f"mask: an array mask must be a 2-D integer array, got dtype {source.dtype} "
+                                  f"shape {source.shape}", field="mask", shape=list(source.shape))
+        values = source.astype(np.int32)
+        values[values == 255] = -1
+    else:
+        gray = _decode_gray(_read_source(source, "mask"), "mask")
+        if mask_yaml is not None:
+            meta = rosmap.parse_map_yaml(_read_source(mask_yaml, "mask_yaml").decode("utf-8", errors="replace"))
+            values = rosmap.occupancy_values(gray, meta).astype(np.int32)
+        else:
+            values = gray.astype(np.int32)
+            values[values == 255] = -1
+    if values.shape != tuple(shape):
+        raise InvalidMapError(f"mask: its size {values.shape[1]}x{values.shape[0]} differs from the map's "
+                              f"{shape[1]}x{shape[0]} (width x height)", field="mask",
+                              value=[int(values.shape[1]), int(values.shape[0])])
+    bad = (values < -1) | (values > 100)
+    if bad.any():
+        y, x = np.argwhere(bad)[0]
+        raise InvalidMapError(f"mask: value {int(values[y, x])} at [{x}, {y}] is out of range (0 free, 1-99 "
+                              f"weight, 100 keep-out, 255 or -1 unknown)", field="mask", value=int(values[y, x]))
+    return values.astype(np.int16)
+
+
+def _read_source(source: Any, name: str) -> bytes:
+    import os
+
+    if isinstance(source, (str, os.PathLike)):
+        try:
+            with open(source, "rb") as fh:
+                return fh.read()
+        except OSError as exc:
+            raise InvalidMapError(f"{name}: cannot read {os.fspath(source)!r}: {exc.strerror}", field=name,
+                                  path=os.fspath(source)) from exc
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return bytes(source)
+    raise InvalidMapError(f"{name}: unsupported source of type {type(source).__name__}", field=name)
+
+
+def _decode_gray(data: bytes, name: str) -> np.ndarray:
+    buf = np.frombuffer(data, dtype=np.uint8)
+    gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    if gray is None or gray.size == 0:
+        raise InvalidMapError(f"{name}: could not decode it as an image (PNG/PGM/BMP, {len(data)} bytes)",
+                              field=name, size=len(data))
+    return gray
+
+
+def load_map(source: MapSource, *, mask: Any = None, mask_yaml: Any = None, **options: Any) -> Grid:
+    """:func:`planner.grid.load_map` plus costmaps: a ROS map YAML in ``scale`` or ``raw`` mode keeps its grey
+    costs (Nav2's static layer), and ``mask`` (with ``mask_yaml`` for a map_server mask) adds a keep-out /
+    weighted filter mask the size of the map (see :func:`mask_values`). The map_id covers costs and mask."""
+    from . import grid as _grid
+
+    base = _grey_ros_map(source) if _is_yaml_path(source) else None
+    if base is None:
+        base = _grid.load_map(source, **options)
+    if mask is None:
+        if mask_yaml is not None:
+            raise InvalidMapError("mask_yaml needs a mask image (mask=...)", field="mask_yaml")
+        return base
+    values = mask_values(mask, base.free.shape, mask_yaml)
+    static = base.costs if base.costs is not None else np.where(base.free, FREE, LETHAL).astype(np.uint8)
+    return base.with_costs(combine_mask(static, mask_costs_from_occupancy(values)), obstacles=~base.free)
+
+
+def _is_yaml_path(source: Any) -> bool:
+    import os
+
+    return isinstance(source, (str, os.PathLike)) and os.fspath(source).lower().endswith((".yaml", ".yml"))
+
+
+def _grey_ros_map(path: Any) -> Grid | None:
+    """A scale/raw-mode ROS map as a costed grid; None for trinary maps (the existing loader reads those)."""
+    from pathlib import Path
+
+    from . import rosmap
+    from .grid import Grid
+
+    meta = rosmap.parse_map_yaml(_read_source(path, "map").decode("utf-8", errors="replace"))
+    if meta.get("mode", "trinary") not in ("scale", "raw"):
+        return None
+    base = rosmap.load_ros_map(path) if meta.get("mode") == "scale" else None  # validates the YAML
+    image = Path(path).parent / str(meta.get("image"))
+    gray = _decode_gray(_read_source(image, "image"), "image")
+    costs = static_costs_from_occupancy(rosmap.occupancy_values(gray, meta))
+    resolution = base.resolution if base is not None else float(meta.get("resolution", 0) or 0) or None
+    origin = base.origin if base is not None else tuple(float(v) for v in meta.get("origin", [0, 0, 0]))
+    if resolution is None:
+        raise InvalidMapError("map YAML: resolution (metres per cell) is missing", field="resolution")
+    return Grid.from_costs(costs, resolution=resolution, origin=origin)
+
+
