@@ -1,0 +1,193 @@
+"""The costmap model (Nav2's), the prepared map, and the exact costed search."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import planner
+from planner import _kernels as k
+from tests.conftest import read_scen
+from tests.naive import dijkstra_cost, nav2_costs
+from tests.planner.strategies import grids_with_endpoints
+
+PARAMS = st.fixed_dictionaries({
+    "robot_radius": st.sampled_from([0.0, 0.5, 1.0, 1.5]),
+    "inflation_radius": st.sampled_from([0.0, 2.0, 3.5, 6.0]),
+    "cost_scaling_factor": st.sampled_from([0.2, 0.5, 1.5]),
+})
+MULTIPLIERS = st.sampled_from([0.0, 0.5, 2.0, 10.0])
+
+
+def rooms() -> planner.Grid:
+    free = np.ones((40, 60), dtype=bool)
+    free[12:15, :40] = False
+    free[26:29, 20:] = False
+    return planner.load_map(free)
+
+
+# ---- the cost model
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids_with_endpoints(max_side=10), PARAMS)
+def test_costs_are_nav2_inflation(case, params):
+    free, _, _ = case
+    prepared = planner.load_map(free).prepare(**params)
+    want = nav2_costs(free, params["robot_radius"], params["inflation_radius"], params["cost_scaling_factor"])
+    if prepared.costed:
+        np.testing.assert_array_equal(prepared.cost_grid, want)
+    else:  # nothing passable costs anything: the binary view (0 passable, 254 not)
+        np.testing.assert_array_equal(prepared.cost_grid == 0, want == 0)
+    np.testing.assert_array_equal(prepared.passable[1:-1, 1:-1] != 0, want < 253)
+
+
+def test_cost_values_at_known_distances():
+    free = np.ones((31, 31), dtype=bool)
+    free[15, 15] = False
+    prepared = planner.load_map(free).prepare(robot_radius=2.0, inflation_radius=6.0, cost_scaling_factor=0.5)
+    c = prepared.cost_grid
+    assert c[15, 15] == 254 and c[15, 17] == 253 and c[15, 16] == 253  # d = 0, 2, 1
+    assert c[15, 18] == math.floor(252 * math.exp(-0.5 * 1.0))  # d = 3
+    assert c[15, 21] == math.floor(252 * math.exp(-0.5 * 4.0))  # d = 6 = inflation_radius: still inflated
+    assert c[15, 22] == 0  # d = 7 > inflation_radius
+
+
+def test_default_stays_binary():
+    g = rooms()
+    prepared = g.prepare()
+    assert not prepared.costed and prepared.costs is None
+    assert g.prepare() is prepared  # cached on the grid by its parameters
+    assert g.prepare(robot_radius=1.0) is not prepared
+    # a costed prepared map with multiplier 0 plans today's shortest paths
+    r0 = planner.plan(g, (2, 2), (57, 37))
+    r1 = planner.plan(g, (2, 2), (57, 37), inflation_radius=5.0, cost_travel_multiplier=0.0)
+    assert r1.grid_path_length == pytest.approx(r0.grid_path_length)
+    assert r0.path_cost == pytest.approx(r0.path_length) and r0.max_cost == 0 and r0.mean_cost == 0
+
+
+def test_world_frame_converts_cost_options():
+    free = np.ones((40, 40), dtype=bool)
+    free[20, 5:35] = False
+    g = planner.Grid.from_free(free, resolution=0.05)
+    px = g.prepare(robot_radius=2.0, inflation_radius=10.0, cost_scaling_factor=0.5)
+    world = g.prepare(robot_radius=0.1, inflation_radius=0.5, cost_scaling_factor=10.0, frame="world")
+    assert world.params == px.params and world is px
+
+
+def test_prepared_map_plan_and_nbytes():
+    g = rooms()
+    before = g.nbytes
+    prepared = g.prepare(robot_radius=1.0, inflation_radius=5.0)
+    assert prepared.costed and prepared.nbytes >= prepared.field.nbytes + 2 * prepared.passable.nbytes
+    assert g.nbytes > before
+    a = prepared.plan((2, 2), (57, 37), cost_travel_multiplier=2.0)
+    b = planner.plan(g, (2, 2), (57, 37), robot_radius=1.0, inflation_radius=5.0, cost_travel_multiplier=2.0)
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    assert b.field_cached
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        prepared.plan((2, 2), (57, 37), robot_radius=2.0)
+    assert err.value.details["field"] == "robot_radius"
+
+
+@pytest.mark.parametrize("bad, name", [(dict(inflation_radius=-1), "inflation_radius"),
+                                        (dict(cost_scaling_factor=float("nan")), "cost_scaling_factor"),
+                                        (dict(cost_travel_multiplier=-0.5), "cost_travel_multiplier"),
+                                        (dict(allow_unknown="yes"), "allow_unknown")])
+def test_bad_cost_options_name_the_field(bad, name):
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        planner.plan(rooms(), (2, 2), (5, 5), **bad)
+    assert err.value.details["field"] == name and name in err.value.message
+
+
+# ---- exact costed search
+
+
+@settings(max_examples=120, deadline=None)
+@given(grids_with_endpoints(max_side=12), PARAMS, MULTIPLIERS)
+def test_costed_search_is_optimal(case, params, multiplier):
+    free, s, g = case
+    prepared = planner.load_map(free).prepare(**params)
+    passable = prepared.passable[1:-1, 1:-1] != 0
+    want = dijkstra_cost(passable, prepared.cost_grid, multiplier, s, g) if passable[s[1], s[0]] and \
+        passable[g[1], g[0]] else None
+    for heuristic in ("euclidean", "octile"):
+        for search in ("jps", "astar"):
+            if want is None:
+                with pytest.raises((planner.NoPathError, planner.PointError)):
+                    planner.astar(prepared, s, g, heuristic=heuristic, search=search,
+                                  cost_travel_multiplier=multiplier)
+                continue
+            r = planner.astar(prepared, s, g, heuristic=heuristic, search=search, cost_travel_multiplier=multiplier)
+            assert r.cost == pytest.approx(want, abs=1e-9)
+            assert passable[r.path[:, 1], r.path[:, 0]].all()
+            steps = np.abs(np.diff(r.path, axis=0))
+            assert (steps.max(axis=1) == 1).all()
+            # the edge-cost sum recomputed from the path
+            c = prepared.cost_grid[r.path[1:, 1], r.path[1:, 0]].astype(float)
+            length = np.where(steps.sum(axis=1) == 2, math.sqrt(2), 1.0)
+            assert float(np.sum(length * (1 + multiplier * c / 252))) == pytest.approx(want, abs=1e-9)
+
+
+@pytest.mark.parametrize("params, multiplier", [
+    (dict(inflation_radius=5.0, cost_scaling_factor=0.5), 2.0),
+    (dict(robot_radius=1.0, inflation_radius=8.0, cost_scaling_factor=0.2), 1.0),
+    (dict(robot_radius=0.5, inflation_radius=3.0, cost_scaling_factor=1.0), 10.0),
+])
+def test_costed_search_is_optimal_on_movingai(movingai, params, multiplier):
+    grid = planner.load_map(movingai / "AR0500SR.map")
+    prepared = grid.prepare(**params)
+    passable = prepared.passable[1:-1, 1:-1] != 0
+    checked = 0
+    for start, goal, _ in read_scen(movingai / "AR0500SR.map.scen")[::40]:
+        if not (passable[start[1], start[0]] and passable[goal[1], goal[0]]):
+            continue
+        want = dijkstra_cost(passable, prepared.cost_grid, multiplier, start, goal)
+        if want is None:
+            continue
+        r = planner.astar(prepared, start, goal, cost_travel_multiplier=multiplier)
+        assert r.cost == pytest.approx(want, rel=1e-12, abs=1e-9), (start, goal)
+        checked += 1
+    assert checked >= 3
+
+
+def test_costed_path_moves_away_from_walls():
+    free = np.ones((30, 80), dtype=bool)
+    free[:, 0] = free[:, -1] = True
+    free[14, 10:70] = False  # a wall the straight line runs along
+    g = planner.load_map(free)
+    s, goal = (5, 13), (75, 13)
+    binary = planner.plan(g, s, goal, smoothing="none")
+    costed = planner.plan(g, s, goal, smoothing="none", inflation_radius=6.0, cost_scaling_factor=0.5,
+                          cost_travel_multiplier=3.0)
+    assert costed.min_clearance > binary.min_clearance + 2
+    assert costed.mean_cost < binary.mean_cost or binary.mean_cost == 0
+
+
+# ---- path cost, clearance
+
+
+def test_path_cost_of_grid_steps():
+    free = np.ones((5, 5), dtype=bool)
+    free[0, 0] = False
+    prepared = planner.load_map(free).prepare(inflation_radius=3.0, cost_scaling_factor=0.5)
+    c = prepared.cost_grid.astype(float)
+    path = np.array([[1, 1], [2, 1], [3, 2]])
+    m = 2.0
+    want = 1 * (1 + m * (c[1, 1] + c[1, 2]) / 504) + math.sqrt(2) * (1 + m * (c[1, 2] + c[2, 3]) / 504)
+    assert planner.path_cost(prepared, path, m) == pytest.approx(want)
+    edge_sum = 1 * (1 + m * c[1, 2] / 252) + math.sqrt(2) * (1 + m * c[2, 3] / 252)
+    # the documented relation to the search's edge-cost sum
+    relation = edge_sum - m / 504 * (1 * (c[1, 2] - c[1, 1]) + math.sqrt(2) * (c[2, 3] - c[1, 2]))
+    assert planner.path_cost(prepared, path, m) == pytest.approx(relation)
+    assert planner.path_cost(prepared, path, 0.0) == pytest.approx(1 + math.sqrt(2))
+
+
+def test_grid_path_prefix_costs_match_path_cost():
+    g = rooms()
+    prepared = g.prepare(robot_radius=1.0, inflation_radius=6.0)
+    path = planner.astar(prepared, (2, 2), (57, 37), cost_travel_multiplier=2.0).path
+    prefix = k.grid_path_prefix_costs(prepared.costs, path, 2.0)
+    assert prefix[-1] == pytest.approx(planner.path_cost(prepared, path, 2.0))
