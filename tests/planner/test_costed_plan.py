@@ -1,0 +1,127 @@
+"""Key nodes and APF smoothing on costmaps: never costlier than the grid path, never in inscribed/lethal
+cells; and the answer's cost and clearance metrics against brute force."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import planner
+from planner import _kernels as k
+from tests.naive import polyline_clearance, polyline_cost
+from tests.planner.strategies import grids_with_endpoints
+
+
+def rooms(seed: int) -> planner.Grid:
+    rng = np.random.default_rng(seed)
+    free = np.ones((48, 64), dtype=bool)
+    for _ in range(6):
+        y, x = rng.integers(0, 40), rng.integers(0, 56)
+        free[y:y + rng.integers(2, 9), x:x + rng.integers(2, 9)] = False
+    free[:3, :3] = True
+    free[-3:, -3:] = True
+    return planner.load_map(free)
+
+
+def assert_clear(prepared: planner.PreparedMap, points: np.ndarray) -> None:
+    p = prepared.to_padded(points)
+    for a, b in zip(p[:-1], p[1:]):
+        assert k.segment_clear(prepared.passable, a[0], a[1], b[0], b[1]), (a - 1, b - 1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([0.0, 1.0, 2.0]), st.sampled_from([3.0, 5.0, 8.0]),
+       st.sampled_from([0.5, 1.0, 2.0, 5.0]), st.sampled_from(["apf", "none"]))
+def test_costed_plan_never_costs_more_than_its_grid_path(seed, radius, inflation, multiplier, smoothing):
+    g = rooms(seed)
+    opts = dict(robot_radius=radius, inflation_radius=inflation, cost_scaling_factor=0.5,
+                cost_travel_multiplier=multiplier, smoothing=smoothing)
+    try:
+        r = planner.plan(g, (1, 1), (62, 46), **opts)
+    except (planner.NoPathError, planner.PointError):
+        return
+    prepared = g.prepare(robot_radius=radius, inflation_radius=inflation, cost_scaling_factor=0.5)
+    grid_cost = planner.path_cost(prepared, r.grid_path, multiplier)
+    key_cost = planner.path_cost(prepared, r.key_nodes, multiplier)
+    assert key_cost <= grid_cost + 1e-9
+    assert r.path_cost <= grid_cost + 1e-9
+    assert r.path_cost == pytest.approx(planner.path_cost(prepared, r.waypoints, multiplier))
+    assert r.path_length <= r.grid_path_length + 1e-9
+    assert_clear(prepared, r.key_nodes.astype(float))
+    assert_clear(prepared, r.waypoints)
+    assert r.max_cost < 253  # never in an inscribed or lethal cell
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids_with_endpoints(max_side=12), st.sampled_from([0.0, 0.5, 1.0]), st.sampled_from([2.0, 4.0]),
+       st.sampled_from([1.0, 3.0]))
+def test_costed_key_nodes_on_random_maps(case, radius, inflation, multiplier):
+    free, s, goal = case
+    prepared = planner.load_map(free).prepare(robot_radius=radius, inflation_radius=inflation)
+    try:
+        path = planner.astar(prepared, s, goal, cost_travel_multiplier=multiplier).path
+    except (planner.NoPathError, planner.PointError):
+        return
+    keys = planner.key_nodes(prepared, path, cost_travel_multiplier=multiplier)
+    assert keys[0].tolist() == list(s) and keys[-1].tolist() == list(goal)
+    assert planner.path_cost(prepared, keys, multiplier) <= planner.path_cost(prepared, path, multiplier) + 1e-9
+    assert_clear(prepared, keys.astype(float))
+    smooth = planner.smooth_apf(prepared, keys, planner.PlanOptions(cost_travel_multiplier=multiplier),
+                                max_length=planner.path_length(path),
+                                max_cost=planner.path_cost(prepared, path, multiplier))
+    assert planner.path_cost(prepared, smooth.waypoints, multiplier) <= \
+        planner.path_cost(prepared, path, multiplier) + 1e-9
+    assert_clear(prepared, smooth.waypoints)
+
+
+# ---- metrics against brute force
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids_with_endpoints(max_side=10), st.integers(0, 2**31), st.sampled_from([0.0, 1.0, 4.0]))
+def test_path_cost_matches_clipping_reference(case, seed, multiplier):
+    free, _, _ = case
+    prepared = planner.load_map(free).prepare(inflation_radius=3.0, cost_scaling_factor=0.7)
+    h, w = free.shape
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([0, 0], [w - 1, h - 1], size=(int(rng.integers(2, 6)), 2))
+    want, worst = polyline_cost(prepared.cost_grid, points, multiplier)
+    cost, mean, top = planner.cost_stats(prepared, points, multiplier)
+    assert cost == pytest.approx(want, rel=1e-9, abs=1e-9)
+    assert top == worst
+    length = planner.path_length(points)
+    assert mean == pytest.approx((want - length) / multiplier * 252 / length if multiplier else mean)
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids_with_endpoints(max_side=12), st.integers(0, 2**31))
+def test_path_clearance_matches_brute_force(case, seed):
+    free, _, _ = case
+    g = planner.load_map(free)
+    h, w = free.shape
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([0, 0], [w - 1, h - 1], size=(int(rng.integers(1, 6)), 2))
+    assert planner.path_clearance(g, points) == pytest.approx(polyline_clearance(free, points), abs=1e-9)
+
+
+def test_clearance_along_segments_not_only_vertices():
+    free = np.ones((21, 21), dtype=bool)
+    free[10, 10] = False
+    g = planner.load_map(free)
+    seg = np.array([[4.0, 9.0], [16.0, 9.0]])  # passes 1 px from the blocked centre, between its vertices
+    assert planner.path_clearance(g, seg) == pytest.approx(1.0)
+    assert planner.min_clearance(g, seg) > 4  # the vertices alone are far from it
+
+
+def test_plan_reports_clearance_and_costs():
+    g = rooms(3)
+    r = planner.plan(g, (1, 1), (62, 46), inflation_radius=5.0, cost_travel_multiplier=2.0)
+    free = g.free
+    assert r.min_clearance == pytest.approx(polyline_clearance(free, r.waypoints[::1]), abs=1e-9)
+    prepared = g.prepare(inflation_radius=5.0)
+    want, worst = polyline_cost(prepared.cost_grid, r.waypoints, 2.0)
+    assert r.path_cost == pytest.approx(want) and r.max_cost == worst
+    assert 0 <= r.mean_cost <= r.max_cost < 253
+    assert r.grid_path_cost >= r.grid_path_length and math.isfinite(r.grid_path_cost)
