@@ -22,6 +22,7 @@ checks. :meth:`PreparedMap.to_padded` / :meth:`PreparedMap.cell` move points bet
 
 from __future__ import annotations
 
+import re
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -112,8 +113,9 @@ class PreparedMap:
     """One map prepared for one robot and cost model: built once, immutable, shared by every query.
 
     ``field``: padded distance field (float32, shared with the grid); ``passable``: padded uint8 mask of the
-    cells the robot's centre may occupy; ``costs``: padded uint8 Nav2 costs, or None when every passable cell
-    costs 0 (the binary default: then the search is plain JPS and nothing else is costed). ``components``
+    cells the robot's centre may occupy; ``costs``: padded uint8 Nav2 costs, or None for the binary default
+    (no cost layer, no inflation); ``costed``: whether some passable cell has a non-zero cost (else the search
+    is plain JPS and nothing is costed). ``components``
     (padded int32 region labels) is computed on first use (goal tolerance). Obtain one with
     :meth:`planner.Grid.prepare`; plan on it with :meth:`plan`.
     """
@@ -123,6 +125,7 @@ class PreparedMap:
     field: np.ndarray
     passable: np.ndarray
     costs: np.ndarray | None
+    costed: bool = False
     _components: _Lazy = field(default_factory=_Lazy, repr=False)
     _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
 
@@ -142,22 +145,17 @@ class PreparedMap:
             passable = (costs < INSCRIBED).astype(np.uint8)
             if params.allow_unknown:
                 passable |= costs == UNKNOWN
-            if not np.any(costs[passable.astype(bool)]):
-                costs = None  # nothing passable has a cost: the uncosted search is exact and faster
+        # where nothing passable has a cost the uncosted search (JPS) is exact and faster
+        costed = costs is not None and bool(np.any(costs[passable.astype(bool)]))
         passable.setflags(write=False)
         if costs is not None:
             costs.setflags(write=False)
-        return cls(grid, params, field_padded, passable, costs)
+        return cls(grid, params, field_padded, passable, costs, costed)
 
     # ------------------------------------------------------------------ what every stage reads
     @property
     def robot_radius(self) -> float:
         return self.params.robot_radius
-
-    @property
-    def costed(self) -> bool:
-        """Whether some passable cell has a non-zero cost."""
-        return self.costs is not None
 
     @property
     def width(self) -> int:
@@ -344,21 +342,28 @@ def _decode_gray(data: bytes, name: str) -> np.ndarray:
 
 
 def load_map(source: MapSource, *, mask: Any = None, mask_yaml: Any = None, **options: Any) -> Grid:
-    """:func:`planner.grid.load_map` plus costmaps: a ROS map YAML in ``scale`` or ``raw`` mode keeps its grey
-    costs (Nav2's static layer), and ``mask`` (with ``mask_yaml`` for a map_server mask) adds a keep-out /
-    weighted filter mask the size of the map (see :func:`mask_values`). The map_id covers costs and mask."""
+    """:func:`planner.grid.load_map` plus costmaps (the map_id covers costs and mask).
+
+    - A ROS map YAML in ``scale`` or ``raw`` mode keeps its grey costs (Nav2's static layer with
+      ``trinary_costmap: false``: map_server value v -> floor(v * 254 / 100), 100 lethal, -1 unknown).
+    - ``mask`` (path, bytes or array; with ``mask_yaml`` a map_server mask) adds a keep-out / weighted filter
+      mask the size of the map (see :func:`mask_values`, :func:`mask_costs_from_occupancy`). On a ROS map
+      YAML the static layer is then read as Nav2 reads it, so its unknown cells are unknown (cost 255,
+      passable only with ``allow_unknown``) rather than blocked; on other maps blocked cells are lethal.
+    Other sources (and ROS zips) load as :func:`planner.grid.load_map` does, binary.
+    """
     from . import grid as _grid
 
-    base = _grey_ros_map(source) if _is_yaml_path(source) else None
+    if mask is None and mask_yaml is not None:
+        raise InvalidMapError("mask_yaml needs a mask image (mask=...)", field="mask_yaml")
+    base = _ros_cost_map(source, always=mask is not None) if _is_yaml_path(source) and not options else None
     if base is None:
         base = _grid.load_map(source, **options)
     if mask is None:
-        if mask_yaml is not None:
-            raise InvalidMapError("mask_yaml needs a mask image (mask=...)", field="mask_yaml")
         return base
     values = mask_values(mask, base.free.shape, mask_yaml)
     static = base.costs if base.costs is not None else np.where(base.free, FREE, LETHAL).astype(np.uint8)
-    return base.with_costs(combine_mask(static, mask_costs_from_occupancy(values)), obstacles=~base.free)
+    return base.with_costs(combine_mask(static, mask_costs_from_occupancy(values)))
 
 
 def _is_yaml_path(source: Any) -> bool:
@@ -367,24 +372,25 @@ def _is_yaml_path(source: Any) -> bool:
     return isinstance(source, (str, os.PathLike)) and os.fspath(source).lower().endswith((".yaml", ".yml"))
 
 
-def _grey_ros_map(path: Any) -> Grid | None:
-    """A scale/raw-mode ROS map as a costed grid; None for trinary maps (the existing loader reads those)."""
+def _ros_cost_map(path: Any, *, always: bool) -> Grid | None:
+    """A ROS map YAML as a grid with Nav2's static layer: for scale/raw modes, or ``always``; else None (the
+    existing loader reads trinary maps, binary)."""
     from pathlib import Path
 
     from . import rosmap
-    from .grid import Grid
 
     meta = rosmap.parse_map_yaml(_read_source(path, "map").decode("utf-8", errors="replace"))
-    if meta.get("mode", "trinary") not in ("scale", "raw"):
+    mode = meta.get("mode", "trinary")
+    if mode not in ("scale", "raw") and not always:
         return None
-    base = rosmap.load_ros_map(path) if meta.get("mode") == "scale" else None  # validates the YAML
+    text = _read_source(path, "map")
     image = Path(path).parent / str(meta.get("image"))
+    if mode == "raw":  # the existing loader knows trinary and scale; raw's georeference and keys are the same
+        text = re.sub(rb"(?m)^mode:.*$", b"mode: trinary", text)
+    # the existing loader validates the YAML (resolution, origin, thresholds) and gives the georeference
+    base = rosmap.load_ros_map(text, image)
     gray = _decode_gray(_read_source(image, "image"), "image")
-    costs = static_costs_from_occupancy(rosmap.occupancy_values(gray, meta))
-    resolution = base.resolution if base is not None else float(meta.get("resolution", 0) or 0) or None
-    origin = base.origin if base is not None else tuple(float(v) for v in meta.get("origin", [0, 0, 0]))
-    if resolution is None:
-        raise InvalidMapError("map YAML: resolution (metres per cell) is missing", field="resolution")
-    return Grid.from_costs(costs, resolution=resolution, origin=origin)
+    values = rosmap.occupancy_values(gray, meta)
+    return base.with_costs(static_costs_from_occupancy(values), obstacles=values >= 100)
 
 
