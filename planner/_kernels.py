@@ -796,7 +796,9 @@ def key_node_indices_costed(passable, costs, multiplier, path):
     """Key nodes on a costmap: from key node i keep the farthest later path cell j such that every cell in
     between along the path is reachable in sight from i and the segment i-j costs no more than the path
     from i to j (so the key path never costs more than the grid path). The scan from i stops at the first
-    cell out of sight (a shortest-path argument no longer bounds where sight can resume)."""
+    cell out of sight (a shortest-path argument no longer bounds where sight can resume). The segment must
+    not run through a cell costlier than the costliest cell of the sub-path either: cost falls with the
+    distance to obstacles, so a shortcut never takes the path nearer to a wall than the grid path went."""
     n = path.shape[0]
     along = grid_path_prefix_costs(costs, path, multiplier)
     scale = multiplier / 252.0
@@ -808,13 +810,15 @@ def key_node_indices_costed(passable, costs, multiplier, path):
         x0 = path[i, 0] + 1
         y0 = path[i, 1] + 1
         nxt = i + 1
+        peak = max(costs[y0, x0], costs[path[i + 1, 1] + 1, path[i + 1, 0] + 1])
         for j in range(i + 2, n):
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
+            peak = max(peak, costs[y1, x1])
             if not los_cells(passable, x0, y0, x1, y1):
                 break
-            integral, length, _ = segment_cost(costs, float(x0), float(y0), float(x1), float(y1))
-            if length + scale * integral <= along[j] - along[i] + 1e-9:
+            integral, length, worst = segment_cost(costs, float(x0), float(y0), float(x1), float(y1))
+            if worst <= peak and length + scale * integral <= along[j] - along[i] + 1e-9:
                 nxt = j
         keep[k] = nxt
         k += 1

@@ -20,7 +20,9 @@ than the budget. A cost budget (the grid path's :func:`planner.metrics.path_cost
 ``cost_travel_multiplier > 0``) works the same way: a leg is kept only if its cost plus the cost of the
 straight way on along the key nodes fits, and that straight way costs no more than the key path's rest,
 whose cost is at most the grid path's (see :func:`planner.key_nodes`); so the result never costs more than
-the grid path, and never enters an inscribed or lethal cell (those are not passable). Where the mix of
+the grid path, and never enters an inscribed or lethal cell (those are not passable). A costed leg also may
+not run through a cell costlier than the costliest cell of the key segments it replaces, so smoothing does
+not take the path nearer to walls than the key path went. Where the mix of
 curves and fallbacks would turn harder per pixel than the key-node path itself (narrow corridors), the
 key-node path is returned.
 """
@@ -116,8 +118,11 @@ class _LegRunner:
         self.cost_scale = options.cost_travel_multiplier / MAX_NON_OBSTACLE
         self.cost_budget = math.inf if max_cost is None or self.costs is None else max_cost + 1e-9
         if self.costs is not None:
-            seg_cost = np.array([self._cost(keys[i:i + 2]) for i in range(len(keys) - 1)])
+            stats = [k.polyline_cost(self.costs, np.ascontiguousarray(keys[i:i + 2])) for i in range(len(keys) - 1)]
+            seg_cost = np.array([length + self.cost_scale * integral for integral, length, _ in stats])
             self.cost_to_go = np.concatenate([np.cumsum(seg_cost[::-1])[::-1], [0.0]])
+            # the costliest cell of each key segment: a leg may not run through a costlier one (nearer a wall)
+            self.peak = np.array([worst for _, _, worst in stats] + [0])
         else:
             self.cost_to_go = self.to_go
         self.fallbacks = 0
@@ -189,7 +194,10 @@ class _LegRunner:
             points = self.out[:count].copy()
             cost = walked
             if self.costs is not None:
-                cost = self._cost(np.concatenate([np.array([pos]), points]))
+                integral, length, worst = k.polyline_cost(self.costs, np.concatenate([np.array([pos]), points]))
+                cost = length + self.cost_scale * integral
+                if worst > max(self.peak[target - 1], self.peak[target] if switched else 0):
+                    continue
                 rest_cost = self._cost(np.array([[qx, qy], [nx, ny]])) + self.cost_to_go[target + 1] if switched \
                     else self.cost_to_go[target]
                 if paid + cost + rest_cost > self.cost_budget:
