@@ -147,8 +147,10 @@ def test_costed_search_is_optimal_on_movingai(movingai, params, multiplier):
         want = dijkstra_cost(passable, prepared.cost_grid, multiplier, start, goal)
         if want is None:
             continue
-        r = planner.astar(prepared, start, goal, cost_travel_multiplier=multiplier)
-        assert r.cost == pytest.approx(want, rel=1e-12, abs=1e-9), (start, goal)
+        for search in ("jps", "astar"):
+            r = planner.astar(prepared, start, goal, search=search, cost_travel_multiplier=multiplier)
+            assert r.cost == pytest.approx(want, rel=1e-12, abs=1e-9), (start, goal, search)
+        assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, rel=1e-12)
         checked += 1
     assert checked >= 3
 
@@ -191,3 +193,58 @@ def test_grid_path_prefix_costs_match_path_cost():
     path = planner.astar(prepared, (2, 2), (57, 37), cost_travel_multiplier=2.0).path
     prefix = k.grid_path_prefix_costs(prepared.costs, path, 2.0)
     assert prefix[-1] == pytest.approx(planner.path_cost(prepared, path, 2.0))
+
+
+@st.composite
+def costmaps(draw):
+    """Open maps with a few walls and random cost patches (a grid with a static cost layer): cost-0 regions
+    with costed islands of any cost 1-252."""
+    h, w = draw(st.integers(3, 24)), draw(st.integers(3, 24))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    free = rng.random((h, w)) >= draw(st.sampled_from([0.0, 0.05, 0.15]))
+    costs = np.where(free, 0, 254).astype(np.uint8)
+    for _ in range(draw(st.integers(0, 6))):
+        y, x = rng.integers(0, h), rng.integers(0, w)
+        patch = costs[y:y + rng.integers(1, 5), x:x + rng.integers(1, 5)]
+        patch[patch == 0] = rng.integers(1, 253)
+    cells = np.argwhere(costs < 253)
+    if len(cells) == 0:
+        costs[0, 0] = 0
+        cells = np.argwhere(costs < 253)
+    (sy, sx), (gy, gx) = cells[draw(st.integers(0, len(cells) - 1))], cells[draw(st.integers(0, len(cells) - 1))]
+    return costs, (int(sx), int(sy)), (int(gx), int(gy))
+
+
+@settings(max_examples=400, deadline=None)
+@given(costmaps(), st.sampled_from([0.0, 0.5, 1.0]), st.sampled_from([0.0, 4.0]), MULTIPLIERS)
+def test_costed_search_is_exact_on_cost_patches(case, radius, inflation, multiplier):
+    costs, s, g = case
+    prepared = planner.Grid.from_costs(costs).prepare(robot_radius=radius, inflation_radius=inflation)
+    passable = prepared.passable[1:-1, 1:-1] != 0
+    if not (passable[s[1], s[0]] and passable[g[1], g[0]]):
+        return
+    want = dijkstra_cost(passable, prepared.cost_grid, multiplier, s, g)
+    for search in ("jps", "astar"):
+        for heuristic in ("euclidean", "octile"):
+            if want is None:
+                with pytest.raises(planner.NoPathError):
+                    planner.astar(prepared, s, g, search=search, heuristic=heuristic, cost_travel_multiplier=multiplier)
+                continue
+            r = planner.astar(prepared, s, g, search=search, heuristic=heuristic, cost_travel_multiplier=multiplier)
+            assert r.cost == pytest.approx(want, abs=1e-9), (search, heuristic)
+            assert r.path[0].tolist() == list(s) and r.path[-1].tolist() == list(g)
+            assert passable[r.path[:, 1], r.path[:, 0]].all()
+            assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, abs=1e-9)
+
+
+def edge_cost_sum(prepared: planner.PreparedMap, path: np.ndarray, multiplier: float) -> float:
+    """The search's objective recomputed from a path: unit/diagonal steps, no corner cutting."""
+    passable = prepared.passable[1:-1, 1:-1] != 0
+    steps = np.diff(path, axis=0)
+    assert (np.abs(steps).max(axis=1) == 1).all()
+    for (x, y), (dx, dy) in zip(path[:-1], steps):
+        if dx and dy:
+            assert passable[y, x + dx] and passable[y + dy, x]
+    c = prepared.cost_grid[path[1:, 1], path[1:, 0]].astype(float)
+    length = np.where(np.abs(steps).sum(axis=1) == 2, math.sqrt(2), 1.0)
+    return float(np.sum(length * (1 + multiplier * c / 252)))
