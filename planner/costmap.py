@@ -15,9 +15,10 @@ inflation makes it inscribed or lethal (Nav2's inflation layer). A cell is *pass
 253 (or it is unknown and ``allow_unknown``). Keep-out cells are lethal but, as in Nav2 (filters run after the
 inflation layer), they are not inflated and do not count for the distance field or ``min_clearance``.
 
-The arrays here are *padded* by one blocked cell on every side (:func:`padded`, the only place the +1 lives):
-the map's edge is a wall for the distance field and the robot radius, and the compiled kernels need no bounds
-checks. :meth:`PreparedMap.to_padded` / :meth:`PreparedMap.cell` move points between the frames.
+The arrays here are *padded* by one blocked cell on every side: the map's edge is a wall for the distance
+field and the robot radius, and the compiled kernels need no bounds checks. On the Python side the +1 lives
+only here (:func:`padded`, :meth:`PreparedMap.node`, :meth:`PreparedMap.to_padded` / ``from_padded``);
+kernels that take a grid path of unpadded cells shift it themselves, as their docstrings say.
 """
 
 from __future__ import annotations
