@@ -285,13 +285,22 @@ def combine_mask(static: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def mask_values(source: Any, shape: tuple[int, int], mask_yaml: Any = None) -> np.ndarray:
     """A mask's map_server occupancy values (int16 0-100, -1 unknown), checked against the map's ``shape``.
 
-    ``source``: a path or bytes of an image (PNG/PGM/...), or an integer array. Without ``mask_yaml`` the
+    ``source``: a path or bytes of an image (PNG/PGM/...), an integer array, or the path of a map_server mask
+    YAML (its image is read from beside it, converted as with ``mask_yaml``). Without ``mask_yaml`` the
     pixel values are the values: 0 free, 1-99 weight, 100 keep-out, 255 (or -1 in an array) unknown; other
     values are refused. With ``mask_yaml`` (path or bytes of a map_server YAML) the image is converted by
     map_server's rule for the YAML's mode (trinary/scale/raw, negate, thresholds), as Nav2 loads a mask.
     """
+    from pathlib import Path
+
     from . import rosmap
 
+    if mask_yaml is None and _is_yaml_path(source):  # a map_server mask YAML: its image is next to it
+        mask_yaml = source
+        name = rosmap.parse_map_yaml(_read_source(source, "mask").decode("utf-8", errors="replace")).get("image")
+        if not isinstance(name, str):
+            raise InvalidMapError("mask: the mask YAML has no 'image' key", field="mask")
+        source = Path(source).parent / name
     if isinstance(source, np.ndarray):
         if source.ndim != 2 or not np.issubdtype(source.dtype, np.integer):
             raise InvalidMapError(f"mask: an array mask must be a 2-D integer array, got dtype {source.dtype} "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -104,10 +105,14 @@ def plan_prepared(prepared: PreparedMap, start: Sequence[float], goal: Sequence[
               "cost_scaling_factor": own.cost_scaling_factor / scale}
     given = {name: overrides[name] for name in PREPARE_OPTIONS if name in overrides}
     opts = replace(opts, **{**filled, **given})
-    if _cost_params(prepared.grid, opts) != own:
-        raise InvalidArgumentError(f"options {sorted(given)} differ from this prepared map's {own}: prepare the "
-                                   f"map again with them (Grid.prepare)", field=sorted(given)[0] if given else
-                                   "robot_radius", value=repr(given))
+    if given:
+        asked = _cost_params(prepared.grid, opts)
+        for name in sorted(given):
+            mine, theirs = getattr(own, name), getattr(asked, name)
+            if not (mine == theirs or math.isclose(mine, theirs, rel_tol=1e-9, abs_tol=1e-12)):
+                raise InvalidArgumentError(f"option {name}={given[name]!r} differs from this prepared map's "
+                                           f"({mine} in pixels): prepare the map again with it (Grid.prepare)",
+                                           field=name, value=repr(given[name]))
     return _run(prepared, start, goal, opts, t0, t0, True)
 
 

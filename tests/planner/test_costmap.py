@@ -75,6 +75,13 @@ def test_world_frame_converts_cost_options():
     px = g.prepare(robot_radius=2.0, inflation_radius=10.0, cost_scaling_factor=0.5)
     world = g.prepare(robot_radius=0.1, inflation_radius=0.5, cost_scaling_factor=10.0, frame="world")
     assert world.params == px.params and world is px
+    start, goal = g.cell_to_world([(2, 2), (30, 37)])
+    a = world.plan(start, goal, frame="world", robot_radius=0.1, cost_travel_multiplier=2.0)
+    b = px.plan((2, 2), (30, 37), cost_travel_multiplier=2.0)
+    np.testing.assert_allclose(a.waypoints, b.waypoints)
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        world.plan(start, goal, frame="world", inflation_radius=0.6)
+    assert err.value.details["field"] == "inflation_radius"
 
 
 def test_prepared_map_plan_and_nbytes():

@@ -35,6 +35,11 @@ def cells_touched(points: np.ndarray, shape) -> np.ndarray:
     return out
 
 
+def test_mask_yaml_path_alone(nav2, keepout):
+    same = planner.load_map(nav2 / "map_circular.yaml", mask=nav2 / "keepout_mask.yaml")
+    assert same.map_id == keepout.map_id
+
+
 def test_mask_is_part_of_the_map(circular, keepout):
     assert keepout.map_id != circular.map_id
     assert keepout_cells(keepout).sum() > 100
