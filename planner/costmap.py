@@ -195,6 +195,14 @@ class PreparedMap:
         """The flat index of a cell in the padded arrays."""
         return (cell[1] + 1) * self.passable.shape[1] + cell[0] + 1
 
+    def cell_to_world(self, points: np.ndarray) -> np.ndarray:
+        """Pixel points to world metres (the grid's georeference; needs a resolution)."""
+        return self.grid.cell_to_world(points)
+
+    def world_to_cell(self, points: np.ndarray) -> np.ndarray:
+        """World metres to real-valued pixel points."""
+        return self.grid.world_to_cell(points)
+
     @staticmethod
     def to_padded(points: np.ndarray) -> np.ndarray:
         """Map points ``[x, y]`` to the padded frame the kernels use."""

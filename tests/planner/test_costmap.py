@@ -90,6 +90,11 @@ def test_prepared_map_plan_and_nbytes():
     prepared = g.prepare(robot_radius=1.0, inflation_radius=5.0)
     assert prepared.costed and prepared.nbytes >= prepared.field.nbytes + 2 * prepared.passable.nbytes
     assert g.nbytes > before
+    prepared.components()  # computed on first use, then counted
+    held = [prepared.field, prepared.passable, prepared.costs, prepared.components()]
+    assert prepared.nbytes == sum(a.nbytes for a in held)
+    others = g.prepare().own_nbytes  # a second prepared map on the grid (binary): its mask counts too
+    assert g.nbytes == g.free.nbytes + prepared.field.nbytes + prepared.own_nbytes + others
     a = prepared.plan((2, 2), (57, 37), cost_travel_multiplier=2.0)
     b = planner.plan(g, (2, 2), (57, 37), robot_radius=1.0, inflation_radius=5.0, cost_travel_multiplier=2.0)
     np.testing.assert_array_equal(a.waypoints, b.waypoints)
