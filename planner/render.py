@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .errors import InvalidArgumentError
 from .grid import Grid
 from .plan import PlanResult
 
@@ -16,14 +17,47 @@ SMOOTH_PATH = (60, 170, 20)    # green: the smoothed path
 START, GOAL = (200, 60, 200), (30, 30, 220)
 
 
+MAX_SCALE = 8
+
+
 def auto_scale(grid: Grid, target: int = 800) -> int:
     """An integer upscale so the picture is about ``target`` pixels on its longer side (1 for big maps)."""
-    return max(1, min(8, target // max(grid.width, grid.height)))
+    return max(1, min(MAX_SCALE, target // max(grid.width, grid.height)))
 
 
-def render(grid: Grid, result: PlanResult | None = None, *, scale: int | None = None) -> np.ndarray:
-    """The map (and the plan, if given) as a BGR ``uint8`` image, upscaled ``scale`` times."""
-    s = auto_scale(grid) if scale is None else int(scale)
+def render_scale(width: int, height: int, scale: int | None, max_pixels: int | None = None,
+                 target: int = 800) -> int:
+    """The upscale to draw a ``width`` x ``height`` map with: ``scale``, or about ``target`` pixels on the
+    longer side when None; never more than ``max_pixels`` pixels in all (InvalidArgumentError naming
+    ``scale``, before anything is drawn). The automatic scale shrinks to fit; only a map larger than
+    ``max_pixels`` itself cannot be drawn."""
+    cells = width * height
+    if scale is None:
+        s = max(1, min(MAX_SCALE, target // max(width, height)))
+        if max_pixels is not None:
+            while s > 1 and cells * s * s > max_pixels:
+                s -= 1
+        if max_pixels is None or cells <= max_pixels:
+            return s
+        raise InvalidArgumentError(f"the map ({width}x{height} = {cells} cells) is larger than the render limit "
+                                   f"max_render_pixels={max_pixels} even at scale=1", field="scale", value=1,
+                                   limit=max_pixels)
+    s = int(scale)
+    if not 1 <= s <= MAX_SCALE:
+        raise InvalidArgumentError(f"scale={scale!r} must be an integer in [1, {MAX_SCALE}]", field="scale",
+                                   value=scale)
+    if max_pixels is not None and cells * s * s > max_pixels:
+        raise InvalidArgumentError(f"scale={s} would draw {width * s}x{height * s} = {cells * s * s} pixels, more "
+                                   f"than max_render_pixels={max_pixels}; use a smaller scale (or leave it out)",
+                                   field="scale", value=s, limit=max_pixels)
+    return s
+
+
+def render(grid: Grid, result: PlanResult | None = None, *, scale: int | None = None,
+           max_pixels: int | None = None) -> np.ndarray:
+    """The map (and the plan, if given) as a BGR ``uint8`` image, upscaled ``scale`` times (see
+    :func:`render_scale` for the default and the ``max_pixels`` bound)."""
+    s = render_scale(grid.width, grid.height, scale, max_pixels)
     img = np.where(grid.free[..., None], np.uint8(FREE), np.uint8(BLOCKED)).astype(np.uint8)
     img = cv2.resize(img, (grid.width * s, grid.height * s), interpolation=cv2.INTER_NEAREST)
     if result is None:

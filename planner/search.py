@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,19 +64,48 @@ class _Workspace:
         self.heap_h = np.concatenate([self.heap_h, np.empty_like(self.heap_h)])
         self.heap_n = np.concatenate([self.heap_n, np.empty_like(self.heap_n)])
 
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.g, self.parent, self.stamp, self.heap_f, self.heap_h, self.heap_n))
+
 
 _local = threading.local()
 
 
+def _spaces() -> dict[int, _Workspace]:
+    spaces: dict[int, _Workspace] | None = getattr(_local, "spaces", None)
+    if spaces is None:
+        spaces = _local.spaces = {}
+    return spaces
+
+
 def _workspace(cells: int) -> _Workspace:
-    spaces: dict[int, _Workspace] = getattr(_local, "spaces", None) or {}
-    _local.spaces = spaces
+    spaces = _spaces()
     ws = spaces.get(cells)
     if ws is None:
         if len(spaces) >= 2:  # keep at most two map sizes per thread
             spaces.pop(next(iter(spaces)))
         ws = spaces[cells] = _Workspace(cells)
     return ws
+
+
+def workspace_bytes() -> int:
+    """Bytes held by this thread's search workspaces (about 16 per cell of each map size searched lately),
+    for callers that bound their memory."""
+    return sum(ws.nbytes for ws in _spaces().values())
+
+
+def release_workspaces() -> int:
+    """Drop this thread's search workspaces (the next search allocates afresh); returns the bytes freed."""
+    freed = workspace_bytes()
+    _spaces().clear()
+    return freed
+
+
+def set_interrupt(check: Callable[[], bool] | None) -> None:
+    """Have this thread's searches call ``check()`` every few thousand expansions and stop with
+    BudgetExceededError (``field="interrupted"``) once it is true; None: no check."""
+    _local.interrupt = check
 
 
 def as_cell(point: Sequence[float], name: str) -> tuple[int, int]:
@@ -151,13 +180,18 @@ def astar(grid: Grid, start: Sequence[float], goal: Sequence[float], *, heuristi
     budget = max_expansions if max_expansions is not None else _UNLIMITED
     heap_size, expansions = -1, 0
     code = _HEURISTIC_CODES[heuristic]
+    interrupted: Callable[[], bool] | None = getattr(_local, "interrupt", None)
     while True:
+        if interrupted is not None and interrupted():
+            raise BudgetExceededError(f"search interrupted by its caller ({expansions} expansions) from "
+                                      f"[{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="interrupted",
+                                      expansions=expansions)
         if deadline is not None and time.perf_counter() > deadline:
             raise BudgetExceededError(f"search stopped after timeout_s={timeout_s} s ({expansions} expansions) "
                                       f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="timeout_s",
                                       value=timeout_s, expansions=expansions)
         chunk = budget - expansions
-        if deadline is not None:
+        if deadline is not None or interrupted is not None:
             chunk = min(chunk, _CLOCK_CHUNK)
         status, heap_size, done = run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
                                               ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)

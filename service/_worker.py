@@ -1,4 +1,9 @@
-"""The worker process: decoded grids in an LRU by map_id, plans one task at a time from its pipe.
+"""The worker process: decoded grids in a byte-bounded LRU, plans one ``Task`` at a time from its pipe.
+
+Each task is answered with a ``Reply`` (small, pickled) followed by one raw byte message per successful
+item: the final JSON of a plan (``service.answer.encode_plan``) or a PNG. The LRU counts everything the
+worker keeps per map (the grid, its distance field, passable masks and components, and the search's
+workspaces) against ``cache_bytes``, and is trimmed after every task.
 
 Imported by the child before anything else, so nothing here imports cv2 (through ``planner``) at module
 level: OpenCV's pixel limit must be in the environment first.
@@ -6,12 +11,27 @@ level: OpenCV's pixel limit must be in the environment first.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import time
 import traceback
 from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
+
+from .protocol import Failed, Item, Ok, Ready, Reply, Task
+
+_M_MMAP_THRESHOLD = -3
+#: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
+#: to the system (glibc's default threshold grows with every large free, and the heap then keeps the pages).
+_MMAP_THRESHOLD = 1 << 20
+
+
+def _libc() -> Any:
+    try:
+        return ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc: the allocator's own policy applies
+        return None
 
 
 def _warm_up() -> None:
@@ -21,77 +41,86 @@ def _warm_up() -> None:
     import planner
     from planner.render import encode_png, render
 
+    from .answer import encode_plan
+
     free = np.ones((24, 24), dtype=bool)
     free[4:20, 12] = False
     grid = planner.Grid.from_free(free)
     for kw in ({}, {"search": "astar"}, {"robot_radius": 1.0}, {"smoothing": "none", "heuristic": "octile"}):
         result = planner.plan(grid, (2, 12), (22, 12), **kw)
+    encode_plan(result, True, False)
     encode_png(render(grid, result))
 
 
-def _result_dict(result: Any, include_grid_path: bool, hit: bool) -> dict[str, Any]:
-    clearance = result.min_clearance
-    return {
-        "map_id": result.map_id, "start": list(result.start), "goal": list(result.goal),
-        "waypoints": result.waypoints.round(3).tolist(), "key_nodes": result.key_nodes.tolist(),
-        "grid_path": result.grid_path.tolist() if include_grid_path else None,
-        "path_length": result.path_length, "grid_path_length": result.grid_path_length,
-        "key_path_length": result.key_path_length, "run_time_ms": result.run_time_ms,
-        "timings": result.timings, "expansions": int(result.expansions),
-        "apf_fallbacks": int(result.apf_fallbacks), "max_turn_deg": result.max_turn_deg,
-        "min_clearance": None if clearance != clearance else clearance,  # NaN is not JSON
-        "max_turn_per_px": result.max_turn_per_px,
-        "requested_goal": list(result.requested_goal or result.goal), "goal_adjusted": result.goal_adjusted,
-        "world": None if result.waypoints_world is None else {
-            "start": result.waypoints_world[0].tolist(), "goal": result.waypoints_world[-1].tolist(),
-            "waypoints": result.waypoints_world.round(4).tolist(), "key_nodes": result.key_nodes_world.tolist(),
-            "path_length": result.path_length_m, "grid_path_length": result.grid_path_length_m,
-            "key_path_length": result.key_path_length_m},
-        "cache": "hit" if hit else "miss",
-    }
-
-
 class _Worker:
-    def __init__(self, cache_bytes: int) -> None:
+    def __init__(self, cache_bytes: int, cancel: Any = None) -> None:
         import planner
+        import planner.search
 
-        self.planner = planner
+        self.planner, self.search = planner, planner.search
         self.cache_bytes = cache_bytes
         self.grids: OrderedDict[str, Any] = OrderedDict()
+        self.libc = _libc()
+        if self.libc is not None:
+            self.libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
+        self.cancel = cancel  # shared with the pool: the seq of a task whose client went away
+        self.seq = -1
+        if cancel is not None:
+            self.search.set_interrupt(self.cancelled)
 
-    def grid(self, task: dict[str, Any]) -> tuple[Any, bool]:
+    def cancelled(self) -> bool:
+        return self.cancel is not None and self.cancel.value == self.seq
+
+    def grid(self, task: Task) -> tuple[Any, bool]:
         import numpy as np
 
-        map_id = task["map_id"]
-        grid = self.grids.get(map_id)
+        grid = self.grids.get(task.cache_key)
         if grid is not None:
-            self.grids.move_to_end(map_id)
+            self.grids.move_to_end(task.cache_key)
             return grid, True
-        if task["map"] is None:  # the main process thought we had it; it resends on "need_map"
+        if task.map is None:  # the main process thought we had it; it resends on need_map
             return None, False
-        packed, width, height, resolution, origin = task["map"]
-        bits = np.unpackbits(np.frombuffer(packed, dtype=np.uint8), count=width * height)
-        grid = self.planner.Grid.from_free(bits.reshape(height, width).astype(bool), resolution=resolution,
-                                           origin=origin)
-        self.grids[map_id] = grid
+        m = task.map
+        bits = np.unpackbits(np.frombuffer(m.packed, dtype=np.uint8), count=m.width * m.height)
+        grid = self.planner.Grid.from_free(bits.reshape(m.height, m.width).astype(bool), resolution=m.resolution,
+                                           origin=m.origin)
+        self.grids[task.cache_key] = grid
         return grid, False
 
+    def held_bytes(self) -> int:
+        return sum(g.nbytes for g in self.grids.values()) + self.search.workspace_bytes()
+
     def evict(self) -> list[str]:
+        """Trim to ``cache_bytes``: the search workspaces first (cheap to allocate again), then the least
+        recently used maps, the one just used included when it alone is over the bound."""
+        if self.held_bytes() <= self.cache_bytes:
+            return []
+        self.search.release_workspaces()
         evicted = []
         total = sum(g.nbytes for g in self.grids.values())
-        while total > self.cache_bytes and len(self.grids) > 1:
-            map_id, grid = self.grids.popitem(last=False)
+        while total > self.cache_bytes and self.grids:
+            key, grid = self.grids.popitem(last=False)
             total -= grid.nbytes
-            evicted.append(map_id)
+            evicted.append(key)
+        if self.libc is not None:
+            self.libc.malloc_trim(0)
         return evicted
 
-    def plan_one(self, grid: Any, start: Any, goal: Any, task: dict[str, Any], hit: bool) -> Any:
+    def plan_one(self, grid: Any, start: Any, goal: Any, task: Task, hit: bool,
+                 points_left: int | None) -> tuple[Item, bytes | None]:
         planner = self.planner
-        options = dict(task["options"])
-        remaining = task["deadline"] - time.monotonic()
+        options = dict(task.options)
+        remaining = task.deadline - time.monotonic()
         user_timeout = options.get("timeout_s")
         if remaining <= 0:
-            return ("err", "timeout", "the request deadline passed before planning started", {})
+            return Failed("timeout", "the request deadline passed before planning started"), None
+        if task.op == "render":
+            from planner.render import render_scale
+
+            try:  # before planning: a picture over the bound is refused without doing the work
+                scale = render_scale(grid.width, grid.height, task.scale, task.limits.max_render_pixels or None)
+            except planner.PlannerError as exc:
+                return Failed(exc.code, exc.message, exc.details), None
         # The deadline becomes the search's own time budget, so the search stops itself.
         ours = user_timeout is None or remaining < user_timeout
         if ours:
@@ -99,46 +128,74 @@ class _Worker:
         try:
             result = planner.plan(grid, start, goal, **options)
         except planner.BudgetExceededError as exc:
-            if ours and exc.details.get("field") == "timeout_s":
-                return ("err", "timeout", f"planning stopped at the request deadline "
-                        f"({exc.details.get('expansions', 0)} expansions)", {})
-            return ("err", exc.code, exc.message, exc.details)
+            field = exc.details.get("field")
+            if field == "interrupted" or self.cancelled():
+                return Failed("cancelled", "the client went away; planning stopped"), None
+            if ours and field == "timeout_s":
+                return Failed("timeout", f"planning stopped at the request deadline "
+                              f"({exc.details.get('expansions', 0)} expansions)"), None
+            return Failed(exc.code, exc.message, exc.details), None
         except planner.PlannerError as exc:
-            return ("err", exc.code, exc.message, exc.details)
-        limit = task.get("max_waypoints")
-        if limit and task["op"] == "plan":
-            for name, points in (("waypoints", result.waypoints),
-                                 ("grid_path", result.grid_path if task["grid_path"] else ())):
-                if len(points) > limit:
-                    # refused rather than thinned out: dropping points of a smoothed path could cut corners
-                    return ("err", "invalid_argument", f"the plan has {len(points)} {name}, more than the limit "
-                            f"max_waypoints={limit}; raise options.step_size (fewer smoothing steps), use "
-                            f"smoothing='none' (the key-node path) or leave include_grid_path off",
-                            {"field": name, "value": len(points), "limit": limit})
-        if task["op"] == "render":
+            return Failed(exc.code, exc.message, exc.details), None
+        if self.cancelled():
+            return Failed("cancelled", "the client went away; planning stopped"), None
+        if task.op == "render":
             from planner.render import encode_png, render
 
-            return ("ok", encode_png(render(grid, result, scale=task.get("scale"))))
-        return ("ok", _result_dict(result, task["grid_path"], hit and result.field_cached))
+            return Ok(run_time_ms=result.run_time_ms, timings=dict(result.timings)), \
+                encode_png(render(grid, result, scale=scale))
+        limit = task.limits.max_waypoints
+        if limit:
+            for name, points in (("waypoints", result.waypoints),
+                                 ("grid_path", result.grid_path if task.grid_path else ())):
+                if len(points) > limit:
+                    # refused rather than thinned out: dropping points of a smoothed path could cut corners
+                    return Failed("invalid_argument", f"the plan has {len(points)} {name}, more than the limit "
+                                  f"max_waypoints={limit}; raise options.step_size (fewer smoothing steps), use "
+                                  f"smoothing='none' (the key-node path) or leave include_grid_path off",
+                                  {"field": name, "value": len(points), "limit": limit}), None
+        from .answer import answer_points, encode_plan
 
-    def handle(self, task: dict[str, Any]) -> dict[str, Any]:
+        if points_left is not None and answer_points(result, task.grid_path) > points_left:
+            n, total = answer_points(result, task.grid_path), task.limits.max_points
+            return Failed("invalid_argument", f"this answer has {n} points, more than the {points_left} left of "
+                          f"the limit max_batch_points={total} for all the answers of the request; raise "
+                          f"options.step_size, use smoothing='none', leave include_grid_path off or send fewer "
+                          f"queries per batch", {"field": "points", "value": n, "limit": total}), None
+        body, meta = encode_plan(result, task.grid_path, hit and result.field_cached)
+        return meta, body
+
+    def handle(self, task: Task) -> tuple[Reply, list[bytes]]:
+        self.seq = task.seq
         grid, hit = self.grid(task)
         if grid is None:
-            return {"need_map": True}
-        results = []
-        for start, goal in task["queries"]:
-            results.append(self.plan_one(grid, start, goal, task, hit))
+            return Reply(task.seq, need_map=True), []
+        reply, bodies = Reply(task.seq), []
+        points_left = task.limits.max_points or None
+        for start, goal in task.queries:
+            if self.cancelled():  # the rest of a batch whose client went away is not planned
+                item, body = Failed("cancelled", "the client went away; not planned"), None
+            else:
+                item, body = self.plan_one(grid, start, goal, task, hit, points_left)
             hit = True  # the next query of a batch finds the grid (and its field) cached
-        evicted = self.evict()
-        return {"results": results, "evicted": evicted,
-                "cache_bytes": sum(g.nbytes for g in self.grids.values())}
+            reply.items.append(item)
+            if body is not None:
+                bodies.append(body)
+                reply.sizes.append(len(body))
+            if isinstance(item, Ok) and points_left is not None:
+                points_left -= item.points
+        del grid
+        reply.evicted = self.evict()
+        reply.cache_bytes = self.held_bytes()
+        return reply, bodies
 
 
-def main(conn: Connection, cache_bytes: int, max_pixels: int) -> None:
+def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None) -> None:
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
     _warm_up()
-    worker = _Worker(cache_bytes)
-    conn.send(("ready", os.getpid()))
+    worker = _Worker(cache_bytes, cancel)
+    worker.evict()  # the warm-up's workspaces count too
+    conn.send(Ready(os.getpid()))
     while True:
         try:
             task = conn.recv()
@@ -147,8 +204,11 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int) -> None:
         if task is None:
             return
         try:
-            reply = worker.handle(task)
+            reply, bodies = worker.handle(task)
         except Exception:  # a bug, not a bad request: report it, keep serving
-            reply = {"results": [("err", "internal", "worker error", {"traceback": traceback.format_exc()})],
-                     "evicted": [], "cache_bytes": 0}
+            reply, bodies = Reply(task.seq, items=[Failed("internal", "worker error",
+                                                          {"traceback": traceback.format_exc()})]), []
+            reply.evicted, reply.cache_bytes = [], worker.held_bytes()
         conn.send(reply)
+        for body in bodies:
+            conn.send_bytes(body)

@@ -33,6 +33,12 @@ class Settings(BaseSettings):
                                                               "past it, checked before parsing)")
     max_waypoints: int = Field(100_000, ge=2, description="most points in one answer's waypoints (and "
                                                           "grid_path); a longer plan is a 422")
+    max_batch_points: int = Field(1_000_000, ge=2, description="most points (waypoints, key nodes, grid path, "
+                                                               "world copies) in all the answers of one plan or "
+                                                               "batch together; items past it get their own 422")
+    max_render_pixels: int = Field(16_000_000, ge=1, description="largest image GET /v1/plan/render draws "
+                                                                 "(width x height x scale^2); a larger scale is a "
+                                                                 "422, the default scale shrinks to fit")
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated API keys; when set, /v1 needs "
                                           "'Authorization: Bearer <key>' and maps belong to the keys that upload them")

@@ -29,13 +29,18 @@ class Metrics:
         self.workers_ready = Gauge("fusion_pool_ready_workers", "workers started and warmed up", registry=r)
         self.restarts = Gauge("fusion_pool_worker_restarts", "workers replaced after dying or being killed",
                                 registry=r)
+        self.abandoned = Counter("fusion_pool_abandoned", "plans whose client went away, by where they were: "
+                                 "queued (dropped) or running (told to stop)", ["stage"], registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
 
     def observe_plan(self, result: dict) -> None:
+        self.observe_ok(result["cache"] == "hit", result["timings"])
+
+    def observe_ok(self, cache_hit: bool, timings: dict[str, float]) -> None:
         self.plans.labels("ok").inc()
-        self.cache.labels(result["cache"]).inc()
-        for stage, ms in result["timings"].items():
+        self.cache.labels("hit" if cache_hit else "miss").inc()
+        for stage, ms in timings.items():
             self.stages.labels(stage).observe(ms / 1000.0)
 
     def render(self) -> bytes:

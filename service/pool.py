@@ -1,21 +1,28 @@
 """The worker pool: N long-lived planner processes, one task at a time each, driven from the event loop.
 
 Design (docs/service.md, "Worker pool"):
-- each worker has its own duplex pipe; the loop watches the pipe with ``add_reader`` (no threads, no
-  executor), so a reply or the EOF of a dead worker wakes the loop directly;
+- each worker has its own duplex pipe; the loop watches the pipe with ``add_reader``, so a reply or the
+  EOF of a dead worker wakes the loop directly. A reply (``protocol.Reply``, small) is followed by the
+  answers' bytes; bodies past ``_INLINE_BYTES`` are read by a thread of the pool's own (never the loop,
+  never the default executor that other requests share), so a large answer cannot stall other clients;
 - a request takes an idle worker (preferring one that already holds its map) or waits in a bounded queue;
   past ``backlog`` waiters it fails at once with ``Overloaded`` (503);
 - the remaining time to the request's deadline is the planner's ``timeout_s``, so the search stops itself;
   a worker still busy ``kill_grace_s`` after the deadline is killed and replaced;
+- a request whose client goes away (``run`` is cancelled) frees its backlog place at once; a running one
+  has the worker told to stop (a shared per-slot value the search checks with its clock) and, like a
+  deadline, the worker is killed if it is still busy ``kill_grace_s`` later;
 - a worker that dies (crash, OOM kill, SIGKILL) fails only its own task (``WorkerCrashed``) and is
   replaced in the same slot; the other workers keep serving.
 - the main process sends a map's packed occupancy only to a worker that does not hold it yet: each
-  reply lists what the worker's LRU evicted, so the main process knows every worker's maps exactly.
+  reply lists what the worker's LRU evicted, so the main process knows every worker's maps exactly. Maps
+  are keyed by the task's ``cache_key`` (per principal with API keys), so tenants share no cache state.
 """
 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import multiprocessing
 import os
@@ -23,12 +30,18 @@ import signal
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
 
 from . import _worker
+from .protocol import Answer, MapPayload, Ready, Reply, Task
 from .store import StoredMap
+
+#: Answer bytes up to this size are read on the loop (a plan answer is a few kB: no thread hop); more go
+#: to a reader thread.
+_INLINE_BYTES = 256 * 1024
 
 log = logging.getLogger("service.pool")
 
@@ -60,11 +73,17 @@ class _Slot:
     conn: Connection | None = None
     pid: int | None = None
     ready: bool = False
-    maps: set[str] = field(default_factory=set)
-    task_map: str | None = None
-    future: asyncio.Future[dict[str, Any]] | None = None
+    maps: set[str] = field(default_factory=set)  # cache keys the worker holds
+    task_key: str | None = None
+    seq: int = 0  # the task running (or last run)
+    future: asyncio.Future[tuple[Reply, list[bytes]]] | None = None
+    cancel: Any = None  # shared with the worker: the seq of a task to stop
     cache_bytes: int = 0
     early_deaths: int = 0  # deaths before warming up, in a row: backs off a crash loop
+
+
+def _read_bodies(conn: Connection, count: int) -> list[bytes]:
+    return [conn.recv_bytes() for _ in range(count)]
 
 
 class WorkerPool:
@@ -81,7 +100,10 @@ class WorkerPool:
         self._all_ready: asyncio.Event | None = None
         self._closing = False
         self.restarts = 0
+        self.killed = 0  # workers killed past a deadline or an abandoned request's grace
         self._on_change = on_change or (lambda pool: None)
+        self._seq = itertools.count(1)
+        self._readers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-reader")
 
     # ---- state, for /readyz, /metrics and the debug endpoint
     @property
@@ -123,18 +145,23 @@ class WorkerPool:
 
     def _spawn(self, slot: _Slot) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels),
+        cancel = self._ctx.RawValue("q", 0)
+        proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
+                                                            cancel),
                                  name=f"fusion-worker-{slot.index}", daemon=True)
         proc.start()
         child.close()  # only the worker holds its end, so its death reads as EOF here
-        slot.proc, slot.conn, slot.pid, slot.ready = proc, parent, proc.pid, False
-        slot.maps, slot.future, slot.task_map, slot.cache_bytes = set(), None, None, 0
+        slot.proc, slot.conn, slot.pid, slot.ready, slot.cancel = proc, parent, proc.pid, False, cancel
+        slot.maps, slot.future, slot.task_key, slot.cache_bytes = set(), None, None, 0
+        self._watch(slot, parent)
+
+    def _watch(self, slot: _Slot, conn: Connection) -> None:
         assert self._loop is not None
-        self._loop.add_reader(parent.fileno(), self._on_readable, slot, parent)
+        self._loop.add_reader(conn.fileno(), self._on_readable, slot, conn)
         # uvloop's add_reader makes the fd non-blocking; then recv() of a reply that has not fully arrived
         # raises BlockingIOError mid-message (and looked like a dead worker). Readiness still comes from the
-        # loop; once a reply starts arriving, reading the rest of it blocks only for that message.
-        os.set_blocking(parent.fileno(), True)
+        # loop; once a reply starts arriving, reading the rest of it blocks only for that (small) message.
+        os.set_blocking(conn.fileno(), True)
 
     async def close(self) -> None:
         self._closing = True
@@ -152,6 +179,7 @@ class WorkerPool:
                 await asyncio.to_thread(slot.proc.join, 2.0)
                 if slot.proc.is_alive():
                     slot.proc.kill()
+        self._readers.shutdown(wait=False, cancel_futures=True)
 
     def _detach(self, slot: _Slot) -> None:
         if slot.conn is not None:
@@ -169,20 +197,45 @@ class WorkerPool:
         except (EOFError, OSError):
             self._on_dead(slot)
             return
-        if isinstance(msg, tuple) and msg[0] == "ready":
+        if isinstance(msg, Ready):
             slot.ready, slot.early_deaths = True, 0
             if self._all_ready is not None and all(s.ready for s in self._slots):
                 self._all_ready.set()
             self._release(slot)
             return
-        if "evicted" in msg and slot.task_map is not None:
-            slot.maps.add(slot.task_map)
-            slot.maps.difference_update(msg["evicted"])
-            slot.cache_bytes = msg["cache_bytes"]
-        fut, slot.future, slot.task_map = slot.future, None, None
+        reply: Reply = msg
+        if reply.body_bytes <= _INLINE_BYTES:
+            try:
+                bodies = _read_bodies(conn, len(reply.sizes))
+            except (EOFError, OSError):
+                self._on_dead(slot)
+                return
+            self._complete(slot, reply, bodies)
+            return
+        # a large answer: a reader thread takes it, the loop serves everyone else meanwhile
+        assert self._loop is not None
+        self._loop.remove_reader(conn.fileno())
+        reading = self._loop.run_in_executor(self._readers, _read_bodies, conn, len(reply.sizes))
+        reading.add_done_callback(lambda f: self._on_bodies(slot, conn, reply, f))
+
+    def _on_bodies(self, slot: _Slot, conn: Connection, reply: Reply, reading: asyncio.Future[list[bytes]]) -> None:
+        if slot.conn is not conn:  # detached meanwhile (shutting down)
+            return
+        if reading.cancelled() or reading.exception() is not None:
+            self._on_dead(slot)
+            return
+        self._watch(slot, conn)
+        self._complete(slot, reply, reading.result())
+
+    def _complete(self, slot: _Slot, reply: Reply, bodies: list[bytes]) -> None:
+        if not reply.need_map and slot.task_key is not None:
+            slot.maps.add(slot.task_key)
+            slot.maps.difference_update(reply.evicted)
+            slot.cache_bytes = reply.cache_bytes
+        fut, slot.future, slot.task_key = slot.future, None, None
         if fut is not None and not fut.done():
-            fut.set_result(msg)
-        if "need_map" not in msg:
+            fut.set_result((reply, bodies))
+        if not reply.need_map:
             self._release(slot)
         else:
             slot.future = fut  # stays busy: run() resends the task with the map
@@ -225,12 +278,12 @@ class WorkerPool:
         self._idle.append(slot)
         self._on_change(self)
 
-    async def _acquire(self, map_id: str, deadline: float) -> _Slot:
+    async def _acquire(self, cache_key: str, deadline: float, on_abandon: Callable[[str], None]) -> _Slot:
         if self._closing:
             raise PoolClosed("the service is shutting down")
         if self._idle:
             # most recently used first: its process and CPU caches are warm (LIFO beats round robin on latency)
-            slot = next((s for s in reversed(self._idle) if map_id in s.maps), self._idle[-1])
+            slot = next((s for s in reversed(self._idle) if cache_key in s.maps), self._idle[-1])
             self._idle.remove(slot)
             return slot
         if self.queue_depth >= self.backlog:
@@ -247,6 +300,7 @@ class WorkerPool:
                 self._release(fut.result())  # handed a worker just as we gave up: pass it on
             if isinstance(exc, asyncio.TimeoutError):
                 raise DeadlineExceeded("the deadline passed while waiting for a free worker") from None
+            on_abandon("queued")
             raise
         finally:
             try:
@@ -255,56 +309,69 @@ class WorkerPool:
                 pass
             self._on_change(self)
 
-    async def run(self, task: dict[str, Any], stored: StoredMap, deadline: float, *,
-                  answer_grace_s: float = 0.0) -> dict[str, Any]:
-        """Run ``task`` on a worker by ``deadline`` (loop time); the reply is ``{"results": [...], ...}``.
+    async def run(self, task: Task, stored: StoredMap, deadline: float, *, answer_grace_s: float = 0.0,
+                  on_abandon: Callable[[str], None] | None = None) -> Answer:
+        """Run ``task`` on a worker by ``deadline`` (loop time): the items and the bytes of the good ones.
 
         ``answer_grace_s`` lets a batch wait a little past the deadline for the per-item timeouts the
-        worker reports itself.
+        worker reports itself. When the caller is cancelled (its client went away), a waiting task leaves
+        the queue and a running one is told to stop (and killed past ``kill_grace_s``); ``on_abandon`` then
+        hears "queued" or "running".
         """
         assert self._loop is not None
-        slot = await self._acquire(stored.map_id, deadline)
+        abandon = on_abandon or (lambda stage: None)
+        slot = await self._acquire(task.cache_key, deadline, abandon)
+        task.seq = next(self._seq)
         # the worker's clock is time.monotonic(); the loop's (uvloop's, say) may have another origin
-        task = {**task, "map_id": stored.map_id, "deadline": time.monotonic() + deadline - self._loop.time()}
-        fut = self._send(slot, task, stored)
-        reply = await self._wait(slot, fut, deadline + answer_grace_s)
-        if reply.get("need_map"):  # only if our view of the worker's cache was stale
-            slot.maps.discard(stored.map_id)
+        task.deadline = time.monotonic() + deadline - self._loop.time()
+        try:
             fut = self._send(slot, task, stored)
-            reply = await self._wait(slot, fut, deadline + answer_grace_s)
-        return reply
+            reply, bodies = await self._wait(slot, fut, deadline + answer_grace_s)
+            if reply.need_map:  # only if our view of the worker's cache was stale
+                slot.maps.discard(task.cache_key)
+                fut = self._send(slot, task, stored)
+                reply, bodies = await self._wait(slot, fut, deadline + answer_grace_s)
+        except asyncio.CancelledError:
+            if slot.future is not None and slot.seq == task.seq:
+                slot.cancel.value = task.seq  # the search stops at its next look at the clock
+                abandon("running")
+                self._loop.create_task(self._reap(slot, slot.future, "its client went away"))
+            raise
+        return Answer(reply.items, bodies)
 
-    def _send(self, slot: _Slot, task: dict[str, Any], stored: StoredMap) -> asyncio.Future[dict[str, Any]]:
+    def _send(self, slot: _Slot, task: Task, stored: StoredMap) -> asyncio.Future[tuple[Reply, list[bytes]]]:
         assert self._loop is not None and slot.conn is not None
-        has_map = stored.map_id in slot.maps
-        task["map"] = None if has_map else (stored.packed, stored.width, stored.height, stored.resolution,
-                                            stored.origin)
-        fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
+        task.map = None if task.cache_key in slot.maps else MapPayload(
+            stored.packed, stored.width, stored.height, stored.resolution, stored.origin)
+        fut: asyncio.Future[tuple[Reply, list[bytes]]] = self._loop.create_future()
         # nobody may be waiting when a worker dies after a 504: keep asyncio quiet about it
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())
-        slot.future, slot.task_map = fut, stored.map_id
+        slot.future, slot.task_key, slot.seq = fut, task.cache_key, task.seq
         try:
             slot.conn.send(task)
         except (BrokenPipeError, OSError):
             self._on_dead(slot)
         return fut
 
-    async def _wait(self, slot: _Slot, fut: asyncio.Future[dict[str, Any]], deadline: float) -> dict[str, Any]:
+    async def _wait(self, slot: _Slot, fut: asyncio.Future[tuple[Reply, list[bytes]]],
+                    deadline: float) -> tuple[Reply, list[bytes]]:
         assert self._loop is not None
         try:
             return await asyncio.wait_for(asyncio.shield(fut), max(0.0, deadline - self._loop.time()))
         except asyncio.TimeoutError:
-            self._loop.create_task(self._reap(slot, fut))
+            self._loop.create_task(self._reap(slot, fut, "it overran its deadline"))
             raise DeadlineExceeded("the deadline passed while planning") from None
 
-    async def _reap(self, slot: _Slot, fut: asyncio.Future[dict[str, Any]]) -> None:
-        """After a 504: give the worker ``kill_grace_s`` to stop by itself, else kill it (it is replaced)."""
+    async def _reap(self, slot: _Slot, fut: asyncio.Future[Any], why: str) -> None:
+        """After a 504 or an abandoned request: give the worker ``kill_grace_s`` to stop by itself, else kill
+        it (it is replaced)."""
         try:
             await asyncio.wait_for(asyncio.shield(fut), self.kill_grace_s)
         except asyncio.TimeoutError:
             if slot.future is fut and slot.pid is not None:
-                log.warning("worker %d (pid %d) overran its deadline by %.1f s: killing it", slot.index,
-                            slot.pid, self.kill_grace_s)
+                log.warning("worker %d (pid %d) is still busy %.1f s after %s: killing it", slot.index,
+                            slot.pid, self.kill_grace_s, why)
+                self.killed += 1
                 try:
                     os.kill(slot.pid, signal.SIGKILL)
                 except ProcessLookupError:

@@ -19,6 +19,7 @@ from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptio
 from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError, error_body, from_planner, request_id
 from ..pool import DeadlineExceeded, Overloaded, PoolClosed, WorkerCrashed
+from ..protocol import Answer, Failed, Limits, Ok, Op, Task
 from ..store import StoredMap
 from .maps import ingest
 
@@ -44,28 +45,98 @@ _PLAN_BODY = {"requestBody": {"required": True, "content": {
 }}}
 
 
-def _check_options(options: PlanOptions) -> dict[str, Any]:
-    """The planner validates the values (ranges live there); do it here too, before taking a worker."""
+def _check_options(options: PlanOptions) -> tuple[dict[str, Any], Any]:
+    """The planner validates the values (ranges live there); do it here too, before taking a worker.
+    Returns the caller's options (to send) and the planner's view with every default filled in."""
     import planner
 
     kwargs = options.planner_kwargs()
-    planner.PlanOptions.from_kwargs(kwargs)  # InvalidArgumentError -> 422 validation_error
-    return kwargs
+    return kwargs, planner.PlanOptions.from_kwargs(kwargs)  # InvalidArgumentError -> 422 validation_error
 
 
-async def _run(state: AppState, request: Request, stored: StoredMap, queries: list[tuple[Any, Any]],
-               options: PlanOptions, *, grid_path: bool = False, op: str = "plan",
-               scale: int | None = None) -> list[Any]:
-    """Plan on a worker; each item is a result (dict or PNG bytes) or an ApiError."""
+def _fewest_grid_cells(stored: StoredMap, start: Any, goal: Any, opts: Any) -> int:
+    """A sound lower bound on the grid path's cells: an 8-connected path takes at least the Chebyshev
+    distance + 1 cells (the goal may move by goal_tolerance; in the world frame the axes may be rotated,
+    so Euclidean / sqrt 2 is used). 0 when the points are not both on the map (the planner says which).
+
+    There is no such bound on the smoothed waypoints: a leg the field cannot smooth falls back to one
+    straight segment, and a path that would turn too hard is answered with its key nodes, so even a long
+    path at a tiny step_size may come back as a handful of points. The worker checks those counts."""
+    dx, dy = abs(goal[0] - start[0]), abs(goal[1] - start[1])
+    slack = opts.goal_tolerance
+    if opts.frame == "world":
+        if not stored.resolution:
+            return 0
+        cells, slack = math.hypot(dx, dy) / stored.resolution / math.sqrt(2) - 1, slack / stored.resolution
+    else:
+        cells = max(dx, dy)
+    if cells > max(stored.width, stored.height):
+        return 0
+    return max(0, math.floor(cells - math.ceil(slack))) + 1
+
+
+def _check_answer_bounds(state: AppState, stored: StoredMap, queries: list[tuple[Any, Any]], opts: Any,
+                         grid_path: bool) -> None:
+    """Refuse before planning what can only exceed the answer bounds (the worker checks the real counts)."""
+    s = state.settings
+    need = [_fewest_grid_cells(stored, a, b, opts) if grid_path else 0 for a, b in queries]
+    worst = max(need)
+    if worst > s.max_waypoints:
+        raise ApiError(422, "validation_error", f"the grid path between these points has at least {worst} "
+                       f"cells, more than max_waypoints={s.max_waypoints}; leave include_grid_path off",
+                       field="grid_path", value=worst, limit=s.max_waypoints)
+    total = sum(need) + 4 * len(queries)  # each answer has at least 2 waypoints and 2 key nodes
+    if total > s.max_batch_points:
+        raise ApiError(422, "validation_error", f"the {len(queries)} answers would hold at least {total} points "
+                       f"(grid paths included), more than max_batch_points={s.max_batch_points}; leave "
+                       f"include_grid_path off or send fewer queries", field="include_grid_path", value=total,
+                       limit=s.max_batch_points)
+
+
+def cache_key(state: AppState, principal: str, map_id: str) -> str:
+    """The worker-side name of a map: per principal with API keys, so a tenant never sees another's
+    cache state (a hit, a zero field time) for a map both happen to hold."""
+    return f"{principal}/{map_id}" if state.keys.enabled else map_id
+
+
+async def _disconnected(request: Request) -> None:
+    """Returns when the client has gone away (ASGI ``http.disconnect``; the body is already read)."""
+    while (await request.receive())["type"] != "http.disconnect":
+        pass
+
+
+async def _run(state: AppState, request: Request, principal: str, stored: StoredMap,
+               queries: list[tuple[Any, Any]], options: PlanOptions, *, grid_path: bool = False,
+               op: Op = "plan", scale: int | None = None) -> list[tuple[Ok, bytes] | ApiError]:
+    """Plan on a worker; each item is (its numbers, its final bytes: JSON or PNG) or an ApiError."""
     s, pool = state.settings, state.pool
-    task = {"op": op, "queries": queries, "options": _check_options(options), "grid_path": grid_path,
-            "scale": scale, "max_waypoints": s.max_waypoints}
+    kwargs, opts = _check_options(options)
+    if op == "render":
+        from planner.render import render_scale
+
+        render_scale(stored.width, stored.height, scale, s.max_render_pixels)  # 422 naming scale, before work
+    else:
+        _check_answer_bounds(state, stored, queries, opts, grid_path)
+    task = Task(seq=0, op=op, cache_key=cache_key(state, principal, stored.map_id), queries=queries,
+                options=kwargs, grid_path=grid_path, scale=scale,
+                limits=Limits(max_waypoints=s.max_waypoints, max_points=s.max_batch_points,
+                              max_render_pixels=s.max_render_pixels))
     loop = asyncio.get_running_loop()
     retry = {"Retry-After": str(s.retry_after_s)}
     t0 = time.perf_counter()
+    run = asyncio.ensure_future(pool.run(task, stored, loop.time() + s.request_timeout_s,
+                                         answer_grace_s=s.kill_grace_s if len(queries) > 1 else 0.0,
+                                         on_abandon=lambda stage: state.metrics.abandoned.labels(stage).inc()))
+    gone = asyncio.ensure_future(_disconnected(request))
+    gone.add_done_callback(lambda g: None if g.cancelled() else run.cancel())
     try:
-        reply = await pool.run(task, stored, loop.time() + s.request_timeout_s,
-                               answer_grace_s=s.kill_grace_s if len(queries) > 1 else 0.0)
+        answer: Answer = await run
+    except asyncio.CancelledError:
+        if not gone.done() or gone.cancelled():
+            raise  # we are cancelled ourselves (shutdown), not our client gone
+        state.metrics.plans.labels("cancelled").inc()
+        raise ApiError(499, "client_closed_request", "the client closed the connection before the answer; "
+                       "the plan was dropped or stopped") from None
     except Overloaded as exc:
         state.metrics.rejected.inc()
         raise ApiError(503, "overloaded", str(exc), headers=retry) from None
@@ -79,18 +150,23 @@ async def _run(state: AppState, request: Request, stored: StoredMap, queries: li
                        headers=retry) from None
     except PoolClosed as exc:
         raise ApiError(503, "shutting_down", str(exc), headers=retry) from None
+    finally:
+        gone.cancel()
     request.state.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
-    out: list[Any] = []
-    for item in reply["results"]:
-        if item[0] == "ok":
+    out: list[tuple[Ok, bytes] | ApiError] = []
+    for item, body in answer.pairs():
+        if isinstance(item, Ok) and body is not None:
             if op == "plan":
-                state.metrics.observe_plan(item[1])
-            out.append(item[1])
+                state.metrics.observe_ok(item.cache_hit, item.timings)
+            out.append((item, body))
             continue
-        _, code, message, details = item
+        assert isinstance(item, Failed)
+        code, message, details = item.code, item.message, item.details
         state.metrics.plans.labels(code).inc()
         if code == "timeout":
             out.append(ApiError(504, "timeout", f"{message} (request_timeout_s={s.request_timeout_s})"))
+        elif code == "cancelled":
+            out.append(ApiError(499, "client_closed_request", message))
         elif code == "internal":
             log.error("worker error (request_id=%s):\n%s", request_id(request), details.get("traceback"))
             out.append(ApiError(500, "internal", f"internal error in the worker; quote request_id "
@@ -100,10 +176,11 @@ async def _run(state: AppState, request: Request, stored: StoredMap, queries: li
     return out
 
 
-def _one(items: list[Any]) -> Any:
-    if isinstance(items[0], ApiError):
-        raise items[0]
-    return items[0]
+def _one(items: list[tuple[Ok, bytes] | ApiError]) -> tuple[Ok, bytes]:
+    item = items[0]
+    if isinstance(item, ApiError):
+        raise item
+    return item
 
 
 def _parse(model: type, raw: bytes | str, loc: str) -> Any:
@@ -137,31 +214,45 @@ async def plan(request: Request, state: State, principal: Principal) -> Response
     else:
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported: "
                        "send application/json or multipart/form-data", field="content-type", value=ctype)
-    result = _one(await _run(state, request, stored, [(req.start, req.goal)], req.options,
-                             grid_path=req.include_grid_path))
-    response = Response(orjson.dumps(result), media_type="application/json")  # 5-10x json.dumps
+    meta, body = _one(await _run(state, request, principal, stored, [(req.start, req.goal)], req.options,
+                                 grid_path=req.include_grid_path))
+    response = Response(body, media_type="application/json")  # the worker's bytes, as they are
     # where the time went: the handler, the pool round trip (queue + IPC + plan), the plan in the worker
     response.headers["Server-Timing"] = (f"app;dur={(time.perf_counter() - started) * 1000:.3f}, "
-                                         f"pool;dur={request.state.pool_ms:.3f}, plan;dur={result['run_time_ms']:.3f}")
+                                         f"pool;dur={request.state.pool_ms:.3f}, plan;dur={meta.run_time_ms:.3f}")
     return response
 
 
 @router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map")
 async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> Response:
-    """One worker plans the queries in order under one deadline; each item gets its result or its error."""
+    """One worker plans the queries in order under one deadline; each item gets its result or its error.
+    All the answers together hold at most max_batch_points points: an item that would go past it gets its
+    own 422 (``field: points``), and the others keep their results."""
     limit = state.settings.max_batch
     if len(body.queries) > limit:
         raise ApiError(422, "validation_error", f"queries has {len(body.queries)} items, more than "
                        f"max_batch={limit}", field="queries", value=len(body.queries), limit=limit)
     stored = await get_map(state, body.map_id, principal=principal)
-    items = await _run(state, request, stored, [(q.start, q.goal) for q in body.queries], body.options,
-                       grid_path=body.include_grid_path)
-    rid = request_id(request)
-    out = [{"index": i, "result": None, "error": error_body(r.code, r.message, rid, **r.details)["error"]}
-           if isinstance(r, ApiError) else {"index": i, "result": r, "error": None} for i, r in enumerate(items)]
-    failed = sum(isinstance(r, ApiError) for r in items)
-    return Response(orjson.dumps({"map_id": stored.map_id, "items": out, "succeeded": len(items) - failed,
-                                  "failed": failed}), media_type="application/json")
+    items = await _run(state, request, principal, stored, [(q.start, q.goal) for q in body.queries],
+                       body.options, grid_path=body.include_grid_path)
+    return Response(_batch_envelope(stored.map_id, items, request_id(request)), media_type="application/json")
+
+
+def _batch_envelope(map_id: str, items: list[tuple[Ok, bytes] | ApiError], rid: str | None) -> bytes:
+    """The BatchResponse, with each result's bytes spliced in as the worker made them (never parsed)."""
+    parts = [b'{"map_id":', orjson.dumps(map_id), b',"items":[']
+    failed = 0
+    for i, item in enumerate(items):
+        if i:
+            parts.append(b",")
+        if isinstance(item, ApiError):
+            failed += 1
+            parts.append(orjson.dumps({"index": i, "result": None,
+                                       "error": error_body(item.code, item.message, rid, **item.details)["error"]}))
+        else:
+            parts += (b'{"index":', str(i).encode(), b',"result":', item[1], b',"error":null}')
+    parts.append(f'],"succeeded":{len(items) - failed},"failed":{failed}}}'.encode())
+    return b"".join(parts)
 
 
 def _point(text: str, name: str) -> tuple[float, float]:
@@ -189,6 +280,6 @@ async def plan_render(request: Request, state: State, principal: Principal, map_
     """A GET so a browser can show it: grid path (light blue), key nodes (orange), smoothed path (green)."""
     opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
     stored = await get_map(state, map_id, principal=principal)
-    png = _one(await _run(state, request, stored, [(_point(start, "start"), _point(goal, "goal"))], opts,
-                          op="render", scale=scale))
+    _, png = _one(await _run(state, request, principal, stored, [(_point(start, "start"), _point(goal, "goal"))],
+                             opts, op="render", scale=scale))
     return Response(png, media_type="image/png")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import json
 import re
 import threading
 import time
@@ -17,6 +18,7 @@ from service.app import create_app
 from service.config import Settings
 from service.errors import ApiError
 from service.mapfile import check, sniff
+from service.protocol import Ok, Task
 from service.store import MemoryMapStore, StoredMap
 
 
@@ -118,20 +120,21 @@ def test_large_replies_under_uvloop() -> None:
 
     free = serpentine(300, pitch=3)
     stored = StoredMap.from_free("u" * 32, free)
-    task = {"op": "plan", "queries": [((0, 0), (0, 299))], "options": {"smoothing": "none"}, "grid_path": True,
-            "scale": None}
+    def task() -> Task:
+        return Task(seq=0, op="plan", cache_key=stored.map_id, queries=[((0, 0), (0, 299))],
+                    options={"smoothing": "none"}, grid_path=True)
 
     async def main() -> list[dict]:
         pool = WorkerPool(1, backlog=2, kill_grace_s=5.0, worker_cache_bytes=1 << 26, max_pixels=10**7)
         await pool.start()
         try:
             loop = asyncio.get_running_loop()
-            return [await pool.run(task, stored, loop.time() + 60) for _ in range(3)]
+            return [await pool.run(task(), stored, loop.time() + 60) for _ in range(3)]
         finally:
             await pool.close()
 
-    replies = uvloop.run(main())
-    for reply in replies:
-        (status, result), = reply["results"]
-        assert status == "ok", result
-        assert len(result["grid_path"]) > 20_000  # ~30k cells: hundreds of KB through the pipe
+    answers = uvloop.run(main())
+    for answer in answers:
+        (item, body), = answer.pairs()
+        assert isinstance(item, Ok), item
+        assert body is not None and len(json.loads(body)["grid_path"]) > 20_000  # ~30k cells: hundreds of KB

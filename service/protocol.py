@@ -1,0 +1,110 @@
+"""The worker protocol: what the API process and a planner worker send each other over the pipe.
+
+Small typed dataclasses (pickled, all small), never the answers themselves: a worker encodes each result's
+final bytes (JSON for a plan, PNG for a render) and sends them as raw byte messages right after its
+``Reply``, so the API process forwards bytes without decoding or re-encoding them. ``Reply.sizes`` says how
+many byte messages follow and how long each is, so a large reply can be read off the event loop.
+
+Nothing here imports numpy, numba or OpenCV: both sides import this module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Op = Literal["plan", "render"]
+
+
+@dataclass(frozen=True, slots=True)
+class MapPayload:
+    """A map's packed occupancy (8 cells a byte), sent only to a worker that does not hold it yet."""
+
+    packed: bytes
+    width: int
+    height: int
+    resolution: float | None
+    origin: tuple[float, float, float] | None
+
+
+@dataclass(slots=True)
+class Limits:
+    """Bounds the worker applies to what it answers (0: no bound)."""
+
+    max_waypoints: int = 0      # points per array of one answer (waypoints, grid_path)
+    max_points: int = 0         # points of all the answers of one task together (a batch)
+    max_render_pixels: int = 0  # pixels of a rendered image
+
+
+@dataclass(slots=True)
+class Task:
+    """Plan (or render) ``queries`` on one map. ``cache_key`` names the map in the worker's cache: the
+    map id, or (principal, map id) with API keys, so tenants never share cache state."""
+
+    seq: int
+    op: Op
+    cache_key: str
+    queries: list[tuple[Any, Any]]
+    options: dict[str, Any]
+    deadline: float = 0.0  # time.monotonic() in the worker
+    grid_path: bool = False
+    scale: int | None = None
+    limits: Limits = field(default_factory=Limits)
+    map: MapPayload | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Ok:
+    """One answer; its bytes are the next byte message. The numbers are what metrics need."""
+
+    run_time_ms: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    cache_hit: bool = False
+    points: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Failed:
+    """One query's error, in the planner's vocabulary (code, message, details) or a service code:
+    ``timeout`` (the request deadline), ``cancelled`` (the client went away), ``internal`` (a bug)."""
+
+    code: str
+    message: str
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+Item = Ok | Failed
+
+
+@dataclass(slots=True)
+class Reply:
+    seq: int
+    items: list[Item] = field(default_factory=list)
+    sizes: list[int] = field(default_factory=list)  # lengths of the byte messages that follow (one per Ok)
+    evicted: list[str] = field(default_factory=list)
+    cache_bytes: int = 0
+    need_map: bool = False
+
+    @property
+    def body_bytes(self) -> int:
+        return sum(self.sizes)
+
+
+@dataclass(frozen=True, slots=True)
+class Ready:
+    pid: int
+
+
+@dataclass(slots=True)
+class Answer:
+    """A reply with its byte messages, as the pool returns it: ``bodies[i]`` belongs to the i-th ``Ok``."""
+
+    items: list[Item]
+    bodies: list[bytes]
+
+    def pairs(self) -> list[tuple[Item, bytes | None]]:
+        out: list[tuple[Item, bytes | None]] = []
+        it = iter(self.bodies)
+        for item in self.items:
+            out.append((item, next(it) if isinstance(item, Ok) else None))
+        return out
