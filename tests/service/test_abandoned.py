@@ -1,0 +1,112 @@
+"""Abandoned requests (issue 11, item 6) against a real ``fusion-planner serve``: plans whose clients close
+their sockets give up their backlog places at once, queued ones are never run, and running ones are told
+to stop (the search checks a shared flag with its clock), so new plans are served within a second or two."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import time
+
+import httpx
+import numpy as np
+from service_testlib import png, run_server, wall_map
+
+ENV = {"FUSION_BACKLOG": "4", "FUSION_REQUEST_TIMEOUT_S": "60", "FUSION_KILL_GRACE_S": "10"}
+
+
+def enclosed_goal(n: int = 2000) -> np.ndarray:
+    """An open n x n map whose goal corner is walled in: plain A* expands every free cell (seconds) and
+    then finds no path, so the whole plan is search (which a cancel can stop)."""
+    free = np.ones((n, n), dtype=bool)
+    free[n - 6, n - 6:] = False
+    free[n - 6:, n - 6] = False
+    return free
+
+
+def metric(text: str, name: str, **labels: str) -> float:
+    sel = ",".join(f'{k}="{v}"' for k, v in labels.items())
+    m = re.search(rf"^{name}{{{sel}}} (\S+)$" if labels else rf"^{name} (\S+)$", text, re.M)
+    return float(m.group(1)) if m else 0.0
+
+
+def post_then_hang_up(url: str, body: dict) -> socket.socket:
+    host, port = url.removeprefix("http://").split(":")
+    s = socket.create_connection((host, int(port)), timeout=10)
+    data = json.dumps(body).encode()
+    s.sendall(b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+              b"Content-Length: %d\r\n\r\n%s" % (len(data), data))
+    return s
+
+
+def test_abandoned_plans_free_their_places_and_stop(tmp_path) -> None:
+    with run_server(tmp_path, workers=2, env=ENV) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
+        slow_map = c.post("/v1/maps", files={"file": ("enclosed.png", png(enclosed_goal()))}).json()["map_id"]
+        quick_map = c.post("/v1/maps", files={"file": ("wall.png", png(wall_map()))}).json()["map_id"]
+        quick = {"map_id": quick_map, "start": [0, 0], "goal": [5, 6]}
+        assert c.post("/v1/plan", json=quick).status_code == 200
+        pids = c.get("/v1/_debug/workers").json()["pids"]
+        slow = {"map_id": slow_map, "start": [0, 0], "goal": [1999, 1999],
+                "options": {"search": "astar", "smoothing": "none"}}
+        # one slow plan alone, to know what "computed to the end" costs here
+        t0 = time.monotonic()
+        r = c.post("/v1/plan", json=slow)
+        full = time.monotonic() - t0
+        assert r.status_code == 422 and r.json()["error"]["code"] == "no_path", r.text[:300]
+        assert full > 1.5, f"the slow plan took only {full:.2f} s: not slow enough to tell"
+
+        socks = [post_then_hang_up(url, slow) for _ in range(6)]  # 2 run, 4 wait (backlog 4)
+        time.sleep(0.5)
+        text = c.get("/metrics").text
+        assert metric(text, "fusion_pool_queue_depth") == 4 and metric(text, "fusion_pool_busy_workers") == 2
+        overloaded = c.post("/v1/plan", json=quick)
+        assert overloaded.status_code == 503, overloaded.text[:200]  # the backlog is full
+        for s in socks:
+            s.close()
+        t0 = time.monotonic()
+        while True:  # new plans are served as soon as the abandoned ones are gone
+            r = c.post("/v1/plan", json=quick)
+            if r.status_code == 200 or time.monotonic() - t0 > 10:
+                break
+            time.sleep(0.05)
+        first_ok = time.monotonic() - t0
+        assert r.status_code == 200, r.text[:300]
+        assert first_ok < 2.0, f"the first new plan took {first_ok:.2f} s after the clients left"
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10:  # both running plans stop, well before they could have finished
+            text = c.get("/metrics").text
+            if metric(text, "fusion_pool_busy_workers") == 0 and metric(text, "fusion_pool_queue_depth") == 0:
+                break
+            time.sleep(0.05)
+        idle_after = time.monotonic() - t0 + first_ok
+        assert idle_after < min(2.0, full), f"workers busy {idle_after:.2f} s after the clients left ({full:.2f})"
+        assert metric(text, "fusion_plans_total", outcome="cancelled") == 6
+        assert metric(text, "fusion_pool_abandoned_total", stage="queued") == 4
+        assert metric(text, "fusion_pool_abandoned_total", stage="running") == 2
+        debug = c.get("/v1/_debug/workers").json()
+        assert debug["pids"] == pids and debug["restarts"] == 0  # stopped by the flag, not killed
+        for _ in range(3):
+            assert c.post("/v1/plan", json=quick).status_code == 200
+        print(f"slow plan alone {full:.2f} s; first new plan {first_ok:.2f} s and idle {idle_after:.2f} s "
+              f"after 6 clients hung up")
+
+
+def test_the_backlog_place_of_a_queued_plan_is_freed_at_once(tmp_path) -> None:
+    """One worker busy, backlog 1: the waiting plan's client hangs up, and the next plan queues (not 503)."""
+    env = {**ENV, "FUSION_BACKLOG": "1"}
+    with run_server(tmp_path, workers=1, env=env) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
+        slow_map = c.post("/v1/maps", files={"file": ("enclosed.png", png(enclosed_goal()))}).json()["map_id"]
+        slow = {"map_id": slow_map, "start": [0, 0], "goal": [1999, 1999],
+                "options": {"search": "astar", "smoothing": "none"}}
+        running = post_then_hang_up(url, slow)
+        time.sleep(0.3)
+        waiting = post_then_hang_up(url, slow)
+        time.sleep(0.3)
+        assert metric(c.get("/metrics").text, "fusion_pool_queue_depth") == 1
+        waiting.close()
+        t0 = time.monotonic()
+        while metric(c.get("/metrics").text, "fusion_pool_queue_depth") != 0 and time.monotonic() - t0 < 5:
+            time.sleep(0.02)
+        assert time.monotonic() - t0 < 0.5
+        running.close()
