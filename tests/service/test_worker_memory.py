@@ -1,0 +1,75 @@
+"""Worker memory is bounded by FUSION_WORKER_CACHE_BYTES (issue 11, item 5), against a real server: maps of
+several large sizes, planned on by both workers with every per-map structure in use (distance field,
+robot-radius masks, search workspaces of 16 bytes per cell), and a small cache. The process tree's RSS
+from /proc, once the plans are done, stays within baseline + store + workers x cache (+ allocator slack)."""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import corpus.bad_inputs as corpus
+import httpx
+import numpy as np
+from service_testlib import png, run_server
+
+MiB = 2**20
+CACHE, STORE, WORKERS = 32 * MiB, 8 * MiB, 2
+SLACK = 100 * MiB  # allocator and interpreter slack, as the soak allows (and far below one large map)
+
+
+def rooms(width: int, height: int) -> np.ndarray:
+    """An open map with four long walls, open at alternate ends (small as a PNG, large once decoded)."""
+    free = np.ones((height, width), dtype=bool)
+    for i, x in enumerate(range(width // 5, width - 1, width // 5)):
+        free[: height - 20, x] = False
+        if i % 2:
+            free[: height - 20, x], free[20:, x] = True, False
+    return free
+
+
+def test_worker_memory_stays_within_the_cache_bound(tmp_path) -> None:
+    env = {"FUSION_WORKER_CACHE_BYTES": str(CACHE), "FUSION_STORE_BYTES": str(STORE),
+           "FUSION_REQUEST_TIMEOUT_S": "120"}
+    with run_server(tmp_path, workers=WORKERS, env=env) as (url, proc), \
+            httpx.Client(base_url=url, timeout=120) as c:
+
+        def tree_mb() -> float:
+            return sum(corpus.rss_kb(p) for p in corpus.tree_pids(proc.pid)) / 1024
+
+        small = c.post("/v1/maps", files={"file": ("s.png", png(rooms(100, 100)))}).json()["map_id"]
+        for _ in range(4):  # both workers plan once: their baseline includes a used heap
+            assert c.post("/v1/plan", json={"map_id": small, "start": [1, 1], "goal": [98, 98]}).status_code == 200
+        baseline = tree_mb()
+        sizes = [(2000, 2000), (3000, 3000), (1500, 4000)]
+        ids = []
+        for w, h in sizes:
+            r = c.post("/v1/maps", files={"file": (f"{w}x{h}.png", png(rooms(w, h)))})
+            assert r.status_code in (200, 201), r.text[:300]
+            ids.append((r.json()["map_id"], w, h))
+        peak = 0.0
+
+        def plan(body: dict) -> httpx.Response:
+            with httpx.Client(base_url=url, timeout=120) as c2:
+                return c2.post("/v1/plan", json=body)
+
+        with ThreadPoolExecutor(WORKERS) as ex:
+            for _ in range(2):
+                for map_id, w, h in ids:
+                    for options in ({"robot_radius": 1.0}, {"search": "astar"}):
+                        body = {"map_id": map_id, "start": [1, 1], "goal": [w - 2, h - 2], "options": options}
+                        # concurrently, so each worker plans on each map
+                        for r in ex.map(plan, [body] * WORKERS):
+                            assert r.status_code == 200, r.text[:300]
+                        peak = max(peak, tree_mb())
+        time.sleep(0.5)
+        after = tree_mb()
+        bound = baseline + (STORE + WORKERS * CACHE + SLACK) / MiB
+        print(f"tree RSS: baseline {baseline:.0f} MB, peak seen {peak:.0f} MB, after {after:.0f} MB, bound "
+              f"{bound:.0f} MB")
+        cache = [float(line.split()[-1]) for line in c.get("/metrics").text.splitlines()
+                 if line.startswith('fusion_cache_bytes{cache="worker-')]
+        assert len(cache) == WORKERS and all(0 <= b <= CACHE for b in cache), cache
+        assert after <= bound, f"tree RSS {after:.0f} MB > {bound:.0f} MB (baseline {baseline:.0f} MB)"
+        assert c.post("/v1/plan", json={"map_id": ids[1][0], "start": [1, 1], "goal": [2998, 2998]}).status_code \
+            == 200
