@@ -34,9 +34,6 @@ class Metrics:
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
 
-    def observe_plan(self, result: dict) -> None:
-        self.observe_ok(result["cache"] == "hit", result["timings"])
-
     def observe_ok(self, cache_hit: bool, timings: dict[str, float]) -> None:
         self.plans.labels("ok").inc()
         self.cache.labels("hit" if cache_hit else "miss").inc()
