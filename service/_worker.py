@@ -121,6 +121,19 @@ class _Worker:
                 scale = render_scale(grid.width, grid.height, task.scale, task.limits.max_render_pixels or None)
             except planner.PlannerError as exc:
                 return Failed(exc.code, exc.message, exc.details), None
+        elif task.grid_path and (task.limits.max_waypoints or points_left is not None):
+            from .answer import fewest_grid_cells
+
+            need = fewest_grid_cells(grid.width, grid.height, grid.resolution, start, goal,
+                                     options.get("frame", "pixel"), options.get("goal_tolerance", 0.0))
+            if task.limits.max_waypoints and need > task.limits.max_waypoints:
+                return Failed("invalid_argument", f"the grid path between these points has at least {need} "
+                              f"cells, more than max_waypoints={task.limits.max_waypoints}; leave "
+                              f"include_grid_path off", {"field": "grid_path", "value": need,
+                                                         "limit": task.limits.max_waypoints}), None
+            if points_left is not None and need > points_left:
+                # not planned: its grid path alone cannot fit in what is left
+                return self._over_points(need, points_left, task.limits.max_points, at_least=True), None
         # The deadline becomes the search's own time budget, so the search stops itself.
         ours = user_timeout is None or remaining < user_timeout
         if ours:
@@ -157,13 +170,17 @@ class _Worker:
         from .answer import answer_points, encode_plan
 
         if points_left is not None and answer_points(result, task.grid_path) > points_left:
-            n, total = answer_points(result, task.grid_path), task.limits.max_points
-            return Failed("invalid_argument", f"this answer has {n} points, more than the {points_left} left of "
-                          f"the limit max_batch_points={total} for all the answers of the request; raise "
-                          f"options.step_size, use smoothing='none', leave include_grid_path off or send fewer "
-                          f"queries per batch", {"field": "points", "value": n, "limit": total}), None
+            return self._over_points(answer_points(result, task.grid_path), points_left, task.limits.max_points), \
+                None
         body, meta = encode_plan(result, task.grid_path, hit and result.field_cached)
         return meta, body
+
+    @staticmethod
+    def _over_points(points: int, left: int, limit: int, *, at_least: bool = False) -> Failed:
+        return Failed("invalid_argument", f"this answer has {'at least ' if at_least else ''}{points} points, "
+                      f"more than the {left} left of the limit max_batch_points={limit} for all the answers of "
+                      f"the request; raise options.step_size, use smoothing='none', leave include_grid_path off "
+                      f"or send fewer queries per batch", {"field": "points", "value": points, "limit": limit})
 
     def handle(self, task: Task) -> tuple[Reply, list[bytes]]:
         self.seq = task.seq

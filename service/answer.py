@@ -7,6 +7,7 @@ encodes an answer: it forwards these bytes (spliced into the envelope for a batc
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,29 @@ def answer_points(result: Any, include_grid_path: bool) -> int:
     if result.waypoints_world is not None:
         n += len(result.waypoints_world) + len(result.key_nodes_world)
     return n
+
+
+def fewest_grid_cells(width: int, height: int, resolution: float | None, start: Any, goal: Any, frame: str,
+                      goal_tolerance: float) -> int:
+    """A sound lower bound on the cells of the grid path between two points: an 8-connected path takes at
+    least the Chebyshev distance + 1 cells (the goal may move by goal_tolerance; in the world frame the
+    axes may be rotated, so Euclidean / sqrt 2 is used). 0 when they are not both on the map (the planner
+    then says which).
+
+    There is no such bound on the smoothed waypoints: a leg the field cannot smooth falls back to one
+    straight segment, and a path that would turn too hard is answered with its key nodes, so even a long
+    path at a tiny step_size may come back as a handful of points. Those are counted after planning."""
+    dx, dy = abs(goal[0] - start[0]), abs(goal[1] - start[1])
+    slack = goal_tolerance
+    if frame == "world":
+        if not resolution:
+            return 0
+        cells, slack = math.hypot(dx, dy) / resolution / math.sqrt(2) - 1, slack / resolution
+    else:
+        cells = max(dx, dy)
+    if cells > max(width, height):
+        return 0
+    return max(0, math.floor(cells - math.ceil(slack))) + 1
 
 
 def encode_plan(result: Any, include_grid_path: bool, hit: bool) -> tuple[bytes, Ok]:

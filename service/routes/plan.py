@@ -16,6 +16,7 @@ from pydantic import ValidationError
 
 from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptions, PlanQuery, PlanRequest, PlanResponse
 
+from ..answer import fewest_grid_cells
 from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError, error_body, from_planner, request_id
 from ..pool import DeadlineExceeded, Overloaded, PoolClosed, WorkerCrashed
@@ -54,43 +55,21 @@ def _check_options(options: PlanOptions) -> tuple[dict[str, Any], Any]:
     return kwargs, planner.PlanOptions.from_kwargs(kwargs)  # InvalidArgumentError -> 422 validation_error
 
 
-def _fewest_grid_cells(stored: StoredMap, start: Any, goal: Any, opts: Any) -> int:
-    """A sound lower bound on the grid path's cells: an 8-connected path takes at least the Chebyshev
-    distance + 1 cells (the goal may move by goal_tolerance; in the world frame the axes may be rotated,
-    so Euclidean / sqrt 2 is used). 0 when the points are not both on the map (the planner says which).
-
-    There is no such bound on the smoothed waypoints: a leg the field cannot smooth falls back to one
-    straight segment, and a path that would turn too hard is answered with its key nodes, so even a long
-    path at a tiny step_size may come back as a handful of points. The worker checks those counts."""
-    dx, dy = abs(goal[0] - start[0]), abs(goal[1] - start[1])
-    slack = opts.goal_tolerance
-    if opts.frame == "world":
-        if not stored.resolution:
-            return 0
-        cells, slack = math.hypot(dx, dy) / stored.resolution / math.sqrt(2) - 1, slack / stored.resolution
-    else:
-        cells = max(dx, dy)
-    if cells > max(stored.width, stored.height):
-        return 0
-    return max(0, math.floor(cells - math.ceil(slack))) + 1
-
-
 def _check_answer_bounds(state: AppState, stored: StoredMap, queries: list[tuple[Any, Any]], opts: Any,
                          grid_path: bool) -> None:
-    """Refuse before planning what can only exceed the answer bounds (the worker checks the real counts)."""
+    """A single plan whose grid path must exceed max_waypoints is refused before it takes a worker (it could
+    only fail). Batch items are checked the same way by the worker, each against what is left of
+    max_batch_points, before it plans them: one item's error must not cost the others their results."""
+    if not grid_path or len(queries) != 1:
+        return
     s = state.settings
-    need = [_fewest_grid_cells(stored, a, b, opts) if grid_path else 0 for a, b in queries]
-    worst = max(need)
-    if worst > s.max_waypoints:
-        raise ApiError(422, "validation_error", f"the grid path between these points has at least {worst} "
+    (start, goal), = queries
+    need = fewest_grid_cells(stored.width, stored.height, stored.resolution, start, goal, opts.frame,
+                             opts.goal_tolerance)
+    if need > s.max_waypoints:
+        raise ApiError(422, "validation_error", f"the grid path between these points has at least {need} "
                        f"cells, more than max_waypoints={s.max_waypoints}; leave include_grid_path off",
-                       field="grid_path", value=worst, limit=s.max_waypoints)
-    total = sum(need) + 4 * len(queries)  # each answer has at least 2 waypoints and 2 key nodes
-    if total > s.max_batch_points:
-        raise ApiError(422, "validation_error", f"the {len(queries)} answers would hold at least {total} points "
-                       f"(grid paths included), more than max_batch_points={s.max_batch_points}; leave "
-                       f"include_grid_path off or send fewer queries", field="include_grid_path", value=total,
-                       limit=s.max_batch_points)
+                       field="grid_path", value=need, limit=s.max_waypoints)
 
 
 def cache_key(state: AppState, principal: str, map_id: str) -> str:

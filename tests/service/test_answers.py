@@ -80,8 +80,8 @@ def test_render_past_the_pixel_bound_is_a_422_naming_scale() -> None:
 
 def test_batch_answers_are_bounded_in_total() -> None:
     """Each smoothed answer of serpentine(64)'s zigzag holds about a thousand points: with max_batch_points=3000 the
-    first items get their results, the ones past the running total their own 422 (field points), and a
-    batch whose grid paths alone must exceed the bound is refused before planning."""
+    first items get their results, the ones past the running total their own 422 (field points); an item
+    whose grid path alone cannot fit in what is left is refused without planning."""
     limit = 3000
     with TestClient(create_app(Settings(workers=1, max_batch_points=limit)), raise_server_exceptions=False) as c:
         wait_ready(c)
@@ -102,11 +102,17 @@ def test_batch_answers_are_bounded_in_total() -> None:
             assert err["code"] == "validation_error" and err["field"] == "points" and err["limit"] == limit
             assert f"max_batch_points={limit}" in err["message"]
         assert batch.json()["succeeded"] == fits and batch.json()["failed"] == n - fits
-        # grid paths of at least 64 cells each: 50 of them cannot fit in 3000 points, refused up front
+        # grid paths of at least 64 cells (the Chebyshev distance): once what is left of the 3000 points is
+        # below that, the items are refused without being planned (expansions are not even counted)
         far = {"start": [0, 0], "goal": [63, 0]}
         r = c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [far] * 50, "include_grid_path": True})
-        assert r.status_code == 422 and r.json()["error"]["field"] == "include_grid_path", r.text[:300]
-        assert c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [far] * 2}).status_code == 200
+        assert r.status_code == 200, r.text[:300]
+        items = r.json()["items"]
+        done = [i for i in items if i["result"] is not None]
+        assert 10 < len(done) < 50 and all(i["error"]["field"] == "points" for i in items[len(done):])
+        assert sum(len(i["result"]["grid_path"]) + len(i["result"]["waypoints"]) + len(i["result"]["key_nodes"])
+                   for i in done) <= limit
+        assert "at least 64 points" in items[-1]["error"]["message"]
 
 
 def test_a_tenant_never_sees_another_tenants_cache() -> None:
