@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 import corpus.bad_inputs as corpus
 import httpx
 import numpy as np
+import pytest
 from service_testlib import png, run_server
 
 MiB = 2**20
@@ -73,3 +74,62 @@ def test_worker_memory_stays_within_the_cache_bound(tmp_path) -> None:
         assert after <= bound, f"tree RSS {after:.0f} MB > {bound:.0f} MB (baseline {baseline:.0f} MB)"
         assert c.post("/v1/plan", json={"map_id": ids[1][0], "start": [1, 1], "goal": [2998, 2998]}).status_code \
             == 200
+
+
+def test_search_workspaces_are_counted_and_released() -> None:
+    import planner
+    from planner.search import release_workspaces, workspace_bytes
+
+    release_workspaces()
+    grid = planner.Grid.from_free(rooms(500, 400))
+    planner.plan(grid, (1, 1), (498, 398), smoothing="none")
+    cells = 502 * 402  # the padded grid the search runs on
+    assert 16 * cells <= workspace_bytes() < 16 * cells + 2 * MiB
+    assert release_workspaces() >= 16 * cells and workspace_bytes() == 0
+
+
+def test_the_worker_trims_to_its_bound_after_every_task() -> None:
+    """In-process: a map whose structures and workspace exceed the bound is evicted after its task (the
+    main process is told), one that fits stays, and the bytes reported never exceed the bound."""
+    import planner
+    from service._worker import _Worker
+    from service.protocol import Limits, MapPayload, Task
+    from service.store import StoredMap
+
+    worker = _Worker(8 * MiB)
+
+    def task(stored: StoredMap, w: int, h: int) -> Task:
+        return Task(seq=1, op="plan", cache_key=stored.map_id, queries=[((1, 1), (w - 2, h - 2))],
+                    options={"robot_radius": 1.0}, deadline=time.monotonic() + 60, limits=Limits(),
+                    map=MapPayload(stored.packed, stored.width, stored.height, None, None))
+
+    from planner.search import workspace_bytes
+
+    mid, big = StoredMap.from_free("mid", rooms(1000, 800)), StoredMap.from_free("big", rooms(2000, 1000))
+    small = StoredMap.from_free("small", rooms(200, 150))
+    # 1000x800: 6 bytes a cell of grid, field and mask fit; the 16 bytes a cell of workspace do not
+    reply, bodies = worker.handle(task(mid, 1000, 800))
+    assert reply.evicted == [] and len(bodies) == 1 and workspace_bytes() == 0
+    assert 4 * MiB < reply.cache_bytes <= 8 * MiB
+    # 2000x1000 alone is over the bound: everything goes, least recently used first
+    reply, bodies = worker.handle(task(big, 2000, 1000))
+    assert reply.evicted == ["mid", "big"] and len(bodies) == 1 and reply.cache_bytes == 0
+    reply, _ = worker.handle(task(small, 200, 150))
+    assert reply.evicted == [] and 0 < reply.cache_bytes <= 8 * MiB and list(worker.grids) == ["small"]
+    assert isinstance(worker.grids["small"], planner.Grid) and worker.held_bytes() == reply.cache_bytes
+
+
+def test_an_interrupted_search_stops_at_its_next_look_at_the_clock() -> None:
+    import planner
+    from planner.search import set_interrupt
+
+    grid = planner.Grid.from_free(rooms(300, 300))
+    calls = []
+    set_interrupt(lambda: calls.append(1) or len(calls) > 1)
+    try:
+        with pytest.raises(planner.BudgetExceededError) as e:
+            planner.plan(grid, (1, 1), (298, 298), search="astar", smoothing="none")
+        assert e.value.details["field"] == "interrupted" and len(calls) == 2
+    finally:
+        set_interrupt(None)
+    assert len(planner.plan(grid, (1, 1), (298, 298), search="astar", smoothing="none").waypoints) >= 2
