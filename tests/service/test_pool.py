@@ -112,11 +112,12 @@ def test_models_import_only_pydantic_and_the_stdlib() -> None:
 
 def test_large_replies_under_uvloop() -> None:
     """uvloop makes watched fds non-blocking; a reply larger than the pipe buffer must still arrive whole
-    (it used to fail mid-message and read as a dead worker)."""
+    (it used to fail mid-message and read as a dead worker), three times in a row: the reader thread reads
+    the bodies, then the loop watches the pipe again."""
     uvloop = pytest.importorskip("uvloop")
     import asyncio
 
-    from service.pool import WorkerPool
+    from service.pool import _INLINE_BYTES, WorkerPool
 
     free = serpentine(300, pitch=3)
     stored = StoredMap.from_free("u" * 32, free)
@@ -138,3 +139,4 @@ def test_large_replies_under_uvloop() -> None:
         (item, body), = answer.pairs()
         assert isinstance(item, Ok), item
         assert body is not None and len(json.loads(body)["grid_path"]) > 20_000  # ~30k cells: hundreds of KB
+        assert len(body) > _INLINE_BYTES  # so the reader thread took it (and gave the fd back to uvloop)
