@@ -14,7 +14,7 @@ import hashlib
 import os
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Union
 
 import cv2
@@ -140,13 +140,23 @@ class Grid:
             if found is not None:
                 d.prepared.move_to_end(params)
                 return found
-        value = PreparedMap.build(self, params, self._field())  # outside the lock: it may take the field
+        # outside the lock: it may take the field. The prepared map holds a copy of this grid without its
+        # cache, not the grid itself: a cycle (grid -> cache -> prepared -> grid) would keep every array of a
+        # dropped grid alive until the next full garbage collection (a worker evicting maps grew by GBs).
+        field_padded = self._field()
+        value = PreparedMap.build(self._uncached(), params, field_padded)
         with d.lock:
             value = d.prepared.setdefault(params, value)
             d.prepared.move_to_end(params)
             while len(d.prepared) > _MAX_CACHED_PREPARED:
                 d.prepared.popitem(last=False)
         return value
+
+    def _uncached(self) -> Grid:
+        """The same map sharing the same arrays and distance field, with an empty cache of prepared maps."""
+        bare = _Derived()
+        bare.field = self._derived.field
+        return replace(self, _derived=bare)
 
     def is_prepared(self, params: CostParams) -> bool:
         """Whether a prepared map for ``params`` is cached (the next plan with them is a cache hit)."""

@@ -125,3 +125,24 @@ def test_movingai_header_must_end_early():
     with pytest.raises(InvalidMapError, match="no 'map' line in the first 4096 bytes"):
         movingai_header(b"type octile\nheight 1\nwidth 1\n" + b"\n" * 5000 + b"map\n.\n")
     assert MOVINGAI_HEADER_BYTES == 4096
+
+
+def test_a_dropped_grid_is_freed_without_a_garbage_collection() -> None:
+    """A grid and its cached prepared maps form no reference cycle, so a cache that drops a grid (the
+    service's worker LRU) frees its arrays at once, not at the next full collection."""
+    import gc
+    import weakref
+
+    free = np.ones((64, 64), dtype=bool)
+    free[10:50, 30] = False
+    gc.disable()
+    try:
+        grid = planner.Grid.from_free(free)
+        result = planner.plan(grid, (2, 2), (60, 60), robot_radius=1.0, inflation_radius=4.0,
+                              cost_travel_multiplier=1.0)
+        assert grid.nbytes > free.nbytes  # the field and the prepared maps are cached on it
+        alive = weakref.ref(grid)
+        del grid, result
+        assert alive() is None
+    finally:
+        gc.enable()

@@ -45,7 +45,9 @@ def test_the_worker_serializer_is_the_plan_response_schema(case: str) -> None:
     if case == "world":
         assert model.world.waypoints == [tuple(p) for p in result.waypoints_world.round(4).tolist()]
         assert model.world.path_length == result.path_length_m
-    assert (model.min_clearance is None) == (case == "no_field")  # NaN is sent as null
+    # the planner measures clearance on every plan now (the field is computed once per map): NaN would be null
+    expected = None if result.min_clearance != result.min_clearance else result.min_clearance
+    assert model.min_clearance == expected
     assert meta.run_time_ms == result.run_time_ms and meta.timings == result.timings and not meta.cache_hit
     assert meta.points == answer_points(result, case == "grid_path") > 0
 
