@@ -47,15 +47,18 @@ def map_not_found(map_id: str) -> ApiError:
 
 async def get_map(state: AppState, map_id: str, *, principal: str) -> StoredMap:
     """The stored map, or 404 map_not_found (503 store_unavailable if the shared store is down). With API
-    keys, a map the caller does not own is "not found" too (not 403: ids cannot be probed)."""
+    keys, a map the caller does not own is "not found" too (not 403: ids cannot be probed): ownership is
+    asked first, in the same one call for an unknown id and another tenant's, so neither the answer, its
+    time nor the replica's cache (the map is fetched and kept only for an owner) tells them apart."""
     store = state.store
-    stored = store.peek(map_id)
-    if stored is None and store.remote:
-        stored = await asyncio.to_thread(store.get, map_id)
-    if stored is not None and state.keys.enabled and not store.knows_owner(map_id, principal):
-        # not known here: only a shared store can still say yes (in a thread: it may wait on the network)
-        if not (store.remote and await asyncio.to_thread(store.owns, map_id, principal)):
-            stored = None
+    if state.keys.enabled:
+        stored = store.peek_owned(map_id, principal)
+        if stored is None and store.remote:  # in a thread: it may wait on the network
+            stored = await asyncio.to_thread(store.get_owned, map_id, principal)
+    else:
+        stored = store.peek(map_id)
+        if stored is None and store.remote:
+            stored = await asyncio.to_thread(store.get, map_id)
     if stored is None:
         raise map_not_found(map_id)
     return stored

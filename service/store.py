@@ -74,10 +74,16 @@ class MapStore(Protocol):
 
     def peek(self, map_id: str) -> StoredMap | None: ...  # in-process only: never blocks
     def get(self, map_id: str) -> StoredMap | None: ...
-    def put(self, item: StoredMap, owner: str | None = None) -> bool: ...  # True when the map was new
+    # True when the map is new to ``owner`` (with no owner: new to the store); never says whether another
+    # owner had it (docs/reliability.md, "What a tenant cannot learn")
+    def put(self, item: StoredMap, owner: str | None = None) -> bool: ...
     def delete(self, map_id: str) -> bool: ...  # for everyone
     # ownership (service/auth.py): owners are principals (hashes of API keys), never keys
     def knows_owner(self, map_id: str, owner: str) -> bool: ...  # in-process only: never blocks
+    # the map for one of its owners, else None; ownership is checked before the map is touched, and an
+    # unknown id and another owner's id cost the same work (one Redis round trip with Redis)
+    def peek_owned(self, map_id: str, owner: str) -> StoredMap | None: ...  # in-process only: never blocks
+    def get_owned(self, map_id: str, owner: str) -> StoredMap | None: ...
     def owns(self, map_id: str, owner: str) -> bool: ...
     def disown(self, map_id: str, owner: str) -> bool: ...  # the map goes with its last owner
     def owned(self, owner: str, limit: int) -> list[StoredMap]: ...  # newest first
@@ -101,16 +107,31 @@ class MemoryMapStore:
 
     def get(self, map_id: str) -> StoredMap | None:
         with self._lock:
-            entry = self._items.get(map_id)
-            if entry is None:
-                return None
-            if entry[1] <= time.monotonic():
-                self._drop(map_id)
-                return None
-            self._items.move_to_end(map_id)
-            return entry[0]
+            return self._get(map_id)
 
     peek = get
+
+    def get_owned(self, map_id: str, owner: str) -> StoredMap | None:
+        with self._lock:  # ownership first: a non-owner's lookup does not even refresh the map's LRU place
+            return self._get(map_id) if owner in self._owners.get(map_id, ()) else None
+
+    peek_owned = get_owned
+
+    def holds(self, map_id: str) -> bool:
+        """Whether the map is here, without touching its LRU place."""
+        with self._lock:
+            entry = self._items.get(map_id)
+            return entry is not None and entry[1] > time.monotonic()
+
+    def _get(self, map_id: str) -> StoredMap | None:
+        entry = self._items.get(map_id)
+        if entry is None:
+            return None
+        if entry[1] <= time.monotonic():
+            self._drop(map_id)
+            return None
+        self._items.move_to_end(map_id)
+        return entry[0]
 
     def put(self, item: StoredMap, owner: str | None = None, ttl_s: float | None = None) -> bool:
         expires = time.monotonic() + ttl_s if ttl_s else float("inf")
@@ -119,9 +140,12 @@ class MemoryMapStore:
             if entry is not None and entry[1] > time.monotonic():
                 self._items[item.map_id] = (entry[0], max(entry[1], expires))
                 self._items.move_to_end(item.map_id)
-                if owner is not None:
-                    self._owners.setdefault(item.map_id, set()).add(owner)
-                return False
+                if owner is None:
+                    return False
+                owners = self._owners.setdefault(item.map_id, set())
+                new_to_owner = owner not in owners  # not "new to the store": that would tell of other owners
+                owners.add(owner)
+                return new_to_owner
             if entry is not None:
                 self._drop(item.map_id)
             self._items[item.map_id] = (item, expires)
@@ -202,6 +226,16 @@ class RedisMapStore:
     OWNERS = "fusion:owners:"
     MAPS_OF = "fusion:maps-of:"
     # remove one owner; the map and its owner set go with the last one (atomic in Redis)
+    # the map (and its expiry) only for one of its owners: one round trip that answers an unknown id and
+    # another owner's id alike (SISMEMBER on a missing set is 0), and never moves a map to a non-owner;
+    # ARGV[2] == "0": the replica holds the map already, only the ownership is asked
+    _FETCH_OWNED = """
+    if redis.call('SISMEMBER', KEYS[2], ARGV[1]) == 0 then return false end
+    if ARGV[2] == '0' then return {1} end
+    local raw = redis.call('GET', KEYS[1])
+    if not raw then return false end
+    return {raw, redis.call('PTTL', KEYS[1])}
+    """
     _DISOWN = """
     local removed = redis.call('SREM', KEYS[2], ARGV[1])
     redis.call('SREM', KEYS[3], ARGV[2])
@@ -217,6 +251,7 @@ class RedisMapStore:
         self._redis = redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
         self.url, self.ttl_s, self.retry_s = url, ttl_s, retry_s
         self.local = MemoryMapStore(local_bytes)
+        self._fetch_owned = self._redis.register_script(self._FETCH_OWNED)
         self._down_until = 0.0
         self._last_error: str | None = None
 
@@ -253,6 +288,31 @@ class RedisMapStore:
         self.local.put(item, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)
         return item
 
+    def peek_owned(self, map_id: str, owner: str) -> StoredMap | None:
+        return self.local.get_owned(map_id, owner)
+
+    def get_owned(self, map_id: str, owner: str) -> StoredMap | None:
+        item = self.local.get_owned(map_id, owner)
+        if item is not None:
+            return item
+        held = self.local.holds(map_id)
+        keys = [self.PREFIX + map_id, self.OWNERS + map_id]
+        reply = self._call(self._fetch_owned, keys, [owner, "0" if held else "1"])
+        if not reply:
+            return None  # unknown, expired or another owner's: the same answer after the same work
+        if len(reply) == 1:  # held here: now known to be the caller's too
+            self.local.add_owner(map_id, owner)
+            item = self.local.get_owned(map_id, owner)
+            if item is not None:
+                return item
+            reply = self._call(self._fetch_owned, keys, [owner, "1"])  # evicted meanwhile
+            if not reply:
+                return None
+        raw, pttl = reply
+        item = StoredMap.decode(raw)
+        self.local.put(item, owner, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)
+        return item
+
     def put(self, item: StoredMap, owner: str | None = None) -> bool:
         key, owners = self.PREFIX + item.map_id, self.OWNERS + item.map_id
 
@@ -267,7 +327,9 @@ class RedisMapStore:
                 if self.ttl_s:
                     pipe.expire(owners, self.ttl_s)
                     pipe.expire(self.MAPS_OF + owner, self.ttl_s)
-            return bool(pipe.execute()[0])
+            out = pipe.execute()
+            # new to this owner (SADD added it), else new to the store (SET NX stored it)
+            return bool(out[2 if self.ttl_s else 1] if owner is not None else out[0])
 
         new = self._call(store)
         self.local.put(item, owner, ttl_s=self.ttl_s or None)
@@ -304,7 +366,7 @@ class RedisMapStore:
         for map_id in ids:
             if len(out) >= limit:
                 break
-            item = self.get(map_id) if self.owns(map_id, owner) else None
+            item = self.get_owned(map_id, owner)
             (out.append(item) if item is not None else stale.append(map_id))
         if stale:
             self._call(self._redis.srem, self.MAPS_OF + owner, *stale)

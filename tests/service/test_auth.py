@@ -131,7 +131,9 @@ def test_owners_live_in_redis_next_to_the_map(redis_server: RedisServer) -> None
     r = one._redis
     assert r.smembers(one.OWNERS + item.map_id) == {a.encode()}  # the hash, never the key
     assert 0 < r.ttl(one.OWNERS + item.map_id) <= 30 and 0 < r.ttl(one.PREFIX + item.map_id) <= 30
-    assert not two.put(item, b) and one.owns(item.map_id, b)  # a second uploader, seen by the first replica
+    # a second uploader: the map is new *to b* (issue 11.8: "another tenant had it" must not show), and b is
+    # seen as an owner by the first replica; b's second upload is not new
+    assert two.put(item, b) and not two.put(item, b) and one.owns(item.map_id, b)
     assert two.disown(item.map_id, a) and r.exists(one.PREFIX + item.map_id)  # b still owns it
     assert not one.owns(item.map_id, a) or one.local.owns(item.map_id, a)  # (a's local cache may lag)
     assert one.disown(item.map_id, b) and not r.exists(one.PREFIX + item.map_id, one.OWNERS + item.map_id)
