@@ -8,6 +8,22 @@ _LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 
 _STAGE_BUCKETS = (0.0001, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 10)
 
 
+# Label values come only from fixed sets, never from the request as sent: a made-up method or status would
+# otherwise add a label set (and /metrics bytes) per request.
+HTTP_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
+HTTP_STATUSES = frozenset({200, 201, 204, 304, 400, 401, 404, 405, 408, 413, 415, 422, 429, 431, 500, 502, 503,
+                           504})
+
+
+def method_label(method: str) -> str:
+    return method if method in HTTP_METHODS else "other"
+
+
+def status_label(status: int) -> str:
+    """The code for the ones the service answers with, else its class ("4xx")."""
+    return str(status) if status in HTTP_STATUSES else f"{status // 100}xx"
+
+
 class Metrics:
     def __init__(self) -> None:
         r = self.registry = CollectorRegistry()
@@ -31,6 +47,12 @@ class Metrics:
                                 registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
+
+    def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
+        """One HTTP request; ``route`` is a template or "unmatched" (never the raw path)."""
+        method = method_label(method)
+        self.requests.labels(route, method, status_label(status)).inc()
+        self.latency.labels(route, method).observe(seconds)
 
     def observe_plan(self, result: dict) -> None:
         self.plans.labels("ok").inc()
