@@ -34,14 +34,15 @@ def _run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from .app import create_app
-    from .http import protocol
+    from .http import HeadLimits, protocol
 
     # slow clients: idle keep-alive connections close after keep_alive_s, a request head must be complete
-    # within client_timeout_s (service/http.py), and the body's chunks each within it (the middleware)
+    # within client_timeout_s (service/http.py), and the body's chunks each within it (the middleware);
+    # the head is bounded in bytes and lines, and its framing checked (service/http.py)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
                 timeout_graceful_shutdown=5, timeout_keep_alive=settings.keep_alive_s,
                 h11_max_incomplete_event_size=settings.max_header_bytes,
-                http=protocol(settings.client_timeout_s))
+                http=protocol(settings.client_timeout_s, HeadLimits(settings.max_header_bytes, settings.max_headers)))
     return 0
 
 

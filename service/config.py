@@ -42,7 +42,9 @@ class Settings(BaseSettings):
     client_timeout_s: float = Field(15.0, gt=0, description="a client must send its request headers, and then "
                                                             "each body chunk, within this many seconds (408 / "
                                                             "connection closed otherwise)")
-    max_header_bytes: int = Field(16384, ge=1024, description="largest request head (request line + headers)")
+    max_header_bytes: int = Field(16384, ge=1024, description="largest request head (request line + headers), "
+                                                              "bytes (431 past it, also when it arrives at once)")
+    max_headers: int = Field(100, ge=8, le=10_000, description="most header lines in one request (431 past it)")
     store_bytes: int = Field(512 * 2**20, ge=1, description="map store LRU bound (main process), bytes; with "
                                                             "Redis, the local LRU in front of it")
     redis_url: str | None = Field(None, description="share uploaded maps between replicas through this Redis "

@@ -1,22 +1,147 @@
-"""uvicorn's h11 protocol with a deadline for the request head (slow-loris protection).
+"""uvicorn's h11 protocol with the checks a request head needs before the app sees it.
 
-uvicorn closes a keep-alive connection that stays idle for ``timeout_keep_alive`` after a response, but it
-has no timeout for a request head that never completes: a client that connects and sends nothing, or
-sends its headers a byte at a time, would hold a connection forever. Here a connection whose request head
-(request line and headers) is not complete ``head_timeout_s`` after it connected, or after the first byte
-of its next request, is closed. The body has its own per-chunk timeout in ``ServiceMiddleware`` (408).
+- **Head deadline** (slow-loris): uvicorn closes a keep-alive connection that stays idle for
+  ``timeout_keep_alive`` after a response, but has no timeout for a request head that never completes. Here
+  a connection whose head (request line and headers) is not complete ``head_timeout_s`` after it
+  connected, or after the first byte of its next request, is closed. The body has its own per-chunk
+  timeout in ``ServiceMiddleware`` (408).
+- **Head size**, counted on the raw bytes in ``data_received`` up to the end of the head (``\\r\\n\\r\\n``):
+  h11's ``max_incomplete_event_size`` only holds while a head is still incomplete, so a 100 KB head that
+  arrives in one segment would be parsed whole. Past ``max_bytes`` the answer is 431.
+- **Parsed head** (``check_head``, also for pipelined heads that h11 buffered): at most ``max_headers``
+  header lines, at most ``max_bytes`` in all (431); ``Content-Length`` together with ``Transfer-Encoding``
+  is refused with 400 (RFC 9112 6.1: such a message may be a smuggling attempt and the connection must be
+  closed after it).
+
+Every refusal is answered in the service's one error shape (``{"error": {code, message, request_id,
+...}}``) with ``Connection: close``; the connection then half-closes (FIN after the answer), discards what
+the client still sends for ``linger_s`` and closes, so the client reads the answer instead of a reset and
+nothing pipelined after the refused head runs.
+
+Porting to another protocol (httptools): ``HeadCounter`` and ``check_head`` know nothing of h11; call
+``HeadCounter.feed`` from ``data_received`` while no head is complete, and ``check_head`` from the parser's
+``on_headers_complete`` (llhttp already refuses Content-Length with Transfer-Encoding itself).
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
+import uuid
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
+_END_OF_HEAD = b"\r\n\r\n"
+_REASONS = {400: b"Bad Request", 431: b"Request Header Fields Too Large"}
+
+
+@dataclass(frozen=True)
+class HeadLimits:
+    max_bytes: int = 16384  # request line + headers (FUSION_MAX_HEADER_BYTES)
+    max_headers: int = 100  # header lines (FUSION_MAX_HEADERS)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A refused request head: the status and the error the client is told."""
+
+    status: int
+    code: str
+    message: str
+    details: dict[str, Any]
+
+    def render(self) -> tuple[list[tuple[bytes, bytes]], bytes]:
+        rid = uuid.uuid4().hex
+        body = json.dumps({"error": {"code": self.code, "message": self.message, "request_id": rid,
+                                     **self.details}}).encode()
+        return [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                (b"x-request-id", rid.encode()), (b"connection", b"close")], body
+
+
+def head_too_large(size: int, limits: HeadLimits, *, complete: bool = True) -> Rejection:
+    has = f"{size}" if complete else f"at least {size}"
+    return Rejection(431, "header_too_large", f"the request head (request line and headers) has {has} bytes, "
+                     f"more than max_header_bytes={limits.max_bytes}", {"field": "headers",
+                                                                        "limit": limits.max_bytes})
+
+
+def bad_request(message: str) -> Rejection:
+    return Rejection(400, "bad_request", message, {"field": "headers"})
+
+
+class HeadCounter:
+    """Bytes of the current request head seen so far, on the raw stream, until its end (``\\r\\n\\r\\n``)."""
+
+    def __init__(self, limits: HeadLimits) -> None:
+        self.limits, self.seen, self._tail = limits, 0, b""
+
+    def feed(self, data: bytes) -> Rejection | None:
+        """Count ``data`` (which starts inside a head); a rejection once the head is over the limit."""
+        window = self._tail + data  # the end of the head may straddle two segments
+        end = window.find(_END_OF_HEAD)
+        if end >= 0:
+            size = self.seen + end + len(_END_OF_HEAD) - len(self._tail)
+            self.reset()
+            return head_too_large(size, self.limits) if size > self.limits.max_bytes else None
+        self.seen += len(data)
+        self._tail = window[-3:]
+        over = self.seen > self.limits.max_bytes
+        return head_too_large(self.seen, self.limits, complete=False) if over else None
+
+    def reset(self) -> None:
+        self.seen, self._tail = 0, b""
+
+
+def check_head(target: bytes, headers: Iterable[tuple[bytes, bytes]], limits: HeadLimits) -> Rejection | None:
+    """A parsed head (lower-case header names) against the limits and RFC 9112's framing rules."""
+    count, size, framing = 0, len(target) + 16, set()  # 16: method, version and line ends, roughly
+    for name, value in headers:
+        count += 1
+        size += len(name) + len(value) + 4
+        if name == b"content-length" or name == b"transfer-encoding":
+            framing.add(name)
+    if count > limits.max_headers:
+        return Rejection(431, "header_too_large", f"the request has {count} header lines, more than "
+                         f"max_headers={limits.max_headers}", {"field": "headers", "limit": limits.max_headers})
+    if size > limits.max_bytes:
+        return head_too_large(size, limits)
+    if len(framing) == 2:
+        return bad_request("the request has both Content-Length and Transfer-Encoding; send one of them "
+                           "(RFC 9112 6.1)")
+    return None
+
+
+class _CheckedConnection(h11.Connection):
+    """h11's connection, with every parsed request head (pipelined ones too) put through ``check_head``."""
+
+    def __init__(self, limits: HeadLimits, max_incomplete_event_size: int) -> None:
+        super().__init__(h11.SERVER, max_incomplete_event_size=max_incomplete_event_size)
+        self.limits = limits
+        self.rejection: Rejection | None = None
+
+    def next_event(self) -> Any:
+        event = super().next_event()
+        if type(event) is h11.Request:
+            self.rejection = check_head(event.target, event.headers, self.limits)
+            if self.rejection is not None:
+                raise h11.RemoteProtocolError(self.rejection.message)  # uvicorn answers via send_400_response
+        return event
+
 
 class HeadTimeoutH11Protocol(H11Protocol):
     head_timeout_s: float = 15.0
+    limits: HeadLimits = HeadLimits()
+    linger_s: float = 1.0
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.conn = _CheckedConnection(self.limits, self.limits.max_bytes)
+        self._counter = HeadCounter(self.limits)
+        self._refused = False
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
@@ -24,13 +149,40 @@ class HeadTimeoutH11Protocol(H11Protocol):
                                                                              self._head_timed_out)
 
     def data_received(self, data: bytes) -> None:
+        if self._refused:
+            return  # lingering after a refusal: read and drop
+        if self.conn.their_state is h11.IDLE:  # inside a request head (h11 has not seen its end yet)
+            rejection = self._counter.feed(data)
+            if rejection is not None:
+                self._refuse(rejection)
+                return
         super().data_received(data)
         waiting = self.conn.their_state is h11.IDLE  # no complete request head in this cycle yet
+        if not waiting:
+            self._counter.reset()
         if waiting and self._head_timer is None and not self.transport.is_closing():
             self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
         elif not waiting and self._head_timer is not None:
             self._head_timer.cancel()
             self._head_timer = None
+
+    def send_400_response(self, msg: str) -> None:
+        """Every head h11 or ``check_head`` refuses: the service's error shape instead of uvicorn's text."""
+        rejection = getattr(self.conn, "rejection", None) or bad_request(
+            "the request is not valid HTTP/1.1 (malformed request line or headers)")
+        self._refuse(rejection)
+
+    def _refuse(self, rejection: Rejection) -> None:
+        self._refused = True
+        headers, body = rejection.render()
+        reason = _REASONS.get(rejection.status, b"")
+        self.transport.write(b"HTTP/1.1 %d %s\r\n" % (rejection.status, reason)
+                             + b"".join(b"%s: %s\r\n" % h for h in headers) + b"\r\n" + body)
+        # FIN after the answer, then drop what still comes for a moment: closing at once with unread
+        # data would send a reset, and the client could lose the answer
+        if self.transport.can_write_eof():
+            self.transport.write_eof()
+        self.loop.call_later(self.linger_s, self.transport.close)
 
     def connection_lost(self, exc: Exception | None) -> None:
         if self._head_timer is not None:
@@ -44,5 +196,6 @@ class HeadTimeoutH11Protocol(H11Protocol):
             self.transport.close()
 
 
-def protocol(head_timeout_s: float) -> type[HeadTimeoutH11Protocol]:
-    return type("HeadTimeoutH11Protocol", (HeadTimeoutH11Protocol,), {"head_timeout_s": head_timeout_s})
+def protocol(head_timeout_s: float, limits: HeadLimits | None = None) -> type[HeadTimeoutH11Protocol]:
+    return type("HeadTimeoutH11Protocol", (HeadTimeoutH11Protocol,),
+                {"head_timeout_s": head_timeout_s, "limits": limits or HeadLimits()})

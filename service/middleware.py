@@ -62,6 +62,10 @@ def json_depth(body: bytes) -> int:
     return int(np.cumsum(step).max(initial=0))
 
 
+def _repeated(headers: list[tuple[bytes, bytes]], name: bytes) -> bool:
+    return sum(1 for key, _ in headers if key == name) > 1
+
+
 class ServiceMiddleware:
     """``max_body_bytes`` caps every body while it streams in; JSON bodies (``application/json``) are also
     capped at ``max_json_bytes``, read whole (they are small) and refused past ``max_json_depth`` before
@@ -82,7 +86,8 @@ class ServiceMiddleware:
             await self.app(scope, receive, send)
             return
         started = time.perf_counter()
-        headers = dict(scope.get("headers") or [])
+        raw_headers = scope.get("headers") or []
+        headers = dict(raw_headers)
         given = headers.get(b"x-request-id", b"").decode("latin-1")
         rid = given if _REQUEST_ID.match(given) else uuid.uuid4().hex
         state = scope.setdefault("state", {})
@@ -145,6 +150,11 @@ class ServiceMiddleware:
 
         try:
             path = scope.get("path", "")
+            if len(headers) < len(raw_headers) and _repeated(raw_headers, b"authorization"):
+                # which one would count? a proxy and the service might each pick another: refuse both
+                await reply(400, "bad_request", "the request has more than one Authorization header; send one",
+                            field="authorization")
+                return
             if self.keys.enabled:
                 principal = self.keys.principal(headers.get(b"authorization"))
                 state["principal"] = principal
@@ -203,7 +213,5 @@ class ServiceMiddleware:
                     await reply(500, "internal", f"internal server error; quote request_id {rid} when "
                                 "reporting it")
         finally:
-            template = self.templates(scope.get("path", ""))
-            method = scope.get("method", "")
-            self.metrics.requests.labels(template, method, str(status["code"])).inc()
-            self.metrics.latency.labels(template, method).observe(time.perf_counter() - started)
+            self.metrics.observe_request(self.templates(scope.get("path", "")), scope.get("method", ""),
+                                         status["code"], time.perf_counter() - started)

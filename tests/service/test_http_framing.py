@@ -1,0 +1,195 @@
+"""HTTP framing and metric labels against a real ``fusion-planner serve`` over raw sockets on 127.0.0.1
+(issue 11, items 7 and 9): Content-Length with Transfer-Encoding, request heads over the byte and line limits
+that arrive in one segment, pipelined requests behind a refused one, repeated Authorization headers, and
+thousands of made-up methods and paths that must not grow /metrics."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import time
+
+import pytest
+from service_testlib import run_server
+
+from service.http import HeadCounter, HeadLimits, check_head
+
+KEYS = {"Authorization": "Bearer key-a"}
+ENV = {"FUSION_API_KEYS": "key-a,key-b", "FUSION_MAX_HEADER_BYTES": "16384", "FUSION_MAX_HEADERS": "100"}
+HEALTH = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> str:
+    with run_server(tmp_path_factory.mktemp("framing"), workers=1, env=ENV) as (url, _):
+        yield url
+
+
+def exchange(url: str, *segments: bytes, pause_s: float = 0.0, limit_s: float = 5.0) -> tuple[bytes, bool]:
+    """Send ``segments`` (each one ``sendall``; ``pause_s`` between them), then read until the server
+    closes or ``limit_s`` passes: (everything it sent, whether it closed)."""
+    host, port = url.removeprefix("http://").split(":")
+    with socket.create_connection((host, int(port)), timeout=limit_s) as s:
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        for i, segment in enumerate(segments):
+            if i and pause_s:
+                time.sleep(pause_s)
+            s.sendall(segment)
+        data, end = b"", time.monotonic() + limit_s
+        while time.monotonic() < end:
+            try:
+                chunk = s.recv(65536)
+            except TimeoutError:
+                return data, False
+            except ConnectionResetError:
+                return data, True
+            if not chunk:
+                return data, True
+            data += chunk
+        return data, False
+
+
+def responses(data: bytes) -> list[tuple[int, dict[str, str], bytes]]:
+    """The responses in ``data`` (each with a Content-Length), in order: (status, headers, body)."""
+    out = []
+    while data:
+        head, sep, rest = data.partition(b"\r\n\r\n")
+        assert sep, data[:300]
+        lines = head.decode("latin-1").split("\r\n")
+        headers = {k.lower(): v.strip() for k, _, v in (ln.partition(":") for ln in lines[1:])}
+        n = int(headers["content-length"])
+        out.append((int(lines[0].split()[1]), headers, rest[:n]))
+        data = rest[n:]
+    return out
+
+
+def refused(data: bytes, closed: bool, status: int, code: str) -> dict:
+    """One answer only, ``status`` in the service's error shape, and the connection closed: the error."""
+    answers = responses(data)
+    assert closed, data[:300]
+    assert [a[0] for a in answers] == [status], data[:500]
+    _, headers, body = answers[0]
+    assert headers["connection"] == "close" and headers["content-type"] == "application/json"
+    error = json.loads(body)["error"]
+    assert error["code"] == code and error["request_id"] == headers["x-request-id"], error
+    return error
+
+
+def test_content_length_with_chunked_is_refused_and_the_pipelined_request_never_runs(server: str) -> None:
+    smuggled = (b"POST /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n"
+                b"Transfer-Encoding: chunked\r\n\r\n0\r\n\r\n")
+    data, closed = exchange(server, smuggled + HEALTH)
+    error = refused(data, closed, 400, "bad_request")
+    assert "Content-Length" in error["message"] and "Transfer-Encoding" in error["message"]
+    assert error["field"] == "headers"
+    # the same, behind a good request on one keep-alive connection: the good one is answered, then the refusal
+    data, closed = exchange(server, HEALTH + smuggled + HEALTH)
+    assert [a[0] for a in responses(data)] == [200, 400] and closed
+
+
+@pytest.mark.parametrize("name, head", [
+    ("60 KB header", b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 60_000 + b"\r\n\r\n"),
+    ("100 KB URL", b"GET /healthz?" + b"q" * 100_000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"),
+    ("10000 headers", b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                      + b"".join(b"X-H%d: v\r\n" % i for i in range(10_000)) + b"\r\n"),
+])
+def test_a_large_head_in_one_segment_is_431(server: str, name: str, head: bytes) -> None:
+    t0 = time.monotonic()
+    data, closed = exchange(server, head + HEALTH)  # one sendall: the whole head arrives at once
+    error = refused(data, closed, 431, "header_too_large")
+    assert "max_header_bytes=16384" in error["message"] and error["limit"] == 16384, error
+    assert time.monotonic() - t0 < 3.0, name
+    assert responses(exchange(server, HEALTH)[0])[0][0] == 200  # and the service serves on
+
+
+def test_header_lines_are_capped_also_in_a_small_head(server: str) -> None:
+    many = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"".join(b"X-%d: 1\r\n" % i for i in range(150)) + b"\r\n"
+    assert len(many) < 16384  # under the byte limit: the line count alone refuses it
+    error = refused(*exchange(server, many), 431, "header_too_large")
+    assert "151 header lines" in error["message"] and "max_headers=100" in error["message"], error
+    # pipelined behind a good request (h11 buffers it: checked when parsed, not when received)
+    big = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"b" * 20_000 + b"\r\n\r\n"
+    for second in (many, big):
+        data, closed = exchange(server, HEALTH + second + HEALTH)
+        assert [a[0] for a in responses(data)] == [200, 431] and closed
+    # 99 headers, and a 15 kB head: fine
+    ok = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"".join(b"X-%d: 1\r\n" % i for i in range(98)) + b"\r\n"
+    assert responses(exchange(server, ok, limit_s=1.0)[0])[0][0] == 200
+    ok = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Pad: " + b"p" * 15_000 + b"\r\n\r\n"
+    assert responses(exchange(server, ok, limit_s=1.0)[0])[0][0] == 200
+
+
+def test_a_head_in_pieces_is_counted_across_them(server: str) -> None:
+    start = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: "
+    data, closed = exchange(server, start, *[b"c" * 4000] * 6, pause_s=0.05)
+    refused(data, closed, 431, "header_too_large")
+    # a head whose end straddles two segments, then a body larger than the head limit: not a head error
+    body = json.dumps({"map_id": "0" * 32, "start": [0, 0], "goal": [1, 1], "pad": "x" * 30_000}).encode()
+    head = (b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer key-a\r\n"
+            b"Content-Type: application/json\r\nContent-Length: %d\r\n\r" % len(body))
+    data, _ = exchange(server, head, b"\n" + body, pause_s=0.05, limit_s=2.0)
+    answers = responses(data)
+    assert answers[0][0] in (404, 422), data[:300]  # the route answered, not the head check
+
+
+def test_malformed_requests_get_the_error_shape(server: str) -> None:
+    error = refused(*exchange(server, b"GET /healthz HTTP/1.1\r\nHost: a\r\nBad Header\r\n\r\n"), 400,
+                    "bad_request")
+    assert "not valid HTTP/1.1" in error["message"]
+
+
+def test_two_authorization_headers_are_refused(server: str) -> None:
+    for keys in ((b"key-a", b"key-b"), (b"key-a", b"key-a"), (b"key-a", b"wrong")):
+        head = (b"GET /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer %s\r\n"
+                b"Authorization: Bearer %s\r\n\r\n" % keys)
+        data, _ = exchange(server, head, limit_s=1.0)
+        (status, headers, body), = responses(data)
+        error = json.loads(body)["error"]
+        assert status == 400 and error["code"] == "bad_request" and error["field"] == "authorization", body
+        assert "Authorization" in error["message"]
+    one = b"GET /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer key-a\r\n\r\n"
+    assert responses(exchange(server, one, limit_s=1.0)[0])[0][0] == 200
+
+
+def test_made_up_methods_and_paths_leave_metrics_small(server: str) -> None:
+    """3000 requests with made-up methods and paths (401s, 404s and 405s, no key needed): /metrics keeps
+    one label set per (route template, known method or "other", status), and stays a few tens of kB."""
+    host, port = server.removeprefix("http://").split(":")
+    sent = 0
+    with socket.create_connection((host, int(port)), timeout=10) as s:
+        for batch in range(30):  # 100 pipelined requests at a time on one keep-alive connection
+            reqs = b"".join(b"%s /%s/%d HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+                            % (b"M%05d" % (batch * 100 + i), (b"v1/x", b"nowhere", b"healthz")[i % 3], i)
+                            for i in range(100))
+            s.sendall(reqs)
+            sent += 100
+            data = b""
+            while data.count(b"HTTP/1.1 ") < 100:
+                chunk = s.recv(65536)
+                assert chunk, "the server closed the connection"
+                data += chunk
+    assert sent == 3000
+    text = exchange(server, b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n", limit_s=1.0)[0]
+    (_, _, metrics), = responses(text)
+    label_sets = re.findall(rb'^fusion_http_requests_total\{(.*)\} ', metrics, re.M)
+    methods = {m for ls in label_sets for m in re.findall(rb'method="([^"]*)"', ls)}
+    assert methods <= {b"GET", b"HEAD", b"POST", b"PUT", b"PATCH", b"DELETE", b"OPTIONS", b"other"}, methods
+    assert b"other" in methods
+    assert len(label_sets) < 40, label_sets
+    assert len(metrics) < 64_000, len(metrics)
+
+
+def test_head_counter_and_check_head_in_process() -> None:
+    limits = HeadLimits(max_bytes=100, max_headers=3)
+    counter = HeadCounter(limits)
+    assert counter.feed(b"GET / HTTP/1.1\r\nHost: a\r\n\r") is None and counter.feed(b"\n" + b"x" * 500) is None
+    assert counter.seen == 0  # the head ended across the two pieces; the body is not counted
+    assert counter.feed(b"a" * 60) is None and counter.feed(b"a" * 60).status == 431
+    counter.reset()
+    assert counter.feed(b"a" * 99 + b"\r\n\r\n").status == 431
+    assert check_head(b"/", [(b"host", b"a")], limits) is None
+    assert check_head(b"/", [(b"x", b"1")] * 4, limits).message.startswith("the request has 4 header lines")
+    assert check_head(b"/" * 90, [(b"host", b"a")], limits).status == 431
+    both = check_head(b"/", [(b"content-length", b"1"), (b"transfer-encoding", b"chunked")], limits)
+    assert both.status == 400 and "Content-Length" in both.message
