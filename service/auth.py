@@ -8,7 +8,8 @@ by ``hmac.compare_digest``, all of them every time, so the answer's timing does 
 of a key matched.
 
 The rule for maps (docs/reliability.md): you can use a map if you have its content or its owner's key.
-Uploading a map (or planning with it multipart, single-shot) makes the caller one of its owners; reading,
+Uploading a map (or planning with it multipart, single-shot) makes the caller one of its owners (201 when
+it is new to the caller, whoever else holds it); reading,
 planning on or deleting it by id needs one of its owners' keys, and anyone else gets 404 ``map_not_found``
 (not 403, so map ids cannot be probed). Deleting removes only the caller's ownership; the map goes when
 its last owner lets go.

@@ -41,7 +41,6 @@ def _run_serve(args: argparse.Namespace) -> int:
     # the head is bounded in bytes and lines, and its framing checked (service/http.py)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
                 timeout_graceful_shutdown=5, timeout_keep_alive=settings.keep_alive_s,
-                h11_max_incomplete_event_size=settings.max_header_bytes,
                 http=protocol(settings.client_timeout_s, HeadLimits(settings.max_header_bytes, settings.max_headers)))
     return 0
 

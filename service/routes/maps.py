@@ -44,7 +44,7 @@ def _decode(data: bytes, ros: tuple[bytes, bytes] | None, allow_unknown: bool) -
 async def ingest(state: AppState, data: bytes, *, owner: str, yaml: bytes | None = None,
                  allow_unknown: bool = False) -> tuple[StoredMap, bool]:
     """Check the limits from the header, decode off the event loop, store with ``owner`` as one of its
-    owners (whoever has a map's content may use it). (map, was it new)
+    owners (whoever has a map's content may use it). (map, was it new to ``owner``)
 
     ``data`` is a map file, or a zip with a ROS map (YAML + image), or (with ``yaml``) a ROS map's image."""
     s = state.settings
@@ -70,7 +70,8 @@ async def _read(part: UploadFile | None, limit: int) -> bytes | None:
 
 @router.post("", response_model=MapInfo, status_code=201, summary="Upload a map",
              dependencies=[Depends(require_multipart)],
-             responses={200: {"model": MapInfo, "description": "the map was already known"}, **_ERRORS})
+             responses={200: {"model": MapInfo, "description": "the caller had already uploaded this map"},
+                        **_ERRORS})
 async def upload_map(
     state: State,
     principal: Principal,
@@ -81,7 +82,8 @@ async def upload_map(
     allow_unknown: Annotated[bool, Form(description="ROS maps: unknown cells are passable")] = False,
 ) -> JSONResponse:
     """The ``map_id`` is the content hash of the occupancy (and, for ROS maps, of resolution and origin):
-    uploading the same map again answers 200 with the same id. Images are thresholded (dark = obstacle);
+    uploading the same map again answers 200 with the same id. 201 and 200 say whether the map is new *to
+    the caller*, never whether another key holds it (docs/reliability.md). Images are thresholded (dark = obstacle);
     ROS maps follow their YAML (negate, occupied_thresh, free_thresh; unknown cells blocked unless
     ``allow_unknown``)."""
     limit = state.settings.max_upload_bytes
