@@ -81,16 +81,26 @@ class HeadCounter:
 
     def feed(self, data: bytes) -> Rejection | None:
         """Count ``data`` (which starts inside a head); a rejection once the head is over the limit."""
-        window = self._tail + data  # the end of the head may straddle two segments
-        end = window.find(_END_OF_HEAD)
-        if end >= 0:
-            size = self.seen + end + len(_END_OF_HEAD) - len(self._tail)
+        stop = self._end_in(data)
+        if stop is not None:
+            size = self.seen + stop
             self.reset()
             return head_too_large(size, self.limits) if size > self.limits.max_bytes else None
         self.seen += len(data)
-        self._tail = window[-3:]
+        self._tail = (self._tail + data[-3:])[-3:]
         over = self.seen > self.limits.max_bytes
         return head_too_large(self.seen, self.limits, complete=False) if over else None
+
+    def _end_in(self, data: bytes) -> int | None:
+        """How many bytes of ``data`` belong to the head, if it ends in ``data`` (also when its end
+        straddles the previous segment and this one); without copying ``data``."""
+        if self._tail:
+            joined = self._tail + data[:3]
+            at = joined.find(_END_OF_HEAD)
+            if at >= 0:
+                return at + len(_END_OF_HEAD) - len(self._tail)
+        at = data.find(_END_OF_HEAD)
+        return None if at < 0 else at + len(_END_OF_HEAD)
 
     def reset(self) -> None:
         self.seen, self._tail = 0, b""

@@ -6,6 +6,7 @@ thousands of made-up methods and paths that must not grow /metrics."""
 from __future__ import annotations
 
 import json
+import random
 import re
 import socket
 import time
@@ -193,3 +194,22 @@ def test_head_counter_and_check_head_in_process() -> None:
     assert check_head(b"/" * 90, [(b"host", b"a")], limits).status == 431
     both = check_head(b"/", [(b"content-length", b"1"), (b"transfer-encoding", b"chunked")], limits)
     assert both.status == 400 and "Content-Length" in both.message
+
+
+def test_head_counter_counts_exactly_the_head_however_it_is_cut() -> None:
+    """2000 random cuts of a head followed by a body: a limit of the head's size passes it, one byte less
+    refuses it, whichever piece the head's end (or part of it) falls in."""
+    rng = random.Random(9)
+    head = b"GET / HTTP/1.1\r\nHost: a\r\nX: " + b"y" * 50 + b"\r\n\r\n"
+    message = head + b"z\r\n\r\n" * 20  # the body holds the terminator too: it must not be counted
+    for _ in range(2000):
+        cuts = sorted(rng.sample(range(1, len(message)), rng.randint(1, 6)))
+        pieces = [message[i:j] for i, j in zip([0, *cuts], [*cuts, len(message)])]
+        for limit, refused_at_some_point in ((len(head), False), (len(head) - 1, True)):
+            counter, fed, answers = HeadCounter(HeadLimits(max_bytes=limit)), 0, []
+            for piece in pieces:  # the protocol stops feeding once the head is complete
+                answers.append(counter.feed(piece))
+                fed += len(piece)
+                if fed >= len(head) or answers[-1] is not None:
+                    break
+            assert any(a is not None and a.status == 431 for a in answers) is refused_at_some_point, cuts
