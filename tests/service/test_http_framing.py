@@ -19,6 +19,7 @@ from service.http import HeadCounter, HeadLimits, check_head
 KEYS = {"Authorization": "Bearer key-a"}
 ENV = {"FUSION_API_KEYS": "key-a,key-b", "FUSION_MAX_HEADER_BYTES": "16384", "FUSION_MAX_HEADERS": "100"}
 HEALTH = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+LAST = b"Connection: close\r\n"  # in the last request of an exchange: the server closes after it
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +102,7 @@ def test_a_large_head_in_one_segment_is_431(server: str, name: str, head: bytes)
     error = refused(data, closed, 431, "header_too_large")
     assert "max_header_bytes=16384" in error["message"] and error["limit"] == 16384, error
     assert time.monotonic() - t0 < 3.0, name
-    assert responses(exchange(server, HEALTH)[0])[0][0] == 200  # and the service serves on
+    assert responses(exchange(server, HEALTH[:-2] + LAST + b"\r\n")[0])[0][0] == 200  # and it serves on
 
 
 def test_header_lines_are_capped_also_in_a_small_head(server: str) -> None:
@@ -114,11 +115,11 @@ def test_header_lines_are_capped_also_in_a_small_head(server: str) -> None:
     for second in (many, big):
         data, closed = exchange(server, HEALTH + second + HEALTH)
         assert [a[0] for a in responses(data)] == [200, 431] and closed
-    # 99 headers, and a 15 kB head: fine
-    ok = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"".join(b"X-%d: 1\r\n" % i for i in range(98)) + b"\r\n"
-    assert responses(exchange(server, ok, limit_s=1.0)[0])[0][0] == 200
-    ok = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Pad: " + b"p" * 15_000 + b"\r\n\r\n"
-    assert responses(exchange(server, ok, limit_s=1.0)[0])[0][0] == 200
+    # exactly max_headers=100 lines (Host, Connection and 98 more), and a 15 kB head: fine
+    ok = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"".join(b"X-%d: 1\r\n" % i for i in range(98))
+    assert responses(exchange(server, ok + LAST + b"\r\n")[0])[0][0] == 200
+    ok = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n" + LAST + b"X-Pad: " + b"p" * 15_000 + b"\r\n\r\n"
+    assert responses(exchange(server, ok)[0])[0][0] == 200
 
 
 def test_a_head_in_pieces_is_counted_across_them(server: str) -> None:
@@ -128,8 +129,8 @@ def test_a_head_in_pieces_is_counted_across_them(server: str) -> None:
     # a head whose end straddles two segments, then a body larger than the head limit: not a head error
     body = json.dumps({"map_id": "0" * 32, "start": [0, 0], "goal": [1, 1], "pad": "x" * 30_000}).encode()
     head = (b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer key-a\r\n"
-            b"Content-Type: application/json\r\nContent-Length: %d\r\n\r" % len(body))
-    data, _ = exchange(server, head, b"\n" + body, pause_s=0.05, limit_s=2.0)
+            b"Content-Type: application/json\r\n" + LAST + b"Content-Length: %d\r\n\r" % len(body))
+    data, _ = exchange(server, head, b"\n" + body, pause_s=0.05)
     answers = responses(data)
     assert answers[0][0] in (404, 422), data[:300]  # the route answered, not the head check
 
@@ -143,14 +144,14 @@ def test_malformed_requests_get_the_error_shape(server: str) -> None:
 def test_two_authorization_headers_are_refused(server: str) -> None:
     for keys in ((b"key-a", b"key-b"), (b"key-a", b"key-a"), (b"key-a", b"wrong")):
         head = (b"GET /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer %s\r\n"
-                b"Authorization: Bearer %s\r\n\r\n" % keys)
-        data, _ = exchange(server, head, limit_s=1.0)
+                b"Authorization: Bearer %s\r\n" % keys + LAST + b"\r\n")
+        data, _ = exchange(server, head)
         (status, headers, body), = responses(data)
         error = json.loads(body)["error"]
         assert status == 400 and error["code"] == "bad_request" and error["field"] == "authorization", body
         assert "Authorization" in error["message"]
-    one = b"GET /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer key-a\r\n\r\n"
-    assert responses(exchange(server, one, limit_s=1.0)[0])[0][0] == 200
+    one = b"GET /v1/maps HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer key-a\r\n" + LAST + b"\r\n"
+    assert responses(exchange(server, one)[0])[0][0] == 200
 
 
 def test_made_up_methods_and_paths_leave_metrics_small(server: str) -> None:
@@ -171,7 +172,7 @@ def test_made_up_methods_and_paths_leave_metrics_small(server: str) -> None:
                 assert chunk, "the server closed the connection"
                 data += chunk
     assert sent == 3000
-    text = exchange(server, b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n", limit_s=1.0)[0]
+    text = exchange(server, b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\n" + LAST + b"\r\n")[0]
     (_, _, metrics), = responses(text)
     label_sets = re.findall(rb'^fusion_http_requests_total\{(.*)\} ', metrics, re.M)
     methods = {m for ls in label_sets for m in re.findall(rb'method="([^"]*)"', ls)}
