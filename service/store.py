@@ -328,8 +328,8 @@ class RedisMapStore:
                     pipe.expire(owners, self.ttl_s)
                     pipe.expire(self.MAPS_OF + owner, self.ttl_s)
             out = pipe.execute()
-            # new to this owner (SADD added it), else new to the store (SET NX stored it)
-            return bool(out[2 if self.ttl_s else 1] if owner is not None else out[0])
+            # stored now (SET NX), or new to this owner (SADD added it): never "another owner had it"
+            return bool(out[0] or (owner is not None and out[2 if self.ttl_s else 1]))
 
         new = self._call(store)
         self.local.put(item, owner, ttl_s=self.ttl_s or None)

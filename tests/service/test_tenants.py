@@ -121,6 +121,9 @@ def test_lookups_listings_and_deletes_of_another_tenants_map_are_those_of_an_unk
         assert {k: v for k, v in foreign.headers.items() if k not in _VARYING | {"content-length"}} == \
                {k: v for k, v in missing.headers.items() if k not in _VARYING | {"content-length"}}
     assert map_id not in [m["map_id"] for m in two.get("/v1/maps", headers=B).json()["maps"]]
+    store = two.app.state.fusion.store
+    if store.remote:  # the map is A's, uploaded on replica one: B's probes did not bring it to replica two
+        assert not store.local.holds(map_id)
     assert two.get(f"/v1/maps/{map_id}", headers=A).status_code == 200  # B's delete took nothing from A
 
 
