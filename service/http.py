@@ -178,8 +178,15 @@ class HeadTimeoutH11Protocol(H11Protocol):
 
     def send_400_response(self, msg: str) -> None:
         """Every head h11 or ``check_head`` refuses: the service's error shape instead of uvicorn's text."""
+        cycle = self.cycle
+        if cycle is not None and not cycle.response_complete:  # the body broke the framing mid-request
+            cycle.disconnected = True  # the app is told the client went away; its answer goes nowhere
+            cycle.message_event.set()
+            if cycle.response_started:  # too late for a status line
+                self.transport.close()
+                return
         rejection = getattr(self.conn, "rejection", None) or bad_request(
-            "the request is not valid HTTP/1.1 (malformed request line or headers)")
+            "the request is not valid HTTP/1.1 (malformed request line, headers or chunked body)")
         self._refuse(rejection)
 
     def _refuse(self, rejection: Rejection) -> None:

@@ -139,6 +139,12 @@ def test_malformed_requests_get_the_error_shape(server: str) -> None:
     error = refused(*exchange(server, b"GET /healthz HTTP/1.1\r\nHost: a\r\nBad Header\r\n\r\n"), 400,
                     "bad_request")
     assert "not valid HTTP/1.1" in error["message"]
+    # a chunked body that breaks its framing while the app reads it: the same answer, and the service goes on
+    broken = (b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer key-a\r\n"
+              b"Content-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\n2\r\n{\"\r\nzz\r\n")
+    error = refused(*exchange(server, broken, b"x" * 10, pause_s=0.1), 400, "bad_request")
+    assert "not valid HTTP/1.1" in error["message"]
+    assert responses(exchange(server, HEALTH[:-2] + LAST + b"\r\n")[0])[0][0] == 200
 
 
 def test_two_authorization_headers_are_refused(server: str) -> None:
