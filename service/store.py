@@ -79,7 +79,6 @@ class MapStore(Protocol):
     def put(self, item: StoredMap, owner: str | None = None) -> bool: ...
     def delete(self, map_id: str) -> bool: ...  # for everyone
     # ownership (service/auth.py): owners are principals (hashes of API keys), never keys
-    def knows_owner(self, map_id: str, owner: str) -> bool: ...  # in-process only: never blocks
     # the map for one of its owners, else None; ownership is checked before the map is touched, and an
     # unknown id and another owner's id cost the same work (one Redis round trip with Redis)
     def peek_owned(self, map_id: str, owner: str) -> StoredMap | None: ...  # in-process only: never blocks
@@ -161,8 +160,6 @@ class MemoryMapStore:
     def owns(self, map_id: str, owner: str) -> bool:
         with self._lock:
             return owner in self._owners.get(map_id, ())
-
-    knows_owner = owns
 
     def add_owner(self, map_id: str, owner: str) -> None:
         """Remember an owner learned elsewhere (Redis) for a map held here."""
@@ -338,9 +335,6 @@ class RedisMapStore:
     def delete(self, map_id: str) -> bool:
         removed = self._call(self._redis.delete, self.PREFIX + map_id, self.OWNERS + map_id)
         return bool(self.local.delete(map_id) or removed)
-
-    def knows_owner(self, map_id: str, owner: str) -> bool:
-        return self.local.owns(map_id, owner)
 
     def owns(self, map_id: str, owner: str) -> bool:
         if self.local.owns(map_id, owner):
