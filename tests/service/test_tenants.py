@@ -203,3 +203,39 @@ def test_a_foreign_id_costs_what_an_unknown_id_costs_with_redis(redis_server: Re
     assert _lookup(state, item.map_id, a) is got
     _probe(state, item.map_id, b)  # held here now, and still not B's
     assert not two.local.owns(item.map_id, b)
+
+
+def test_probing_another_tenants_maps_on_a_second_replica(redis_server: RedisServer, tmp_path) -> None:
+    """The issue's setting: two real servers with keys sharing a redis-server. A uploads 30 maps
+    (2000x2000, random: ~0.5 MB each in Redis) to replica one; B probes each once on replica two,
+    interleaved with 30 unknown ids: the same 404, median times within a factor 2 (before the fix: about
+    9.6 ms against 2.0 ms here, the foreign probe fetching and decoding the map), and replica two's store
+    stays empty."""
+    import httpx
+    from service_testlib import run_server
+
+    env = {"FUSION_API_KEYS": "key-a,key-b", "FUSION_REDIS_URL": redis_server.url, "FUSION_MAP_TTL_S": "120"}
+    rng = np.random.default_rng(12)
+    with run_server(tmp_path, workers=1, env=env) as (one_url, _), \
+            run_server(tmp_path, workers=1, env=env) as (two_url, _), \
+            httpx.Client(base_url=one_url, timeout=30, headers=A) as one, \
+            httpx.Client(base_url=two_url, timeout=30, headers=B) as two:
+        ids = []
+        for _ in range(30):
+            r = one.post("/v1/maps", files={"file": ("r.png", png(rng.random((2000, 2000)) < 0.7))})
+            assert r.status_code == 201, r.text
+            ids.append(r.json()["map_id"])
+        unknown = ["c%031x" % i for i in range(30)]
+        two.get(f"/v1/maps/{unknown[0]}")  # warm up the connection and the script
+        foreign_t, unknown_t = [], []
+        for map_id, other in zip(ids, unknown):
+            for probe, times in ((map_id, foreign_t), (other, unknown_t)):
+                t0 = time.perf_counter()
+                r = two.get(f"/v1/maps/{probe}")
+                times.append(time.perf_counter() - t0)
+                assert r.status_code == 404 and r.json()["error"]["code"] == "map_not_found"
+        f, u = statistics.median(foreign_t), statistics.median(unknown_t)
+        assert max(f, u) / min(f, u) < 2.0, (f, u)
+        metrics = two.get("/metrics").text
+        assert "\nfusion_store_maps 0.0\n" in metrics and 'fusion_cache_bytes{cache="store"} 0.0' in metrics
+        assert one.get(f"/v1/maps/{ids[0]}").status_code == 200  # (A's maps are there)
