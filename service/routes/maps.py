@@ -66,7 +66,7 @@ def map_decoder(request: Request) -> MapDecoder:
 async def ingest(state: AppState, data: bytes, *, owner: str, decoder: MapDecoder, yaml: bytes | None = None,
                  allow_unknown: bool = False, part: str = "file") -> tuple[StoredMap, bool]:
     """Check the limits from the header, decode on the ``decoder``'s threads, store with ``owner`` as one of
-    its owners (whoever has a map's content may use it). (map, was it new)
+    its owners (whoever has a map's content may use it). (map, was it new to ``owner``)
 
     ``data`` is a map file (the upload part ``part``), or a zip with a ROS map (YAML + image), or (with
     ``yaml``) a ROS map's image."""
@@ -89,7 +89,8 @@ async def _read(part: UploadFile | None, limit: int) -> bytes | None:
 
 @router.post("", response_model=MapInfo, status_code=201, summary="Upload a map",
              dependencies=[Depends(require_multipart)],
-             responses={200: {"model": MapInfo, "description": "the map was already known"}, **_ERRORS})
+             responses={200: {"model": MapInfo, "description": "the caller had already uploaded this map"},
+                        **_ERRORS})
 async def upload_map(
     state: State,
     principal: Principal,
@@ -101,9 +102,10 @@ async def upload_map(
     allow_unknown: Annotated[bool, Form(description="ROS maps: unknown cells are passable")] = False,
 ) -> JSONResponse:
     """The ``map_id`` is the content hash of the occupancy (and, for ROS maps, of resolution and origin):
-    uploading the same map again answers 200 with the same id. Images are thresholded (dark = obstacle);
-    ROS maps follow their YAML (negate, occupied_thresh, free_thresh; unknown cells blocked unless
-    ``allow_unknown``)."""
+    uploading the same map again answers 200 with the same id. 201 and 200 say whether the map is new *to
+    the caller*, never whether another key holds it (docs/reliability.md). Images are thresholded (dark =
+    obstacle); ROS maps follow their YAML (negate, occupied_thresh, free_thresh; unknown cells blocked
+    unless ``allow_unknown``)."""
     from planner.rosmap import MAX_YAML_BYTES
 
     limit = state.settings.max_upload_bytes
