@@ -41,8 +41,16 @@ def _run_serve(args: argparse.Namespace) -> int:
     # the head is bounded in bytes and lines, and its framing checked (service/http.py)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
                 timeout_graceful_shutdown=5, timeout_keep_alive=settings.keep_alive_s,
-                http=protocol(settings.client_timeout_s, HeadLimits(settings.max_header_bytes, settings.max_headers)))
+                access_log=settings.access_log, loop=_event_loop(settings.event_loop),
+                http=protocol(settings.client_timeout_s, HeadLimits(settings.max_header_bytes, settings.max_headers),
+                              settings.http_protocol))
     return 0
+
+
+def _event_loop(name: str) -> str:
+    if name == "uvloop" and importlib.util.find_spec("uvloop") is None:
+        return "asyncio"
+    return name
 
 
 def _run_plan(args: argparse.Namespace) -> int:

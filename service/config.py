@@ -67,6 +67,13 @@ class Settings(BaseSettings):
     start_method: Literal["spawn", "forkserver"] = Field("spawn", description="multiprocessing start method")
     debug_endpoints: bool = Field(False, description="expose GET /v1/_debug/workers (worker pids), for tests")
     log_level: str = Field("info", description="uvicorn/service log level")
+    http_protocol: Literal["httptools", "h11"] = Field("httptools", description="HTTP/1.1 parser: httptools "
+                                                       "(llhttp, fast) or h11 (pure Python); both keep the "
+                                                       "head deadline and limits")
+    event_loop: Literal["uvloop", "asyncio"] = Field("uvloop", description="event loop of the API process "
+                                                     "(uvloop falls back to asyncio where it is not installed)")
+    access_log: bool = Field(False, description="log one line per request (uvicorn's access log); off by "
+                                                "default: /metrics counts requests by route and status")
 
     @field_validator("api_keys", mode="before")
     @classmethod

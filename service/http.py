@@ -1,4 +1,5 @@
-"""uvicorn's h11 protocol with the checks a request head needs before the app sees it.
+"""uvicorn's HTTP protocols (httptools, the default, and h11) with the checks a request head needs before
+the app sees it. Both classes give the same guarantees (tests/service/test_http_framing.py runs on each).
 
 - **Head deadline** (slow-loris): uvicorn closes a keep-alive connection that stays idle for
   ``timeout_keep_alive`` after a response, but has no timeout for a request head that never completes. Here
@@ -18,9 +19,10 @@ Every refusal is answered in the service's one error shape (``{"error": {code, m
 the client still sends for ``linger_s`` and closes, so the client reads the answer instead of a reset and
 nothing pipelined after the refused head runs.
 
-Porting to another protocol (httptools): ``HeadCounter`` and ``check_head`` know nothing of h11; call
-``HeadCounter.feed`` from ``data_received`` while no head is complete, and ``check_head`` from the parser's
-``on_headers_complete`` (llhttp already refuses Content-Length with Transfer-Encoding itself).
+``HeadCounter`` and ``check_head`` know nothing of either parser: each protocol calls ``HeadCounter.feed``
+from ``data_received`` while no head is complete, and ``check_head`` once a head is parsed (h11: in
+``next_event``; httptools: in ``on_headers_complete``). llhttp refuses Content-Length with
+Transfer-Encoding itself (HPE_UNEXPECTED_CONTENT_LENGTH): that refusal gets the same error shape.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from typing import Any
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 _END_OF_HEAD = b"\r\n\r\n"
 _REASONS = {400: b"Bad Request", 431: b"Request Header Fields Too Large"}
@@ -191,15 +194,7 @@ class HeadTimeoutH11Protocol(H11Protocol):
 
     def _refuse(self, rejection: Rejection) -> None:
         self._refused = True
-        headers, body = rejection.render()
-        reason = _REASONS.get(rejection.status, b"")
-        self.transport.write(b"HTTP/1.1 %d %s\r\n" % (rejection.status, reason)
-                             + b"".join(b"%s: %s\r\n" % h for h in headers) + b"\r\n" + body)
-        # FIN after the answer, then drop what still comes for a moment: closing at once with unread
-        # data would send a reset, and the client could lose the answer
-        if self.transport.can_write_eof():
-            self.transport.write_eof()
-        self.loop.call_later(self.linger_s, self.transport.close)
+        _write_refusal(self.transport, self.loop, rejection, self.linger_s)
 
     def connection_lost(self, exc: Exception | None) -> None:
         if self._head_timer is not None:
@@ -213,6 +208,134 @@ class HeadTimeoutH11Protocol(H11Protocol):
             self.transport.close()
 
 
-def protocol(head_timeout_s: float, limits: HeadLimits | None = None) -> type[HeadTimeoutH11Protocol]:
-    return type("HeadTimeoutH11Protocol", (HeadTimeoutH11Protocol,),
-                {"head_timeout_s": head_timeout_s, "limits": limits or HeadLimits()})
+_MALFORMED = bad_request("the request is not valid HTTP/1.1 (malformed request line, headers or chunked body, "
+                         "or both Content-Length and Transfer-Encoding)")
+
+
+class _Refusal(Exception):
+    """Raised from a parser callback: httptools turns it into HttpParserCallbackError (an HttpParserError)."""
+
+
+class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
+    """uvicorn's httptools protocol with the same head deadline, head limits and refusals as the h11 one.
+
+    ``_in_head``: no request head is parsed since the connection opened or the previous request ended, so
+    the raw bytes that come are (the start of) a head and are counted. The head deadline runs from the
+    connection, or from the first byte of the next request (llhttp's ``on_message_begin``), to the end of
+    the head; between requests, uvicorn's keep-alive timeout applies."""
+
+    head_timeout_s: float = 15.0
+    limits: HeadLimits = HeadLimits()
+    linger_s: float = 1.0
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._counter = HeadCounter(self.limits)
+        self._refused = False
+        self._in_head = True
+        self._rejection: Rejection | None = None
+        self._deferred: Rejection | None = None
+        self._head_timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
+
+    def data_received(self, data: bytes) -> None:
+        if self._refused:
+            return  # lingering after a refusal: read and drop
+        if self._in_head:
+            rejection = self._counter.feed(data)
+            if rejection is not None:
+                self._refuse(rejection)
+                return
+        super().data_received(data)
+
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        if self._head_timer is None:
+            self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
+
+    def on_headers_complete(self) -> None:
+        self._rejection = check_head(self.url, self.headers, self.limits)
+        if self._rejection is not None:
+            raise _Refusal(self._rejection.message)  # uvicorn answers via send_400_response
+        self._in_head = False
+        self._counter.reset()
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+        super().on_headers_complete()
+
+    def on_message_complete(self) -> None:
+        self._in_head = True  # the next byte starts the next request's head
+        super().on_message_complete()
+
+    def send_400_response(self, msg: str) -> None:
+        """Every head llhttp or ``check_head`` refuses: the service's error shape instead of uvicorn's text."""
+        cycle = self.cycle
+        if cycle is not None and not cycle.response_complete and not self._in_head:
+            # the body broke the framing mid-request (a refused head after a complete request waits instead)
+            cycle.disconnected = True
+            cycle.message_event.set()
+            if cycle.response_started:
+                self.transport.close()
+                return
+            self._refused = True  # the app's answer goes nowhere: ours is the one owed
+            _write_refusal(self.transport, self.loop, _MALFORMED, self.linger_s)
+            return
+        self._refuse(self._rejection or _MALFORMED)
+
+    def _refuse(self, rejection: Rejection) -> None:
+        self._refused = True
+        if self._answers_owed():
+            # llhttp parses on past a complete request (h11 waits): the requests before the refused head are
+            # answered first, in order, then the refusal (on_response_complete)
+            self._deferred = rejection
+            return
+        _write_refusal(self.transport, self.loop, rejection, self.linger_s)
+
+    def _answers_owed(self) -> bool:
+        return bool(self.pipeline) or (self.cycle is not None and not self.cycle.response_complete)
+
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        rejection = getattr(self, "_deferred", None)
+        if rejection is not None and not self._answers_owed() and not self.transport.is_closing():
+            self._deferred = None
+            self._unset_keepalive_if_required()
+            _write_refusal(self.transport, self.loop, rejection, self.linger_s)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+        super().connection_lost(exc)
+
+    def _head_timed_out(self) -> None:
+        self._head_timer = None
+        if self._in_head and not self.transport.is_closing():
+            self.transport.close()
+
+
+def _write_refusal(transport: asyncio.Transport, loop: asyncio.AbstractEventLoop, rejection: Rejection,
+                   linger_s: float) -> None:
+    headers, body = rejection.render()
+    reason = _REASONS.get(rejection.status, b"")
+    transport.write(b"HTTP/1.1 %d %s\r\n" % (rejection.status, reason)
+                    + b"".join(b"%s: %s\r\n" % h for h in headers) + b"\r\n" + body)
+    # FIN after the answer, then drop what still comes for a moment: closing at once with unread data
+    # would send a reset, and the client could lose the answer
+    if transport.can_write_eof():
+        transport.write_eof()
+    loop.call_later(linger_s, transport.close)
+
+
+PROTOCOLS: dict[str, type[HeadTimeoutH11Protocol] | type[HeadTimeoutHttpToolsProtocol]] = {
+    "httptools": HeadTimeoutHttpToolsProtocol, "h11": HeadTimeoutH11Protocol}
+
+
+def protocol(head_timeout_s: float, limits: HeadLimits | None = None, kind: str = "httptools") -> type:
+    """The protocol class uvicorn runs (``http=``), with the service's head deadline and limits."""
+    base = PROTOCOLS[kind]
+    return type(base.__name__, (base,), {"head_timeout_s": head_timeout_s, "limits": limits or HeadLimits()})

@@ -22,9 +22,11 @@ HEALTH = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
 LAST = b"Connection: close\r\n"  # in the last request of an exchange: the server closes after it
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> str:
-    with run_server(tmp_path_factory.mktemp("framing"), workers=1, env=ENV) as (url, _):
+@pytest.fixture(scope="module", params=["httptools", "h11"])
+def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> str:
+    """The same guarantees on both HTTP protocols (FUSION_HTTP_PROTOCOL; httptools is the default)."""
+    env = {**ENV, "FUSION_HTTP_PROTOCOL": request.param}
+    with run_server(tmp_path_factory.mktemp(f"framing-{request.param}"), workers=1, env=env) as (url, _):
         yield url
 
 
@@ -160,15 +162,30 @@ def test_two_authorization_headers_are_refused(server: str) -> None:
     assert responses(exchange(server, one)[0])[0][0] == 200
 
 
-def test_made_up_methods_and_paths_leave_metrics_small(server: str) -> None:
-    """3000 requests with made-up methods and paths (401s, 404s and 405s, no key needed): /metrics keeps
-    one label set per (route template, known method or "other", status), and stays a few tens of kB."""
+# methods llhttp knows (it refuses any other at the parser) that the service has no route for
+LLHTTP_METHODS = (b"PROPFIND", b"PROPPATCH", b"MKCOL", b"COPY", b"MOVE", b"LOCK", b"UNLOCK", b"PURGE", b"REPORT",
+                  b"SEARCH", b"LINK", b"UNLINK", b"SUBSCRIBE", b"NOTIFY", b"MKCALENDAR", b"BIND", b"REBIND")
+
+
+def _method(protocol: str, n: int) -> bytes:
+    return b"M%05d" % n if protocol == "h11" else LLHTTP_METHODS[n % len(LLHTTP_METHODS)]
+
+
+def test_made_up_methods_and_paths_leave_metrics_small(server: str, request: pytest.FixtureRequest) -> None:
+    """3000 requests with made-up methods (h11 takes any token; llhttp only the methods it knows, and refuses
+    the others itself, below) and paths (401s, 404s and 405s, no key needed): /metrics keeps one label set
+    per (route template, known method or "other", status), and stays a few tens of kB."""
+    protocol = request.node.callspec.params["server"]
+    if protocol == "httptools":  # a method llhttp does not know never reaches the app: 400, error shape
+        error = refused(*exchange(server, b"M00001 /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"), 400,
+                        "bad_request")
+        assert "not valid HTTP/1.1" in error["message"]
     host, port = server.removeprefix("http://").split(":")
     sent = 0
     with socket.create_connection((host, int(port)), timeout=10) as s:
         for batch in range(30):  # 100 pipelined requests at a time on one keep-alive connection
             reqs = b"".join(b"%s /%s/%d HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
-                            % (b"M%05d" % (batch * 100 + i), (b"v1/x", b"nowhere", b"healthz")[i % 3], i)
+                            % (_method(protocol, batch * 100 + i), (b"v1/x", b"nowhere", b"healthz")[i % 3], i)
                             for i in range(100))
             s.sendall(reqs)
             sent += 100
