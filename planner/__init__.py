@@ -17,6 +17,7 @@ from .errors import (
                      InvalidMapError,
                      NoPathError,
                      PlannerError,
+                     PlannerTimedOutError,
                      PointError,
                      StartOccupiedError,
                      StartOutsideMapError,
@@ -33,7 +34,8 @@ from .smoothing import SmoothResult, smooth_apf
 __all__ = [
     "BudgetExceededError", "CostParams", "GoalOccupiedError", "GoalOutsideMapError", "Grid",
     "InvalidArgumentError", "InvalidMapError", "NoPathError", "PlanOptions", "PlanResult", "PlannerError",
-    "PointError", "PreparedMap", "SearchResult", "SmoothResult", "StartOccupiedError", "StartOutsideMapError",
+    "PlannerTimedOutError", "PointError", "PreparedMap", "SearchResult", "SmoothResult", "StartOccupiedError",
+    "StartOutsideMapError",
     "astar", "cost_stats", "key_nodes", "line_of_sight", "load_map", "load_ros_map", "max_turn_deg",
     "max_turn_per_px", "min_clearance", "path_clearance", "path_cost", "path_length", "plan", "smooth_apf",
 ]

@@ -10,6 +10,8 @@
      |    +-- GoalOccupiedError      goal_occupied
      +-- NoPathError             no_path
      +-- BudgetExceededError     budget_exceeded      (expansion or time budget)
+          +-- PlannerTimedOutError   budget_exceeded  (the time budget, ``timeout_s``: a caller that set it
+                                                       for its own deadline catches this class)
 
 Every error carries ``code`` and ``details`` (a small JSON-able dict naming the offending field and value).
 """
@@ -62,6 +64,12 @@ class NoPathError(PlannerError):
 
 class BudgetExceededError(PlannerError):
     code = "budget_exceeded"
+
+
+class PlannerTimedOutError(BudgetExceededError):
+    """The search's time budget (``timeout_s``) ran out. Same code as any budget (a caller's own
+    ``timeout_s`` is a budget like ``max_expansions``); the service, which sets ``timeout_s`` to what is
+    left of a request's deadline, tells its own deadline apart by this class."""
 
 
 ERRORS_BY_CODE: dict[str, type[PlannerError]] = {

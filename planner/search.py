@@ -19,6 +19,7 @@ from .errors import (
     GoalOutsideMapError,
     InvalidArgumentError,
     NoPathError,
+    PlannerTimedOutError,
     StartOccupiedError,
     StartOutsideMapError,
 )
@@ -195,7 +196,7 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
                                       f"[{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="interrupted",
                                       expansions=expansions)
         if deadline is not None and time.perf_counter() > deadline:
-            raise BudgetExceededError(f"search stopped after timeout_s={timeout_s} s ({expansions} expansions) "
+            raise PlannerTimedOutError(f"search stopped after timeout_s={timeout_s} s ({expansions} expansions) "
                                       f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="timeout_s",
                                       value=timeout_s, expansions=expansions)
         chunk = budget - expansions

@@ -144,7 +144,7 @@ class _Worker:
             field = exc.details.get("field")
             if field == "interrupted" or self.cancelled():
                 return Failed("cancelled", "the client went away; planning stopped"), None
-            if ours and field == "timeout_s":
+            if ours and isinstance(exc, planner.PlannerTimedOutError):
                 return Failed("timeout", f"planning stopped at the request deadline "
                               f"({exc.details.get('expansions', 0)} expansions)"), None
             return Failed(exc.code, exc.message, exc.details), None

@@ -1,12 +1,17 @@
-"""One error shape everywhere: ``{"error": {"code", "message", "request_id", ...details}}``.
+"""One error shape everywhere: ``{"error": {"code", "message", "request_id", ...details}}``, and one
+vocabulary:
 
-``PLANNER_ERRORS`` is the one table from planner exception codes to (HTTP status, error code).
+- ``ERROR_STATUS``: every error code the service answers with, and its HTTP status (docs/service.md
+  "Errors" has a row for each, clients/errors.py a class: tests/service/test_error_vocabulary.py);
+- ``PLANNER_ERRORS``: the planner's exception codes (in the API process or reported by a worker) -> ours;
+- ``api_error(exc)``: the pool's and the store's exceptions (and a planner exception) -> an ``ApiError``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import sys
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -16,16 +21,47 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 log = logging.getLogger("service")
 
-PLANNER_ERRORS: dict[str, tuple[int, str]] = {
-    "invalid_map": (400, "invalid_map"),
-    "invalid_argument": (422, "validation_error"),
-    "start_outside_map": (422, "start_outside_map"),
-    "goal_outside_map": (422, "goal_outside_map"),
-    "start_occupied": (422, "start_occupied"),
-    "goal_occupied": (422, "goal_occupied"),
-    "no_path": (422, "no_path"),
-    "budget_exceeded": (422, "budget_exceeded"),
+ERROR_STATUS: dict[str, int] = {
+    "bad_request": 400,
+    "invalid_map": 400,
+    "unauthorized": 401,
+    "not_found": 404,
+    "map_not_found": 404,
+    "method_not_allowed": 405,
+    "request_timeout": 408,
+    "payload_too_large": 413,
+    "unsupported_media_type": 415,
+    "validation_error": 422,
+    "start_outside_map": 422,
+    "goal_outside_map": 422,
+    "start_occupied": 422,
+    "goal_occupied": 422,
+    "no_path": 422,
+    "budget_exceeded": 422,
+    "header_too_large": 431,
+    "client_closed_request": 499,  # nobody reads it: what the logs and metrics count
+    "internal": 500,
+    "overloaded": 503,
+    "worker_crashed": 503,
+    "shutting_down": 503,
+    "store_unavailable": 503,
+    "timeout": 504,
 }
+#: 503s that say when to come back (``Retry-After``: FUSION_RETRY_AFTER_S)
+RETRY_AFTER_CODES = frozenset({"overloaded", "worker_crashed", "shutting_down", "store_unavailable"})
+
+#: planner exception code -> service code (its status from ERROR_STATUS)
+PLANNER_CODES: dict[str, str] = {
+    "invalid_map": "invalid_map",
+    "invalid_argument": "validation_error",
+    "start_outside_map": "start_outside_map",
+    "goal_outside_map": "goal_outside_map",
+    "start_occupied": "start_occupied",
+    "goal_occupied": "goal_occupied",
+    "no_path": "no_path",
+    "budget_exceeded": "budget_exceeded",
+}
+PLANNER_ERRORS: dict[str, tuple[int, str]] = {k: (ERROR_STATUS[v], v) for k, v in PLANNER_CODES.items()}
 
 # Starlette's own HTTP errors (unknown route, wrong method, ...) get a code too.
 _HTTP_CODES = {400: "bad_request", 401: "unauthorized", 404: "not_found", 405: "method_not_allowed",
@@ -41,9 +77,47 @@ class ApiError(Exception):
         self.status, self.code, self.message, self.headers, self.details = status, code, message, headers, details
 
 
+def from_code(code: str, message: str, *, retry_after_s: int = 1, **details: Any) -> ApiError:
+    """An ApiError with the status the table gives ``code`` (and Retry-After where it belongs)."""
+    headers = {"Retry-After": str(retry_after_s)} if code in RETRY_AFTER_CODES else None
+    return ApiError(ERROR_STATUS[code], code, message, headers=headers, **details)
+
+
 def from_planner(code: str, message: str, details: dict[str, Any]) -> ApiError:
-    status, api_code = PLANNER_ERRORS.get(code, (500, "internal"))
-    return ApiError(status, api_code, message, **_jsonable(details))
+    api_code = PLANNER_CODES.get(code)
+    if api_code is None:
+        return ApiError(500, "internal", message, **_jsonable(details))
+    return from_code(api_code, message, **_jsonable(details))
+
+
+def api_error(exc: BaseException, *, retry_after_s: int = 1) -> ApiError | None:
+    """The service's answer to an exception from the pool, the store or the planner; None for others (bugs)."""
+    from .pool import DeadlineExceeded, Overloaded, PoolClosed, WorkerCrashed
+    from .store import StoreUnavailable
+
+    if isinstance(exc, ApiError):
+        return exc
+    if isinstance(exc, Overloaded):
+        return from_code("overloaded", str(exc), retry_after_s=retry_after_s)
+    if isinstance(exc, DeadlineExceeded):
+        return from_code("timeout", str(exc))
+    if isinstance(exc, WorkerCrashed):
+        return from_code("worker_crashed", f"{exc}; it has been replaced, retry the request",
+                         retry_after_s=retry_after_s)
+    if isinstance(exc, PoolClosed):
+        return from_code("shutting_down", str(exc), retry_after_s=retry_after_s)
+    if isinstance(exc, StoreUnavailable):
+        return from_code("store_unavailable", f"{exc}; maps this replica already holds can still be planned on",
+                         retry_after_s=retry_after_s)
+    planner_errors = sys.modules.get("planner.errors")  # not imported: no planner error can have been raised
+    if planner_errors is not None and isinstance(exc, planner_errors.PlannerError):
+        return from_planner(exc.code, exc.message, exc.details)
+    return None
+
+
+def _retry_after_s(request: Request) -> int:
+    state = getattr(request.app.state, "fusion", None)
+    return state.settings.retry_after_s if state is not None else 1
 
 
 def error_body(code: str, message: str, request_id: str | None, **details: Any) -> dict[str, Any]:
@@ -75,23 +149,22 @@ def _short(value: Any) -> str:
 
 
 def install(app: FastAPI) -> None:
-    """Exception handlers for the service's, the planner's and FastAPI's own errors."""
-    from planner import PlannerError
-
+    """Exception handlers for the service's, the pool's, the store's and FastAPI's own errors. A planner
+    exception raised in this process is answered by ``api_error`` too (from ServiceMiddleware): this
+    process does not import the planner (numba, OpenCV) to register a handler for its classes."""
+    from .pool import PoolError
     from .store import StoreUnavailable
 
     @app.exception_handler(ApiError)
     async def _api(request: Request, exc: ApiError) -> JSONResponse:
         return error_response(request, exc)
 
-    @app.exception_handler(PlannerError)
-    async def _planner(request: Request, exc: PlannerError) -> JSONResponse:
-        return error_response(request, from_planner(exc.code, exc.message, _jsonable(exc.details)))
-
+    @app.exception_handler(PoolError)
     @app.exception_handler(StoreUnavailable)
-    async def _store(request: Request, exc: StoreUnavailable) -> JSONResponse:
-        return error_response(request, ApiError(503, "store_unavailable", f"{exc}; maps this replica already "
-                                                "holds can still be planned on", headers={"Retry-After": "1"}))
+    async def _mapped(request: Request, exc: Exception) -> JSONResponse:
+        err = api_error(exc, retry_after_s=_retry_after_s(request))
+        assert err is not None
+        return error_response(request, err)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -7,6 +7,7 @@ import asyncio
 import json
 import logging
 import re
+import sys
 import time
 import uuid
 from collections.abc import Callable
@@ -16,7 +17,7 @@ import numpy as np
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .auth import ANONYMOUS, ApiKeys
-from .errors import error_body
+from .errors import api_error, error_body
 from .metrics import Metrics
 
 log = logging.getLogger("service")
@@ -184,7 +185,10 @@ class ServiceMiddleware:
                     if not message.get("more_body", False):
                         break
                 body = b"".join(chunks)
-                depth = json_depth(body)
+                # nesting needs a bracket per level: a body with no more brackets than the limit (a plan
+                # request has a handful) cannot be too deep, and skips the scan
+                brackets = body.count(b"[") + body.count(b"{")
+                depth = json_depth(body) if brackets > self.max_json_depth else 0
                 if depth > self.max_json_depth:
                     await reply(422, "validation_error", f"body: the JSON is nested {depth} levels deep, more than "
                                 f"max_json_depth={self.max_json_depth}", field="body", value=depth,
@@ -206,6 +210,10 @@ class ServiceMiddleware:
             if over["flag"]:
                 if not status["sent"]:
                     await (stalled() if over["why"] == "stalled" else too_large())
+            elif (known := api_error(sys.exc_info()[1])) is not None:  # a planner error raised in this process
+                if not status["sent"]:
+                    await reply(known.status, known.code, known.message, [
+                        (k.lower().encode(), v.encode()) for k, v in (known.headers or {}).items()], **known.details)
             else:
                 log.exception("internal error in %s %s (request_id=%s)", scope.get("method"), scope.get("path"),
                               rid)

@@ -17,14 +17,17 @@ from pydantic import ValidationError
 from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptions, PlanQuery, PlanRequest, PlanResponse
 
 from ..answer import fewest_grid_cells
+from ..auth import ANONYMOUS
 from ..deps import AppState, Principal, State, get_map
-from ..errors import ApiError, error_body, from_planner, request_id
-from ..pool import DeadlineExceeded, Overloaded, PoolClosed, WorkerCrashed
+from ..errors import ApiError, api_error, error_body, from_code, from_planner, request_id
+from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
 from ..protocol import Answer, Failed, Limits, Ok, Op, Task
 from ..store import StoredMap
 from .maps import ingest
 
 log = logging.getLogger("service")
+#: the metric a pool error counts in: fusion_pool_rejected, or fusion_plans by outcome
+_POOL_OUTCOMES: dict[type, str] = {Overloaded: "rejected", DeadlineExceeded: "timeout", WorkerCrashed: "worker_crashed"}
 router = APIRouter(prefix="/plan", tags=["plan"])
 _ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": ErrorResponse} for code in (400, 404, 413, 415, 422, 500, 503, 504)}
@@ -46,26 +49,22 @@ _PLAN_BODY = {"requestBody": {"required": True, "content": {
 }}}
 
 
-def _check_options(options: PlanOptions) -> tuple[dict[str, Any], Any]:
-    """The planner validates the values (ranges live there); do it here too, before taking a worker.
-    Returns the caller's options (to send) and the planner's view with every default filled in."""
-    import planner
-
-    kwargs = options.planner_kwargs()
-    return kwargs, planner.PlanOptions.from_kwargs(kwargs)  # InvalidArgumentError -> 422 validation_error
-
-
-def _check_answer_bounds(state: AppState, stored: StoredMap, queries: list[tuple[Any, Any]], opts: Any,
-                         grid_path: bool) -> None:
+def _check_answer_bounds(state: AppState, stored: StoredMap, queries: list[tuple[Any, Any]],
+                         options: dict[str, Any], grid_path: bool) -> None:
     """A single plan whose grid path must exceed max_waypoints is refused before it takes a worker (it could
     only fail). Batch items are checked the same way by the worker, each against what is left of
-    max_batch_points, before it plans them: one item's error must not cost the others their results."""
+    max_batch_points, before it plans them: one item's error must not cost the others their results.
+
+    The option values themselves are checked by the planner, in the worker (the one place for their ranges;
+    this process imports neither numba nor OpenCV): here only a frame and tolerance that make sense count."""
     if not grid_path or len(queries) != 1:
         return
+    frame, tolerance = options.get("frame", "pixel"), options.get("goal_tolerance", 0.0)
+    if frame not in ("pixel", "world") or not 0 <= tolerance <= 1e6:
+        return  # the worker refuses these with the planner's own message
     s = state.settings
     (start, goal), = queries
-    need = fewest_grid_cells(stored.width, stored.height, stored.resolution, start, goal, opts.frame,
-                             opts.goal_tolerance)
+    need = fewest_grid_cells(stored.width, stored.height, stored.resolution, start, goal, frame, tolerance)
     if need > s.max_waypoints:
         raise ApiError(422, "validation_error", f"the grid path between these points has at least {need} "
                        f"cells, more than max_waypoints={s.max_waypoints}; leave include_grid_path off",
@@ -89,19 +88,15 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
                op: Op = "plan", scale: int | None = None) -> list[tuple[Ok, bytes] | ApiError]:
     """Plan on a worker; each item is (its numbers, its final bytes: JSON or PNG) or an ApiError."""
     s, pool = state.settings, state.pool
-    kwargs, opts = _check_options(options)
-    if op == "render":
-        from planner.render import render_scale
-
-        render_scale(stored.width, stored.height, scale, s.max_render_pixels)  # 422 naming scale, before work
-    else:
-        _check_answer_bounds(state, stored, queries, opts, grid_path)
+    kwargs = options.planner_kwargs()
+    if op == "plan":
+        _check_answer_bounds(state, stored, queries, kwargs, grid_path)
+    # a render's scale is checked by the worker before it plans (planner.render.render_scale)
     task = Task(seq=0, op=op, cache_key=cache_key(state, principal, stored.map_id), queries=queries,
                 options=kwargs, grid_path=grid_path, scale=scale,
                 limits=Limits(max_waypoints=s.max_waypoints, max_points=s.max_batch_points,
                               max_render_pixels=s.max_render_pixels))
     loop = asyncio.get_running_loop()
-    retry = {"Retry-After": str(s.retry_after_s)}
     t0 = time.perf_counter()
     run = asyncio.ensure_future(pool.run(task, stored, loop.time() + s.request_timeout_s,
                                          answer_grace_s=s.kill_grace_s if len(queries) > 1 else 0.0,
@@ -116,19 +111,18 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
         state.metrics.plans.labels("cancelled").inc()
         raise ApiError(499, "client_closed_request", "the client closed the connection before the answer; "
                        "the plan was dropped or stopped") from None
-    except Overloaded as exc:
-        state.metrics.rejected.inc()
-        raise ApiError(503, "overloaded", str(exc), headers=retry) from None
-    except DeadlineExceeded as exc:
-        state.metrics.plans.labels("timeout").inc()
-        raise ApiError(504, "timeout", f"{exc} (request_timeout_s={s.request_timeout_s})",
-                       limit_s=s.request_timeout_s) from None
-    except WorkerCrashed as exc:
-        state.metrics.plans.labels("worker_crashed").inc()
-        raise ApiError(503, "worker_crashed", f"{exc}; it has been replaced, retry the request",
-                       headers=retry) from None
-    except PoolClosed as exc:
-        raise ApiError(503, "shutting_down", str(exc), headers=retry) from None
+    except PoolError as exc:
+        outcome = _POOL_OUTCOMES.get(type(exc))
+        if outcome == "rejected":
+            state.metrics.rejected.inc()
+        elif outcome is not None:
+            state.metrics.plans.labels(outcome).inc()
+        err = api_error(exc, retry_after_s=s.retry_after_s)
+        assert err is not None
+        if err.code == "timeout":
+            err = from_code("timeout", f"{exc} (request_timeout_s={s.request_timeout_s})",
+                            limit_s=s.request_timeout_s)
+        raise err from None
     finally:
         gone.cancel()
     request.state.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
@@ -140,19 +134,21 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
             out.append((item, body))
             continue
         assert isinstance(item, Failed)
-        code, message, details = item.code, item.message, item.details
-        state.metrics.plans.labels(code).inc()
-        if code == "timeout":
-            out.append(ApiError(504, "timeout", f"{message} (request_timeout_s={s.request_timeout_s})"))
-        elif code == "cancelled":
-            out.append(ApiError(499, "client_closed_request", message))
-        elif code == "internal":
-            log.error("worker error (request_id=%s):\n%s", request_id(request), details.get("traceback"))
-            out.append(ApiError(500, "internal", f"internal error in the worker; quote request_id "
-                                                 f"{request_id(request)} when reporting it"))
-        else:
-            out.append(from_planner(code, message, details))
+        state.metrics.plans.labels(item.code).inc()
+        out.append(_failed(item, s.request_timeout_s, request_id(request)))
     return out
+
+
+def _failed(item: Failed, request_timeout_s: float, rid: str | None) -> ApiError:
+    """A worker's per-item error: the service's own codes, else the planner's through the one table."""
+    if item.code == "timeout":
+        return from_code("timeout", f"{item.message} (request_timeout_s={request_timeout_s})")
+    if item.code == "cancelled":
+        return from_code("client_closed_request", item.message)
+    if item.code == "internal":
+        log.error("worker error (request_id=%s):\n%s", rid, item.details.get("traceback"))
+        return from_code("internal", f"internal error in the worker; quote request_id {rid} when reporting it")
+    return from_planner(item.code, item.message, item.details)
 
 
 def _one(items: list[tuple[Ok, bytes] | ApiError]) -> tuple[Ok, bytes]:
@@ -171,10 +167,14 @@ def _parse(model: type, raw: bytes | str, loc: str) -> Any:
 
 @router.post("", response_model=PlanResponse, openapi_extra=_PLAN_BODY, responses=_ERRORS,
              summary="Plan a path (JSON with map_id, or multipart with the map)")
-async def plan(request: Request, state: State, principal: Principal) -> Response:
+async def plan(request: Request) -> Response:
     """JSON: a ``PlanRequest``. Multipart single-shot: a ``map`` file part and a ``request`` part holding a
     ``PlanQuery`` (the same JSON without ``map_id``); the map is stored, so later plans can use its id."""
     started = time.perf_counter()
+    # what Depends(get_state) / Depends(get_principal) give, read directly: the hot route skips FastAPI's
+    # dependency solving (two coroutines a request)
+    state: AppState = request.app.state.fusion
+    principal = request.scope["state"].get("principal") or ANONYMOUS
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
         req = _parse(PlanRequest, await request.body(), "body")
