@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
 _LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30)
@@ -50,17 +52,33 @@ class Metrics:
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
 
+        # label children bound once per label set (the sets are bounded: templates x methods x statuses), so a
+        # request costs two dict lookups, not prometheus_client's labels() (lock, tuple, validation) each time
+        self._request_children: dict[tuple[str, str, int], tuple[Any, Any]] = {}
+        self._ok = self.plans.labels("ok")
+        self._cache_results = {True: self.cache.labels("hit"), False: self.cache.labels("miss")}
+        self._stage_children: dict[str, Any] = {}
+
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
         """One HTTP request; ``route`` is a template or "unmatched" (never the raw path)."""
-        method = method_label(method)
-        self.requests.labels(route, method, status_label(status)).inc()
-        self.latency.labels(route, method).observe(seconds)
+        key = (route, method, status)
+        children = self._request_children.get(key)
+        if children is None:
+            label = method_label(method)
+            children = (self.requests.labels(route, label, status_label(status)), self.latency.labels(route, label))
+            if method == label:  # a made-up method is not a key: it must not grow this dict
+                self._request_children[key] = children
+        children[0].inc()
+        children[1].observe(seconds)
 
     def observe_ok(self, cache_hit: bool, timings: dict[str, float]) -> None:
-        self.plans.labels("ok").inc()
-        self.cache.labels("hit" if cache_hit else "miss").inc()
+        self._ok.inc()
+        self._cache_results[bool(cache_hit)].inc()
         for stage, ms in timings.items():
-            self.stages.labels(stage).observe(ms / 1000.0)
+            child = self._stage_children.get(stage)
+            if child is None:
+                child = self._stage_children[stage] = self.stages.labels(stage)
+            child.observe(ms / 1000.0)
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

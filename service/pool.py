@@ -303,10 +303,10 @@ class WorkerPool:
             on_abandon("queued")
             raise
         finally:
-            try:
+            # a served waiter has left the queue already; deque.remove of a missing item would format its
+            # repr for the ValueError (a future's repr shows its result: the slot, its process, a waitpid)
+            if fut in self._waiters:
                 self._waiters.remove(fut)
-            except ValueError:
-                pass
             self._on_change(self)
 
     async def run(self, task: Task, stored: StoredMap, deadline: float, *, answer_grace_s: float = 0.0,
