@@ -266,6 +266,8 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
             self._head_timer.cancel()
             self._head_timer = None
         super().on_headers_complete()
+        if self.cycle is not None and self.cycle.transport is self.transport:
+            self.cycle.transport = _OneWriteResponse(self.transport)  # type: ignore[assignment]
 
     def on_message_complete(self) -> None:
         self._in_head = True  # the next byte starts the next request's head
@@ -316,6 +318,34 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
         self._head_timer = None
         if self._in_head and not self.transport.is_closing():
             self.transport.close()
+
+
+class _OneWriteResponse:
+    """The transport as one response cycle sees it: the status line and headers wait for the first body
+    write and go out with it, one send (and one segment) instead of two. Anything else is the transport's."""
+
+    __slots__ = ("_transport", "_head")
+
+    def __init__(self, transport: asyncio.Transport) -> None:
+        self._transport = transport
+        self._head: bytes | None = None
+
+    def write(self, data: bytes) -> None:
+        if self._head is None and data.startswith(b"HTTP/1.1 ") and not data.startswith(b"HTTP/1.1 100 "):
+            self._head = data  # a 100 Continue goes out at once: the client waits for it to send the body
+            return
+        if self._head:
+            data, self._head = self._head + data, b""
+        self._transport.write(data)
+
+    def close(self) -> None:
+        if self._head:
+            self._transport.write(self._head)
+            self._head = b""
+        self._transport.close()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._transport, name)
 
 
 def _write_refusal(transport: asyncio.Transport, loop: asyncio.AbstractEventLoop, rejection: Rejection,

@@ -237,3 +237,37 @@ def test_head_counter_counts_exactly_the_head_however_it_is_cut() -> None:
                 if fed >= len(head) or answers[-1] is not None:
                     break
             assert any(a is not None and a.status == 431 for a in answers) is refused_at_some_point, cuts
+
+
+def test_a_response_head_goes_out_with_its_body_in_one_write() -> None:
+    from service.http import _OneWriteResponse
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.writes: list[bytes] = []
+            self.closed = False
+
+        def write(self, data: bytes) -> None:
+            self.writes.append(data)
+
+        def close(self) -> None:
+            self.closed = True
+
+        def is_closing(self) -> bool:
+            return self.closed
+
+    raw = Recorder()
+    t = _OneWriteResponse(raw)  # type: ignore[arg-type]
+    t.write(b"HTTP/1.1 100 Continue\r\n\r\n")  # at once: the client waits for it before sending its body
+    assert raw.writes == [b"HTTP/1.1 100 Continue\r\n\r\n"]
+    t.write(b"HTTP/1.1 200 OK\r\ncontent-length: 2\r\n\r\n")
+    assert len(raw.writes) == 1  # the head waits for the body
+    t.write(b"{}")
+    assert raw.writes[1:] == [b"HTTP/1.1 200 OK\r\ncontent-length: 2\r\n\r\n{}"]
+    t.write(b"more")
+    assert raw.writes[2:] == [b"more"] and not t.is_closing()
+    raw2 = Recorder()
+    t2 = _OneWriteResponse(raw2)  # type: ignore[arg-type]
+    t2.write(b"HTTP/1.1 204 No Content\r\n\r\n")
+    t2.close()  # a head with nothing after it still goes out before the close
+    assert raw2.writes == [b"HTTP/1.1 204 No Content\r\n\r\n"] and raw2.closed
