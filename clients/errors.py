@@ -6,13 +6,17 @@ Catch at the level you care about::
     ├── APIConnectionError                no answer: refused, reset, DNS, ... (after the retries)
     │   └── APITimeoutError               no answer in time (the client's own timeout)
     └── APIStatusError                    the server answered with an error body ({"error": {...}})
-        ├── BadRequestError               400
+        ├── BadRequestError               400 bad_request: not valid HTTP/1.1, or a repeated Authorization
         │   └── InvalidMapError               invalid_map: undecodable or empty map
         ├── UnauthorizedError             401 unauthorized: missing or wrong API key
-        ├── NotFoundError                 404
+        ├── NotFoundError                 404 not_found: no such route
         │   └── MapNotFoundError              map_not_found: unknown (or evicted) map_id
+        ├── MethodNotAllowedError         405 method_not_allowed
+        ├── RequestTimeoutError           408 request_timeout: the request body stopped arriving
         ├── PayloadTooLargeError          413 payload_too_large: bytes or pixels over the limits
         ├── UnsupportedMediaTypeError     415 unsupported_media_type
+        ├── HeaderTooLargeError           431 header_too_large: request head over the byte or line limit
+        ├── ClientClosedRequestError      499 client_closed_request (logged by the server; rarely read)
         ├── UnprocessableEntityError      422
         │   ├── InvalidRequestError           validation_error: the request does not fit the schema
         │   └── PlanningError                 the query is well formed but cannot be planned:
@@ -26,6 +30,8 @@ Catch at the level you care about::
             ├── InternalServerError           500 internal (quote .request_id when reporting it)
             ├── ServiceUnavailableError       503 (retried; worker_crashed, shutting_down, ...)
             │   ├── OverloadedError               overloaded: the backlog is full (Retry-After)
+            │   ├── WorkerCrashedError            worker_crashed: the worker died; it was replaced
+            │   ├── ShuttingDownError             shutting_down: the service is stopping
             │   └── StoreUnavailableError         store_unavailable: the shared map store is down
             └── GatewayTimeoutError           504
                 └── PlanTimeoutError              timeout: the server's per-request deadline passed
@@ -46,6 +52,8 @@ __all__ = [
     "PlanningError", "StartOutsideMapError", "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError",
     "NoPathError", "BudgetExceededError", "ServerError", "InternalServerError", "ServiceUnavailableError",
     "OverloadedError", "StoreUnavailableError", "GatewayTimeoutError", "PlanTimeoutError",
+    "MethodNotAllowedError", "RequestTimeoutError", "HeaderTooLargeError", "ClientClosedRequestError",
+    "WorkerCrashedError", "ShuttingDownError",
     "error_class", "error_from_body",
 ]
 
@@ -118,6 +126,22 @@ class MapNotFoundError(NotFoundError):
     default_code = "map_not_found"
 
 
+class MethodNotAllowedError(APIStatusError):
+    default_code = "method_not_allowed"
+
+
+class RequestTimeoutError(APIStatusError):
+    default_code = "request_timeout"
+
+
+class HeaderTooLargeError(APIStatusError):
+    default_code = "header_too_large"
+
+
+class ClientClosedRequestError(APIStatusError):
+    default_code = "client_closed_request"
+
+
 class PayloadTooLargeError(APIStatusError):
     default_code = "payload_too_large"
 
@@ -182,6 +206,14 @@ class OverloadedError(ServiceUnavailableError):
     default_code = "overloaded"
 
 
+class WorkerCrashedError(ServiceUnavailableError):
+    default_code = "worker_crashed"
+
+
+class ShuttingDownError(ServiceUnavailableError):
+    default_code = "shutting_down"
+
+
 class StoreUnavailableError(ServiceUnavailableError):
     default_code = "store_unavailable"
 
@@ -195,10 +227,11 @@ class PlanTimeoutError(GatewayTimeoutError):
 
 
 _BY_CODE: dict[str, type[APIStatusError]] = {cls.default_code: cls for cls in (
-    InvalidMapError, UnauthorizedError, MapNotFoundError, PayloadTooLargeError, UnsupportedMediaTypeError,
-    InvalidRequestError, StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError,
-    NoPathError, BudgetExceededError, InternalServerError, OverloadedError, StoreUnavailableError,
-    PlanTimeoutError)}
+    BadRequestError, InvalidMapError, UnauthorizedError, NotFoundError, MapNotFoundError, MethodNotAllowedError,
+    RequestTimeoutError, PayloadTooLargeError, UnsupportedMediaTypeError, HeaderTooLargeError,
+    ClientClosedRequestError, InvalidRequestError, StartOutsideMapError, GoalOutsideMapError, StartOccupiedError,
+    GoalOccupiedError, NoPathError, BudgetExceededError, InternalServerError, OverloadedError, WorkerCrashedError,
+    ShuttingDownError, StoreUnavailableError, PlanTimeoutError)}
 
 _BY_STATUS: dict[int, type[APIStatusError]] = {
     400: BadRequestError, 401: UnauthorizedError, 404: NotFoundError, 413: PayloadTooLargeError,
