@@ -119,6 +119,11 @@ class WorkerPool:
         return sum(not f.done() for f in self._waiters)
 
     @property
+    def idle_workers(self) -> int:
+        """Workers ready and waiting for a task (a batch is split into this many chunks at most)."""
+        return len(self._idle)
+
+    @property
     def busy(self) -> int:
         return sum(s.ready and s.future is not None for s in self._slots)
 

@@ -21,7 +21,7 @@ from ..auth import ANONYMOUS
 from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError, api_error, error_body, from_code, from_planner, request_id
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
-from ..protocol import Answer, Failed, Limits, Ok, Op, Task
+from ..protocol import Answer, Failed, Item, Limits, Ok, Op, Task
 from ..store import StoredMap
 from .maps import ingest
 
@@ -92,19 +92,24 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
     if op == "plan":
         _check_answer_bounds(state, stored, queries, kwargs, grid_path)
     # a render's scale is checked by the worker before it plans (planner.render.render_scale)
-    task = Task(seq=0, op=op, cache_key=cache_key(state, principal, stored.map_id), queries=queries,
-                options=kwargs, grid_path=grid_path, scale=scale,
-                limits=Limits(max_waypoints=s.max_waypoints, max_points=s.max_batch_points,
-                              max_render_pixels=s.max_render_pixels))
+    limits = Limits(max_waypoints=s.max_waypoints, max_points=s.max_batch_points,
+                    max_render_pixels=s.max_render_pixels)
+    key = cache_key(state, principal, stored.map_id)
+    # a batch is split over the workers idle now (contiguous chunks, one task each; with none idle it waits
+    # whole, as one task, for the first free one)
+    chunks = split(queries, pool.idle_workers) if len(queries) > 1 else [queries]
     loop = asyncio.get_running_loop()
     t0 = time.perf_counter()
-    run = asyncio.ensure_future(pool.run(task, stored, loop.time() + s.request_timeout_s,
-                                         answer_grace_s=s.kill_grace_s if len(queries) > 1 else 0.0,
-                                         on_abandon=lambda stage: state.metrics.abandoned.labels(stage).inc()))
+    deadline = loop.time() + s.request_timeout_s
+    grace = s.kill_grace_s if len(queries) > 1 else 0.0
+    runs = [pool.run(Task(seq=0, op=op, cache_key=key, queries=chunk, options=kwargs, grid_path=grid_path,
+                          scale=scale, limits=limits), stored, deadline, answer_grace_s=grace,
+                     on_abandon=lambda stage: state.metrics.abandoned.labels(stage).inc()) for chunk in chunks]
+    run = asyncio.ensure_future(runs[0] if len(runs) == 1 else _all(runs))
     gone = asyncio.ensure_future(_disconnected(request))
     gone.add_done_callback(lambda g: None if g.cancelled() else run.cancel())
     try:
-        answer: Answer = await run
+        done: Answer | list[Answer] = await run
     except asyncio.CancelledError:
         if not gone.done() or gone.cancelled():
             raise  # we are cancelled ourselves (shutdown), not our client gone
@@ -126,8 +131,11 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
     finally:
         gone.cancel()
     request.state.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
+    pairs = done.pairs() if isinstance(done, Answer) else [p for answer in done for p in answer.pairs()]
+    if len(chunks) > 1 and s.max_batch_points:
+        pairs = bound_points(pairs, s.max_batch_points)
     out: list[tuple[Ok, bytes] | ApiError] = []
-    for item, body in answer.pairs():
+    for item, body in pairs:
         if isinstance(item, Ok) and body is not None:
             if op == "plan":
                 state.metrics.observe_ok(item.cache_hit, item.timings)
@@ -136,6 +144,47 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
         assert isinstance(item, Failed)
         state.metrics.plans.labels(item.code).inc()
         out.append(_failed(item, s.request_timeout_s, request_id(request)))
+    return out
+
+
+def split(queries: list[tuple[Any, Any]], parts: int) -> list[list[tuple[Any, Any]]]:
+    """``queries`` in at most ``parts`` contiguous chunks of nearly equal length (in order)."""
+    n = max(1, min(parts, len(queries)))
+    size, extra = divmod(len(queries), n)
+    out, at = [], 0
+    for i in range(n):
+        step = size + (i < extra)
+        out.append(queries[at:at + step])
+        at += step
+    return out
+
+
+async def _all(runs: list[Any]) -> list[Answer]:
+    """Every chunk's answer, in order; the first pool error (or our cancellation) stops the other chunks."""
+    futures = [asyncio.ensure_future(r) for r in runs]
+    try:
+        return list(await asyncio.gather(*futures))
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+
+
+def bound_points(pairs: list[tuple[Item, bytes | None]], limit: int) -> list[tuple[Item, bytes | None]]:
+    """max_batch_points over the chunks of a split batch: each worker bounded its own chunk; here the running
+    total runs over all the items in order, as one worker does it, and an item past it gets its own error."""
+    total, out = 0, []
+    for item, body in pairs:
+        if isinstance(item, Ok) and body is not None:
+            if total + item.points > limit:
+                item, body = Failed("invalid_argument", f"this answer has {item.points} points, more than the "
+                                    f"{limit - total} left of the limit max_batch_points={limit} for all the "
+                                    f"answers of the request; raise options.step_size, use smoothing='none', leave "
+                                    f"include_grid_path off or send fewer queries per batch",
+                                    {"field": "points", "value": item.points, "limit": limit}), None
+            else:
+                total += item.points
+        out.append((item, body))
     return out
 
 
@@ -205,7 +254,8 @@ async def plan(request: Request) -> Response:
 
 @router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map")
 async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> Response:
-    """One worker plans the queries in order under one deadline; each item gets its result or its error.
+    """The queries are split over the idle workers (in order, one deadline); each item gets its result or its
+    error.
     All the answers together hold at most max_batch_points points: an item that would go past it gets its
     own 422 (``field: points``), and the others keep their results."""
     limit = state.settings.max_batch
