@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
-from .errors import InvalidArgumentError
+from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
 from .metrics import cost_stats, max_turn_deg, max_turn_per_px, path_clearance, path_cost, path_length
@@ -148,8 +148,14 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     # the time budget covers the whole plan, so preparing the map above counts against it
     remaining = None if opts.timeout_s is None else max(0.0, opts.timeout_s - (time.perf_counter() - t0))
     t_search = time.perf_counter()
-    search = astar(prepared, s, g, heuristic=opts.heuristic, search=opts.search,
-                   max_expansions=opts.max_expansions, timeout_s=remaining, cost_travel_multiplier=m)
+    try:
+        search = astar(prepared, s, g, heuristic=opts.heuristic, search=opts.search,
+                       max_expansions=opts.max_expansions, timeout_s=remaining, cost_travel_multiplier=m)
+    except PointError as exc:
+        if requested.frame != "world":
+            raise
+        raise _in_world_terms(exc, start if isinstance(exc, (StartOutsideMapError, StartOccupiedError)) else goal,
+                              requested) from None
     t2 = time.perf_counter()
     keys = reduce_to_key_nodes(prepared, search.path, optimal=opts.heuristic in ADMISSIBLE,
                                cost_travel_multiplier=m)
@@ -185,6 +191,15 @@ def _in_metres(grid: Grid, cells: np.ndarray, keys: np.ndarray, waypoints: np.nd
     return {"waypoints_world": grid.cell_to_world(waypoints), "key_nodes_world": grid.cell_to_world(keys),
             "path_length_m": path_length(waypoints) * res, "grid_path_length_m": path_length(cells) * res,
             "key_path_length_m": path_length(keys) * res}
+
+
+def _in_world_terms(exc: PointError, sent: Sequence[float], requested: PlanOptions) -> PointError:
+    """A start/goal error of a world-frame plan, saying what the caller sent (metres) beside the cell."""
+    name = exc.details.get("field", "point")
+    metres = [float(v) for v in sent]
+    message = (f"{exc.message}; sent as {name} [{metres[0]}, {metres[1]}] m in the world frame "
+               f"(robot_radius={requested.robot_radius} m)")
+    return type(exc)(message, **{**exc.details, "value": metres, "cell": exc.details.get("value"), "unit": "m"})
 
 
 def _lengths_in_cells(opts: PlanOptions, res: float) -> PlanOptions:

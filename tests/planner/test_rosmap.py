@@ -293,3 +293,18 @@ def test_world_frame_errors_quote_the_value_sent(name, sent, resolution):
                               f"resolution of {resolution!r} m per cell that is {sent / resolution:.6g} cells")
     assert info.value.details == {"field": name, "value": sent, "unit": "m", "resolution": resolution}
     assert f"{name}={sent / resolution!r}" not in message
+
+
+@pytest.mark.parametrize("goal_cell, error", [((3, 3), planner.GoalOccupiedError), ((20, 3), planner.GoalOutsideMapError)])
+def test_world_frame_point_errors_quote_the_metres_sent(goal_cell, error):
+    """A start/goal error of a world-frame plan names the metres the caller sent, beside the cell."""
+    free = np.ones((8, 8), dtype=bool)
+    free[3, 3] = False
+    g = planner.Grid.from_free(free, resolution=0.5, origin=(-1.0, 2.0, 0.0))
+    start, goal = g.cell_to_world([[1, 1], list(goal_cell)])
+    with pytest.raises(error) as info:
+        planner.plan(g, start, goal, frame="world", robot_radius=0.25)
+    sent = [float(v) for v in goal]
+    assert f"sent as goal [{sent[0]}, {sent[1]}] m in the world frame (robot_radius=0.25 m)" in info.value.message
+    assert info.value.details["value"] == sent and info.value.details["cell"] == list(goal_cell)
+    assert info.value.details["unit"] == "m" and info.value.details["field"] == "goal"
