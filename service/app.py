@@ -46,7 +46,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # OpenCV reads its decode limit from the environment; set it before any decode in this process.
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(settings.max_map_pixels)
     metrics = Metrics()
-    keys = ApiKeys(settings.api_keys, metrics_require_key=settings.metrics_require_key)
+    keys = ApiKeys(settings.api_keys, metrics_require_key=settings.metrics_require_key,
+                   metrics_key=settings.metrics_key)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

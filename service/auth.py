@@ -28,10 +28,12 @@ def principal_of(key: str) -> str:
 
 
 class ApiKeys:
-    def __init__(self, keys: list[str], *, metrics_require_key: bool = False) -> None:
+    def __init__(self, keys: list[str], *, metrics_require_key: bool = False, metrics_key: str | None = None) -> None:
         self._keys = [k.encode() for k in keys]
         self.enabled = bool(self._keys)
-        self.metrics_require_key = metrics_require_key and self.enabled
+        # the operator's key: /metrics totals span every tenant, so no tenant key may open it
+        self._metrics_key = metrics_key.encode() if metrics_key else None
+        self.metrics_require_key = metrics_require_key and self.enabled and self._metrics_key is None
 
     def protects(self, path: str) -> bool:
         if not self.enabled:
@@ -39,6 +41,13 @@ class ApiKeys:
         if path == "/v1" or path.startswith("/v1/"):
             return True
         return self.metrics_require_key and path == "/metrics"
+
+    def metrics_allowed(self, authorization: bytes | None) -> bool:
+        """Whether a /metrics request may read the metrics: always, unless the operator's key is set."""
+        if self._metrics_key is None:
+            return True
+        scheme, _, given = (authorization or b"").partition(b" ")
+        return scheme.lower() == b"bearer" and hmac.compare_digest(given.strip(), self._metrics_key)
 
     def principal(self, authorization: bytes | None) -> str | None:
         """The caller's principal, or None when the header holds no valid key (keys on)."""

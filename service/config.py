@@ -47,6 +47,9 @@ class Settings(BaseSettings):
         default_factory=list, description="comma-separated API keys; when set, /v1 needs "
                                           "'Authorization: Bearer <key>' and maps belong to the keys that upload them")
     metrics_require_key: bool = Field(False, description="with api_keys: /metrics needs a key too")
+    metrics_key: str | None = Field(None, description="the operator's key for /metrics: when set, /metrics "
+                                                      "needs 'Authorization: Bearer <it>' and no tenant key "
+                                                      "opens it (its totals span every tenant)")
     keep_alive_s: float = Field(5.0, gt=0, description="close an idle keep-alive connection after this many "
                                                        "seconds")
     client_timeout_s: float = Field(15.0, gt=0, description="a client must send its request headers, and then "

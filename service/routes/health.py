@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
@@ -34,9 +34,13 @@ async def readyz(state: State) -> JSONResponse:
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response,
             responses={200: {"content": {CONTENT_TYPE_LATEST: {}}},
-                       401: {"model": ErrorResponse, "description": "no valid API key (only with "
-                             "FUSION_API_KEYS and FUSION_METRICS_REQUIRE_KEY)"}})
-async def metrics(state: State) -> Response:
+                       401: {"model": ErrorResponse, "description": "no valid key (only with "
+                             "FUSION_METRICS_KEY, or FUSION_API_KEYS and FUSION_METRICS_REQUIRE_KEY)"}})
+async def metrics(request: Request, state: State) -> Response:
+    if not state.keys.metrics_allowed(request.headers.get("authorization", "").encode("latin-1")):
+        raise ApiError(401, "unauthorized", "/metrics needs the operator's key (FUSION_METRICS_KEY): send "
+                       "'Authorization: Bearer <key>'", field="authorization",
+                       headers={"WWW-Authenticate": 'Bearer realm="fusion-planner"'})
     m, pool = state.metrics, state.pool
     m.queue_depth.set(pool.queue_depth)
     m.busy.set(pool.busy)

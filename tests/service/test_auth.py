@@ -167,3 +167,20 @@ def test_keys_end_to_end_with_the_sdk_and_redis(redis_server: RedisServer, tmp_p
             owners = RedisMapStore(redis_server.url, ttl_s=60, local_bytes=1 << 20)._redis.smembers(
                 RedisMapStore.OWNERS + map_id)
             assert owners == {principal_of("key-a").encode(), principal_of("key-b").encode()}
+
+
+def test_an_operator_key_closes_metrics_to_every_tenant() -> None:
+    """/metrics totals span every tenant (a store count tells whether an upload added a map), so with the
+    operator's key set no tenant key opens it."""
+    app = create_app(Settings(workers=1, api_keys=["key-a"], metrics_key="operator-key"))
+    with TestClient(app) as c:
+        for headers in ({}, {"Authorization": "Bearer key-a"}, {"Authorization": "Bearer operator-ke"},
+                        {"Authorization": "Basic operator-key"}):
+            r = c.get("/metrics", headers=headers)
+            assert r.status_code == 401, headers
+            assert r.json()["error"]["code"] == "unauthorized" and r.headers["www-authenticate"].startswith("Bearer")
+        r = c.get("/metrics", headers={"Authorization": "Bearer operator-key"})
+        assert r.status_code == 200 and b"fusion_store_maps" in r.content
+        # the operator's key is not a tenant key
+        assert c.get("/v1/maps", headers={"Authorization": "Bearer operator-key"}).status_code == 401
+        assert c.get("/v1/maps", headers={"Authorization": "Bearer key-a"}).status_code == 200
