@@ -180,7 +180,7 @@ class AsyncPlanner(BasePlanner):
                     attempt += 1
                     continue
                 raise self._transport_error(call, exc, attempt + 1) from exc
-            if retry and self._should_retry(attempt, status=response.status_code):
+            if retry and self._should_retry(attempt, response=response):
                 delay = self._retry_delay(attempt, response)
                 await response.aclose()
                 await asyncio.sleep(delay)

@@ -26,7 +26,14 @@ import numpy as np
 from pydantic import ValidationError
 
 from ._png import encode_png
-from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, PlannerError, error_from_body
+from .errors import (
+    APIConnectionError,
+    APITimeoutError,
+    InvalidRequestError,
+    PlannerError,
+    error_from_body,
+    is_plan_timeout,
+)
 from .models import BatchResponse, Health, MapInfo, PlanOptions, PlanResponse, Readiness
 from .types import BatchResult, PlanResult
 
@@ -37,7 +44,9 @@ DEFAULT_MAX_RETRIES = 2
 __version__ = "0.1.0"
 USER_AGENT = f"fusion-planner-client/{__version__}"
 MAP_ID_RE = re.compile(r"^[0-9a-f]{32}$")
-RETRY_STATUSES = frozenset({503, 504})
+# 502/503: a replica restarting or overloaded; 504: a gateway that gave up waiting. Not our own 504
+# ``timeout``: the plan ran out of its deadline and would run out again (errors.is_plan_timeout).
+RETRY_STATUSES = frozenset({502, 503, 504})
 # Errors where the request cannot have been planned twice in a harmful way: every call of the API is
 # idempotent (planning is pure, uploads are keyed by content), so a dropped connection is retried too.
 RETRY_EXCEPTIONS: tuple[type[Exception], ...] = (httpx.NetworkError, httpx.RemoteProtocolError,
@@ -65,8 +74,9 @@ class RetryPolicy:
     max_backoff: float = 8.0
     max_retry_after: float = 60.0
 
-    def retry_status(self, status: int) -> bool:
-        return status in RETRY_STATUSES
+    def retry_status(self, status: int, body: Any = None) -> bool:
+        """``body``: the parsed JSON of the answer (None when it was not JSON)."""
+        return status in RETRY_STATUSES and not (status == 504 and is_plan_timeout(body))
 
     def retry_exception(self, exc: Exception) -> bool:
         return isinstance(exc, RETRY_EXCEPTIONS)
@@ -76,6 +86,13 @@ class RetryPolicy:
             return retry_after * (1 + 0.1 * random.random())
         base = min(self.max_backoff, self.initial_backoff * (2 ** attempt))
         return base * (1 - 0.5 * random.random())
+
+
+def _json_or_none(response: httpx.Response) -> Any:
+    try:
+        return response.json()
+    except ValueError:  # a proxy's HTML page, an empty body
+        return None
 
 
 def parse_retry_after(value: str | None) -> float | None:
@@ -357,12 +374,15 @@ class BasePlanner:
         return Call("GET", "/v1/plan/render", params=params, expect="bytes")
 
     # -- answers ---------------------------------------------------------------------------------------
-    def _should_retry(self, attempt: int, *, status: int | None = None, exc: Exception | None = None) -> bool:
+    def _should_retry(self, attempt: int, *, response: httpx.Response | None = None,
+                      exc: Exception | None = None) -> bool:
         if attempt >= self.retry.max_retries:
             return False
         if exc is not None:
             return self.retry.retry_exception(exc)
-        return status is not None and self.retry.retry_status(status)
+        if response is None or response.status_code not in RETRY_STATUSES:
+            return False
+        return self.retry.retry_status(response.status_code, _json_or_none(response))
 
     def _retry_delay(self, attempt: int, response: httpx.Response | None = None) -> float:
         after = parse_retry_after(response.headers.get("retry-after")) if response is not None else None

@@ -46,7 +46,7 @@ __all__ = [
     "PlanningError", "StartOutsideMapError", "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError",
     "NoPathError", "BudgetExceededError", "ServerError", "InternalServerError", "ServiceUnavailableError",
     "OverloadedError", "StoreUnavailableError", "GatewayTimeoutError", "PlanTimeoutError",
-    "error_class", "error_from_body",
+    "error_class", "error_from_body", "is_plan_timeout",
 ]
 
 
@@ -233,3 +233,10 @@ def error_from_body(status: int | None, body: Any, *, request_id: str | None = N
         message = f"HTTP {status}" + (f": {text[:200]}" if text else "")
     cls = error_class(code, status)
     return cls(message, code=code, status=status, request_id=request_id, details=details)
+
+
+def is_plan_timeout(body: Any) -> bool:
+    """Whether an error body is the service's own ``timeout`` (its deadline passed while planning), as opposed
+    to a gateway's 504, which has not our error shape."""
+    err = body.get("error") if isinstance(body, dict) else None
+    return isinstance(err, dict) and err.get("code") == PlanTimeoutError.default_code

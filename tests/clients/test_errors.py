@@ -61,11 +61,11 @@ def test_unknown_code_maps_by_status(client: SyncOrAsync, fake: FakeServer, stat
 
 
 def test_body_that_is_not_our_shape(client: SyncOrAsync, fake: FakeServer) -> None:
-    fake.queue("POST", "/v1/plan", httpx.Response(502, text="<html>Bad gateway</html>"))
+    fake.queue("POST", "/v1/plan", *[httpx.Response(502, text="<html>Bad gateway</html>")] * 3)
     with pytest.raises(E.ServerError) as info:
         client.plan(MAP_ID, (1, 2), (3, 4))
     assert info.value.code == "http_502" and "Bad gateway" in info.value.message
-    assert fake.count("POST", "/v1/plan") == 1  # 502 is not retried
+    assert fake.count("POST", "/v1/plan") == 3  # a gateway's 502 is retried (issue 14), then raised as is
 
 
 def test_request_id_from_header_when_body_has_none(client: SyncOrAsync, fake: FakeServer) -> None:

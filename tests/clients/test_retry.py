@@ -1,4 +1,5 @@
-"""Retries: exponential backoff with jitter on connection errors, 503 (honouring Retry-After) and 504 only."""
+"""Retries: exponential backoff with jitter on connection errors, 502, 503 (honouring Retry-After) and a gateway's
+504 only; never the service's own ``timeout`` 504 (the plan would run out of time again)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import time
 import httpx
 import pytest
 
-from clients import APIConnectionError, APITimeoutError, OverloadedError, RetryPolicy, errors
+from clients import APIConnectionError, APITimeoutError, OverloadedError, PlanTimeoutError, RetryPolicy, errors
 from clients._base import parse_retry_after
 
 from .support import FakeServer, SyncOrAsync, error
@@ -34,10 +35,60 @@ def test_503_with_retry_after_then_success(kind: str, fake: FakeServer) -> None:
     assert len(ids) == 1  # a retry is the same call: the same request id
 
 
-def test_504_is_retried(client: SyncOrAsync, fake: FakeServer) -> None:
-    fake.queue("POST", "/v1/plan", error(504, "timeout", "deadline passed"), error(504, "timeout"))
+GATEWAY_504 = [  # what nginx and other proxies answer when an upstream is too slow: not our error shape
+    lambda: httpx.Response(504, text="<html><head><title>504 Gateway Time-out</title></head></html>",
+                           headers={"Content-Type": "text/html"}),
+    lambda: httpx.Response(504),
+    lambda: httpx.Response(504, json={"message": "Endpoint request timed out"}),
+    lambda: error(504, "gateway_timeout", "upstream did not answer"),
+]
+
+
+@pytest.mark.parametrize("make", GATEWAY_504, ids=["html", "empty", "foreign-json", "other-code"])
+def test_gateway_504_is_retried(client: SyncOrAsync, fake: FakeServer, make) -> None:
+    fake.queue("POST", "/v1/plan", make(), make())
     assert client.plan(MAP_ID, (1, 2), (3, 4)).map_id == MAP_ID
     assert fake.count("POST", "/v1/plan") == 3
+
+
+def test_our_timeout_504_is_not_retried(client: SyncOrAsync, fake: FakeServer) -> None:
+    fake.queue("POST", "/v1/plan", *[error(504, "timeout", "deadline passed (request_timeout_s=30)")] * 3)
+    with pytest.raises(PlanTimeoutError, match="deadline passed") as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert info.value.status == 504 and info.value.code == "timeout"
+    assert fake.count("POST", "/v1/plan") == 1
+
+
+def test_gateway_504_then_our_timeout_stops_retrying(client: SyncOrAsync, fake: FakeServer) -> None:
+    fake.queue("POST", "/v1/plan", httpx.Response(504, text="Gateway Time-out"), error(504, "timeout"))
+    with pytest.raises(PlanTimeoutError):
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert fake.count("POST", "/v1/plan") == 2
+
+
+@pytest.mark.parametrize("make", [lambda: httpx.Response(502, text="<html>502 Bad Gateway</html>"),
+                                  lambda: error(503, "worker_crashed", "a worker died")],
+                         ids=["502-html", "503-json"])
+def test_502_and_503_are_retried(client: SyncOrAsync, fake: FakeServer, make) -> None:
+    fake.queue("POST", "/v1/plan", make(), make())
+    assert client.plan(MAP_ID, (1, 2), (3, 4)).map_id == MAP_ID
+    assert fake.count("POST", "/v1/plan") == 3
+
+
+def test_502_gives_up_after_max_retries(client: SyncOrAsync, fake: FakeServer) -> None:
+    fake.queue("POST", "/v1/plan", *[httpx.Response(502, text="Bad Gateway")] * 4)
+    with pytest.raises(errors.ServerError) as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert info.value.status == 502 and info.value.code == "http_502"
+    assert fake.count("POST", "/v1/plan") == 3
+
+
+def test_retry_policy_tells_the_504s_apart() -> None:
+    policy = RetryPolicy()
+    assert policy.retry_status(504, None) and policy.retry_status(504, {"error": {"code": "gateway_timeout"}})
+    assert not policy.retry_status(504, {"error": {"code": "timeout", "message": "deadline"}})
+    assert policy.retry_status(502) and policy.retry_status(503, {"error": {"code": "timeout"}})
+    assert not any(policy.retry_status(s) for s in (400, 404, 422, 500, 501))
 
 
 def test_503_gives_up_after_max_retries(client: SyncOrAsync, fake: FakeServer) -> None:
