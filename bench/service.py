@@ -1,73 +1,101 @@
-"""Service benchmark (issue 3): HTTP overhead over in-process planning, and throughput with 1 vs 2 workers.
+"""Service benchmark (issue 14: a thin service), driven by Debian's ``wrk``.
 
-    python bench/service.py            # prints the tables and writes the "service" section of docs/benchmarks.md
+    python bench/service.py                 # ~2 minutes; prints the tables, writes docs/benchmarks.md "service"
+    python bench/service.py --duration 2 --queries 20 --no-write     # a quick look
 
-Overhead: the 200 AR0500SR queries, one at a time over a keep-alive httpx client on 127.0.0.1, against a
-real ``fusion-planner serve``; minus the median in-process ``planner.plan`` time of the same queries in the
-same run (maps and distance fields cached on both sides). Throughput: the 200 Milan_1_1024 queries, closed
-loop, 4 concurrent clients, with ``--workers 1`` and ``--workers 2``.
+One run measures, on this machine:
+
+- in-process capacity: the AR0500SR .scen queries with ``planner.plan`` (second pass, caches warm), median
+  ms, and capacity = cores x 1000 / median (plans/s if every core planned);
+- a minimal FastAPI endpoint in its own uvicorn process (pydantic-validates the same JSON bodies, answers a
+  ready 7.8 KB JSON), on uvicorn's h11 and httptools protocols: what one Python event loop can serve;
+- ``fusion-planner serve --workers 2`` with AR0500SR uploaded, its queries cycled by a wrk Lua script
+  (POST /v1/plan with map_id), 8 connections: requests/s, latency percentiles, non-2xx answers, and CPU
+  time per request of the API process and of each worker (utime + stime from /proc/PID/stat, before/after);
+  the same at 1 connection for the median latency;
+- Milan_1_1024 with ``search=astar`` (tens of ms a plan: CPU-bound) with 1 and with 2 workers;
+
+and checks issue 14's targets as ratios within the run. Servers listen on 127.0.0.1 only, run in their own
+process groups and are always stopped; every wrk run is bounded by ``--duration``.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
-import socket
+import signal
 import statistics
-import subprocess
 import sys
-import threading
+import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from bench._report import ROOT, require_data, stamp, table, write_section  # noqa: E402
+from bench._report import require_data, stamp, table, write_section  # noqa: E402
+from bench._wrk import (  # noqa: E402
+    CpuMeter,
+    WrkMissing,
+    WrkResult,
+    free_port,
+    lua_script,
+    process,
+    run_wrk,
+    scen_queries,
+    service,
+    worker_pids,
+    wrk_binary,
+)
+
+CORES = 2  # the machine issue 14 measures on; capacity = CORES x 1000 / median ms
+CONNECTIONS = 8
+# issue 14's targets
+MIN_CAPACITY_FRACTION = 0.4
+MAX_API_CPU_MS = 0.5
+WORKER_CPU_SLACK_MS = 0.2
+LATENCY_SLACK_MS = 1.0
+MIN_SCALING = 1.6
 
 
-def queries(data: Path, name: str) -> list[tuple[list[int], list[int]]]:
-    rows = [ln.split("\t") for ln in (data / f"{name}.map.scen").read_text().splitlines()[1:] if ln.strip()]
-    return [([int(r[4]), int(r[5])], [int(r[6]), int(r[7])]) for r in rows]
+@dataclass
+class Load:
+    """One wrk run and the CPU it cost the server's processes."""
+
+    name: str
+    wrk: WrkResult
+    api_cpu_ms: float  # per request: the process tree minus the planner workers
+    worker_cpu_ms: list[float] = field(default_factory=list)  # per request, one entry per worker
+
+    @property
+    def workers_cpu_ms(self) -> float:
+        return sum(self.worker_cpu_ms)
 
 
-class Server:
-    """``fusion-planner serve`` in a subprocess on a free 127.0.0.1 port."""
+@dataclass
+class Results:
+    queries: int
+    duration_s: float
+    local_median_ms: float
+    local_mean_ms: float
+    loads: dict[str, Load]
+    load_average: tuple[str, str] = ("", "")
 
-    def __init__(self, workers: int) -> None:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        self.url = f"http://127.0.0.1:{port}"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-             "--workers", str(workers), "--log-level", "warning"], cwd=ROOT,
-            env={**os.environ, "FUSION_REQUEST_TIMEOUT_S": "120"})
-
-    def __enter__(self) -> str:
-        end = time.monotonic() + 120
-        with httpx.Client(base_url=self.url) as c:
-            while time.monotonic() < end:
-                try:
-                    if c.get("/readyz").status_code == 200:
-                        return self.url
-                except httpx.TransportError:
-                    pass
-                time.sleep(0.1)
-        raise RuntimeError("server did not become ready")
-
-    def __exit__(self, *exc: object) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+    @property
+    def capacity(self) -> float:
+        return CORES * 1000 / self.local_median_ms
 
 
 def in_process(data: Path, qs: list) -> list[float]:
+    """ms per ``planner.plan`` of each query, after a first pass that warms the kernels and caches (as the
+    service's workers hold the map and its distance field)."""
     import planner
 
     grid = planner.load_map(data / "AR0500SR.map")
-    planner.plan(grid, *qs[0])  # kernels and the distance field, as the service's warm-up and cache do
+    for start, goal in qs:
+        planner.plan(grid, start, goal)
     times = []
     for start, goal in qs:
         t0 = time.perf_counter()
@@ -76,103 +104,171 @@ def in_process(data: Path, qs: list) -> list[float]:
     return times
 
 
-def overhead(data: Path, qs: list) -> dict[str, float]:
-    local = in_process(data, qs)
-    with Server(workers=2) as url, httpx.Client(base_url=url, timeout=60) as c:
-        map_id = c.post("/v1/maps", files={"file": ("AR0500SR.map", (data / "AR0500SR.map").read_bytes())}
-                        ).json()["map_id"]
-        for start, goal in qs[:8]:  # both workers get the map and its field
-            c.post("/v1/plan", json={"map_id": map_id, "start": start, "goal": goal})
-        health = []
-        for _ in range(200):
-            t0 = time.perf_counter()
-            c.get("/healthz")
-            health.append((time.perf_counter() - t0) * 1000)
-        e2e, worker, sizes, app, pool = [], [], [], [], []
-        for start, goal in qs:
-            t0 = time.perf_counter()
-            r = c.post("/v1/plan", json={"map_id": map_id, "start": start, "goal": goal})
-            e2e.append((time.perf_counter() - t0) * 1000)
-            body = r.json()
-            worker.append(body["run_time_ms"])
-            sizes.append(len(r.content))
-            timing = dict(part.strip().split(";dur=") for part in r.headers["server-timing"].split(","))
-            app.append(float(timing["app"]))
-            pool.append(float(timing["pool"]))
-        gaps = [a - b for a, b in zip(e2e, worker)]
-    med = statistics.median
-    return {"local": med(local), "e2e": med(e2e), "worker": med(worker), "gap": med(gaps),
-            "health": med(health), "bytes": med(sizes), "app": med(app), "pool": med(pool),
-            "http": med(a - b for a, b in zip(e2e, app)), "ipc": med(p - w for p, w in zip(pool, worker)),
-            "handler": med(a - p for a, p in zip(app, pool))}
+def bodies(map_id: str, qs: list, options: dict | None = None) -> list[dict]:
+    return [{"map_id": map_id, "start": s, "goal": g, **({"options": options} if options else {})} for s, g in qs]
 
 
-def throughput(data: Path, qs: list, workers: int, options: dict, clients: int = 4) -> float:
-    with Server(workers=workers) as url:
-        with httpx.Client(base_url=url, timeout=120) as c:
-            map_id = c.post("/v1/maps", files={"file": ("m.map", (data / "Milan_1_1024.map").read_bytes())}
-                            ).json()["map_id"]
-            for start, goal in qs[:2 * workers]:
-                c.post("/v1/plan", json={"map_id": map_id, "start": start, "goal": goal, "options": options})
-        lock, todo, done = threading.Lock(), list(qs), [0]
-
-        def run() -> None:
-            with httpx.Client(base_url=url, timeout=120) as cc:
-                while True:
-                    with lock:
-                        if not todo:
-                            return
-                        start, goal = todo.pop()
-                    r = cc.post("/v1/plan", json={"map_id": map_id, "start": start, "goal": goal,
-                                                  "options": options})
-                    if r.status_code == 200:
-                        with lock:
-                            done[0] += 1
-
-        threads = [threading.Thread(target=run) for _ in range(clients)]
-        t0 = time.perf_counter()
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        return done[0] / (time.perf_counter() - t0)
+def drive(name: str, url: str, root_pid: int, script: Path, *, connections: int, duration_s: float,
+          workers: list[int] | None = None, warmup_s: float = 1.0) -> Load:
+    """A short warm-up run (every worker gets the map and its caches), then the measured run with CPU."""
+    run_wrk(url, script, connections=connections, duration_s=warmup_s)
+    meter = CpuMeter(root_pid, workers or [])
+    meter.start()
+    result = run_wrk(url, script, connections=connections, duration_s=duration_s)
+    api_s, per_worker = meter.stop()
+    n = max(result.requests, 1)
+    return Load(name, result, api_s * 1000 / n, [per_worker[p] * 1000 / n for p in workers or []])
 
 
-def main() -> None:
+def upload(url: str, path: Path) -> str:
+    with httpx.Client(base_url=url, timeout=120) as c:
+        r = c.post("/v1/maps", files={"file": (path.name, path.read_bytes())})
+        r.raise_for_status()
+        return r.json()["map_id"]
+
+
+def minimal_endpoint(workdir: Path, script: Path, http: str, duration_s: float) -> Load:
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    cmd = [sys.executable, "-m", "uvicorn", "bench._minimal_app:app", "--host", "127.0.0.1", "--port", str(port),
+           "--http", http, "--log-level", "warning", "--no-access-log"]
+    with process(cmd, url, "/healthz", workdir / f"minimal-{http}.log") as proc:
+        return drive(f"minimal FastAPI endpoint, {http}, {CONNECTIONS} conn", url, proc.pid, script,
+                     connections=CONNECTIONS, duration_s=duration_s)
+
+
+def write_script(workdir: Path, name: str, body_list: list[dict]) -> Path:
+    path = workdir / f"{name}.lua"
+    path.write_text(lua_script(body_list))
+    return path
+
+
+def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None,
+            workdir: Path | None = None) -> Results:
+    """The whole benchmark; ``n_queries`` cuts each map's .scen list (None: all of them)."""
+    wrk_binary()  # fail before starting anything
+    with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
+        work = workdir or Path(tmp)
+        ar = scen_queries(data, "AR0500SR")[:n_queries]
+        milan = scen_queries(data, "Milan_1_1024")[:n_queries]
+        load_start = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+        local = in_process(data, ar)
+        loads: dict[str, Load] = {}
+        # the reference gets the same bodies (a well-formed map_id; it plans nothing)
+        ref = write_script(work, "minimal", bodies("0" * 32, ar))
+        for http in ("h11", "httptools"):
+            loads[f"minimal-{http}"] = minimal_endpoint(work, ref, http, duration_s)
+        with service(work, workers=2) as (url, proc):
+            map_id = upload(url, data / "AR0500SR.map")
+            script = write_script(work, "ar0500sr", bodies(map_id, ar))
+            pids = worker_pids(url, proc.pid)
+            loads["service-8"] = drive(f"service, 2 workers, AR0500SR, {CONNECTIONS} conn", url, proc.pid, script,
+                                       connections=CONNECTIONS, duration_s=duration_s, workers=pids)
+            loads["service-1"] = drive("service, 2 workers, AR0500SR, 1 conn", url, proc.pid, script,
+                                       connections=1, duration_s=duration_s, workers=pids)
+        for workers in (1, 2):
+            with service(work, workers=workers) as (url, proc):
+                map_id = upload(url, data / "Milan_1_1024.map")
+                script = write_script(work, f"milan-{workers}", bodies(map_id, milan, {"search": "astar"}))
+                loads[f"milan-{workers}"] = drive(
+                    f"service, {workers} worker{'s' * (workers > 1)}, Milan_1_1024 search=astar, {CONNECTIONS} conn",
+                    url, proc.pid, script, connections=CONNECTIONS, duration_s=duration_s,
+                    workers=worker_pids(url, proc.pid), warmup_s=2.0)
+        load_end = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    return Results(len(ar), duration_s, statistics.median(local), statistics.fmean(local), loads,
+                   (load_start, load_end))
+
+
+# -- report --------------------------------------------------------------------------------------------
+def main_rows(r: Results) -> list[list[object]]:
+    rows: list[list[object]] = [
+        ["in-process planner.plan, 1 core (median)", 1000 / r.local_median_ms, r.local_median_ms, "", "", "", "",
+         ""],
+        [f"in-process capacity, {CORES} cores ({CORES} x 1000 / median)", r.capacity, "", "", "", "", "", ""],
+    ]
+    for load in r.loads.values():
+        w = load.wrk
+        workers = " + ".join(f"{v:.3g}" for v in load.worker_cpu_ms) if load.worker_cpu_ms else "-"
+        rows.append([load.name, w.rps, w.p50_ms, w.p90_ms, w.p99_ms, w.non_2xx + w.socket_errors,
+                     load.api_cpu_ms, workers])
+    return rows
+
+
+MAIN_HEADERS = ["measure", "requests/s", "p50 ms", "p90 ms", "p99 ms", "non-2xx + socket errors",
+                "API CPU ms/req", "worker CPU ms/req"]
+
+
+def targets(r: Results) -> list[list[object]]:
+    s8, s1, m1, m2 = (r.loads[k] for k in ("service-8", "service-1", "milan-1", "milan-2"))
+    rows = []
+
+    def add(name: str, measured: float, bound: float, ok: bool, unit: str) -> None:
+        rows.append([name, f"{measured:.3g} {unit}", f"{bound:.3g} {unit}", "PASS" if ok else "MISS"])
+
+    frac = s8.wrk.rps / r.capacity
+    add("1. throughput / in-process capacity (2 workers, 8 conn)", frac, MIN_CAPACITY_FRACTION,
+        frac >= MIN_CAPACITY_FRACTION, "x")
+    add("2a. API-process CPU per request", s8.api_cpu_ms, MAX_API_CPU_MS, s8.api_cpu_ms <= MAX_API_CPU_MS, "ms")
+    bound = r.local_mean_ms + WORKER_CPU_SLACK_MS
+    add("2b. worker CPU per request (all workers) vs in-process mean + 0.2 ms", s8.workers_cpu_ms, bound,
+        s8.workers_cpu_ms <= bound, "ms")
+    bound = r.local_median_ms + LATENCY_SLACK_MS
+    add("3. median latency at 1 conn vs in-process median + 1 ms", s1.wrk.p50_ms, bound, s1.wrk.p50_ms <= bound,
+        "ms")
+    ratio = m2.wrk.rps / m1.wrk.rps if m1.wrk.rps else 0.0
+    add("4. Milan search=astar, 2 workers / 1 worker", ratio, MIN_SCALING, ratio >= MIN_SCALING, "x")
+    return rows
+
+
+def render(r: Results, command: str) -> str:
+    md = "## Service (issue 14: a thin service, driven by wrk)\n\n" + stamp(command)
+    md += (f"Load average at the start / end: {r.load_average[0]} / {r.load_average[1]} (the 2 cores are shared "
+           "with other work: figures move by tens of percent between runs; the targets are ratios within one "
+           "run)\n\n")
+    md += (f"{r.queries} AR0500SR .scen queries cycled by a wrk Lua script (POST /v1/plan JSON with map_id), "
+           f"wrk -t1, {r.duration_s:g} s per run after a 1 s warm-up, 127.0.0.1; Milan_1_1024: its .scen queries "
+           "with options search=astar. CPU per request: utime + stime from /proc/PID/stat before/after, the "
+           "API process (the server's process tree minus the planner workers) and each worker by pid. "
+           "uvicorn's event loop: its default (uvloop when installed).\n\n")
+    md += table(MAIN_HEADERS, main_rows(r))
+    md += f"\nIn-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request is a mean).\n\n"
+    md += "Issue 14's targets (ratios within this run):\n\n"
+    md += table(["target", "measured", "bound", "result"], targets(r))
+    return md
+
+
+def _exit_on_sigterm() -> None:
+    """A SIGTERM unwinds (every server's ``finally`` stops its process group) instead of killing us."""
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=8.0, help="seconds per measured wrk run (default 8)")
+    ap.add_argument("--queries", type=int, default=None, help="use only the first N .scen queries of each map")
+    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    args = ap.parse_args(argv)
+    if not 1 <= args.duration <= 120:
+        ap.error(f"--duration must be within 1..120 s, got {args.duration}")
+    try:
+        wrk_binary()
+    except WrkMissing as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    _exit_on_sigterm()
     data = require_data()
-    o = overhead(data, queries(data, "AR0500SR"))
-    milan = queries(data, "Milan_1_1024")
-    # default options (JPS: ~1-2 ms a plan, so HTTP dominates) and plain A* (tens of ms: CPU-bound)
-    configs = [("default (jps)", {}), ("search=astar", {"search": "astar"})]
-    tps = {name: (throughput(data, milan, 1, opts), throughput(data, milan, 2, opts)) for name, opts in configs}
-    tp1, tp2 = tps["search=astar"]
-    over = o["e2e"] - o["local"]
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    md = "## Service (issue 3)\n\n" + stamp("python bench/service.py") + f"Load average at the end: {load}\n\n"
-    md += "Overhead: 200 AR0500SR queries, sequential, keep-alive client on 127.0.0.1, 2 workers, map and " \
-          "distance field cached.\n\n"
-    md += table(["measure", "median ms"], [
-        ["in-process planner.plan", o["local"]],
-        ["POST /v1/plan end to end", o["e2e"]],
-        ["**service overhead** (end to end - in-process; target <= 3)", over],
-        ["planning inside the worker (run_time_ms)", o["worker"]],
-        ["end to end - run_time_ms (the overhead of each request)", o["gap"]],
-        ["  HTTP client + uvicorn + middleware (end to end - handler, Server-Timing app)", o["http"]],
-        ["  handler: validation, store lookup, JSON encoding (app - pool)", o["handler"]],
-        ["  pool: pipe send, worker wake-up, pickling, reply (pool - plan)", o["ipc"]],
-        ["reference: GET /healthz round trip", o["health"]],
-        ["response size, bytes", o["bytes"]],
-    ])
-    md += "\nThroughput: 200 Milan_1_1024 queries, closed loop, 4 concurrent clients.\n\n"
-    md += table(["options", "1 worker, plans/s", "2 workers, plans/s", "scaling"],
-                [[name, a, b, b / a] for name, (a, b) in tps.items()])
-    md += f"\nTargets: overhead <= 3 ms ({'met' if over <= 3 else 'NOT met'}), scaling >= 1.5x on the " \
-          f"CPU-bound load, search=astar ({'met' if tp2 / tp1 >= 1.5 else 'NOT met'}). With the default " \
-          "options a Milan plan takes ~1-2 ms, less than the HTTP work around it, so the single event-loop " \
-          "process and the 4 client threads, not the workers, share the 2 cores and bound the scaling.\n"
+    results = measure(data, duration_s=args.duration, n_queries=args.queries)
+    command = "python bench/service.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+    md = render(results, command)
     print(md)
-    print("wrote", write_section("benchmarks.md", "service", md))
+    if not args.no_write:
+        print("wrote", write_section("benchmarks.md", "service", md), file=sys.stderr)
+    return 0
+
+
+def finite_positive(x: float) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
