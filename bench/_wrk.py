@@ -171,6 +171,30 @@ def service(workdir: Path, workers: int, env: dict[str, str] | None = None, port
         yield url, proc
 
 
+@contextlib.contextmanager
+def redis_server(workdir: Path) -> Iterator[str]:
+    """Debian's redis-server on 127.0.0.1 without persistence (its URL), always stopped."""
+    binary = shutil.which("redis-server")
+    if not binary:
+        raise RuntimeError("redis-server is not installed (apt-get install redis-server)")
+    port = free_port()
+    proc = subprocess.Popen([binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+                             "--dir", str(workdir)], stdout=subprocess.DEVNULL, start_new_session=True)
+    try:
+        end = time.monotonic() + 10
+        while True:
+            with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2) as s:
+                s.sendall(b"PING\r\n")
+                if s.recv(16).startswith(b"+PONG"):
+                    break
+            if time.monotonic() > end or proc.poll() is not None:
+                raise RuntimeError("redis-server did not start")
+            time.sleep(0.05)
+        yield f"redis://127.0.0.1:{port}/0"
+    finally:
+        stop_group(proc)
+
+
 def cpu_ticks(pid: int) -> int:
     """utime + stime of one process, in clock ticks (0 when it is gone)."""
     try:
@@ -211,8 +235,15 @@ def worker_pids(url: str, root_pid: int) -> list[int]:
     return [p for p in descendants(root_pid) if p != root_pid]
 
 
+def machine_busy_ticks() -> int:
+    """Busy clock ticks of all cores (/proc/stat's cpu line less idle and iowait)."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return sum(fields[:8]) - fields[3] - fields[4]
+
+
 class CpuMeter:
-    """CPU seconds of a process tree between start() and stop(), split into the workers and the rest."""
+    """CPU seconds of a process tree between start() and stop(), split into the workers and the rest, and
+    the busy time of the rest of the machine (wrk and whatever else shares it)."""
 
     def __init__(self, root_pid: int, workers: list[int]) -> None:
         self.root_pid, self.workers = root_pid, workers
@@ -222,10 +253,13 @@ class CpuMeter:
 
     def start(self) -> None:
         self._before = self._sample()
+        self._machine = machine_busy_ticks()
 
-    def stop(self) -> tuple[float, dict[int, float]]:
-        """(seconds of the non-worker processes, {worker pid: seconds})."""
+    def stop(self) -> tuple[float, dict[int, float], float]:
+        """(seconds of the non-worker processes, {worker pid: seconds}, seconds of everything else)."""
         after = self._sample()
+        machine = (machine_busy_ticks() - self._machine) / CLK_TCK
         delta = {p: (after.get(p, 0) - self._before.get(p, 0)) / CLK_TCK for p in after}
         api = sum(v for p, v in delta.items() if p not in self.workers)
-        return api, {p: delta.get(p, 0.0) for p in self.workers}
+        workers = {p: delta.get(p, 0.0) for p in self.workers}
+        return api, workers, max(0.0, machine - api - sum(workers.values()))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import resource
 import signal
 import statistics
 import sys
@@ -68,6 +69,8 @@ class Load:
     wrk: WrkResult
     api_cpu_ms: float  # per request: the process tree minus the planner workers
     worker_cpu_ms: list[float] = field(default_factory=list)  # per request, one entry per worker
+    wrk_cores: float = 0.0  # the load generator's own CPU during the run, in busy cores
+    others_cores: float = 0.0  # the rest of the machine (other work on it) during the run, in busy cores
 
     @property
     def workers_cpu_ms(self) -> float:
@@ -113,11 +116,15 @@ def drive(name: str, url: str, root_pid: int, script: Path, *, connections: int,
     """A short warm-up run (every worker gets the map and its caches), then the measured run with CPU."""
     run_wrk(url, script, connections=connections, duration_s=warmup_s)
     meter = CpuMeter(root_pid, workers or [])
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)  # wrk, once it has been waited for
     meter.start()
     result = run_wrk(url, script, connections=connections, duration_s=duration_s)
-    api_s, per_worker = meter.stop()
-    n = max(result.requests, 1)
-    return Load(name, result, api_s * 1000 / n, [per_worker[p] * 1000 / n for p in workers or []])
+    api_s, per_worker, rest_s = meter.stop()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wrk_s = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
+    n, secs = max(result.requests, 1), max(result.duration_s, 1e-9)
+    return Load(name, result, api_s * 1000 / n, [per_worker[p] * 1000 / n for p in workers or []],
+                wrk_s / secs, max(0.0, rest_s - wrk_s) / secs)
 
 
 def upload(url: str, path: Path) -> str:
@@ -183,19 +190,21 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
 def main_rows(r: Results) -> list[list[object]]:
     rows: list[list[object]] = [
         ["in-process planner.plan, 1 core (median)", 1000 / r.local_median_ms, r.local_median_ms, "", "", "", "",
+         "", "", ""],
+        [f"in-process capacity, {CORES} cores ({CORES} x 1000 / median)", r.capacity, "", "", "", "", "", "", "",
          ""],
-        [f"in-process capacity, {CORES} cores ({CORES} x 1000 / median)", r.capacity, "", "", "", "", "", ""],
     ]
     for load in r.loads.values():
         w = load.wrk
         workers = " + ".join(f"{v:.3g}" for v in load.worker_cpu_ms) if load.worker_cpu_ms else "-"
         rows.append([load.name, w.rps, w.p50_ms, w.p90_ms, w.p99_ms, w.non_2xx + w.socket_errors,
-                     load.api_cpu_ms, workers])
+                     load.api_cpu_ms, workers, load.wrk_cores, load.others_cores])
     return rows
 
 
 MAIN_HEADERS = ["measure", "requests/s", "p50 ms", "p90 ms", "p99 ms", "non-2xx + socket errors",
-                "API CPU ms/req", "worker CPU ms/req"]
+                "API CPU ms/req", "worker CPU ms/req", "wrk, cores",
+                "others, cores"]
 
 
 def targets(r: Results) -> list[list[object]]:
@@ -231,7 +240,9 @@ def render(r: Results, command: str) -> str:
            "API process (the server's process tree minus the planner workers) and each worker by pid. "
            "uvicorn's event loop: its default (uvloop when installed).\n\n")
     md += table(MAIN_HEADERS, main_rows(r))
-    md += f"\nIn-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request is a mean).\n\n"
+    md += (f"\nIn-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request is a mean). \"wrk\": "
+           "the load generator's CPU (getrusage); \"others\": busy cores outside the server and wrk during the "
+           "run (/proc/stat): other work on the shared machine, CPU the server could not have.\n\n")
     md += "Issue 14's targets (ratios within this run):\n\n"
     md += table(["target", "measured", "bound", "result"], targets(r))
     return md

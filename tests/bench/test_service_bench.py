@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import shutil
 from pathlib import Path
@@ -47,6 +48,8 @@ def test_every_load_ran_without_errors(results: bench.Results) -> None:
         for v in (w.rps, w.p50_ms, w.p90_ms, w.p99_ms, w.max_ms, load.api_cpu_ms):
             assert _finite_positive(v), (key, load)
         assert w.p50_ms <= w.p90_ms <= w.p99_ms <= w.max_ms, (key, w)
+        assert 0 <= load.others_cores <= 2 * (os.cpu_count() or 1), load
+        assert 0 < load.wrk_cores <= 2 * (os.cpu_count() or 1), load
     for key, workers in (("service-8", 2), ("milan-1", 1), ("milan-2", 2)):
         load = results.loads[key]
         assert len(load.worker_cpu_ms) == workers, load  # the workers were found by pid

@@ -1,0 +1,106 @@
+"""Through the load balancer (issue 14): deploy/nginx.conf rendered for local ports in front of 1 or 2
+``fusion-planner serve`` replicas sharing one redis-server, AR0500SR's .scen queries cycled by wrk through
+nginx, 8 connections.
+
+    python bench/lb.py                   # ~1 minute; prints the table, writes docs/benchmarks.md "load-balancer"
+    python bench/lb.py --duration 2 --no-write
+
+Configurations: 1 replica with 1 worker, 1 replica with 2 workers, 2 replicas with 1 worker each (the same
+planner workers as the second, but two API processes). All on 127.0.0.1, every process stopped afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import sys
+import tempfile
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench._report import require_data, stamp, table, write_section  # noqa: E402
+from bench._wrk import (  # noqa: E402
+    WrkMissing,
+    free_port,
+    lua_script,
+    redis_server,
+    run_wrk,
+    scen_queries,
+    service,
+    wrk_binary,
+)
+from deploy import local  # noqa: E402
+
+CONFIGS = [("1 replica x 1 worker", 1, 1), ("1 replica x 2 workers", 1, 2), ("2 replicas x 1 worker", 2, 1)]
+CONNECTIONS = 8
+
+
+def run_config(data: Path, workdir: Path, replicas: int, workers: int, duration_s: float) -> dict:
+    with contextlib.ExitStack() as stack:
+        redis_url = stack.enter_context(redis_server(workdir))
+        urls = [stack.enter_context(service(workdir, workers, env={"FUSION_REDIS_URL": redis_url}))[0]
+                for _ in range(replicas)]
+        upstreams = [u.removeprefix("http://") for u in urls]
+        lb = stack.enter_context(local.nginx(upstreams, free_port()))
+        with httpx.Client(base_url=lb.url, timeout=120) as c:
+            r = c.post("/v1/maps", files={"file": ("AR0500SR.map", (data / "AR0500SR.map").read_bytes())})
+            r.raise_for_status()
+            map_id = r.json()["map_id"]
+        script = workdir / f"lb-{replicas}-{workers}.lua"
+        script.write_text(lua_script([{"map_id": map_id, "start": s, "goal": g}
+                                      for s, g in scen_queries(data, "AR0500SR")]))
+        run_wrk(lb.url, script, connections=CONNECTIONS, duration_s=1)  # warm-up: every worker gets the map
+        lb.access_log.write_text("")
+        result = run_wrk(lb.url, script, connections=CONNECTIONS, duration_s=duration_s)
+        served = [e.upstreams[-1] for e in local.read_access_log(lb.access_log) if e.status == 200 and e.upstreams]
+        shares = " / ".join(f"{served.count(u) / max(len(served), 1):.0%}" for u in upstreams)
+        return {"result": result, "shares": shares}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=8.0, help="seconds per measured wrk run (default 8)")
+    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    args = ap.parse_args(argv)
+    try:
+        wrk_binary()
+    except WrkMissing as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if local.nginx_binary() is None:
+        print("error: nginx is not installed (apt-get install nginx-light)", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    data = require_data()
+    load_start = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-lb-") as tmp:
+        for name, replicas, workers in CONFIGS:
+            out = run_config(data, Path(tmp), replicas, workers, args.duration)
+            w = out["result"]
+            rows.append([name, w.rps, w.p50_ms, w.p99_ms, w.non_2xx + w.socket_errors, out["shares"]])
+    load_end = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    command = "python bench/lb.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+    md = "## Through the load balancer (issue 14)\n\n" + stamp(command)
+    md += (f"Load average at the start / end: {load_start} / {load_end} (a shared 2-core machine: nginx, the "
+           "replicas, redis-server and wrk all share the same 2 cores)\n\n")
+    md += (f"deploy/nginx.conf rendered for 127.0.0.1 ports (deploy/local.py), replicas sharing one redis-server, "
+           f"AR0500SR's 200 .scen queries cycled by wrk through nginx, {CONNECTIONS} connections, "
+           f"{args.duration:g} s after a 1 s warm-up. Stopping a replica mid-run (SIGTERM and SIGKILL) loses no "
+           "request: tests/deploy/test_lb.py.\n\n")
+    md += table(["topology", "requests/s", "p50 ms", "p99 ms", "non-2xx + socket errors", "served by each replica"],
+                rows)
+    base = rows[0][1]
+    md += "\n" + ", ".join(f"{r[0]}: {r[1] / base:.2f}x" for r in rows[1:]) + f" the throughput of {rows[0][0]}.\n"
+    print(md)
+    if not args.no_write:
+        print("wrote", write_section("benchmarks.md", "load-balancer", md), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
