@@ -1,5 +1,5 @@
-"""The SDK needs only httpx, pydantic and numpy: ``import clients`` works where the service's and the
-planner's dependencies cannot be imported."""
+"""The SDK needs only httpx, pydantic, numpy and Pillow: ``import clients`` works where the service's and
+the planner's dependencies (OpenCV, numba, ...) cannot be imported, and its PNG goes through Pillow."""
 
 from __future__ import annotations
 
@@ -51,6 +51,8 @@ SCRIPT = textwrap.dedent("""
     planner = Planner("http://x.test", http_client=httpx.Client(transport=httpx.MockTransport(handler)))
     assert planner.health().status == "ok"
     assert planner.upload_map(np.ones((3, 4), bool)).map_id == "ab" * 16
+    assert "PIL.PngImagePlugin" in sys.modules  # the array was PNG-encoded by Pillow, not by OpenCV
+    assert (clients.decode_png(clients.encode_png(np.eye(3, dtype=bool))) == np.eye(3) * 255).all()
     try:
         planner.plan(np.ones((3, 4), bool), (0, 0), (3, 2))
     except NoPathError as exc:
