@@ -225,14 +225,32 @@ def descendants(pid: int) -> list[int]:
 
 
 def worker_pids(url: str, root_pid: int) -> list[int]:
-    """The planner workers: from /v1/_debug/workers, else the root's descendants that are not the root."""
+    """The planner workers: from /v1/_debug/workers, else the leaves of the root's process tree that are not
+    multiprocessing's resource tracker (a forkserver has the workers below it, so it is no leaf)."""
     with contextlib.suppress(httpx.HTTPError, KeyError, ValueError, TypeError):
         r = httpx.get(url + "/v1/_debug/workers", timeout=5)
         if r.status_code == 200:
             pids = [int(p) for p in r.json()["pids"] if p]
             if pids:
                 return pids
-    return [p for p in descendants(root_pid) if p != root_pid]
+    tree = descendants(root_pid)
+    parents = {_ppid(p) for p in tree}
+    return [p for p in tree if p != root_pid and p not in parents and b"resource_tracker" not in _cmdline(p)]
+
+
+def _ppid(pid: int) -> int:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0
+    return int(stat[stat.rindex(")") + 2:].split()[1])
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
 
 
 def machine_busy_ticks() -> int:
