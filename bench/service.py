@@ -22,7 +22,6 @@ process groups and are always stopped; every wrk run is bounded by ``--duration`
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import resource
 import signal
@@ -275,10 +274,6 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_write:
         print("wrote", write_section("benchmarks.md", "service", md), file=sys.stderr)
     return 0
-
-
-def finite_positive(x: float) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
 if __name__ == "__main__":
