@@ -24,8 +24,12 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench._report import require_data, stamp, table, write_section  # noqa: E402
 from bench._wrk import (  # noqa: E402
+    CLK_TCK,
     WrkMissing,
+    cpu_ticks,
+    descendants,
     free_port,
+    machine_busy_ticks,
     lua_script,
     redis_server,
     run_wrk,
@@ -39,15 +43,20 @@ CONFIGS = [("1 replica x 1 worker", 1, 1), ("1 replica x 2 workers", 1, 2), ("2 
 CONNECTIONS = 8
 
 
+def _tree_ticks(roots: list[int]) -> int:
+    return sum(cpu_ticks(p) for root in roots for p in descendants(root))
+
+
 def run_config(data: Path, workdir: Path, replicas: int, workers: int, duration_s: float, repeat: int) -> dict:
     """The best of ``repeat`` measured runs (the one with the most requests/s: the least disturbed by the rest
     of a shared machine)."""
     with contextlib.ExitStack() as stack:
         redis_url = stack.enter_context(redis_server(workdir))
-        urls = [stack.enter_context(service(workdir, workers, env={"FUSION_REDIS_URL": redis_url}))[0]
-                for _ in range(replicas)]
-        upstreams = [u.removeprefix("http://") for u in urls]
+        servers = [stack.enter_context(service(workdir, workers, env={"FUSION_REDIS_URL": redis_url}))
+                   for _ in range(replicas)]
+        upstreams = [u.removeprefix("http://") for u, _ in servers]
         lb = stack.enter_context(local.nginx(upstreams, free_port()))
+        ours = [proc.pid for _, proc in servers] + [lb.proc.pid]
         with httpx.Client(base_url=lb.url, timeout=120) as c:
             r = c.post("/v1/maps", files={"file": ("AR0500SR.map", (data / "AR0500SR.map").read_bytes())})
             r.raise_for_status()
@@ -59,14 +68,17 @@ def run_config(data: Path, workdir: Path, replicas: int, workers: int, duration_
         best = None
         for _ in range(repeat):
             lb.access_log.write_text("")
+            busy, mine = machine_busy_ticks(), _tree_ticks(ours)
             result = run_wrk(lb.url, script, connections=CONNECTIONS, duration_s=duration_s)
+            # other work on the machine: busy cores outside nginx, the replicas (and wrk, which is small)
+            others = ((machine_busy_ticks() - busy) - (_tree_ticks(ours) - mine)) / CLK_TCK / result.duration_s
             log = local.read_access_log(lb.access_log)
             if best is None or result.rps > best[0].rps:
-                best = (result, log)
-        result, log = best
+                best = (result, log, max(0.0, others))
+        result, log, others = best
         served = [e.upstreams[-1] for e in log if e.status == 200 and e.upstreams]
         shares = " / ".join(f"{served.count(u) / max(len(served), 1):.0%}" for u in upstreams)
-        return {"result": result, "shares": shares}
+        return {"result": result, "shares": shares, "others": others}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, replicas, workers in CONFIGS:
             out = run_config(data, Path(tmp), replicas, workers, args.duration, max(1, args.repeat))
             w = out["result"]
-            rows.append([name, w.rps, w.p50_ms, w.p99_ms, w.non_2xx + w.socket_errors, out["shares"]])
+            rows.append([name, w.rps, w.p50_ms, w.p99_ms, w.non_2xx + w.socket_errors, out["shares"],
+                         f"{out['others']:.2f}"])
     load_end = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     command = "python bench/lb.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
     md = "## Through the load balancer (issue 14)\n\n" + stamp(command)
@@ -101,10 +114,13 @@ def main(argv: list[str] | None = None) -> int:
            f"AR0500SR's 200 .scen queries cycled by wrk through nginx, {CONNECTIONS} connections, "
            f"{args.duration:g} s after a 1 s warm-up, best of {max(1, args.repeat)} runs. Stopping a replica mid-run (SIGTERM and SIGKILL) loses no "
            "request: tests/deploy/test_lb.py.\n\n")
-    md += table(["topology", "requests/s", "p50 ms", "p99 ms", "non-2xx + socket errors", "served by each replica"],
+    md += table(["topology", "requests/s", "p50 ms", "p99 ms", "non-2xx + socket errors", "served by each replica",
+                 "others, cores"],
                 rows)
     base = rows[0][1]
     md += "\n" + ", ".join(f"{r[0]}: {r[1] / base:.2f}x" for r in rows[1:]) + f" the throughput of {rows[0][0]}.\n"
+    md += ("\n\"others\": busy cores of other work (and wrk) during the kept run (/proc/stat less nginx and the "
+           "replicas): CPU the stack could not have.\n")
     print(md)
     if not args.no_write:
         print("wrote", write_section("benchmarks.md", "load-balancer", md), file=sys.stderr)

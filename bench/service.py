@@ -58,6 +58,7 @@ MAX_API_CPU_MS = 0.5
 WORKER_CPU_SLACK_MS = 0.2
 LATENCY_SLACK_MS = 1.0
 MIN_SCALING = 1.6
+DISTURBED_CORES = 0.25  # busy cores of other work above which a verdict is flagged
 
 
 @dataclass
@@ -210,22 +211,29 @@ def targets(r: Results) -> list[list[object]]:
     s8, s1, m1, m2 = (r.loads[k] for k in ("service-8", "service-1", "milan-1", "milan-2"))
     rows = []
 
-    def add(name: str, measured: float, bound: float, ok: bool, unit: str) -> None:
-        rows.append([name, f"{measured:.3g} {unit}", f"{bound:.3g} {unit}", "PASS" if ok else "MISS"])
+    def add(name: str, measured: float, bound: float, ok: bool, unit: str, *used: Load) -> None:
+        # a verdict on a machine that other work kept busy says little: show how busy, flag it
+        others = max(u.others_cores for u in used)
+        verdict = ("PASS" if ok else "MISS") + (" (disturbed)" if others > DISTURBED_CORES else "")
+        rows.append([name, f"{measured:.3g} {unit}", f"{bound:.3g} {unit}", f"{others:.2f}", verdict])
 
     frac = s8.wrk.rps / r.capacity
     add("1. throughput / in-process capacity (2 workers, 8 conn)", frac, MIN_CAPACITY_FRACTION,
-        frac >= MIN_CAPACITY_FRACTION, "x")
-    add("2a. API-process CPU per request", s8.api_cpu_ms, MAX_API_CPU_MS, s8.api_cpu_ms <= MAX_API_CPU_MS, "ms")
+        frac >= MIN_CAPACITY_FRACTION, "x", s8)
+    add("2a. API-process CPU per request", s8.api_cpu_ms, MAX_API_CPU_MS, s8.api_cpu_ms <= MAX_API_CPU_MS, "ms",
+        s8)
     bound = r.local_mean_ms + WORKER_CPU_SLACK_MS
     add("2b. worker CPU per request (all workers) vs in-process mean + 0.2 ms", s8.workers_cpu_ms, bound,
-        s8.workers_cpu_ms <= bound, "ms")
+        s8.workers_cpu_ms <= bound, "ms", s8)
     bound = r.local_median_ms + LATENCY_SLACK_MS
     add("3. median latency at 1 conn vs in-process median + 1 ms", s1.wrk.p50_ms, bound, s1.wrk.p50_ms <= bound,
-        "ms")
+        "ms", s1)
     ratio = m2.wrk.rps / m1.wrk.rps if m1.wrk.rps else 0.0
-    add("4. Milan search=astar, 2 workers / 1 worker", ratio, MIN_SCALING, ratio >= MIN_SCALING, "x")
+    add("4. Milan search=astar, 2 workers / 1 worker", ratio, MIN_SCALING, ratio >= MIN_SCALING, "x", m1, m2)
     return rows
+
+
+TARGET_HEADERS = ["target", "measured", "bound", "others, cores", "result"]
 
 
 def render(r: Results, command: str) -> str:
@@ -243,7 +251,9 @@ def render(r: Results, command: str) -> str:
            "the load generator's CPU (getrusage); \"others\": busy cores outside the server and wrk during the "
            "run (/proc/stat): other work on the shared machine, CPU the server could not have.\n\n")
     md += "Issue 14's targets (ratios within this run):\n\n"
-    md += table(["target", "measured", "bound", "result"], targets(r))
+    md += table(TARGET_HEADERS, targets(r))
+    md += (f"\n\"(disturbed)\": other work used more than {DISTURBED_CORES:g} of the {CORES} cores during the run(s) "
+           "the target is judged on (column \"others\"), so the verdict is not the service's alone.\n")
     return md
 
 

@@ -68,7 +68,7 @@ def test_tables_have_every_row_and_a_verdict_per_target(results: bench.Results) 
         assert numbers and all(math.isfinite(v) and v >= 0 for v in numbers), line
     for target in TARGETS:
         line = next((ln for ln in lines if ln.startswith(f"| {target}")), None)
-        assert line is not None and re.search(r"\| (PASS|MISS) \|$", line), target
+        assert line is not None and re.search(r"\| (PASS|MISS)( \(disturbed\))? \|$", line), target
     assert "Machine:" in md and "Date:" in md and "Command: `python bench/service.py" in md
 
 
