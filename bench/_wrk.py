@@ -254,9 +254,11 @@ def _cmdline(pid: int) -> bytes:
 
 
 def machine_busy_ticks() -> int:
-    """Busy clock ticks of all cores (/proc/stat's cpu line less idle and iowait)."""
-    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    return sum(fields[:8]) - fields[3] - fields[4]
+    """Busy clock ticks of all cores: user, nice, system and steal of /proc/stat's cpu line. Not irq and
+    softirq: loopback TCP is processed there for our own traffic, and may not be charged to any process."""
+    user, nice, system, _idle, _iowait, _irq, _softirq, steal = (
+        int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9])
+    return user + nice + system + steal
 
 
 class CpuMeter:
