@@ -27,12 +27,22 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(32 * 2**20, ge=1, description="largest request body / map file in bytes")
     max_map_pixels: int = Field(16_000_000, ge=1, description="largest map (width x height), checked from "
                                                               "the image header before decoding")
+    map_decode_threads: int = Field(2, ge=1, le=64, description="threads that decode uploaded maps (unzip, YAML, "
+                                                                 "image), apart from every other request's")
+    map_decode_backlog: int = Field(8, ge=0, description="uploads that may wait for a decoding thread before 503 "
+                                                         "overloaded")
     max_batch: int = Field(256, ge=1, description="most queries in one POST /v1/plan/batch")
     max_json_bytes: int = Field(2**20, ge=1, description="largest JSON request body in bytes (413 past it)")
     max_json_depth: int = Field(32, ge=2, le=1000, description="deepest nesting of a JSON request body (422 "
                                                               "past it, checked before parsing)")
     max_waypoints: int = Field(100_000, ge=2, description="most points in one answer's waypoints (and "
                                                           "grid_path); a longer plan is a 422")
+    max_batch_points: int = Field(1_000_000, ge=2, description="most points (waypoints, key nodes, grid path, "
+                                                               "world copies) in all the answers of one plan or "
+                                                               "batch together; items past it get their own 422")
+    max_render_pixels: int = Field(16_000_000, ge=1, description="largest image GET /v1/plan/render draws "
+                                                                 "(width x height x scale^2); a larger scale is a "
+                                                                 "422, the default scale shrinks to fit")
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated API keys; when set, /v1 needs "
                                           "'Authorization: Bearer <key>' and maps belong to the keys that upload them")
@@ -42,7 +52,9 @@ class Settings(BaseSettings):
     client_timeout_s: float = Field(15.0, gt=0, description="a client must send its request headers, and then "
                                                             "each body chunk, within this many seconds (408 / "
                                                             "connection closed otherwise)")
-    max_header_bytes: int = Field(16384, ge=1024, description="largest request head (request line + headers)")
+    max_header_bytes: int = Field(16384, ge=1024, description="largest request head (request line + headers), "
+                                                              "bytes (431 past it, also when it arrives at once)")
+    max_headers: int = Field(100, ge=8, le=10_000, description="most header lines in one request (431 past it)")
     store_bytes: int = Field(512 * 2**20, ge=1, description="map store LRU bound (main process), bytes; with "
                                                             "Redis, the local LRU in front of it")
     redis_url: str | None = Field(None, description="share uploaded maps between replicas through this Redis "
