@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import inspect
 import logging
 import os
 from collections.abc import AsyncIterator
@@ -70,7 +71,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await pool.close()
 
     app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
-                  docs_url=None, redoc_url=None)
+                  docs_url=None, redoc_url=None, **_no_native_telemetry())
     errors.install(app)
     app.include_router(api)
     app.include_router(health.router)
@@ -84,6 +85,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        templates=templates, keys=keys, max_json_bytes=settings.max_json_bytes,
                        max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s)
     return app
+
+
+def _no_native_telemetry() -> dict[str, object]:
+    """FastAPI's native OpenTelemetry (newer FastAPI versions) asks the global providers on every request;
+    the service has its own Prometheus metrics (/metrics), so it is off where FastAPI has it."""
+    if "telemetry" not in inspect.signature(FastAPI.__init__).parameters:
+        return {}
+    return {"telemetry": {"tracing": False, "metrics": False, "logs": False, "operation_spans": False}}
 
 
 def _mount_docs(app: FastAPI) -> None:

@@ -105,14 +105,19 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
     runs = [pool.run(Task(seq=0, op=op, cache_key=key, queries=chunk, options=kwargs, grid_path=grid_path,
                           scale=scale, limits=limits), stored, deadline, answer_grace_s=grace,
                      on_abandon=lambda stage: state.metrics.abandoned.labels(stage).inc()) for chunk in chunks]
-    run = asyncio.ensure_future(runs[0] if len(runs) == 1 else _all(runs))
+    # the client going away cancels this handler's own task (no second task for the pool call)
+    me = asyncio.current_task()
+    assert me is not None
+    waiting = [True]  # past the pool call, a late disconnect must not cancel the answer being sent
     gone = asyncio.ensure_future(_disconnected(request))
-    gone.add_done_callback(lambda g: None if g.cancelled() else run.cancel())
+    gone.add_done_callback(lambda g: None if g.cancelled() or not waiting[0] else me.cancel())
     try:
-        done: Answer | list[Answer] = await run
+        done: Answer | list[Answer] = await (runs[0] if len(runs) == 1 else _all(runs))
     except asyncio.CancelledError:
         if not gone.done() or gone.cancelled():
             raise  # we are cancelled ourselves (shutdown), not our client gone
+        if hasattr(me, "uncancel"):  # Python 3.11+: the cancellation is handled, the 499 is this task's answer
+            me.uncancel()
         state.metrics.plans.labels("cancelled").inc()
         raise ApiError(499, "client_closed_request", "the client closed the connection before the answer; "
                        "the plan was dropped or stopped") from None
@@ -129,6 +134,7 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
                             limit_s=s.request_timeout_s)
         raise err from None
     finally:
+        waiting[0] = False
         gone.cancel()
     request.state.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
     pairs = done.pairs() if isinstance(done, Answer) else [p for answer in done for p in answer.pairs()]
