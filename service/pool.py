@@ -26,6 +26,7 @@ import itertools
 import logging
 import multiprocessing
 import os
+import pickle
 import signal
 import time
 from collections import deque
@@ -353,7 +354,9 @@ class WorkerPool:
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())
         slot.future, slot.task_key, slot.seq = fut, task.cache_key, task.seq
         try:
-            slot.conn.send(task)
+            # plain pickle: a Task is plain data, and ForkingPickler copies its reducer table on every send;
+            # the worker's conn.recv() reads either
+            slot.conn.send_bytes(pickle.dumps(task, pickle.HIGHEST_PROTOCOL))
         except (BrokenPipeError, OSError):
             self._on_dead(slot)
         return fut
