@@ -62,7 +62,8 @@ SCRIPT = textwrap.dedent("""
         r = client.post("/v1/plan/batch", json={"map_id": map_id, "queries": [
             {"start": [2, 10], "goal": [27, 10]}, {"start": [2, 10], "goal": [15, 10]}]})
         items = r.json()["items"]
-        assert r.status_code == 200 and items[0]["error"] is None and items[1]["error"]["code"] == "goal_occupied", r.text
+        assert r.status_code == 200 and items[0]["error"] is None, r.text
+        assert items[1]["error"]["code"] == "goal_occupied", r.text
         r = client.post("/v1/plan", json={"map_id": map_id, "start": [2, 10], "goal": [27, 10],
                                           "options": {"step_size": 50.0}})
         error = r.json()["error"]
