@@ -26,6 +26,7 @@ import itertools
 import logging
 import multiprocessing
 import os
+import pickle
 import signal
 import time
 from collections import deque
@@ -117,6 +118,11 @@ class WorkerPool:
     @property
     def queue_depth(self) -> int:
         return sum(not f.done() for f in self._waiters)
+
+    @property
+    def idle_workers(self) -> int:
+        """Workers ready and waiting for a task (a batch is split into this many chunks at most)."""
+        return len(self._idle)
 
     @property
     def busy(self) -> int:
@@ -303,10 +309,10 @@ class WorkerPool:
             on_abandon("queued")
             raise
         finally:
-            try:
+            # a served waiter has left the queue already; deque.remove of a missing item would format its
+            # repr for the ValueError (a future's repr shows its result: the slot, its process, a waitpid)
+            if fut in self._waiters:
                 self._waiters.remove(fut)
-            except ValueError:
-                pass
             self._on_change(self)
 
     async def run(self, task: Task, stored: StoredMap, deadline: float, *, answer_grace_s: float = 0.0,
@@ -348,7 +354,9 @@ class WorkerPool:
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())
         slot.future, slot.task_key, slot.seq = fut, task.cache_key, task.seq
         try:
-            slot.conn.send(task)
+            # plain pickle: a Task is plain data, and ForkingPickler copies its reducer table on every send;
+            # the worker's conn.recv() reads either
+            slot.conn.send_bytes(pickle.dumps(task, pickle.HIGHEST_PROTOCOL))
         except (BrokenPipeError, OSError):
             self._on_dead(slot)
         return fut
