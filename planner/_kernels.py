@@ -914,3 +914,327 @@ def polyline_clearance(field, points):
     for i in range(n - 1):
         best = _segment_clearance(field, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], best)
     return best
+
+
+# ------------------------------------------------------------------------------------------------ JPS+
+# Harabor & Grastien's JPS+ (ICAPS 2014): the scans of jump point search depend only on the map, not on the
+# query, so they are done once per map. For every cell and each of the 8 directions the table holds the
+# distance to the jump point that a scan leaving the cell that way finds first (> 0), or minus the number of
+# passable cells the scan can step before it stops at a wall (<= 0). A query then only adds the goal, which
+# a scan stops at when it lies on the scanned line within reach. The successors, and so the expansions and
+# the path, are exactly those of :func:`jps_run`.
+#: Direction index -> (dx, dy): 4 straight ones, then 4 diagonal ones.
+JPS_DX = (1, -1, 0, 0, -1, 1, -1, 1)
+JPS_DY = (0, 0, 1, -1, -1, -1, 1, 1)
+
+
+@njit(**_JIT)
+def _straight_index(dx, dy):
+    if dy == 0:
+        return 0 if dx > 0 else 1
+    return 2 if dy > 0 else 3
+
+
+@njit(**_JIT)
+def _diagonal_index(dx, dy):
+    if dy < 0:
+        return 4 if dx < 0 else 5
+    return 6 if dx < 0 else 7
+
+
+@njit(**_JIT)
+def _forced(flat, n, step, side):
+    """Whether passable cell n, entered moving by ``step``, has a forced neighbour (a wall's end beside it)."""
+    back = n - step
+    return (flat[n + side] != 0 and flat[back + side] == 0) or (flat[n - side] != 0 and flat[back - side] == 0)
+
+
+@njit(**_JIT)
+def jps_plus_build(passable, out):
+    """Fill ``out`` (8, H*W; int16 or int32) with the jump distances of every cell (see above)."""
+    h, w = passable.shape
+    flat = passable.ravel()
+    out[:, :] = 0
+    for d in range(4):
+        dx = JPS_DX[d]
+        dy = JPS_DY[d]
+        step = dx + dy * w
+        side = w if dy == 0 else 1
+        # walk each line against the direction, so a cell's successor along it is done first
+        if dy == 0:
+            for y in range(1, h - 1):
+                x = w - 2 if dx > 0 else 1
+                while 0 < x < w - 1:
+                    c = y * w + x
+                    n = c + step
+                    if flat[n] == 0:
+                        out[d, c] = 0
+                    elif _forced(flat, n, step, side):
+                        out[d, c] = 1
+                    else:
+                        v = out[d, n]
+                        out[d, c] = v + 1 if v > 0 else v - 1
+                    x -= dx
+        else:
+            for x in range(1, w - 1):
+                y = h - 2 if dy > 0 else 1
+                while 0 < y < h - 1:
+                    c = y * w + x
+                    n = c + step
+                    if flat[n] == 0:
+                        out[d, c] = 0
+                    elif _forced(flat, n, step, side):
+                        out[d, c] = 1
+                    else:
+                        v = out[d, n]
+                        out[d, c] = v + 1 if v > 0 else v - 1
+                    y -= dy
+    for d in range(4, 8):
+        dx = JPS_DX[d]
+        dy = JPS_DY[d]
+        sh = _straight_index(dx, 0)
+        sv = _straight_index(0, dy)
+        step = dx + dy * w
+        y = h - 2 if dy > 0 else 1
+        while 0 < y < h - 1:
+            for x in range(1, w - 1):
+                c = y * w + x
+                n = c + step
+                if flat[n] == 0 or flat[c + dx] == 0 or flat[c + dy * w] == 0:
+                    out[d, c] = 0
+                elif out[sh, n] > 0 or out[sv, n] > 0:
+                    out[d, c] = 1
+                else:
+                    v = out[d, n]
+                    out[d, c] = v + 1 if v > 0 else v - 1
+            y -= dy
+
+
+@njit(**_JIT)
+def _jump_plus(jumps, node, x, y, dx, dy, goal, goal_x, goal_y, width):
+    """:func:`_jump` from ``node`` (not entered yet) by table look-up: the next jump point or the goal, or -1."""
+    if dx != 0 and dy != 0:
+        d = _diagonal_index(dx, dy)
+        j = jumps[d, node]
+        reach = j if j > 0 else -j
+        if _sign(goal_x - x) == dx and _sign(goal_y - y) == dy:
+            ax = abs(goal_x - x)
+            ay = abs(goal_y - y)
+            t = min(ax, ay)
+            if t <= reach:
+                c = node + t * (dx + dy * width)
+                if ax == ay:
+                    return c  # the goal is on the diagonal
+                # c is in the goal's row or column: a jump point if its straight scan reaches the goal
+                if ax == t:
+                    u = ay - t
+                    js = jumps[_straight_index(0, dy), c]
+                else:
+                    u = ax - t
+                    js = jumps[_straight_index(dx, 0), c]
+                if u <= (js if js > 0 else -js):
+                    return c
+        if j > 0:
+            return node + j * (dx + dy * width)
+        return -1
+    d = _straight_index(dx, dy)
+    j = jumps[d, node]
+    reach = j if j > 0 else -j
+    if dy == 0 and goal_y == y and _sign(goal_x - x) == dx and abs(goal_x - x) <= reach:
+        return goal
+    if dx == 0 and goal_x == x and _sign(goal_y - y) == dy and abs(goal_y - y) <= reach:
+        return goal
+    if j > 0:
+        return node + j * (dx + dy * width)
+    return -1
+
+
+@njit(**_JIT)
+def jps_plus_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
+    """:func:`jps_run` with the scans read from a :func:`jps_plus_build` table (same contract and result)."""
+    width = passable.shape[1]
+    flat = passable.ravel()
+    open_mark = 2 * gen
+    closed_mark = open_mark + 1
+    goal_x = goal % width
+    goal_y = goal // width
+    if heap_size < 0:
+        g[start] = 0.0
+        parent[start] = -1
+        stamp[start] = open_mark
+        h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
+    capacity = hf.shape[0]
+    dirs_x = np.empty(8, dtype=np.int64)
+    dirs_y = np.empty(8, dtype=np.int64)
+    expansions = 0
+    while heap_size > 0:
+        if expansions >= max_expansions:
+            return PAUSED, heap_size, expansions
+        if heap_size + 8 > capacity:
+            return HEAP_FULL, heap_size, expansions
+        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+        if stamp[node] == closed_mark:
+            continue
+        stamp[node] = closed_mark
+        if node == goal:
+            return FOUND, heap_size, expansions
+        expansions += 1
+        x = node % width
+        y = node // width
+        nd = 0
+        p = parent[node]
+        if p == -1:
+            for ddy in range(-1, 2):
+                for ddx in range(-1, 2):
+                    if ddx != 0 or ddy != 0:
+                        dirs_x[nd] = ddx
+                        dirs_y[nd] = ddy
+                        nd += 1
+        else:
+            dx = _sign(x - p % width)
+            dy = _sign(y - p // width)
+            if dx != 0 and dy != 0:
+                dirs_x[0] = dx
+                dirs_y[0] = 0
+                dirs_x[1] = 0
+                dirs_y[1] = dy
+                dirs_x[2] = dx
+                dirs_y[2] = dy
+                nd = 3
+            elif dx != 0:
+                dirs_x[0] = dx
+                dirs_y[0] = 0
+                nd = 1
+                for side in (-1, 1):
+                    if flat[node + side * width] != 0 and flat[node - dx + side * width] == 0:
+                        dirs_x[nd] = 0
+                        dirs_y[nd] = side
+                        dirs_x[nd + 1] = dx
+                        dirs_y[nd + 1] = side
+                        nd += 2
+            else:
+                dirs_x[0] = 0
+                dirs_y[0] = dy
+                nd = 1
+                for side in (-1, 1):
+                    if flat[node + side] != 0 and flat[node + side - dy * width] == 0:
+                        dirs_x[nd] = side
+                        dirs_y[nd] = 0
+                        dirs_x[nd + 1] = side
+                        dirs_y[nd + 1] = dy
+                        nd += 2
+        g_node = g[node]
+        for i in range(nd):
+            ddx = dirs_x[i]
+            ddy = dirs_y[i]
+            jp = _jump_plus(jumps, node, x, y, ddx, ddy, goal, goal_x, goal_y, width)
+            if jp == -1:
+                continue
+            s = stamp[jp]
+            if s == closed_mark:
+                continue
+            run = max(abs(jp % width - x), abs(jp // width - y))
+            ng = g_node + (run * SQRT2 if ddx != 0 and ddy != 0 else float(run))
+            if s == open_mark and ng >= g[jp]:
+                continue
+            g[jp] = ng
+            parent[jp] = node
+            stamp[jp] = open_mark
+            h = _heuristic(jp, goal_x, goal_y, width, kind)
+            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
+    return NO_PATH, 0, expansions
+
+
+# ------------------------------------------------------------------------------------- key-node refinement
+@njit(**_JIT)
+def _cell_dist(path, a, b):
+    return math.hypot(path[b, 0] - path[a, 0], path[b, 1] - path[a, 1])
+
+
+@njit(**_JIT)
+def _los_idx(passable, path, a, b):
+    return los_cells(passable, path[a, 0] + 1, path[a, 1] + 1, path[b, 0] + 1, path[b, 1] + 1)
+
+
+@njit(**_JIT)
+def key_node_indices_galloping(passable, path):
+    """A fast reduction for long paths: from key node i, look ahead at i+2, i+4, i+8, ... while in sight, then
+    halve the gap back to the last cell found in sight. O(log n) sight checks per key node instead of the
+    greedy one's scan of the whole rest; every kept segment is in exact line of sight (checked), though not
+    always the farthest one: :func:`refine_key_indices` then tightens the path."""
+    n = path.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    keep[0] = 0
+    k = 1
+    i = 0
+    while i < n - 1:
+        good = i + 1
+        step = 2
+        bad = -1
+        while True:
+            j = i + step
+            if j >= n - 1:
+                j = n - 1
+            if _los_idx(passable, path, i, j):
+                good = j
+                if j == n - 1:
+                    break
+                step *= 2
+            else:
+                bad = j
+                break
+        while bad != -1 and bad - good > 1:
+            mid = (good + bad) // 2
+            if _los_idx(passable, path, i, mid):
+                good = mid
+            else:
+                bad = mid
+        keep[k] = good
+        k += 1
+        i = good
+    return keep[:k]
+
+
+@njit(**_JIT)
+def refine_key_indices(passable, path, keep, passes, tries):
+    """Shorten a key-node path (``keep``: increasing indices into the grid ``path``, first and last fixed):
+    each interior key node moves to the path cell between its neighbours that makes the two segments around
+    it shortest while both stay in exact line of sight (the ``tries`` best candidates are checked), and is
+    dropped when its neighbours see each other. Every change shortens the path, so the result is never
+    longer than the input, and every segment is checked in sight. Returns the new indices."""
+    keep = keep.copy()
+    m = keep.shape[0]
+    for _ in range(passes):
+        changed = False
+        t = 1
+        while t < m - 1:
+            a = keep[t - 1]
+            b = keep[t + 1]
+            if _los_idx(passable, path, a, b):
+                keep[t:m - 1] = keep[t + 1:m]
+                m -= 1
+                changed = True
+                continue
+            cur = keep[t]
+            now = _cell_dist(path, a, cur) + _cell_dist(path, cur, b)
+            span = b - a - 1
+            cand = np.empty(span, dtype=np.float64)
+            for q in range(span):
+                cand[q] = _cell_dist(path, a, a + 1 + q) + _cell_dist(path, a + 1 + q, b)
+            order = np.argsort(cand)
+            checked = 0
+            for r in range(span):
+                q = order[r]
+                if cand[q] >= now - 1e-9 or checked >= tries:
+                    break
+                mm = a + 1 + q
+                checked += 1
+                if _los_idx(passable, path, a, mm) and _los_idx(passable, path, mm, b):
+                    keep[t] = mm
+                    changed = True
+                    break
+            t += 1
+        if not changed:
+            break
+    return keep[:m].copy()

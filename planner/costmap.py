@@ -109,6 +109,16 @@ class _Lazy:
         return self.value
 
 
+class _JumpSlot:
+    """A prepared map's JPS+ table (:mod:`planner.jps_plus`): absent until built, built at most once."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.table: np.ndarray | None = None
+        self.build_s = 0.0
+        self.declined = False  # built once, found not to pay on this map, and dropped
+
+
 @dataclass(frozen=True, eq=False)
 class PreparedMap:
     """One map prepared for one robot and cost model: built once, immutable, shared by every query.
@@ -129,6 +139,7 @@ class PreparedMap:
     costed: bool = False
     _components: _Lazy = field(default_factory=_Lazy, repr=False)
     _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
+    _jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
 
     @classmethod
     def build(cls, grid: Grid, params: CostParams, field_padded: np.ndarray) -> PreparedMap:
@@ -212,12 +223,51 @@ class PreparedMap:
     def from_padded(points: np.ndarray) -> np.ndarray:
         return np.asarray(points, dtype=np.float64) - 1.0
 
+    # ------------------------------------------------------------------ JPS+ (per-map preprocessing)
+    @property
+    def jump_table(self) -> np.ndarray | None:
+        """The JPS+ table when built (the search then reads its scans from it), else None."""
+        return self._jumps.table
+
+    @property
+    def jump_table_state(self) -> str:
+        """"ready", "declined" (built once, did not pay on this map, dropped) or "absent"."""
+        return "ready" if self._jumps.table is not None else "declined" if self._jumps.declined else "absent"
+
+    @property
+    def jump_table_build_s(self) -> float:
+        return self._jumps.build_s
+
+    def build_jump_table(self, *, keep: str = "always") -> float:
+        """Build the JPS+ table once (thread-safe; the kernel releases the GIL, so a background thread can
+        do it while plans run on the online search). ``keep="if_worth"`` drops it again when
+        :func:`planner.jps_plus.worth_keeping` says it would not pay on this map (remembered: never rebuilt).
+        Only binary searches use it (a costed search is plain A*). Returns the seconds spent here (0 when
+        built or declined before)."""
+        from . import jps_plus
+
+        slot = self._jumps
+        with slot.lock:
+            if slot.table is not None or slot.declined:
+                return 0.0
+            table, seconds = jps_plus.build_jump_table(self.passable)
+            slot.build_s = seconds
+            if keep == "if_worth" and not jps_plus.worth_keeping(table, self.passable):
+                slot.declined = True
+                return seconds
+            slot.table = table
+            return seconds
+
     @property
     def nbytes(self) -> int:
-        """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components."""
+        """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components,
+        the JPS+ table when built."""
         total = self.field.nbytes + self.passable.nbytes
         if self.costs is not None:
             total += self.costs.nbytes
+        table = self._jumps.table
+        if table is not None:
+            total += table.nbytes
         for lazy in (self._components, self._binary_costs):
             if lazy.value is not None:
                 total += lazy.value.nbytes

@@ -9,9 +9,21 @@ from .costmap import PreparedMap, as_prepared
 from .grid import Grid
 
 
+#: Refinement passes over the key nodes, and the shortest candidates tried per node and pass.
+_REFINE_PASSES = 2
+_REFINE_TRIES = 12
+
+
 def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float = 0.0, optimal: bool = False,
-              cost_travel_multiplier: float = 0.0) -> np.ndarray:
+              cost_travel_multiplier: float = 0.0, method: str = "greedy") -> np.ndarray:
     """Reduce a grid path to key nodes: from each key node keep the farthest later path cell in sight.
+
+    ``method="greedy"`` is that reduction (the paper's). ``"refined"`` then moves each key node along the grid
+    path to where its two segments are shortest in sight, and drops the ones its neighbours see past
+    (:func:`planner._kernels.refine_key_indices`): every change shortens the path, so it is never longer
+    than the greedy one, with the same sight rule. Both are never longer than the grid path (a segment is
+    no longer than any path between its ends). On a costed
+    map (below) the costed rule applies whatever the method.
 
     ``optimal=True`` promises that ``path`` is a shortest path (as from an admissible heuristic), which lets
     the reduction skip most line-of-sight checks; the result is the same.
@@ -31,8 +43,13 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
         return path.copy()
     if prepared.costed and cost_travel_multiplier > 0:
         keep = k.key_node_indices_costed(prepared.passable, prepared.costs, float(cost_travel_multiplier), path)
-    else:
+    elif method == "refined":
         keep = k.key_node_indices(prepared.passable, path, optimal)
+        keep = k.refine_key_indices(prepared.passable, path, keep, _REFINE_PASSES, _REFINE_TRIES)
+    elif method == "greedy":
+        keep = k.key_node_indices(prepared.passable, path, optimal)
+    else:
+        raise ValueError(f"method must be 'greedy' or 'refined', got {method!r}")
     return path[keep]
 
 

@@ -12,12 +12,16 @@ Heuristic = Literal["euclidean", "octile", "manhattan"]
 Smoothing = Literal["apf", "none"]
 Search = Literal["jps", "astar"]
 Frame = Literal["pixel", "world"]
+Preprocess = Literal["use", "build", "off"]
+KeyNodes = Literal["refined", "greedy"]
 HEURISTICS: tuple[str, ...] = ("euclidean", "octile", "manhattan")
 #: Heuristics that never overestimate on the 8-connected grid, so the search returns a shortest path.
 ADMISSIBLE: frozenset[str] = frozenset({"euclidean", "octile"})
 SMOOTHINGS: tuple[str, ...] = ("apf", "none")
 SEARCHES: tuple[str, ...] = ("jps", "astar")
 FRAMES: tuple[str, ...] = ("pixel", "world")
+PREPROCESS: tuple[str, ...] = ("use", "build", "off")
+KEY_NODES: tuple[str, ...] = ("refined", "greedy")
 
 
 @dataclass(frozen=True)
@@ -37,9 +41,16 @@ class PlanOptions:
                        "astar" (plain A*, every cell through the open list)
       robot_radius     plan for a disc robot: a cell is usable only if its centre is farther than this from
                        every blocked cell centre (the map edge counts as blocked)
+      preprocess       the per-map JPS+ table (planner.jps_plus; exact, same paths): "use" it when the prepared
+                       map has one (the service builds it in the background), "build" it first if missing (the
+                       plan's timings["preprocess"] is then the build time), or "off": online JPS only
       max_expansions   expansion budget (None: unlimited); past it, BudgetExceededError
       timeout_s        wall-time budget for the plan, checked during the search (None: unlimited); past it,
                        BudgetExceededError
+    Key nodes
+      key_nodes        "refined" (default): the paper's greedy reduction, then each key node moved along the grid
+                       path while that shortens the path and every segment keeps exact line of sight (never
+                       longer than the greedy key path); "greedy": the paper's reduction alone
     Smoothing ("apf": artificial potential field through the key nodes; "none": the key-node path)
       attractive_gain     G in F_att = G * d_g
       repulsive_gain      a in the improved repulsive field
@@ -66,6 +77,8 @@ class PlanOptions:
     smoothing: Smoothing = "apf"
     search: Search = "jps"
     robot_radius: float = 0.0
+    preprocess: Preprocess = "use"
+    key_nodes: KeyNodes = "refined"
     max_expansions: int | None = None
     timeout_s: float | None = None
     attractive_gain: float = 1.0
@@ -87,6 +100,8 @@ class PlanOptions:
         _choice("smoothing", self.smoothing, SMOOTHINGS)
         _choice("search", self.search, SEARCHES)
         _number("robot_radius", self.robot_radius, low=0.0, high=1e4)
+        _choice("preprocess", self.preprocess, PREPROCESS)
+        _choice("key_nodes", self.key_nodes, KEY_NODES)
         if self.max_expansions is not None:
             if isinstance(self.max_expansions, bool) or not isinstance(self.max_expansions, int) \
                     or self.max_expansions < 1:

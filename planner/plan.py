@@ -26,7 +26,8 @@ class PlanResult:
 
     ``waypoints`` is the final path (the smoothed one, or the key-node path with ``smoothing="none"``);
     its first and last points are exactly the start and the goal.
-    ``timings`` are milliseconds per stage: field (preparing the map: distance field, mask, costs; 0 when
+    ``timings`` are milliseconds per stage (``preprocess``: building the JPS+ table in this plan, with
+    ``preprocess="build"`` on a map without one; 0 otherwise, also when served from a ready table): field (preparing the map: distance field, mask, costs; 0 when
     already cached on the grid, then ``field_cached``),
     astar, keynodes, smoothing, and total.
     ``max_turn_deg`` is the sharpest heading change at a vertex of ``waypoints``; ``max_turn_per_px`` the
@@ -62,6 +63,8 @@ class PlanResult:
     mean_cost: float = 0.0
     max_cost: float = 0.0
     grid_path_cost: float = 0.0
+    #: the search that ran: "jps+" (JPS on the prepared map's jump table), "jps", "astar" or "astar_costed"
+    search_used: str = "jps"
     requested_goal: tuple[int, int] | None = None
     goal_adjusted: bool = False
     # in metres, when the map has a resolution (None otherwise)
@@ -147,12 +150,16 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     m = opts.cost_travel_multiplier
     # the time budget covers the whole plan, so preparing the map above counts against it
     remaining = None if opts.timeout_s is None else max(0.0, opts.timeout_s - (time.perf_counter() - t0))
+    preprocess_ms = 0.0
+    if opts.preprocess == "build" and not (prepared.costed and m > 0):
+        preprocess_ms = prepared.build_jump_table() * 1000.0
     t_search = time.perf_counter()
     search = astar(prepared, s, g, heuristic=opts.heuristic, search=opts.search,
-                   max_expansions=opts.max_expansions, timeout_s=remaining, cost_travel_multiplier=m)
+                   max_expansions=opts.max_expansions, timeout_s=remaining, cost_travel_multiplier=m,
+                   use_table=opts.preprocess != "off")
     t2 = time.perf_counter()
     keys = reduce_to_key_nodes(prepared, search.path, optimal=opts.heuristic in ADMISSIBLE,
-                               cost_travel_multiplier=m)
+                               cost_travel_multiplier=m, method=opts.key_nodes)
     t3 = time.perf_counter()
     grid_length = path_length(search.path)
     if opts.smoothing == "apf":
@@ -166,7 +173,8 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     cost, mean_cost, max_cost = cost_stats(prepared, waypoints, m)
     ms = 1000.0
     timings = {"field": 0.0 if cached else (t1 - t0) * ms, "astar": (t2 - t_search) * ms,
-               "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "total": (t4 - t0) * ms}
+               "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "total": (t4 - t0) * ms,
+               "preprocess": preprocess_ms}
     return PlanResult(
         map_id=grid.map_id, start=s, goal=g, grid_path=search.path, key_nodes=keys, waypoints=waypoints,
         grid_path_length=grid_length, key_path_length=path_length(keys),
@@ -174,7 +182,7 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
         max_turn_deg=max_turn_deg(waypoints), max_turn_per_px=max_turn_per_px(waypoints),
         min_clearance=path_clearance(prepared, waypoints), field_cached=cached, options=requested,
         timings=timings, requested_goal=requested_goal, goal_adjusted=g != requested_goal,
-        path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost,
+        path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost, search_used=search.method,
         **_in_metres(grid, search.path, keys, waypoints))
 
 

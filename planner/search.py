@@ -38,6 +38,8 @@ class SearchResult:
     path: np.ndarray  # (N, 2) int32 cells [x, y], start first, goal last
     expansions: int
     cost: float = math.nan  # the sum of the edge costs (the length when nothing is costed)
+    #: which search ran: "jps+" (JPS reading the prepared map's jump table), "jps", "astar", "astar_costed"
+    method: str = "jps"
 
 
 class _Workspace:
@@ -155,7 +157,8 @@ def check_endpoints(grid: Grid, passable: np.ndarray, start: tuple[int, int], go
 
 def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float], *, heuristic: str = "euclidean",
           search: str = "jps", robot_radius: float = 0.0, max_expansions: int | None = None,
-          timeout_s: float | None = None, cost_travel_multiplier: float = 0.0) -> SearchResult:
+          timeout_s: float | None = None, cost_travel_multiplier: float = 0.0,
+          use_table: bool = True) -> SearchResult:
     """Minimum-cost 8-connected path from ``start`` to ``goal`` (cells ``[x, y]``) on a grid or prepared map
     (a grid is prepared here for ``robot_radius``; a prepared map has its own).
 
@@ -163,7 +166,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     multiplier 0 (or no costs) the shortest path. ``search="jps"`` (jump point search) and ``"astar"`` (plain
     A*) both return an optimal path for "euclidean" and "octile"; JPS is exact only for uniform costs, so
     a costed search is always plain A*. "manhattan" overestimates and may return a costlier path. With
-    "jps", ``expansions`` counts jump points.
+    "jps", ``expansions`` counts jump points. With ``use_table`` JPS reads its scans from the prepared map's
+    JPS+ table when one is built (:meth:`PreparedMap.build_jump_table`): the same expansions and path,
+    reported as ``method="jps+"``.
     Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
     BudgetExceededError.
     """
@@ -188,6 +193,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     budget = max_expansions if max_expansions is not None else _UNLIMITED
     heap_size, expansions = -1, 0
     code = _HEURISTIC_CODES[heuristic]
+    # the table is read once: a background build that finishes mid-search changes nothing for this query
+    jumps = prepared.jump_table if search == "jps" and use_table and not costed else None
+    method = "astar_costed" if costed else "jps+" if jumps is not None else search
     interrupted: Callable[[], bool] | None = getattr(_local, "interrupt", None)
     while True:
         if interrupted is not None and interrupted():
@@ -205,13 +213,16 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
             status, heap_size, done = k.astar_costed_run(
                 passable, prepared.costs, float(cost_travel_multiplier), s_node, g_node, code, ws.g, ws.parent,
                 ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        elif jumps is not None:
+            status, heap_size, done = k.jps_plus_run(passable, jumps, s_node, g_node, code, ws.g, ws.parent, ws.stamp,
+                                                     gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         else:
             run = k.jps_run if search == "jps" else k.astar_run
             status, heap_size, done = run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
                                           ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         expansions += done
         if status == k.FOUND:
-            return SearchResult(k.trace_path(ws.parent, g_node, width), expansions, float(ws.g[g_node]))
+            return SearchResult(k.trace_path(ws.parent, g_node, width), expansions, float(ws.g[g_node]), method)
         if status == k.NO_PATH:
             raise NoPathError(f"no path from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}] on the "
                               f"{grid.width}x{grid.height} map (robot_radius={robot_radius}); "

@@ -50,7 +50,7 @@ _STALL_STEPS = 48
 _RETRY_TURN_FACTORS = (1.0, 2.0, 4.0)
 #: After this many legs, a path where most legs fell back stops trying: its curves and fallbacks would turn
 #: harder than the key-node path, which is then the answer anyway (saves the time on maze-like maps).
-_GIVE_UP_AFTER_LEGS = 16
+_GIVE_UP_AFTER_LEGS = 6
 
 
 @dataclass(frozen=True)

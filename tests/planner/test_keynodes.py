@@ -75,3 +75,35 @@ def test_key_nodes_respect_robot_radius():
         assert planner.line_of_sight(g, tuple(a), tuple(b), robot_radius=2.0)
     with pytest.raises(planner.StartOccupiedError, match="robot_radius"):
         planner.plan(g, (9, 10), (18, 10), robot_radius=2.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(grids_with_endpoints(max_side=16))
+def test_refined_key_nodes_exact_sight_and_never_longer(case):
+    from tests.naive import line_of_sight as exact_sight
+
+    free, s, g = case
+    grid = planner.load_map(free)
+    try:
+        path = planner.astar(grid, s, g).path
+    except planner.NoPathError:
+        return
+    greedy = planner.key_nodes(grid, path, optimal=True, method="greedy")
+    refined = planner.key_nodes(grid, path, optimal=True, method="refined")
+    assert refined[0].tolist() == list(s) and refined[-1].tolist() == list(g)
+    assert planner.path_length(refined) <= planner.path_length(greedy) + 1e-9
+    assert planner.path_length(refined) <= planner.path_length(path) + 1e-9
+    cells = {tuple(c) for c in path.tolist()}
+    for a, b in zip(refined.tolist(), refined.tolist()[1:]):
+        assert tuple(a) in cells and tuple(b) in cells
+        assert exact_sight(free, a, b)
+
+
+def test_plan_key_nodes_option():
+    free = np.ones((40, 40), dtype=bool)
+    free[5:35, 20] = False
+    grid = planner.load_map(free)
+    greedy = planner.plan(grid, (2, 38), (38, 2), key_nodes="greedy")
+    refined = planner.plan(grid, (2, 38), (38, 2))
+    assert refined.options.key_nodes == "refined"
+    assert refined.key_path_length <= greedy.key_path_length + 1e-9

@@ -26,7 +26,8 @@ def test_plan_result_fields():
     assert r.key_path_length <= r.grid_path_length
     assert r.path_length <= r.grid_path_length
     assert r.path_length == pytest.approx(planner.path_length(r.waypoints))
-    assert set(r.timings) == {"field", "astar", "keynodes", "smoothing", "total"}
+    assert set(r.timings) == {"field", "astar", "keynodes", "smoothing", "total", "preprocess"}
+    assert r.timings["preprocess"] == 0.0 and r.search_used == "jps"  # no table unless asked for
     assert r.run_time_ms == r.timings["total"] >= r.timings["astar"]
     assert count_collisions(g.free, r.waypoints) == 0
     assert r.max_turn_deg < 90 and r.min_clearance >= 0.5
