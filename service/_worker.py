@@ -65,6 +65,9 @@ class _Worker:
             self.libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
         self.cancel = cancel  # shared with the pool: the seq of a task whose client went away
         self.seq = -1
+        from .preprocess import Preprocessor
+
+        self.preprocess = Preprocessor()  # per-map JPS+ tables, built in the background (service/preprocess.py)
         if cancel is not None:
             self.search.set_interrupt(self.cancelled)
 
@@ -173,7 +176,8 @@ class _Worker:
             return self._over_points(answer_points(result, task.grid_path), points_left, task.limits.max_points), \
                 None
         body, meta = encode_plan(result, task.grid_path, hit and result.field_cached)
-        return meta, body
+        self.preprocess.after_plan(grid, result)
+        return self.preprocess.annotate(meta, result), body
 
     @staticmethod
     def _over_points(points: int, left: int, limit: int, *, at_least: bool = False) -> Failed:

@@ -47,6 +47,13 @@ class Metrics:
                                 registry=r)
         self.abandoned = Counter("fusion_pool_abandoned", "plans whose client went away, by where they were: "
                                  "queued (dropped) or running (told to stop)", ["stage"], registry=r)
+        self.preprocess_builds = Counter("fusion_preprocess_builds", "per-map JPS+ tables built in the workers' "
+                                         "background threads, by outcome: kept, or declined (would not pay)",
+                                         ["outcome"], registry=r)
+        self.preprocess_seconds = Counter("fusion_preprocess_build_seconds", "seconds spent building per-map "
+                                          "JPS+ tables", registry=r)
+        self.plans_by_search = Counter("fusion_plans_by_search", "plans by the search that served them: jps+ "
+                                       "(a ready per-map table) or online", ["search"], registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
 
@@ -59,8 +66,22 @@ class Metrics:
     def observe_ok(self, cache_hit: bool, timings: dict[str, float]) -> None:
         self.plans.labels("ok").inc()
         self.cache.labels("hit" if cache_hit else "miss").inc()
+        timings = self._observe_preprocess(timings)
         for stage, ms in timings.items():
             self.stages.labels(stage).observe(ms / 1000.0)
+
+    def _observe_preprocess(self, timings: dict[str, float]) -> dict[str, float]:
+        from . import preprocess as p
+
+        timings, counts = p.pop_counts(timings)
+        if p.SERVED_BY_TABLE in counts:
+            self.plans_by_search.labels("jps+" if counts[p.SERVED_BY_TABLE] else "online").inc()
+        if counts.get(p.BUILT):
+            declined = int(counts.get(p.DECLINED, 0))
+            self.preprocess_builds.labels("kept").inc(int(counts[p.BUILT]) - declined)
+            self.preprocess_builds.labels("declined").inc(declined)
+            self.preprocess_seconds.inc(counts.get(p.BUILD_MS, 0.0) / 1000.0)
+        return timings
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

@@ -1,0 +1,103 @@
+"""Per-map preprocessing in the worker: JPS+ tables built in a background thread (planner.jps_plus).
+
+A prepared map (one map, one robot radius and cost model) gets its table once it has served
+``BUILD_AFTER_PLANS`` plans by the online search: a map planned on once is not worth 16 bytes a cell. The
+build runs in one daemon thread of the worker (the kernel releases the GIL), so no request waits for it:
+until the table is ready plans run on online JPS, and the first plan after it reads it (exact either way,
+same paths). A map where the table would not pay (:func:`planner.jps_plus.worth_keeping`: mazes, random
+clutter, where JPS's time is the open list, not the scans) has it dropped after the build and never
+rebuilt. The table counts in the prepared map's ``nbytes``, so the worker's byte-bounded cache
+(``FUSION_WORKER_CACHE_BYTES``) evicts it with its map.
+
+What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
+to the worker's reply and :func:`pop_counts` takes them out again in the API process (service/metrics.py).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import weakref
+from dataclasses import replace
+from typing import Any
+
+#: Plans served by the online search on one prepared map before its table is built.
+BUILD_AFTER_PLANS = 2
+# meta-timing keys (numbers, as the rest of the timings): builds finished since the last reply, their
+# milliseconds, tables dropped as not worth keeping, and whether this plan read a table (1) or not (0)
+BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE = "preprocess_built", "preprocess_build_ms", "preprocess_declined", \
+    "jps_plus"
+_KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE)
+
+
+class Preprocessor:
+    """Counts plans per prepared map and builds tables in one background thread."""
+
+    def __init__(self, build_after: int = BUILD_AFTER_PLANS) -> None:
+        self.build_after = build_after
+        self.plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()
+        self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self.lock = threading.Lock()
+        self.unreported = [0, 0.0, 0]  # built, build ms, declined
+        self.thread: threading.Thread | None = None
+
+    def after_plan(self, grid: Any, result: Any) -> None:
+        """Note a successful plan; queue its prepared map's table once it has served enough online plans."""
+        if result.search_used != "jps":
+            return
+        o = result.options
+        prepared = grid.prepare(robot_radius=o.robot_radius, inflation_radius=o.inflation_radius,
+                                cost_scaling_factor=o.cost_scaling_factor, allow_unknown=o.allow_unknown,
+                                frame=o.frame)  # the cached one the plan used
+        if prepared.jump_table_state != "absent":
+            return
+        n = self.plans.get(prepared, 0) + 1
+        self.plans[prepared] = n
+        if n == self.build_after:
+            self._start()
+            self.jobs.put(weakref.ref(prepared))  # a map evicted before its turn is skipped
+
+    def _start(self) -> None:
+        if self.thread is None:
+            self.thread = threading.Thread(target=self._run, name="preprocess", daemon=True)
+            self.thread.start()
+
+    def _run(self) -> None:
+        while True:
+            prepared = self.jobs.get()()
+            if prepared is None:
+                continue
+            seconds = prepared.build_jump_table(keep="if_worth")
+            with self.lock:
+                self.unreported[0] += 1
+                self.unreported[1] += seconds * 1000.0
+                self.unreported[2] += prepared.jump_table_state == "declined"
+            del prepared
+
+    def wait_idle(self, timeout: float = 10.0) -> bool:
+        """For tests: wait until the queue is empty and no build runs (polling)."""
+        import time
+
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.jobs.empty() and all(p.jump_table_state != "absent" for p, n in list(self.plans.items())
+                                         if n >= self.build_after):
+                return True
+            time.sleep(0.01)
+        return False
+
+    def annotate(self, meta: Any, result: Any) -> Any:
+        """The reply's meta with this plan's search and the builds finished since the last reply."""
+        with self.lock:
+            built, ms, declined = self.unreported
+            self.unreported = [0, 0.0, 0]
+        extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0}
+        if built:
+            extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
+        return replace(meta, timings={**meta.timings, **extra})
+
+
+def pop_counts(timings: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:
+    """Split a reply's meta timings into (the stage timings, the preprocessing counts)."""
+    counts = {key: timings[key] for key in _KEYS if key in timings}
+    return {k: v for k, v in timings.items() if k not in counts}, counts
