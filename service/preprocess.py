@@ -63,6 +63,7 @@ class Preprocessor:
             self.thread.start()
 
     def _run(self) -> None:
+        _warm_up()  # load the JPS+ kernels here, so no request pays for it when it first reads a table
         while True:
             prepared = self.jobs.get()()
             if prepared is None:
@@ -101,3 +102,12 @@ def pop_counts(timings: dict[str, float]) -> tuple[dict[str, float], dict[str, f
     """Split a reply's meta timings into (the stage timings, the preprocessing counts)."""
     counts = {key: timings[key] for key in _KEYS if key in timings}
     return {k: v for k, v in timings.items() if k not in counts}, counts
+
+
+def _warm_up() -> None:
+    import numpy as np
+
+    import planner
+
+    grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
+    planner.plan(grid, (0, 0), (7, 5), preprocess="build", smoothing="none")
