@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import sys
 import time
 
 import numpy as np
 
 import planner
+from planner import _kernels as k
+from planner import jps_plus
+from planner.search import _workspace
 from bench._report import MAPS, require_data, stamp, table, write_section
 from bench.checker import corner_cuts, count_collisions
 
@@ -42,6 +46,14 @@ def best_of(repeat, fn):
     return best * 1e3, out
 
 
+def read_answer(prepared, start, goal):
+    """The floor: trace the search's parents into the grid path and take its length (the search already
+    ran: its parents are in this thread's workspace)."""
+    ws = _workspace(prepared.passable.size)
+    path = k.trace_path(ws.parent, prepared.node(goal), prepared.passable.shape[1])
+    return planner.path_length(path)
+
+
 def run_map(data, name, repeat):
     grid = planner.load_map(data / f"{name}.map")
     t = time.perf_counter()
@@ -49,10 +61,23 @@ def run_map(data, name, repeat):
     field_ms = (time.perf_counter() - t) * 1e3
     weights = np.where(grid.free, 1.0, np.inf).astype(np.float32)
     queries = load_queries(data, name)
-    planner.plan(grid, queries[0][0], queries[0][1])  # compile / load the kernels outside the timing
+    planner.plan(grid, queries[0][0], queries[0][1], preprocess="build")  # compile / load the kernels
+    prepared = grid.prepare()
+    # the service's policy (service/preprocess.py): build the JPS+ table, keep it only where it pays
+    forced = planner.load_map(data / f"{name}.map").prepare()  # a table kept whether it pays or not
+    build_s = forced.build_jump_table(keep="always")
+    table = forced.jump_table
+    pre = dict(build_ms=build_s * 1e3, mb=table.nbytes / 2**20, scan=jps_plus.mean_scan(table, forced.passable))
+    prepared.build_jump_table(keep="if_worth")
+    pre["state"] = prepared.jump_table_state
     rows = []
     for start, goal, optimum, anya in queries:
         ours_ms, r = best_of(repeat, lambda s=start, g=goal: planner.plan(grid, s, g))
+        online_ms, online = best_of(repeat, lambda s=start, g=goal: planner.plan(grid, s, g, preprocess="off"))
+        table_ms = best_of(repeat, lambda s=start, g=goal: forced.plan(s, g))[0]
+        planner.astar(prepared, start, goal, use_table=False)
+        floor_ms, _ = best_of(repeat, lambda s=start, g=goal: read_answer(prepared, s, g))
+        greedy = planner.key_nodes(prepared, r.grid_path, optimal=True, method="greedy")
         peer_ms, peer_len, peer_cuts = float("nan"), float("nan"), 0
         if pyastar2d is not None:
             peer_ms, path = best_of(repeat, lambda s=start, g=goal: pyastar2d.astar_path(
@@ -61,7 +86,9 @@ def run_map(data, name, repeat):
             peer_len, peer_cuts = planner.path_length(cells), corner_cuts(grid.free, cells)
         key_turn = planner.max_turn_per_px(r.key_nodes)
         rows.append(dict(
-            ours=ours_ms, peer=peer_ms, astar=r.timings["astar"], keynodes=r.timings["keynodes"],
+            ours=ours_ms, peer=peer_ms, online=online_ms, online_search=online.timings["astar"], floor=floor_ms,
+            greedy_vs_anya=planner.path_length(greedy) / anya - 1, with_table=table_ms,
+            jps_plus=r.search_used == "jps+", astar=r.timings["astar"], keynodes=r.timings["keynodes"],
             smoothing=r.timings["smoothing"], expansions=r.expansions, optimal=abs(r.grid_path_length - optimum) < 1e-6,
             key_vs_anya=r.key_path_length / anya - 1, final_vs_anya=r.path_length / anya - 1,
             final_longer=r.path_length > r.grid_path_length + 1e-9, turn=r.max_turn_per_px, key_turn=key_turn,
@@ -70,7 +97,7 @@ def run_map(data, name, repeat):
             collisions=count_collisions(grid.free, r.waypoints) + count_collisions(grid.free, r.key_nodes)
             + corner_cuts(grid.free, r.grid_path),
             peer_vs_opt=peer_len / optimum - 1 if optimum > 0 else 0.0, peer_cuts=peer_cuts))
-    return grid, field_ms, rows
+    return grid, field_ms, rows, pre
 
 
 def main(argv=None):
@@ -82,19 +109,26 @@ def main(argv=None):
     data = require_data()
     if pyastar2d is None:
         print("pyastar2d is not installed (pip install -e '.[bench]'): its columns are empty", file=sys.stderr)
-    speed, stages, quality = [], [], []
+    speed, stages, quality, prep, floor = [], [], [], [], []
+    load = os.getloadavg()
     for name in args.maps:
-        grid, field_ms, rows = run_map(data, name, args.repeat)
+        grid, field_ms, rows, pre = run_map(data, name, args.repeat)
         col = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
         med = {k: float(np.nanmedian(v)) for k, v in col.items()}
         speed.append([name, f"{grid.width}x{grid.height}", len(rows), med["ours"],
                       float(np.percentile(col["ours"], 95)), med["peer"],
                       float(np.percentile(col["peer"], 95)) if pyastar2d else float("nan"),
-                      med["ours"] / med["peer"], field_ms])
+                      med["ours"] / med["peer"], float(np.percentile(col["ours"], 95) / np.percentile(col["peer"], 95)),
+                      field_ms])
         stages.append([name, med["astar"], med["keynodes"], med["smoothing"], int(med["expansions"]),
                        int(col["expansions"].max())])
+        prep.append([name, pre["state"], pre["build_ms"], pre["mb"], pre["scan"], med["online_search"],
+                     med["online"], med["with_table"], f"{int(col['jps_plus'].sum())}/{len(rows)}"])
+        f = med["floor"]
+        floor.append([name, f, med["astar"] / f, med["keynodes"] / f, med["smoothing"] / f, med["ours"] / f])
         quality.append([
-            name, f"{int(col['optimal'].sum())}/{len(rows)}", 100 * float(col["key_vs_anya"].mean()),
+            name, f"{int(col['optimal'].sum())}/{len(rows)}", 100 * float(col["greedy_vs_anya"].mean()),
+            100 * float(col["key_vs_anya"].mean()),
             100 * float(col["final_vs_anya"].mean()), int(col["final_longer"].sum()), med["key_turn"], med["turn"],
             med["turn_ratio"], med["max_turn"], f"{int(col['fallbacks'].sum())}/{int(col['legs'].sum())}",
             int(col["collisions"].sum()), 100 * float(col["peer_vs_opt"].mean()), int(col["peer_cuts"].sum())])
@@ -105,9 +139,21 @@ def main(argv=None):
         "Every query of every map (200 each); each time is the best of "
         f"{args.repeat} runs, fusion and pyastar2d interleaved per query; the distance field is computed once "
         "per map before timing (its cost is the last column) and reused, as the service does.", "",
+        f"Load average at the start: {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f} (2 cores, shared).", "",
         "### Time per plan (ms)", "",
         table(["map", "size", "queries", "fusion median", "fusion p95", "pyastar2d median", "pyastar2d p95",
-               "ratio fusion/pyastar2d (medians)", "distance field, once"], speed),
+               "ratio fusion/pyastar2d (medians)", "ratio (p95s)", "distance field, once"], speed),
+        "### Per-map preprocessing (JPS+ jump tables, `planner.jps_plus`)", "",
+        "Built once per map as the service does (`service/preprocess.py`: in a worker thread after two plans, kept "
+        f"only where the mean straight scan is at least {jps_plus.MIN_MEAN_SCAN} cells); memory is the table "
+        "(16 bytes a padded cell, counted in the prepared map's `nbytes`). Times: medians, ms.", "",
+        table(["map", "table", "build ms", "table MB", "mean scan (cells)", "search, online JPS",
+               "plan, online JPS", "plan, with a table (kept or not)", "plans served by JPS+ (default)"], prep),
+        "### The floor: reading the answer alone", "",
+        "Floor: trace the search's parents into the grid path and compute its length (`read_answer`), the least "
+        "any query must do; then each stage's median over the floor's median.", "",
+        table(["map", "floor ms", "search / floor", "key nodes / floor", "smoothing / floor", "plan / floor"],
+              floor),
         "### Stages (median ms) and search effort", "",
         table(["map", "search", "key nodes", "smoothing", "median expansions (jump points)", "max expansions"],
               stages),
@@ -117,7 +163,7 @@ def main(argv=None):
         "(`planner.max_turn_per_px`); ratio: median over queries of smoothed / key-node. Collisions: grid "
         "corner cuts plus key-node and final segments touching a blocked cell, by the independent checker "
         "(`bench/checker.py`).", "",
-        table(["map", "grid = optimum", "key vs any-angle (mean %)", "final vs any-angle (mean %)",
+        table(["map", "grid = optimum", "greedy key vs any-angle (mean %)", "refined key vs any-angle (mean %)", "final vs any-angle (mean %)",
                "final longer than grid", "key turn/px (median deg)", "final turn/px (median deg)",
                "turn/px ratio (median)", "final max turn (median deg)", "APF fallbacks / legs", "collisions",
                "pyastar2d vs optimum (mean %)", "pyastar2d corner cuts"], quality),

@@ -906,7 +906,10 @@ def _segment_clearance(field, ax, ay, bx, by, best):
 def polyline_clearance(field, points):
     """Exact smallest distance from any point of the polyline (padded frame) to a blocked cell centre."""
     n = points.shape[0]
+    # the smallest upper bound at any vertex first: the tighter the bound, the more pieces are skipped unseen
     best = _upper_distance(field, points[0, 0], points[0, 1])
+    for i in range(1, n):
+        best = min(best, _upper_distance(field, points[i, 0], points[i, 1]))
     if n == 1:
         x = points[0, 0]
         y = points[0, 1]
