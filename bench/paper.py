@@ -6,7 +6,8 @@ Runs, on examples/maps/paper.png (drawn by examples/maps/make_paper_map.py), thr
 
   conventional A*      planner.plan(heuristic="manhattan", search="astar", smoothing="none"), the paper's
                        baseline; its length is that of its grid path
-  fusion               planner.plan with the defaults (euclidean heuristic, JPS search, key nodes, APF)
+  fusion               planner.plan with the paper's stages (euclidean heuristic, JPS search, the greedy
+                       key-node reduction key_nodes="greedy", APF; preprocess="off")
   fusion, A* search    the same with search="astar": the same search algorithm as the baseline with the
                        paper's euclidean heuristic, so the time reduction is not just JPS
 
@@ -34,10 +35,13 @@ MAP = ROOT / "examples" / "maps" / "paper.png"
 FIGURE = ROOT / "docs" / "figures" / "paper_cases.png"
 START = (25, 25)
 GOALS = ((180, 280), (280, 340), (250, 340), (330, 250), (270, 310), (320, 170))
+# the paper's algorithm: its greedy key-node reduction and online search (the library's defaults refine the
+# key nodes and read a per-map JPS+ table when one is built; neither is in the paper)
+PAPER = dict(key_nodes="greedy", preprocess="off")
 METHODS = {
-    "conventional A*": dict(heuristic="manhattan", search="astar", smoothing="none"),
-    "fusion": {},
-    "fusion, A* search": dict(search="astar"),
+    "conventional A*": dict(heuristic="manhattan", search="astar", smoothing="none", **PAPER),
+    "fusion": dict(PAPER),
+    "fusion, A* search": dict(search="astar", **PAPER),
 }
 # the paper's Table 4 (percent reductions of the fusion algorithm vs conventional A*), for the docs' comparison
 PAPER_TIME_REDUCTION = (8, 37)

@@ -522,12 +522,19 @@ def key_node_indices(passable, path, optimal):
         x0 = path[i, 0]
         y0 = path[i, 1]
         nxt = i + 1  # the next path cell is always visible: grid moves are valid segments
-        for j in range(n - 1, i + 1, -1):
-            if optimal and along[j] - along[i] > abs(path[j, 0] - x0) + abs(path[j, 1] - y0) + 1e-9:
-                continue
+        j = n - 1
+        while j > i + 1:
+            if optimal:
+                excess = along[j] - along[i] - (abs(path[j, 0] - x0) + abs(path[j, 1] - y0)) - 1e-9
+                if excess > 0.0:
+                    # d cells back, the path is at most sqrt 2 d shorter and |dx| + |dy| at most 2 d larger, so
+                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen
+                    j -= max(1, int(math.ceil(excess / (2.0 + SQRT2) * (1.0 - 1e-12))))
+                    continue
             if los_cells(passable, x0 + 1, y0 + 1, path[j, 0] + 1, path[j, 1] + 1):
                 nxt = j
                 break
+            j -= 1
         keep[k] = nxt
         k += 1
         i = nxt

@@ -107,3 +107,18 @@ def test_plan_key_nodes_option():
     refined = planner.plan(grid, (2, 38), (38, 2))
     assert refined.options.key_nodes == "refined"
     assert refined.key_path_length <= greedy.key_path_length + 1e-9
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_shortest_path_skip_changes_nothing_on_long_winding_paths(seed):
+    rng = np.random.default_rng(seed)
+    free = rng.random((90, 90)) >= 0.35  # long detours: the skip jumps many cells at a time here
+    g = planner.load_map(free)
+    cells = np.argwhere(free)
+    for _ in range(5):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        try:
+            path = planner.astar(g, (int(sx), int(sy)), (int(gx), int(gy))).path
+        except planner.NoPathError:
+            continue
+        np.testing.assert_array_equal(planner.key_nodes(g, path, optimal=True), planner.key_nodes(g, path))
