@@ -61,7 +61,9 @@ def run_map(data, name, repeat):
     field_ms = (time.perf_counter() - t) * 1e3
     weights = np.where(grid.free, 1.0, np.inf).astype(np.float32)
     queries = load_queries(data, name)
-    planner.plan(grid, queries[0][0], queries[0][1], preprocess="build")  # compile / load the kernels
+    small = planner.load_map(np.ones((8, 8), dtype=bool))
+    planner.plan(small, (0, 0), (7, 5), preprocess="build")  # compile / load the JPS+ kernels
+    planner.plan(grid, queries[0][0], queries[0][1])  # and the others, outside the timing
     prepared = grid.prepare()
     # the service's policy (service/preprocess.py): build the JPS+ table, keep it only where it pays
     forced = planner.load_map(data / f"{name}.map").prepare()  # a table kept whether it pays or not

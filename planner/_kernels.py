@@ -1215,6 +1215,7 @@ def refine_key_indices(passable, path, keep, passes, tries):
     longer than the input, and every segment is checked in sight. Returns the new indices."""
     keep = keep.copy()
     m = keep.shape[0]
+    cand = np.empty(path.shape[0], dtype=np.float64)  # one buffer: no allocation per key node
     for _ in range(passes):
         changed = False
         t = 1
@@ -1229,17 +1230,19 @@ def refine_key_indices(passable, path, keep, passes, tries):
             cur = keep[t]
             now = _cell_dist(path, a, cur) + _cell_dist(path, cur, b)
             span = b - a - 1
-            cand = np.empty(span, dtype=np.float64)
             for q in range(span):
                 cand[q] = _cell_dist(path, a, a + 1 + q) + _cell_dist(path, a + 1 + q, b)
-            order = np.argsort(cand)
-            checked = 0
-            for r in range(span):
-                q = order[r]
-                if cand[q] >= now - 1e-9 or checked >= tries:
+            for _try in range(tries):  # the shortest candidates first: pick the least left, then retire it
+                q = -1
+                low = now - 1e-9
+                for r in range(span):
+                    if cand[r] < low:
+                        low = cand[r]
+                        q = r
+                if q == -1:
                     break
+                cand[q] = 1e300
                 mm = a + 1 + q
-                checked += 1
                 if _los_idx(passable, path, a, mm) and _los_idx(passable, path, mm, b):
                     keep[t] = mm
                     changed = True

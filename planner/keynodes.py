@@ -11,7 +11,7 @@ from .grid import Grid
 
 #: Refinement passes over the key nodes, and the shortest candidates tried per node and pass.
 _REFINE_PASSES = 2
-_REFINE_TRIES = 12
+_REFINE_TRIES = 6
 
 
 def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float = 0.0, optimal: bool = False,

@@ -50,7 +50,10 @@ _STALL_STEPS = 48
 _RETRY_TURN_FACTORS = (1.0, 2.0, 4.0)
 #: After this many legs, a path where most legs fell back stops trying: its curves and fallbacks would turn
 #: harder than the key-node path, which is then the answer anyway (saves the time on maze-like maps).
-_GIVE_UP_AFTER_LEGS = 6
+_GIVE_UP_AFTER_LEGS = 16
+#: From this many legs on (then at every doubling), a path with fallbacks whose settled part already turns
+#: harder per pixel than the whole key path stops: the end rule would return the key path anyway.
+_TURN_CHECK_FIRST = 8
 
 
 @dataclass(frozen=True)
@@ -138,7 +141,16 @@ class _LegRunner:
         travelled, paid = 0.0, 0.0
         pos, heading = (keys[0][0], keys[0][1]), _unit(keys[1] - keys[0])
         target = 1
+        check_at = _TURN_CHECK_FIRST
+        key_turn = None
         while target <= last:
+            if target >= check_at and self.fallbacks:
+                # the legs before the last are settled (a redo replaces the last one only), and a pixel arc
+                # of theirs is one of the final path, so this turn per pixel can only grow
+                check_at *= 2
+                key_turn = max_turn_per_px(keys) if key_turn is None else key_turn
+                if max_turn_per_px(np.concatenate([keys[:1]] + [leg.points for leg in legs[:-1]])) > key_turn:
+                    return None
             leg = self._apf(pos, heading, target, allow_switch=target < last, travelled=travelled, paid=paid)
             if leg is None and legs and legs[-1].switched:
                 # This leg began where the previous one switched early and no curve fits from there: redo

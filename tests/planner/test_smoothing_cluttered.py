@@ -1,0 +1,46 @@
+"""Smoothing on cluttered maps: the early turn check returns what the end rule would, only sooner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import planner
+from planner import smoothing
+from bench.checker import count_collisions
+
+
+def _maze_like(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    free = np.ones((81, 81), dtype=bool)
+    free[::4, :] = False
+    free[:, ::4] = False
+    for _ in range(900):  # knock doors into the walls: 3-wide corridors with many corners
+        y, x = rng.integers(1, 80, size=2)
+        free[y, x] = True
+    free[1:-1, 1:-1] |= rng.random((79, 79)) < 0.25
+    return free
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_early_turn_check_changes_no_answer(seed, monkeypatch):
+    free = _maze_like(seed)
+    grid = planner.load_map(free)
+    cells = np.argwhere(free)
+    rng = np.random.default_rng(seed + 100)
+    stopped_early = 0
+    for _ in range(12):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        try:
+            early = planner.plan(grid, (int(sx), int(sy)), (int(gx), int(gy)))
+        except planner.NoPathError:
+            continue
+        with monkeypatch.context() as m:
+            m.setattr(smoothing, "_TURN_CHECK_FIRST", 10**9)
+            late = planner.plan(grid, (int(sx), int(sy)), (int(gx), int(gy)))
+        np.testing.assert_array_equal(early.waypoints, late.waypoints)
+        assert early.apf_fallbacks == late.apf_fallbacks
+        assert count_collisions(free, early.waypoints) == 0
+        assert early.path_length <= early.grid_path_length + 1e-9
+        stopped_early += early.apf_fallbacks == len(early.key_nodes) - 1
+    assert stopped_early >= 1  # the cluttered case is exercised
