@@ -67,7 +67,7 @@ class _Worker:
         self.seq = -1
         from .preprocess import Preprocessor
 
-        self.preprocess = Preprocessor()  # per-map JPS+ tables, built in the background (service/preprocess.py)
+        self.preprocess = Preprocessor(cache_bytes)  # per-map JPS+ tables, built in the background
         if cancel is not None:
             self.search.set_interrupt(self.cancelled)
 

@@ -23,6 +23,9 @@ from typing import Any
 
 #: Plans served by the online search on one prepared map before its table is built.
 BUILD_AFTER_PLANS = 2
+#: A table may take at most this share of the worker's cache bound (16 bytes a cell: with the default 512 MiB,
+#: maps up to about 2900x2900 cells); a larger map is served by online JPS only.
+MAX_TABLE_SHARE = 0.25
 # meta-timing keys (numbers, as the rest of the timings): builds finished since the last reply, their
 # milliseconds, tables dropped as not worth keeping, and whether this plan read a table (1) or not (0)
 BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE = "preprocess_built", "preprocess_build_ms", "preprocess_declined", \
@@ -33,8 +36,9 @@ _KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE)
 class Preprocessor:
     """Counts plans per prepared map and builds tables in one background thread."""
 
-    def __init__(self, build_after: int = BUILD_AFTER_PLANS) -> None:
+    def __init__(self, cache_bytes: int | None = None, build_after: int = BUILD_AFTER_PLANS) -> None:
         self.build_after = build_after
+        self.max_table_bytes = None if cache_bytes is None else int(cache_bytes * MAX_TABLE_SHARE)
         self.plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()
         self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.lock = threading.Lock()
@@ -50,6 +54,10 @@ class Preprocessor:
                                 cost_scaling_factor=o.cost_scaling_factor, allow_unknown=o.allow_unknown,
                                 frame=o.frame)  # the cached one the plan used
         if prepared.jump_table_state != "absent":
+            return
+        from planner.jps_plus import table_nbytes
+
+        if self.max_table_bytes is not None and table_nbytes(prepared.passable.shape) > self.max_table_bytes:
             return
         n = self.plans.get(prepared, 0) + 1
         self.plans[prepared] = n

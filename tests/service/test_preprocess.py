@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 from service_testlib import png
 
 import planner
+import planner.jps_plus
 from service import preprocess
 from service.metrics import Metrics
 
@@ -75,3 +76,16 @@ def planner_ok():
     from service.protocol import Ok
 
     return Ok(run_time_ms=1.0, timings={"astar": 0.5, "total": 1.0})
+
+
+def test_no_table_past_its_share_of_the_cache_bound() -> None:
+    grid = planner.load_map(np.ones((100, 100), dtype=bool))
+    bound = int(planner.jps_plus.table_nbytes((102, 102)) / preprocess.MAX_TABLE_SHARE) - 1
+    pre = preprocess.Preprocessor(cache_bytes=bound)
+    for _ in range(3):
+        pre.after_plan(grid, planner.plan(grid, (0, 0), (99, 99)))
+    assert pre.wait_idle(5) and grid.prepare().jump_table_state == "absent"
+    roomy = preprocess.Preprocessor(cache_bytes=bound + 1)
+    for _ in range(2):
+        roomy.after_plan(grid, planner.plan(grid, (0, 0), (99, 99)))
+    assert roomy.wait_idle(30) and grid.prepare().jump_table_state == "ready"
