@@ -57,10 +57,25 @@ def padded_distance_field(free: np.ndarray) -> np.ndarray:
     """float32 ``[H+2, W+2]``: Euclidean distance from each cell centre to the nearest blocked centre (the
     border is blocked), read-only; 0 on blocked cells."""
     # DIST_MASK_PRECISE is the exact Euclidean transform (Felzenszwalb & Huttenlocher).
-    dist = cv2.distanceTransform(padded(free.astype(np.uint8), 0), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    dist = np.ascontiguousarray(dist, dtype=np.float32)
+    dist = canonical_distances(cv2.distanceTransform(padded(free.astype(np.uint8), 0), cv2.DIST_L2,
+                                                     cv2.DIST_MASK_PRECISE))
     dist.setflags(write=False)
     return dist
+
+
+def canonical_distances(dist: np.ndarray) -> np.ndarray:
+    """float32 ``sqrt(n)`` of each distance's exact squared length ``n`` (an integer), rounded once.
+
+    OpenCV's square roots differ by an ulp with the image's size (vectorised rows vs their tails), so a
+    window's transform would not match the whole map's bit for bit; rounding ``dist**2`` to its integer and
+    taking the root again makes every value a function of ``n`` alone (exact while ``n < 2**22``, distances
+    below 2048 cells: the map edge is a wall, so that holds on maps up to 4096 cells on their short side).
+    Live-map patches rely on it (:mod:`planner.patches`).
+    """
+    squared = np.square(dist, dtype=np.float64)
+    np.rint(squared, out=squared)
+    np.sqrt(squared, out=squared)
+    return squared.astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -239,16 +254,20 @@ class PreparedMap:
 
 def _cost_grid(grid: Grid, params: CostParams, field_padded: np.ndarray) -> np.ndarray:
     """Padded uint8 Nav2 costs: the inflation layer from the field, max-combined with the grid's static layer."""
-    d = field_padded
+    return cost_layer(field_padded, None if grid.costs is None else padded(grid.costs, LETHAL), params)
+
+
+def cost_layer(d: np.ndarray, static: np.ndarray | None, params: CostParams) -> np.ndarray:
+    """Nav2 costs cell by cell from the field ``d`` and the (padded) static layer ``static`` (or None), for any
+    window of the padded frame: every cost depends on its own cell only (live-map patches update a window)."""
     r, radius, csf = params.robot_radius, params.inflation_radius, params.cost_scaling_factor
     with np.errstate(over="ignore", under="ignore"):
         decay = np.floor(MAX_NON_OBSTACLE * np.exp(-csf * (d.astype(np.float64) - r)))
     inflation = np.where(d <= radius, np.minimum(decay, MAX_NON_OBSTACLE), 0.0).astype(np.uint8)
     inflation[d <= r] = INSCRIBED
     inflation[d == 0] = LETHAL
-    if grid.costs is None:
+    if static is None:
         return inflation
-    static = padded(grid.costs, LETHAL)
     out = np.maximum(inflation, np.where(static == UNKNOWN, 0, static).astype(np.uint8))
     unknown = (static == UNKNOWN) & (inflation < INSCRIBED)
     out[unknown] = UNKNOWN

@@ -15,7 +15,7 @@ import os
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
-from typing import Union
+from typing import Callable, Union
 
 import cv2
 import numpy as np
@@ -157,6 +157,26 @@ class Grid:
         bare = _Derived()
         bare.field = self._derived.field
         return replace(self, _derived=bare)
+
+    def cached_prepared(self) -> list[PreparedMap]:
+        """The prepared maps cached on this grid, least recently used first."""
+        with self._derived.lock:
+            return list(self._derived.prepared.values())
+
+    def adopt_derived(self, field_padded: np.ndarray, build: Callable[[Grid], list[PreparedMap]]) -> None:
+        """Seed a new grid's cache with a distance field computed elsewhere (read-only, padded) and the prepared
+        maps ``build`` makes for it (it gets the grid to give them): the constructor path of an incremental
+        update (:mod:`planner.patches`), which derives both from a parent map. Only on a fresh grid."""
+        d = self._derived
+        with d.lock:
+            if d.field is not None or d.prepared:
+                raise RuntimeError("adopt_derived: this grid already has a distance field")
+            d.field = field_padded
+        for value in build(self._uncached()):
+            with d.lock:
+                d.prepared[value.params] = value
+                while len(d.prepared) > _MAX_CACHED_PREPARED:
+                    d.prepared.popitem(last=False)
 
     def is_prepared(self, params: CostParams) -> bool:
         """Whether a prepared map for ``params`` is cached (the next plan with them is a cache hit)."""
