@@ -58,6 +58,9 @@ class PlanOptions:
                               0 (default): costs do not steer the search, today's shortest paths exactly
       allow_unknown           unknown cells (cost 255) are passable, at Nav2's cost 255 (Nav2's default is
                               true; ours is false)
+    Poses (see planner.poses: a start or goal may be [x, y, yaw], yaw in radians, world convention)
+      use_final_approach_orientation  the last heading is the approach direction even when the goal has a
+                                      yaw (Nav2's option; default false: the goal's yaw)
     """
 
     frame: Frame = "pixel"
@@ -79,6 +82,7 @@ class PlanOptions:
     cost_scaling_factor: float | None = None
     cost_travel_multiplier: float = 0.0
     allow_unknown: bool = False
+    use_final_approach_orientation: bool = False
 
     def __post_init__(self) -> None:
         _choice("frame", self.frame, FRAMES)
@@ -106,6 +110,8 @@ class PlanOptions:
         _number("cost_travel_multiplier", self.cost_travel_multiplier, low=0.0, high=1e3)
         if not isinstance(self.allow_unknown, bool):
             raise _bad("allow_unknown", self.allow_unknown, "true or false")
+        if not isinstance(self.use_final_approach_orientation, bool):
+            raise _bad("use_final_approach_orientation", self.use_final_approach_orientation, "true or false")
 
     @classmethod
     def from_kwargs(cls, options: dict[str, Any]) -> PlanOptions:

@@ -16,6 +16,7 @@ from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
 from .metrics import cost_stats, max_turn_deg, max_turn_per_px, path_clearance, path_cost, path_length
 from .options import ADMISSIBLE, PlanOptions
+from .poses import path_headings, split_pose, yaw_to_pixel_direction
 from .search import as_cell, astar
 from .smoothing import smooth_apf
 
@@ -37,7 +38,7 @@ class PlanResult:
     and the largest Nav2 cell cost (0-254) along it; ``grid_path_cost`` the search's edge-cost sum (its
     optimum).
     ``goal`` is the cell planned to: the requested one (``requested_goal``) unless ``goal_tolerance`` moved
-    it (``goal_adjusted``). On a map with a resolution the ``*_world`` and ``*_m`` fields give the path in
+    it (``goal_adjusted``). ``headings`` (see :mod:`planner.poses`) is one yaw per waypoint. On a map with a resolution the ``*_world`` and ``*_m`` fields give the path in
     metres (world points of the cell centres; a world-frame start or goal is snapped to its nearest cell).
     """
 
@@ -70,6 +71,8 @@ class PlanResult:
     path_length_m: float | None = None
     grid_path_length_m: float | None = None
     key_path_length_m: float | None = None
+    # one world yaw per waypoint (radians, planner.poses): the tangent; the last one the goal's yaw if given
+    headings: np.ndarray | None = None
 
     @property
     def run_time_ms(self) -> float:
@@ -78,7 +81,8 @@ class PlanResult:
 
 def plan(grid: Grid, start: Sequence[float], goal: Sequence[float], *, options: PlanOptions | None = None,
          **overrides: Any) -> PlanResult:
-    """Plan from ``start`` to ``goal`` (cells ``[x, y]``) on ``grid``.
+    """Plan from ``start`` to ``goal`` (cells ``[x, y]``, or poses ``[x, y, yaw]``: see :mod:`planner.poses`)
+    on ``grid``.
 
     Options are the fields of :class:`PlanOptions`, given as keywords (``heuristic="octile"``) or as an
     ``options`` object. The map is prepared for the robot and cost options first (:meth:`Grid.prepare`,
@@ -135,6 +139,9 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     """The stages on a prepared map. ``t0``..``t1`` was spent preparing it (0 when ``cached``)."""
     grid = prepared.grid
     requested = opts
+    start, start_yaw = split_pose(start, "start")
+    goal, goal_yaw = split_pose(goal, "goal")
+    origin_yaw = grid.origin[2] if grid.origin else 0.0
     if opts.frame == "world":  # from here on, everything is in cells
         res = grid.metres_per_cell()
         s, g = _world_cell(grid, start, "start"), _world_cell(grid, goal, "goal")
@@ -158,7 +165,8 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     if opts.smoothing == "apf":
         # smoothing must not undo what planning won: never longer (nor costlier) than the grid path
         budget = path_cost(prepared, search.path, m) if prepared.costed and m > 0 else None
-        smooth = smooth_apf(prepared, keys, opts, max_length=grid_length, max_cost=budget)
+        heading = None if start_yaw is None else yaw_to_pixel_direction(start_yaw, origin_yaw)
+        smooth = smooth_apf(prepared, keys, opts, max_length=grid_length, max_cost=budget, start_heading=heading)
         waypoints, fallbacks = smooth.waypoints, smooth.fallbacks
     else:
         waypoints, fallbacks = keys.astype(np.float64), 0
@@ -175,6 +183,8 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
         min_clearance=path_clearance(prepared, waypoints), field_cached=cached, options=requested,
         timings=timings, requested_goal=requested_goal, goal_adjusted=g != requested_goal,
         path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost,
+        headings=path_headings(waypoints, start_yaw=start_yaw, goal_yaw=goal_yaw, origin_yaw=origin_yaw,
+                               use_final_approach_orientation=opts.use_final_approach_orientation),
         **_in_metres(grid, search.path, keys, waypoints))
 
 

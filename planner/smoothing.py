@@ -60,13 +60,17 @@ class SmoothResult:
 
 
 def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOptions | None = None, *,
-               max_length: float | None = None, max_cost: float | None = None) -> SmoothResult:
+               max_length: float | None = None, max_cost: float | None = None,
+               start_heading: tuple[float, float] | None = None) -> SmoothResult:
     """Smooth a key-node path with the APF (see the module docstring); ``options`` default to PlanOptions().
 
     With ``max_length`` (at least the key path's length) the result is never longer: a leg is kept only if,
     after it, going straight along the key nodes would still fit (that straight way is always clear, see
     above), so the budget holds by induction and the end result fits. ``max_cost`` (at least the key path's
     :func:`planner.metrics.path_cost` with ``options.cost_travel_multiplier``) bounds the cost the same way.
+    ``start_heading`` (a pixel direction ``[dx, dy]``, e.g. a start pose's yaw) is the robot's heading at the
+    first key node (default: towards the second); the first leg then turns from it by at most the steering
+    limit per step. Only where that leg fits (clear, within the budgets): else it falls back as any leg does.
     """
     options = options or PlanOptions()
     prepared = as_prepared(map_, options.robot_radius)
@@ -74,7 +78,7 @@ def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOpt
     if len(keys) < 2:
         return SmoothResult(keys.copy(), 0)
     run = _LegRunner(prepared, prepared.to_padded(keys), options, max_length, max_cost)
-    smoothed = run.smooth()
+    smoothed = run.smooth(start_heading)
     if smoothed is None:
         return SmoothResult(keys.copy(), len(keys) - 1)
     points = prepared.from_padded(smoothed)
@@ -131,12 +135,13 @@ class _LegRunner:
                       o.switch_radius)
         self.out = np.empty((256, 2), dtype=np.float64)  # reused by every leg, grown when a leg needs more
 
-    def smooth(self) -> np.ndarray | None:
+    def smooth(self, start_heading: tuple[float, float] | None = None) -> np.ndarray | None:
         """The smoothed path (padded frame), or None when most legs fell back (see _GIVE_UP_AFTER_LEGS)."""
         keys, last = self.keys, len(self.keys) - 1
         legs: list[_Leg] = []
         travelled, paid = 0.0, 0.0
-        pos, heading = (keys[0][0], keys[0][1]), _unit(keys[1] - keys[0])
+        heading = _unit(keys[1] - keys[0]) if start_heading is None else _unit(np.asarray(start_heading))
+        pos = (keys[0][0], keys[0][1])
         target = 1
         while target <= last:
             leg = self._apf(pos, heading, target, allow_switch=target < last, travelled=travelled, paid=paid)

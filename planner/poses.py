@@ -1,0 +1,95 @@
+"""Poses and headings: ``[x, y]`` or ``[x, y, yaw]``.
+
+``yaw`` is in radians, in the **world convention** (ROS REP 103): counter-clockwise from the world's +x axis,
+with y pointing up. Pixels have y pointing down (row numbers grow downwards), so on a map without an origin
+rotation a yaw ``t`` points along pixel direction ``(cos t, -sin t)`` in ``[x, y]`` pixels: the pixel-frame
+angle (measured from +x towards +y, i.e. clockwise on screen) is ``-t``. A map with an origin yaw ``o`` (ROS
+map_server's ``origin: [x, y, o]``: the map's pixel grid is rotated by ``o`` in the world) first rotates by
+``-o`` into the map's own frame: pixel direction ``(cos(t - o), -sin(t - o))``, pixel angle ``o - t``. The
+yaw of a pose is given in that world convention whatever the frame of its ``x, y`` (pixel or world): it is
+a direction, and the same convention everywhere keeps clients from converting twice.
+
+Headings of a path (:func:`path_headings`) are the path's tangent at each waypoint, in the same convention:
+the direction of the segment leaving it (zero-length segments are skipped); the last waypoint takes the
+goal's yaw when one is given, unless ``use_final_approach_orientation`` (Nav2's option) asks for the
+direction it was approached from. They are a description of the path, not a kinematic guarantee: the
+planner is not a Hybrid-A* with a turning radius, so a path may turn on the spot at a key node where the
+smoothing fell back to a corner, and the start yaw only steers the smoothing's first step (see
+:func:`planner.smooth_apf`'s ``start_heading``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from .errors import InvalidArgumentError
+
+
+def split_pose(pose: Any, name: str) -> tuple[Any, float | None]:
+    """``(point, yaw)`` of a pose ``[x, y]`` or ``[x, y, yaw]`` (the point is checked where it is used; the
+    yaw here: a finite number of radians, else InvalidArgumentError naming ``name``)."""
+    if isinstance(pose, (str, bytes)) or not isinstance(pose, (Sequence, np.ndarray)):
+        return pose, None
+    if len(pose) != 3:
+        return pose, None
+    yaw = pose[2]
+    ok = isinstance(yaw, (int, float, np.integer, np.floating)) and not isinstance(yaw, bool)
+    if ok:
+        try:
+            ok = math.isfinite(float(yaw))
+        except OverflowError:
+            ok = False
+    if not ok:
+        raise InvalidArgumentError(f"{name}: yaw must be a finite number of radians, got {yaw!r}",
+                                   field=name, value=repr(yaw))
+    return [pose[0], pose[1]], wrap(float(yaw))
+
+
+def wrap(angle: float) -> float:
+    """The angle in (-pi, pi]."""
+    a = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if a == -math.pi else a
+
+
+def yaw_to_pixel_direction(yaw: float, origin_yaw: float = 0.0) -> tuple[float, float]:
+    """The unit ``[x, y]`` pixel direction of a world yaw (see the module docstring)."""
+    t = yaw - origin_yaw
+    return math.cos(t), -math.sin(t)
+
+
+def pixel_direction_to_yaw(dx: float, dy: float, origin_yaw: float = 0.0) -> float:
+    """The world yaw of a pixel direction ``(dx, dy)`` (not both zero)."""
+    return wrap(origin_yaw - math.atan2(dy, dx))
+
+
+def path_headings(points: np.ndarray, *, start_yaw: float | None = None, goal_yaw: float | None = None,
+                  use_final_approach_orientation: bool = False, origin_yaw: float = 0.0) -> np.ndarray:
+    """float64 ``(N,)`` world yaws of a pixel path ``(N, 2)``: the tangent at each point (the direction to
+    the next distinct point); the last point takes ``goal_yaw`` unless it is None or
+    ``use_final_approach_orientation``, then the direction it was reached from. A single point (start is
+    goal) takes ``goal_yaw``, else ``start_yaw``, else 0."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    n = len(p)
+    out = np.zeros(n, dtype=np.float64)
+    if n == 0:
+        return out
+    d = np.diff(p, axis=0)
+    moving = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) > 0)
+    if len(moving) == 0:
+        fixed = goal_yaw if goal_yaw is not None else (start_yaw if start_yaw is not None else 0.0)
+        out[:] = wrap(fixed)
+        return out
+    angles = np.array([pixel_direction_to_yaw(dx, dy, origin_yaw) for dx, dy in d[moving]])
+    # each point heads along the first non-zero segment at or after it
+    nxt = np.searchsorted(moving, np.arange(n - 1))
+    nxt = np.minimum(nxt, len(moving) - 1)
+    out[:-1] = angles[nxt]
+    out[-1] = angles[-1] if goal_yaw is None or use_final_approach_orientation else wrap(goal_yaw)
+    return out
+
+
+__all__ = ["path_headings", "pixel_direction_to_yaw", "split_pose", "wrap", "yaw_to_pixel_direction"]
