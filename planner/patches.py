@@ -307,9 +307,6 @@ def polygon_problem(pts: np.ndarray) -> str | None:
     n = len(pts)
     if np.any(np.all(a == b, axis=1)):
         return "two consecutive vertices are equal"
-    area = 0.5 * float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
-    if area == 0.0:
-        return "its area is zero (collinear vertices)"
     # every pair of edges: non-adjacent ones must not meet; adjacent ones must not fold back onto each other
     i, j = np.triu_indices(n, k=1)
     p1, p2, q1, q2 = a[i], b[i], a[j], b[j]
@@ -325,6 +322,8 @@ def polygon_problem(pts: np.ndarray) -> str | None:
     if bad.any():
         k = int(np.argmax(bad))
         return f"it intersects itself (edges {int(i[k])} and {int(j[k])} meet)"
+    if float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])) == 0.0:
+        return "its area is zero (collinear vertices)"
     return None
 
 

@@ -1,0 +1,161 @@
+"""Live-map patches: a new grid, validated input, and an incremental update equal to a full recomputation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import planner
+from planner.costmap import padded_distance_field
+from planner.patches import apply_patches, cells_in_polygon, patch_grid
+
+
+def _assert_same_as_full(child: planner.Grid) -> None:
+    """The child's field, masks, costs and flags equal those of the same cells prepared from scratch."""
+    assert np.array_equal(child._field(), padded_distance_field(child.free))
+    fresh = planner.Grid.from_free(child.free) if child.costs is None else \
+        planner.Grid.from_costs(child.costs, obstacles=~child.free)
+    assert fresh.map_id == child.map_id
+    for p in child.cached_prepared():
+        q = fresh.prepared(p.params)
+        assert np.array_equal(p.passable, q.passable)
+        assert (p.costs is None) == (q.costs is None)
+        if p.costs is not None:
+            assert np.array_equal(p.costs, q.costs)
+        assert p.costed == q.costed
+        assert np.array_equal(p.components(), q.components())
+
+
+@st.composite
+def maps_and_patches(draw):
+    h, w = draw(st.integers(1, 30)), draw(st.integers(1, 30))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    free = rng.random((h, w)) >= draw(st.sampled_from([0.0, 0.05, 0.2, 0.5, 0.9]))
+    costed = draw(st.booleans())
+    patches = []
+    for _ in range(draw(st.integers(1, 3))):
+        op = draw(st.sampled_from(["block", "free"]))
+        x0, y0 = draw(st.integers(0, w - 1)), draw(st.integers(0, h - 1))
+        x1, y1 = draw(st.integers(x0, w - 1)), draw(st.integers(y0, h - 1))
+        patch = {"op": op, "rect": [x0, y0, x1, y1]}
+        if costed and op == "free" and draw(st.booleans()):
+            patch["cost"] = draw(st.integers(0, 254))
+        patches.append(patch)
+    return free, costed, patches
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(maps_and_patches())
+def test_incremental_update_equals_full_recomputation(case):
+    free, costed, patches = case
+    if costed:
+        costs = np.where(free, np.random.default_rng(0).integers(0, 200, free.shape), 254).astype(np.uint8)
+        grid = planner.Grid.from_costs(costs)
+    else:
+        grid = planner.Grid.from_free(free)
+    grid.prepare()
+    grid.prepare(robot_radius=1.5)
+    grid.prepare(robot_radius=1.0, inflation_radius=4.0, allow_unknown=True)
+    result = patch_grid(grid, patches)
+    if result.changed_cells:
+        assert result.incremental
+        assert result.grid.map_id != grid.map_id
+        _assert_same_as_full(result.grid)
+    else:
+        assert result.grid is grid
+
+
+def test_window_is_local_on_a_large_map():
+    free = np.ones((400, 400), dtype=bool)
+    free[::8, :] = False  # corridors: distances stay small, so the window does too
+    grid = planner.Grid.from_free(free)
+    grid.prepare(robot_radius=1.0)
+    result = patch_grid(grid, [{"op": "block", "rect": [200, 201, 209, 206]}])
+    y0, y1, x0, x1 = result.field_window
+    assert (y1 - y0 + 1) * (x1 - x0 + 1) < 400 * 400 / 20
+    _assert_same_as_full(result.grid)
+
+
+def test_the_parent_stays_valid_and_unchanged():
+    grid = planner.Grid.from_free(np.ones((20, 20), dtype=bool))
+    before = grid.distance_field().copy()
+    child = apply_patches(grid, [{"op": "block", "cells": [[5, 5], [6, 5]]}])
+    assert child.map_id != grid.map_id and not child.free[5, 5] and grid.free[5, 5]
+    assert np.array_equal(grid.distance_field(), before)
+    assert planner.plan(grid, (0, 5), (10, 5)).path_length == 10.0
+    # content-addressed: the same cells give the same id, and undoing the patch gives the parent's id
+    assert apply_patches(grid, [{"op": "block", "rect": [5, 5, 6, 5]}]).map_id == child.map_id
+    assert apply_patches(child, [{"op": "free", "cells": [[5, 5], [6, 5]]}]).map_id == grid.map_id
+
+
+def test_polygon_covers_the_cells_whose_centre_is_inside_or_on_the_boundary():
+    square = np.array([[1.0, 1.0], [4.0, 1.0], [4.0, 3.0], [1.0, 3.0]])
+    ys, xs = np.mgrid[0:6, 0:6]
+    inside = cells_in_polygon(square, xs.astype(float), ys.astype(float))
+    assert set(zip(*np.nonzero(inside.T))) == {(x, y) for x in range(1, 5) for y in range(1, 4)}
+    tri = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]])
+    inside = cells_in_polygon(tri, xs.astype(float), ys.astype(float))
+    assert {(x, y) for y, x in zip(*np.nonzero(inside))} == {(x, y) for x in range(5) for y in range(5) if x + y <= 4}
+    # the vertex order (and orientation) does not matter
+    assert np.array_equal(inside, cells_in_polygon(tri[::-1], xs.astype(float), ys.astype(float)))
+    grid = planner.Grid.from_free(np.ones((6, 6), dtype=bool))
+    child = apply_patches(grid, [{"op": "block", "polygon": tri.tolist()}])
+    assert np.array_equal(~child.free, inside)
+
+
+def test_costs_on_a_costed_map():
+    costs = np.zeros((10, 10), dtype=np.uint8)
+    grid = planner.Grid.from_costs(costs)
+    child = apply_patches(grid, [{"op": "free", "rect": [2, 2, 3, 3], "cost": 100},
+                                 {"op": "free", "cells": [[7, 7]], "cost": 254},
+                                 {"op": "block", "cells": [[0, 9]]}])
+    assert child.costs[2, 2] == 100 and child.costs[7, 7] == 254 and child.costs[9, 0] == 254
+    assert child.free[7, 7] and not child.free[9, 0]  # keep-out is not a field source; block is
+
+
+@pytest.mark.parametrize("patches, field, words", [
+    ([], "patches", "empty"),
+    ([{"op": "paint", "rect": [0, 0, 1, 1]}], "patches[0].op", "'block', 'free'"),
+    ([{"op": "block"}], "patches[0]", "exactly one"),
+    ([{"op": "block", "rect": [0, 0, 1, 1], "cells": [[0, 0]]}], "patches[0]", "exactly one"),
+    ([{"op": "block", "rect": [0, 0, 10, 1]}], "patches[0].rect", "outside the map"),
+    ([{"op": "block", "rect": [3, 0, 1, 1]}], "patches[0].rect", "x0 <= x1"),
+    ([{"op": "block", "rect": [0, 0, 1]}], "patches[0].rect", "[x0, y0, x1, y1]"),
+    ([{"op": "block", "cells": [[0, 0], [-1, 2]]}], "patches[0].cells[1]", "outside the map"),
+    ([{"op": "block", "cells": [[0.5, 0]]}], "patches[0].cells", "integer"),
+    ([{"op": "block", "polygon": [[0, 0], [3, 0]]}], "patches[0].polygon", "at least 3"),
+    ([{"op": "block", "polygon": [[0, 0], [4, 4], [4, 0], [0, 4]]}], "patches[0].polygon", "intersects itself"),
+    ([{"op": "block", "polygon": [[0, 0], [2, 2], [4, 4]]}], "patches[0].polygon", "intersects itself"),  # folds back
+    ([{"op": "block", "polygon": [[0, 0], [12, 0], [0, 3]]}], "patches[0].polygon[1]", "outside the map"),
+    ([{"op": "block", "polygon": [[0, 0], [float("nan"), 0], [0, 3]]}], "patches[0].polygon", "vertices"),
+    ([{"op": "free", "rect": [0, 0, 1, 1], "cost": 5}], "patches[0].cost", "no cost layer"),
+    ([{"op": "block", "rect": [0, 0, 1, 1], "colour": 5}], "patches[0].colour", "unknown key"),
+    ("block", "patches", "list"),
+])
+def test_bad_patches_name_the_field_and_change_nothing(patches, field, words):
+    grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(grid, patches)
+    assert err.value.details["field"] == field
+    assert words in err.value.message
+    assert grid.free.all()
+
+
+def test_limits_are_keyword_arguments():
+    grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
+    with pytest.raises(planner.InvalidArgumentError, match="too many patches"):
+        apply_patches(grid, [{"op": "block", "cells": [[0, 0]]}] * 3, max_patches=2)
+    with pytest.raises(planner.InvalidArgumentError, match="max_cells=10") as err:
+        apply_patches(grid, [{"op": "block", "rect": [0, 0, 3, 3]}], max_cells=10)
+    assert err.value.details["field"] == "patches[0].rect"
+    with pytest.raises(planner.InvalidArgumentError, match="more than 3"):
+        apply_patches(grid, [{"op": "block", "polygon": [[0, 0], [3, 0], [3, 3], [0, 3]]}], max_polygon_vertices=3)
+
+
+def test_world_frame_rect():
+    grid = planner.Grid.from_free(np.ones((10, 10), dtype=bool), resolution=0.5)
+    # cell (x, y) is centred at world ((x + 0.5) * 0.5, (10 - 0.5 - y) * 0.5)
+    child = apply_patches(grid, [{"op": "block", "rect": [0.25, 4.75, 0.75, 4.25]}], frame="world")
+    assert set(zip(*np.nonzero(~child.free))) == {(0, 0), (0, 1), (1, 0), (1, 1)}
