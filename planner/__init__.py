@@ -23,12 +23,16 @@ from .errors import (
 )
 from .grid import Grid
 from .keynodes import key_nodes, line_of_sight
+from .missions import Leg, MissionResult, plan_through, stitch_legs
 from .metrics import cost_stats, max_turn_deg, max_turn_per_px, min_clearance, path_clearance, path_cost, path_length
 from .options import PlanOptions
+from .patches import PatchResult, apply_patches, patch_grid
 from .plan import PlanResult, plan
 from .rosmap import load_ros_map
 from .search import SearchResult, astar
 from .smoothing import SmoothResult, smooth_apf
+from .validate import validate_path
+from . import poses
 
 __all__ = [
     "BudgetExceededError", "CostParams", "GoalOccupiedError", "GoalOutsideMapError", "Grid",
@@ -36,4 +40,6 @@ __all__ = [
     "PointError", "PreparedMap", "SearchResult", "SmoothResult", "StartOccupiedError", "StartOutsideMapError",
     "astar", "cost_stats", "key_nodes", "line_of_sight", "load_map", "load_ros_map", "max_turn_deg",
     "max_turn_per_px", "min_clearance", "path_clearance", "path_cost", "path_length", "plan", "smooth_apf",
+    "Leg", "MissionResult", "PatchResult", "apply_patches", "patch_grid", "plan_through", "poses", "stitch_legs",
+    "validate_path",
 ]

@@ -12,8 +12,8 @@ Two ways to run it, with the same answer:
   previous ended and replans (with its ``replan`` callable) the legs where that does not hold (a goal moved
   by goal_tolerance), so the result is what the sequential plan gives.
 
-``allow_partial_planning`` (Nav2's name; never for the first leg): when a later leg has no path (any
-:class:`planner.PlannerError` but a bad argument), return what was planned, with ``last_reached_index`` the
+``allow_partial_planning`` (Nav2's name; never for the first leg): when a later leg has no path (no path, an
+occupied goal, a budget exceeded: not a malformed or off-map point), return what was planned, with ``last_reached_index`` the
 index of the last goal reached; otherwise the leg's error is raised with ``leg`` (its index) in the details.
 """
 
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .costmap import PreparedMap
-from .errors import InvalidArgumentError, PlannerError
+from .errors import GoalOutsideMapError, InvalidArgumentError, PlannerError, StartOutsideMapError
 from .grid import Grid
 from .metrics import path_length
 from .plan import PlanResult, plan, plan_prepared
@@ -35,6 +35,9 @@ from .poses import split_pose
 
 #: Default bound on the goals of one call (keyword ``max_goals``).
 MAX_GOALS = 64
+
+#: Errors that are the request's fault: raised even with allow_partial_planning.
+_CALLER_ERRORS = (InvalidArgumentError, StartOutsideMapError, GoalOutsideMapError)
 
 #: What a leg's planning produced: its result, or the error it raised.
 LegOutcome = PlanResult | PlannerError
@@ -211,8 +214,8 @@ def _stitch(map_: Grid | PreparedMap, goals: Sequence[Any], outcomes: Sequence[L
     last_reached = -1
     for i, outcome in enumerate(outcomes):
         if isinstance(outcome, PlannerError):
-            # a malformed leg is the caller's error, never a partial plan
-            if i == 0 or not partial or isinstance(outcome, InvalidArgumentError):
+            # a malformed leg (bad or off-map point) is the caller's error, never a partial plan
+            if i == 0 or not partial or isinstance(outcome, _CALLER_ERRORS):
                 raise _leg_error(outcome, i, goals[i]) from outcome
             last_reached = i - 1
             break
