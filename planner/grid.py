@@ -43,6 +43,14 @@ def _map_id(free: np.ndarray, resolution: float | None, origin: tuple[float, flo
     return h.hexdigest()
 
 
+def _costs_id(base_id: str, costs: np.ndarray) -> str:
+    """The id of a grid with a static cost layer: its occupancy's id and the costs."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(b"fusion-costs-v1:" + base_id.encode())
+    h.update(costs.tobytes())
+    return h.hexdigest()
+
+
 class _Derived:
     """Per-map state computed on first use (thread-safe): the distance field, and a small LRU of prepared
     maps by their parameters, so repeated plans with the same options share one."""
@@ -103,11 +111,22 @@ class Grid:
         base = cls.from_free(~obstacles, resolution=resolution, origin=origin)
         costs = costs.copy()
         costs.setflags(write=False)
-        h = hashlib.blake2b(digest_size=16)
-        h.update(b"fusion-costs-v1:" + base.map_id.encode())
-        h.update(costs.tobytes())
-        return cls(free=base.free, map_id=h.hexdigest(), resolution=base.resolution, origin=base.origin,
-                   costs=costs)
+        return cls(free=base.free, map_id=_costs_id(base.map_id, costs), resolution=base.resolution,
+                   origin=base.origin, costs=costs)
+
+    def with_cells(self, free: np.ndarray, costs: np.ndarray | None) -> Grid:
+        """A new grid of this one's georeference that takes ``free`` (and ``costs``, None on a binary grid)
+        as they are (checked shapes, made read-only, not copied): for arrays a caller built for it alone
+        (:mod:`planner.patches`)."""
+        if free.shape != self.free.shape or free.dtype != bool or (costs is None) != (self.costs is None) \
+                or (costs is not None and (costs.shape != free.shape or costs.dtype != np.uint8)):
+            raise InvalidMapError("with_cells: the arrays must match this grid's shape and kinds", field="free")
+        free.setflags(write=False)
+        map_id = _map_id(free, self.resolution, self.origin)
+        if costs is not None:
+            costs.setflags(write=False)
+            map_id = _costs_id(map_id, costs)
+        return Grid(free=free, map_id=map_id, resolution=self.resolution, origin=self.origin, costs=costs)
 
     def with_costs(self, costs: np.ndarray, *, obstacles: np.ndarray | None = None) -> Grid:
         """This map (same georeference) with the static cost layer ``costs``."""

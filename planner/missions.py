@@ -13,8 +13,9 @@ Two ways to run it, with the same answer:
   by goal_tolerance), so the result is what the sequential plan gives.
 
 ``allow_partial_planning`` (Nav2's name; never for the first leg): when a later leg has no path (no path, an
-occupied goal, a budget exceeded: not a malformed or off-map point), return what was planned, with ``last_reached_index`` the
-index of the last goal reached; otherwise the leg's error is raised with ``leg`` (its index) in the details.
+occupied goal, a budget exceeded: not a malformed or off-map point), return what was planned, with
+``last_reached_index`` the index of the last goal reached; otherwise the leg's error is raised with ``leg``
+(its index) in the details.
 """
 
 from __future__ import annotations

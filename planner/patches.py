@@ -27,15 +27,18 @@ ring distance ``j``, at most ``sqrt(2)/2`` away) with ``f >= j - sqrt(2)/2``. Th
 ring by ring from ``B`` and stops at the first ring whose largest ``f`` is below ``j - 0.75``: no cell on
 or beyond it can change.
 
-*The new field in the window.* An exact Euclidean transform (the one :func:`planner.costmap.
-padded_distance_field` uses) runs on the window plus a margin ``m`` of the child's cells, cells outside that
-crop counting as free. A window cell's crop distance is exact when it is at most ``m + 1`` (an obstacle
-outside the crop is at least that far); the margin starts at the window's largest old distance plus one
-and, where that check fails, grows once to the largest crop distance plus one, which always passes.
-Outside the window the field is the parent's. Prepared maps (passable masks and costs) depend on each
-cell's own distance and static cost only, so they are recomputed in the window (plus any cells whose
-static cost alone changed). Region labels (``components``, used by ``goal_tolerance``) are global (a 10x10
-patch can split or join regions across the map), so the child computes them again on first use.
+*The new field in the window.* Where obstacles were only added, each distance is the smaller of the old one
+and the distance to the new obstacles (a transform of the window with them as its only sources). Otherwise an
+exact Euclidean transform (the one :func:`planner.costmap. padded_distance_field` uses) runs on the window
+plus a margin ``m`` of the child's cells, cells outside that crop counting as free. A window cell ``inset``
+cells inside the window's border has its crop distance exact when that is at most ``m + 1 + inset`` (an
+obstacle outside the crop is at least that far); the margin starts from the parent's distances and, where that
+check fails, grows once to the largest excess plus one, which always passes. Values are
+:func:`planner.costmap.canonical_distances`, so they equal the whole map's transform bit for bit. Outside the
+window the field is the parent's. Prepared maps (passable masks and costs) depend on each cell's own distance
+and static cost only, so they are recomputed at the cells where either changed. Region labels (``components``,
+used by ``goal_tolerance``) are global (a 10x10 patch can split or join regions across the map), so the child
+computes them again on first use.
 ``tests/planner/test_patches.py`` checks field, masks and costs against a full recomputation exactly.
 """
 
@@ -107,26 +110,21 @@ def patch_grid(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: str =
         free[ys, xs] = op == "free"
         if costs is not None:
             costs[ys, xs] = LETHAL if op == "block" else cost
-    occupancy = free != grid.free
-    cost_changed = occupancy if costs is None else occupancy | (costs != grid.costs)
-    changed = int(np.count_nonzero(cost_changed))
+    # only the touched cells can differ: compare those, not the whole map
+    touched = np.unique(np.concatenate([ys * grid.width + xs for _, _, ys, xs in shapes]))
+    ty, tx = np.divmod(touched, grid.width)
+    moved = free[ty, tx] != grid.free[ty, tx]
+    recosted = moved if costs is None else moved | (costs[ty, tx] != grid.costs[ty, tx])
+    changed = int(np.count_nonzero(recosted))
     if changed == 0:
         return PatchResult(grid, grid.map_id, 0, None, False)
-    if costs is None:
-        child = Grid.from_free(free, resolution=grid.resolution, origin=grid.origin)
-    else:
-        child = Grid.from_costs(costs, obstacles=~free, resolution=grid.resolution, origin=grid.origin)
+    child = grid.with_cells(free, costs)
     if not grid.has_field:
         return PatchResult(child, grid.map_id, changed, None, False)
     old_field = grid._field()
-    window = None
-    if occupancy.any():
-        window = _field_window(old_field, _bbox(occupancy, pad=1))
-        new_field = _field_in_window(old_field, free, window)
-    else:
-        new_field = old_field
+    new_field, window = derive_field(old_field, free, ty[moved], tx[moved])
     # prepared maps are pointwise in (field, static cost): recompute them where either changed
-    update = _union(window, _bbox(cost_changed, pad=1))
+    update = _updated_cells(old_field, new_field, window, ty[recosted], tx[recosted])
     parents = grid.cached_prepared()
     child.adopt_derived(new_field, lambda bare: [_patched_prepared(bare, p, update) for p in parents])
     return PatchResult(child, grid.map_id, changed, window, True)
@@ -371,19 +369,9 @@ def cells_in_polygon(pts: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndar
 Box = tuple[int, int, int, int]  # padded frame (y0, y1, x0, x1), inclusive
 
 
-def _bbox(mask: np.ndarray, pad: int) -> Box | None:
-    """The bounding box of ``mask``'s True cells, shifted by ``pad`` into the padded frame."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if len(rows) == 0:
-        return None
-    cols = np.flatnonzero(mask.any(axis=0))
-    return int(rows[0]) + pad, int(rows[-1]) + pad, int(cols[0]) + pad, int(cols[-1]) + pad
-
-
-def _union(a: Box | None, b: Box | None) -> Box | None:
-    if a is None or b is None:
-        return a if b is None else b
-    return min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])
+def _cells_box(ys: np.ndarray, xs: np.ndarray) -> Box:
+    """The padded-frame bounding box of cells (at least one)."""
+    return int(ys.min()) + 1, int(ys.max()) + 1, int(xs.min()) + 1, int(xs.max()) + 1
 
 
 def _dilate(box: Box, r: int, shape: tuple[int, int]) -> Box:
@@ -391,26 +379,44 @@ def _dilate(box: Box, r: int, shape: tuple[int, int]) -> Box:
     return max(y0 - r, 0), min(y1 + r, shape[0] - 1), max(x0 - r, 0), min(x1 + r, shape[1] - 1)
 
 
+def derive_field(old: np.ndarray, free: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, Box | None]:
+    """The padded field of the occupancy ``free`` from ``old``, that of a map differing from it exactly at
+    the cells ``(ys, xs)`` (unpadded), and the window recomputed (None: no cell, the field is ``old``)."""
+    if len(ys) == 0:
+        return old, None
+    window = _field_window(old, _cells_box(ys, xs))
+    if free[ys, xs].any():  # some obstacle removed: recompute the window
+        return _field_in_window(old, free, window), window
+    # obstacles only added: each distance is the nearer of the old one and the new obstacles'
+    return _field_with_added(old, window, ys + 1, xs + 1), window
+
+
 def _field_window(field: np.ndarray, changed: Box) -> Box:
     """The box outside which no distance can change (see the module docstring): grow Chebyshev rings around
-    ``changed`` until one's largest old distance is below its index minus ``_RING_SLACK``."""
+    ``changed`` until one's largest old distance is below its index minus ``_RING_SLACK``.
+
+    Rings are tested in bands ``j .. j + s - 1`` (``s`` grows with ``j``, so a wide window takes few steps): a
+    band whose largest distance is below ``j - _RING_SLACK`` holds no ring that could carry a change beyond
+    ``j - 1``, by the same argument, so the window may end a few rings later than ring by ring, never earlier.
+    """
     shape = field.shape
-    j = 0
+    j = 1
     while True:
-        j += 1
-        outer = _dilate(changed, j, shape)
+        band = max(1, j // 8)
+        outer = _dilate(changed, j + band - 1, shape)
         inner = _dilate(changed, j - 1, shape)
         if outer == inner:  # the rings reached the map's edge on every side
             return inner
         y0, y1, x0, x1 = outer
         iy0, iy1, ix0, ix1 = inner
-        ring_max = -1.0
+        top = -1.0
         for part in (field[y0:iy0, x0:x1 + 1], field[iy1 + 1:y1 + 1, x0:x1 + 1],
                      field[iy0:iy1 + 1, x0:ix0], field[iy0:iy1 + 1, ix1 + 1:x1 + 1]):
             if part.size:
-                ring_max = max(ring_max, float(part.max()))
-        if ring_max < j - _RING_SLACK:
+                top = max(top, float(part.max()))
+        if top < j - _RING_SLACK:
             return inner
+        j += band
 
 
 def _padded_free_window(free: np.ndarray, box: Box) -> np.ndarray:
@@ -425,68 +431,105 @@ def _padded_free_window(free: np.ndarray, box: Box) -> np.ndarray:
 
 
 def _field_in_window(old: np.ndarray, free: np.ndarray, window: Box) -> np.ndarray:
-    """The child's padded field: the parent's, with ``window`` recomputed exactly (see the module docstring)."""
+    """The child's padded field: the parent's, with ``window`` recomputed exactly (see the module docstring).
+
+    The crop around the window is ``margin`` cells wider on every side that is not the map's edge. A window
+    cell ``p`` that is ``inset(p)`` cells inside the window's border (Chebyshev, counting unclipped sides
+    only) is at least ``margin + 1 + inset(p)`` from any cell outside the crop, so its crop distance is exact
+    when it is not above that. The margin starts from the parent's distances and, where the check fails,
+    grows once to the largest excess seen plus one, which passes (a wider crop only lowers distances).
+    """
     shape = old.shape
-    y0, y1, x0, x1 = window
-    if window == (0, shape[0] - 1, 0, shape[1] - 1):
+    full = (0, shape[0] - 1, 0, shape[1] - 1)
+    if window == full:
         return padded_distance_field(free)
-    margin = int(math.ceil(float(old[y0:y1 + 1, x0:x1 + 1].max()))) + 1
+    y0, y1, x0, x1 = window
+    inset = _inset(window, shape)
+    margin = int(math.ceil(max(float((old[y0:y1 + 1, x0:x1 + 1] - inset).max()), 0.0))) + 1
     for _ in range(2):
         crop = _dilate(window, margin, shape)
         dist = cv2.distanceTransform(_padded_free_window(free, crop), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         inner = dist[y0 - crop[0]:y1 - crop[0] + 1, x0 - crop[2]:x1 - crop[2] + 1]
-        # exact where no obstacle outside the crop could be nearer: those are at least margin + 1 away
-        top = float(inner.max())
-        if top <= margin + 1 or crop == (0, shape[0] - 1, 0, shape[1] - 1):
+        excess = float((inner - inset).max())
+        if excess <= margin + 1 or crop == full:
             new = old.copy()
             new[y0:y1 + 1, x0:x1 + 1] = canonical_distances(inner)
             new.setflags(write=False)
             return new
-        margin = int(math.ceil(min(top, float(max(shape))))) + 1
+        margin = int(math.ceil(min(excess, float(max(shape))))) + 1
     return padded_distance_field(free)  # not reached: the second margin always suffices
 
 
-def _patched_prepared(bare: Grid, parent: PreparedMap, box: Box | None) -> PreparedMap:
-    """``parent``'s prepared map for the child grid ``bare``: mask and costs recomputed inside ``box``."""
+def _field_with_added(old: np.ndarray, window: Box, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """The child's padded field when the only change is new obstacles at padded cells ``(ys, xs)`` (inside
+    ``window``): ``min(old, distance to the new obstacles)`` in the window, which is exact (the nearest
+    obstacle is an old one or a new one) and needs no margin (every new obstacle is in the window)."""
+    y0, y1, x0, x1 = window
+    sources = np.ones((y1 - y0 + 1, x1 - x0 + 1), dtype=np.uint8)
+    sources[ys - y0, xs - x0] = 0
+    to_new = canonical_distances(cv2.distanceTransform(sources, cv2.DIST_L2, cv2.DIST_MASK_PRECISE))
+    new = old.copy()
+    np.minimum(new[y0:y1 + 1, x0:x1 + 1], to_new, out=new[y0:y1 + 1, x0:x1 + 1])
+    new.setflags(write=False)
+    return new
+
+
+def _inset(window: Box, shape: tuple[int, int]) -> np.ndarray:
+    """float32 Chebyshev distance of each window cell to the window's border, over the sides that are not
+    the map's edge (a side on the edge has nothing beyond it): inf when every side is the edge."""
+    y0, y1, x0, x1 = window
+    big = np.float32(np.inf)
+    ys = np.arange(y0, y1 + 1, dtype=np.float32)
+    xs = np.arange(x0, x1 + 1, dtype=np.float32)
+    up = ys - y0 if y0 > 0 else np.full_like(ys, big)
+    down = y1 - ys if y1 < shape[0] - 1 else np.full_like(ys, big)
+    left = xs - x0 if x0 > 0 else np.full_like(xs, big)
+    right = x1 - xs if x1 < shape[1] - 1 else np.full_like(xs, big)
+    return np.minimum(np.minimum(up, down)[:, None], np.minimum(left, right)[None, :])
+
+
+def _updated_cells(old: np.ndarray, new: np.ndarray, window: Box | None, ys: np.ndarray, xs: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Padded ``(rows, columns)`` of the cells whose distance or static cost changed: the only cells where a
+    prepared map's mask or cost can change (both are functions of a cell's own distance and static cost)."""
+    y0, y1, x0, x1 = _cells_box(ys, xs) if len(ys) else window
+    if window is not None:
+        y0, y1, x0, x1 = min(y0, window[0]), max(y1, window[1]), min(x0, window[2]), max(x1, window[3])
+    box = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+    mark = new[box] != old[box]
+    mark[ys + 1 - y0, xs + 1 - x0] = True
+    wy, wx = np.nonzero(mark)
+    return wy + y0, wx + x0
+
+
+def _patched_prepared(bare: Grid, parent: PreparedMap, cells: tuple[np.ndarray, np.ndarray]) -> PreparedMap:
+    """``parent``'s prepared map for the child grid ``bare``: mask and costs recomputed at ``cells``."""
     field = bare._field()
-    if box is None:
+    ys, xs = cells
+    if len(ys) == 0:
         return PreparedMap(bare, parent.params, field, parent.passable, parent.costs, parent.costed)
-    y0, y1, x0, x1 = box
-    win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
     params = parent.params
     passable = parent.passable.copy()
+    d = field[ys, xs]
     costs = None
     if parent.costs is None:
-        if params.robot_radius <= 0.0:
-            passable[win] = _padded_free_window(bare.free, box)
-        else:
-            passable[win] = field[win] > params.robot_radius
+        passable[ys, xs] = bare.free[ys - 1, xs - 1] if params.robot_radius <= 0.0 else d > params.robot_radius
         costed = False
     else:
         costs = parent.costs.copy()
-        static = None if bare.costs is None else _padded_costs_window(bare.costs, box)
-        costs[win] = cost_layer(field[win], static, params)
-        window_passable = costs[win] < INSCRIBED
+        static = None if bare.costs is None else bare.costs[ys - 1, xs - 1]
+        here = cost_layer(d, static, params)
+        costs[ys, xs] = here
+        ok = here < INSCRIBED
         if params.allow_unknown:
-            window_passable |= costs[win] == UNKNOWN
-        passable[win] = window_passable
-        costed = bool(np.any((costs[win] != 0) & (passable[win] != 0)))
-        if not costed and parent.costed:  # the costed cells may all have been in the window
+            ok |= here == UNKNOWN
+        passable[ys, xs] = ok
+        costed = bool(np.any((here != 0) & ok))
+        if not costed and parent.costed:  # the costed cells may all have been among these
             costed = bool(np.any((costs != 0) & (passable != 0)))
         costs.setflags(write=False)
     passable.setflags(write=False)
     return PreparedMap(bare, params, field, passable, costs, costed)
-
-
-def _padded_costs_window(costs: np.ndarray, box: Box) -> np.ndarray:
-    """Window ``box`` of the padded static layer (the padding ring lethal)."""
-    y0, y1, x0, x1 = box
-    out = np.full((y1 - y0 + 1, x1 - x0 + 1), LETHAL, dtype=np.uint8)
-    h, w = costs.shape
-    sy0, sy1, sx0, sx1 = max(y0 - 1, 0), min(y1 - 1, h - 1), max(x0 - 1, 0), min(x1 - 1, w - 1)
-    if sy0 <= sy1 and sx0 <= sx1:
-        out[sy0 + 1 - y0:sy1 + 2 - y0, sx0 + 1 - x0:sx1 + 2 - x0] = costs[sy0:sy1 + 1, sx0:sx1 + 1]
-    return out
 
 
 __all__ = ["MAX_PATCHES", "MAX_PATCH_CELLS", "MAX_POLYGON_VERTICES", "PatchResult", "apply_patches",

@@ -38,7 +38,8 @@ class PlanResult:
     and the largest Nav2 cell cost (0-254) along it; ``grid_path_cost`` the search's edge-cost sum (its
     optimum).
     ``goal`` is the cell planned to: the requested one (``requested_goal``) unless ``goal_tolerance`` moved
-    it (``goal_adjusted``). ``headings`` (see :mod:`planner.poses`) is one yaw per waypoint. On a map with a resolution the ``*_world`` and ``*_m`` fields give the path in
+    it (``goal_adjusted``). ``headings`` (see :mod:`planner.poses`) is one yaw per waypoint. On a map with a
+    resolution the ``*_world`` and ``*_m`` fields give the path in
     metres (world points of the cell centres; a world-frame start or goal is snapped to its nearest cell).
     """
 

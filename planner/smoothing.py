@@ -70,8 +70,9 @@ def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOpt
     :func:`planner.metrics.path_cost` with ``options.cost_travel_multiplier``) bounds the cost the same way.
     ``start_heading`` (a pixel direction ``[dx, dy]``, e.g. a start pose's yaw) is the robot's heading at the
     first key node (default: towards the second); the first leg then turns from it by at most the steering
-    limit per step (2x or 4x on a retry, as for every leg). Only where that leg fits (clear, within the budgets: on a straight way the length budget
-    leaves no room for a curve): else it falls back as any leg does.
+    limit per step (2x or 4x on a retry, as for every leg). Only where that leg fits (clear, within the
+    budgets: on a straight way the length budget leaves no room for a curve); else it falls back as any
+    leg does.
     """
     options = options or PlanOptions()
     prepared = as_prepared(map_, options.robot_radius)
