@@ -29,7 +29,7 @@ or beyond it can change.
 
 *The new field in the window.* Where obstacles were only added, each distance is the smaller of the old one
 and the distance to the new obstacles (a transform of the window with them as its only sources). Otherwise an
-exact Euclidean transform (the one :func:`planner.costmap. padded_distance_field` uses) runs on the window
+exact Euclidean transform (the one :func:`planner.costmap.padded_distance_field` uses) runs on the window
 plus a margin ``m`` of the child's cells, cells outside that crop counting as free. A window cell ``inset``
 cells inside the window's border has its crop distance exact when that is at most ``m + 1 + inset`` (an
 obstacle outside the crop is at least that far); the margin starts from the parent's distances and, where that
@@ -125,8 +125,9 @@ def patch_grid(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: str =
     new_field, window = derive_field(old_field, free, ty[moved], tx[moved])
     # prepared maps are pointwise in (field, static cost): recompute them where either changed
     update = _updated_cells(old_field, new_field, window, ty[recosted], tx[recosted])
+    own = (ty[recosted] + 1) * old_field.shape[1] + tx[recosted] + 1
     parents = grid.cached_prepared()
-    child.adopt_derived(new_field, lambda bare: [_patched_prepared(bare, p, update) for p in parents])
+    child.adopt_derived(new_field, lambda bare: [_patched_prepared(bare, p, update, own) for p in parents])
     return PatchResult(child, grid.map_id, changed, window, True)
 
 
@@ -489,47 +490,62 @@ def _inset(window: Box, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _updated_cells(old: np.ndarray, new: np.ndarray, window: Box | None, ys: np.ndarray, xs: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Padded ``(rows, columns)`` of the cells whose distance or static cost changed: the only cells where a
-    prepared map's mask or cost can change (both are functions of a cell's own distance and static cost)."""
-    y0, y1, x0, x1 = _cells_box(ys, xs) if len(ys) else window
-    if window is not None:
-        y0, y1, x0, x1 = min(y0, window[0]), max(y1, window[1]), min(x0, window[2]), max(x1, window[3])
-    box = (slice(y0, y1 + 1), slice(x0, x1 + 1))
-    mark = new[box] != old[box]
+                   ) -> np.ndarray:
+    """Flat padded indices of the cells whose distance or static cost changed (those at ``(ys, xs)``,
+    unpadded): the only cells where a prepared map's mask or cost can change (both are functions of a cell's
+    own distance and static cost)."""
+    width = old.shape[1]
+    own = (ys + 1) * width + xs + 1
+    if window is None:
+        return own
+    y0, y1, x0, x1 = _union(window, _cells_box(ys, xs))
+    mark = new[y0:y1 + 1, x0:x1 + 1] != old[y0:y1 + 1, x0:x1 + 1]
     mark[ys + 1 - y0, xs + 1 - x0] = True
-    wy, wx = np.nonzero(mark)
-    return wy + y0, wx + x0
+    wy, wx = np.divmod(np.flatnonzero(mark), x1 - x0 + 1)
+    return (wy + y0) * width + wx + x0
 
 
-def _patched_prepared(bare: Grid, parent: PreparedMap, cells: tuple[np.ndarray, np.ndarray]) -> PreparedMap:
-    """``parent``'s prepared map for the child grid ``bare``: mask and costs recomputed at ``cells``."""
+def _union(a: Box, b: Box) -> Box:
+    return min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])
+
+
+def _patched_prepared(bare: Grid, parent: PreparedMap, cells: np.ndarray, own: np.ndarray) -> PreparedMap:
+    """``parent``'s prepared map for the child grid ``bare``: mask and costs recomputed at ``cells`` (flat
+    padded indices; ``own``: those of the patched cells, all a binary zero-radius mask depends on)."""
     field = bare._field()
-    ys, xs = cells
-    if len(ys) == 0:
-        return PreparedMap(bare, parent.params, field, parent.passable, parent.costs, parent.costed)
     params = parent.params
+    if parent.costs is None and params.robot_radius <= 0.0:
+        cells = own
+    if len(cells) == 0:
+        return PreparedMap(bare, params, field, parent.passable, parent.costs, parent.costed)
     passable = parent.passable.copy()
-    d = field[ys, xs]
+    flat = passable.reshape(-1)
+    d = field.reshape(-1)[cells]
     costs = None
     if parent.costs is None:
-        passable[ys, xs] = bare.free[ys - 1, xs - 1] if params.robot_radius <= 0.0 else d > params.robot_radius
+        flat[cells] = d > params.robot_radius if params.robot_radius > 0.0 else _padded_flat(bare.free, cells)
         costed = False
     else:
         costs = parent.costs.copy()
-        static = None if bare.costs is None else bare.costs[ys - 1, xs - 1]
+        static = None if bare.costs is None else _padded_flat(bare.costs, cells)
         here = cost_layer(d, static, params)
-        costs[ys, xs] = here
+        costs.reshape(-1)[cells] = here
         ok = here < INSCRIBED
         if params.allow_unknown:
             ok |= here == UNKNOWN
-        passable[ys, xs] = ok
+        flat[cells] = ok
         costed = bool(np.any((here != 0) & ok))
         if not costed and parent.costed:  # the costed cells may all have been among these
             costed = bool(np.any((costs != 0) & (passable != 0)))
         costs.setflags(write=False)
     passable.setflags(write=False)
     return PreparedMap(bare, params, field, passable, costs, costed)
+
+
+def _padded_flat(values: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """An unpadded ``[H, W]`` array's values at flat padded indices (never the padding ring)."""
+    ys, xs = np.divmod(cells, values.shape[1] + 2)
+    return values[ys - 1, xs - 1]
 
 
 __all__ = ["MAX_PATCHES", "MAX_PATCH_CELLS", "MAX_POLYGON_VERTICES", "PatchResult", "apply_patches",
