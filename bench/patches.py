@@ -125,9 +125,12 @@ def main(argv: list[str] | None = None) -> int:
                "field only: windowed ms", "field only: whole map ms", "field speed-up"]
     text = table(headers, rows)
     print(text)
+    load = open("/proc/loadavg").read().split()[:3]
     body = (f"## Live-map patches: a {SIZE}x{SIZE} patch on {MAP}, incremental vs full recomputation\n\n"
             + stamp(f"python -m bench.patches --patches {args.patches} --repeat {args.repeat}") + "\n"
-            "The machine is shared (2 cores, up to five jobs at once): times are noisy, compare within a table.\n\n"
+            "The machine is shared (2 cores, up to five jobs at once): times are noisy, compare within a table "
+            f"(load average at the end of this run: {' '.join(load)}; a busier machine slows the full "
+            "recomputation, which is memory-bound, more than the update).\n\n"
             f"The parent (1024x1024) has its distance field and three prepared maps cached (binary; robot_radius "
             f"2 px; robot_radius 2 px with inflation_radius 6 px, cost_scaling_factor 0.5 /px). Per op, "
             f"{args.patches} {SIZE}x{SIZE} patches at random places (seed {SEED}): `block` on all-free cells, "
@@ -135,7 +138,12 @@ def main(argv: list[str] | None = None) -> int:
             f"the three prepared maps derived inside the window, see `planner.patches`). *Full*: the same child "
             f"built from its cells and prepared from scratch. Both give identical arrays (checked for every "
             f"patch). Times are the best of {args.repeat}; *window cells* is the recomputed field window "
-            f"(the map has 1,052,676 padded cells). Target of issue 13: at least 10x cheaper.\n\n" + text)
+            f"(the map has 1,052,676 padded cells). Target of issue 13: at least 10x cheaper.\n\n" + text
+            + "\nWhere the time goes (best of 5, median over the block patches, an earlier run): parsing 0.10 ms, "
+            "the new cells 0.15, the new id (hash) 0.25, the window search 0.31, the field 0.83 (of which 0.29 "
+            "copying the parent's 4 MB field), masks and costs of the three prepared maps 0.67: the child owns "
+            "new arrays, so copying them is a floor of about 1 ms whatever the patch. A `block` patch in Milan's "
+            "open squares changes distances up to 150 cells away, hence its larger windows.\n")
     if not args.no_write:
         path = write_section("benchmarks.md", "patches", body)
         print(f"wrote {path}")

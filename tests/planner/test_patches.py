@@ -39,19 +39,24 @@ def maps_and_patches(draw):
         op = draw(st.sampled_from(["block", "free"]))
         x0, y0 = draw(st.integers(0, w - 1)), draw(st.integers(0, h - 1))
         x1, y1 = draw(st.integers(x0, w - 1)), draw(st.integers(y0, h - 1))
-        patch = {"op": op, "rect": [x0, y0, x1, y1]}
+        if draw(st.booleans()):
+            patch = {"op": op, "rect": [x0, y0, x1, y1]}
+        else:  # scattered cells: a window that is not one rectangle of changes
+            patch = {"op": op, "cells": [[draw(st.integers(0, w - 1)), draw(st.integers(0, h - 1))]
+                                         for _ in range(draw(st.integers(1, 6)))]}
         if costed and op == "free" and draw(st.booleans()):
             patch["cost"] = draw(st.integers(0, 254))
         patches.append(patch)
     return free, costed, patches
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(maps_and_patches())
 def test_incremental_update_equals_full_recomputation(case):
     free, costed, patches = case
     if costed:
-        costs = np.where(free, np.random.default_rng(0).integers(0, 200, free.shape), 254).astype(np.uint8)
+        values = np.random.default_rng(0).choice([0, 0, 0, 40, 199, 255], size=free.shape)  # 255: unknown
+        costs = np.where(free, values, 254).astype(np.uint8)
         grid = planner.Grid.from_costs(costs)
     else:
         grid = planner.Grid.from_free(free)
@@ -159,3 +164,17 @@ def test_world_frame_rect():
     # cell (x, y) is centred at world ((x + 0.5) * 0.5, (10 - 0.5 - y) * 0.5)
     child = apply_patches(grid, [{"op": "block", "rect": [0.25, 4.75, 0.75, 4.25]}], frame="world")
     assert set(zip(*np.nonzero(~child.free))) == {(0, 0), (0, 1), (1, 0), (1, 1)}
+
+
+def test_a_chain_of_patches_on_a_larger_map_stays_exact():
+    # larger windows than the property test's maps: OpenCV's rounding differs between image sizes there,
+    # which the canonical distances must absorb (planner.costmap.canonical_distances)
+    rng = np.random.default_rng(7)
+    grid = planner.Grid.from_free(rng.random((180, 230)) >= 0.03)
+    grid.prepare(robot_radius=2.0)
+    grid.prepare(robot_radius=1.0, inflation_radius=6.0)
+    for step in range(12):
+        x0, y0 = (int(v) for v in rng.integers(0, [220, 170]))
+        op = "free" if step % 2 else "block"
+        grid = apply_patches(grid, [{"op": op, "rect": [x0, y0, x0 + 9, y0 + 9]}])
+        _assert_same_as_full(grid)
