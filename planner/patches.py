@@ -7,6 +7,8 @@ with a static cost on a map with a cost layer) over one shape, in pixel cells or
     {"op": ..., "rect": [x0, y0, x1, y1]}                   an inclusive rectangle of cells
     {"op": ..., "polygon": [[x, y], ...], "cost": 120}      a simple polygon (>= 3 vertices, not self-intersecting)
 
+(a patch's own ``"frame": "world"`` overrides the call's ``frame`` for it).
+
 A polygon covers the cells whose **centre lies inside it or on its boundary** (a closed polygon; a cell
 ``(x, y)`` is centred at point ``(x, y)``), so the rasterisation is deterministic and does not depend on the
 vertex order or orientation. Its vertices must lie within the map's extent ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
@@ -140,6 +142,8 @@ def parse_patches(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: st
     if frame not in ("pixel", "world"):
         raise InvalidArgumentError(f"frame={frame!r} is not one of 'pixel', 'world'", field="frame",
                                    value=repr(frame))
+    if frame == "world":
+        grid.metres_per_cell()
     if isinstance(patches, (str, bytes, Mapping)) or not isinstance(patches, Sequence):
         raise InvalidArgumentError(f"patches must be a list of patches, got {type(patches).__name__}",
                                    field="patches")
@@ -168,8 +172,14 @@ def parse_patches(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: st
             raise InvalidArgumentError(f"{name} needs exactly one of 'cells', 'rect', 'polygon', got "
                                        f"{given or 'none'}", field=name)
         cost = _cost(grid, patch, op, name)
+        own_frame = patch.get("frame", frame)  # a patch may give its own frame
+        if own_frame not in ("pixel", "world"):
+            raise InvalidArgumentError(f"{name}.frame={own_frame!r} is not one of 'pixel', 'world'",
+                                       field=f"{name}.frame", value=repr(own_frame))
+        if own_frame == "world":
+            grid.metres_per_cell()  # a map without a resolution has no world frame: say so, naming frame
         shape = given[0]
-        ys, xs = _SHAPE_PARSERS[shape](grid, patch[shape], f"{name}.{shape}", frame, max_polygon_vertices,
+        ys, xs = _SHAPE_PARSERS[shape](grid, patch[shape], f"{name}.{shape}", own_frame, max_polygon_vertices,
                                        max_cells - total)
         total += len(xs)
         if total > max_cells:

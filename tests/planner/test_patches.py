@@ -164,6 +164,15 @@ def test_world_frame_rect():
     # cell (x, y) is centred at world ((x + 0.5) * 0.5, (10 - 0.5 - y) * 0.5)
     child = apply_patches(grid, [{"op": "block", "rect": [0.25, 4.75, 0.75, 4.25]}], frame="world")
     assert set(zip(*np.nonzero(~child.free))) == {(0, 0), (0, 1), (1, 0), (1, 1)}
+    same = apply_patches(grid, [{"op": "block", "rect": [0.25, 4.75, 0.75, 4.25], "frame": "world"}])
+    assert same.map_id == child.map_id
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(planner.Grid.from_free(np.ones((4, 4), dtype=bool)), [{"op": "block", "cells": [[0, 0]]}],
+                      frame="world")
+    assert err.value.details["field"] == "frame"
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(grid, [{"op": "block", "cells": [[0, 0]], "frame": "map"}])
+    assert err.value.details["field"] == "patches[0].frame"
 
 
 def test_a_chain_of_patches_on_a_larger_map_stays_exact():
