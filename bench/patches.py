@@ -143,7 +143,10 @@ def main(argv: list[str] | None = None) -> int:
             "the new cells 0.15, the new id (hash) 0.25, the window search 0.31, the field 0.83 (of which 0.29 "
             "copying the parent's 4 MB field), masks and costs of the three prepared maps 0.67: the child owns "
             "new arrays, so copying them is a floor of about 1 ms whatever the patch. A `block` patch in Milan's "
-            "open squares changes distances up to 150 cells away, hence its larger windows.\n")
+            "open squares changes distances up to 150 cells away, hence its larger windows: the patches with the largest "
+            "windows are the ones below 10x (*smallest speed-up*). The ratio moves with the machine's load: runs "
+            "of this benchmark during development gave 7.7x (block, load 3.4) to 16.5x (block, load 8.4) on the "
+            "medians.\n")
     if not args.no_write:
         path = write_section("benchmarks.md", "patches", body)
         print(f"wrote {path}")

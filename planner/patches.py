@@ -526,6 +526,12 @@ def _patched_prepared(bare: Grid, parent: PreparedMap, cells: np.ndarray, own: n
     params = parent.params
     if parent.costs is None and params.robot_radius <= 0.0:
         cells = own
+    else:
+        # beyond the robot and inflation radii a distance sets no cost (0) and no mask (passable), so a
+        # cell whose old and new distances are both beyond them changes only if its static cost did
+        reach = max(params.robot_radius, params.inflation_radius)
+        near = np.minimum(parent.field.reshape(-1)[cells], field.reshape(-1)[cells]) <= reach
+        cells = np.union1d(cells[near], own) if not near.all() else cells
     if len(cells) == 0:
         return PreparedMap(bare, params, field, parent.passable, parent.costs, parent.costed)
     passable = parent.passable.copy()
