@@ -85,6 +85,11 @@ class PatchResult:
     def map_id(self) -> str:
         return self.grid.map_id
 
+    def to_dict(self) -> dict[str, Any]:
+        """The answer's fields: the id to plan on, its parent's, the size and what changed."""
+        return {"map_id": self.grid.map_id, "parent_map_id": self.parent_map_id, "width": self.grid.width,
+                "height": self.grid.height, "changed_cells": self.changed_cells}
+
 
 def apply_patches(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: str = "pixel",
                   max_patches: int = MAX_PATCHES, max_cells: int = MAX_PATCH_CELLS,

@@ -93,6 +93,8 @@ def test_the_parent_stays_valid_and_unchanged():
     # content-addressed: the same cells give the same id, and undoing the patch gives the parent's id
     assert apply_patches(grid, [{"op": "block", "rect": [5, 5, 6, 5]}]).map_id == child.map_id
     assert apply_patches(child, [{"op": "free", "cells": [[5, 5], [6, 5]]}]).map_id == grid.map_id
+    assert patch_grid(grid, [{"op": "block", "cells": [[5, 5], [6, 5]]}]).to_dict() == {
+        "map_id": child.map_id, "parent_map_id": grid.map_id, "width": 20, "height": 20, "changed_cells": 2}
 
 
 def test_polygon_covers_the_cells_whose_centre_is_inside_or_on_the_boundary():

@@ -80,3 +80,14 @@ def test_world_frame_headings_follow_the_origin_yaw():
     world = result.waypoints_world
     d = world[-1] - world[0]
     assert math.atan2(d[1], d[0]) == pytest.approx(0.5)
+
+
+def test_world_frame_poses():
+    grid = planner.Grid.from_free(np.ones((20, 20), dtype=bool), resolution=0.1)
+    start, goal = grid.cell_to_world(np.array([[2, 10], [17, 10]]))
+    result = planner.plan(grid, [*start, 0.0], [*goal, -1.0], frame="world")
+    assert result.start == (2, 10) and result.goal == (17, 10)
+    assert result.headings[0] == pytest.approx(0.0) and result.headings[-1] == pytest.approx(-1.0)
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        planner.plan(grid, [*start, float("inf")], goal, frame="world")
+    assert err.value.details["field"] == "start"

@@ -87,3 +87,17 @@ def test_bad_input_names_the_field(kwargs, field):
     with pytest.raises(planner.InvalidArgumentError) as err:
         validate_path(grid, args.pop("points"), **args)
     assert err.value.details["field"] == field
+
+
+def test_a_prepared_costmap_brings_its_inflation():
+    free = np.ones((20, 30), dtype=bool)
+    free[:, 15] = False
+    free[10, 15] = True  # a one-cell door
+    prepared = planner.Grid.from_free(free).prepare(robot_radius=0.0, inflation_radius=4.0)
+    path = [[5, 10], [25, 10]]
+    assert validate_path(prepared, path) == (True, [])  # through the door: inflated, not lethal
+    # the door's cell is 1 cell from the wall: floor(252 * exp(-0.5 * 1)) = 152
+    assert prepared.cost_grid[10, 15] == 152
+    assert validate_path(prepared, path, max_cost=152) == (False, [0])
+    assert validate_path(prepared, path, max_cost=153) == (True, [])
+    assert validate_path(prepared, path, robot_radius=1.0) == (False, [0])  # too narrow for radius 1
