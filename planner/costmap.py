@@ -68,14 +68,24 @@ def canonical_distances(dist: np.ndarray) -> np.ndarray:
 
     OpenCV's square roots differ by an ulp with the image's size (vectorised rows vs their tails), so a
     window's transform would not match the whole map's bit for bit; rounding ``dist**2`` to its integer and
-    taking the root again makes every value a function of ``n`` alone (exact while ``n < 2**22``, distances
-    below 2048 cells: the map edge is a wall, so that holds on maps up to 4096 cells on their short side).
-    Live-map patches rely on it (:mod:`planner.patches`).
+    taking the root again makes every value a function of ``n`` alone. Exact while ``n < 2**21`` (distances
+    below 1448 cells: the map edge is a wall, so on maps up to 2896 cells on their short side); beyond, a
+    float32 cannot tell neighbouring ``n`` apart and a value may differ by one ulp. Live-map patches rely on
+    it (:mod:`planner.patches`). Done in slabs of rows, so the float64 scratch stays small on large maps.
     """
-    squared = np.square(dist, dtype=np.float64)
-    np.rint(squared, out=squared)
-    np.sqrt(squared, out=squared)
-    return squared.astype(np.float32)
+    dist = np.asarray(dist)
+    out = np.empty(dist.shape, dtype=np.float32)
+    rows = max(1, _CANONICAL_SLAB_CELLS // max(1, dist.shape[-1])) if dist.ndim == 2 else len(dist)
+    for i in range(0, len(dist), rows):
+        squared = np.square(dist[i:i + rows], dtype=np.float64)
+        np.rint(squared, out=squared)
+        np.sqrt(squared, out=squared)
+        out[i:i + rows] = squared
+    return out
+
+
+#: Cells per slab of :func:`canonical_distances` (a float64 scratch of 8 MB).
+_CANONICAL_SLAB_CELLS = 1 << 20
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,8 @@ plus a margin ``m`` of the child's cells, cells outside that crop counting as fr
 cells inside the window's border has its crop distance exact when that is at most ``m + 1 + inset`` (an
 obstacle outside the crop is at least that far); the margin starts from the parent's distances and, where that
 check fails, grows once to the largest excess plus one, which always passes. Values are
-:func:`planner.costmap.canonical_distances`, so they equal the whole map's transform bit for bit. Outside the
+:func:`planner.costmap.canonical_distances`, so they equal the whole map's transform bit for bit
+(distances below 1448 cells; beyond, within one float32 ulp). Outside the
 window the field is the parent's. Prepared maps (passable masks and costs) depend on each cell's own distance
 and static cost only, so they are recomputed at the cells where either changed. Region labels (``components``,
 used by ``goal_tolerance``) are global (a 10x10 patch can split or join regions across the map), so the child
