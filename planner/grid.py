@@ -15,7 +15,7 @@ import os
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
-from typing import Union
+from typing import Callable, Union
 
 import cv2
 import numpy as np
@@ -40,6 +40,14 @@ def _map_id(free: np.ndarray, resolution: float | None, origin: tuple[float, flo
     h.update(np.packbits(free, axis=None).tobytes())
     if resolution is not None:
         h.update(repr((float(resolution), tuple(float(v) for v in origin or (0.0, 0.0, 0.0)))).encode())
+    return h.hexdigest()
+
+
+def _costs_id(base_id: str, costs: np.ndarray) -> str:
+    """The id of a grid with a static cost layer: its occupancy's id and the costs."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(b"fusion-costs-v1:" + base_id.encode())
+    h.update(costs.tobytes())
     return h.hexdigest()
 
 
@@ -103,11 +111,22 @@ class Grid:
         base = cls.from_free(~obstacles, resolution=resolution, origin=origin)
         costs = costs.copy()
         costs.setflags(write=False)
-        h = hashlib.blake2b(digest_size=16)
-        h.update(b"fusion-costs-v1:" + base.map_id.encode())
-        h.update(costs.tobytes())
-        return cls(free=base.free, map_id=h.hexdigest(), resolution=base.resolution, origin=base.origin,
-                   costs=costs)
+        return cls(free=base.free, map_id=_costs_id(base.map_id, costs), resolution=base.resolution,
+                   origin=base.origin, costs=costs)
+
+    def with_cells(self, free: np.ndarray, costs: np.ndarray | None) -> Grid:
+        """A new grid of this one's georeference that takes ``free`` (and ``costs``, None on a binary grid)
+        as they are (checked shapes, made read-only, not copied): for arrays a caller built for it alone
+        (:mod:`planner.patches`)."""
+        if free.shape != self.free.shape or free.dtype != bool or (costs is None) != (self.costs is None) \
+                or (costs is not None and (costs.shape != free.shape or costs.dtype != np.uint8)):
+            raise InvalidMapError("with_cells: the arrays must match this grid's shape and kinds", field="free")
+        free.setflags(write=False)
+        map_id = _map_id(free, self.resolution, self.origin)
+        if costs is not None:
+            costs.setflags(write=False)
+            map_id = _costs_id(map_id, costs)
+        return Grid(free=free, map_id=map_id, resolution=self.resolution, origin=self.origin, costs=costs)
 
     def with_costs(self, costs: np.ndarray, *, obstacles: np.ndarray | None = None) -> Grid:
         """This map (same georeference) with the static cost layer ``costs``."""
@@ -157,6 +176,26 @@ class Grid:
         bare = _Derived()
         bare.field = self._derived.field
         return replace(self, _derived=bare)
+
+    def cached_prepared(self) -> list[PreparedMap]:
+        """The prepared maps cached on this grid, least recently used first."""
+        with self._derived.lock:
+            return list(self._derived.prepared.values())
+
+    def adopt_derived(self, field_padded: np.ndarray, build: Callable[[Grid], list[PreparedMap]]) -> None:
+        """Seed a new grid's cache with a distance field computed elsewhere (read-only, padded) and the prepared
+        maps ``build`` makes for it (it gets the grid to give them): the constructor path of an incremental
+        update (:mod:`planner.patches`), which derives both from a parent map. Only on a fresh grid."""
+        d = self._derived
+        with d.lock:
+            if d.field is not None or d.prepared:
+                raise RuntimeError("adopt_derived: this grid already has a distance field")
+            d.field = field_padded
+        for value in build(self._uncached()):
+            with d.lock:
+                d.prepared[value.params] = value
+                while len(d.prepared) > _MAX_CACHED_PREPARED:
+                    d.prepared.popitem(last=False)
 
     def is_prepared(self, params: CostParams) -> bool:
         """Whether a prepared map for ``params`` is cached (the next plan with them is a cache hit)."""
