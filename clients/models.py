@@ -54,6 +54,19 @@ class PlanOptions(_Wire):
     step_size: Finite | None = None
     switch_radius: Finite | None = None
     max_turn_deg: Finite | None = None
+    inflation_radius: Finite | None = Field(
+        None, description="costmap: cells within this distance of an obstacle cost 252 * exp(-cost_scaling_factor"
+                          " * (d - robot_radius)) (Nav2's inflation layer; cells, metres in the world frame); "
+                          "planner default 0: no inflation")
+    cost_scaling_factor: Finite | None = Field(
+        None, description="the inflation's decay per unit length (per cell, per metre in the world frame); "
+                          "planner default 0.5 per cell (Nav2's 10 per metre at 0.05 m)")
+    cost_travel_multiplier: Finite | None = Field(
+        None, description="edge cost step * (1 + m * c / 252), c the cost of the cell entered (Smac 2D); "
+                          "planner default 0: costs do not steer the search")
+    allow_unknown: bool | None = Field(
+        None, description="unknown cells (cost 255) are passable at Nav2's cost 255 (planner default false; "
+                          "Nav2's is true)")
 
     def planner_kwargs(self) -> dict[str, Any]:
         """Only the fields the caller set, so every other option keeps the planner's default."""
@@ -113,14 +126,25 @@ class PlanResponse(BaseModel):
     grid_path_length: float
     key_path_length: float
     run_time_ms: float = Field(description="planning time in the worker, milliseconds")
-    timings: dict[str, float] = Field(description="milliseconds per stage: field, astar, keynodes, smoothing, "
-                                                  "total")
+    timings: dict[str, float] = Field(description="milliseconds per stage: field (preparing the map: distance "
+                                                  "field, mask, costs; 0 when cached), astar, keynodes, "
+                                                  "smoothing, total")
     expansions: int
     apf_fallbacks: int
     max_turn_deg: float
     max_turn_per_px: float | None = Field(None, description="largest heading change over any pixel of travel, "
                                                             "degrees per pixel")
-    min_clearance: float | None = Field(None, description="null when no distance field was needed")
+    min_clearance: float | None = Field(None, description="the exact smallest distance from any point of the "
+                                                          "final path (segments included) to the nearest "
+                                                          "obstacle cell centre, in cells; null when undefined")
+    path_cost: float | None = Field(None, description="the final path's cost: its length weighted by "
+                                                      "1 + cost_travel_multiplier * c / 252 (the length when "
+                                                      "the multiplier is 0)")
+    mean_cost: float | None = Field(None, description="length-weighted mean Nav2 cell cost (0-254) along the "
+                                                      "final path")
+    max_cost: float | None = Field(None, description="the largest Nav2 cell cost (0-254) along the final path")
+    grid_path_cost: float | None = Field(None, description="the search's edge-cost sum over the grid path "
+                                                           "(its optimum)")
     requested_goal: Point | None = Field(None, description="the goal cell asked for (``goal`` is the one "
                                                            "planned to)")
     goal_adjusted: bool = Field(False, description="goal_tolerance moved the goal to a reachable cell")

@@ -8,7 +8,7 @@
     result = prepared.plan((25, 25), (180, 280), cost_travel_multiplier=2)
 """
 
-from .costmap import CostParams, PreparedMap, load_map
+from .costmap import CostParams, PreparedMap
 from .errors import (
                      BudgetExceededError,
                      GoalOccupiedError,
@@ -22,11 +22,11 @@ from .errors import (
                      StartOutsideMapError,
 )
 from .grid import Grid
+from .io import load_map, load_ros_map
 from .keynodes import key_nodes, line_of_sight
 from .metrics import cost_stats, max_turn_deg, max_turn_per_px, min_clearance, path_clearance, path_cost, path_length
 from .options import PlanOptions
 from .plan import PlanResult, plan
-from .rosmap import load_ros_map
 from .search import SearchResult, astar
 from .smoothing import SmoothResult, smooth_apf
 

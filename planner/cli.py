@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from .errors import PlannerError
-from .grid import load_map
+from .io import load_map
 from .options import FRAMES, HEURISTICS, SEARCHES, SMOOTHINGS
 from .plan import plan
 

@@ -23,7 +23,6 @@ kernels that take a grid path of unpadded cells shift it themselves, as their do
 
 from __future__ import annotations
 
-import re
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -35,7 +34,7 @@ import numpy as np
 from .errors import InvalidArgumentError, InvalidMapError
 
 if TYPE_CHECKING:  # grid imports this module at run time
-    from .grid import Grid, MapSource
+    from .grid import Grid
     from .options import PlanOptions
     from .plan import PlanResult
 
@@ -288,127 +287,3 @@ def combine_mask(static: np.ndarray, mask: np.ndarray) -> np.ndarray:
     a mask cell without information changes nothing."""
     take = (mask != UNKNOWN) & ((mask > static) | (static == UNKNOWN))
     return np.where(take, mask, static).astype(np.uint8)
-
-
-def mask_values(source: Any, shape: tuple[int, int], mask_yaml: Any = None) -> np.ndarray:
-    """A mask's map_server occupancy values (int16 0-100, -1 unknown), checked against the map's ``shape``.
-
-    ``source``: a path or bytes of an image (PNG/PGM/...), an integer array, or the path of a map_server mask
-    YAML (its image is read from beside it, converted as with ``mask_yaml``). Without ``mask_yaml`` the
-    pixel values are the values: 0 free, 1-99 weight, 100 keep-out, 255 (or -1 in an array) unknown; other
-    values are refused. With ``mask_yaml`` (path or bytes of a map_server YAML) the image is converted by
-    map_server's rule for the YAML's mode (trinary/scale/raw, negate, thresholds), as Nav2 loads a mask.
-    """
-    from pathlib import Path
-
-    from . import rosmap
-
-    if mask_yaml is None and _is_yaml_path(source):  # a map_server mask YAML: its image is next to it
-        mask_yaml = source
-        name = rosmap.parse_map_yaml(_read_source(source, "mask").decode("utf-8", errors="replace")).get("image")
-        if not isinstance(name, str):
-            raise InvalidMapError("mask: the mask YAML has no 'image' key", field="mask")
-        source = Path(source).parent / name
-    if isinstance(source, np.ndarray):
-        if source.ndim != 2 or not np.issubdtype(source.dtype, np.integer):
-            raise InvalidMapError(f"mask: an array mask must be a 2-D integer array, got dtype {source.dtype} "
-                                  f"shape {source.shape}", field="mask", shape=list(source.shape))
-        values = source.astype(np.int32)
-        values[values == 255] = -1
-    else:
-        gray = _decode_gray(_read_source(source, "mask"), "mask")
-        if mask_yaml is not None:
-            meta = rosmap.parse_map_yaml(_read_source(mask_yaml, "mask_yaml").decode("utf-8", errors="replace"))
-            values = rosmap.occupancy_values(gray, meta).astype(np.int32)
-        else:
-            values = gray.astype(np.int32)
-            values[values == 255] = -1
-    if values.shape != tuple(shape):
-        raise InvalidMapError(f"mask: its size {values.shape[1]}x{values.shape[0]} differs from the map's "
-                              f"{shape[1]}x{shape[0]} (width x height)", field="mask",
-                              value=[int(values.shape[1]), int(values.shape[0])])
-    bad = (values < -1) | (values > 100)
-    if bad.any():
-        y, x = np.argwhere(bad)[0]
-        raise InvalidMapError(f"mask: value {int(values[y, x])} at [{x}, {y}] is out of range (0 free, 1-99 "
-                              f"weight, 100 keep-out, 255 or -1 unknown)", field="mask", value=int(values[y, x]))
-    return values.astype(np.int16)
-
-
-def _read_source(source: Any, name: str) -> bytes:
-    import os
-
-    if isinstance(source, (str, os.PathLike)):
-        try:
-            with open(source, "rb") as fh:
-                return fh.read()
-        except OSError as exc:
-            raise InvalidMapError(f"{name}: cannot read {os.fspath(source)!r}: {exc.strerror}", field=name,
-                                  path=os.fspath(source)) from exc
-    if isinstance(source, (bytes, bytearray, memoryview)):
-        return bytes(source)
-    raise InvalidMapError(f"{name}: unsupported source of type {type(source).__name__}", field=name)
-
-
-def _decode_gray(data: bytes, name: str) -> np.ndarray:
-    buf = np.frombuffer(data, dtype=np.uint8)
-    gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
-    if gray is None or gray.size == 0:
-        raise InvalidMapError(f"{name}: could not decode it as an image (PNG/PGM/BMP, {len(data)} bytes)",
-                              field=name, size=len(data))
-    return gray
-
-
-def load_map(source: MapSource, *, mask: Any = None, mask_yaml: Any = None, **options: Any) -> Grid:
-    """:func:`planner.grid.load_map` plus costmaps (the map_id covers costs and mask).
-
-    - A ROS map YAML in ``scale`` or ``raw`` mode keeps its grey costs (Nav2's static layer with
-      ``trinary_costmap: false``: map_server value v -> floor(v * 254 / 100), 100 lethal, -1 unknown).
-    - ``mask`` (path, bytes or array; with ``mask_yaml`` a map_server mask) adds a keep-out / weighted filter
-      mask the size of the map (see :func:`mask_values`, :func:`mask_costs_from_occupancy`). On a ROS map
-      YAML the static layer is then read as Nav2 reads it, so its unknown cells are unknown (cost 255,
-      passable only with ``allow_unknown``) rather than blocked; on other maps blocked cells are lethal.
-    Other sources (and ROS zips) load as :func:`planner.grid.load_map` does, binary.
-    """
-    from . import grid as _grid
-
-    if mask is None and mask_yaml is not None:
-        raise InvalidMapError("mask_yaml needs a mask image (mask=...)", field="mask_yaml")
-    base = _ros_cost_map(source, always=mask is not None) if _is_yaml_path(source) and not options else None
-    if base is None:
-        base = _grid.load_map(source, **options)
-    if mask is None:
-        return base
-    values = mask_values(mask, base.free.shape, mask_yaml)
-    static = base.costs if base.costs is not None else np.where(base.free, FREE, LETHAL).astype(np.uint8)
-    return base.with_costs(combine_mask(static, mask_costs_from_occupancy(values)))
-
-
-def _is_yaml_path(source: Any) -> bool:
-    import os
-
-    return isinstance(source, (str, os.PathLike)) and os.fspath(source).lower().endswith((".yaml", ".yml"))
-
-
-def _ros_cost_map(path: Any, *, always: bool) -> Grid | None:
-    """A ROS map YAML as a grid with Nav2's static layer: for scale/raw modes, or ``always``; else None (the
-    existing loader reads trinary maps, binary)."""
-    from pathlib import Path
-
-    from . import rosmap
-
-    meta = rosmap.parse_map_yaml(_read_source(path, "map").decode("utf-8", errors="replace"))
-    mode = meta.get("mode", "trinary")
-    if mode not in ("scale", "raw") and not always:
-        return None
-    text = _read_source(path, "map")
-    image = Path(path).parent / str(meta.get("image"))
-    if mode == "raw":  # the existing loader knows trinary and scale; raw's georeference and keys are the same
-        text = re.sub(rb"(?m)^mode:.*$", b"mode: trinary", text)
-    # the existing loader validates the YAML (resolution, origin, thresholds) and gives the georeference
-    base = rosmap.load_ros_map(text, image)
-    gray = _decode_gray(_read_source(image, "image"), "image")
-    values = rosmap.occupancy_values(gray, meta)
-    return base.with_costs(static_costs_from_occupancy(values), obstacles=values >= 100)
-
-

@@ -1,4 +1,4 @@
-"""Occupancy grids: loading maps and the per-map data every query shares.
+"""Occupancy grids: the per-map data every query shares (loading maps is :mod:`planner.io`).
 
 A :class:`Grid` is immutable. The derived arrays the planner needs (the Euclidean distance field and the
 passable mask for a given robot radius) are computed on first use, kept on the grid and shared by every
@@ -11,25 +11,17 @@ built by :meth:`Grid.prepare` and cached on the grid.
 from __future__ import annotations
 
 import hashlib
-import os
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
-from typing import Union
 
-import cv2
 import numpy as np
 
 from .costmap import LETHAL, CostParams, PreparedMap, padded_distance_field
 from .errors import InvalidArgumentError, InvalidMapError
 
-MapSource = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview, np.ndarray]
-
-#: Fixed threshold used when Otsu's method cannot apply (an image of a single grey level).
-DEFAULT_THRESHOLD = 127
 #: Prepared maps (robot radius, cost model) a grid keeps at once (each costs a few H*W bytes).
 _MAX_CACHED_PREPARED = 8
-_MOVINGAI_PASSABLE = np.frombuffer(b".GS", dtype=np.uint8)
 
 
 def _map_id(free: np.ndarray, resolution: float | None, origin: tuple[float, float, float] | None) -> str:
@@ -236,151 +228,3 @@ class Grid:
                 if d.field is None:
                     d.field = padded_distance_field(self.free)
         return d.field
-
-
-def _threshold(gray: np.ndarray, threshold: float | None) -> np.ndarray:
-    if threshold is None:
-        if gray.min() == gray.max():
-            threshold = DEFAULT_THRESHOLD
-        else:
-            threshold, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return gray > threshold
-
-
-#: The Moving AI header (type, height, width, then "map") must end within this many bytes.
-MOVINGAI_HEADER_BYTES = 4096
-_MOVINGAI_KEYS = ("type", "height", "width")
-
-
-def movingai_header(data: bytes) -> tuple[int, int, int]:
-    """(height, width, offset of the first row) from a Moving AI map's header: ``type``, ``height`` and
-    ``width`` lines, each at most once, then ``map``. The one parser for the service's size check and the
-    load, so the size that is checked is the size that is parsed."""
-    seen: dict[str, str] = {}
-    pos, number = 0, 0
-    head = data[:MOVINGAI_HEADER_BYTES]
-    while True:
-        end = head.find(b"\n", pos)
-        if end < 0:
-            missing = [k for k in ("height", "width") if k not in seen]
-            what = f"no {'/'.join(repr(k) for k in missing)} line and " if missing else ""
-            raise InvalidMapError(f"Moving AI map: {what}no 'map' line in the first {MOVINGAI_HEADER_BYTES} "
-                                  f"bytes (the header is 'type', 'height', 'width', then 'map')",
-                                  field="header")
-        number += 1
-        raw = head[pos:end].decode("ascii", errors="replace").strip()
-        pos = end + 1
-        if not raw:
-            continue
-        if raw.lower() == "map":
-            break
-        parts = raw.split()
-        key = parts[0].lower()
-        if key not in _MOVINGAI_KEYS or len(parts) != 2:
-            raise InvalidMapError(f"Moving AI map: header line {number} {_quote(raw)} is not one of "
-                                  f"'type <name>', 'height <rows>', 'width <columns>' or 'map'",
-                                  field="header", line=number, value=_quote(raw))
-        if key in seen:
-            raise InvalidMapError(f"Moving AI map: header line {number} {_quote(raw)} repeats {key!r} "
-                                  f"(already {key} {seen[key]}): each header line may appear once",
-                                  field=key, line=number, value=_quote(raw))
-        seen[key] = parts[1]
-    sizes = []
-    for key in ("height", "width"):
-        if key not in seen:
-            raise InvalidMapError(f"Moving AI map: the header has no {key!r} line before 'map'", field=key)
-        value = seen[key]
-        if not (value.isascii() and value.isdigit() and len(value) <= 12 and int(value) > 0):
-            raise InvalidMapError(f"Moving AI map: {key} must be a positive integer, got {_quote(value)}",
-                                  field=key, value=_quote(value))
-        sizes.append(int(value))
-    return sizes[0], sizes[1], pos
-
-
-def _quote(text: str) -> str:
-    return repr(text if len(text) <= 60 else text[:57] + "...")
-
-
-def _parse_movingai(data: bytes) -> np.ndarray:
-    height, width, body = movingai_header(data)
-    lines = data[body:].decode("ascii", errors="replace").splitlines()
-    rows = [ln.rstrip("\r") for ln in lines[:height]]
-    if len(rows) != height:
-        raise InvalidMapError(f"Moving AI map: expected {height} rows after 'map' (its height), found {len(rows)}",
-                              height=height, rows=len(rows))
-    bad = [r for r, row in enumerate(rows) if len(row) < width]
-    if bad:
-        raise InvalidMapError(f"Moving AI map: row {bad[0]} has fewer than width={width} characters",
-                              row=bad[0], width=width)
-    cells = np.frombuffer("".join(row[:width] for row in rows).encode("ascii", "replace"), dtype=np.uint8)
-    return np.isin(cells, _MOVINGAI_PASSABLE).reshape(height, width)
-
-
-def _decode_image(data: bytes, threshold: float | None) -> np.ndarray:
-    buf = np.frombuffer(data, dtype=np.uint8)
-    gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
-    if gray is None or gray.size == 0:
-        raise InvalidMapError(f"could not decode the map: not a PNG/JPEG/BMP/PGM image or Moving AI map "
-                              f"({len(data)} bytes)", size=len(data))
-    return _threshold(gray, threshold)
-
-
-def _looks_like_movingai(data: bytes) -> bool:
-    return data.lstrip()[:5].lower() == b"type "
-
-
-def load_map(source: MapSource, *, threshold: float | None = None, invert: bool = False,
-             resolution: float | None = None) -> Grid:
-    """Load an occupancy grid.
-
-    ``source`` is a file path or the bytes of a PNG/JPEG/BMP/PGM image or a Moving AI ``.map`` file, or a
-    numpy array (bool: True = free; uint8: a grey image). Images are read as grayscale and a pixel is free
-    when it is brighter than ``threshold``; by default the threshold is Otsu's (127 for a single-level image),
-    so dark pixels are obstacles. ``invert=True`` swaps free and blocked. In Moving AI maps ``.``, ``G``, ``S``
-    are passable and every other character is blocked (``threshold`` does not apply). A ``.yaml`` path or a
-    zip is a ROS map_server map (see :mod:`planner.rosmap`; there its own thresholds apply).
-    """
-    if threshold is not None and not (0 <= threshold <= 255):
-        raise InvalidMapError(f"threshold must be within [0, 255], got {threshold!r}", field="threshold",
-                              value=threshold)
-    if isinstance(source, np.ndarray):
-        free = _from_array(source, threshold)
-    else:
-        if isinstance(source, (str, os.PathLike)):
-            try:
-                with open(source, "rb") as fh:
-                    data = fh.read()
-            except OSError as exc:
-                raise InvalidMapError(f"cannot read map file {os.fspath(source)!r}: {exc.strerror}",
-                                      path=os.fspath(source)) from exc
-        elif isinstance(source, (bytes, bytearray, memoryview)):
-            data = bytes(source)
-        else:
-            raise InvalidMapError(f"unsupported map source of type {type(source).__name__}")
-        if not data:
-            raise InvalidMapError("the map is empty (0 bytes)", size=0)
-        if isinstance(source, (str, os.PathLike)) and os.fspath(source).lower().endswith((".yaml", ".yml")):
-            from .rosmap import load_ros_map
-
-            return load_ros_map(source)
-        if data[:4] == b"PK\x03\x04":
-            from .rosmap import load_ros_zip
-
-            return load_ros_zip(data)
-        free = _parse_movingai(data) if _looks_like_movingai(data) else _decode_image(data, threshold)
-    if invert:
-        free = ~free
-    return Grid.from_free(free, resolution=resolution)
-
-
-def _from_array(arr: np.ndarray, threshold: float | None) -> np.ndarray:
-    if arr.ndim != 2:
-        raise InvalidMapError(f"a map array must be 2-D [H, W], got shape {arr.shape}", shape=list(arr.shape))
-    if arr.size == 0:
-        raise InvalidMapError(f"the map array is empty, shape {arr.shape}", shape=list(arr.shape))
-    if arr.dtype == bool:
-        return arr
-    if arr.dtype == np.uint8:
-        return _threshold(np.ascontiguousarray(arr), threshold)
-    raise InvalidMapError(f"a map array must be bool (True = free) or uint8 (grey image), got dtype {arr.dtype}",
-                          dtype=str(arr.dtype))

@@ -80,12 +80,22 @@ class _Worker:
             return grid, True
         if task.map is None:  # the main process thought we had it; it resends on need_map
             return None, False
-        m = task.map
-        bits = np.unpackbits(np.frombuffer(m.packed, dtype=np.uint8), count=m.width * m.height)
-        grid = self.planner.Grid.from_free(bits.reshape(m.height, m.width).astype(bool), resolution=m.resolution,
-                                           origin=m.origin)
+        grid = self.decode_map(task.map)
         self.grids[task.cache_key] = grid
         return grid, False
+
+    def decode_map(self, m: Any) -> Any:
+        """The grid of a ``MapPayload``: the same cells, georeference and cost layer, so the same map_id."""
+        import zlib
+
+        import numpy as np
+
+        bits = np.unpackbits(np.frombuffer(m.packed, dtype=np.uint8), count=m.width * m.height)
+        free = bits.reshape(m.height, m.width).astype(bool)
+        if m.costs is None:
+            return self.planner.Grid.from_free(free, resolution=m.resolution, origin=m.origin)
+        costs = np.frombuffer(zlib.decompress(m.costs), dtype=np.uint8).reshape(m.height, m.width)
+        return self.planner.Grid.from_costs(costs, obstacles=~free, resolution=m.resolution, origin=m.origin)
 
     def held_bytes(self) -> int:
         return sum(g.nbytes for g in self.grids.values()) + self.search.workspace_bytes()

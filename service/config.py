@@ -27,7 +27,7 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(32 * 2**20, ge=1, description="largest request body / map file in bytes")
     max_map_pixels: int = Field(16_000_000, ge=1, description="largest map (width x height), checked from "
                                                               "the image header before decoding")
-    map_decode_threads: int = Field(2, ge=1, le=64, description="threads that decode uploaded maps (unzip, YAML, "
+    map_decode_threads: int = Field(2, ge=1, le=64, description="processes that decode uploaded maps (unzip, YAML, "
                                                                  "image), apart from every other request's")
     map_decode_backlog: int = Field(8, ge=0, description="uploads that may wait for a decoding thread before 503 "
                                                          "overloaded")

@@ -1,48 +1,153 @@
-"""Map decoding (unzipping, the YAML, image decoding, thresholding) on its own few threads.
+"""Map decoding (unzipping, the YAML, image and mask decoding, thresholding) in processes of its own.
 
-Not on the event loop, and not on the default thread pool (``asyncio.to_thread``) that every other request
-shares: a flood of uploads waits here, a bounded number of them, and the rest get 503 ``overloaded`` at once,
-while health checks and plans go on.
+Not in the API process: it imports neither OpenCV nor numba (issue 14), and a decoder that crashes (a codec
+bug, an OOM kill) takes only its own upload with it. Not on the event loop either, and bounded: at most
+``processes + backlog`` uploads are decoding or waiting; the rest get 503 ``overloaded`` at once, while health
+checks and plans go on. A decoder process that dies fails the uploads it held with 503 ``worker_crashed``
+(never a 500 or a hang), and the next upload gets a new process.
+
+Each decoder process sets ``OPENCV_IO_MAX_IMAGE_PIXELS`` before anything imports cv2 (its initializer runs
+first; this module imports neither). Jobs are module-level functions; what they raise comes back as a
+picklable ``(kind, ...)`` tuple, since the service's and the planner's exceptions take keyword details.
 """
 
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
+import os
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, TypeVar
 
 from .errors import ApiError
 
 T = TypeVar("T")
 
 
-class MapDecoder:
-    """``threads`` decoding threads; at most ``threads + backlog`` jobs running or waiting."""
+def _init_decoder(max_pixels: int) -> None:
+    """In each decoder process, before any job: OpenCV reads its decode limit from the environment once."""
+    os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
 
-    def __init__(self, threads: int, backlog: int, *, retry_after_s: int) -> None:
-        self.threads, self.backlog, self.retry_after_s = threads, backlog, retry_after_s
-        self._executor = ThreadPoolExecutor(threads, thread_name_prefix="fusion-map-decode")
+
+def _call(fn: Callable[..., T], args: tuple[Any, ...]) -> tuple[str, Any]:
+    """Run a job in the decoder process; errors as data (their classes need keyword arguments)."""
+    from planner import PlannerError
+
+    try:
+        return "ok", fn(*args)
+    except ApiError as exc:
+        return "api", (exc.status, exc.code, exc.message, exc.headers, exc.details)
+    except PlannerError as exc:
+        return "planner", (exc.code, exc.message, exc.details)
+
+
+def _raise(kind: str, value: Any) -> None:
+    if kind == "api":
+        status, code, message, headers, details = value
+        raise ApiError(status, code, message, headers=headers, **details)
+    from .errors import from_planner
+
+    raise from_planner(*value)
+
+
+def decode_map(data: bytes, yaml: bytes | None, mask: bytes | None, mask_yaml: bytes | None, allow_unknown: bool,
+               max_bytes: int, max_pixels: int, part: str) -> Any:
+    """A decoder job: the upload's ``StoredMap``, each document parsed once, every unpacked byte bounded.
+
+    ``data`` is a map file (the part ``part``), a zip with a ROS map (YAML + image), or (with ``yaml``) a ROS
+    map's image. ROS ``scale``/``raw`` maps keep their grey costs and ``mask`` (with ``mask_yaml``: a
+    map_server mask) goes over the map's static layer, exactly as ``planner.load_map`` reads them (the same
+    functions of :mod:`planner.io`)."""
+    from planner import io
+
+    from .mapfile import check, check_head
+    from .store import StoredMap
+
+    costs = mask is not None  # under a mask a ROS map's static layer is read as Nav2 reads it
+    if yaml is not None:  # a ROS map as two parts: the image is checked already
+        grid = io.ros_grid(io.read_map_yaml(yaml, name="yaml"), data, allow_unknown=allow_unknown, costs=costs)
+    elif io.is_zip(data):  # a ROS map in a zip: unpacked within the upload limit, its image checked as it inflates
+        def check_image(member: str, head: bytes) -> None:
+            check_head(head, max_pixels=max_pixels, part=part, member=member)
+
+        meta, image = io.read_ros_zip(data, max_bytes=max_bytes, check_image=check_image)
+        check(image, max_bytes=max_bytes, max_pixels=max_pixels, part=part)
+        grid = io.ros_grid(meta, image, allow_unknown=allow_unknown, costs=costs)
+    else:
+        grid = io.load_map(data)
+    if mask is not None:  # its size is checked against the map's from its header, before it is decoded
+        grid = io.with_mask(grid, mask, mask_yaml)
+    return StoredMap.from_grid(grid)
+
+
+class MapDecoder:
+    """``processes`` decoding processes (spawned on first use); at most ``processes + backlog`` jobs running
+    or waiting."""
+
+    def __init__(self, processes: int, backlog: int, *, retry_after_s: int, max_pixels: int = 0) -> None:
+        self.processes, self.backlog, self.retry_after_s = processes, backlog, retry_after_s
+        self.max_pixels = max_pixels or int(os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", 0) or (1 << 30))
+        self._lock = threading.Lock()
+        self._executor = self._new_executor()
+        self.replaced = 0  # executors replaced after a decoder process died
         # released when a job ends or is cancelled before it started, not when its awaiting request goes away
-        self._slots = threading.BoundedSemaphore(threads + backlog)
+        self._slots = threading.BoundedSemaphore(processes + backlog)
+
+    def _new_executor(self) -> ProcessPoolExecutor:
+        # spawn: the API process runs threads and an event loop, which a fork would copy half-way
+        return ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_decoder, initargs=(self.max_pixels,))
 
     async def run(self, fn: Callable[..., T], *args: object) -> T:
+        """``fn(*args)`` in a decoder process (``fn`` a module-level function, its arguments picklable)."""
         if not self._slots.acquire(blocking=False):
             raise self._overloaded()
+        executor = self._executor
         try:
-            future = self._executor.submit(fn, *args)
+            future = executor.submit(_call, fn, args)
+        except BrokenProcessPool:
+            self._slots.release()
+            self._replace(executor)
+            raise self._crashed() from None
         except RuntimeError:  # shut down: the app is stopping
             self._slots.release()
             raise self._overloaded() from None
         future.add_done_callback(lambda _: self._slots.release())
-        return await asyncio.wrap_future(future)
+        try:
+            kind, value = await asyncio.wrap_future(future)
+        except BrokenProcessPool:
+            self._replace(executor)
+            raise self._crashed() from None
+        if kind != "ok":
+            _raise(kind, value)
+        return value
+
+    def _replace(self, broken: ProcessPoolExecutor) -> None:
+        """A decoder process died: every job of that executor failed; the next ones get a new executor."""
+        with self._lock:
+            if self._executor is broken:
+                self._executor = self._new_executor()
+                self.replaced += 1
+        broken.shutdown(wait=False, cancel_futures=True)
+
+    def _crashed(self) -> ApiError:
+        return ApiError(503, "worker_crashed", "the map decoder process died while decoding this upload; it has "
+                        f"been replaced, retry after {self.retry_after_s} s",
+                        headers={"Retry-After": str(self.retry_after_s)})
 
     def _overloaded(self) -> ApiError:
-        return ApiError(503, "overloaded", f"{self.threads + self.backlog} map uploads are already being decoded "
-                        f"or waiting (map_decode_threads={self.threads}, map_decode_backlog={self.backlog}): "
+        n = self.processes + self.backlog
+        return ApiError(503, "overloaded", f"{n} map uploads are already being decoded or waiting "
+                        f"(map_decode_threads={self.processes}, map_decode_backlog={self.backlog}): "
                         f"retry after {self.retry_after_s} s", headers={"Retry-After": str(self.retry_after_s)},
-                        limit=self.threads + self.backlog)
+                        limit=n)
+
+    def pids(self) -> list[int]:
+        """The decoder processes running now (for tests and diagnostics)."""
+        return [p.pid for p in (getattr(self._executor, "_processes", None) or {}).values()]
 
     def close(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)

@@ -6,114 +6,36 @@ limit (``OPENCV_IO_MAX_IMAGE_PIXELS``, set by the service in every process) is t
 
 from __future__ import annotations
 
-import re
-import struct
-
 from .errors import ApiError
 
 
-def _bad(kind: str) -> ApiError:
-    return ApiError(400, "invalid_map", f"the {kind} header is truncated or malformed", format=kind)
-
-
-def _png(data: bytes) -> tuple[int, int]:
-    if len(data) < 24 or data[12:16] != b"IHDR":
-        raise _bad("PNG")
-    return struct.unpack(">II", data[16:24])
-
-
-def _bmp(data: bytes) -> tuple[int, int]:
-    if len(data) < 26:
-        raise _bad("BMP")
-    header_size = struct.unpack("<I", data[14:18])[0]
-    if header_size == 12:  # OS/2 BITMAPCOREHEADER: 16-bit sizes
-        w, h = struct.unpack("<HH", data[18:22])
-    else:
-        w, h = struct.unpack("<ii", data[18:26])
-    return abs(w), abs(h)  # a negative height means top-down rows
-
-
-#: Markers read before a JPEG's frame header (real files have a few dozen: APPn, DQT, DHT, ...); a scan of
-#: every marker of a 32 MiB file (fill bytes or 2-byte segments) would hold the event loop for seconds.
-_JPEG_MAX_MARKERS = 1024
-
-
-def _jpeg(data: bytes) -> tuple[int, int]:
-    i = 2
-    for _ in range(_JPEG_MAX_MARKERS):
-        if i + 9 >= len(data):
-            break
-        if data[i] != 0xFF:
-            raise _bad("JPEG")
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # markers without a length
-            i += 2
-            continue
-        length = struct.unpack(">H", data[i + 2:i + 4])[0]
-        # SOF0..SOF15 carry the frame size; C4 (DHT), C8 (JPG) and CC (DAC) are not frames
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            h, w = struct.unpack(">HH", data[i + 5:i + 9])
-            return w, h
-        i += 2 + length
-    raise _bad("JPEG")
-
-
-#: Whitespace and comments, then a number of at most 12 digits. Unambiguous (a comment runs to its line's
-#: end), so a failed match does not backtrack exponentially (``P5 ####...x`` took minutes with
-#: ``#[^\n]*\n?``); read from the first _PNM_HEAD bytes only.
-_PNM_TOKEN = re.compile(rb"(?:\s|#[^\n]*(?:\n|\Z))*(\d{1,12})(?!\d)")
-_PNM_HEAD = 64 << 10
-
-
-def _pnm(data: bytes) -> tuple[int, int]:
-    head = data[:_PNM_HEAD]
-    pos, out = 2, []
-    for _ in range(2):
-        m = _PNM_TOKEN.match(head, pos)
-        if not m:
-            raise _bad("PGM/PPM/PBM")
-        out.append(int(m.group(1)))
-        pos = m.end()
-    return out[0], out[1]
-
-
-def _movingai(data: bytes) -> tuple[int, int]:
-    from planner import InvalidMapError
-    from planner.grid import movingai_header  # the loader's own parser: the size checked is the size loaded
+def sniff(data: bytes) -> tuple[str, int, int]:
+    """(format, width, height) of a map file (:func:`planner.io.image_size`, the loader's own header reader:
+    the size checked is the size loaded); ApiError 400 for an empty or malformed header, 415 otherwise."""
+    from planner.io import UnsupportedFormatError, image_size
+    from planner.errors import InvalidMapError
 
     try:
-        height, width, _ = movingai_header(data)
+        return image_size(data)
+    except UnsupportedFormatError as exc:
+        raise ApiError(415, "unsupported_media_type", exc.message, **exc.details) from None
     except InvalidMapError as exc:
-        raise ApiError(400, "invalid_map", exc.message, format="movingai", **exc.details) from None
-    return width, height
-
-
-def sniff(data: bytes) -> tuple[str, int, int]:
-    """(format, width, height) of a map file; ApiError 400 for an empty or malformed header, 415 otherwise."""
-    if not data:
-        raise ApiError(400, "invalid_map", "the map file is empty (0 bytes)", size=0)
-    if data.startswith(b"\x89PNG\r\n\x1a\n"):
-        return ("png", *_png(data))
-    if data.startswith(b"\xff\xd8"):
-        return ("jpeg", *_jpeg(data))
-    if data.startswith(b"BM"):
-        return ("bmp", *_bmp(data))
-    if len(data) > 2 and data[0:1] == b"P" and data[1:2] in b"123456" and data[2:3].isspace():
-        return ("pnm", *_pnm(data))
-    if data.lstrip()[:5].lower() == b"type ":
-        return ("movingai", *_movingai(data))
-    raise ApiError(415, "unsupported_media_type",
-                   f"the map file (starting {data[:8]!r}) is not a PNG, JPEG, BMP, PGM image or a Moving AI "
-                   f".map file", supported=["png", "jpeg", "bmp", "pgm", "movingai"])
+        details = dict(exc.details)
+        if data.lstrip()[:5].lower() == b"type ":
+            details.setdefault("format", "movingai")
+        raise ApiError(400, "invalid_map", exc.message, **details) from None
 
 
 def check(data: bytes, *, max_bytes: int, max_pixels: int, part: str = "file") -> tuple[str, int, int]:
     """Sniff and enforce the byte and pixel limits (413 payload_too_large); ``part`` names the upload part."""
     check_size(data, max_bytes=max_bytes, part=part)
-    kind, w, h = sniff(data)
+    try:
+        kind, w, h = sniff(data)
+    except ApiError as exc:
+        if part != "file":  # name the part (the map's own part keeps its historical message)
+            exc.message = f"part {part!r}: {exc.message}"
+            exc.details.setdefault("field", part)
+        raise
     _check_pixels(w, h, max_pixels, part)
     if w == 0 or h == 0:
         raise ApiError(400, "invalid_map", f"the map is {w}x{h}: empty", field=part, width=w, height=h)
@@ -138,9 +60,18 @@ def check_head(head: bytes, *, max_pixels: int, part: str = "file", member: str 
     _check_pixels(w, h, max_pixels, part, member)
 
 
+def check_mask(data: bytes, *, max_bytes: int, max_pixels: int, part: str = "mask") -> None:
+    """A mask part: an image (not a Moving AI map) within the byte and pixel limits, from its header."""
+    kind, _, _ = check(data, max_bytes=max_bytes, max_pixels=max_pixels, part=part)
+    if kind == "movingai":
+        raise ApiError(400, "invalid_map", f"part {part!r}: a Moving AI map is not a mask image (send a PNG/PGM "
+                       f"whose pixels are 0 free, 1-99 weight, 100 keep-out, 255 unknown)", field=part,
+                       format=kind)
+
+
 def check_yaml(data: bytes, *, part: str = "yaml") -> None:
     """A ROS map YAML part: at most MAX_YAML_BYTES (a map_server YAML is a few hundred bytes), refused unparsed."""
-    from planner.rosmap import MAX_YAML_BYTES
+    from planner.io import MAX_YAML_BYTES
 
     if len(data) > MAX_YAML_BYTES:
         raise ApiError(413, "payload_too_large", f"the map YAML part {part!r} has more than {MAX_YAML_BYTES} "

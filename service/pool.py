@@ -342,7 +342,7 @@ class WorkerPool:
     def _send(self, slot: _Slot, task: Task, stored: StoredMap) -> asyncio.Future[tuple[Reply, list[bytes]]]:
         assert self._loop is not None and slot.conn is not None
         task.map = None if task.cache_key in slot.maps else MapPayload(
-            stored.packed, stored.width, stored.height, stored.resolution, stored.origin)
+            stored.packed, stored.width, stored.height, stored.resolution, stored.origin, stored.costs)
         fut: asyncio.Future[tuple[Reply, list[bytes]]] = self._loop.create_future()
         # nobody may be waiting when a worker dies after a 504: keep asyncio quiet about it
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())

@@ -18,13 +18,15 @@ Op = Literal["plan", "render"]
 
 @dataclass(frozen=True, slots=True)
 class MapPayload:
-    """A map's packed occupancy (8 cells a byte), sent only to a worker that does not hold it yet."""
+    """A map's packed occupancy (8 cells a byte) and its static cost layer (zlib-compressed uint8 Nav2 costs,
+    None for a binary map), sent only to a worker that does not hold it yet."""
 
     packed: bytes
     width: int
     height: int
     resolution: float | None
     origin: tuple[float, float, float] | None
+    costs: bytes | None = None
 
 
 @dataclass(slots=True)

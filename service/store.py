@@ -25,8 +25,9 @@ class StoreUnavailable(Exception):
 
 @dataclass(frozen=True)
 class StoredMap:
-    """What the service keeps per map: the metadata and the occupancy packed 8 cells a byte (what a worker
-    needs to rebuild the grid; it is also all a remote store holds)."""
+    """What the service keeps per map: the metadata, the occupancy packed 8 cells a byte and, for a map with a
+    static cost layer (a mask, a ROS ``scale``/``raw`` map), its uint8 Nav2 costs zlib-compressed: what a
+    worker needs to rebuild the same grid (same ``map_id``); it is also all a remote store holds."""
 
     map_id: str
     width: int
@@ -35,10 +36,17 @@ class StoredMap:
     resolution: float | None
     packed: bytes
     origin: tuple[float, float, float] | None = None
+    costs: bytes | None = None  # zlib(uint8 [H, W] Nav2 costs), None for a binary map
 
     @property
     def nbytes(self) -> int:
-        return len(self.packed)
+        return len(self.packed) + len(self.costs or b"")
+
+    def cost_grid(self) -> np.ndarray | None:
+        """The static cost layer (uint8 ``[H, W]``), or None for a binary map."""
+        if self.costs is None:
+            return None
+        return np.frombuffer(zlib.decompress(self.costs), dtype=np.uint8).reshape(self.height, self.width)
 
     def free(self) -> np.ndarray:
         bits = np.unpackbits(np.frombuffer(self.packed, dtype=np.uint8), count=self.width * self.height)
@@ -46,26 +54,43 @@ class StoredMap:
 
     @classmethod
     def from_free(cls, map_id: str, free: np.ndarray, resolution: float | None = None,
-                  origin: tuple[float, float, float] | None = None) -> StoredMap:
+                  origin: tuple[float, float, float] | None = None, costs: np.ndarray | None = None) -> StoredMap:
         h, w = free.shape
+        if costs is not None and costs.shape != free.shape:
+            raise ValueError(f"costs {costs.shape} and occupancy {free.shape} differ in shape")
         return cls(map_id=map_id, width=int(w), height=int(h),
                    free_fraction=float(np.count_nonzero(free)) / free.size, resolution=resolution,
-                   packed=np.packbits(free, axis=None).tobytes(), origin=origin)
+                   packed=np.packbits(free, axis=None).tobytes(), origin=origin,
+                   costs=None if costs is None else zlib.compress(np.ascontiguousarray(costs, np.uint8).tobytes(), 6))
+
+    @classmethod
+    def from_grid(cls, grid: object) -> StoredMap:
+        """A ``planner.Grid``'s stored form (its occupancy, georeference and static cost layer)."""
+        return cls.from_free(grid.map_id, grid.free, grid.resolution, grid.origin,  # type: ignore[attr-defined]
+                             grid.costs)  # type: ignore[attr-defined]
 
     def encode(self) -> bytes:
-        """One JSON line of metadata, then the zlib-compressed packed cells (maps compress well)."""
+        """One JSON line of metadata, then the zlib-compressed packed cells (maps compress well), then the
+        compressed cost layer if any (``costs_bytes`` long)."""
         meta = {"map_id": self.map_id, "width": self.width, "height": self.height,
                 "free_fraction": self.free_fraction, "resolution": self.resolution, "origin": self.origin}
-        return json.dumps(meta).encode() + b"\n" + zlib.compress(self.packed, 6)
+        tail = b""
+        if self.costs is not None:
+            meta["costs_bytes"] = len(self.costs)
+            tail = self.costs
+        return json.dumps(meta).encode() + b"\n" + zlib.compress(self.packed, 6) + tail
 
     @classmethod
     def decode(cls, data: bytes) -> StoredMap:
         head, _, body = data.partition(b"\n")
         meta = json.loads(head)
         origin = meta.get("origin")
+        n = int(meta.get("costs_bytes", 0))
+        costs = body[len(body) - n:] if n else None
         return cls(map_id=meta["map_id"], width=meta["width"], height=meta["height"],
                    free_fraction=meta["free_fraction"], resolution=meta["resolution"],
-                   packed=zlib.decompress(body), origin=None if origin is None else tuple(origin))
+                   packed=zlib.decompress(body[:len(body) - n] if n else body),
+                   origin=None if origin is None else tuple(origin), costs=costs)
 
 
 class MapStore(Protocol):

@@ -10,10 +10,10 @@ from fastapi.responses import JSONResponse, Response
 
 from clients.models import ErrorResponse, MapInfo, MapList
 
-from ..decoder import MapDecoder
+from ..decoder import MapDecoder, decode_map
 from ..deps import AppState, Principal, State, get_map, map_not_found
 from ..errors import ApiError
-from ..mapfile import check, check_head, check_size, check_yaml
+from ..mapfile import check, check_mask, check_size, check_yaml
 from ..store import StoredMap
 
 router = APIRouter(prefix="/maps", tags=["maps"])
@@ -35,49 +35,37 @@ async def require_multipart(request: Request) -> None:
                        field="content-type", value=ctype)
 
 
-def _decode(data: bytes, yaml: bytes | None, allow_unknown: bool, max_bytes: int, max_pixels: int,
-            part: str) -> StoredMap:
-    """On a decoding thread: the map's grid, each document parsed once, every unpacked byte bounded."""
-    import planner
-    from planner.rosmap import read_map_yaml, read_ros_zip, ros_map_grid
-
-    if yaml is not None:  # a ROS map as two parts: the image is checked already
-        grid = ros_map_grid(read_map_yaml(yaml, name="yaml"), data, allow_unknown=allow_unknown)
-    elif _is_zip(data):  # a ROS map in a zip: unpacked within the upload limit, its image checked as it inflates
-        def check_image(member: str, head: bytes) -> None:
-            check_head(head, max_pixels=max_pixels, part=part, member=member)
-
-        meta, image = read_ros_zip(data, max_bytes=max_bytes, check_image=check_image)
-        check(image, max_bytes=max_bytes, max_pixels=max_pixels, part=part)
-        grid = ros_map_grid(meta, image, allow_unknown=allow_unknown)
-    else:
-        grid = planner.load_map(data)
-    return StoredMap.from_free(grid.map_id, grid.free, grid.resolution, grid.origin)
-
-
-def _is_zip(data: bytes) -> bool:
-    return data[:4] == b"PK\x03\x04"
-
-
 def map_decoder(request: Request) -> MapDecoder:
     return request.app.state.map_decoder
 
 
 async def ingest(state: AppState, data: bytes, *, owner: str, decoder: MapDecoder, yaml: bytes | None = None,
-                 allow_unknown: bool = False, part: str = "file") -> tuple[StoredMap, bool]:
-    """Check the limits from the header, decode on the ``decoder``'s threads, store with ``owner`` as one of
-    its owners (whoever has a map's content may use it). (map, was it new to ``owner``)
+                 allow_unknown: bool = False, part: str = "file", mask: bytes | None = None,
+                 mask_yaml: bytes | None = None) -> tuple[StoredMap, bool]:
+    """Check the limits from the headers, decode in the ``decoder``'s processes, store with ``owner`` as one
+    of its owners (whoever has a map's content may use it). (map, was it new to ``owner``)
 
     ``data`` is a map file (the upload part ``part``), or a zip with a ROS map (YAML + image), or (with
-    ``yaml``) a ROS map's image."""
+    ``yaml``) a ROS map's image; ``mask`` a keep-out / weighted mask image (with ``mask_yaml`` a map_server
+    mask), the size of the map."""
     s = state.settings
     if yaml is not None:
         check_yaml(yaml)
-    if yaml is None and _is_zip(data):
+    if mask_yaml is not None and mask is None:
+        raise ApiError(422, "validation_error", "the part 'mask_yaml' needs the part 'mask' (the mask image)",
+                       field="mask_yaml")
+    from planner.io import is_zip
+
+    if yaml is None and is_zip(data):
         check_size(data, max_bytes=s.max_upload_bytes, part=part)
     else:
         check(data, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels, part=part)
-    stored = await decoder.run(_decode, data, yaml, allow_unknown, s.max_upload_bytes, s.max_map_pixels, part)
+    if mask is not None:
+        check_mask(mask, max_bytes=s.max_upload_bytes, max_pixels=s.max_map_pixels)
+    if mask_yaml is not None:
+        check_yaml(mask_yaml, part="mask_yaml")
+    stored = await decoder.run(decode_map, data, yaml, mask, mask_yaml, allow_unknown, s.max_upload_bytes,
+                               s.max_map_pixels, part)
     store = state.store
     new = (await asyncio.to_thread(store.put, stored, owner)) if store.remote else store.put(stored, owner)
     return stored, new
@@ -100,23 +88,31 @@ async def upload_map(
     yaml: Annotated[UploadFile | None, File(description="a ROS map_server YAML (with `image`)")] = None,
     image: Annotated[UploadFile | None, File(description="the ROS map's PGM/PNG (with `yaml`)")] = None,
     allow_unknown: Annotated[bool, Form(description="ROS maps: unknown cells are passable")] = False,
+    mask: Annotated[UploadFile | None, File(description="keep-out / weighted mask, an image the size of the map "
+                                                        "(Nav2 filter values: 0 free, 1-99 added cost, 100 "
+                                                        "keep-out, 255 unknown)")] = None,
+    mask_yaml: Annotated[UploadFile | None, File(description="with `mask`: a map_server mask YAML (mode, negate, "
+                                                             "thresholds convert the mask image)")] = None,
 ) -> JSONResponse:
     """The ``map_id`` is the content hash of the occupancy (and, for ROS maps, of resolution and origin):
     uploading the same map again answers 200 with the same id. 201 and 200 say whether the map is new *to
     the caller*, never whether another key holds it (docs/reliability.md). Images are thresholded (dark =
     obstacle); ROS maps follow their YAML (negate, occupied_thresh, free_thresh; unknown cells blocked
-    unless ``allow_unknown``)."""
-    from planner.rosmap import MAX_YAML_BYTES
+    unless ``allow_unknown``; ``scale``/``raw`` maps keep their grey costs). A ``mask`` part adds a keep-out /
+    weighted layer (the map_id covers it)."""
+    from planner.io import MAX_YAML_BYTES
 
     limit = state.settings.max_upload_bytes
     # a YAML part is read only up to its own small bound (a 30 MB one is refused after 64 KiB)
     data, yaml_data, image_data = (await _read(file, limit), await _read(yaml, MAX_YAML_BYTES),
                                    await _read(image, limit))
+    masks = {"mask": await _read(mask, limit), "mask_yaml": await _read(mask_yaml, MAX_YAML_BYTES)}
     if data is not None and (yaml_data is None and image_data is None):
-        stored, new = await ingest(state, data, owner=principal, decoder=decoder, allow_unknown=allow_unknown)
+        stored, new = await ingest(state, data, owner=principal, decoder=decoder, allow_unknown=allow_unknown,
+                                   **masks)
     elif data is None and yaml_data is not None and image_data is not None:
         stored, new = await ingest(state, image_data, owner=principal, decoder=decoder, yaml=yaml_data,
-                                   allow_unknown=allow_unknown, part="image")
+                                   allow_unknown=allow_unknown, part="image", **masks)
     else:
         raise ApiError(422, "validation_error", "send the map as the multipart field 'file', or a ROS map as "
                        "the two fields 'yaml' and 'image'", field="file")

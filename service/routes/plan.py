@@ -41,9 +41,22 @@ _PLAN_BODY = {"requestBody": {"required": True, "content": {
     "multipart/form-data": {"schema": {
         "type": "object", "required": ["map", "request"],
         "properties": {"map": {"type": "string", "format": "binary", "description": "the map file"},
+                       "mask": {"type": "string", "format": "binary", "description": "optional keep-out / "
+                                "weighted mask image the size of the map (as on POST /v1/maps)"},
+                       "mask_yaml": {"type": "string", "format": "binary", "description": "optional, with "
+                                     "mask: a map_server mask YAML"},
                        "request": {**_inline(PlanQuery), "description": "PlanQuery as JSON (no map_id)"}}},
         "encoding": {"request": {"contentType": "application/json"}}},
 }}}
+
+
+async def _mask_parts(form: Any, limit: int) -> dict[str, bytes | None]:
+    """The optional ``mask`` / ``mask_yaml`` file parts of a single-shot plan (as on POST /v1/maps)."""
+    out: dict[str, bytes | None] = {}
+    for name in ("mask", "mask_yaml"):
+        part = form.get(name)
+        out[name] = None if part is None or isinstance(part, str) else await part.read(limit + 1)
+    return out
 
 
 def _check_options(options: PlanOptions) -> tuple[dict[str, Any], Any]:
@@ -180,8 +193,9 @@ async def plan(request: Request, state: State, principal: Principal) -> Response
         req = _parse(PlanRequest, await request.body(), "body")
         stored = await get_map(state, req.map_id, principal=principal)
     elif ctype.startswith("multipart/form-data"):
-        form = await request.form(max_files=1, max_fields=1, max_part_size=1 << 20)
+        form = await request.form(max_files=3, max_fields=1, max_part_size=1 << 20)
         upload, raw = form.get("map"), form.get("request")
+        masks = await _mask_parts(form, state.settings.max_upload_bytes)
         if upload is None or isinstance(upload, str):
             raise ApiError(422, "validation_error", "multipart part 'map' (the map file) is missing",
                            field="map")
@@ -190,7 +204,7 @@ async def plan(request: Request, state: State, principal: Principal) -> Response
                            field="request")
         req = _parse(PlanQuery, raw, "request")
         stored, _ = await ingest(state, await upload.read(state.settings.max_upload_bytes + 1), owner=principal,
-                                 decoder=request.app.state.map_decoder, part="map")
+                                 decoder=request.app.state.map_decoder, part="map", **masks)
     else:
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported: "
                        "send application/json or multipart/form-data", field="content-type", value=ctype)

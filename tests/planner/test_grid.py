@@ -4,7 +4,7 @@ import pytest
 
 import planner
 from planner import InvalidMapError
-from planner.grid import MOVINGAI_HEADER_BYTES, movingai_header
+from planner.io import MOVINGAI_HEADER_BYTES, movingai_header
 
 
 def png(gray: np.ndarray) -> bytes:

@@ -23,12 +23,14 @@ from service.app import create_app
 from service.config import Settings
 
 
-@pytest.mark.parametrize("case", ["plain", "grid_path", "world", "no_field"])
+@pytest.mark.parametrize("case", ["plain", "grid_path", "world", "no_field", "costed"])
 def test_the_worker_serializer_is_the_plan_response_schema(case: str) -> None:
     free = wall_map(40)
     grid = planner.Grid.from_free(free, resolution=0.05, origin=(1.0, -2.0, 0.0)) if case == "world" \
         else planner.Grid.from_free(free)
     options = {"smoothing": "none"} if case == "no_field" else {"robot_radius": 1.0}
+    if case == "costed":
+        options.update(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
     result = planner.plan(grid, (2, 2), (37, 3), **options)
     body, meta = encode_plan(result, case == "grid_path", hit=False)
     model = PlanResponse.model_validate_json(body)
@@ -48,6 +50,12 @@ def test_the_worker_serializer_is_the_plan_response_schema(case: str) -> None:
     # the planner measures clearance on every plan now (the field is computed once per map): NaN would be null
     expected = None if result.min_clearance != result.min_clearance else result.min_clearance
     assert model.min_clearance == expected
+    assert (model.path_cost, model.mean_cost, model.max_cost, model.grid_path_cost) == (
+        result.path_cost, result.mean_cost, result.max_cost, result.grid_path_cost)
+    if case == "costed":  # the wall is within the inflation radius: the path pays for it
+        assert model.max_cost > 0 and model.path_cost > model.path_length
+    else:
+        assert model.max_cost == 0 and model.path_cost == pytest.approx(model.path_length)
     assert meta.run_time_ms == result.run_time_ms and meta.timings == result.timings and not meta.cache_hit
     assert meta.points == answer_points(result, case == "grid_path") > 0
 

@@ -733,8 +733,51 @@ def request_cases(*, max_batch: int, max_json_bytes: int) -> list[Case]:
     ]
 
 
+def mask_cases(*, max_map_pixels: int) -> list[Case]:
+    """Bad ``mask`` / ``mask_yaml`` parts (issue 12) on ``POST /v1/maps`` and the single-shot plan: each a
+    4xx naming the part."""
+    good = _img(".png", _grey())  # 32 x 24
+    h, w = _grey().shape
+    side = int(max_map_pixels**0.5) + 10
+    out_of_range = np.zeros((h, w), np.uint8)
+    out_of_range[3, 5] = 150
+    rng = np.random.default_rng(12)
+
+    def upload(mask: bytes, **extra: tuple[str, bytes]) -> dict[str, Any]:
+        return {"files": {"file": ("m.png", good), "mask": ("mask.png", mask), **extra}}
+
+    u = "/v1/maps"
+    return [
+        Case("mask-wrong-size", "POST", u, 400, "invalid_map", "mask", upload(_img(".png", np.zeros((10, 10), np.uint8)))),
+        Case("mask-wrong-size-message", "POST", u, 400, "invalid_map", "differs from the map's 32x24",
+             upload(_img(".png", np.zeros((24, 24), np.uint8)))),
+        Case("mask-value-out-of-range", "POST", u, 400, "invalid_map", "value 150 at [5, 3]",
+             upload(_img(".png", out_of_range))),
+        Case("mask-not-an-image", "POST", u, 415, "unsupported_media_type", "mask", upload(b"hello mask")),
+        Case("mask-empty", "POST", u, 400, "invalid_map", "mask", upload(b"")),
+        Case("mask-movingai", "POST", u, 400, "invalid_map", "Moving AI map is not a mask",
+             upload(b"type octile\nheight 24\nwidth 32\nmap\n" + b"." * (32 * 24))),
+        Case("mask-png-bomb", "POST", u, 413, "payload_too_large", "mask", upload(png_with_header(50000, 50000))),
+        Case("mask-over-pixel-limit", "POST", u, 413, "payload_too_large", "max_map_pixels",
+             upload(f"P5\n{side} {side}\n255\n".encode() + b"\x00" * 64)),
+        Case("mask-garbage-body", "POST", u, 400, "invalid_map", "mask", upload(good[:33] + rng.bytes(200))),
+        Case("mask-yaml-without-mask", "POST", u, 422, "validation_error", "mask_yaml",
+             {"files": {"file": ("m.png", good), "mask_yaml": ("mask.yaml", b"mode: trinary\n")}}),
+        Case("mask-yaml-bad-mode", "POST", u, 400, "invalid_map", "mode",
+             upload(good, mask_yaml=("mask.yaml", b"image: mask.png\nmode: fancy\n"))),
+        Case("mask-yaml-too-big", "POST", u, 413, "payload_too_large", "mask_yaml",
+             upload(good, mask_yaml=("mask.yaml", b"x: 1\n" * 20_000))),
+        Case("plan-multipart-mask-wrong-size", "POST", "/v1/plan", 400, "invalid_map", "mask",
+             {"files": {"map": ("m.png", good), "mask": ("mask.png", _img(".png", np.zeros((10, 10), np.uint8)))},
+              "data": {"request": json.dumps({"start": [0, 0], "goal": [1, 1]})}}),
+        Case("plan-multipart-mask-not-an-image", "POST", "/v1/plan", 415, "unsupported_media_type", "mask",
+             {"files": {"map": ("m.png", good), "mask": ("mask.png", b"GIF89a" + rng.bytes(40))},
+              "data": {"request": json.dumps({"start": [0, 0], "goal": [1, 1]})}}),
+    ]
+
+
 def cases(*, max_map_pixels: int, max_batch: int, max_json_bytes: int) -> list[Case]:
-    return upload_cases(max_map_pixels=max_map_pixels) + request_cases(
+    return upload_cases(max_map_pixels=max_map_pixels) + mask_cases(max_map_pixels=max_map_pixels) + request_cases(
         max_batch=max_batch, max_json_bytes=max_json_bytes
     )
 
