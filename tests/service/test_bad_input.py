@@ -7,6 +7,7 @@ import asyncio
 import http.client
 import importlib.util
 import json
+import os
 import sys
 import threading
 import time
@@ -14,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from service_testlib import png, run_server, serpentine, wait_ready, wall_map
@@ -116,38 +118,39 @@ def test_an_answer_over_max_waypoints_is_a_clear_422() -> None:
         assert items[0]["error"]["field"] == "waypoints" and items[1]["result"] is not None
 
 
-def test_map_decoding_has_its_own_bounded_threads() -> None:
-    """Uploads decode on the map decoder's threads (FUSION_MAP_DECODE_THREADS), with a bounded wait
-    (FUSION_MAP_DECODE_BACKLOG): past it an upload is 503 ``overloaded`` with Retry-After at once, while
-    health checks and plans go on; a bad header is still refused with its 4xx first."""
+def test_map_decoding_has_its_own_bounded_threads(tmp_path: Path) -> None:
+    """Uploads decode in the map decoder's processes (FUSION_MAP_DECODE_THREADS of them, not the API
+    process), with a bounded wait (FUSION_MAP_DECODE_BACKLOG): past it an upload is 503 ``overloaded`` with
+    Retry-After at once, while health checks and plans go on; a bad header is still refused with its 4xx
+    first."""
+    import decoder_jobs  # noqa: I001
+
     settings = Settings(workers=1, map_decode_threads=1, map_decode_backlog=1, retry_after_s=3)
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
         wait_ready(c)
         map_id = c.post("/v1/maps", files={"file": ("wall.png", png(wall_map()))}).json()["map_id"]
         decoder = c.app.state.map_decoder
-        gate, running = threading.Event(), []
-
-        def hold() -> None:  # a long decode, through the decoder's own API
-            running.append(threading.current_thread().name)
-            gate.wait(30)
-
         entered = threading.Semaphore(0)
+        pids: list[int] = []
 
-        async def occupy() -> None:
-            job = asyncio.ensure_future(decoder.run(hold))
+        async def occupy(name: str) -> None:  # a long decode, through the decoder's own API
+            job = asyncio.ensure_future(decoder.run(decoder_jobs.hold, str(tmp_path), name))
             await asyncio.sleep(0)  # the job has taken its slot (or failed to)
             entered.release()
-            await job
+            pids.append(await job)
 
-        holders = [threading.Thread(target=asyncio.run, args=(occupy(),)) for _ in range(2)]
+        holders = [threading.Thread(target=asyncio.run, args=(occupy(f"job{i}"),)) for i in range(2)]
         try:
             for t in holders:
                 t.start()
                 assert entered.acquire(timeout=10)
-            end = time.monotonic() + 10
-            while not running and time.monotonic() < end:
+            end = time.monotonic() + 20
+            while not (tmp_path / "job0").exists() and time.monotonic() < end:
                 time.sleep(0.01)
-            assert running == ["fusion-map-decode_0"]  # one thread: the second job waits in the backlog
+            time.sleep(0.2)
+            # one process: the second job waits in the backlog; the process is not this (the API) process
+            assert [p.name for p in tmp_path.iterdir()] == ["job0"]
+            assert int((tmp_path / "job0").read_text()) != os.getpid()
             new_map = png(wall_map(48))
             r = c.post("/v1/maps", files={"file": ("m.png", new_map)})
             assert r.status_code == 503 and r.headers["retry-after"] == "3", r.text
@@ -160,11 +163,36 @@ def test_map_decoding_has_its_own_bounded_threads() -> None:
             assert c.get("/healthz").status_code == 200
             assert c.post("/v1/plan", json={"map_id": map_id, **VALID}).status_code == 200
         finally:
-            gate.set()
+            (tmp_path / "go").touch()
             for t in holders:
                 t.join(30)
+        assert len(set(pids)) == 1 and pids[0] != os.getpid()
         r = c.post("/v1/maps", files={"file": ("m.png", new_map)})
         assert r.status_code == 201, r.text
+
+
+def test_a_crashed_decoder_process_is_a_503_and_is_replaced() -> None:
+    """A decoder process that dies mid-decode fails that upload with 503 ``worker_crashed`` + Retry-After
+    (not a 500, not a hang); the next upload gets a new decoder process and works. The decoder process has
+    OpenCV's pixel limit in its environment before cv2 is imported there."""
+    import decoder_jobs
+
+    settings = Settings(workers=1, map_decode_threads=1, retry_after_s=2, max_map_pixels=123_456)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        wait_ready(c)
+        decoder = c.app.state.map_decoder
+        # OpenCV's own guard works there: 400 x 400 > 123456 pixels is refused, 300 x 300 is decoded
+        big, small = png(np.ones((400, 400), bool)), png(np.ones((300, 300), bool))
+        assert asyncio.run(decoder.run(decoder_jobs.decoded_shape, big)) == ("123456", None)
+        assert asyncio.run(decoder.run(decoder_jobs.decoded_shape, small)) == ("123456", [300, 300])
+        before = decoder.pids()
+        with pytest.raises(Exception) as e:
+            asyncio.run(asyncio.wait_for(decoder.run(decoder_jobs.die), 30))
+        assert getattr(e.value, "status", None) == 503 and e.value.code == "worker_crashed", e.value
+        assert e.value.headers == {"Retry-After": "2"} and decoder.replaced == 1
+        r = c.post("/v1/maps", files={"file": ("wall.png", png(wall_map()))})
+        assert r.status_code in (200, 201), r.text
+        assert decoder.pids() and set(decoder.pids()).isdisjoint(before)
 
 
 def test_upload_bombs_against_a_real_server_are_refused_fast_and_block_no_one(tmp_path: Path) -> None:
