@@ -41,7 +41,7 @@ def _warm_up() -> None:
     import planner
     from planner.render import encode_png, render
 
-    from .answer import encode_plan
+    from .answer import cost_layer_png, encode_plan
 
     free = np.ones((24, 24), dtype=bool)
     free[4:20, 12] = False
@@ -50,6 +50,19 @@ def _warm_up() -> None:
         result = planner.plan(grid, (2, 12), (22, 12), **kw)
     encode_plan(result, True, False)
     encode_png(render(grid, result))
+    # the costed kernels (costed A*, costed key nodes, path cost and clearance), on an inflated map and on a
+    # static cost layer with unknown cells, so the first costed request compiles nothing either
+    costs = np.where(free, 0, 254).astype(np.uint8)
+    costs[2:4, 2:10] = 120
+    costs[20:22, 14:20] = 255
+    layered = planner.Grid.from_costs(costs)
+    costed = {"inflation_radius": 4.0, "cost_scaling_factor": 0.5, "cost_travel_multiplier": 2.0}
+    for g, kw in ((grid, costed), (grid, {**costed, "search": "astar", "heuristic": "octile"}),
+                  (grid, {**costed, "smoothing": "none", "robot_radius": 1.0}),
+                  (layered, {"cost_travel_multiplier": 1.0, "allow_unknown": True}), (layered, {})):
+        result = planner.plan(g, (2, 12), (22, 12), **kw)
+    encode_plan(result, True, False)
+    cost_layer_png(layered.prepare(inflation_radius=3.0))
 
 
 class _Worker:
@@ -124,6 +137,8 @@ class _Worker:
         user_timeout = options.get("timeout_s")
         if remaining <= 0:
             return Failed("timeout", "the request deadline passed before planning started"), None
+        if task.op == "costs":
+            return self.cost_layer(grid, task, hit)
         if task.op == "render":
             from planner.render import render_scale
 
@@ -184,6 +199,29 @@ class _Worker:
                 None
         body, meta = encode_plan(result, task.grid_path, hit and result.field_cached)
         return meta, body
+
+    def cost_layer(self, grid: Any, task: Task, hit: bool) -> tuple[Item, bytes | None]:
+        """The cost layer of ``grid`` prepared with the task's options (a PNG within max_render_pixels)."""
+        from planner.costmap import PREPARE_OPTIONS
+        from planner.render import render_scale
+
+        from .answer import cost_layer_png
+
+        planner = self.planner
+        t0 = time.perf_counter()
+        try:
+            opts = planner.PlanOptions.from_kwargs(dict(task.options))
+            scale = render_scale(grid.width, grid.height, task.scale or 1, task.limits.max_render_pixels or None)
+            kw = {name: getattr(opts, name) for name in PREPARE_OPTIONS}
+            cached = grid.is_prepared(planner.CostParams.make(
+                **kw, resolution=grid.metres_per_cell() if opts.frame == "world" else None))
+            prepared = grid.prepare(**kw, frame=opts.frame)
+        except planner.PlannerError as exc:
+            return Failed(exc.code, exc.message, exc.details), None
+        ms = (time.perf_counter() - t0) * 1000
+        png = cost_layer_png(prepared, scale)
+        return Ok(run_time_ms=ms, timings={"field": 0.0 if cached else ms, "total": ms},
+                  cache_hit=hit and cached), png
 
     @staticmethod
     def _over_points(points: int, left: int, limit: int, *, at_least: bool = False) -> Failed:

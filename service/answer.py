@@ -81,3 +81,25 @@ def encode_plan(result: Any, include_grid_path: bool, hit: bool) -> tuple[bytes,
     meta = Ok(run_time_ms=float(result.run_time_ms), timings=dict(result.timings), cache_hit=hit,
               points=answer_points(result, include_grid_path))
     return orjson.dumps(body, option=_OPTIONS), meta
+
+
+def cost_layer_png(prepared: Any, scale: int = 1) -> bytes:
+    """A prepared map's Nav2 cost layer as an RGBA PNG (``scale`` pixels a cell), drawn under a path: free
+    cells transparent, 1-252 from yellow to red with rising opacity, inscribed magenta, lethal dark red,
+    unknown grey."""
+    import cv2
+
+    c = np.asarray(prepared.cost_grid)
+    t = c.astype(np.float32) / 252.0
+    rgba = np.zeros(c.shape + (4,), dtype=np.uint8)  # OpenCV order: B, G, R, A
+    rgba[..., 2] = 255
+    rgba[..., 1] = np.clip(220 * (1.0 - t), 0, 255).astype(np.uint8)
+    rgba[..., 3] = np.where(c > 0, 70 + (150 * t).clip(0, 150), 0).astype(np.uint8)
+    for value, bgra in ((253, (200, 0, 200, 200)), (254, (0, 0, 120, 230)), (255, (128, 128, 128, 160))):
+        rgba[c == value] = bgra
+    if scale > 1:
+        rgba = np.repeat(np.repeat(rgba, scale, axis=0), scale, axis=1)
+    ok, buf = cv2.imencode(".png", rgba)
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()

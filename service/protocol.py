@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Op = Literal["plan", "render"]
+Op = Literal["plan", "render", "costs"]  # costs: the prepared map's cost layer as PNG (no query)
 
 
 @dataclass(frozen=True, slots=True)

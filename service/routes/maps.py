@@ -153,6 +153,34 @@ async def get_map_image(map_id: str, state: State, principal: Principal) -> Resp
     return Response(png, media_type="image/png")
 
 
+@router.get("/{map_id}/costs.png", summary="The map's cost layer for a robot and cost model, as PNG",
+            response_class=Response, responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorResponse},
+                                                 422: {"model": ErrorResponse}, 503: {"model": ErrorResponse}})
+async def get_cost_layer(request: Request, map_id: str, state: State, principal: Principal,
+                         options: str | None = Query(None, description="PlanOptions as JSON: robot_radius, "
+                                                     "inflation_radius, cost_scaling_factor, allow_unknown, "
+                                                     "frame shape the layer (the rest are ignored)",
+                                                     examples=['{"inflation_radius": 5}']),
+                         scale: int = Query(1, ge=1, le=8, description="pixels per cell")) -> Response:
+    """RGBA PNG, ``scale`` pixels a cell (at most max_render_pixels in all, like the render): free cells
+    transparent, Nav2 costs 1-252 yellow to red, inscribed magenta, lethal dark red, unknown grey. Computed
+    by a worker on the map prepared as a plan with these options would prepare it (and cached with it)."""
+    from clients.models import PlanOptions
+
+    from .plan import _parse, _run
+
+    opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
+    stored = await get_map(state, map_id, principal=principal)
+    from planner.render import render_scale  # 422 naming scale, before any work
+
+    render_scale(stored.width, stored.height, scale, state.settings.max_render_pixels)
+    items = await _run(state, request, principal, stored, [(None, None)], opts, op="costs", scale=scale)
+    item = items[0]
+    if isinstance(item, ApiError):
+        raise item
+    return Response(item[1], media_type="image/png")
+
+
 @router.delete("/{map_id}", status_code=204, summary="Forget a map", response_class=Response,
                responses={404: {"model": ErrorResponse}})
 async def delete_map(map_id: str, state: State, principal: Principal) -> Response:

@@ -202,3 +202,49 @@ def test_a_masked_map_uploaded_on_one_replica_plans_the_same_on_another(tmp_path
                 assert not (keepout_mask()[cells[:, 1], cells[:, 0]] == 100).any()
     finally:
         redis.stop()
+
+
+def _rgba(png_bytes: bytes) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(png_bytes, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert img is not None and img.shape[2] == 4
+    return img
+
+
+def test_the_cost_layer_image_is_the_prepared_maps_costs(client: TestClient) -> None:
+    """GET /v1/maps/{id}/costs.png: transparent where the cost is 0, opaque where it is not (keep-out,
+    weights, inflation), the prepared map's cost grid exactly; scale within max_render_pixels; bad options
+    are a 422 naming them; an unknown map a 404."""
+    map_png, mask_png = png(open_map()), encoded(keepout_mask())
+    map_id = client.post("/v1/maps", files={"file": ("m.png", map_png), "mask": ("mask.png", mask_png)}
+                         ).json()["map_id"]
+    grid = planner.load_map(map_png, mask=mask_png)
+    for options in (None, {"inflation_radius": 4.0, "robot_radius": 1.0}):
+        params = {"options": json.dumps(options)} if options else {}
+        r = client.get(f"/v1/maps/{map_id}/costs.png", params=params)
+        assert r.status_code == 200 and r.headers["content-type"] == "image/png", r.text[:300]
+        img = _rgba(r.content)
+        costs = grid.prepare(**(options or {})).cost_grid
+        assert img.shape[:2] == costs.shape
+        assert np.array_equal(img[..., 3] > 0, costs > 0)
+        assert (img[costs == 254][:, :3] == (0, 0, 120)).all()
+    inflated = _rgba(client.get(f"/v1/maps/{map_id}/costs.png",
+                                params={"options": json.dumps({"inflation_radius": 4.0})}).content)
+    assert (inflated[..., 3] > 0).sum() > (keepout_mask() > 0).sum()  # the map's edge is inflated too
+    r = client.get(f"/v1/maps/{map_id}/costs.png", params={"scale": 3})
+    assert r.status_code == 200 and _rgba(r.content).shape[:2] == (120, 120)
+    r = client.get(f"/v1/maps/{map_id}/costs.png", params={"options": json.dumps({"inflation_radius": -2})})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "inflation_radius", r.text
+    assert client.get("/v1/maps/" + "0" * 32 + "/costs.png").status_code == 404
+
+
+def test_the_cost_layer_is_bounded_and_owner_checked() -> None:
+    settings = Settings(workers=1, api_keys=["key-a", "key-b"], max_render_pixels=50 * 50)
+    a, b = {"Authorization": "Bearer key-a"}, {"Authorization": "Bearer key-b"}
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("m.png", png(open_map()))}, headers=a).json()["map_id"]
+        assert c.get(f"/v1/maps/{map_id}/costs.png", headers=a).status_code == 200
+        r = c.get(f"/v1/maps/{map_id}/costs.png", headers=b)
+        assert r.status_code == 404 and r.json()["error"]["code"] == "map_not_found", r.text
+        r = c.get(f"/v1/maps/{map_id}/costs.png", headers=a, params={"scale": 2})  # 80 x 80 > 50 x 50
+        assert r.status_code == 422 and r.json()["error"]["field"] == "scale", r.text

@@ -133,3 +133,52 @@ def test_an_interrupted_search_stops_at_its_next_look_at_the_clock() -> None:
     finally:
         set_interrupt(None)
     assert len(planner.plan(grid, (1, 1), (298, 298), search="astar", smoothing="none").waypoints) >= 2
+
+
+_WARM_PROBE = r"""
+import json, numpy as np
+from numba.core.registry import CPUDispatcher
+import planner, planner._kernels as k
+from service import _worker
+from service.answer import cost_layer_png, encode_plan
+
+def compiled():
+    return {n: len(f.signatures) for n, f in vars(k).items() if isinstance(f, CPUDispatcher)}
+
+_worker._warm_up()
+before = compiled()
+rng = np.random.default_rng(3)
+free = rng.random((80, 90)) > 0.2
+free[36:45, :] = True  # a corridor for the start and goal, whatever the radius
+free[:, 45] = True
+grid = planner.Grid.from_free(free, resolution=0.05)
+costs = np.where(free, rng.integers(0, 200, free.shape), 254).astype(np.uint8)
+costs[5:9, 5:9] = 255
+layered = planner.Grid.from_costs(costs, resolution=0.05)
+runs = [(grid, dict(inflation_radius=6.0, cost_scaling_factor=0.4, cost_travel_multiplier=2.0)),
+        (grid, dict(inflation_radius=6.0, cost_travel_multiplier=1.0, search="astar", heuristic="octile",
+                    robot_radius=1.5, goal_tolerance=2.0)),
+        (grid, dict(inflation_radius=0.3, cost_scaling_factor=10.0, cost_travel_multiplier=3.0, frame="world")),
+        (layered, dict(cost_travel_multiplier=2.0, allow_unknown=True, smoothing="none")),
+        (layered, dict(cost_travel_multiplier=2.0))]
+for g, kw in runs:
+    start, goal = ((0.2, 2.0), (4.3, 2.0)) if kw.get("frame") == "world" else ((3, 40), (86, 40))
+    r = planner.plan(g, start, goal, **kw)
+    encode_plan(r, True, False)
+cost_layer_png(grid.prepare(inflation_radius=5.0))
+after = compiled()
+print(json.dumps({n: [before[n], after[n]] for n in after if after[n] != before[n]}))
+"""
+
+
+def test_warm_up_compiles_the_costed_kernels() -> None:
+    """After the worker's warm-up, costed plans (inflation, static cost layers with unknown cells, both
+    searches, world frame, goal tolerance) and the cost layer image compile no numba kernel: the first
+    costed request is not slow. Run in a fresh interpreter, so nothing else warmed it."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _WARM_PROBE], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {}, "compiled after the warm-up: " + out.stdout
