@@ -10,7 +10,7 @@ from typing import Any, TypeVar
 import httpx
 
 from ._base import DEFAULT_MAX_RETRIES, NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
-from .errors import APIConnectionError, APITimeoutError, MapNotFoundError
+from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, MapNotFoundError
 from .models import Health, MapInfo, Readiness
 from .types import BatchResult, PlanResult
 
@@ -79,13 +79,30 @@ class AsyncPlanner(BasePlanner):
                 raise APITimeoutError(f"{self.url} was not ready within {timeout} s")
             await asyncio.sleep(interval)
 
-    async def upload_map(self, map: MapArg) -> MapInfo:
+    async def upload_map(self, map: MapArg, *, mask: Any = None, mask_yaml: Any = None) -> MapInfo:
         """``POST /v1/maps``: upload a map (path, bytes or numpy array) and remember its id. Given a
-        ``map_id``, its metadata (``MapNotFoundError`` when the server does not know it)."""
+        ``map_id``, its metadata (``MapNotFoundError`` when the server does not know it).
+
+        ``mask``: a keep-out / weighted mask the size of the map (an image path or bytes, or a uint8 array:
+        0 free, 1-99 added cost, 100 keep-out, 255 unknown; a map_server mask YAML path brings its image),
+        with ``mask_yaml`` a map_server YAML converting it as Nav2 does. The masked map has its own id; plan
+        on it by that id."""
         ref = resolve_map(map)
         if isinstance(ref, str):
+            if mask is not None or mask_yaml is not None:
+                raise InvalidRequestError("a mask is uploaded with the map's content, not with a map_id: pass "
+                                          "the map itself", details={"field": "mask"})
             return await self.get_map(ref)
-        return await self._upload(ref)
+        if mask is None and mask_yaml is not None:
+            raise InvalidRequestError("mask_yaml needs a mask image (mask=...)", details={"field": "mask_yaml"})
+        return await self._upload(ref if mask is None else ref.with_mask(mask, mask_yaml))
+
+    async def cost_layer(self, map_id: str, *, scale: int = 1, **options: Any) -> bytes:
+        """``GET /v1/maps/{map_id}/costs.png``: the map's cost layer for these preparing options
+        (``robot_radius``, ``inflation_radius``, ``cost_scaling_factor``, ``allow_unknown``, ``frame``) as an RGBA
+        PNG, ``scale`` pixels a cell: transparent where free, yellow to red for Nav2 costs 1-252."""
+        call = self._cost_layer_call(map_id, options, scale)
+        return self._png(call, await self._send(call))
 
     async def get_map(self, map_id: str) -> MapInfo:
         """``GET /v1/maps/{map_id}``."""

@@ -101,9 +101,18 @@ class MapContent:
     key: str
     filename: str
     _data: Callable[[], bytes] = field(repr=False)
+    # further upload parts (name, filename, bytes): a keep-out / weighted mask and its map_server YAML
+    parts: tuple[tuple[str, str, bytes], ...] = ()
 
     def data(self) -> bytes:
         return self._data()
+
+    def with_mask(self, mask: Any, mask_yaml: Any = None) -> MapContent:
+        """This map with a mask (path, bytes or a uint8 array of Nav2 filter values; a mask YAML path
+        brings its image): a different map, so a different cache key."""
+        parts = mask_parts(mask, mask_yaml)
+        key = self.key + "+mask:" + _digest(*(data for _, _, data in parts))
+        return MapContent(key, self.filename, self._data, parts)
 
 
 def _digest(*parts: bytes) -> str:
@@ -163,6 +172,53 @@ def resolve_map(map: MapArg) -> str | MapContent:
             raise InvalidRequestError(f"the map file {path!r} is empty", details={"field": "map", "value": path})
         return MapContent("bytes:" + _digest(data), os.path.basename(path) or "map", lambda: data)
     raise TypeError(f"map must be a map_id, a path, bytes or a numpy array, not {type(map).__name__}")
+
+
+def mask_parts(mask: Any, mask_yaml: Any = None) -> tuple[tuple[str, str, bytes], ...]:
+    """The ``mask`` (and ``mask_yaml``) upload parts. ``mask``: an image path or its bytes (pixel values 0
+    free, 1-99 weight, 100 keep-out, 255 unknown), a 2-D uint8 array of those values, or the path of a
+    map_server mask YAML (its image is read from beside it). ``mask_yaml``: a map_server YAML (path or
+    bytes) converting the mask image as Nav2 does."""
+    if isinstance(mask, np.ndarray):
+        arr = np.ascontiguousarray(mask)
+        if arr.ndim != 2 or arr.dtype != np.uint8:
+            raise InvalidRequestError(f"a mask array must be 2-D uint8 (0 free, 1-99 weight, 100 keep-out, 255 "
+                                      f"unknown), got dtype {arr.dtype} shape {arr.shape}",
+                                      details={"field": "mask", "shape": list(arr.shape)})
+        parts = [("mask", "mask.png", encode_png(arr))]
+    elif isinstance(mask, (bytes, bytearray, memoryview)):
+        parts = [("mask", "mask" + os.path.splitext(_sniff_name(bytes(mask)))[1], bytes(mask))]
+    elif isinstance(mask, (str, os.PathLike)):
+        path = os.fspath(mask)
+        if path.lower().endswith((".yaml", ".yml")) and mask_yaml is None:
+            mask_yaml = path
+            path = os.path.join(os.path.dirname(path), _yaml_image(_read_file(path, "mask"), path))
+        parts = [("mask", os.path.basename(path), _read_file(path, "mask"))]
+    else:
+        raise TypeError(f"mask must be a path, bytes or a uint8 numpy array, not {type(mask).__name__}")
+    if mask_yaml is not None:
+        data = bytes(mask_yaml) if isinstance(mask_yaml, (bytes, bytearray, memoryview)) else \
+            _read_file(os.fspath(mask_yaml), "mask_yaml")
+        parts.append(("mask_yaml", "mask.yaml", data))
+    return tuple(parts)
+
+
+def _read_file(path: str, name: str) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read()
+    except OSError as exc:
+        raise InvalidRequestError(f"cannot read {name} file {path!r}: {exc.strerror}",
+                                  details={"field": name, "value": path}) from exc
+
+
+def _yaml_image(yaml: bytes, path: str) -> str:
+    """The file a map_server YAML's ``image:`` line names."""
+    name = next((ln.split(":", 1)[1].split("#", 1)[0].strip().strip("'\"")
+                 for ln in yaml.decode("utf-8", "replace").splitlines() if ln.strip().startswith("image:")), None)
+    if not name:
+        raise InvalidRequestError(f"the map YAML {path!r} has no 'image:' line", details={"field": "map"})
+    return name
 
 
 def _ros_zip(path: str) -> bytes:
@@ -316,8 +372,18 @@ class BasePlanner:
 
     @staticmethod
     def _upload_call(content: MapContent) -> Call:
-        return Call("POST", "/v1/maps", files={"file": (content.filename, content.data(),
-                                                        "application/octet-stream")})
+        files = {"file": (content.filename, content.data(), "application/octet-stream")}
+        for name, filename, data in content.parts:
+            files[name] = (filename, data, "application/octet-stream")
+        return Call("POST", "/v1/maps", files=files)
+
+    @staticmethod
+    def _cost_layer_call(map_id: str, options: dict[str, Any], scale: int) -> Call:
+        params: dict[str, Any] = {"scale": int(scale)}
+        opts = plan_options(options)
+        if opts:
+            params["options"] = json.dumps(opts, separators=(",", ":"))
+        return Call("GET", f"/v1/maps/{map_id}/costs.png", params=params, expect="bytes")
 
     @staticmethod
     def _plan_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], include_grid_path: bool) -> Call:

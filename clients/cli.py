@@ -1,7 +1,7 @@
 """``fusion-planner client ...``: plan and upload from a shell, through the SDK.
 
     fusion-planner client plan --url URL MAP --start X,Y --goal X,Y [--out overlay.png] [options]
-    fusion-planner client upload --url URL MAP
+    fusion-planner client upload --url URL MAP [--mask MASK [--mask-yaml YAML]]
 
 Also ``python -m clients.cli plan|upload ...``. ``MAP`` is a file (image or Moving AI ``.map``) or a map_id.
 Exit status: 0 done, 2 the server refused the request (4xx: the message says which field), 1 the server
@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ._sync import Planner
-from .errors import APIConnectionError, APIStatusError, PlannerError
+from .errors import APIConnectionError, APIStatusError, InvalidRequestError, PlannerError
 from .models import PlanOptions
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -79,13 +79,37 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--robot-radius", type=float, metavar="CELLS")
     g.add_argument("--max-expansions", type=int, metavar="N")
     g.add_argument("--budget-s", dest="timeout_s", type=float, metavar="S", help="search wall-time budget")
+    add_cost_arguments(g)
     g.add_argument("--option", "-o", dest="extra", type=parse_option, action="append", default=[],
                    metavar="KEY=VALUE", help="any other option, e.g. -o attractive_gain=2.0 (repeatable)")
 
 
+COST_OPTIONS = ("inflation_radius", "cost_scaling_factor", "cost_travel_multiplier", "allow_unknown")
+
+
+def _bool(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes", "on"):
+        return True
+    if text.lower() in ("false", "0", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def add_cost_arguments(g: Any) -> None:
+    """The costmap options (Nav2's names; lengths in cells, metres with --frame world) and --mask."""
+    g.add_argument("--inflation-radius", type=float, metavar="D", help="cells within D of an obstacle cost "
+                   "252 * exp(-cost_scaling_factor * (d - robot_radius)); 0: no inflation")
+    g.add_argument("--cost-scaling-factor", type=float, metavar="K", help="the inflation's decay per cell "
+                   "(per metre with --frame world); default 0.5 per cell")
+    g.add_argument("--cost-travel-multiplier", type=float, metavar="M", help="edge cost step * (1 + M * c / "
+                   "252); 0: costs do not steer the path (2 is our recommendation for robots)")
+    g.add_argument("--allow-unknown", type=_bool, nargs="?", const=True, metavar="BOOL",
+                   help="unknown cells are passable, at Nav2's cost 255")
+
+
 def options_from(args: argparse.Namespace) -> dict[str, Any]:
     opts = {k: getattr(args, k) for k in ("frame", "goal_tolerance", "heuristic", "search", "smoothing",
-                                          "robot_radius", "max_expansions", "timeout_s")
+                                          "robot_radius", "max_expansions", "timeout_s", *COST_OPTIONS)
             if getattr(args, k, None) is not None}
     opts.update(dict(getattr(args, "extra", []) or []))
     return opts
@@ -110,6 +134,7 @@ def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.Argu
     plan.add_argument("--goal", type=parse_point, required=True, metavar="X,Y")
     plan.add_argument("--out", type=Path, metavar="PNG", help="also write the plan drawn on the map (PNG)")
     plan.add_argument("--json", action="store_true", help="print the server's answer as JSON")
+    add_mask_arguments(plan)
     add_connection_arguments(plan)
     add_option_arguments(plan)
     plan.set_defaults(func=run_plan)
@@ -118,9 +143,25 @@ def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.Argu
                             description="Upload a map; the id is the content hash, so uploading again is free.")
     upload.add_argument("map", type=_map_arg, metavar="MAP", help="map file (PNG/JPEG/BMP/PGM/.map)")
     upload.add_argument("--json", action="store_true", help="print the map's metadata as JSON")
+    add_mask_arguments(upload)
     add_connection_arguments(upload)
     upload.set_defaults(func=run_upload)
     return client
+
+
+def add_mask_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mask", metavar="FILE", help="keep-out / weighted mask the size of the map (image: 0 free, "
+                   "1-99 added cost, 100 keep-out, 255 unknown; or a map_server mask .yaml)")
+    p.add_argument("--mask-yaml", metavar="FILE", help="with --mask: a map_server YAML converting the mask image")
+
+
+def _with_mask(planner: Planner, args: argparse.Namespace) -> str:
+    """The map to plan on: the map itself, or (with --mask) the id of the map uploaded with its mask."""
+    if getattr(args, "mask", None) is None:
+        if getattr(args, "mask_yaml", None) is not None:
+            raise InvalidRequestError("--mask-yaml needs --mask (the mask image)", details={"field": "mask_yaml"})
+        return args.map
+    return planner.upload_map(args.map, mask=args.mask, mask_yaml=args.mask_yaml).map_id
 
 
 def _fail(exc: PlannerError) -> int:
@@ -141,8 +182,9 @@ def run_plan(args: argparse.Namespace) -> int:
     options = options_from(args)
     try:
         with Planner(args.url, api_key=args.api_key, timeout=args.timeout) as planner:
+            map_ref = _with_mask(planner, args)
             t = time.perf_counter()
-            result = planner.plan(args.map, args.start, args.goal, **options)
+            result = planner.plan(map_ref, args.start, args.goal, **options)
             round_trip = (time.perf_counter() - t) * 1000.0
             if args.out:
                 args.out.write_bytes(planner.render(result.map_id, args.start, args.goal, **options))
@@ -158,6 +200,10 @@ def run_plan(args: argparse.Namespace) -> int:
     print(f"path      {result.path_length:.2f} cells, {len(result.waypoints)} waypoints, "
           f"{len(result.key_nodes)} key nodes")
     print(f"grid path {result.grid_path_length:.2f} cells   key-node path {result.key_path_length:.2f} cells")
+    if result.path_cost is not None:
+        clearance = "n/a" if result.min_clearance is None else f"{result.min_clearance:.2f}"
+        print(f"costs     path cost {result.path_cost:.2f}, mean cost {result.mean_cost:.1f}, max cost "
+              f"{result.max_cost:.0f}, min clearance {clearance} cells")
     print(f"planning  {result.run_time_ms:.2f} ms ({stages}); round trip {round_trip:.1f} ms, cache {result.cache}")
     if args.out:
         print(f"wrote     {args.out}")
@@ -167,7 +213,7 @@ def run_plan(args: argparse.Namespace) -> int:
 def run_upload(args: argparse.Namespace) -> int:
     try:
         with Planner(args.url, api_key=args.api_key, timeout=args.timeout) as planner:
-            info = planner.upload_map(args.map)
+            info = planner.upload_map(args.map, mask=args.mask, mask_yaml=args.mask_yaml)
     except PlannerError as exc:
         return _fail(exc)
     if args.json:

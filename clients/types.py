@@ -27,6 +27,9 @@ class PlanResult:
     cells, ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
     On a map with a resolution, ``waypoints_world`` (metres) and ``path_length_m`` give the path in the
     world frame; ``goal_adjusted`` says whether ``goal_tolerance`` moved the goal (``requested_goal``).
+    ``path_cost`` (the final path's length weighted by 1 + cost_travel_multiplier * c / 252), ``mean_cost`` and
+    ``max_cost`` (Nav2 cell costs 0-254 along it) and ``grid_path_cost`` (the search's optimum) describe the
+    path on the costmap; ``min_clearance`` is the smallest distance from the whole polyline to an obstacle.
     ``response`` is the wire model as received.
     """
 
@@ -50,6 +53,10 @@ class PlanResult:
     requested_goal: tuple[int, int] | None = None
     waypoints_world: np.ndarray | None = None
     path_length_m: float | None = None
+    path_cost: float | None = None
+    mean_cost: float | None = None
+    max_cost: float | None = None
+    grid_path_cost: float | None = None
     request_id: str | None = None
     response: PlanResponse | None = field(default=None, repr=False, compare=False)
 
@@ -66,7 +73,8 @@ class PlanResult:
             requested_goal=None if resp.requested_goal is None else tuple(resp.requested_goal),
             waypoints_world=None if resp.world is None else _points(resp.world.waypoints, np.float64),
             path_length_m=None if resp.world is None else resp.world.path_length,
-            request_id=request_id, response=resp)
+            path_cost=resp.path_cost, mean_cost=resp.mean_cost, max_cost=resp.max_cost,
+            grid_path_cost=resp.grid_path_cost, request_id=request_id, response=resp)
 
 
 BatchItemResult = PlanResult | PlannerError

@@ -36,16 +36,28 @@ def add_plan_arguments(p: argparse.ArgumentParser) -> None:
                    "(maps with a resolution)")
     p.add_argument("--goal-tolerance", type=float, default=0.0, metavar="D",
                    help="plan to the nearest reachable cell within D of a blocked or unreachable goal")
+    p.add_argument("--inflation-radius", type=float, default=0.0, metavar="D", help="costmap: cells within D "
+                   "of an obstacle cost 252 * exp(-cost_scaling_factor * (d - robot_radius)); 0: no inflation")
+    p.add_argument("--cost-scaling-factor", type=float, default=None, metavar="K", help="the inflation's decay "
+                   "per pixel (per metre with --frame world); default 0.5 per pixel")
+    p.add_argument("--cost-travel-multiplier", type=float, default=0.0, metavar="M", help="edge cost step * "
+                   "(1 + M * c / 252); 0: shortest paths (2 is our recommendation for robots)")
+    p.add_argument("--allow-unknown", action="store_true", help="unknown cells are passable (Nav2's cost 255)")
+    p.add_argument("--mask", type=Path, metavar="FILE", help="keep-out / weighted mask image the size of the map "
+                   "(0 free, 1-99 added cost, 100 keep-out, 255 unknown), or a map_server mask .yaml")
+    p.add_argument("--mask-yaml", type=Path, metavar="FILE", help="with --mask: a map_server YAML converting it")
     p.add_argument("--out", type=Path, help="write a PNG of the map with the grid path, key nodes and smoothed path")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
 def run_plan(args: argparse.Namespace) -> int:
     try:
-        grid = load_map(args.map)
+        grid = load_map(args.map, mask=args.mask, mask_yaml=args.mask_yaml)
         result = plan(grid, args.start, args.goal, heuristic=args.heuristic, search=args.search,
                       smoothing=args.smoothing, robot_radius=args.robot_radius, frame=args.frame,
-                      goal_tolerance=args.goal_tolerance)
+                      goal_tolerance=args.goal_tolerance, inflation_radius=args.inflation_radius,
+                      cost_scaling_factor=args.cost_scaling_factor,
+                      cost_travel_multiplier=args.cost_travel_multiplier, allow_unknown=args.allow_unknown)
     except PlannerError as exc:
         print(f"error ({exc.code}): {exc}", file=sys.stderr)
         return 2
@@ -58,7 +70,9 @@ def run_plan(args: argparse.Namespace) -> int:
             "map_id": result.map_id, "waypoints": result.waypoints.round(3).tolist(),
             "key_nodes": result.key_nodes.tolist(), "path_length": result.path_length,
             "grid_path_length": result.grid_path_length, "key_path_length": result.key_path_length,
-            "expansions": result.expansions, "apf_fallbacks": result.apf_fallbacks, "timings": result.timings}))
+            "expansions": result.expansions, "apf_fallbacks": result.apf_fallbacks, "timings": result.timings,
+            "path_cost": result.path_cost, "mean_cost": result.mean_cost, "max_cost": result.max_cost,
+            "grid_path_cost": result.grid_path_cost, "min_clearance": result.min_clearance}))
         return 0
     t = result.timings
     print(f"map {args.map.name}: {grid.width}x{grid.height}, id {grid.map_id}")
@@ -70,6 +84,8 @@ def run_plan(args: argparse.Namespace) -> int:
     print(f"key-node length   {result.key_path_length:.2f} px  ({len(result.key_nodes)} key nodes)")
     print(f"final path length {result.path_length:.2f} px  ({len(result.waypoints)} waypoints, "
           f"{result.apf_fallbacks} APF fallbacks, sharpest turn {result.max_turn_deg:.1f} deg)")
+    print(f"costs             path cost {result.path_cost:.2f}, mean {result.mean_cost:.1f}, max "
+          f"{result.max_cost:.0f}, min clearance {result.min_clearance:.2f} px")
     if result.goal_adjusted:
         print(f"goal moved from {list(result.requested_goal)} to {list(result.goal)} (goal tolerance)")
     if result.path_length_m is not None:

@@ -163,3 +163,68 @@ def test_ros_map_and_world_frame_live(server: str, tmp_path: Path) -> None:
         assert r.path_length_m == pytest.approx(r.path_length * 0.5)
         np.testing.assert_allclose(r.waypoints_world[0], (1.25, 2.25))
         np.testing.assert_allclose(r.waypoints_world[-1], (13.75, 2.25))
+
+
+def _keepout() -> np.ndarray:
+    mask = np.zeros((40, 40), dtype=np.uint8)
+    mask[:34, 20] = 100  # the wall of walled(gap=True), as a keep-out mask on an open map
+    mask[34:, :] = 40  # the only way round the wall pays a weight
+    return mask
+
+
+def test_masks_cost_options_and_cost_answers(server: str, tmp_path: Path) -> None:
+    """Planner.upload_map(mask=...) (array, path, bytes) gives the masked map's id; cost options go out,
+    the cost answer fields come back; the cost layer image; a mask with a map_id is refused up front."""
+    import planner as lib
+
+    open_map = np.ones((40, 40), dtype=bool)
+    mask_path = tmp_path / "mask.png"
+    cv2.imwrite(str(mask_path), _keepout())
+    expected = lib.load_map(open_map, mask=_keepout()).map_id
+    with Planner(server) as p:
+        ids = {p.upload_map(open_map, mask=_keepout()).map_id, p.upload_map(open_map, mask=mask_path).map_id,
+               p.upload_map(open_map, mask=mask_path.read_bytes()).map_id}
+        assert ids == {expected} != {p.upload_map(open_map).map_id}
+        r = p.plan(expected, (5, 5), (35, 5), include_grid_path=True, cost_travel_multiplier=2.0,
+                   inflation_radius=3.0, cost_scaling_factor=0.5, allow_unknown=False)
+        assert not (_keepout()[r.grid_path[:, 1], r.grid_path[:, 0]] == 100).any()
+        ref = lib.plan(lib.load_map(open_map, mask=_keepout()), (5, 5), (35, 5), cost_travel_multiplier=2.0,
+                       inflation_radius=3.0, cost_scaling_factor=0.5)
+        assert (r.path_cost, r.mean_cost, r.max_cost, r.grid_path_cost) == (
+            ref.path_cost, ref.mean_cost, ref.max_cost, ref.grid_path_cost)
+        layer = decode_png(p.cost_layer(expected, inflation_radius=3.0))
+        assert layer.shape[:2] == (40, 40)
+        with pytest.raises(InvalidRequestError):
+            p.upload_map(expected, mask=_keepout())
+        with pytest.raises(InvalidRequestError):
+            p.plan(expected, (5, 5), (35, 5), inflation_radius="wide")
+
+    async def flow() -> None:
+        async with AsyncPlanner(server) as ap:
+            info = await ap.upload_map(open_map, mask=_keepout())
+            r = await ap.plan(info.map_id, (5, 5), (35, 5), cost_travel_multiplier=1.0)
+            assert info.map_id == expected and r.max_cost is not None and r.path_cost >= r.path_length
+            assert (await ap.cost_layer(info.map_id)).startswith(b"\x89PNG")
+
+    asyncio.run(flow())
+
+
+def test_client_cli_mask_and_cost_flags(server: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import json
+
+    map_path, mask_path = tmp_path / "open.png", tmp_path / "mask.png"
+    cv2.imwrite(str(map_path), np.full((40, 40), 255, np.uint8))
+    cv2.imwrite(str(mask_path), _keepout())
+    code = cli_main(["plan", "--url", server, str(map_path), "--start", "5,5", "--goal", "35,5", "--mask",
+                     str(mask_path), "--inflation-radius", "3", "--cost-scaling-factor", "0.5",
+                     "--cost-travel-multiplier", "2", "--allow-unknown", "false", "--json"])
+    assert code == 0
+    body = json.loads(capsys.readouterr().out)
+    assert body["max_cost"] > 0 and body["path_cost"] > body["path_length"]
+    code = cli_main(["plan", "--url", server, str(map_path), "--start", "5,5", "--goal", "35,5", "--mask",
+                     str(mask_path), "--cost-travel-multiplier", "2"])
+    out = capsys.readouterr().out
+    assert code == 0 and "path cost" in out and "min clearance" in out
+    assert cli_main(["plan", "--url", server, str(map_path), "--start", "5,5", "--goal", "35,5",
+                     "--mask", str(tmp_path / "missing.png")]) == 2
+    assert "mask" in capsys.readouterr().err

@@ -36,3 +36,31 @@ def test_plan_command_in_metres_on_a_ros_map(tmp_path, capsys):
                  "--goal-tolerance", "1.0"]) == 0
     text = capsys.readouterr().out
     assert "goal moved from [15, 5] to [14, 5]" in text and "in metres" in text
+
+
+def test_plan_cli_cost_flags_and_mask(tmp_path, capsys) -> None:
+    """--inflation-radius, --cost-scaling-factor, --cost-travel-multiplier, --allow-unknown, --mask reach the
+    planner: the JSON equals planner.plan's on the masked map."""
+    import json
+
+    import cv2
+    import numpy as np
+
+    import planner
+    from planner.cli import main
+
+    mask = np.zeros((30, 40), np.uint8)
+    mask[:25, 20] = 100
+    map_path, mask_path = tmp_path / "open.png", tmp_path / "mask.png"
+    cv2.imwrite(str(map_path), np.full((30, 40), 255, np.uint8))
+    cv2.imwrite(str(mask_path), mask)
+    assert main([str(map_path), "--start", "5,5", "--goal", "35,5", "--mask", str(mask_path), "--inflation-radius",
+                 "3", "--cost-scaling-factor", "0.4", "--cost-travel-multiplier", "2", "--allow-unknown",
+                 "--json"]) == 0
+    body = json.loads(capsys.readouterr().out)
+    ref = planner.plan(planner.load_map(map_path, mask=mask_path), (5, 5), (35, 5), inflation_radius=3.0,
+                       cost_scaling_factor=0.4, cost_travel_multiplier=2.0, allow_unknown=True)
+    assert body["map_id"] == ref.map_id and body["path_cost"] == ref.path_cost and body["max_cost"] == ref.max_cost
+    assert body["waypoints"] == ref.waypoints.round(3).tolist()
+    assert main([str(map_path), "--start", "5,5", "--goal", "35,5", "--mask", str(tmp_path / "no.png")]) == 2
+    assert "mask" in capsys.readouterr().err
