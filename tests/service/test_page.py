@@ -235,3 +235,57 @@ def test_points_by_keyboard(page: Any, tmp_path: Path) -> None:
     page.wait_for_function("['done', 'error'].includes(document.body.dataset.phase)")
     assert page.is_hidden("#error"), page.inner_text("#error")
     assert float(page.locator('td[data-field="path_length"]').inner_text()) > 30
+
+
+def _changed_pixels(page: Any) -> int:
+    """Canvas pixels that differ from the snapshot taken by _snapshot."""
+    return page.evaluate("""() => {
+        const c = document.getElementById('map');
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data, b = window.__base;
+        let n = 0;
+        for (let i = 0; i < d.length; i += 4)
+            if (d[i] !== b[i] || d[i + 1] !== b[i + 1] || d[i + 2] !== b[i + 2]) n++;
+        return n;
+    }""")
+
+
+def _snapshot(page: Any) -> None:
+    page.evaluate("""() => { const c = document.getElementById('map');
+        window.__base = c.getContext('2d').getImageData(0, 0, c.width, c.height).data.slice(); }""")
+
+
+@needs_browser
+def test_cost_layer_toggle_shows_the_costs_under_the_path(page: Any, tmp_path: Path) -> None:
+    """The toggle draws GET v1/maps/{id}/costs.png for the preparing options over the map: exactly the cells
+    with a non-zero cost change (the inflation around the wall and the map's edge), off again restores the
+    map; with a travel multiplier the plan is drawn over the layer and the panel shows the path's costs."""
+    upload(page, tmp_path)
+    _snapshot(page)
+    page.fill("#opt-inflation_radius", "6")
+    page.fill("#opt-robot_radius", "1")
+    page.check("#show-costs")
+    page.wait_for_function("document.body.dataset.costs === 'shown'")
+    scale = float(page.evaluate("document.getElementById('map').dataset.scale"))
+    costs = planner.Grid.from_free(wall_map(64)).prepare(robot_radius=1.0, inflation_radius=6.0).cost_grid
+    free_costed = int(((costs > 0) & wall_map(64)).sum())  # blocked cells are black under any colour
+    changed = _changed_pixels(page)
+    assert 0.85 * free_costed * scale**2 <= changed <= 1.15 * costs.size * scale**2, (changed, free_costed, scale)
+    assert count_pixels(page, (255, 40, 60), tol=60) > 0  # next to the wall: red (high cost)
+    page.uncheck("#show-costs")
+    page.wait_for_function("document.body.dataset.costs === 'hidden'")
+    assert _changed_pixels(page) == 0
+    page.check("#show-costs")
+    page.wait_for_function("document.body.dataset.costs === 'shown'")
+    assert _changed_pixels(page) == changed  # the same layer (cached by its options)
+    for sel, value in zip(("#start-x", "#start-y", "#goal-x", "#goal-y"), (*START, *GOAL)):
+        page.fill(sel, str(value))  # typed: the costmap fieldset may have scrolled the canvas away
+    page.fill("#opt-cost_travel_multiplier", "2")
+    page.click("#plan")
+    page.wait_for_function("['done', 'error'].includes(document.body.dataset.phase)")
+    assert page.is_hidden("#error"), page.inner_text("#error")
+    assert page.evaluate("document.body.dataset.costs") == "shown"
+    assert count_pixels(page, GREEN) > 500  # the path over the layer
+    panel = page.locator("#result")
+    assert float(panel.locator('td[data-field="path_cost"]').inner_text()) > \
+        float(panel.locator('td[data-field="path_length"]').inner_text())
+    assert float(panel.locator('td[data-field="max_cost"]').inner_text()) > 0

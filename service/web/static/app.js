@@ -13,7 +13,7 @@
     mapInfo: $("map-info"), startX: $("start-x"), startY: $("start-y"), goalX: $("goal-x"), goalY: $("goal-y"),
     clear: $("clear-points"), plan: $("plan"), status: $("status"), error: $("error"), canvas: $("map"),
     box: $("canvas-box"), cursor: $("cursor"), resultEmpty: $("result-empty"), resultBody: $("result-body"),
-    timings: $("timings"),
+    timings: $("timings"), showCosts: $("show-costs"),
   };
   const ctx = els.canvas.getContext("2d");
 
@@ -26,6 +26,8 @@
     cursor: null,     // [x, y]: the keyboard cursor on the canvas (arrow keys move it, Enter sets a point)
     loadSeq: 0,       // the latest map load wins; earlier ones that finish late are dropped
     examples: [],
+    costs: null,      // {key, image}: the cost layer (GET v1/maps/{id}/costs.png) for the preparing options
+    costSeq: 0,
   };
 
   // ---- API -----------------------------------------------------------------------------------------
@@ -192,6 +194,7 @@
     if (seq !== state.loadSeq) return;
     state.map = { info, image, free: occupancy(image, info.width, info.height) };
     state.result = null;
+    state.costs = null;
     showResult(null);
     els.mapInfo.textContent = info.width + " × " + info.height + " cells, " +
       (100 * info.free_fraction).toFixed(1) + "% free" +
@@ -199,6 +202,7 @@
     for (const el of [els.startX, els.goalX]) el.max = String(info.width - 1);
     for (const el of [els.startY, els.goalY]) el.max = String(info.height - 1);
     fit();
+    if (els.showCosts.checked) updateCosts();
   }
 
   async function decodeImage(blob) {
@@ -309,6 +313,7 @@
     if (!state.map) return;
     ctx.imageSmoothingEnabled = false;
     ctx.drawImage(state.map.image, 0, 0, canvas.width, canvas.height);
+    if (state.costs && els.showCosts.checked) ctx.drawImage(state.costs.image, 0, 0, canvas.width, canvas.height);
     const s = state.scale;
     const r = state.result;
     if (r) {
@@ -422,9 +427,61 @@
                              "invalid_input");
       }
       if (el.value === "") continue;
-      options[el.dataset.option] = el.tagName === "SELECT" ? el.value : Number(el.value);
+      options[el.dataset.option] = el.dataset.type === "bool" ? el.value === "true"
+        : el.tagName === "SELECT" ? el.value : Number(el.value);
     }
     return options;
+  }
+
+  // ---- the cost layer ------------------------------------------------------------------------------
+
+  // The options that shape the cost layer (the rest are per query).
+  function prepareOptions(options) {
+    const out = {};
+    for (const name of ["robot_radius", "inflation_radius", "cost_scaling_factor", "allow_unknown"]) {
+      if (name in options) out[name] = options[name];
+    }
+    return out;
+  }
+
+  // Shown when the toggle is on: fetched for the current map and preparing options (once per set).
+  async function updateCosts() {
+    const seq = ++state.costSeq;
+    if (!els.showCosts.checked || !state.map) {
+      state.costs = null;
+      document.body.dataset.costs = "hidden";
+      draw();
+      return;
+    }
+    let options;
+    try {
+      options = prepareOptions(collectOptions());
+    } catch (err) {
+      showError(err);
+      return;
+    }
+    const key = state.map.info.map_id + JSON.stringify(options);
+    if (state.costs && state.costs.key === key) {
+      document.body.dataset.costs = "shown";
+      draw();
+      return;
+    }
+    document.body.dataset.costs = "loading";
+    try {
+      const query = Object.keys(options).length ? "?options=" + encodeURIComponent(JSON.stringify(options)) : "";
+      const blob = await (await request("v1/maps/" + encodeURIComponent(state.map.info.map_id) +
+                                        "/costs.png" + query)).blob();
+      const image = await decodeImage(blob);
+      if (seq !== state.costSeq) return;
+      state.costs = { key, image };
+      document.body.dataset.costs = "shown";
+    } catch (err) {
+      if (seq !== state.costSeq) return;
+      state.costs = null;
+      document.body.dataset.costs = "error";
+      showError(err);
+    }
+    draw();
   }
 
   async function plan(event) {
@@ -459,6 +516,7 @@
       });
       state.result = await response.json();
       showResult(state.result);
+      if (els.showCosts.checked) await updateCosts();  // the options may have changed the layer
       setStatus("Planned in " + state.result.run_time_ms.toFixed(1) + " ms.", "done");
     } catch (err) {
       state.result = null;
@@ -492,7 +550,8 @@
       key_path_length: fmt(r.key_path_length, 2), waypoints: String(r.waypoints.length),
       key_nodes: String(r.key_nodes.length), expansions: fmt(r.expansions, 0),
       apf_fallbacks: fmt(r.apf_fallbacks, 0), max_turn_deg: fmt(r.max_turn_deg, 1),
-      min_clearance: fmt(r.min_clearance, 2), cache: r.cache,
+      min_clearance: fmt(r.min_clearance, 2), cache: r.cache, path_cost: fmt(r.path_cost, 2),
+      mean_cost: fmt(r.mean_cost, 1), max_cost: fmt(r.max_cost, 0),
     };
     for (const td of cells) td.textContent = values[td.dataset.field];
     const keys = TIMING_ORDER.filter((k) => k in r.timings)
@@ -513,6 +572,7 @@
   // ---- wiring --------------------------------------------------------------------------------------
 
   els.form.addEventListener("submit", plan);
+  els.showCosts.addEventListener("change", updateCosts);
   els.loadExample.addEventListener("click", loadExample);
   els.upload.addEventListener("change", uploadFile);
   els.clear.addEventListener("click", () => {
