@@ -182,3 +182,42 @@ def test_warm_up_compiles_the_costed_kernels() -> None:
     out = subprocess.run([sys.executable, "-c", _WARM_PROBE], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == {}, "compiled after the warm-up: " + out.stdout
+
+
+def test_costed_prepared_maps_are_counted_and_evicted() -> None:
+    """Each parameter set prepares its own map on the cached grid (its cost grid, mask and components):
+    the worker counts their real bytes (grid.nbytes grows by them), a map with a static cost layer rebuilt
+    from its payload has the stored map_id, and the bound holds after every task."""
+    import planner
+    from service._worker import _Worker
+    from service.protocol import Limits, MapPayload, Task
+    from service.store import StoredMap
+
+    free = rooms(600, 500)
+    costs = np.where(free, 0, 254).astype(np.uint8)
+    costs[100:200, 50:550] = np.where(free[100:200, 50:550], 60, 254)  # a weighted band
+    grid = planner.Grid.from_costs(costs, obstacles=~free)
+    stored = StoredMap.from_grid(grid)
+    assert stored.costs is not None and stored.nbytes == len(stored.packed) + len(stored.costs)
+    bound = 3 * MiB  # the grid, its field and two prepared maps fit (search workspaces are released first)
+    worker = _Worker(bound)
+
+    def task(options: dict) -> Task:
+        return Task(seq=1, op="plan", cache_key=stored.map_id, queries=[((1, 1), (598, 498))], options=options,
+                    deadline=time.monotonic() + 60, limits=Limits(),
+                    map=MapPayload(stored.packed, stored.width, stored.height, None, None, stored.costs))
+
+    held = []
+    for i, radius in enumerate((0.0, 3.0, 5.0, 8.0)):
+        reply, bodies = worker.handle(task({"inflation_radius": radius, "cost_travel_multiplier": 1.0,
+                                            "smoothing": "none"}))
+        assert len(bodies) == 1 and b'"map_id":"%s"' % stored.map_id.encode() in bodies[0]
+        assert reply.cache_bytes == worker.held_bytes() <= bound
+        if reply.evicted:
+            break
+        cached = worker.grids[stored.map_id]
+        assert cached.map_id == stored.map_id and len(cached._derived.prepared) == i + 1
+        held.append(cached.nbytes)
+    # each prepared map adds at least its cost grid and mask (2 bytes a padded cell)
+    assert all(b - a >= 2 * 602 * 502 for a, b in zip(held, held[1:])), held
+    assert len(held) == 2 and reply.evicted == [stored.map_id] and stored.map_id not in worker.grids
