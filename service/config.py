@@ -29,7 +29,7 @@ class Settings(BaseSettings):
                                                               "the image header before decoding")
     map_decode_threads: int = Field(2, ge=1, le=64, description="processes that decode uploaded maps (unzip, YAML, "
                                                                  "image), apart from every other request's")
-    map_decode_backlog: int = Field(8, ge=0, description="uploads that may wait for a decoding thread before 503 "
+    map_decode_backlog: int = Field(8, ge=0, description="uploads that may wait for a decoding process before 503 "
                                                          "overloaded")
     max_batch: int = Field(256, ge=1, description="most queries in one POST /v1/plan/batch")
     max_json_bytes: int = Field(2**20, ge=1, description="largest JSON request body in bytes (413 past it)")

@@ -32,6 +32,13 @@ def _init_decoder(max_pixels: int) -> None:
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
 
 
+def _warm() -> None:
+    """Import what decoding needs (numpy, OpenCV, the planner's loaders), so the first upload does not wait."""
+    import cv2  # noqa: F401
+
+    from planner import io  # noqa: F401
+
+
 def _call(fn: Callable[..., T], args: tuple[Any, ...]) -> tuple[str, Any]:
     """Run a job in the decoder process; errors as data (their classes need keyword arguments)."""
     from planner import PlannerError
@@ -92,6 +99,7 @@ class MapDecoder:
         self.max_pixels = max_pixels or int(os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", 0) or (1 << 30))
         self._lock = threading.Lock()
         self._executor = self._new_executor()
+        self._executor.submit(_warm)  # spawns the first decoder process now, not on the first upload
         self.replaced = 0  # executors replaced after a decoder process died
         # released when a job ends or is cancelled before it started, not when its awaiting request goes away
         self._slots = threading.BoundedSemaphore(processes + backlog)
@@ -130,6 +138,7 @@ class MapDecoder:
         with self._lock:
             if self._executor is broken:
                 self._executor = self._new_executor()
+                self._executor.submit(_warm)
                 self.replaced += 1
         broken.shutdown(wait=False, cancel_futures=True)
 
