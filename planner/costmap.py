@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from .errors import InvalidArgumentError, InvalidMapError
+from .errors import InvalidArgumentError
 
 if TYPE_CHECKING:  # grid imports this module at run time
     from .grid import Grid

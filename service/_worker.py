@@ -85,8 +85,6 @@ class _Worker:
         return self.cancel is not None and self.cancel.value == self.seq
 
     def grid(self, task: Task) -> tuple[Any, bool]:
-        import numpy as np
-
         grid = self.grids.get(task.cache_key)
         if grid is not None:
             self.grids.move_to_end(task.cache_key)

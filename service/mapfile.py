@@ -12,8 +12,8 @@ from .errors import ApiError
 def sniff(data: bytes) -> tuple[str, int, int]:
     """(format, width, height) of a map file (:func:`planner.io.image_size`, the loader's own header reader:
     the size checked is the size loaded); ApiError 400 for an empty or malformed header, 415 otherwise."""
-    from planner.io import UnsupportedFormatError, image_size
     from planner.errors import InvalidMapError
+    from planner.io import UnsupportedFormatError, image_size
 
     try:
         return image_size(data)

@@ -748,7 +748,8 @@ def mask_cases(*, max_map_pixels: int) -> list[Case]:
 
     u = "/v1/maps"
     return [
-        Case("mask-wrong-size", "POST", u, 400, "invalid_map", "mask", upload(_img(".png", np.zeros((10, 10), np.uint8)))),
+        Case("mask-wrong-size", "POST", u, 400, "invalid_map", "mask",
+             upload(_img(".png", np.zeros((10, 10), np.uint8)))),
         Case("mask-wrong-size-message", "POST", u, 400, "invalid_map", "differs from the map's 32x24",
              upload(_img(".png", np.zeros((24, 24), np.uint8)))),
         Case("mask-value-out-of-range", "POST", u, 400, "invalid_map", "value 150 at [5, 3]",
