@@ -41,7 +41,7 @@ def _warm_up() -> None:
     import planner
     from planner.render import encode_png, render
 
-    from .answer import encode_plan
+    from .answer import cost_layer_png, encode_plan
 
     free = np.ones((24, 24), dtype=bool)
     free[4:20, 12] = False
@@ -50,6 +50,19 @@ def _warm_up() -> None:
         result = planner.plan(grid, (2, 12), (22, 12), **kw)
     encode_plan(result, True, False)
     encode_png(render(grid, result))
+    # the costed kernels (costed A*, costed key nodes, path cost and clearance), on an inflated map and on a
+    # static cost layer with unknown cells, so the first costed request compiles nothing either
+    costs = np.where(free, 0, 254).astype(np.uint8)
+    costs[2:4, 2:10] = 120
+    costs[20:22, 14:20] = 255
+    layered = planner.Grid.from_costs(costs)
+    costed = {"inflation_radius": 4.0, "cost_scaling_factor": 0.5, "cost_travel_multiplier": 2.0}
+    for g, kw in ((grid, costed), (grid, {**costed, "search": "astar", "heuristic": "octile"}),
+                  (grid, {**costed, "smoothing": "none", "robot_radius": 1.0}),
+                  (layered, {"cost_travel_multiplier": 1.0, "allow_unknown": True}), (layered, {})):
+        result = planner.plan(g, (2, 12), (22, 12), **kw)
+    encode_plan(result, True, False)
+    cost_layer_png(layered.prepare(inflation_radius=3.0))
 
 
 class _Worker:
@@ -75,20 +88,28 @@ class _Worker:
         return self.cancel is not None and self.cancel.value == self.seq
 
     def grid(self, task: Task) -> tuple[Any, bool]:
-        import numpy as np
-
         grid = self.grids.get(task.cache_key)
         if grid is not None:
             self.grids.move_to_end(task.cache_key)
             return grid, True
         if task.map is None:  # the main process thought we had it; it resends on need_map
             return None, False
-        m = task.map
-        bits = np.unpackbits(np.frombuffer(m.packed, dtype=np.uint8), count=m.width * m.height)
-        grid = self.planner.Grid.from_free(bits.reshape(m.height, m.width).astype(bool), resolution=m.resolution,
-                                           origin=m.origin)
+        grid = self.decode_map(task.map)
         self.grids[task.cache_key] = grid
         return grid, False
+
+    def decode_map(self, m: Any) -> Any:
+        """The grid of a ``MapPayload``: the same cells, georeference and cost layer, so the same map_id."""
+        import zlib
+
+        import numpy as np
+
+        bits = np.unpackbits(np.frombuffer(m.packed, dtype=np.uint8), count=m.width * m.height)
+        free = bits.reshape(m.height, m.width).astype(bool)
+        if m.costs is None:
+            return self.planner.Grid.from_free(free, resolution=m.resolution, origin=m.origin)
+        costs = np.frombuffer(zlib.decompress(m.costs), dtype=np.uint8).reshape(m.height, m.width)
+        return self.planner.Grid.from_costs(costs, obstacles=~free, resolution=m.resolution, origin=m.origin)
 
     def held_bytes(self) -> int:
         return sum(g.nbytes for g in self.grids.values()) + self.search.workspace_bytes()
@@ -117,6 +138,8 @@ class _Worker:
         user_timeout = options.get("timeout_s")
         if remaining <= 0:
             return Failed("timeout", "the request deadline passed before planning started"), None
+        if task.op == "costs":
+            return self.cost_layer(grid, task, hit)
         if task.op == "render":
             from planner.render import render_scale
 
@@ -178,6 +201,29 @@ class _Worker:
         body, meta = encode_plan(result, task.grid_path, hit and result.field_cached)
         self.preprocess.after_plan(grid, result)
         return self.preprocess.annotate(meta, result), body
+
+    def cost_layer(self, grid: Any, task: Task, hit: bool) -> tuple[Item, bytes | None]:
+        """The cost layer of ``grid`` prepared with the task's options (a PNG within max_render_pixels)."""
+        from planner.costmap import PREPARE_OPTIONS
+        from planner.render import render_scale
+
+        from .answer import cost_layer_png
+
+        planner = self.planner
+        t0 = time.perf_counter()
+        try:
+            opts = planner.PlanOptions.from_kwargs(dict(task.options))
+            scale = render_scale(grid.width, grid.height, task.scale or 1, task.limits.max_render_pixels or None)
+            kw = {name: getattr(opts, name) for name in PREPARE_OPTIONS}
+            cached = grid.is_prepared(planner.CostParams.make(
+                **kw, resolution=grid.metres_per_cell() if opts.frame == "world" else None))
+            prepared = grid.prepare(**kw, frame=opts.frame)
+        except planner.PlannerError as exc:
+            return Failed(exc.code, exc.message, exc.details), None
+        ms = (time.perf_counter() - t0) * 1000
+        png = cost_layer_png(prepared, scale)
+        return Ok(run_time_ms=ms, timings={"field": 0.0 if cached else ms, "total": ms},
+                  cache_hit=hit and cached), png
 
     @staticmethod
     def _over_points(points: int, left: int, limit: int, *, at_least: bool = False) -> Failed:

@@ -13,18 +13,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Op = Literal["plan", "render"]
+Op = Literal["plan", "render", "costs"]  # costs: the prepared map's cost layer as PNG (no query)
 
 
 @dataclass(frozen=True, slots=True)
 class MapPayload:
-    """A map's packed occupancy (8 cells a byte), sent only to a worker that does not hold it yet."""
+    """A map's packed occupancy (8 cells a byte) and its static cost layer (zlib-compressed uint8 Nav2 costs,
+    None for a binary map), sent only to a worker that does not hold it yet."""
 
     packed: bytes
     width: int
     height: int
     resolution: float | None
     origin: tuple[float, float, float] | None
+    costs: bytes | None = None
 
 
 @dataclass(slots=True)
