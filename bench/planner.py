@@ -18,11 +18,11 @@ import time
 import numpy as np
 
 import planner
+from bench._report import MAPS, require_data, stamp, table, write_section
+from bench.checker import corner_cuts, count_collisions
 from planner import _kernels as k
 from planner import jps_plus
 from planner.search import _workspace
-from bench._report import MAPS, require_data, stamp, table, write_section
-from bench.checker import corner_cuts, count_collisions
 
 try:
     import pyastar2d

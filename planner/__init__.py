@@ -8,6 +8,7 @@
     result = prepared.plan((25, 25), (180, 280), cost_travel_multiplier=2)
 """
 
+from . import poses
 from .costmap import CostParams, PreparedMap
 from .errors import (
                      BudgetExceededError,
@@ -25,15 +26,14 @@ from .errors import (
 from .grid import Grid
 from .io import load_map, load_ros_map
 from .keynodes import key_nodes, line_of_sight
-from .missions import Leg, MissionResult, plan_through, stitch_legs
 from .metrics import cost_stats, max_turn_deg, max_turn_per_px, min_clearance, path_clearance, path_cost, path_length
+from .missions import Leg, MissionResult, plan_through, stitch_legs
 from .options import PlanOptions
 from .patches import PatchResult, apply_patches, patch_grid
 from .plan import PlanResult, plan
 from .search import SearchResult, astar
 from .smoothing import SmoothResult, smooth_apf
 from .validate import validate_path
-from . import poses
 
 __all__ = [
     "BudgetExceededError", "CostParams", "GoalOccupiedError", "GoalOutsideMapError", "Grid",

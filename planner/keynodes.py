@@ -8,7 +8,6 @@ from . import _kernels as k
 from .costmap import PreparedMap, as_prepared
 from .grid import Grid
 
-
 #: Refinement passes over the key nodes, and the shortest candidates tried per node and pass.
 _REFINE_PASSES = 2
 _REFINE_TRIES = 6

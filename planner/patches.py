@@ -55,8 +55,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .costmap import (INSCRIBED, LETHAL, UNKNOWN, PreparedMap, canonical_distances, cost_layer,
-                      padded_distance_field)
+from .costmap import INSCRIBED, LETHAL, UNKNOWN, PreparedMap, canonical_distances, cost_layer, padded_distance_field
 from .errors import InvalidArgumentError
 from .grid import Grid
 

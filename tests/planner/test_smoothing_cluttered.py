@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import planner
-from planner import smoothing
 from bench.checker import count_collisions
+from planner import smoothing
 
 
 def _maze_like(seed: int) -> np.ndarray:
