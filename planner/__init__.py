@@ -8,32 +8,30 @@
     result = prepared.plan((25, 25), (180, 280), cost_travel_multiplier=2)
 """
 
-from . import poses
-from .costmap import CostParams, PreparedMap
-from .errors import (
-                     BudgetExceededError,
-                     GoalOccupiedError,
-                     GoalOutsideMapError,
-                     InvalidArgumentError,
-                     InvalidMapError,
-                     NoPathError,
-                     PlannerError,
-                     PlannerTimedOutError,
-                     PointError,
-                     StartOccupiedError,
-                     StartOutsideMapError,
-)
-from .grid import Grid
-from .io import load_map, load_ros_map
-from .keynodes import key_nodes, line_of_sight
-from .metrics import cost_stats, max_turn_deg, max_turn_per_px, min_clearance, path_clearance, path_cost, path_length
-from .missions import Leg, MissionResult, plan_through, stitch_legs
-from .options import PlanOptions
-from .patches import PatchResult, apply_patches, patch_grid
-from .plan import PlanResult, plan
-from .search import SearchResult, astar
-from .smoothing import SmoothResult, smooth_apf
-from .validate import validate_path
+from importlib import import_module
+from typing import Any
+
+# Names are imported on first use (PEP 562): `import planner.io` or `planner.errors` loads neither numba nor
+# OpenCV, so the service's API process can sniff uploads and map errors without the compiled kernels.
+_EXPORTS: dict[str, str] = {
+    "CostParams": "costmap", "PreparedMap": "costmap",
+    "BudgetExceededError": "errors", "GoalOccupiedError": "errors", "GoalOutsideMapError": "errors",
+    "InvalidArgumentError": "errors", "InvalidMapError": "errors", "NoPathError": "errors",
+    "PlannerError": "errors", "PlannerTimedOutError": "errors", "PointError": "errors",
+    "StartOccupiedError": "errors", "StartOutsideMapError": "errors",
+    "Grid": "grid",
+    "load_map": "io", "load_ros_map": "io",
+    "key_nodes": "keynodes", "line_of_sight": "keynodes",
+    "cost_stats": "metrics", "max_turn_deg": "metrics", "max_turn_per_px": "metrics", "min_clearance": "metrics",
+    "path_clearance": "metrics", "path_cost": "metrics", "path_length": "metrics",
+    "Leg": "missions", "MissionResult": "missions", "plan_through": "missions", "stitch_legs": "missions",
+    "PlanOptions": "options",
+    "PatchResult": "patches", "apply_patches": "patches", "patch_grid": "patches",
+    "PlanResult": "planning", "plan": "planning",
+    "SearchResult": "search", "astar": "search",
+    "SmoothResult": "smoothing", "smooth_apf": "smoothing",
+    "validate_path": "validate",
+}
 
 __all__ = [
     "BudgetExceededError", "CostParams", "GoalOccupiedError", "GoalOutsideMapError", "Grid",
@@ -45,3 +43,19 @@ __all__ = [
     "Leg", "MissionResult", "PatchResult", "apply_patches", "patch_grid", "plan_through", "poses", "stitch_legs",
     "validate_path",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        try:  # a submodule: planner.search, planner.poses, ...
+            return import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -10,7 +10,7 @@ from pathlib import Path
 from .errors import PlannerError
 from .io import load_map
 from .options import FRAMES, HEURISTICS, SEARCHES, SMOOTHINGS
-from .plan import plan
+from .planning import plan
 
 
 def parse_point(text: str) -> tuple[float, float]:

@@ -36,7 +36,7 @@ from .errors import InvalidArgumentError
 if TYPE_CHECKING:  # grid imports this module at run time
     from .grid import Grid
     from .options import PlanOptions
-    from .plan import PlanResult
+    from .planning import PlanResult
 
 FREE, MAX_NON_OBSTACLE, INSCRIBED, LETHAL, UNKNOWN = 0, 252, 253, 254, 255
 #: cost_scaling_factor's default per pixel: Nav2's 10 per metre on its 0.05 m maps.
@@ -306,7 +306,7 @@ class PreparedMap:
              **overrides: Any) -> PlanResult:
         """Plan on this prepared map (options as for :func:`planner.plan`; the preparing options, if given,
         must match this map's, in pixels)."""
-        from .plan import plan_prepared
+        from .planning import plan_prepared
 
         return plan_prepared(self, start, goal, options=options, **overrides)
 

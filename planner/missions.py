@@ -31,7 +31,7 @@ from .costmap import PreparedMap
 from .errors import GoalOutsideMapError, InvalidArgumentError, PlannerError, StartOutsideMapError
 from .grid import Grid
 from .metrics import path_length
-from .plan import PlanResult, plan, plan_prepared
+from .planning import PlanResult, plan, plan_prepared
 from .poses import split_pose
 
 #: Default bound on the goals of one call (keyword ``max_goals``).

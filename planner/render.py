@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-import cv2
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .errors import InvalidArgumentError
-from .grid import Grid
-from .plan import PlanResult
+
+if TYPE_CHECKING:  # render_scale is pure: the service checks it in a process without OpenCV
+    from .grid import Grid
+    from .planning import PlanResult
 
 # BGR colours, chosen to stay apart for colour-blind readers
 FREE, BLOCKED = (255, 255, 255), (40, 40, 40)
@@ -57,6 +60,8 @@ def render(grid: Grid, result: PlanResult | None = None, *, scale: int | None = 
            max_pixels: int | None = None) -> np.ndarray:
     """The map (and the plan, if given) as a BGR ``uint8`` image, upscaled ``scale`` times (see
     :func:`render_scale` for the default and the ``max_pixels`` bound)."""
+    import cv2  # here, not at the top: render_scale is checked where OpenCV is not loaded
+
     s = render_scale(grid.width, grid.height, scale, max_pixels)
     img = np.where(grid.free[..., None], np.uint8(FREE), np.uint8(BLOCKED)).astype(np.uint8)
     img = cv2.resize(img, (grid.width * s, grid.height * s), interpolation=cv2.INTER_NEAREST)
@@ -80,6 +85,8 @@ def render(grid: Grid, result: PlanResult | None = None, *, scale: int | None = 
 
 
 def encode_png(image: np.ndarray) -> bytes:
+    import cv2
+
     ok, buf = cv2.imencode(".png", image)
     if not ok:  # pragma: no cover - OpenCV always encodes a uint8 image
         raise RuntimeError("PNG encoding failed")

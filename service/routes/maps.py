@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, File, Form, Query, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
+from clients._png import encode_png
 from clients.models import ErrorResponse, MapInfo, MapList
 
 from ..decoder import MapDecoder, decode_map
@@ -138,12 +139,8 @@ async def get_map_info(map_id: str, state: State, principal: Principal) -> MapIn
 
 
 def _occupancy_png(stored: StoredMap) -> bytes:
-    import cv2
-
-    ok, buf = cv2.imencode(".png", stored.free().astype("uint8") * 255)
-    if not ok:  # pragma: no cover
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
+    # Pillow (the SDK's codec), not OpenCV: the API process does not load OpenCV
+    return encode_png(stored.free().astype("uint8") * 255)
 
 
 @router.get("/{map_id}/image", summary="The occupancy as PNG (white = free)", response_class=Response,
