@@ -83,7 +83,9 @@ def path_headings(points: np.ndarray, *, start_yaw: float | None = None, goal_ya
         fixed = goal_yaw if goal_yaw is not None else (start_yaw if start_yaw is not None else 0.0)
         out[:] = wrap(fixed)
         return out
-    angles = np.array([pixel_direction_to_yaw(dx, dy, origin_yaw) for dx, dy in d[moving]])
+    # pixel_direction_to_yaw, vectorised (a smoothed path has hundreds of points)
+    angles = np.remainder(origin_yaw - np.arctan2(d[moving, 1], d[moving, 0]) + math.pi, 2.0 * math.pi) - math.pi
+    angles[angles == -math.pi] = math.pi  # wrap's (-pi, pi]
     # each point heads along the first non-zero segment at or after it
     nxt = np.searchsorted(moving, np.arange(n - 1))
     nxt = np.minimum(nxt, len(moving) - 1)
