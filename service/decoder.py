@@ -17,6 +17,7 @@ import asyncio
 import multiprocessing
 import os
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -28,8 +29,18 @@ T = TypeVar("T")
 
 
 def _init_decoder(max_pixels: int) -> None:
-    """In each decoder process, before any job: OpenCV reads its decode limit from the environment once."""
+    """In each decoder process, before any job: OpenCV reads its decode limit from the environment once;
+    and the process ends when its server does (a ProcessPoolExecutor child of a SIGKILLed server would
+    otherwise wait for jobs forever: the planner workers notice their pipe's EOF, these do not)."""
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), name="decoder-parent-watch",
+                     daemon=True).start()
+
+
+def _exit_with_parent(parent: int, every_s: float = 0.5) -> None:
+    while os.getppid() == parent:  # an orphan is re-parented (to init or a subreaper)
+        time.sleep(every_s)
+    os._exit(0)
 
 
 def _warm() -> None:

@@ -117,7 +117,10 @@ def test_stopping_a_replica_loses_only_what_was_in_flight_on_it(stack: Stack, si
     """SIGTERM as `docker stop` sends it (the replica drains and exits); SIGKILL as a crash or an OOM kill
     (its connections reset mid-request: nginx may retry those on the other replica, all calls being pure)."""
     (kept, _), (stopped, proc) = stack.replicas.items()
-    orphans = _wrk.worker_pids("http://" + stopped, proc.pid)  # a killed server leaves its workers behind
+    # every process the replica started (planner workers, map decoders, multiprocessing's resource tracker):
+    # a killed server cannot stop them, so each must notice by itself that its server is gone
+    orphans = [p for p in _wrk.descendants(proc.pid) if p != proc.pid]
+    assert len(orphans) >= 2, orphans  # at least its planner worker and its map decoder
     stop_at: list[float] = []
 
     def stop() -> None:
@@ -132,7 +135,7 @@ def test_stopping_a_replica_loses_only_what_was_in_flight_on_it(stack: Stack, si
         timer.cancel()
     assert stop_at, "the replica was not stopped during the run"
     assert proc.wait(20) is not None
-    for pid in orphans:  # its planner workers follow their server (or are made to)
+    for pid in orphans:  # they follow their server
         _wait_gone(pid, 10)
     t_stop = stop_at[0]
     plans = _plans(stack.lb)
