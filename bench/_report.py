@@ -7,11 +7,24 @@ import os
 import platform
 import re
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("FUSION_MOVINGAI", ROOT.parent / "shared" / "data" / "movingai"))
 MAPS = ("AR0500SR", "maze512-2-5", "random512-20-0", "Milan_1_1024")
+
+
+def best_of(repeat: int, fn: Callable[[], Any]) -> tuple[float, Any]:
+    """The fastest of ``repeat`` calls, in milliseconds, and the last call's result."""
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best * 1e3, out
 
 
 def require_data() -> Path:

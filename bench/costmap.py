@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 import planner
-from bench._report import ROOT, require_data, stamp, table, write_section
+from bench._report import ROOT, best_of, require_data, stamp, table, write_section
 
 NAV2 = Path(os.environ.get("FUSION_NAV2", ROOT.parent / "shared" / "data" / "nav2"))
 NAV2_MAPS = ("100by100_10", "100by100_15", "100by100_20")
@@ -35,15 +35,6 @@ MAX_PAIR_COST, MIN_PAIR_DISTANCE_M, SIDE_BUFFER, SEED = 210, 3.0, 100, 33
 MULTIPLIERS = (0.0, 1.0, 2.0)
 COSTED = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
 MOVINGAI_MAPS = ("AR0500SR", "Milan_1_1024")
-
-
-def best_of(repeat, fn):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best * 1e3, out
 
 
 def random_pairs(costs: np.ndarray, count: int, resolution: float, rng: np.random.Generator):

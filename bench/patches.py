@@ -22,12 +22,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import numpy as np
 
 import planner
-from bench._report import require_data, stamp, table, write_section
+from bench._report import best_of, require_data, stamp, table, write_section
 from planner.costmap import padded_distance_field
 from planner.patches import derive_field
 
@@ -35,15 +34,6 @@ MAP = "Milan_1_1024"
 SIZE = 10
 SEED = 13
 PREPARED = (dict(), dict(robot_radius=2.0), dict(robot_radius=2.0, inflation_radius=6.0, cost_scaling_factor=0.5))
-
-
-def best_of(repeat, fn):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best * 1e3, out
 
 
 def parent_grid(free: np.ndarray) -> planner.Grid:

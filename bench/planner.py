@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 import planner
-from bench._report import MAPS, require_data, stamp, table, write_section
+from bench._report import MAPS, best_of, require_data, stamp, table, write_section
 from bench.checker import corner_cuts, count_collisions
 from planner import _kernels as k
 from planner import jps_plus
@@ -35,15 +35,6 @@ def load_queries(data, name):
     with open(data / f"{name}.anyangle.csv") as fh:
         anya = [float(r["anya_optimal_anyangle"]) for r in csv.DictReader(fh)]
     return [((int(f[4]), int(f[5])), (int(f[6]), int(f[7])), float(f[8]), a) for f, a in zip(scen, anya)]
-
-
-def best_of(repeat, fn):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best * 1e3, out
 
 
 def read_answer(prepared, start, goal):
