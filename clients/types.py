@@ -29,7 +29,8 @@ class PlanResult:
     world frame; ``goal_adjusted`` says whether ``goal_tolerance`` moved the goal (``requested_goal``).
     ``path_cost`` (the final path's length weighted by 1 + cost_travel_multiplier * c / 252), ``mean_cost`` and
     ``max_cost`` (Nav2 cell costs 0-254 along it) and ``grid_path_cost`` (the search's optimum) describe the
-    path on the costmap; ``min_clearance`` is the smallest distance from the whole polyline to an obstacle.
+    path on the costmap; ``search_used`` names the search that served it (``jps+`` when the map's jump tables
+    were ready); ``min_clearance`` is the smallest distance from the whole polyline to an obstacle.
     ``response`` is the wire model as received.
     """
 
@@ -57,6 +58,7 @@ class PlanResult:
     mean_cost: float | None = None
     max_cost: float | None = None
     grid_path_cost: float | None = None
+    search_used: str | None = None
     request_id: str | None = None
     response: PlanResponse | None = field(default=None, repr=False, compare=False)
 
@@ -74,7 +76,8 @@ class PlanResult:
             waypoints_world=None if resp.world is None else _points(resp.world.waypoints, np.float64),
             path_length_m=None if resp.world is None else resp.world.path_length,
             path_cost=resp.path_cost, mean_cost=resp.mean_cost, max_cost=resp.max_cost,
-            grid_path_cost=resp.grid_path_cost, request_id=request_id, response=resp)
+            grid_path_cost=resp.grid_path_cost, search_used=resp.search_used, request_id=request_id,
+            response=resp)
 
 
 BatchItemResult = PlanResult | PlannerError

@@ -70,6 +70,7 @@ def encode_plan(result: Any, include_grid_path: bool, hit: bool) -> tuple[bytes,
         "max_turn_per_px": float(result.max_turn_per_px),
         "path_cost": float(result.path_cost), "mean_cost": float(result.mean_cost),
         "max_cost": float(result.max_cost), "grid_path_cost": float(result.grid_path_cost),
+        "search_used": result.search_used,
         "requested_goal": list(result.requested_goal or result.goal), "goal_adjusted": bool(result.goal_adjusted),
         "world": None if world is None else {
             "start": world[0], "goal": world[-1], "waypoints": _points(world, 4),

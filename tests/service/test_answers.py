@@ -40,6 +40,7 @@ def test_the_worker_serializer_is_the_plan_response_schema(case: str) -> None:
     assert model.key_nodes == [tuple(p) for p in result.key_nodes.tolist()]
     assert model.start == result.start and model.goal == result.goal and model.cache == "miss"
     assert model.path_length == result.path_length and model.timings == result.timings
+    assert model.search_used == result.search_used is not None
     assert (model.grid_path is not None) == (case == "grid_path")
     if case == "grid_path":
         assert model.grid_path == [tuple(p) for p in result.grid_path.tolist()]

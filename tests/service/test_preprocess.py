@@ -25,12 +25,13 @@ def test_tables_are_built_in_the_background_and_serve_plans(client: TestClient) 
     free[20:180, 100] = False  # open rooms: long scans, the table pays
     map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(free))}).json()["map_id"]
     body = {"map_id": map_id, "start": [5, 100], "goal": [195, 100]}
-    lengths, served = set(), 0.0
+    lengths, served, searches = set(), 0.0, []
     end = time.monotonic() + 30
     while time.monotonic() < end:  # two workers: each builds its own once it has served two plans
         r = client.post("/v1/plan", json=body)
         assert r.status_code == 200, r.text[:300]
         lengths.add(round(r.json()["grid_path_length"], 9))
+        searches.append(r.json()["search_used"])
         assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
         text = client.get("/metrics").text
         served = _counter(text, "fusion_plans_by_search_total", '{search="jps+"}')
@@ -42,6 +43,8 @@ def test_tables_are_built_in_the_background_and_serve_plans(client: TestClient) 
     assert _counter(text, "fusion_preprocess_build_seconds_total") > 0
     assert _counter(text, "fusion_plans_by_search_total", '{search="online"}') >= 2
     assert len(lengths) == 1  # the same optimal path whichever search served it
+    # the answer names its search: online JPS first, then the table (the counter and the answers agree)
+    assert searches[0] == "jps" and searches.count("jps+") == served, searches
     assert 'stage="jps_plus"' not in text and 'stage="preprocess_built"' not in text
 
 
