@@ -86,73 +86,17 @@ def _heap_pop(hf, hh, hn, size):
 
 
 @njit(**_JIT)
-def astar_run(passable, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
-    """Run (or resume) an 8-connected A* without corner cutting on the flattened padded grid.
+def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
+              max_expansions):
+    """Run (or resume) an 8-connected A* without corner cutting on the flattened padded grid; an edge into
+    cell c costs ``step * (1 + multiplier * costs[c] / 252)`` (Smac 2D's traversal cost; ``multiplier`` 0 is
+    the uniform grid, bit for bit). Every edge costs at least its length, so the euclidean and octile
+    heuristics stay consistent and the first expansion of the goal is a minimum-cost path.
 
     ``stamp[n] == 2*gen`` marks n as open (g[n] valid), ``2*gen + 1`` as closed; other values mean unseen, so
     the per-map workspace is never cleared between queries. ``heap_size < 0`` starts a new search.
     Returns (status, heap_size, expansions_done_in_this_call).
     """
-    width = passable.shape[1]
-    flat = passable.ravel()
-    open_mark = 2 * gen
-    closed_mark = open_mark + 1
-    goal_x = goal % width
-    goal_y = goal // width
-    if heap_size < 0:
-        g[start] = 0.0
-        parent[start] = -1
-        stamp[start] = open_mark
-        h0 = _heuristic(start, goal_x, goal_y, width, kind)
-        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
-    capacity = hf.shape[0]
-    offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
-    expansions = 0
-    while heap_size > 0:
-        if expansions >= max_expansions:
-            return PAUSED, heap_size, expansions
-        if heap_size + 8 > capacity:
-            return HEAP_FULL, heap_size, expansions
-        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
-        if stamp[node] == closed_mark:
-            continue  # a stale duplicate: the node was already expanded with its best cost
-        stamp[node] = closed_mark
-        if node == goal:
-            return FOUND, heap_size, expansions
-        expansions += 1
-        g_node = g[node]
-        for k in range(8):
-            nb = node + offsets[k]
-            if flat[nb] == 0:
-                continue
-            step_cost = 1.0
-            if k >= 4:
-                # diagonal: both orthogonal neighbours must be free (no corner cutting)
-                dx_off = 1 if (k == 5 or k == 7) else -1
-                dy_off = width if k >= 6 else -width
-                if flat[node + dx_off] == 0 or flat[node + dy_off] == 0:
-                    continue
-                step_cost = SQRT2
-            s = stamp[nb]
-            if s == closed_mark:
-                continue
-            ng = g_node + step_cost
-            if s == open_mark and ng >= g[nb]:
-                continue
-            g[nb] = ng
-            parent[nb] = node
-            stamp[nb] = open_mark
-            h = _heuristic(nb, goal_x, goal_y, width, kind)
-            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, nb)
-    return NO_PATH, 0, expansions
-
-
-@njit(**_JIT)
-def astar_costed_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
-                     max_expansions):
-    """:func:`astar_run` on a costmap: an edge into cell c costs ``step * (1 + multiplier * costs[c] / 252)``
-    (Smac 2D's traversal cost). Every edge costs at least its length, so the euclidean and octile heuristics
-    stay consistent and the first expansion of the goal is a minimum-cost path."""
     width = passable.shape[1]
     flat = passable.ravel()
     cflat = costs.ravel()

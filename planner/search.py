@@ -210,17 +210,16 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         chunk = budget - expansions
         if deadline is not None or interrupted is not None:
             chunk = min(chunk, _CLOCK_CHUNK)
-        if costed:
-            status, heap_size, done = k.astar_costed_run(
-                passable, prepared.costs, float(cost_travel_multiplier), s_node, g_node, code, ws.g, ws.parent,
-                ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        if costed or search == "astar":  # one A* kernel: a uniform grid is its costs 0 (multiplier 0)
+            costs, m = (prepared.costs, float(cost_travel_multiplier)) if costed else (passable, 0.0)
+            status, heap_size, done = k.astar_run(passable, costs, m, s_node, g_node, code, ws.g, ws.parent,
+                                                  ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         elif jumps is not None:
             status, heap_size, done = k.jps_plus_run(passable, jumps, s_node, g_node, code, ws.g, ws.parent, ws.stamp,
                                                      gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         else:
-            run = k.jps_run if search == "jps" else k.astar_run
-            status, heap_size, done = run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
-                                          ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+            status, heap_size, done = k.jps_run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
+                                                ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         expansions += done
         if status == k.FOUND:
             return SearchResult(k.trace_path(ws.parent, g_node, width), expansions, float(ws.g[g_node]), method)
