@@ -26,6 +26,8 @@ def test_tables_are_built_in_the_background_and_serve_plans(client: TestClient) 
     map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(free))}).json()["map_id"]
     body = {"map_id": map_id, "start": [5, 100], "goal": [195, 100]}
     lengths, served, searches = set(), 0.0, []
+    # the client may have served other maps from tables before: count this test's plans only
+    before = _counter(client.get("/metrics").text, "fusion_plans_by_search_total", '{search="jps+"}')
     end = time.monotonic() + 30
     while time.monotonic() < end:  # two workers: each builds its own once it has served two plans
         r = client.post("/v1/plan", json=body)
@@ -34,7 +36,7 @@ def test_tables_are_built_in_the_background_and_serve_plans(client: TestClient) 
         searches.append(r.json()["search_used"])
         assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
         text = client.get("/metrics").text
-        served = _counter(text, "fusion_plans_by_search_total", '{search="jps+"}')
+        served = _counter(text, "fusion_plans_by_search_total", '{search="jps+"}') - before
         if served >= 1:
             break
         time.sleep(0.05)
