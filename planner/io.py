@@ -364,9 +364,8 @@ def _number(meta: dict[str, object], key: str, low: float, high: float) -> float
     return float(value)
 
 
-def occupancy_from_image(gray: np.ndarray, meta: dict[str, object], *, allow_unknown: bool = False) -> np.ndarray:
-    """Free cells (True) by map_server's rule: p = (255 - v) / 255 (or v / 255 with negate), occupied above
-    occupied_thresh, free below free_thresh, unknown between (blocked unless ``allow_unknown``)."""
+def _thresholds(meta: dict[str, object]) -> tuple[bool, float, float]:
+    """map_server's (negate, occupied_thresh, free_thresh) of a map YAML, checked."""
     negate = meta.get("negate", DEFAULTS["negate"])
     if negate not in (0, 1, True, False):
         raise InvalidMapError(f"map YAML: negate must be 0 or 1, got {negate!r}", field="negate", value=repr(negate))
@@ -375,6 +374,13 @@ def occupancy_from_image(gray: np.ndarray, meta: dict[str, object], *, allow_unk
     if free > occupied:
         raise InvalidMapError(f"map YAML: free_thresh={free} is above occupied_thresh={occupied}",
                               field="free_thresh", value=free)
+    return bool(negate), occupied, free
+
+
+def occupancy_from_image(gray: np.ndarray, meta: dict[str, object], *, allow_unknown: bool = False) -> np.ndarray:
+    """Free cells (True) by map_server's rule: p = (255 - v) / 255 (or v / 255 with negate), occupied above
+    occupied_thresh, free below free_thresh, unknown between (blocked unless ``allow_unknown``)."""
+    negate, occupied, free = _thresholds(meta)
     mode = meta.get("mode", DEFAULTS["mode"])
     if mode not in MODES:
         raise InvalidMapError(f"map YAML: mode {mode!r} is not supported (use one of {', '.join(MODES)})",
@@ -539,14 +545,7 @@ def occupancy_values(gray: np.ndarray, meta: dict[str, object]) -> np.ndarray:
     if mode not in MODES:
         raise InvalidMapError(f"map YAML: mode {mode!r} is not supported (use trinary, scale or raw)",
                               field="mode", value=repr(mode))
-    negate = meta.get("negate", DEFAULTS["negate"])
-    if negate not in (0, 1, True, False):
-        raise InvalidMapError(f"map YAML: negate must be 0 or 1, got {negate!r}", field="negate", value=repr(negate))
-    occupied = _number(meta, "occupied_thresh", 0.0, 1.0)
-    free = _number(meta, "free_thresh", 0.0, 1.0)
-    if free > occupied:
-        raise InvalidMapError(f"map YAML: free_thresh={free} is above occupied_thresh={occupied}",
-                              field="free_thresh", value=free)
+    negate, occupied, free = _thresholds(meta)
     shade = gray.astype(np.float64) / 255.0
     p = shade if negate else 1.0 - shade
     out = np.full(gray.shape, -1, dtype=np.int16)

@@ -6,6 +6,8 @@ from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
+from . import preprocess as p
+
 _LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30)
 _STAGE_BUCKETS = (0.0001, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 10)
 
@@ -64,6 +66,7 @@ class Metrics:
         self._request_children: dict[tuple[str, str, int], tuple[Any, Any]] = {}
         self._ok = self.plans.labels("ok")
         self._cache_results = {True: self.cache.labels("hit"), False: self.cache.labels("miss")}
+        self._by_search = {True: self.plans_by_search.labels("jps+"), False: self.plans_by_search.labels("online")}
         self._stage_children: dict[str, Any] = {}
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
@@ -89,11 +92,9 @@ class Metrics:
             child.observe(ms / 1000.0)
 
     def _observe_preprocess(self, timings: dict[str, float]) -> dict[str, float]:
-        from . import preprocess as p
-
         timings, counts = p.pop_counts(timings)
         if p.SERVED_BY_TABLE in counts:
-            self.plans_by_search.labels("jps+" if counts[p.SERVED_BY_TABLE] else "online").inc()
+            self._by_search[bool(counts[p.SERVED_BY_TABLE])].inc()
         if counts.get(p.BUILT):
             declined = int(counts.get(p.DECLINED, 0))
             self.preprocess_builds.labels("kept").inc(int(counts[p.BUILT]) - declined)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import struct
 import zipfile
 import zlib
@@ -19,6 +18,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from bench._wrk import descendants
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
@@ -792,23 +793,7 @@ def rss_kb(pid: int) -> int:
     return 0
 
 
-def tree_pids(pid: int) -> list[int]:
-    """``pid`` and all its descendants (Linux /proc)."""
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as fh:
-                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            except OSError:
-                continue
-            children.setdefault(ppid, []).append(int(entry))
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        todo.extend(children.get(p, []))
-    return out
+tree_pids = descendants  # ``pid`` and all its descendants (Linux /proc): one walker for tests and benches
 
 
 def zombies(pid: int) -> list[int]:
