@@ -236,11 +236,19 @@ def _sign(v):
     return (v > 0) - (v < 0)
 
 
+#: The table argument of :func:`jps_run` for online JPS (no JPS+ table).
+NO_JUMP_TABLE = np.empty((8, 0), dtype=np.int16)
+
+
 @njit(**_JIT)
-def jps_run(passable, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
-    """Jump point search with the same contract as :func:`astar_run` (expansions count jump points)."""
+def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
+    """Jump point search with the same contract as :func:`astar_run` (expansions count jump points).
+
+    ``jumps`` is a :func:`jps_plus_build` table (JPS+: each scan is one look-up, the same successors and
+    result) or :data:`NO_JUMP_TABLE` (the scans walk the grid)."""
     width = passable.shape[1]
     flat = passable.ravel()
+    use_table = jumps.shape[1] > 0
     open_mark = 2 * gen
     closed_mark = open_mark + 1
     goal_x = goal % width
@@ -316,12 +324,15 @@ def jps_run(passable, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap
         for i in range(nd):
             ddx = dirs_x[i]
             ddy = dirs_y[i]
-            first = node + ddx + ddy * width
-            if flat[first] == 0:
-                continue
-            if ddx != 0 and ddy != 0 and (flat[node + ddx] == 0 or flat[node + ddy * width] == 0):
-                continue  # no corner cutting
-            jp = _jump(flat, width, first, ddx, ddy, goal)
+            if use_table:
+                jp = _jump_plus(jumps, node, x, y, ddx, ddy, goal, goal_x, goal_y, width)
+            else:
+                first = node + ddx + ddy * width
+                if flat[first] == 0:
+                    continue
+                if ddx != 0 and ddy != 0 and (flat[node + ddx] == 0 or flat[node + ddy * width] == 0):
+                    continue  # no corner cutting
+                jp = _jump(flat, width, first, ddx, ddy, goal)
             if jp == -1:
                 continue
             s = stamp[jp]
@@ -1001,103 +1012,6 @@ def _jump_plus(jumps, node, x, y, dx, dy, goal, goal_x, goal_y, width):
     if j > 0:
         return node + j * (dx + dy * width)
     return -1
-
-
-@njit(**_JIT)
-def jps_plus_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
-    """:func:`jps_run` with the scans read from a :func:`jps_plus_build` table (same contract and result)."""
-    width = passable.shape[1]
-    flat = passable.ravel()
-    open_mark = 2 * gen
-    closed_mark = open_mark + 1
-    goal_x = goal % width
-    goal_y = goal // width
-    if heap_size < 0:
-        g[start] = 0.0
-        parent[start] = -1
-        stamp[start] = open_mark
-        h0 = _heuristic(start, goal_x, goal_y, width, kind)
-        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
-    capacity = hf.shape[0]
-    dirs_x = np.empty(8, dtype=np.int64)
-    dirs_y = np.empty(8, dtype=np.int64)
-    expansions = 0
-    while heap_size > 0:
-        if expansions >= max_expansions:
-            return PAUSED, heap_size, expansions
-        if heap_size + 8 > capacity:
-            return HEAP_FULL, heap_size, expansions
-        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
-        if stamp[node] == closed_mark:
-            continue
-        stamp[node] = closed_mark
-        if node == goal:
-            return FOUND, heap_size, expansions
-        expansions += 1
-        x = node % width
-        y = node // width
-        nd = 0
-        p = parent[node]
-        if p == -1:
-            for ddy in range(-1, 2):
-                for ddx in range(-1, 2):
-                    if ddx != 0 or ddy != 0:
-                        dirs_x[nd] = ddx
-                        dirs_y[nd] = ddy
-                        nd += 1
-        else:
-            dx = _sign(x - p % width)
-            dy = _sign(y - p // width)
-            if dx != 0 and dy != 0:
-                dirs_x[0] = dx
-                dirs_y[0] = 0
-                dirs_x[1] = 0
-                dirs_y[1] = dy
-                dirs_x[2] = dx
-                dirs_y[2] = dy
-                nd = 3
-            elif dx != 0:
-                dirs_x[0] = dx
-                dirs_y[0] = 0
-                nd = 1
-                for side in (-1, 1):
-                    if flat[node + side * width] != 0 and flat[node - dx + side * width] == 0:
-                        dirs_x[nd] = 0
-                        dirs_y[nd] = side
-                        dirs_x[nd + 1] = dx
-                        dirs_y[nd + 1] = side
-                        nd += 2
-            else:
-                dirs_x[0] = 0
-                dirs_y[0] = dy
-                nd = 1
-                for side in (-1, 1):
-                    if flat[node + side] != 0 and flat[node + side - dy * width] == 0:
-                        dirs_x[nd] = side
-                        dirs_y[nd] = 0
-                        dirs_x[nd + 1] = side
-                        dirs_y[nd + 1] = dy
-                        nd += 2
-        g_node = g[node]
-        for i in range(nd):
-            ddx = dirs_x[i]
-            ddy = dirs_y[i]
-            jp = _jump_plus(jumps, node, x, y, ddx, ddy, goal, goal_x, goal_y, width)
-            if jp == -1:
-                continue
-            s = stamp[jp]
-            if s == closed_mark:
-                continue
-            run = max(abs(jp % width - x), abs(jp // width - y))
-            ng = g_node + (run * SQRT2 if ddx != 0 and ddy != 0 else float(run))
-            if s == open_mark and ng >= g[jp]:
-                continue
-            g[jp] = ng
-            parent[jp] = node
-            stamp[jp] = open_mark
-            h = _heuristic(jp, goal_x, goal_y, width, kind)
-            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
-    return NO_PATH, 0, expansions
 
 
 # ------------------------------------------------------------------------------------- key-node refinement

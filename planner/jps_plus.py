@@ -2,7 +2,7 @@
 
 For every cell and each of the 8 moves the table holds how far the JPS scan leaving the cell that way goes:
 the distance to the first jump point (> 0), or minus the passable cells before the wall (<= 0). A query
-then reads each scan in one look-up (:func:`planner._kernels.jps_plus_run`); the successors, the expansions
+then reads each scan in one look-up (:func:`planner._kernels.jps_run` given the table); the successors, the expansions
 and the path are exactly online JPS's, so the search stays exact (optimal). int16 entries while the padded
 map is under 32767 cells a side (16 bytes per cell, 16.8 MB for 1024x1024), int32 beyond.
 

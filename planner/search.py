@@ -214,12 +214,10 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
             costs, m = (prepared.costs, float(cost_travel_multiplier)) if costed else (passable, 0.0)
             status, heap_size, done = k.astar_run(passable, costs, m, s_node, g_node, code, ws.g, ws.parent,
                                                   ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
-        elif jumps is not None:
-            status, heap_size, done = k.jps_plus_run(passable, jumps, s_node, g_node, code, ws.g, ws.parent, ws.stamp,
-                                                     gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
-        else:
-            status, heap_size, done = k.jps_run(passable, s_node, g_node, code, ws.g, ws.parent, ws.stamp, gen,
-                                                ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        else:  # JPS, reading the map's JPS+ table when it has one
+            table = k.NO_JUMP_TABLE if jumps is None else jumps
+            status, heap_size, done = k.jps_run(passable, table, s_node, g_node, code, ws.g, ws.parent, ws.stamp,
+                                                gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         expansions += done
         if status == k.FOUND:
             return SearchResult(k.trace_path(ws.parent, g_node, width), expansions, float(ws.g[g_node]), method)

@@ -22,9 +22,9 @@ def _run(prepared, start, goal, table):
     args = (prepared.node(start), prepared.node(goal), k.H_EUCLIDEAN, ws.g, ws.parent, ws.stamp, gen, ws.heap_f,
             ws.heap_h, ws.heap_n, -1, 2**62)
     if table is None:
-        status, _, expansions = k.jps_run(prepared.passable, *args)
+        status, _, expansions = k.jps_run(prepared.passable, k.NO_JUMP_TABLE, *args)
     else:
-        status, _, expansions = k.jps_plus_run(prepared.passable, table, *args)
+        status, _, expansions = k.jps_run(prepared.passable, table, *args)
     if status != k.FOUND:
         return None, expansions
     return k.trace_path(ws.parent, prepared.node(goal), prepared.passable.shape[1]), expansions
