@@ -94,6 +94,12 @@ def test_deadline_is_504_and_the_same_worker_serves_on() -> None:
                                      "options": {"search": "astar", "heuristic": "octile"}})
         assert r.status_code == 504 and r.json()["error"]["code"] == "timeout", r.text[:300]
         assert time.monotonic() - t0 < 2.5
+        # the search stops at its next look at the clock: the worker is idle again well before kill_grace_s
+        # (3 s), so it stopped by itself; the next plan then needs no share of its 0.3 s deadline to wait
+        idle_by = time.monotonic() + 2.0
+        while any(c.get("/v1/_debug/workers").json()["busy"]) and time.monotonic() < idle_by:
+            time.sleep(0.02)
+        assert not any(c.get("/v1/_debug/workers").json()["busy"]), "the worker did not stop by itself"
         ok = c.post("/v1/plan", json={"map_id": map_id, **QUICK})
         assert ok.status_code == 200, ok.text[:300]
         after = c.get("/v1/_debug/workers").json()
