@@ -6,9 +6,10 @@ use it without numpy, numba or OpenCV. Points are ``[x, y]`` = [column, row], or
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 Point = tuple[int, int]
 FloatPoint = tuple[float, float]
@@ -18,6 +19,26 @@ Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-1e9, le=1e9)]
 InPoint = tuple[Coordinate, Coordinate]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
+#: the bound of a request's coordinates (cells or metres)
+COORDINATE_BOUND = 1e9
+
+
+def _check_pose(pose: list[float]) -> list[float]:
+    """``[x, y]`` finite within the coordinate bound, and ``yaw`` (if given) a finite number of radians."""
+    for name, v in zip(("x", "y"), pose):
+        if not (math.isfinite(v) and abs(v) <= COORDINATE_BOUND):
+            raise ValueError(f"{name} must be a finite number within +-1e9, got {v!r}")
+    if len(pose) == 3 and not math.isfinite(pose[2]):
+        raise ValueError(f"yaw must be a finite number of radians, got {pose[2]!r}")
+    return pose
+
+
+#: a pose: ``[x, y]`` or ``[x, y, yaw]`` (yaw in radians, world convention: counter-clockwise from +x with y
+#: up; see docs/service.md "Poses and headings")
+Pose = Annotated[list[float], Field(min_length=2, max_length=3, description="[x, y] or [x, y, yaw]: a cell "
+                                    "(pixel frame) or metres (world frame), yaw in radians counter-clockwise "
+                                    "from +x with y up (the world convention, also in the pixel frame)"),
+                 AfterValidator(_check_pose)]
 
 
 class _Wire(BaseModel):
@@ -67,6 +88,9 @@ class PlanOptions(_Wire):
     allow_unknown: bool | None = Field(
         None, description="unknown cells (cost 255) are passable at Nav2's cost 255 (planner default false; "
                           "Nav2's is true)")
+    use_final_approach_orientation: bool | None = Field(
+        None, description="the last heading is the direction the goal was approached from, even when the goal "
+                          "has a yaw (Nav2's option; planner default false: the goal's yaw)")
 
     def planner_kwargs(self) -> dict[str, Any]:
         """Only the fields the caller set, so every other option keeps the planner's default."""
@@ -79,8 +103,8 @@ class PlanQuery(_Wire):
     model_config = ConfigDict(extra="forbid", json_schema_extra={
         "examples": [{"start": [25, 25], "goal": [180, 280], "options": {"smoothing": "apf"}}]})
 
-    start: InPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
-    goal: InPoint = Field(description="[x, y]: integer cell (pixel frame) or metres (world frame)")
+    start: Pose
+    goal: Pose
     options: PlanOptions = Field(default_factory=PlanOptions)
     include_grid_path: bool = Field(False, description="also return the A* cell path (can be long)")
 
@@ -120,6 +144,10 @@ class PlanResponse(BaseModel):
     start: Point
     goal: Point
     waypoints: list[FloatPoint] = Field(description="the final path; first and last are start and goal")
+    headings: list[float] | None = Field(None, description="one yaw per waypoint, radians in (-pi, pi], world "
+                                                          "convention (counter-clockwise from +x, y up): the "
+                                                          "path's tangent; the last is the goal's yaw when one "
+                                                          "was given (unless use_final_approach_orientation)")
     key_nodes: list[Point]
     grid_path: list[Point] | None = Field(None, description="only when include_grid_path is true")
     path_length: float
@@ -175,8 +203,8 @@ class ErrorResponse(BaseModel):
 
 
 class BatchQuery(_Wire):
-    start: InPoint
-    goal: InPoint
+    start: Pose
+    goal: Pose
 
 
 class BatchRequest(_Wire):
@@ -227,6 +255,105 @@ class MapList(BaseModel):
     """``GET /v1/maps``: the caller's maps (with API keys, the maps uploaded under the caller's key)."""
 
     maps: list[MapInfo]
+
+
+class ThroughPosesRequest(_Wire):
+    """``POST /v1/plan/through_poses`` (Nav2's ComputePathThroughPoses): one path from ``start`` through the
+    ``goals`` in order; each leg starts where the previous one ended (at most the server's max_goals)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "start": [25, 25, 0.0],
+        "goals": [[180, 280], [60, 300, 1.57]], "options": {"smoothing": "apf"}, "allow_partial_planning": False}]})
+
+    map_id: str
+    start: Pose
+    goals: list[Pose] = Field(description="the goal poses, in order (at least one)")
+    options: PlanOptions = Field(default_factory=PlanOptions)
+    allow_partial_planning: bool = Field(False, description="a later leg without a path (not the first leg) "
+                                                            "answers the legs planned so far, with "
+                                                            "last_reached_index (Nav2's name)")
+    include_grid_path: bool = Field(False, description="also return the A* cell path of every leg, joined")
+
+
+class LegInfo(BaseModel):
+    """One leg of a mission: its goal as given, its inclusive waypoint range in the whole path, its length
+    (cells) and its planning time in the worker."""
+
+    goal: list[float]
+    start_index: int
+    end_index: int
+    path_length: float
+    run_time_ms: float
+
+
+class ThroughPosesResponse(PlanResponse):
+    """The usual plan fields for the whole path (no duplicated joint points), plus its legs."""
+
+    legs: list[LegInfo]
+    last_reached_index: int = Field(description="-1 when every goal was reached; else (allow_partial_planning) "
+                                                "the index of the last goal reached")
+
+
+class Patch(_Wire):
+    """One obstacle update: ``op`` over exactly one shape (cells, an inclusive rect or a simple polygon), in
+    pixel cells or (``frame: world``) metres; ``cost`` (0-254, op free, maps with a cost layer) a static cost."""
+
+    op: Literal["block", "free"]
+    cells: list[list[float]] | None = Field(None, description="[[x, y], ...] cells")
+    rect: list[float] | None = Field(None, description="[x0, y0, x1, y1], inclusive")
+    polygon: list[list[float]] | None = Field(None, description="[[x, y], ...]: at least 3 vertices, not "
+                                                                "self-intersecting; the cells whose centre is "
+                                                                "inside or on the boundary")
+    cost: int | None = None
+    frame: Literal["pixel", "world"] | None = None
+
+
+class PatchRequest(_Wire):
+    """``POST /v1/maps/{map_id}/patches``: a new map version with the patches applied in order."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "patches": [{"op": "block", "rect": [40, 10, 44, 60]}, {"op": "free", "cells": [[3, 4]]}], "ttl_s": None}]})
+
+    patches: list[Patch]
+    ttl_s: float | None = Field(None, description="seconds the new version lives (null: as long as any "
+                                                  "uploaded map); the parent is not affected")
+    frame: Literal["pixel", "world"] = Field("pixel", description="the default frame of the patches")
+
+
+class PatchResponse(BaseModel):
+    """The id to plan on (the parent stays valid)."""
+
+    map_id: str
+    parent_map_id: str
+    width: int
+    height: int
+    expires_at: str | None = Field(None, description="ISO 8601 UTC time the version expires; null: no TTL "
+                                                     "of its own")
+    changed_cells: int = Field(0, description="cells whose occupancy or static cost changed (0: map_id is the "
+                                              "parent's)")
+
+
+class ValidateRequest(_Wire):
+    """``POST /v1/paths/validate`` (Nav2's IsPathValid): is a path still clear on a map version?"""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "path": [[25, 25], [180, 280]], "robot_radius": 1.0}]})
+
+    map_id: str
+    path: list[list[float]] = Field(description="[[x, y], ...] points (cells, or metres with frame world)")
+    robot_radius: float = Field(0.0, description="cells (metres in the world frame)")
+    frame: Literal["pixel", "world"] = "pixel"
+    max_cost: int = Field(254, description="a cell of at least this cost is invalid (Nav2: 254)")
+    consider_unknown_as_obstacle: bool = False
+    stop_at_first_collision: bool = True
+    max_lookahead_distance: float = Field(-1.0, description="check only this far along the path from its first "
+                                                            "point (-1: the whole path)")
+
+
+class ValidateResponse(BaseModel):
+    is_valid: bool
+    invalid_pose_indices: list[int] = Field(description="index i: point i or the segment from i to i + 1 is "
+                                                        "invalid")
 
 
 class Health(BaseModel):

@@ -232,11 +232,60 @@ class _Worker:
                       f"the request; raise options.step_size, use smoothing='none', leave include_grid_path off "
                       f"or send fewer queries per batch", {"field": "points", "value": points, "limit": limit})
 
+    def map_op(self, grid: Any, task: Task) -> tuple[Item, bytes | None]:
+        """A patch or a path validation on ``grid`` (issue 13): the planner's call, its error as ``Failed``."""
+        try:
+            if task.op == "patch":
+                return self.patch(grid, task)
+            return self.validate(grid, task)
+        except self.planner.PlannerError as exc:
+            return Failed(exc.code, exc.message, exc.details), None
+
+    def patch(self, grid: Any, task: Task) -> tuple[Item, bytes | None]:
+        """The new version of ``grid`` (planner.patch_grid: its field and prepared maps derived incrementally
+        when this worker had them), kept in this worker's cache under the child's key, and answered as one
+        JSON line (changed_cells, incremental) then the child's StoredMap encoding (what the store keeps)."""
+        import orjson
+
+        from .store import StoredMap
+
+        t0 = time.perf_counter()
+        result = self.planner.patch_grid(grid, **task.options)
+        ms = (time.perf_counter() - t0) * 1000
+        child = result.grid
+        if child.map_id != grid.map_id:  # the cache key is the map id, behind the principal's prefix if any
+            key = task.cache_key[:len(task.cache_key) - len(grid.map_id)] + child.map_id
+            self.grids[key] = child
+            self.grids.move_to_end(key)
+        head = orjson.dumps({"changed_cells": result.changed_cells, "incremental": result.incremental,
+                             "patch_ms": ms})
+        return Ok(run_time_ms=ms, timings={"patch": ms, "total": ms}), head + b"\n" + \
+            StoredMap.from_grid(child).encode()
+
+    def validate(self, grid: Any, task: Task) -> tuple[Item, bytes | None]:
+        """planner.validate_path on ``grid`` (its prepared map cached with it), as ValidateResponse JSON."""
+        import orjson
+
+        from planner.validate import validate_path
+
+        t0 = time.perf_counter()
+        valid, invalid = validate_path(grid, **task.options)
+        ms = (time.perf_counter() - t0) * 1000
+        return Ok(run_time_ms=ms, timings={"validate": ms, "total": ms}), \
+            orjson.dumps({"is_valid": valid, "invalid_pose_indices": invalid})
+
     def handle(self, task: Task) -> tuple[Reply, list[bytes]]:
         self.seq = task.seq
         grid, hit = self.grid(task)
         if grid is None:
             return Reply(task.seq, need_map=True), []
+        if task.op in ("patch", "validate"):
+            item, body = self.map_op(grid, task)
+            del grid
+            reply = Reply(task.seq, items=[item], sizes=[] if body is None else [len(body)])
+            reply.evicted = self.evict()
+            reply.cache_bytes = self.held_bytes()
+            return reply, [] if body is None else [body]
         reply, bodies = Reply(task.seq), []
         points_left = task.limits.max_points or None
         for start, goal in task.queries:

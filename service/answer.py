@@ -23,6 +23,11 @@ def _points(a: np.ndarray, decimals: int | None = None) -> np.ndarray:
     return np.ascontiguousarray(a).reshape(-1, 2)
 
 
+def _headings(headings: np.ndarray | None) -> np.ndarray | None:
+    """One yaw per waypoint (radians, 6 decimals: a microradian), or None from a result without them."""
+    return None if headings is None else np.ascontiguousarray(headings, dtype=np.float64).round(6)
+
+
 def answer_points(result: Any, include_grid_path: bool) -> int:
     """Points the answer holds (every point array, the world copy included): what a batch bound counts."""
     n = len(result.waypoints) + len(result.key_nodes) + (len(result.grid_path) if include_grid_path else 0)
@@ -60,7 +65,8 @@ def encode_plan(result: Any, include_grid_path: bool, hit: bool) -> tuple[bytes,
     world = result.waypoints_world
     body: dict[str, Any] = {
         "map_id": result.map_id, "start": list(result.start), "goal": list(result.goal),
-        "waypoints": _points(result.waypoints, 3), "key_nodes": _points(result.key_nodes),
+        "waypoints": _points(result.waypoints, 3), "headings": _headings(result.headings),
+        "key_nodes": _points(result.key_nodes),
         "grid_path": _points(result.grid_path) if include_grid_path else None,
         "path_length": float(result.path_length), "grid_path_length": float(result.grid_path_length),
         "key_path_length": float(result.key_path_length), "run_time_ms": float(result.run_time_ms),

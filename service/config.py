@@ -43,6 +43,13 @@ class Settings(BaseSettings):
     max_render_pixels: int = Field(16_000_000, ge=1, description="largest image GET /v1/plan/render draws "
                                                                  "(width x height x scale^2); a larger scale is a "
                                                                  "422, the default scale shrinks to fit")
+    max_goals: int = Field(64, ge=1, le=4096, description="most goals in one POST /v1/plan/through_poses")
+    max_patches: int = Field(256, ge=1, description="most patches in one POST /v1/maps/{map_id}/patches")
+    max_patch_cells: int = Field(4_194_304, ge=1, description="most cells all the patches of one request cover "
+                                                              "together")
+    max_patch_ttl_s: float = Field(7 * 86400.0, gt=0, description="largest ttl_s of a patched map version, "
+                                                                  "seconds")
+    max_validate_points: int = Field(100_000, ge=2, description="most points in one POST /v1/paths/validate")
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated API keys; when set, /v1 needs "
                                           "'Authorization: Bearer <key>' and maps belong to the keys that upload them")

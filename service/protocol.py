@@ -13,7 +13,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Op = Literal["plan", "render", "costs"]  # costs: the prepared map's cost layer as PNG (no query)
+Op = Literal["plan", "render", "costs", "patch", "validate"]
+# costs: the prepared map's cost layer as PNG (no query); patch and validate (no query) take their arguments
+# from ``Task.options`` (planner.patch_grid's / planner.validate_path's keywords): a patch answers the new
+# version's ``service.store.StoredMap`` encoding after one JSON line (see _worker.patch), a validation the
+# ValidateResponse JSON
 
 
 @dataclass(frozen=True, slots=True)

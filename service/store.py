@@ -101,7 +101,8 @@ class MapStore(Protocol):
     def get(self, map_id: str) -> StoredMap | None: ...
     # True when the map is new to ``owner`` (with no owner: new to the store); never says whether another
     # owner had it (docs/reliability.md, "What a tenant cannot learn")
-    def put(self, item: StoredMap, owner: str | None = None) -> bool: ...
+    # ttl_s: a patched version's own lifetime (never shortening the map's)
+    def put(self, item: StoredMap, owner: str | None = None, ttl_s: float | None = None) -> bool: ...
     def delete(self, map_id: str) -> bool: ...  # for everyone
     # ownership (service/auth.py): owners are principals (hashes of API keys), never keys
     # the map for one of its owners, else None; ownership is checked before the map is touched, and an
@@ -109,6 +110,7 @@ class MapStore(Protocol):
     def peek_owned(self, map_id: str, owner: str) -> StoredMap | None: ...  # in-process only: never blocks
     def get_owned(self, map_id: str, owner: str) -> StoredMap | None: ...
     def owns(self, map_id: str, owner: str) -> bool: ...
+    def expires_in(self, map_id: str) -> float | None: ...  # seconds left; None: no expiry
     def disown(self, map_id: str, owner: str) -> bool: ...  # the map goes with its last owner
     def owned(self, owner: str, limit: int) -> list[StoredMap]: ...  # newest first
     def status(self) -> dict[str, object]: ...
@@ -185,6 +187,14 @@ class MemoryMapStore:
     def owns(self, map_id: str, owner: str) -> bool:
         with self._lock:
             return owner in self._owners.get(map_id, ())
+
+    def expires_in(self, map_id: str) -> float | None:
+        """Seconds until the map expires here (None: no expiry; 0: not here)."""
+        with self._lock:
+            entry = self._items.get(map_id)
+            if entry is None:
+                return 0.0
+            return None if entry[1] == float("inf") else max(entry[1] - time.monotonic(), 0.0)
 
     def add_owner(self, map_id: str, owner: str) -> None:
         """Remember an owner learned elsewhere (Redis) for a map held here."""
@@ -335,7 +345,13 @@ class RedisMapStore:
         self.local.put(item, owner, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)
         return item
 
-    def put(self, item: StoredMap, owner: str | None = None) -> bool:
+    def put(self, item: StoredMap, owner: str | None = None, ttl_s: float | None = None) -> bool:
+        """Store ``item`` for ``map_ttl_s`` (an upload: storing it again restarts the clock), or with
+        ``ttl_s`` (a patched version's own lifetime) for at least that long: a TTL never shortens a map's
+        life (Redis 7 ``PEXPIRE ... GT``; a key without expiry counts as infinite), so a patch that yields a
+        map someone uploaded leaves it as it was."""
+        if ttl_s is not None:
+            return self._put_for(item, owner, max(1, int(ttl_s * 1000)))
         key, owners = self.PREFIX + item.map_id, self.OWNERS + item.map_id
 
         def store():  # type: ignore[no-untyped-def]
@@ -343,19 +359,53 @@ class RedisMapStore:
             pipe.set(key, item.encode(), nx=True, ex=self.ttl_s or None)
             if self.ttl_s:
                 pipe.expire(key, self.ttl_s)  # uploading again extends the map's life
+            else:
+                pipe.persist(key)  # forever, also when a patch with a TTL made this content first
             if owner is not None:
                 pipe.sadd(owners, owner)
                 pipe.sadd(self.MAPS_OF + owner, item.map_id)
                 if self.ttl_s:
                     pipe.expire(owners, self.ttl_s)
                     pipe.expire(self.MAPS_OF + owner, self.ttl_s)
+                else:
+                    pipe.persist(owners)
             out = pipe.execute()
             # stored now (SET NX), or new to this owner (SADD added it): never "another owner had it"
-            return bool(out[0] or (owner is not None and out[2 if self.ttl_s else 1]))
+            return bool(out[0] or (owner is not None and out[2]))
 
         new = self._call(store)
         self.local.put(item, owner, ttl_s=self.ttl_s or None)
         return new
+
+    def _put_for(self, item: StoredMap, owner: str | None, ttl_ms: int) -> bool:
+        key, owners = self.PREFIX + item.map_id, self.OWNERS + item.map_id
+
+        def store():  # type: ignore[no-untyped-def]
+            pipe = self._redis.pipeline(transaction=True)
+            pipe.set(key, item.encode(), nx=True, px=ttl_ms)
+            pipe.pexpire(key, ttl_ms, gt=True)
+            if owner is not None:
+                pipe.sadd(owners, owner)
+                pipe.sadd(self.MAPS_OF + owner, item.map_id)
+                pipe.pexpire(self.MAPS_OF + owner, ttl_ms, gt=True)
+            pipe.pttl(key)
+            out = pipe.execute()
+            new = bool(out[0] or (owner is not None and out[2]))
+            pttl = out[-1]
+            if owner is not None:  # the owner set lives exactly as long as its map
+                (self._redis.pexpire(owners, pttl) if pttl > 0 else self._redis.persist(owners))
+            return new, pttl
+
+        new, pttl = self._call(store)
+        self.local.put(item, owner, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)
+        return new
+
+    def expires_in(self, map_id: str) -> float | None:
+        """Seconds until the map expires in Redis (None: no expiry; 0: not there)."""
+        pttl = self._call(self._redis.pttl, self.PREFIX + map_id)
+        if pttl == -1:
+            return None
+        return max(pttl, 0) / 1000
 
     def delete(self, map_id: str) -> bool:
         removed = self._call(self._redis.delete, self.PREFIX + map_id, self.OWNERS + map_id)

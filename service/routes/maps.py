@@ -1,15 +1,18 @@
-"""``/v1/maps``: upload (idempotent by content hash), metadata, occupancy image, delete."""
+"""``/v1/maps``: upload (idempotent by content hash), metadata, occupancy image, patches, delete."""
 
 from __future__ import annotations
 
 import asyncio
+import math
+from datetime import datetime, timedelta, timezone
 from typing import Annotated
 
+import orjson
 from fastapi import APIRouter, Depends, File, Form, Query, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
 from clients._png import encode_png
-from clients.models import ErrorResponse, MapInfo, MapList
+from clients.models import ErrorResponse, MapInfo, MapList, PatchRequest, PatchResponse
 
 from ..decoder import MapDecoder, decode_map
 from ..deps import AppState, Principal, State, get_map, map_not_found
@@ -176,6 +179,62 @@ async def get_cost_layer(request: Request, map_id: str, state: State, principal:
     if isinstance(item, ApiError):
         raise item
     return Response(item[1], media_type="image/png")
+
+
+def check_patch_request(body: PatchRequest, max_patches: int, max_ttl_s: float) -> None:
+    """The request's own bounds, before any work (the shapes are checked by the planner, in the worker)."""
+    ttl = body.ttl_s
+    if ttl is not None and not (math.isfinite(ttl) and 0 < ttl <= max_ttl_s):
+        raise ApiError(422, "validation_error", f"ttl_s={ttl!r} must be null (no expiry of its own) or seconds in "
+                       f"(0, {max_ttl_s:g}] (max_patch_ttl_s)", field="ttl_s", value=repr(ttl), limit=max_ttl_s)
+    if not body.patches:
+        raise ApiError(422, "validation_error", "patches is empty: give at least one patch", field="patches",
+                       value=0)
+    if len(body.patches) > max_patches:
+        raise ApiError(422, "validation_error", f"too many patches: {len(body.patches)} > max_patches="
+                       f"{max_patches} per request", field="patches", value=len(body.patches), limit=max_patches)
+
+
+def _expires_at(seconds: float | None) -> str | None:
+    if seconds is None:
+        return None
+    at = datetime.now(timezone.utc) + timedelta(seconds=seconds)
+    return at.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+@router.post("/{map_id}/patches", response_model=PatchResponse, status_code=201,
+             summary="A new map version with obstacle patches (blocked / free cells, rectangles, polygons)",
+             responses={404: {"model": ErrorResponse}, **_ERRORS})
+async def patch_map(map_id: str, body: PatchRequest, request: Request, state: State,
+                    principal: Principal) -> JSONResponse:
+    """Only an owner of the map may patch it (with API keys another tenant's id is 404, as everywhere). The
+    patches are applied by a worker (``planner.patch_grid``: the distance field and prepared maps the worker
+    holds are updated inside the changed window only), the new version is stored (with Redis: for every
+    replica) under its own content-addressed id, owned by the caller; the parent stays valid. ``ttl_s``: the
+    version expires after that many seconds (then 404 ``map_not_found``); null: it lives as any uploaded map.
+    A patch that is refused (422 naming the field) changes nothing."""
+    from .missions import run_op
+
+    s = state.settings
+    check_patch_request(body, s.max_patches, s.max_patch_ttl_s)
+    stored = await get_map(state, map_id, principal=principal)
+    kwargs = {"patches": [p.model_dump(exclude_none=True) for p in body.patches], "frame": body.frame,
+              "max_patches": s.max_patches, "max_cells": s.max_patch_cells}
+    raw = await run_op(state, request, principal, stored, "patch", kwargs)
+    head, _, encoded = raw.partition(b"\n")
+    child = StoredMap.decode(encoded)
+    store = state.store
+    if child.map_id != stored.map_id:
+        if store.remote:
+            await asyncio.to_thread(store.put, child, principal, body.ttl_s)
+        else:
+            store.put(child, principal, body.ttl_s)
+    expires = (await asyncio.to_thread(store.expires_in, child.map_id)) if store.remote else \
+        store.expires_in(child.map_id)
+    answer = PatchResponse(map_id=child.map_id, parent_map_id=stored.map_id, width=child.width,
+                           height=child.height, expires_at=_expires_at(expires),
+                           changed_cells=int(orjson.loads(head)["changed_cells"]))
+    return JSONResponse(answer.model_dump(), status_code=201, headers={"Location": f"/v1/maps/{child.map_id}"})
 
 
 @router.delete("/{map_id}", status_code=204, summary="Forget a map", response_class=Response,

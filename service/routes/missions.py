@@ -1,0 +1,249 @@
+"""Missions and live maps over HTTP (issue 13): ``POST /v1/plan/through_poses`` and ``POST /v1/paths/validate``.
+
+Through poses: the legs are ordinary plan jobs, planned from ``planner.missions.leg_requests`` (leg i from
+goal i-1 as given) and split over the idle workers like a batch, so they run in parallel when the pool has
+more than one worker. They are stitched here, on the JSON the workers encoded, exactly as
+``planner.missions.stitch_legs`` stitches ``PlanResult`` objects: a leg whose start is not where the
+previous leg ended (goal_tolerance moved that goal) is planned again from there, the legs after a failed
+one are dropped, and joint points appear once. This process imports no planner module (no numba, no
+OpenCV), so the few lines of that rule are repeated here; tests/service/test_missions.py holds the answer
+equal to ``planner.plan_through`` on the same map.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import orjson
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+
+from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
+
+from ..deps import AppState, Principal, State, get_map
+from ..errors import ApiError
+from ..protocol import Op
+from ..store import StoredMap
+
+router = APIRouter(tags=["missions"])
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorResponse} for code in (400, 404, 413, 415, 422, 500, 503, 504)}
+#: a leg's error that is the request's fault (a malformed or off-map point): raised even with
+#: allow_partial_planning (planner.missions._CALLER_ERRORS, in the service's codes)
+_CALLER_CODES = frozenset({"validation_error", "start_outside_map", "goal_outside_map"})
+#: the service's own failures (deadline, client gone, crash, bug): never a partial plan
+_SERVICE_CODES = frozenset({"timeout", "client_closed_request", "internal", "overloaded", "worker_crashed",
+                            "shutting_down", "store_unavailable"})
+
+
+@dataclass(frozen=True)
+class WorkerArguments:
+    """The keyword arguments of a worker op that is not a plan (patch, validate): what ``_run`` sends as the
+    task's options (it asks its options for ``planner_kwargs()``)."""
+
+    kwargs: dict[str, Any]
+
+    def planner_kwargs(self) -> dict[str, Any]:
+        return dict(self.kwargs)
+
+
+async def run_op(state: AppState, request: Request, principal: str, stored: StoredMap, op: Op,
+                 kwargs: dict[str, Any]) -> bytes:
+    """One patch or validation on a worker (its deadline, cancellation and errors as for a plan): its bytes."""
+    from .plan import _one, _run
+
+    _, body = _one(await _run(state, request, principal, stored, [(None, None)], WorkerArguments(kwargs), op=op))
+    return body
+
+
+# ------------------------------------------------------------------------------------- through poses
+def check_goals(goals: list[Any], limit: int) -> None:
+    if not goals:
+        raise ApiError(422, "validation_error", "goals is empty: give at least one goal pose", field="goals",
+                       value=0)
+    if len(goals) > limit:
+        raise ApiError(422, "validation_error", f"too many goals: {len(goals)} > max_goals={limit}", field="goals",
+                       value=len(goals), limit=limit)
+
+
+def leg_requests(start: Any, goals: list[Any]) -> list[tuple[Any, Any]]:
+    """``(start, goal)`` of every leg planned independently (planner.missions.leg_requests)."""
+    return list(zip([start, *goals[:-1]], goals))
+
+
+def next_start(answer: dict[str, Any], goal: list[float], frame: str) -> list[float]:
+    """Where the leg after ``answer`` starts: the cell it planned to (metres of its centre in the world
+    frame), with its goal's yaw if it had one (planner.missions._next_start)."""
+    if frame == "world":
+        point = [float(v) for v in answer["world"]["goal"]]
+    else:
+        point = [int(answer["goal"][0]), int(answer["goal"][1])]
+    return [*point, goal[2]] if len(goal) == 3 else point
+
+
+def leg_error(err: ApiError, i: int, goal: list[float]) -> ApiError:
+    """The leg's error naming the leg; its ``field`` the mission's (``goals[i]``), as planner.missions does."""
+    details = {**err.details, "leg": i}
+    names = {"goal": f"goals[{i}]", "start": "start" if i == 0 else f"goals[{i - 1}]"}
+    if details.get("field") in names:
+        details["field"] = names[details["field"]]
+    shown = repr([v if not float(v).is_integer() else int(v) for v in goal])
+    return ApiError(err.status, err.code, f"leg {i} (to goals[{i}] {shown}): {err.message}", headers=err.headers,
+                    **details)
+
+
+Outcome = dict[str, Any] | ApiError
+
+
+async def plan_legs(state: AppState, request: Request, principal: str, stored: StoredMap,
+                    body: ThroughPosesRequest) -> list[Outcome]:
+    """Every leg planned (in parallel over the idle workers), then the legs after a moved goal planned again
+    from where the previous one ended, and those after a failure dropped (planner.missions.stitch_legs)."""
+    from .plan import _run
+
+    async def plan(queries: list[tuple[Any, Any]]) -> list[Outcome]:
+        items = await _run(state, request, principal, stored, queries, body.options,
+                           grid_path=body.include_grid_path)
+        return [item if isinstance(item, ApiError) else orjson.loads(item[1]) for item in items]
+
+    goals = body.goals
+    outcomes = await plan(leg_requests(body.start, goals))
+    frame = body.options.frame or "pixel"
+    kept: list[Outcome] = []
+    for i, outcome in enumerate(outcomes):
+        if i > 0:
+            previous = kept[-1]
+            if isinstance(previous, ApiError):
+                break
+            if isinstance(outcome, ApiError) or outcome["start"] != previous["goal"]:
+                if previous["goal"] != previous["requested_goal"]:  # goal_tolerance moved the previous goal
+                    outcome = (await plan([(next_start(previous, goals[i - 1], frame), goals[i])]))[0]
+        kept.append(outcome)
+    return kept
+
+
+def _joint_turn_deg(a: list[float], b: list[float], c: list[float]) -> float:
+    u, v = (b[0] - a[0], b[1] - a[1]), (c[0] - b[0], c[1] - b[1])
+    if (u[0] == 0 and u[1] == 0) or (v[0] == 0 and v[1] == 0):
+        return 0.0
+    return abs(math.degrees(math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])))
+
+
+def _concat(parts: list[list[Any]]) -> list[Any]:
+    """Paths joined without the duplicated joint point (each later part's first point is the previous' last)."""
+    out: list[Any] = []
+    for i, part in enumerate(parts):
+        out.extend(part if i == 0 else part[1:])
+    return out
+
+
+def stitch(outcomes: list[Outcome], goals: list[list[float]], partial: bool) -> dict[str, Any]:
+    """The ThroughPosesResponse of the kept legs (see the module docstring); a failed leg raises its error
+    naming the leg, unless ``partial`` allows it (never leg 0, never a malformed point or a service error)."""
+    answers: list[dict[str, Any]] = []
+    last_reached = -1
+    for i, outcome in enumerate(outcomes):
+        if isinstance(outcome, ApiError):
+            if i == 0 or not partial or outcome.code in _CALLER_CODES | _SERVICE_CODES:
+                raise leg_error(outcome, i, goals[i]) from None
+            last_reached = i - 1
+            break
+        answers.append(outcome)
+    first, last = answers[0], answers[-1]
+    waypoints = _concat([a["waypoints"] for a in answers])
+    legs, index = [], 0
+    for i, a in enumerate(answers):
+        start_index = max(index - 1, 0) if i > 0 else 0
+        index += len(a["waypoints"]) - (1 if i > 0 else 0)
+        legs.append({"goal": [float(v) for v in goals[i]], "start_index": start_index, "end_index": index - 1,
+                     "path_length": a["path_length"], "run_time_ms": a["run_time_ms"]})
+    # the turns at the joints, which no leg saw (between the last distinct point before and first after)
+    joints = [_joint_turn_deg(_before(answers[i - 1]["waypoints"]), answers[i]["waypoints"][0],
+                              _after(answers[i]["waypoints"])) for i in range(1, len(answers))]
+    length = sum(a["path_length"] for a in answers)
+    timings: dict[str, float] = {}
+    for a in answers:
+        for k, v in a["timings"].items():
+            timings[k] = timings.get(k, 0.0) + v
+    clearances = [a["min_clearance"] for a in answers if a["min_clearance"] is not None]
+    out: dict[str, Any] = {
+        "map_id": first["map_id"], "start": first["start"], "goal": last["goal"], "waypoints": waypoints,
+        "headings": None if any(a.get("headings") is None for a in answers)
+        else _concat([a["headings"] for a in answers]),
+        "key_nodes": _concat([a["key_nodes"] for a in answers]),
+        "grid_path": None if first["grid_path"] is None else _concat([a["grid_path"] for a in answers]),
+        "path_length": length, "grid_path_length": sum(a["grid_path_length"] for a in answers),
+        "key_path_length": sum(a["key_path_length"] for a in answers),
+        "run_time_ms": sum(a["run_time_ms"] for a in answers), "timings": timings,
+        "expansions": sum(a["expansions"] for a in answers), "apf_fallbacks": sum(a["apf_fallbacks"] for a in answers),
+        "max_turn_deg": max([a["max_turn_deg"] for a in answers] + joints),
+        "min_clearance": min(clearances) if clearances else None,
+        "max_turn_per_px": max([a["max_turn_per_px"] or 0.0 for a in answers] + joints),
+        "path_cost": sum(a["path_cost"] for a in answers),
+        "mean_cost": sum(a["mean_cost"] * a["path_length"] for a in answers) / length if length > 0
+        else first["mean_cost"],
+        "max_cost": max(a["max_cost"] for a in answers),
+        "grid_path_cost": sum(a["grid_path_cost"] for a in answers),
+        "search_used": first["search_used"], "requested_goal": last["requested_goal"],
+        "goal_adjusted": any(a["goal_adjusted"] for a in answers),
+        "world": None if first["world"] is None else _stitch_world([a["world"] for a in answers]),
+        "cache": "hit" if all(a["cache"] == "hit" for a in answers) else "miss",
+        "legs": legs, "last_reached_index": last_reached,
+    }
+    return out
+
+
+def _before(points: list[list[float]]) -> list[float]:
+    """The last point before the path's end that differs from it (the end itself if none does)."""
+    end = points[-1]
+    return next((p for p in reversed(points) if p != end), end)
+
+
+def _after(points: list[list[float]]) -> list[float]:
+    start = points[0]
+    return next((p for p in points if p != start), start)
+
+
+def _stitch_world(worlds: list[dict[str, Any]]) -> dict[str, Any]:
+    return {"start": worlds[0]["start"], "goal": worlds[-1]["goal"],
+            "waypoints": _concat([w["waypoints"] for w in worlds]),
+            "key_nodes": _concat([w["key_nodes"] for w in worlds]),
+            "path_length": sum(w["path_length"] for w in worlds),
+            "grid_path_length": sum(w["grid_path_length"] for w in worlds),
+            "key_path_length": sum(w["key_path_length"] for w in worlds)}
+
+
+@router.post("/plan/through_poses", response_model=ThroughPosesResponse, responses=_ERRORS,
+             summary="Plan one path through ordered goal poses (Nav2 ComputePathThroughPoses)")
+async def plan_through_poses(body: ThroughPosesRequest, request: Request, state: State,
+                             principal: Principal) -> Response:
+    """Each leg starts where the previous ended (with the previous goal's yaw); the answer is one path
+    without duplicated joint points, with each leg's index range, length and time. The legs are planned on
+    the workers in parallel. A leg without a path is the usual error naming the leg (``leg`` in the details,
+    ``field`` the mission's), unless ``allow_partial_planning`` (never the first leg): then the legs planned
+    so far, and ``last_reached_index``."""
+    check_goals(body.goals, state.settings.max_goals)
+    stored = await get_map(state, body.map_id, principal=principal)
+    outcomes = await plan_legs(state, request, principal, stored, body)
+    answer = stitch(outcomes, body.goals, body.allow_partial_planning)
+    return Response(orjson.dumps(answer), media_type="application/json")
+
+
+# -------------------------------------------------------------------------------------------- validate
+@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS,
+             summary="Is a path still clear on a map (Nav2 IsPathValid)?")
+async def validate_path(body: ValidateRequest, request: Request, state: State, principal: Principal) -> Response:
+    """Every point and every segment between points is checked (the planner's line-of-sight rule), on the
+    map prepared for ``robot_radius`` in a worker. Index i in ``invalid_pose_indices``: point i or the
+    segment from i to i + 1 is invalid."""
+    limit = state.settings.max_validate_points
+    if len(body.path) > limit:
+        raise ApiError(422, "validation_error", f"path has {len(body.path)} points, more than "
+                       f"max_validate_points={limit}", field="path", value=len(body.path), limit=limit)
+    stored = await get_map(state, body.map_id, principal=principal)
+    kwargs = body.model_dump(exclude={"map_id", "path"})
+    return Response(await run_op(state, request, principal, stored, "validate",
+                                 {"points": body.path, **kwargs, "max_points": limit}),
+                    media_type="application/json")
