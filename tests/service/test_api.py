@@ -146,9 +146,10 @@ def test_validation_errors(client: TestClient, map_id: str) -> None:
     body = error(client.post("/v1/plan", json={"map_id": map_id, **PLAN, "options": {"step_size": -1}}), 422,
                  "validation_error")
     assert body["field"] == "step_size" and "-1" in body["message"]
-    body = error(client.post("/v1/plan", json={"map_id": map_id, "start": [1, 2, 3], "goal": [1, 1]}), 422,
+    # [x, y, yaw] is a pose (issue 13): four numbers are not
+    body = error(client.post("/v1/plan", json={"map_id": map_id, "start": [1, 2, 3, 4], "goal": [1, 1]}), 422,
                  "validation_error")
-    assert "start" in body["message"] and "[1, 2, 3]" in body["message"]
+    assert "start" in body["message"] and "[1, 2, 3, 4]" in body["message"]
     error(client.post("/v1/plan", json={"map_id": map_id, **PLAN, "options": {"heuristic": "x"}}), 422,
           "validation_error")
     error(client.post("/v1/plan", content=b"{not json", headers={"content-type": "application/json"}), 422,

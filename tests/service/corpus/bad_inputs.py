@@ -506,7 +506,7 @@ def request_cases(*, max_batch: int, max_json_bytes: int) -> list[Case]:
         Case("start-huge-int", "POST", p, 422, "validation_error", "start", _plan(start=[10**30, 1])),
         Case("start-non-integer", "POST", p, 422, "validation_error", "start", _plan(start=[1.5, 1])),
         Case("start-string", "POST", p, 422, "validation_error", "start", _plan(start=["a", 1])),
-        Case("start-three-numbers", "POST", p, 422, "validation_error", "start", _plan(start=[1, 2, 3])),
+        Case("start-four-numbers", "POST", p, 422, "validation_error", "start", _plan(start=[1, 2, 3, 4])),
         Case("start-negative", "POST", p, 422, "start_outside_map", "start", _plan(start=[-1, 5])),
         Case("goal-outside", "POST", p, 422, "goal_outside_map", "goal", _plan(goal=[100000, 5])),
         Case(
@@ -778,10 +778,82 @@ def mask_cases(*, max_map_pixels: int) -> list[Case]:
     ]
 
 
+def mission_cases() -> list[Case]:
+    """Bad poses, missions, patches and validations (issue 13), on the 64 x 64 wall map: each a 4xx naming the
+    field. The limits are the service's defaults (max_goals 64, max_patches 256, max_patch_ttl_s 7 days)."""
+    nan, inf = float("nan"), float("inf")
+    p, t, v, patches = "/v1/plan", "/v1/plan/through_poses", "/v1/paths/validate", "/v1/maps/{map_id}/patches"
+
+    def through(**over: Any) -> dict[str, Any]:
+        return {"json": {"map_id": "{map_id}", "start": [2, 30], "goals": [[60, 30]], **over}}
+
+    def patch(*items: Any, **over: Any) -> dict[str, Any]:
+        return {"json": {"patches": list(items), **over}}
+
+    def check(**over: Any) -> dict[str, Any]:
+        return {"json": {"map_id": "{map_id}", "path": [[2, 30], [10, 30]], **over}}
+
+    block = {"op": "block", "rect": [5, 5, 8, 8]}
+    return [
+        Case("yaw-nan", "POST", p, 422, "validation_error", "yaw", _plan(start=[2, 30, nan])),
+        Case("yaw-inf-goal", "POST", p, 422, "validation_error", "goal", _plan(goal=[60, 30, inf])),
+        Case("yaw-string", "POST", p, 422, "validation_error", "start", _plan(start=[2, 30, "north"])),
+        Case("batch-yaw-nan", "POST", "/v1/plan/batch", 422, "validation_error", "queries",
+             {"json": {"map_id": "{map_id}", "queries": [{"start": [2, 30, nan], "goal": [60, 30]}]}}),
+        Case("through-no-goals", "POST", t, 422, "validation_error", "goals", through(goals=[])),
+        Case("through-too-many-goals", "POST", t, 422, "validation_error", "max_goals",
+             through(goals=[[60, 30]] * 65)),
+        Case("through-goal-yaw-nan", "POST", t, 422, "validation_error", "goals", through(goals=[[60, 30, nan]])),
+        Case("through-goal-outside", "POST", t, 422, "goal_outside_map", "goals[1]",
+             through(goals=[[60, 30], [6000, 30]])),
+        Case("through-goal-outside-partial", "POST", t, 422, "goal_outside_map", "goals[1]",
+             through(goals=[[60, 30], [6000, 30]], allow_partial_planning=True)),
+        Case("through-goal-occupied", "POST", t, 422, "goal_occupied", "leg 1",
+             through(goals=[[60, 30], [32, 10]])),
+        Case("through-partial-not-bool", "POST", t, 422, "validation_error", "allow_partial_planning",
+             through(allow_partial_planning="maybe")),
+        Case("through-unknown-map", "POST", t, 404, "map_not_found", "map_id", through(map_id="nope")),
+        Case("patch-unknown-map", "POST", "/v1/maps/nope/patches", 404, "map_not_found", "map_id", patch(block)),
+        Case("patch-empty", "POST", patches, 422, "validation_error", "patches", patch()),
+        Case("patch-too-many", "POST", patches, 422, "validation_error", "max_patches", patch(*[block] * 257)),
+        Case("patch-ttl-negative", "POST", patches, 422, "validation_error", "ttl_s", patch(block, ttl_s=-1)),
+        Case("patch-ttl-zero", "POST", patches, 422, "validation_error", "ttl_s", patch(block, ttl_s=0)),
+        Case("patch-ttl-huge", "POST", patches, 422, "validation_error", "ttl_s", patch(block, ttl_s=1e12)),
+        Case("patch-ttl-nan", "POST", patches, 422, "validation_error", "ttl_s", patch(block, ttl_s=nan)),
+        Case("patch-bad-op", "POST", patches, 422, "validation_error", "op", patch({"op": "paint", "rect": [1, 1, 2, 2]})),
+        Case("patch-two-shapes", "POST", patches, 422, "validation_error", "patches[0]",
+             patch({"op": "block", "rect": [1, 1, 2, 2], "cells": [[1, 1]]})),
+        Case("patch-no-shape", "POST", patches, 422, "validation_error", "patches[0]", patch({"op": "block"})),
+        Case("patch-rect-outside", "POST", patches, 422, "validation_error", "patches[0].rect",
+             patch({"op": "block", "rect": [60, 60, 70, 70]})),
+        Case("patch-cell-outside", "POST", patches, 422, "validation_error", "patches[1].cells",
+             patch(block, {"op": "free", "cells": [[1, 1], [-1, 3]]})),
+        Case("patch-polygon-two-points", "POST", patches, 422, "validation_error", "patches[0].polygon",
+             patch({"op": "block", "polygon": [[1, 1], [5, 5]]})),
+        Case("patch-polygon-self-intersecting", "POST", patches, 422, "validation_error", "intersects itself",
+             patch({"op": "block", "polygon": [[1, 1], [5, 5], [5, 1], [1, 5]]})),
+        Case("patch-cost-on-binary-map", "POST", patches, 422, "validation_error", "patches[0].cost",
+             patch({"op": "free", "rect": [1, 1, 2, 2], "cost": 100})),
+        Case("patch-world-without-resolution", "POST", patches, 422, "validation_error", "frame",
+             patch(block, frame="world")),
+        Case("patch-rect-nan", "POST", patches, 422, "validation_error", "patches[0].rect",
+             patch({"op": "block", "rect": [1, 1, nan, 2]})),
+        Case("validate-unknown-map", "POST", v, 404, "map_not_found", "map_id", check(map_id="nope")),
+        Case("validate-empty-path", "POST", v, 422, "validation_error", "path", check(path=[])),
+        Case("validate-point-nan", "POST", v, 422, "validation_error", "path[1]", check(path=[[1, 1], [nan, 2]])),
+        Case("validate-three-numbers", "POST", v, 422, "validation_error", "path", check(path=[[1, 1, 1]])),
+        Case("validate-negative-radius", "POST", v, 422, "validation_error", "robot_radius", check(robot_radius=-1)),
+        Case("validate-max-cost", "POST", v, 422, "validation_error", "max_cost", check(max_cost=300)),
+        Case("validate-lookahead", "POST", v, 422, "validation_error", "max_lookahead_distance",
+             check(max_lookahead_distance=-0.5)),
+        Case("validate-bad-frame", "POST", v, 422, "validation_error", "frame", check(frame="map")),
+    ]
+
+
 def cases(*, max_map_pixels: int, max_batch: int, max_json_bytes: int) -> list[Case]:
     return upload_cases(max_map_pixels=max_map_pixels) + mask_cases(max_map_pixels=max_map_pixels) + request_cases(
         max_batch=max_batch, max_json_bytes=max_json_bytes
-    )
+    ) + mission_cases()
 
 
 def rss_kb(pid: int) -> int:
