@@ -187,7 +187,7 @@ def stitch(outcomes: list[Outcome], goals: list[list[float]], partial: bool) -> 
         "max_cost": max(a["max_cost"] for a in answers),
         "grid_path_cost": sum(a["grid_path_cost"] for a in answers),
         "search_used": first["search_used"], "requested_goal": last["requested_goal"],
-        "goal_adjusted": any(a["goal_adjusted"] for a in answers),
+        "goal_adjusted": last["goal_adjusted"],  # as requested_goal: the last leg's (each leg: its end cell)
         "world": None if first["world"] is None else _stitch_world([a["world"] for a in answers]),
         "cache": "hit" if all(a["cache"] == "hit" for a in answers) else "miss",
         "legs": legs, "last_reached_index": last_reached,
