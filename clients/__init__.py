@@ -51,11 +51,11 @@ from .errors import (
     UnsupportedMediaTypeError,
     WorkerCrashedError,
 )
-from .models import Health, MapInfo, PlanOptions, Readiness
-from .types import BatchResult, PlanResult
+from .models import Health, MapInfo, PatchResponse, PlanOptions, Readiness, ValidateResponse
+from .types import BatchResult, MissionResult, PlanResult
 
 __all__ = [
-    "Planner", "AsyncPlanner", "PlanResult", "BatchResult", "MapInfo", "Health", "Readiness", "PlanOptions",
+    "Planner", "AsyncPlanner", "PlanResult", "MissionResult", "BatchResult", "PatchResponse", "ValidateResponse", "MapInfo", "Health", "Readiness", "PlanOptions",
     "RetryPolicy", "DEFAULT_TIMEOUT", "DEFAULT_MAX_RETRIES", "encode_png", "decode_png", "__version__",
     "PlannerError", "APIConnectionError", "APITimeoutError", "APIStatusError", "BadRequestError", "InvalidMapError",
     "UnauthorizedError", "NotFoundError", "MapNotFoundError", "PayloadTooLargeError", "UnsupportedMediaTypeError",

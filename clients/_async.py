@@ -11,8 +11,8 @@ import httpx
 
 from ._base import DEFAULT_MAX_RETRIES, NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
 from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, MapNotFoundError
-from .models import Health, MapInfo, Readiness
-from .types import BatchResult, PlanResult
+from .models import Health, MapInfo, PatchResponse, Readiness, ValidateResponse
+from .types import BatchResult, MissionResult, PlanResult
 
 T = TypeVar("T")
 Point = Sequence[int]
@@ -135,6 +135,40 @@ class AsyncPlanner(BasePlanner):
         self._batch_call("0" * 32, pairs, options, include_grid_path)
         return await self._on_map(map, lambda map_id: self._batch_once(map_id, pairs, options, include_grid_path))
 
+    async def plan_through(self, map: MapArg, start: Point, goals: Iterable[Point], *,
+                           allow_partial_planning: bool = False, include_grid_path: bool = False,
+                           **options: Any) -> MissionResult:
+        """``POST /v1/plan/through_poses``: one path from ``start`` through ``goals`` in order (poses
+        ``(x, y)`` or ``(x, y, yaw)``), each leg from where the previous ended; the legs run on the server's
+        workers in parallel. A leg without a path raises its error (``details["leg"]``), unless
+        ``allow_partial_planning`` (never the first leg): then the legs planned so far and
+        ``last_reached_index``."""
+        goals = list(goals)
+        self._through_call("0" * 32, start, goals, options, allow_partial_planning, include_grid_path)
+        return await self._on_map(map, lambda map_id: self._through_once(map_id, start, goals, options,
+                                                                    allow_partial_planning, include_grid_path))
+
+    async def patch_map(self, map_id: str, patches: Iterable[dict[str, Any]], *, ttl_s: float | None = None,
+                        frame: str = "pixel") -> PatchResponse:
+        """``POST /v1/maps/{map_id}/patches``: a new map version with obstacle patches applied in order, e.g.
+        ``{"op": "block", "rect": [x0, y0, x1, y1]}``, ``{"op": "free", "cells": [[x, y], ...]}`` or
+        ``{"op": "block", "polygon": [[x, y], ...]}``; plan on the answer's ``map_id`` (the parent stays
+        valid). ``ttl_s``: the version expires after that many seconds (None: as any uploaded map)."""
+        call = self._patch_call(map_id, list(patches), ttl_s, frame)
+        return self._patch_info(call, await self._send(call))
+
+    async def validate_path(self, map_id: str, path: Any, *, robot_radius: float = 0.0, frame: str = "pixel",
+                            max_cost: int = 254, consider_unknown_as_obstacle: bool = False,
+                            stop_at_first_collision: bool = True,
+                            max_lookahead_distance: float = -1.0) -> ValidateResponse:
+        """``POST /v1/paths/validate`` (Nav2's IsPathValid): is ``path`` (``(N, 2)`` points) still clear on the
+        map? ``invalid_pose_indices``: i means point i or the segment from i to i + 1 is blocked."""
+        call = self._validate_call(map_id, path, {
+            "robot_radius": robot_radius, "frame": frame, "max_cost": max_cost,
+            "consider_unknown_as_obstacle": consider_unknown_as_obstacle,
+            "stop_at_first_collision": stop_at_first_collision, "max_lookahead_distance": max_lookahead_distance})
+        return self._validation(call, await self._send(call))
+
     async def render(self, map: MapArg, start: Point, goal: Point, *, scale: int | None = None,
                      **options: Any) -> bytes:
         """``GET /v1/plan/render``: the plan drawn on its map as PNG bytes (grid path, key nodes, smoothed
@@ -152,6 +186,11 @@ class AsyncPlanner(BasePlanner):
                           grid: bool) -> BatchResult:
         call = self._batch_call(map_id, pairs, options, grid)
         return self._batch_result(call, await self._send(call))
+
+    async def _through_once(self, map_id: str, start: Point, goals: list, options: dict[str, Any], partial: bool,
+                            grid: bool) -> MissionResult:
+        call = self._through_call(map_id, start, goals, options, partial, grid)
+        return self._mission_result(call, await self._send(call))
 
     async def _render_once(self, map_id: str, start: Point, goal: Point, options: dict[str, Any],
                            scale: int | None) -> bytes:

@@ -34,8 +34,20 @@ from .errors import (
     error_from_body,
     is_plan_timeout,
 )
-from .models import BatchResponse, Health, MapInfo, PlanOptions, PlanResponse, Readiness
-from .types import BatchResult, PlanResult
+from .models import (
+    BatchResponse,
+    Health,
+    MapInfo,
+    PatchRequest,
+    PatchResponse,
+    PlanOptions,
+    PlanResponse,
+    Readiness,
+    ThroughPosesResponse,
+    ValidateRequest,
+    ValidateResponse,
+)
+from .types import BatchResult, MissionResult, PlanResult
 
 # The one place for defaults. The read timeout is above the service's default deadline (30 s), so the
 # server's 504 arrives before the client gives up.
@@ -298,6 +310,39 @@ def point(value: Any, name: str, options: dict[str, Any] | None = None) -> list[
     return out
 
 
+def pose(value: Any, name: str, options: dict[str, Any] | None = None) -> list[Any]:
+    """A pose: ``(x, y)`` as :func:`point` checks it, or ``(x, y, yaw)`` with a finite yaw in radians (the
+    world convention: counter-clockwise from +x, y up)."""
+    try:
+        items = list(value)
+    except TypeError:
+        items = None
+    if items is None or len(items) != 3:
+        return point(value, name, options)
+    yaw = items[2]
+    ok = isinstance(yaw, (int, float, np.integer, np.floating)) and not isinstance(yaw, bool)
+    if not ok or not math.isfinite(float(yaw)):
+        raise InvalidRequestError(f"{name}: yaw must be a finite number of radians, got {yaw!r}",
+                                  details={"field": name, "value": repr(value)})
+    return [*point(items[:2], name, options), float(yaw)]
+
+
+def _model_args(model: Any, body: dict[str, Any], what: str) -> dict[str, Any]:
+    """``body`` checked against a wire model before sending: InvalidRequestError naming the field."""
+    try:
+        return model.model_validate(body).model_dump(exclude_none=True, mode="json")
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first.get("loc", ())) or what
+        raise InvalidRequestError(f"{what} {loc}: {first.get('msg')} (got {first.get('input')!r})",
+                                  details={"field": loc, "errors": exc.errors(include_url=False)}) from exc
+
+
+def _rows(value: Any) -> Any:
+    """A numpy array (a path, points) as nested lists, anything else as it is."""
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
 def plan_options(options: dict[str, Any]) -> dict[str, Any]:
     """Check the options against the wire model before sending (unknown names and wrong types)."""
     try:
@@ -404,7 +449,7 @@ class BasePlanner:
 
     @staticmethod
     def _plan_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], include_grid_path: bool) -> Call:
-        body = {"map_id": map_id, "start": point(start, "start", options), "goal": point(goal, "goal", options),
+        body = {"map_id": map_id, "start": pose(start, "start", options), "goal": pose(goal, "goal", options),
                 "options": plan_options(options)}
         if include_grid_path:
             body["include_grid_path"] = True
@@ -419,14 +464,48 @@ class BasePlanner:
             except (TypeError, ValueError):
                 raise InvalidRequestError(f"pairs[{i}] must be (start, goal), got {pair!r}",
                                           details={"field": f"pairs[{i}]"}) from None
-            queries.append({"start": point(start, f"pairs[{i}].start", options),
-                            "goal": point(goal, f"pairs[{i}].goal", options)})
+            queries.append({"start": pose(start, f"pairs[{i}].start", options),
+                            "goal": pose(goal, f"pairs[{i}].goal", options)})
         if not queries:
             raise InvalidRequestError("pairs is empty: give at least one (start, goal)", details={"field": "pairs"})
         body: dict[str, Any] = {"map_id": map_id, "queries": queries, "options": plan_options(options)}
         if include_grid_path:
             body["include_grid_path"] = True
         return Call("POST", "/v1/plan/batch", json=body)
+
+    @staticmethod
+    def _through_call(map_id: str, start: Any, goals: Any, options: dict[str, Any], allow_partial_planning: bool,
+                      include_grid_path: bool) -> Call:
+        goals = _rows(goals)
+        try:
+            goal_list = list(goals)
+        except TypeError:
+            raise InvalidRequestError(f"goals must be a list of poses, got {goals!r}",
+                                      details={"field": "goals"}) from None
+        if not goal_list:
+            raise InvalidRequestError("goals is empty: give at least one goal pose", details={"field": "goals"})
+        body: dict[str, Any] = {"map_id": map_id, "start": pose(start, "start", options),
+                                "goals": [pose(g, f"goals[{i}]", options) for i, g in enumerate(goal_list)],
+                                "options": plan_options(options)}
+        if allow_partial_planning:
+            body["allow_partial_planning"] = True
+        if include_grid_path:
+            body["include_grid_path"] = True
+        return Call("POST", "/v1/plan/through_poses", json=body)
+
+    @staticmethod
+    def _patch_call(map_id: str, patches: Any, ttl_s: float | None, frame: str) -> Call:
+        items = [{k: _rows(v) for k, v in p.items()} if isinstance(p, dict) else p for p in list(patches or [])]
+        body = _model_args(PatchRequest, {"patches": items, "ttl_s": ttl_s, "frame": frame}, "patch")
+        if not body["patches"]:
+            raise InvalidRequestError("patches is empty: give at least one patch", details={"field": "patches"})
+        body["ttl_s"] = ttl_s  # null is meaningful (no TTL of its own)
+        return Call("POST", f"/v1/maps/{map_id}/patches", json=body)
+
+    @staticmethod
+    def _validate_call(map_id: str, path: Any, checks: dict[str, Any]) -> Call:
+        body = _model_args(ValidateRequest, {"map_id": map_id, "path": _rows(path), **checks}, "validate")
+        return Call("POST", "/v1/paths/validate", json=body)
 
     @staticmethod
     def _render_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], scale: int | None) -> Call:
@@ -487,6 +566,16 @@ class BasePlanner:
     def _plan_result(self, call: Call, response: httpx.Response) -> PlanResult:
         return PlanResult.from_response(self._parse(call, response, PlanResponse),
                                         response.headers.get("x-request-id"))
+
+    def _mission_result(self, call: Call, response: httpx.Response) -> MissionResult:
+        return MissionResult.from_response(self._parse(call, response, ThroughPosesResponse),
+                                           response.headers.get("x-request-id"))
+
+    def _patch_info(self, call: Call, response: httpx.Response) -> PatchResponse:
+        return self._parse(call, response, PatchResponse)
+
+    def _validation(self, call: Call, response: httpx.Response) -> ValidateResponse:
+        return self._parse(call, response, ValidateResponse)
 
     def _batch_result(self, call: Call, response: httpx.Response) -> BatchResult:
         return BatchResult.from_response(self._parse(call, response, BatchResponse),

@@ -1,11 +1,14 @@
 """``fusion-planner client ...``: plan and upload from a shell, through the SDK.
 
-    fusion-planner client plan --url URL MAP --start X,Y --goal X,Y [--out overlay.png] [options]
+    fusion-planner client plan --url URL MAP --start X,Y[,YAW] --goal X,Y[,YAW] [--out overlay.png] [options]
+    fusion-planner client through --url URL MAP --start X,Y[,YAW] --goal X,Y[,YAW] --goal ... [options]
     fusion-planner client upload --url URL MAP [--mask MASK [--mask-yaml YAML]]
+    fusion-planner client patch --url URL MAP_ID --block X0,Y0,X1,Y1 [--free ...] [--patches JSON] [--ttl S]
+    fusion-planner client validate --url URL MAP_ID --path X,Y;X,Y;... [--robot-radius R] [--all]
 
 Also ``python -m clients.cli plan|upload ...``. ``MAP`` is a file (image or Moving AI ``.map``) or a map_id.
 Exit status: 0 done, 2 the server refused the request (4xx: the message says which field), 1 the server
-failed or could not be reached.
+failed or could not be reached; ``validate`` exits 3 when the path is invalid.
 """
 
 from __future__ import annotations
@@ -33,6 +36,45 @@ def parse_point(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected X,Y numbers, got {text!r}") from None
     return x, y
+
+
+def parse_pose(text: str) -> tuple[float, ...]:
+    """``X,Y`` or ``X,Y,YAW`` (yaw in radians, counter-clockwise from +x with y up)."""
+    try:
+        values = tuple(float(v) for v in text.replace(" ", "").split(","))
+    except ValueError:
+        values = ()
+    if len(values) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,YAW numbers, got {text!r}")
+    return values
+
+
+def parse_rect(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.replace(" ", "").split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"expected X0,Y0,X1,Y1 numbers, got {text!r}")
+    return values
+
+
+def parse_json_arg(text: str) -> Any:
+    """JSON, or ``@FILE`` holding it."""
+    if text.startswith("@"):
+        text = Path(text[1:]).read_text()
+    try:
+        return json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected JSON: {exc}") from None
+
+
+def parse_path(text: str) -> list[list[float]]:
+    """``X,Y;X,Y;...``, a JSON list of points, or ``@FILE`` holding one (or a plan's JSON: its waypoints)."""
+    if text.startswith("@") or text.strip().startswith(("[", "{")):
+        data = parse_json_arg(text)
+        return data["waypoints"] if isinstance(data, dict) else data
+    return [list(parse_point(p)) for p in text.split(";") if p.strip()]
 
 
 def parse_option(text: str) -> tuple[str, Any]:
@@ -80,6 +122,8 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-expansions", type=int, metavar="N")
     g.add_argument("--budget-s", dest="timeout_s", type=float, metavar="S", help="search wall-time budget")
     add_cost_arguments(g)
+    g.add_argument("--use-final-approach-orientation", type=_bool, nargs="?", const=True, metavar="BOOL",
+                   help="the last heading is the approach direction even when the goal has a yaw")
     g.add_argument("--option", "-o", dest="extra", type=parse_option, action="append", default=[],
                    metavar="KEY=VALUE", help="any other option, e.g. -o attractive_gain=2.0 (repeatable)")
 
@@ -109,7 +153,8 @@ def add_cost_arguments(g: Any) -> None:
 
 def options_from(args: argparse.Namespace) -> dict[str, Any]:
     opts = {k: getattr(args, k) for k in ("frame", "goal_tolerance", "heuristic", "search", "smoothing",
-                                          "robot_radius", "max_expansions", "timeout_s", *COST_OPTIONS)
+                                          "robot_radius", "max_expansions", "timeout_s", *COST_OPTIONS,
+                                          "use_final_approach_orientation")
             if getattr(args, k, None) is not None}
     opts.update(dict(getattr(args, "extra", []) or []))
     return opts
@@ -120,9 +165,10 @@ def _map_arg(text: str) -> str:
 
 
 def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``client plan`` and ``client upload`` to a parser's subcommands. Each sets ``func``:
+    """Add ``client plan``, ``through``, ``upload``, ``patch`` and ``validate`` to a parser's subcommands. Each sets ``func``:
     ``args.func(args)`` runs the command and returns the exit status."""
-    client = subparsers.add_parser("client", help="talk to a running service (plan, upload)",
+    client = subparsers.add_parser("client", help="talk to a running service (plan, through, upload, patch, "
+                                   "validate)",
                                    description="Talk to a running fusion-planner service.")
     sub = client.add_subparsers(dest="client_command", metavar="COMMAND", required=True)
 
@@ -130,8 +176,8 @@ def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.Argu
                           description="Plan one path; prints lengths and times, optionally writes the overlay.")
     plan.add_argument("map", type=_map_arg, metavar="MAP",
                       help="map file (PNG/JPEG/BMP/PGM/.map, or a ROS .yaml) or a map_id")
-    plan.add_argument("--start", type=parse_point, required=True, metavar="X,Y")
-    plan.add_argument("--goal", type=parse_point, required=True, metavar="X,Y")
+    plan.add_argument("--start", type=parse_pose, required=True, metavar="X,Y[,YAW]")
+    plan.add_argument("--goal", type=parse_pose, required=True, metavar="X,Y[,YAW]")
     plan.add_argument("--out", type=Path, metavar="PNG", help="also write the plan drawn on the map (PNG)")
     plan.add_argument("--json", action="store_true", help="print the server's answer as JSON")
     add_mask_arguments(plan)
@@ -146,6 +192,53 @@ def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.Argu
     add_mask_arguments(upload)
     add_connection_arguments(upload)
     upload.set_defaults(func=run_upload)
+
+    through = sub.add_parser("through", help="plan one path through several goal poses",
+                             description="Plan through poses (POST /v1/plan/through_poses): the legs run on the "
+                                         "server's workers in parallel; prints each leg.")
+    through.add_argument("map", type=_map_arg, metavar="MAP", help="map file or a map_id")
+    through.add_argument("--start", type=parse_pose, required=True, metavar="X,Y[,YAW]")
+    through.add_argument("--goal", dest="goals", type=parse_pose, action="append", required=True,
+                         metavar="X,Y[,YAW]", help="a goal pose (repeat, in order)")
+    through.add_argument("--allow-partial-planning", action="store_true",
+                         help="a later goal without a path answers the legs planned so far")
+    through.add_argument("--json", action="store_true", help="print the server's answer as JSON")
+    add_connection_arguments(through)
+    add_option_arguments(through)
+    through.set_defaults(func=run_through)
+
+    patch = sub.add_parser("patch", help="make a new map version with obstacle patches",
+                           description="POST /v1/maps/{map_id}/patches; prints the new map_id (the old one stays "
+                                       "valid).")
+    patch.add_argument("map", metavar="MAP_ID")
+    patch.add_argument("--block", type=parse_rect, action="append", default=[], metavar="X0,Y0,X1,Y1",
+                       help="block an inclusive rectangle of cells (repeatable)")
+    patch.add_argument("--free", type=parse_rect, action="append", default=[], metavar="X0,Y0,X1,Y1",
+                       help="free an inclusive rectangle of cells (repeatable)")
+    patch.add_argument("--patches", type=parse_json_arg, metavar="JSON",
+                       help='more patches as JSON (or @FILE), e.g. \'[{"op": "block", "polygon": [[1, 1], [9, 1], '
+                            '[5, 8]]}]\'; applied after --block/--free')
+    patch.add_argument("--frame", choices=["pixel", "world"], default="pixel")
+    patch.add_argument("--ttl", dest="ttl_s", type=float, metavar="S", help="the version expires after S seconds")
+    patch.add_argument("--json", action="store_true", help="print the answer as JSON")
+    add_connection_arguments(patch)
+    patch.set_defaults(func=run_patch)
+
+    validate = sub.add_parser("validate", help="is a path still clear on a map? (exit 3 when not)",
+                              description="POST /v1/paths/validate (Nav2's IsPathValid).")
+    validate.add_argument("map", metavar="MAP_ID")
+    validate.add_argument("--path", type=parse_path, required=True, metavar="POINTS",
+                          help="X,Y;X,Y;... or a JSON list of points, or @FILE (a plan's --json answer works too)")
+    validate.add_argument("--robot-radius", type=float, default=0.0, metavar="R")
+    validate.add_argument("--frame", choices=["pixel", "world"], default="pixel")
+    validate.add_argument("--max-cost", type=int, default=254, metavar="C")
+    validate.add_argument("--consider-unknown-as-obstacle", action="store_true")
+    validate.add_argument("--all", dest="stop_at_first_collision", action="store_false",
+                          help="report every invalid index (default: stop at the first)")
+    validate.add_argument("--max-lookahead-distance", type=float, default=-1.0, metavar="D")
+    validate.add_argument("--json", action="store_true", help="print the answer as JSON")
+    add_connection_arguments(validate)
+    validate.set_defaults(func=run_validate)
     return client
 
 
@@ -187,7 +280,7 @@ def run_plan(args: argparse.Namespace) -> int:
             result = planner.plan(map_ref, args.start, args.goal, **options)
             round_trip = (time.perf_counter() - t) * 1000.0
             if args.out:
-                args.out.write_bytes(planner.render(result.map_id, args.start, args.goal, **options))
+                args.out.write_bytes(planner.render(result.map_id, args.start[:2], args.goal[:2], **options))
     except PlannerError as exc:
         return _fail(exc)
     if args.json:
@@ -223,6 +316,64 @@ def run_upload(args: argparse.Namespace) -> int:
     res = f", {info.resolution} m/cell" if info.resolution else ""
     print(f"{info.width}x{info.height} cells, {info.free_fraction:.1%} free{res}", file=sys.stderr)
     return 0
+
+
+def run_through(args: argparse.Namespace) -> int:
+    options = options_from(args)
+    try:
+        with Planner(args.url, api_key=args.api_key, timeout=args.timeout) as planner:
+            result = planner.plan_through(args.map, args.start, args.goals,
+                                          allow_partial_planning=args.allow_partial_planning, **options)
+    except PlannerError as exc:
+        return _fail(exc)
+    if args.json:
+        print(result.response.model_dump_json() if result.response is not None else "{}")
+        return 0
+    print(f"map       {args.map} (map_id {result.map_id})")
+    print(f"mission   {len(result.legs)} legs, {result.path_length:.2f} cells, {len(result.waypoints)} waypoints, "
+          f"planning {result.run_time_ms:.2f} ms, cache {result.cache}")
+    for i, leg in enumerate(result.legs):
+        print(f"  leg {i} to {leg.goal}: waypoints {leg.start_index}..{leg.end_index}, {leg.path_length:.2f} "
+              f"cells, {leg.run_time_ms:.2f} ms")
+    if not result.complete:
+        print(f"partial   the last goal reached is goals[{result.last_reached_index}]")
+    return 0
+
+
+def run_patch(args: argparse.Namespace) -> int:
+    patches = [{"op": "block", "rect": r} for r in args.block] + [{"op": "free", "rect": r} for r in args.free]
+    if args.patches is not None:
+        patches += args.patches if isinstance(args.patches, list) else [args.patches]
+    try:
+        with Planner(args.url, api_key=args.api_key, timeout=args.timeout) as planner:
+            answer = planner.patch_map(args.map, patches, ttl_s=args.ttl_s, frame=args.frame)
+    except PlannerError as exc:
+        return _fail(exc)
+    if args.json:
+        print(answer.model_dump_json())
+        return 0
+    print(answer.map_id)
+    expiry = f", expires {answer.expires_at}" if answer.expires_at else ""
+    print(f"{answer.changed_cells} cells changed from {answer.parent_map_id}{expiry}", file=sys.stderr)
+    return 0
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    try:
+        with Planner(args.url, api_key=args.api_key, timeout=args.timeout) as planner:
+            answer = planner.validate_path(args.map, args.path, robot_radius=args.robot_radius, frame=args.frame,
+                                           max_cost=args.max_cost,
+                                           consider_unknown_as_obstacle=args.consider_unknown_as_obstacle,
+                                           stop_at_first_collision=args.stop_at_first_collision,
+                                           max_lookahead_distance=args.max_lookahead_distance)
+    except PlannerError as exc:
+        return _fail(exc)
+    if args.json:
+        print(answer.model_dump_json())
+    else:
+        print("valid" if answer.is_valid else f"invalid at {answer.invalid_pose_indices} (point i or the segment "
+              f"from i to i + 1)")
+    return 0 if answer.is_valid else 3
 
 
 def main(argv: list[str] | None = None) -> int:

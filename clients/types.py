@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import PlannerError, error_from_body
-from .models import BatchResponse, MapInfo, PlanResponse
+from .models import BatchResponse, LegInfo, MapInfo, PlanResponse, ThroughPosesResponse
 
-__all__ = ["PlanResult", "BatchResult", "MapInfo"]
+__all__ = ["PlanResult", "MissionResult", "BatchResult", "MapInfo"]
 
 
 def _points(rows: list | None, dtype: type) -> np.ndarray:
@@ -31,7 +31,8 @@ class PlanResult:
     ``max_cost`` (Nav2 cell costs 0-254 along it) and ``grid_path_cost`` (the search's optimum) describe the
     path on the costmap; ``search_used`` names the search that served it (``jps+`` when the map's jump tables
     were ready); ``min_clearance`` is the smallest distance from the whole polyline to an obstacle.
-    ``response`` is the wire model as received.
+    ``headings``: ``(N,)`` float64, one yaw per waypoint (radians, counter-clockwise from +x with y up: the
+    path's tangent; the last is the goal's yaw when one was given). ``response`` is the wire model as received.
     """
 
     map_id: str
@@ -61,10 +62,16 @@ class PlanResult:
     search_used: str | None = None
     request_id: str | None = None
     response: PlanResponse | None = field(default=None, repr=False, compare=False)
+    headings: np.ndarray | None = None
 
     @classmethod
     def from_response(cls, resp: PlanResponse, request_id: str | None = None) -> PlanResult:
-        return cls(
+        return cls(**cls._fields(resp, request_id))
+
+    @staticmethod
+    def _fields(resp: PlanResponse, request_id: str | None) -> dict:
+        return dict(
+            headings=None if resp.headings is None else np.asarray(resp.headings, dtype=np.float64),
             map_id=resp.map_id, start=tuple(resp.start), goal=tuple(resp.goal),
             waypoints=_points(resp.waypoints, np.float64), key_nodes=_points(resp.key_nodes, np.int64),
             grid_path=None if resp.grid_path is None else _points(resp.grid_path, np.int64),
@@ -78,6 +85,32 @@ class PlanResult:
             path_cost=resp.path_cost, mean_cost=resp.mean_cost, max_cost=resp.max_cost,
             grid_path_cost=resp.grid_path_cost, search_used=resp.search_used, request_id=request_id,
             response=resp)
+
+
+@dataclass(frozen=True)
+class MissionResult(PlanResult):
+    """The answer of ``plan_through``: the whole path through the goals as one :class:`PlanResult` (no
+    duplicated joint points; ``headings`` one yaw per waypoint), with ``legs`` (each goal as given, its
+    inclusive ``start_index`` / ``end_index`` in ``waypoints``, its length and planning time) and
+    ``last_reached_index`` (-1 when every goal was reached, else the last goal reached under
+    ``allow_partial_planning``)."""
+
+    legs: list[LegInfo] = field(default_factory=list)
+    last_reached_index: int = -1
+
+    @classmethod
+    def from_response(cls, resp: ThroughPosesResponse, request_id: str | None = None) -> MissionResult:
+        return cls(**cls._fields(resp, request_id), legs=list(resp.legs), last_reached_index=resp.last_reached_index)
+
+    @property
+    def complete(self) -> bool:
+        """Every goal was reached."""
+        return self.last_reached_index == -1
+
+    def leg_waypoints(self, i: int) -> np.ndarray:
+        """Leg ``i``'s waypoints (its range, both ends included)."""
+        leg = self.legs[i]
+        return self.waypoints[leg.start_index:leg.end_index + 1]
 
 
 BatchItemResult = PlanResult | PlannerError

@@ -65,13 +65,31 @@ def _add_plan_arguments(p: argparse.ArgumentParser) -> None:
     add_plan_arguments(p)
 
 
+def _library_command(name: str) -> tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]:
+    """``planner.cli``'s ``add_<name>_arguments`` and ``run_<name>``, imported when used."""
+    def add(p: argparse.ArgumentParser) -> None:
+        import planner.cli
+
+        getattr(planner.cli, f"add_{name}_arguments")(p)
+
+    def run(args: argparse.Namespace) -> int:
+        import planner.cli
+
+        return int(getattr(planner.cli, f"run_{name}")(args))
+
+    return add, run
+
+
 Subcommand = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 
 def _subcommands() -> list[Subcommand]:
     commands: list[Subcommand] = [
         ("serve", "run the HTTP planning service", _add_serve_arguments, _run_serve),
-        ("plan", "plan once on a map file", _add_plan_arguments, _run_plan),
+        ("plan", "plan once on a map file (--then: through more goal poses)", _add_plan_arguments, _run_plan),
+        ("patch", "write a map file with obstacle patches applied", *_library_command("patch")),
+        ("validate", "check a path on a map file (optionally patched): exit 0 valid, 3 invalid",
+         *_library_command("validate")),
     ]
     return commands
 
