@@ -84,7 +84,9 @@ def test_options_checked_before_sending(client: SyncOrAsync, fake: FakeServer) -
     with pytest.raises(E.InvalidRequestError, match="start"):
         client.plan(MAP_ID, (1.5, 2), (3, 4))
     with pytest.raises(E.InvalidRequestError, match="goal"):
-        client.plan(MAP_ID, (1, 2), (3, 4, 5))
+        client.plan(MAP_ID, (1, 2), (3, 4, 5, 6))  # (x, y, yaw) is a pose (issue 13); four numbers are not
+    with pytest.raises(E.InvalidRequestError, match="goal: yaw"):
+        client.plan(MAP_ID, (1, 2), (3, 4, float("inf")))
     assert fake.calls == []
 
 
