@@ -365,3 +365,23 @@ def test_validate_in_the_world_frame(server: httpx.Client, tmp_path) -> None:
     body = ok(server.post("/v1/paths/validate", json={"map_id": info["map_id"], "path": world, "frame": "world"}))
     assert body == {"is_valid": False, "invalid_pose_indices": [0]}
     assert json.dumps(body)  # plain JSON
+    # a mission in metres, a goal moved by goal_tolerance (0.3 m) in the middle: the library's answer
+    start, goals = [1.25, 5.05, 0.0], [[4.2, 5.05], [7.05, 5.05, 1.0]]
+    options = {"frame": "world", "goal_tolerance": 0.3}
+    mission = ok(server.post("/v1/plan/through_poses", json={"map_id": info["map_id"], "start": start,
+                                                              "goals": goals, "options": options}))
+    ref = planner.plan_through(grid, start, goals, **options)
+    assert np.allclose(mission["waypoints"], ref.waypoints, atol=1e-3)
+    assert np.allclose(mission["world"]["waypoints"], ref.waypoints_world, atol=1e-4)
+    assert [(leg["start_index"], leg["end_index"]) for leg in mission["legs"]] == \
+        [(leg.start_index, leg.end_index) for leg in ref.legs]
+
+
+def test_through_poses_joins_the_grid_paths(server: httpx.Client, map_id: str) -> None:
+    goals = [[20, 10], [60, 30]]
+    body = ok(server.post("/v1/plan/through_poses", json={"map_id": map_id, "start": [2, 30], "goals": goals,
+                                                           "include_grid_path": True}))
+    ref = planner.plan_through(GRID, [2, 30], goals)
+    joined = np.concatenate([r.grid_path if i == 0 else r.grid_path[1:] for i, r in enumerate(ref.results)])
+    assert np.array_equal(body["grid_path"], joined)
+    assert body["grid_path_length"] == pytest.approx(sum(r.grid_path_length for r in ref.results))
