@@ -6,7 +6,6 @@ use it without numpy, numba or OpenCV. Points are ``[x, y]`` = [column, row], or
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
@@ -23,12 +22,16 @@ Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
 COORDINATE_BOUND = 1e9
 
 
+def _finite(v: float) -> bool:
+    return abs(v) < float("inf")  # False for NaN too (this module imports only pydantic and typing)
+
+
 def _check_pose(pose: list[float]) -> list[float]:
     """``[x, y]`` finite within the coordinate bound, and ``yaw`` (if given) a finite number of radians."""
     for name, v in zip(("x", "y"), pose):
-        if not (math.isfinite(v) and abs(v) <= COORDINATE_BOUND):
+        if not (_finite(v) and abs(v) <= COORDINATE_BOUND):
             raise ValueError(f"{name} must be a finite number within +-1e9, got {v!r}")
-    if len(pose) == 3 and not math.isfinite(pose[2]):
+    if len(pose) == 3 and not _finite(pose[2]):
         raise ValueError(f"yaw must be a finite number of radians, got {pose[2]!r}")
     return pose
 
