@@ -55,7 +55,8 @@ from .models import Health, MapInfo, PatchResponse, PlanOptions, Readiness, Vali
 from .types import BatchResult, MissionResult, PlanResult
 
 __all__ = [
-    "Planner", "AsyncPlanner", "PlanResult", "MissionResult", "BatchResult", "PatchResponse", "ValidateResponse", "MapInfo", "Health", "Readiness", "PlanOptions",
+    "Planner", "AsyncPlanner", "PlanResult", "MissionResult", "BatchResult", "PatchResponse",
+    "ValidateResponse", "MapInfo", "Health", "Readiness", "PlanOptions",
     "RetryPolicy", "DEFAULT_TIMEOUT", "DEFAULT_MAX_RETRIES", "encode_png", "decode_png", "__version__",
     "PlannerError", "APIConnectionError", "APITimeoutError", "APIStatusError", "BadRequestError", "InvalidMapError",
     "UnauthorizedError", "NotFoundError", "MapNotFoundError", "PayloadTooLargeError", "UnsupportedMediaTypeError",

@@ -165,8 +165,8 @@ def _map_arg(text: str) -> str:
 
 
 def add_client_commands(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``client plan``, ``through``, ``upload``, ``patch`` and ``validate`` to a parser's subcommands. Each sets ``func``:
-    ``args.func(args)`` runs the command and returns the exit status."""
+    """Add ``client plan``, ``through``, ``upload``, ``patch`` and ``validate`` to a parser's subcommands.
+    Each sets ``func``: ``args.func(args)`` runs the command and returns the exit status."""
     client = subparsers.add_parser("client", help="talk to a running service (plan, through, upload, patch, "
                                    "validate)",
                                    description="Talk to a running fusion-planner service.")

@@ -65,7 +65,10 @@ def _add_plan_arguments(p: argparse.ArgumentParser) -> None:
     add_plan_arguments(p)
 
 
-def _library_command(name: str) -> tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]:
+LibraryCommand = tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
+
+
+def _library_command(name: str) -> LibraryCommand:
     """``planner.cli``'s ``add_<name>_arguments`` and ``run_<name>``, imported when used."""
     def add(p: argparse.ArgumentParser) -> None:
         import planner.cli
