@@ -1,10 +1,17 @@
 // The fusion-planner page: plain JavaScript, no framework, no build step. It uses the public API only.
 // Points are [x, y] = [column, row] of the map image; cell (x, y) is centred at point (x, y), so it covers
 // [x - 0.5, x + 0.5] and is drawn at canvas pixels [x * scale, (x + 1) * scale).
+// A yaw is in radians, world convention (counter-clockwise from +x, y up): on the map image, whose y points
+// down, yaw t points along pixel direction (cos(t - o), -sin(t - o)) with o the map origin's yaw.
 "use strict";
 
 (function () {
-  const COLORS = { grid: "#3ca0e6", key: "#f07828", smooth: "#14aa3c", start: "#7b2fd0", goal: "#d62839" };
+  const COLORS = {
+    grid: "#3ca0e6", key: "#f07828", smooth: "#14aa3c", start: "#7b2fd0", goal: "#d62839",
+    legOdd: "#006d77", stop: "#24303f", oldPath: "#8a93a3", invalid: "#e000d0",
+  };
+  // legs of a path through stops alternate these colours (leg 0 is the single-plan green)
+  const LEG_COLORS = [COLORS.smooth, COLORS.legOdd];
   const TIMING_ORDER = ["field", "astar", "keynodes", "smoothing", "total"];
 
   const $ = (id) => document.getElementById(id);
@@ -13,7 +20,10 @@
     mapInfo: $("map-info"), startX: $("start-x"), startY: $("start-y"), goalX: $("goal-x"), goalY: $("goal-y"),
     clear: $("clear-points"), plan: $("plan"), status: $("status"), error: $("error"), canvas: $("map"),
     box: $("canvas-box"), cursor: $("cursor"), resultEmpty: $("result-empty"), resultBody: $("result-body"),
-    timings: $("timings"), showCosts: $("show-costs"),
+    timings: $("timings"), showCosts: $("show-costs"), goalYaw: $("goal-yaw"), stops: $("stops"),
+    stopsCount: $("stops-count"), clearStops: $("clear-stops"), allowPartial: $("allow-partial"),
+    patchOp: $("patch-op"), patchTtl: $("patch-ttl"), patchInfo: $("patch-info"), patchBack: $("patch-back"),
+    validation: $("validation"), legs: $("legs"), legsTable: $("legs-table"),
   };
   const ctx = els.canvas.getContext("2d");
 
@@ -28,7 +38,16 @@
     examples: [],
     costs: null,      // {key, image}: the cost layer (GET v1/maps/{id}/costs.png) for the preparing options
     costSeq: 0,
+    stops: [],        // [[x, y], ...]: the goals between start and goal, in order
+    corner: null,     // [x, y]: the first corner of the patch rectangle being drawn (mouse down or Enter)
+    dragTo: null,     // [x, y]: the corner under the pointer while dragging
+    history: [],      // [{info, image, free}]: the maps before each patch (the old ids stay valid)
+    patch: null,      // the last patch's answer {map_id, parent_map_id, width, height, expires_at}
+    validation: null, // {map_id, path, is_valid, invalid_pose_indices}: the previous path checked on a new map
+    busy: false,      // a patch, validation and replan are in flight
   };
+  // read-only view for debugging and the browser tests (the page never reads it back)
+  window.fusionPage = { state };
 
   // ---- API -----------------------------------------------------------------------------------------
 
@@ -162,6 +181,7 @@
       await useMap(blob, fileName, seq);
       if (seq !== state.loadSeq) return;
       setPoints(entry.start, entry.goal);
+      setStops([]);
       setStatus("Loaded " + entry.name + ": press Plan, or click new points.", "ready");
     } catch (err) {
       if (seq === state.loadSeq) showError(err);
@@ -178,6 +198,7 @@
       await useMap(file, file.name, seq);
       if (seq !== state.loadSeq) return;
       setPoints(null, null);
+      setStops([]);
       setStatus("Uploaded " + file.name + ": click a start and a goal.", "ready");
     } catch (err) {
       if (seq === state.loadSeq) showError(err);
@@ -189,18 +210,37 @@
     const form = new FormData();
     form.append("file", blob, fileName);
     const info = await (await request("v1/maps", { method: "POST", body: form })).json();
+    const map = await fetchMap(info);
+    if (seq !== state.loadSeq) return;
+    state.result = null;
+    state.validation = null;
+    state.history = [];
+    state.patch = null;
+    state.corner = state.dragTo = null;
+    showResult(null);
+    showValidation();
+    showMap(map);
+  }
+
+  // The occupancy of a map as the service sees it (GET v1/maps/{id}/image), ready to draw.
+  async function fetchMap(info) {
     const png = await (await request("v1/maps/" + encodeURIComponent(info.map_id) + "/image")).blob();
     const image = await decodeImage(png);
-    if (seq !== state.loadSeq) return;
-    state.map = { info, image, free: occupancy(image, info.width, info.height) };
-    state.result = null;
+    return { info, image, free: occupancy(image, info.width, info.height) };
+  }
+
+  function showMap(map) {
+    const info = map.info;
+    state.map = map;
     state.costs = null;
-    showResult(null);
     els.mapInfo.textContent = info.width + " × " + info.height + " cells, " +
       (100 * info.free_fraction).toFixed(1) + "% free" +
       (info.resolution ? ", " + info.resolution + " m/cell" : "") + " · map_id " + info.map_id.slice(0, 12) + "…";
+    els.mapInfo.dataset.mapId = info.map_id;
+    els.mapInfo.title = info.map_id;
     for (const el of [els.startX, els.goalX]) el.max = String(info.width - 1);
     for (const el of [els.startY, els.goalY]) el.max = String(info.height - 1);
+    showPatchInfo();
     fit();
     if (els.showCosts.checked) updateCosts();
   }
@@ -296,8 +336,12 @@
     }
   }
 
+  function markerRadius() {
+    return Math.max(7, Math.min(12, state.scale * 1.5));
+  }
+
   function marker(p, color, letter) {
-    const r = Math.max(7, Math.min(12, state.scale * 1.5));
+    const r = markerRadius();
     dot(p, r, color, "#ffffff");
     const [cx, cy] = toCanvas(p);
     ctx.fillStyle = "#ffffff";
@@ -315,16 +359,25 @@
     ctx.drawImage(state.map.image, 0, 0, canvas.width, canvas.height);
     if (state.costs && els.showCosts.checked) ctx.drawImage(state.costs.image, 0, 0, canvas.width, canvas.height);
     const s = state.scale;
+    if (state.validation) drawValidation(state.validation);
     const r = state.result;
     if (r) {
-      polyline(r.grid_path, COLORS.grid, Math.max(2, s * 0.6));
-      polyline(r.key_nodes, COLORS.key, Math.max(1.5, s * 0.35));
-      const nodeR = Math.max(3, Math.min(6, s));
-      for (const k of r.key_nodes) dot(k, nodeR, COLORS.key, null);
-      polyline(r.waypoints, COLORS.smooth, Math.max(2.5, s * 0.5));
+      if (r.grid_path) polyline(r.grid_path, COLORS.grid, Math.max(2, s * 0.6));
+      if (r.key_nodes) {
+        polyline(r.key_nodes, COLORS.key, Math.max(1.5, s * 0.35));
+        const nodeR = Math.max(3, Math.min(6, s));
+        for (const k of r.key_nodes) dot(k, nodeR, COLORS.key, null);
+      }
+      drawWaypoints(r, Math.max(2.5, s * 0.5));
     }
+    state.stops.forEach((p, i) => marker(p, COLORS.stop, String(i + 1)));
     if (state.start) marker(state.start, COLORS.start, "S");
-    if (state.goal) marker(state.goal, COLORS.goal, "G");
+    if (state.goal) {
+      const yaw = goalYaw();
+      if (typeof yaw === "number") headingArrow(state.goal, yaw, COLORS.goal);
+      marker(state.goal, COLORS.goal, "G");
+    }
+    if (state.corner) drawPatchRect(state.corner, state.dragTo || state.cursor || state.corner);
     if (state.cursor && document.activeElement === canvas) {
       const [cx, cy] = toCanvas(state.cursor);
       const half = Math.max(4, s / 2);
@@ -332,6 +385,74 @@
       ctx.strokeStyle = "#1a5fd0";
       ctx.strokeRect(cx - half, cy - half, 2 * half, 2 * half);
     }
+  }
+
+  // The answer's path: one colour for a single plan, alternating colours per leg through stops.
+  function drawWaypoints(r, width) {
+    if (!r.legs || r.legs.length < 2) {
+      polyline(r.waypoints, COLORS.smooth, width);
+      return;
+    }
+    r.legs.forEach((leg, i) => {
+      polyline(r.waypoints.slice(leg.start_index, leg.end_index + 1), LEG_COLORS[i % LEG_COLORS.length], width);
+    });
+  }
+
+  // The path before the last patch, dashed grey, and its invalid segments on the new map (index i: point i
+  // and the segment from i to i + 1) in magenta over it.
+  function drawValidation(v) {
+    const s = state.scale;
+    ctx.save();
+    ctx.setLineDash([Math.max(4, s * 1.5), Math.max(3, s)]);
+    polyline(v.path, COLORS.oldPath, Math.max(2, s * 0.4));
+    ctx.restore();
+    for (const i of v.invalid_pose_indices) {
+      if (i + 1 < v.path.length) polyline([v.path[i], v.path[i + 1]], COLORS.invalid, Math.max(4, s * 0.9));
+      else dot(v.path[i], Math.max(3, s * 0.6), COLORS.invalid, null);
+    }
+  }
+
+  // The goal's heading: an arrow from the goal along its yaw, in the map image's frame (y down).
+  function headingArrow(p, yaw, color) {
+    const origin = state.map.info.origin;
+    const t = yaw - (origin && origin.length > 2 ? origin[2] : 0);
+    const [dx, dy] = [Math.cos(t), -Math.sin(t)];
+    const len = markerRadius() * 2.6;
+    const [cx, cy] = toCanvas(p);
+    const [tx, ty] = [cx + dx * len, cy + dy * len];
+    ctx.beginPath();
+    ctx.moveTo(cx, cy);
+    ctx.lineTo(tx, ty);
+    ctx.strokeStyle = color;
+    ctx.lineWidth = 3;
+    ctx.lineCap = "round";
+    ctx.stroke();
+    const head = 7;
+    ctx.beginPath();
+    ctx.moveTo(tx, ty);
+    ctx.lineTo(tx - head * (dx - 0.6 * dy), ty - head * (dy + 0.6 * dx));
+    ctx.lineTo(tx - head * (dx + 0.6 * dy), ty - head * (dy - 0.6 * dx));
+    ctx.closePath();
+    ctx.fillStyle = color;
+    ctx.fill();
+  }
+
+  // the inclusive cell rectangle [x0, y0, x1, y1] spanned by two corner cells
+  function rectOf(a, b) {
+    return [Math.min(a[0], b[0]), Math.min(a[1], b[1]), Math.max(a[0], b[0]), Math.max(a[1], b[1])];
+  }
+
+  function drawPatchRect(a, b) {
+    const [x0, y0, x1, y1] = rectOf(a, b);
+    const s = state.scale;
+    ctx.fillStyle = els.patchOp.value === "free" ? "rgba(255, 255, 255, 0.55)" : "rgba(0, 0, 0, 0.35)";
+    ctx.fillRect(x0 * s, y0 * s, (x1 - x0 + 1) * s, (y1 - y0 + 1) * s);
+    ctx.save();
+    ctx.setLineDash([5, 4]);
+    ctx.lineWidth = 2;
+    ctx.strokeStyle = COLORS.invalid;
+    ctx.strokeRect(x0 * s, y0 * s, (x1 - x0 + 1) * s, (y1 - y0 + 1) * s);
+    ctx.restore();
   }
 
   // ---- start and goal ------------------------------------------------------------------------------
@@ -346,18 +467,36 @@
     draw();
   }
 
+  function clickMode() {
+    const checked = document.querySelector('input[name="click-mode"]:checked');
+    return checked ? checked.value : "points";
+  }
+
   function onCanvasClick(event) {
-    if (!state.map) return;
+    if (!state.map || clickMode() === "patch") return;  // a patch is drawn by mouse down, drag, mouse up
     const cell = cellAt(event);
     if (state.cursor) state.cursor = cell.slice();
     choose(cell);
   }
 
+  // What a click (or Enter on the focused map) at a cell does, by the click mode.
   function choose(cell) {
+    const mode = clickMode();
+    if (mode === "stop") {
+      addStop(cell);
+      return;
+    }
+    if (mode === "patch") {
+      patchCorner(cell);
+      return;
+    }
     clearError();
     if (!state.start || state.goal) {
       state.result = null;
+      state.validation = null;
       showResult(null);
+      showValidation();
+      setStops([]);
       setPoints(cell, null);
       setStatus("Start " + fmtPoint(cell) + ": now click the goal.", "ready");
     } else {
@@ -368,7 +507,197 @@
 
   function onCanvasMove(event) {
     if (!state.map) return;
-    showCursor(cellAt(event));
+    const cell = cellAt(event);
+    showCursor(cell);
+    if (state.corner && state.dragTo) {
+      state.dragTo = cell;
+      draw();
+    }
+  }
+
+  // ---- stops ---------------------------------------------------------------------------------------
+
+  function addStop(cell) {
+    clearError();
+    setStops(state.stops.concat([cell.slice()]));
+    setStatus("Stop " + state.stops.length + " at " + fmtPoint(cell) + (state.start && state.goal
+      ? ": press Plan to plan through the stops." : ": set a start and a goal too."), "ready");
+  }
+
+  function setStops(stops) {
+    state.stops = stops;
+    els.stopsCount.textContent = String(stops.length);
+    els.stops.replaceChildren(...stops.map((p, i) => {
+      const li = document.createElement("li");
+      li.dataset.stop = String(i);
+      li.append(document.createTextNode(fmtPoint(p)));
+      const remove = document.createElement("button");
+      remove.type = "button";
+      remove.textContent = "Remove";
+      remove.setAttribute("aria-label", "Remove stop " + (i + 1) + " " + fmtPoint(p));
+      remove.addEventListener("click", () => {
+        setStops(state.stops.filter((_, j) => j !== i));
+        setStatus("Removed stop " + (i + 1) + ".", "ready");
+      });
+      li.append(remove);
+      return li;
+    }));
+    els.clearStops.disabled = stops.length === 0;
+    draw();
+  }
+
+  // ---- patches -------------------------------------------------------------------------------------
+
+  function onCanvasDown(event) {
+    if (!state.map || clickMode() !== "patch" || event.button !== 0 || state.busy) return;
+    event.preventDefault();
+    state.corner = cellAt(event);
+    state.dragTo = state.corner.slice();
+    draw();
+  }
+
+  function onCanvasUp(event) {
+    if (!state.corner || !state.dragTo) return;
+    const a = state.corner;
+    const b = state.map ? cellAt(event) : state.dragTo;
+    state.corner = state.dragTo = null;
+    applyPatch(rectOf(a, b));
+  }
+
+  // Keyboard: the first Enter sets a corner, the second the opposite one and sends the patch.
+  function patchCorner(cell) {
+    if (state.busy) return;
+    if (!state.corner) {
+      state.corner = cell.slice();
+      setStatus("Patch corner " + fmtPoint(cell) + ": move to the opposite corner and press Enter.", "ready");
+      draw();
+      return;
+    }
+    const a = state.corner;
+    state.corner = null;
+    applyPatch(rectOf(a, cell));
+  }
+
+  function ttlSeconds() {
+    const el = els.patchTtl;
+    if (el.validity && el.validity.badInput) {
+      throw new ApiProblem(labelOf(el) + ": not a number; correct it or leave it empty (never lapses).",
+                           "invalid_input");
+    }
+    return el.value === "" ? null : Number(el.value);
+  }
+
+  // POST v1/maps/{id}/patches with one rectangle; then switch to the new version, check the current path
+  // on it (POST v1/paths/validate) and plan again there.
+  async function applyPatch(rect) {
+    clearError();
+    let ttl;
+    try {
+      ttl = ttlSeconds();
+    } catch (err) {
+      showError(err);
+      draw();
+      return;
+    }
+    const parent = state.map;
+    const op = els.patchOp.value;
+    const body = { patches: [{ op, rect }], ttl_s: ttl };
+    setBusy(true);
+    setStatus("Patching " + fmtRect(rect) + " (" + op + ")…", "patching");
+    try {
+      const answer = await postJson("v1/maps/" + encodeURIComponent(parent.info.map_id) + "/patches", body);
+      const info = await getJson("v1/maps/" + encodeURIComponent(answer.map_id));
+      const map = await fetchMap(info);
+      state.history.push(parent);
+      state.patch = Object.assign({ rect, op }, answer);
+      await switchMap(map, "Patched " + fmtRect(rect) + " (" + op + ")");
+    } catch (err) {
+      showError(err);
+      draw();
+    } finally {
+      setBusy(false);
+    }
+  }
+
+  // Back to the map before the last patch: its id is still valid.
+  async function patchBack() {
+    const parent = state.history.pop();
+    if (!parent) return;
+    clearError();
+    setBusy(true);
+    try {
+      state.patch = null;
+      await switchMap(parent, "Back to map " + parent.info.map_id.slice(0, 12) + "…");
+    } catch (err) {
+      showError(err);
+    } finally {
+      setBusy(false);
+    }
+  }
+
+  // Show the new map version, revalidate the current path on it and replan on its id.
+  async function switchMap(map, what) {
+    const path = state.result ? state.result.waypoints : null;
+    showMap(map);
+    state.validation = null;
+    if (path) {
+      setStatus(what + ": checking the path on the new map…", "validating");
+      state.validation = await validatePath(map.info.map_id, path);
+    }
+    showValidation();
+    draw();
+    if (state.start && state.goal) {
+      await plan(null, { keepValidation: true, what });
+    } else {
+      setStatus(what + ".", "done");
+    }
+  }
+
+  async function validatePath(mapId, path) {
+    const body = { map_id: mapId, path, frame: "pixel", stop_at_first_collision: false };
+    const options = collectOptions();
+    if ("robot_radius" in options) body.robot_radius = options.robot_radius;
+    const answer = await postJson("v1/paths/validate", body);
+    return { map_id: mapId, path: path.map((p) => p.slice()), is_valid: answer.is_valid,
+             invalid_pose_indices: answer.invalid_pose_indices };
+  }
+
+  function showValidation() {
+    const v = state.validation, el = els.validation;
+    el.hidden = !v;
+    el.dataset.state = v ? (v.is_valid ? "valid" : "invalid") : "none";
+    el.dataset.invalid = v ? v.invalid_pose_indices.join(",") : "";
+    document.body.dataset.validation = el.dataset.state;
+    if (!v) {
+      el.textContent = "";
+      return;
+    }
+    el.textContent = v.is_valid
+      ? "The previous path is still valid on map " + v.map_id.slice(0, 12) + "…."
+      : "The previous path is invalid on map " + v.map_id.slice(0, 12) + "…: " +
+        v.invalid_pose_indices.length + " of its " + v.path.length + " points or the segments after them (" +
+        shortList(v.invalid_pose_indices) + "), drawn in magenta.";
+  }
+
+  function showPatchInfo() {
+    const p = state.patch;
+    els.patchBack.disabled = state.busy || state.history.length === 0;
+    if (!p || !state.map || p.map_id !== state.map.info.map_id) {
+      els.patchInfo.textContent = state.history.length ? "Back on map " + state.map.info.map_id.slice(0, 12) +
+        "… (" + state.history.length + " patch" + (state.history.length === 1 ? "" : "es") + " before)." : "Not patched.";
+      els.patchInfo.dataset.mapId = state.map ? state.map.info.map_id : "";
+      return;
+    }
+    els.patchInfo.dataset.mapId = p.map_id;
+    els.patchInfo.dataset.parent = p.parent_map_id;
+    els.patchInfo.textContent = "Now on map " + p.map_id + " (" + p.op + " " + fmtRect(p.rect) + " on " +
+      p.parent_map_id.slice(0, 12) + "…; " + (p.expires_at ? "lapses at " + p.expires_at : "permanent") + ").";
+  }
+
+  function setBusy(busy) {
+    state.busy = busy;
+    els.plan.disabled = busy;
+    els.patchBack.disabled = busy || state.history.length === 0;
   }
 
   function showCursor(cell) {
@@ -389,6 +718,8 @@
                       Math.min(height - 1, Math.max(0, state.cursor[1] + step[1] * k))];
     } else if (event.key === "Enter" || event.key === " ") {
       choose(state.cursor.slice());
+    } else if (event.key === "Escape" && state.corner) {
+      state.corner = state.dragTo = null;
     } else {
       return;
     }
@@ -484,8 +815,28 @@
     draw();
   }
 
-  async function plan(event) {
+  // The goal's yaw in radians from the heading field (degrees): null when empty, undefined when not a number.
+  function goalYaw() {
+    const el = els.goalYaw;
+    if (el.validity && el.validity.badInput) return undefined;
+    if (el.value === "") return null;
+    const deg = Number(el.value);
+    return Number.isFinite(deg) ? deg * Math.PI / 180 : undefined;
+  }
+
+  async function postJson(url, body) {
+    const response = await request(url, {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+    });
+    return response.json();
+  }
+
+  // One plan (POST v1/plan), or with stops one path through them (POST v1/plan/through_poses).
+  // ``keepValidation``: after a patch, keep the previous path and its invalid segments on show.
+  async function plan(event, how) {
     if (event) event.preventDefault();
+    const keepValidation = !!(how && how.keepValidation);
+    if (state.busy && !keepValidation) return;  // a patch's own replan follows
     clearError();
     if (!state.map) {
       showError(new ApiProblem("Load an example map or upload one first.", "no_map"));
@@ -505,25 +856,48 @@
       showError(err);
       return;
     }
+    const yaw = goalYaw();
+    if (yaw === undefined) {
+      showError(new ApiProblem(labelOf(els.goalYaw) + ": not a number; correct it or leave it empty.",
+                               "invalid_input"));
+      return;
+    }
     state.start = start;
     state.goal = goal;
-    const body = { map_id: state.map.info.map_id, start, goal, options, include_grid_path: true };
+    if (!keepValidation && state.validation) {
+      state.validation = null;
+      showValidation();
+    }
+    const goalPose = yaw === null ? goal : [goal[0], goal[1], yaw];
+    const mapId = state.map.info.map_id;
+    const through = state.stops.length > 0;
+    const url = through ? "v1/plan/through_poses" : "v1/plan";
+    const body = through
+      ? { map_id: mapId, start, goals: state.stops.map((p) => p.slice()).concat([goalPose]), options,
+          allow_partial_planning: els.allowPartial.checked }
+      : { map_id: mapId, start, goal: goalPose, options, include_grid_path: true };
     els.plan.disabled = true;
-    setStatus("Planning…", "planning");
+    setStatus((how && how.what ? how.what + ": planning" : "Planning") +
+              (through ? " through " + state.stops.length + " stop" + (state.stops.length > 1 ? "s" : "") : "") +
+              " on map " + mapId.slice(0, 12) + "…", "planning");
     try {
-      const response = await request("v1/plan", {
-        method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
-      });
-      state.result = await response.json();
+      const result = await postJson(url, body);
+      if (state.map.info.map_id !== mapId) return;  // the map changed meanwhile: that map's plan follows
+      state.result = result;
       showResult(state.result);
       if (els.showCosts.checked) await updateCosts();  // the options may have changed the layer
-      setStatus("Planned in " + state.result.run_time_ms.toFixed(1) + " ms.", "done");
+      const partial = result.last_reached_index !== undefined && result.last_reached_index >= 0;
+      setStatus((how && how.what ? how.what + "; planned" : "Planned") +
+                (result.legs ? " " + result.legs.length + " leg" + (result.legs.length > 1 ? "s" : "") : "") +
+                " in " + result.run_time_ms.toFixed(1) + " ms" +
+                (partial ? "; partial: reached goals[" + result.last_reached_index + "] only" : "") + ".", "done");
     } catch (err) {
+      if (state.map.info.map_id !== mapId) return;
       state.result = null;
       showResult(null);
       showError(err);
     } finally {
-      els.plan.disabled = false;
+      els.plan.disabled = state.busy;
       draw();
     }
   }
@@ -532,6 +906,15 @@
 
   function fmtPoint(p) {
     return "[" + p[0] + ", " + p[1] + "]";
+  }
+
+  function fmtRect(r) {
+    return "[" + r.join(", ") + "]";
+  }
+
+  // "1, 2, 3, 7" (the first few of a list of indices)
+  function shortList(values) {
+    return values.length <= 8 ? values.join(", ") : values.slice(0, 8).join(", ") + ", …";
   }
 
   function fmt(value, digits) {
@@ -548,14 +931,18 @@
     const values = {
       path_length: fmt(r.path_length, 2), grid_path_length: fmt(r.grid_path_length, 2),
       key_path_length: fmt(r.key_path_length, 2), waypoints: String(r.waypoints.length),
-      key_nodes: String(r.key_nodes.length), expansions: fmt(r.expansions, 0),
+      final_heading: r.headings && r.headings.length ? fmt(r.headings[r.headings.length - 1] * 180 / Math.PI, 1)
+        : "—",
+      key_nodes: r.key_nodes ? String(r.key_nodes.length) : "—", expansions: fmt(r.expansions, 0),
       apf_fallbacks: fmt(r.apf_fallbacks, 0), max_turn_deg: fmt(r.max_turn_deg, 1),
       min_clearance: fmt(r.min_clearance, 2), cache: r.cache, path_cost: fmt(r.path_cost, 2),
       mean_cost: fmt(r.mean_cost, 1), max_cost: fmt(r.max_cost, 0),
     };
     for (const td of cells) td.textContent = values[td.dataset.field];
-    const keys = TIMING_ORDER.filter((k) => k in r.timings)
-      .concat(Object.keys(r.timings).filter((k) => !TIMING_ORDER.includes(k)));
+    showLegs(r.legs || null);
+    const timings = r.timings || { total: r.run_time_ms };
+    const keys = TIMING_ORDER.filter((k) => k in timings)
+      .concat(Object.keys(timings).filter((k) => !TIMING_ORDER.includes(k)));
     els.timings.replaceChildren(...keys.map((k) => {
       const tr = document.createElement("tr");
       const th = document.createElement("th");
@@ -563,8 +950,29 @@
       th.textContent = k;
       const td = document.createElement("td");
       td.dataset.timing = k;
-      td.textContent = r.timings[k].toFixed(3);
+      td.textContent = timings[k].toFixed(3);
       tr.append(th, td);
+      return tr;
+    }));
+  }
+
+  function showLegs(legs) {
+    els.legsTable.hidden = !legs;
+    if (!legs) {
+      els.legs.replaceChildren();
+      return;
+    }
+    els.legs.replaceChildren(...legs.map((leg, i) => {
+      const tr = document.createElement("tr");
+      tr.dataset.leg = String(i);
+      tr.style.borderLeft = "4px solid " + LEG_COLORS[i % LEG_COLORS.length];
+      const cells = [String(i), fmtPoint(leg.goal.slice(0, 2)), leg.start_index + "–" + leg.end_index,
+                     fmt(leg.path_length, 2), fmt(leg.run_time_ms, 1)];
+      for (const text of cells) {
+        const td = document.createElement("td");
+        td.textContent = text;
+        tr.append(td);
+      }
       return tr;
     }));
   }
@@ -577,13 +985,24 @@
   els.upload.addEventListener("change", uploadFile);
   els.clear.addEventListener("click", () => {
     state.result = null;
+    state.validation = null;
     showResult(null);
+    showValidation();
     setPoints(null, null);
     clearError();
     setStatus("", "ready");
   });
+  els.clearStops.addEventListener("click", () => {
+    setStops([]);
+    setStatus("Stops cleared.", "ready");
+  });
+  els.patchBack.addEventListener("click", patchBack);
+  els.goalYaw.addEventListener("input", draw);
+  els.patchOp.addEventListener("change", draw);
   for (const el of [els.startX, els.startY, els.goalX, els.goalY]) el.addEventListener("input", onPointInput);
   els.canvas.addEventListener("click", onCanvasClick);
+  els.canvas.addEventListener("mousedown", onCanvasDown);
+  window.addEventListener("mouseup", onCanvasUp);
   els.canvas.addEventListener("mousemove", onCanvasMove);
   els.canvas.addEventListener("keydown", onCanvasKey);
   els.canvas.addEventListener("blur", draw);
@@ -596,6 +1015,7 @@
   });
 
   setStatus("", "idle");
+  setStops([]);
   loadDefaults();
   loadExamples().then(() => {
     if (state.examples.length && !state.map && state.loadSeq === 0) loadExample();
