@@ -6,6 +6,7 @@ download is not used); they are skipped only when that binary or the ``playwrigh
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 import tempfile
@@ -14,7 +15,9 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urljoin
 
+import cv2
 import httpx
+import numpy as np
 import pytest
 from service_testlib import png, wall_map
 
@@ -138,12 +141,19 @@ def upload(page: Any, tmp_path: Path) -> None:
 
 def click_cell(page: Any, cell: tuple[int, int], frac: float = 0.5) -> None:
     """Click inside cell (x, y) of the map, ``frac`` of the way across it (in CSS pixels of the canvas)."""
-    box = page.evaluate("""() => {
-        const c = document.getElementById('map'), r = c.getBoundingClientRect(), s = Number(c.dataset.scale);
+    box = canvas_box(page)
+    page.mouse.click(box["left"] + (cell[0] + frac) * box["kx"], box["top"] + (cell[1] + frac) * box["ky"])
+
+
+def canvas_box(page: Any) -> dict[str, float]:
+    """Where the canvas is in the viewport (scrolled into view first) and CSS pixels per cell."""
+    return page.evaluate("""() => {
+        const c = document.getElementById('map');
+        c.scrollIntoView({block: 'nearest'});
+        const r = c.getBoundingClientRect(), s = Number(c.dataset.scale);
         return {left: r.left + c.clientLeft, top: r.top + c.clientTop,
                 kx: s * c.clientWidth / c.width, ky: s * c.clientHeight / c.height};
     }""")
-    page.mouse.click(box["left"] + (cell[0] + frac) * box["kx"], box["top"] + (cell[1] + frac) * box["ky"])
 
 
 def count_pixels(page: Any, rgb: tuple[int, int, int], tol: int = 30) -> int:
@@ -289,3 +299,200 @@ def test_cost_layer_toggle_shows_the_costs_under_the_path(page: Any, tmp_path: P
     assert float(panel.locator('td[data-field="path_cost"]').inner_text()) > \
         float(panel.locator('td[data-field="path_length"]').inner_text())
     assert float(panel.locator('td[data-field="max_cost"]').inner_text()) > 0
+
+
+# ---- stops, patches and validation (issue 13) ----------------------------------------------------------
+
+LEG_ODD, MAGENTA = (0x00, 0x6D, 0x77), (0xE0, 0x00, 0xD0)
+STOP = (8, 50)  # below the start, left of the wall: leg 0 goes straight down, leg 1 through the gap and up
+
+
+def drag_cells(page: Any, a: tuple[int, int], b: tuple[int, int]) -> None:
+    """Press the mouse in cell ``a``, drag to cell ``b`` and release there."""
+    box = canvas_box(page)
+
+    def at(cell: tuple[int, int]) -> tuple[float, float]:
+        return box["left"] + (cell[0] + 0.5) * box["kx"], box["top"] + (cell[1] + 0.5) * box["ky"]
+
+    page.mouse.move(*at(a))
+    page.mouse.down()
+    page.mouse.move(*at(b), steps=5)
+    page.mouse.up()
+
+
+def shown_map_id(page: Any) -> str:
+    return page.get_attribute("#map-info", "data-map-id")
+
+
+def plan_and_wait(page: Any) -> dict[str, Any]:
+    page.click("#plan")
+    page.wait_for_function("['done', 'error'].includes(document.body.dataset.phase)")
+    assert page.is_hidden("#error"), page.inner_text("#error")
+    return page.evaluate("window.fusionPage.state.result")
+
+
+def inside(point: list[float], rect: list[int], margin: float = 0.0) -> bool:
+    x0, y0, x1, y1 = rect
+    return x0 - 0.5 - margin <= point[0] <= x1 + 0.5 + margin and y0 - 0.5 - margin <= point[1] <= y1 + 0.5 + margin
+
+
+@needs_browser
+def test_stops_are_listed_removable_and_planned_through_in_legs(page: Any, server: str, tmp_path: Path) -> None:
+    """Stop mode adds stops (an ordered, removable list; start and goal stay); Plan then sends
+    POST v1/plan/through_poses with the stops then the goal (with its heading) and draws 2 legs in 2 colours;
+    without stops it is a single POST v1/plan again."""
+    upload(page, tmp_path)
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    page.check("#mode-stop")
+    click_cell(page, STOP)
+    click_cell(page, (20, 20))
+    assert page.locator("#stops li").count() == 2
+    assert page.locator("#stops li").nth(0).inner_text().startswith("[8, 50]")
+    assert page.locator("#stops li").nth(1).inner_text().startswith("[20, 20]")
+    assert page.inner_text("#stops-count") == "2"
+    page.get_by_role("button", name="Remove stop 2").click()
+    assert page.locator("#stops li").count() == 1 and page.inner_text("#stops-count") == "1"
+    assert [page.input_value(s) for s in ("#start-x", "#start-y", "#goal-x", "#goal-y")] == \
+        [str(v) for v in (*START, *GOAL)]  # adding stops moved neither start nor goal
+    page.fill("#goal-yaw", "90")
+    result = plan_and_wait(page)
+
+    legs, waypoints = result["legs"], result["waypoints"]
+    assert len(legs) == 2 and result["last_reached_index"] == -1
+    assert legs[0]["start_index"] == 0 and legs[1]["start_index"] == legs[0]["end_index"]
+    assert legs[1]["end_index"] == len(waypoints) - 1
+    assert waypoints[legs[0]["end_index"]] == pytest.approx(list(STOP))
+    assert waypoints[-1] == pytest.approx(list(GOAL))
+    assert legs[1]["goal"] == pytest.approx([*GOAL, math.pi / 2])  # the heading went out in radians
+    assert result["headings"][-1] == pytest.approx(math.pi / 2)
+    assert page.inner_text('td[data-field="final_heading"]') == "90.0"
+    assert page.locator("#legs tr").count() == 2 and page.is_visible("#legs-table")
+    # the same mission straight from the API
+    with httpx.Client(base_url=server, timeout=30) as c:
+        map_id = c.post("/v1/maps", files={"file": ("wall.png", png(wall_map(64)))}).json()["map_id"]
+        want = c.post("/v1/plan/through_poses", json={"map_id": map_id, "start": START,
+                                                      "goals": [STOP, [*GOAL, math.pi / 2]]}).json()
+    assert result["path_length"] == pytest.approx(want["path_length"])
+    assert [(leg["start_index"], leg["end_index"]) for leg in legs] == \
+        [(leg["start_index"], leg["end_index"]) for leg in want["legs"]]
+    assert page.inner_text('td[data-field="path_length"]') == f"{want['path_length']:.2f}"
+    # each leg in its own colour: 42 cells straight down, then about 100 through the gap
+    assert count_pixels(page, GREEN, tol=20) > 150
+    assert count_pixels(page, LEG_ODD, tol=20) > 300
+
+    page.click("#clear-stops")
+    assert page.locator("#stops li").count() == 0
+    single = plan_and_wait(page)
+    assert "legs" not in single and single["grid_path"]  # POST v1/plan, with the grid path, as before
+    assert page.is_hidden("#legs-table")
+    assert count_pixels(page, LEG_ODD, tol=20) == 0
+
+
+@needs_browser
+def test_patch_rectangle_revalidates_the_path_and_replans(page: Any, server: str, tmp_path: Path) -> None:
+    """The issue's loop in the page: plan, drag a blocking rectangle across the path; the page patches
+    (POST v1/maps/{id}/patches), switches to and shows the new map id, reports the old path invalid at the
+    indices the API gives (drawn magenta) and shows a new, valid path around the block; Back returns to
+    the parent id, where the patched path is valid."""
+    upload(page, tmp_path)
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    old = plan_and_wait(page)
+    parent_id = shown_map_id(page)
+    assert old["map_id"] == parent_id
+    # a 7x7 block on the path's way down to the gap, left of the wall, away from the start
+    i = len(old["waypoints"]) // 4
+    cx, cy = (round(v) for v in old["waypoints"][i])
+    rect = [cx - 3, cy - 3, cx + 3, cy + 3]
+    assert rect[2] < 32 and rect[0] > 0 and not inside(list(START), rect, 2), rect
+    page.check("#mode-patch")
+    drag_cells(page, (rect[2], rect[1]), (rect[0], rect[3]))  # any two opposite corners
+    page.wait_for_function("(parent) => document.body.dataset.phase === 'done' && "
+                           "document.getElementById('map-info').dataset.mapId !== parent", arg=parent_id)
+    assert page.is_hidden("#error"), page.inner_text("#error")
+
+    state = page.evaluate("window.fusionPage.state")
+    child_id = shown_map_id(page)
+    assert state["patch"]["rect"] == rect and state["patch"]["op"] == "block"
+    assert state["patch"]["parent_map_id"] == parent_id and state["map"]["info"]["map_id"] == child_id
+    assert child_id in page.inner_text("#patch-info") and child_id[:12] in page.inner_text("#map-info")
+    check = state["validation"]
+    assert check["map_id"] == child_id and check["path"] == old["waypoints"]
+    assert check["is_valid"] is False and check["invalid_pose_indices"]
+    assert page.get_attribute("#validation", "data-state") == "invalid"
+    assert page.get_attribute("#validation", "data-invalid") == ",".join(map(str, check["invalid_pose_indices"]))
+    assert "invalid" in page.inner_text("#validation")
+    # every segment reported runs through (or next to) the block
+    for k in check["invalid_pose_indices"]:
+        a, b = old["waypoints"][k], old["waypoints"][min(k + 1, len(old["waypoints"]) - 1)]
+        assert inside(a, rect, 1.5) or inside(b, rect, 1.5) or \
+            inside([(a[0] + b[0]) / 2, (a[1] + b[1]) / 2], rect, 1.5), (k, a, b)
+    assert count_pixels(page, MAGENTA, tol=25) > 20
+
+    new = state["result"]
+    assert new["map_id"] == child_id and new["waypoints"] != old["waypoints"]
+    assert not any(inside(p, rect) for p in new["waypoints"])
+    with httpx.Client(base_url=server, timeout=30) as c:
+        # the service's new version is exactly the parent with the dragged (inclusive) rectangle blocked
+        image = c.get(f"/v1/maps/{child_id}/image").content
+        patched = planner.apply_patches(planner.Grid.from_free(wall_map(64)), [{"op": "block", "rect": rect}])
+        assert np.array_equal(cv2.imdecode(np.frombuffer(image, np.uint8), cv2.IMREAD_GRAYSCALE) > 127,
+                              patched.free)
+        same = c.post("/v1/paths/validate", json={"map_id": child_id, "path": old["waypoints"],
+                                                  "stop_at_first_collision": False}).json()
+        assert same == {"is_valid": False, "invalid_pose_indices": check["invalid_pose_indices"]}
+        fresh = c.post("/v1/paths/validate", json={"map_id": child_id, "path": new["waypoints"]}).json()
+        assert fresh["is_valid"] is True, fresh
+    assert count_pixels(page, GREEN) > 500  # the new path
+
+    page.click("#patch-back")
+    page.wait_for_function("(parent) => document.body.dataset.phase === 'done' && "
+                           "document.getElementById('map-info').dataset.mapId === parent", arg=parent_id)
+    back = page.evaluate("window.fusionPage.state")
+    assert back["result"]["map_id"] == parent_id and back["validation"]["is_valid"] is True
+    assert page.get_attribute("#validation", "data-state") == "valid"
+    assert page.is_disabled("#patch-back")
+
+
+@needs_browser
+def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp_path: Path) -> None:
+    """A refused patch (negative ttl_s) shows the API's code and message and leaves the map as it was; a
+    stop in the wall names its leg; the keyboard draws a patch with a TTL (two corners, Enter each)."""
+    upload(page, tmp_path)
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    plan_and_wait(page)
+    parent_id = shown_map_id(page)
+    page.fill("#patch-ttl", "-5")
+    page.check("#mode-patch")
+    drag_cells(page, (10, 30), (14, 34))
+    page.wait_for_function("document.body.dataset.phase === 'error'")
+    text = page.inner_text("#error")
+    assert "validation_error" in text and "ttl_s" in text and "HTTP 422" in text, text
+    assert shown_map_id(page) == parent_id and page.evaluate("window.fusionPage.state.history.length") == 0
+    assert page.is_hidden("#validation") and page.is_disabled("#patch-back")
+
+    page.check("#mode-stop")
+    click_cell(page, IN_WALL)
+    page.click("#plan")
+    page.wait_for_function("document.body.dataset.phase === 'error'")
+    text = page.inner_text("#error")
+    assert "goal_occupied" in text and "leg 0" in text and "[32, 20]" in text, text
+    page.click("#clear-stops")
+
+    page.fill("#patch-ttl", "600")
+    page.check("#mode-patch")
+    page.focus("#map")
+    page.keyboard.press("Shift+ArrowDown")  # the cursor starts at the start (8, 8)
+    page.keyboard.press("Shift+ArrowDown")
+    page.keyboard.press("Enter")  # corner (8, 28)
+    for key in ("ArrowRight", "ArrowRight", "ArrowRight", "ArrowDown", "ArrowDown"):
+        page.keyboard.press(key)
+    page.keyboard.press("Enter")  # corner (11, 30): patch
+    page.wait_for_function("(parent) => document.body.dataset.phase === 'done' && "
+                           "document.getElementById('map-info').dataset.mapId !== parent", arg=parent_id)
+    state = page.evaluate("window.fusionPage.state")
+    assert state["patch"]["rect"] == [8, 28, 11, 30] and state["patch"]["expires_at"]
+    assert "lapses at" in page.inner_text("#patch-info")
+    assert state["result"]["map_id"] == shown_map_id(page)
