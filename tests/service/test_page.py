@@ -472,6 +472,14 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     assert "validation_error" in text and "ttl_s" in text and "HTTP 422" in text, text
     assert shown_map_id(page) == parent_id and page.evaluate("window.fusionPage.state.history.length") == 0
     assert page.is_hidden("#validation") and page.is_disabled("#patch-back")
+    # freeing free cells changes nothing: the service answers the parent's id, the page stays on it
+    page.fill("#patch-ttl", "")
+    page.select_option("#patch-op", "free")
+    drag_cells(page, (10, 30), (14, 34))
+    page.wait_for_function("document.body.dataset.phase === 'done'")
+    assert "no cell changed" in page.inner_text("#status")
+    assert shown_map_id(page) == parent_id and page.is_disabled("#patch-back")
+    page.select_option("#patch-op", "block")
 
     page.check("#mode-stop")
     click_cell(page, IN_WALL)

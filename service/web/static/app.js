@@ -606,6 +606,12 @@
     setStatus("Patching " + fmtRect(rect) + " (" + op + ")…", "patching");
     try {
       const answer = await postJson("v1/maps/" + encodeURIComponent(parent.info.map_id) + "/patches", body);
+      if (answer.map_id === parent.info.map_id) {  // content-addressed: no cell changed, the same version
+        setStatus("Patched " + fmtRect(rect) + " (" + op + "): no cell changed, still map " +
+                  answer.map_id.slice(0, 12) + "…", "done");
+        draw();
+        return;
+      }
       const info = await getJson("v1/maps/" + encodeURIComponent(answer.map_id));
       const map = await fetchMap(info);
       state.history.push(parent);
@@ -673,7 +679,7 @@
       return;
     }
     el.textContent = v.is_valid
-      ? "The previous path is still valid on map " + v.map_id.slice(0, 12) + "…."
+      ? "The previous path is still valid on map " + v.map_id.slice(0, 12) + "…"
       : "The previous path is invalid on map " + v.map_id.slice(0, 12) + "…: " +
         v.invalid_pose_indices.length + " of its " + v.path.length + " points or the segments after them (" +
         shortList(v.invalid_pose_indices) + "), drawn in magenta.";
