@@ -3,8 +3,8 @@
 The page is plain HTML, CSS and JavaScript in ``static/`` (no build step, nothing from a CDN); it talks to
 the public API only (``POST /v1/maps``, ``GET /v1/maps/{id}``, ``/image`` and ``/costs.png``,
 ``POST /v1/plan``, ``POST /v1/plan/through_poses``, ``POST /v1/maps/{id}/patches``, ``POST /v1/paths/validate``).
-Every URL in it is relative, so it also works behind a path prefix. The example maps and their manifest ``examples.json`` are
-made by ``examples/make_examples.py``.
+Every URL in it is relative, so it also works behind a path prefix. The example maps and their manifest
+``examples.json`` are made by ``examples/make_examples.py``.
 """
 
 from __future__ import annotations

@@ -504,3 +504,6 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     assert state["patch"]["rect"] == [8, 28, 11, 30] and state["patch"]["expires_at"]
     assert "lapses at" in page.inner_text("#patch-info")
     assert state["result"]["map_id"] == shown_map_id(page)
+    page.check("#show-costs")  # the cost layer of the patched version
+    page.wait_for_function("['shown', 'error'].includes(document.body.dataset.costs)")
+    assert page.evaluate("document.body.dataset.costs") == "shown", page.inner_text("#error")

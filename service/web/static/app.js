@@ -602,6 +602,7 @@
     const parent = state.map;
     const op = els.patchOp.value;
     const body = { patches: [{ op, rect }], ttl_s: ttl };
+    const seq = state.loadSeq;  // a map loaded meanwhile wins over this patch
     setBusy(true);
     setStatus("Patching " + fmtRect(rect) + " (" + op + ")…", "patching");
     try {
@@ -614,10 +615,12 @@
       }
       const info = await getJson("v1/maps/" + encodeURIComponent(answer.map_id));
       const map = await fetchMap(info);
+      if (seq !== state.loadSeq) return;
       state.history.push(parent);
       state.patch = Object.assign({ rect, op }, answer);
-      await switchMap(map, "Patched " + fmtRect(rect) + " (" + op + ")");
+      await switchMap(map, "Patched " + fmtRect(rect) + " (" + op + ")", seq);
     } catch (err) {
+      if (seq !== state.loadSeq) return;
       showError(err);
       draw();
     } finally {
@@ -630,25 +633,28 @@
     const parent = state.history.pop();
     if (!parent) return;
     clearError();
+    const seq = state.loadSeq;
     setBusy(true);
     try {
       state.patch = null;
-      await switchMap(parent, "Back to map " + parent.info.map_id.slice(0, 12) + "…");
+      await switchMap(parent, "Back to map " + parent.info.map_id.slice(0, 12) + "…", seq);
     } catch (err) {
-      showError(err);
+      if (seq === state.loadSeq) showError(err);
     } finally {
       setBusy(false);
     }
   }
 
   // Show the new map version, revalidate the current path on it and replan on its id.
-  async function switchMap(map, what) {
+  async function switchMap(map, what, seq) {
     const path = state.result ? state.result.waypoints : null;
     showMap(map);
     state.validation = null;
     if (path) {
       setStatus(what + ": checking the path on the new map…", "validating");
-      state.validation = await validatePath(map.info.map_id, path);
+      const validation = await validatePath(map.info.map_id, path);
+      if (seq !== state.loadSeq) return;
+      state.validation = validation;
     }
     showValidation();
     draw();
@@ -686,11 +692,11 @@
   }
 
   function showPatchInfo() {
-    const p = state.patch;
-    els.patchBack.disabled = state.busy || state.history.length === 0;
+    const p = state.patch, n = state.history.length;
+    els.patchBack.disabled = state.busy || n === 0;
     if (!p || !state.map || p.map_id !== state.map.info.map_id) {
-      els.patchInfo.textContent = state.history.length ? "Back on map " + state.map.info.map_id.slice(0, 12) +
-        "… (" + state.history.length + " patch" + (state.history.length === 1 ? "" : "es") + " before)." : "Not patched.";
+      els.patchInfo.textContent = n === 0 ? "Not patched." : "Back on map " + state.map.info.map_id.slice(0, 12) +
+        "…; Back goes " + n + " more step" + (n === 1 ? "" : "s") + ".";
       els.patchInfo.dataset.mapId = state.map ? state.map.info.map_id : "";
       return;
     }
