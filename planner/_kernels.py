@@ -87,7 +87,7 @@ def _heap_pop(hf, hh, hn, size):
 
 @njit(**_JIT)
 def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
-              max_expansions):
+              max_expansions, landmarks, landmark_goal, active, landmark_scale):
     """Run (or resume) an 8-connected A* without corner cutting on the flattened padded grid; an edge into
     cell c costs ``step * (1 + multiplier * costs[c] / 252)`` (Smac 2D's traversal cost; ``multiplier`` 0 is
     the uniform grid, bit for bit). Every edge costs at least its length, so the euclidean and octile
@@ -95,6 +95,13 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
 
     ``stamp[n] == 2*gen`` marks n as open (g[n] valid), ``2*gen + 1`` as closed; other values mean unseen, so
     the per-map workspace is never cleared between queries. ``heap_size < 0`` starts a new search.
+
+    With ``active`` non-empty the heuristic is also bounded below by the landmarks (ALT, see
+    :mod:`planner.landmarks`): ``landmarks[n, 2j]`` is the cost from landmark j to n, ``[n, 2j + 1]`` from n to
+    it (float32), ``landmark_goal`` the goal's row (float64), each bound shrunk by its rounding error and
+    scaled by ``landmark_scale``. That bound is admissible but, rounded, only consistent to a few ulps, so a
+    closed cell reached more cheaply is opened again: the first expansion of the goal stays a minimum-cost
+    path. With ``active`` empty nothing changes (no re-opening), bit for bit.
     Returns (status, heap_size, expansions_done_in_this_call).
     """
     width = passable.shape[1]
@@ -105,11 +112,14 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
     closed_mark = open_mark + 1
     goal_x = goal % width
     goal_y = goal // width
+    use_landmarks = active.shape[0] > 0
     if heap_size < 0:
         g[start] = 0.0
         parent[start] = -1
         stamp[start] = open_mark
         h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        if use_landmarks:
+            h0 = max(h0, _landmark_bound(landmarks, start, landmark_goal, active, landmark_scale))
         heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
     capacity = hf.shape[0]
     offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
@@ -139,17 +149,49 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
                     continue
                 step_cost = SQRT2
             s = stamp[nb]
-            if s == closed_mark:
+            if s == closed_mark and not use_landmarks:
                 continue
             ng = g_node + step_cost * (1.0 + scale * cflat[nb])
-            if s == open_mark and ng >= g[nb]:
+            if (s == open_mark or s == closed_mark) and ng >= g[nb]:
                 continue
             g[nb] = ng
             parent[nb] = node
             stamp[nb] = open_mark
             h = _heuristic(nb, goal_x, goal_y, width, kind)
+            if use_landmarks:
+                h = max(h, _landmark_bound(landmarks, nb, landmark_goal, active, landmark_scale))
             heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, nb)
     return NO_PATH, 0, expansions
+
+
+#: The relative rounding slack of a landmark bound: a float32 distance is within 2**-24 of the float64 one
+#: it was rounded from, and the float64 sums of the search and of the preprocessing differ by far less.
+LANDMARK_SLACK = 2.0 ** -22
+#: No landmark bound: empty arguments for astar_run.
+NO_LANDMARKS = np.empty((0, 0), dtype=np.float32)
+NO_LANDMARK_GOAL = np.empty(0, dtype=np.float64)
+NO_ACTIVE = np.empty(0, dtype=np.int64)
+
+
+@njit(**_JIT)
+def _landmark_bound(landmarks, node, goal_row, active, scale):
+    """The ALT lower bound on the cost from ``node`` to the goal: for each active landmark L,
+    d(L, goal) - d(L, node) and d(node, L) - d(goal, L) (triangle inequalities on the directed costs), each
+    less its rounding slack; an unreachable (inf) entry gives no bound."""
+    best = 0.0
+    for i in range(active.shape[0]):
+        j = 2 * active[i]
+        to_node = float(landmarks[node, j])
+        if to_node != np.inf:
+            b = goal_row[j] - to_node - (goal_row[j] + to_node) * LANDMARK_SLACK
+            if b > best:
+                best = b
+        from_node = float(landmarks[node, j + 1])
+        if from_node != np.inf:
+            b = from_node - goal_row[j + 1] - (from_node + goal_row[j + 1]) * LANDMARK_SLACK
+            if b > best:
+                best = b
+    return best * scale
 
 
 @njit(**_JIT)

@@ -133,6 +133,14 @@ class _Lazy:
         return self.value
 
 
+class _LandmarkSlot:
+    """A prepared map's landmark table (:mod:`planner.landmarks`): absent until built, built at most once."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.table: Any = None
+
+
 class _JumpSlot:
     """A prepared map's JPS+ table (:mod:`planner.jps_plus`): absent until built, built at most once."""
 
@@ -164,6 +172,7 @@ class PreparedMap:
     _components: _Lazy = field(default_factory=_Lazy, repr=False)
     _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
     _jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
+    _landmarks: _LandmarkSlot = field(default_factory=lambda: _LandmarkSlot(), repr=False)
 
     @classmethod
     def build(cls, grid: Grid, params: CostParams, field_padded: np.ndarray) -> PreparedMap:
@@ -282,6 +291,31 @@ class PreparedMap:
             slot.table = table
             return seconds
 
+    # ------------------------------------------------------------------ landmarks (costed per-map preprocessing)
+    @property
+    def landmark_table(self) -> Any:
+        """The :class:`planner.landmarks.LandmarkTable` when built (costed searches then add its lower bound),
+        else None."""
+        return self._landmarks.table
+
+    def build_landmarks(self, cost_travel_multiplier: float, **kwargs: Any) -> float:
+        """Build the landmark table once, for ``cost_travel_multiplier`` (thread-safe; the kernels release the
+        GIL, so a background thread can do it while plans run without it). A plan with another multiplier
+        uses it scaled (exact, weaker). Only a costed map with a multiplier > 0 has one. Returns the seconds
+        spent here (0 when built before or not applicable)."""
+        from .landmarks import build_landmark_table
+
+        slot = self._landmarks
+        if not (self.costed and cost_travel_multiplier > 0):
+            return 0.0
+        with slot.lock:
+            if slot.table is not None:
+                return 0.0
+            table = build_landmark_table(self.passable, self.costs, float(cost_travel_multiplier),
+                                         self.components(), **kwargs)
+            slot.table = table
+            return table.build_s
+
     @property
     def nbytes(self) -> int:
         """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components,
@@ -292,6 +326,9 @@ class PreparedMap:
         table = self._jumps.table
         if table is not None:
             total += table.nbytes
+        marks = self._landmarks.table
+        if marks is not None:
+            total += marks.nbytes
         for lazy in (self._components, self._binary_costs):
             if lazy.value is not None:
                 total += lazy.value.nbytes

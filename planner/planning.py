@@ -65,7 +65,8 @@ class PlanResult:
     mean_cost: float = 0.0
     max_cost: float = 0.0
     grid_path_cost: float = 0.0
-    #: the search that ran: "jps+" (JPS on the prepared map's jump table), "jps", "astar" or "astar_costed"
+    #: the search that ran: "jps+" (JPS on the prepared map's jump table), "jps", "astar", "astar_costed" or
+    #: "astar_landmarks" (costed A* reading the prepared map's landmark table)
     search_used: str = "jps"
     requested_goal: tuple[int, int] | None = None
     goal_adjusted: bool = False
@@ -161,6 +162,8 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     preprocess_ms = 0.0
     if opts.preprocess == "build" and not (prepared.costed and m > 0):
         preprocess_ms = prepared.build_jump_table() * 1000.0
+    elif opts.preprocess == "build":  # a costed search reads landmarks instead (planner.landmarks)
+        preprocess_ms = prepared.build_landmarks(m) * 1000.0
     t_search = time.perf_counter()
     try:
         search = astar(prepared, s, g, heuristic=opts.heuristic, search=opts.search,

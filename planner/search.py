@@ -24,7 +24,7 @@ from .errors import (
     StartOutsideMapError,
 )
 from .grid import Grid
-from .options import HEURISTICS, SEARCHES
+from .options import ADMISSIBLE, HEURISTICS, SEARCHES
 
 _HEURISTIC_CODES = {"euclidean": k.H_EUCLIDEAN, "octile": k.H_OCTILE, "manhattan": k.H_MANHATTAN}
 #: Expansions between two looks at the clock when a time budget is set (about a millisecond of search).
@@ -32,6 +32,8 @@ _CLOCK_CHUNK = 1 << 14
 _INITIAL_HEAP = 1 << 15
 _INT32_MAX = 2**31 - 1
 _UNLIMITED = 2**62
+#: astar_run's landmark arguments when there is no landmark bound
+_NO_BOUND = (k.NO_LANDMARKS, k.NO_LANDMARK_GOAL, k.NO_ACTIVE, 1.0)
 
 
 @dataclass(frozen=True)
@@ -39,7 +41,8 @@ class SearchResult:
     path: np.ndarray  # (N, 2) int32 cells [x, y], start first, goal last
     expansions: int
     cost: float = math.nan  # the sum of the edge costs (the length when nothing is costed)
-    #: which search ran: "jps+" (JPS reading the prepared map's jump table), "jps", "astar", "astar_costed"
+    #: which search ran: "jps+" (JPS reading the prepared map's jump table), "jps", "astar", "astar_costed",
+    #: "astar_landmarks" (costed A* with the prepared map's landmark bound)
     method: str = "jps"
 
 
@@ -169,7 +172,11 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     a costed search is always plain A*. "manhattan" overestimates and may return a costlier path. With
     "jps", ``expansions`` counts jump points. With ``use_table`` JPS reads its scans from the prepared map's
     JPS+ table when one is built (:meth:`PreparedMap.build_jump_table`): the same expansions and path,
-    reported as ``method="jps+"``.
+    reported as ``method="jps+"``. Likewise a costed search with an admissible heuristic reads the prepared
+    map's landmark table when one is built (:meth:`PreparedMap.build_landmarks`; ALT, see
+    :mod:`planner.landmarks`): its bound is the larger of the landmarks' and the octile one, so the minimum
+    cost is the same with fewer expansions (the path may be another one of that cost), reported as
+    ``method="astar_landmarks"``.
     Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
     BudgetExceededError.
     """
@@ -197,6 +204,14 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     # the table is read once: a background build that finishes mid-search changes nothing for this query
     jumps = prepared.jump_table if search == "jps" and use_table and not costed else None
     method = "astar_costed" if costed else "jps+" if jumps is not None else search
+    bound = _NO_BOUND
+    marks = prepared.landmark_table if costed and use_table and heuristic in ADMISSIBLE else None
+    if marks is not None:  # ALT: the landmarks' lower bound beside the geometric one (planner.landmarks)
+        goal_row, active, scale = marks.query(s_node, g_node, float(cost_travel_multiplier))
+        bound = (marks.distances, goal_row, active, scale)
+        # octile is never below euclidean and as admissible: the same optimum cost, a tighter bound
+        code = k.H_OCTILE
+        method = "astar_landmarks"
     interrupted: Callable[[], bool] | None = getattr(_local, "interrupt", None)
     while True:
         if interrupted is not None and interrupted():
@@ -213,7 +228,8 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         if costed or search == "astar":  # one A* kernel: a uniform grid is its costs 0 (multiplier 0)
             costs, m = (prepared.costs, float(cost_travel_multiplier)) if costed else (passable, 0.0)
             status, heap_size, done = k.astar_run(passable, costs, m, s_node, g_node, code, ws.g, ws.parent,
-                                                  ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+                                                  ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk,
+                                                  *bound)
         else:  # JPS, reading the map's JPS+ table when it has one
             table = k.NO_JUMP_TABLE if jumps is None else jumps
             status, heap_size, done = k.jps_run(passable, table, s_node, g_node, code, ws.g, ws.parent, ws.stamp,

@@ -1,0 +1,85 @@
+"""Landmark tables (planner.landmarks) in the service: built in the workers' background for costed maps,
+answers then say astar_landmarks with the same optimum; never built on request, never past the cache share."""
+
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from service_testlib import png
+
+import planner
+import planner.landmarks
+from service import preprocess
+
+COSTED = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
+
+
+def _rooms() -> np.ndarray:
+    free = np.ones((120, 160), dtype=bool)
+    free[40:44, :110] = False
+    free[80:84, 50:] = False
+    return free
+
+
+def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
+    pre = preprocess.Preprocessor()
+    grid = planner.load_map(_rooms())
+    prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+    first = planner.plan(grid, (5, 5), (150, 110), **COSTED)
+    assert first.search_used == "astar_costed"
+    pre.after_plan(grid, first)
+    assert prepared.landmark_table is None  # one plan: not yet
+    pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    assert pre.wait_idle(30) and prepared.landmark_table is not None
+    assert grid.prepare().jump_table_state == "absent"  # the binary map was not touched
+    after = planner.plan(grid, (5, 5), (150, 110), **COSTED)
+    assert after.search_used == "astar_landmarks" and after.timings["preprocess"] == 0.0
+    assert after.grid_path_cost == pytest.approx(first.grid_path_cost, abs=1e-9)
+    from service.protocol import Ok
+
+    meta = pre.annotate(Ok(run_time_ms=1.0, timings={"total": 1.0}), after)
+    assert meta.timings[preprocess.BUILT] == 1.0 and meta.timings[preprocess.BUILD_MS] > 0
+    assert meta.timings[preprocess.SERVED_BY_TABLE] == 0.0  # that key counts JPS+ plans only
+
+
+def test_no_landmarks_past_the_cache_share_or_with_preprocess_off() -> None:
+    grid = planner.load_map(_rooms())
+    prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+    bound = int(planner.landmarks.table_nbytes(prepared.passable.shape) / preprocess.MAX_TABLE_SHARE) - 1
+    tight = preprocess.Preprocessor(cache_bytes=bound)
+    for _ in range(3):
+        tight.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    off = preprocess.Preprocessor()
+    for _ in range(3):
+        off.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), preprocess="off", **COSTED))
+    assert tight.wait_idle(5) and off.wait_idle(5) and prepared.landmark_table is None
+
+
+def _counter(text: str, name: str, labels: str = "") -> float:
+    m = re.search(rf"^{name}{re.escape(labels)} ([0-9.e+]+)$", text, re.M)
+    return float(m.group(1)) if m else 0.0
+
+
+def test_the_service_serves_costed_plans_from_landmarks(client: TestClient) -> None:
+    map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(_rooms()))}).json()["map_id"]
+    body = {"map_id": map_id, "start": [5, 5], "goal": [150, 110], "options": COSTED}
+    builds_before = _counter(client.get("/metrics").text, "fusion_preprocess_builds_total", '{outcome="kept"}')
+    searches, costs = [], []
+    end = time.monotonic() + 30
+    while time.monotonic() < end:  # two workers: each builds its own after two costed plans
+        r = client.post("/v1/plan", json=body)
+        assert r.status_code == 200, r.text[:300]
+        searches.append(r.json()["search_used"])
+        costs.append(r.json()["grid_path_cost"])
+        assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
+        if searches[-1] == "astar_landmarks":
+            break
+        time.sleep(0.05)
+    assert searches[0] == "astar_costed" and searches[-1] == "astar_landmarks", searches
+    assert costs == pytest.approx([costs[0]] * len(costs), abs=1e-9)  # the same optimum whichever search
+    kept = _counter(client.get("/metrics").text, "fusion_preprocess_builds_total", '{outcome="kept"}')
+    assert kept >= builds_before + 1
