@@ -27,8 +27,13 @@ _JIT = dict(cache=True, nogil=True)
 # --------------------------------------------------------------------------------------------- A* search
 @njit(**_JIT)
 def _heuristic(node, goal_x, goal_y, width, kind):
-    dx = abs(node % width - goal_x)
-    dy = abs(node // width - goal_y)
+    return _heuristic_xy(node % width, node // width, goal_x, goal_y, kind)
+
+
+@njit(**_JIT)
+def _heuristic_xy(x, y, goal_x, goal_y, kind):
+    dx = abs(x - goal_x)
+    dy = abs(y - goal_y)
     if kind == H_EUCLIDEAN:
         return math.sqrt(dx * dx + dy * dy)
     if kind == H_OCTILE:
@@ -85,6 +90,11 @@ def _heap_pop(hf, hh, hn, size):
     return top, size
 
 
+#: astar_run's neighbour order as (x, y) steps: -1, +1, -width, +width, then the diagonals
+_OFFSET_X = (-1, 1, 0, 0, -1, 1, -1, 1)
+_OFFSET_Y = (0, 0, -1, 1, -1, -1, 1, 1)
+
+
 @njit(**_JIT)
 def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
               max_expansions, landmarks, landmark_goal, active, landmark_scale):
@@ -137,6 +147,8 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
             return FOUND, heap_size, expansions
         expansions += 1
         g_node = g[node]
+        x = node % width
+        y = node // width
         for k in range(8):
             nb = node + offsets[k]
             if flat[nb] == 0:
@@ -157,7 +169,7 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
             g[nb] = ng
             parent[nb] = node
             stamp[nb] = open_mark
-            h = _heuristic(nb, goal_x, goal_y, width, kind)
+            h = _heuristic_xy(x + _OFFSET_X[k], y + _OFFSET_Y[k], goal_x, goal_y, kind)
             if use_landmarks:
                 h = max(h, _landmark_bound(landmarks, nb, landmark_goal, active, landmark_scale))
             heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, nb)
@@ -759,6 +771,64 @@ def segment_cost(costs, ax, ay, bx, by):
 
 
 @njit(**_JIT)
+def _segment_fits(costs, ax, ay, bx, by, peak, scale, budget):
+    """Whether :func:`segment_cost`'s segment runs through no cell costlier than ``peak`` and costs
+    ``length + scale * integral <= budget``: the same walk and sums, stopped at the first costlier cell or
+    once the partial cost is over the budget (a sum of non-negative terms never shrinks, also rounded), so
+    the answer is the full computation's."""
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:
+        return 0.0 <= budget
+    h = costs.shape[0]
+    w = costs.shape[1]
+    inf = 1e300
+    if dx > 0:
+        tx = (math.floor(ax + 0.5) + 0.5 - ax) / dx
+        stx = 1.0 / dx
+    elif dx < 0:
+        tx = (math.floor(ax + 0.5) - 0.5 - ax) / dx
+        stx = -1.0 / dx
+    else:
+        tx = inf
+        stx = inf
+    if dy > 0:
+        ty = (math.floor(ay + 0.5) + 0.5 - ay) / dy
+        sty = 1.0 / dy
+    elif dy < 0:
+        ty = (math.floor(ay + 0.5) - 0.5 - ay) / dy
+        sty = -1.0 / dy
+    else:
+        ty = inf
+        sty = inf
+    t0 = 0.0
+    total = 0.0
+    while True:
+        t1 = min(tx, ty, 1.0)
+        if t1 > t0:
+            tm = 0.5 * (t0 + t1)
+            cx = int(math.floor(ax + tm * dx + 0.5))
+            cy = int(math.floor(ay + tm * dy + 0.5))
+            cx = min(max(cx, 0), w - 1)
+            cy = min(max(cy, 0), h - 1)
+            c = costs[cy, cx]
+            if c > peak:
+                return False
+            total += (t1 - t0) * length * c
+            if length + scale * total > budget:
+                return False
+        if t1 >= 1.0:
+            break
+        t0 = t1
+        if tx <= t1:
+            tx += stx
+        if ty <= t1:
+            ty += sty
+    return length + scale * total <= budget
+
+
+@njit(**_JIT)
 def polyline_cost(costs, points):
     """:func:`segment_cost` summed over a polyline (padded frame): (integral, length, largest cost)."""
     total = 0.0
@@ -821,8 +891,8 @@ def key_node_indices_costed(passable, costs, multiplier, path):
             peak = max(peak, costs[y1, x1])
             if not los_cells(passable, x0, y0, x1, y1):
                 break
-            integral, length, worst = segment_cost(costs, float(x0), float(y0), float(x1), float(y1))
-            if worst <= peak and length + scale * integral <= along[j] - along[i] + 1e-9:
+            if _segment_fits(costs, float(x0), float(y0), float(x1), float(y1), peak, scale,
+                             along[j] - along[i] + 1e-9):
                 nxt = j
         keep[k] = nxt
         k += 1
