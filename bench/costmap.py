@@ -8,7 +8,8 @@
    0.55 m, cost_scaling_factor 10 /m) for cost_travel_multiplier 0, 1 and 2: time, length, mean and max cost.
 2. AR0500SR and Milan_1_1024, every ``.scen`` query: the binary default vs inflation_radius 5 px,
    cost_scaling_factor 0.5 /px, cost_travel_multiplier 2 (median final-path min_clearance, length ratio,
-   time ratio; the issue's targets: +2 px, <= 1.05, <= 3x).
+   time ratio; the issue's targets: +2 px, <= 1.05, <= 3x), the costed plan with and without the prepared
+   map's landmark table (planner.landmarks: build time, memory, expansions) and its stages.
 3. A figure (docs/figures/costmap_paths.png): the binary and the costed path over the shaded cost layer.
 Writes the tables to docs/benchmarks.md (section "costmap").
 """
@@ -99,30 +100,50 @@ def widest_clearance(grid: planner.Grid, queries) -> np.ndarray:
     return np.minimum(out, ends)
 
 
+def _stages(r) -> list[float]:
+    """A plan's milliseconds per stage: search, key nodes, smoothing, the rest (metrics, poses, checks)."""
+    t = r.timings
+    return [t["astar"], t["keynodes"], t["smoothing"], t["total"] - t["astar"] - t["keynodes"] - t["smoothing"]]
+
+
 def movingai_rows(data: Path, repeat: int):
+    """Per map: the clearance/length/time row against the targets, the landmark (preprocessing) row, and the
+    costed plans' stage medians with and without it."""
     from tests.conftest import read_scen  # the one .scen reader
 
-    rows, examples = [], {}
+    rows, marks, stages, examples = [], [], [], {}
     for name in MOVINGAI_MAPS:
         grid = planner.load_map(data / f"{name}.map")
         queries = read_scen(data / f"{name}.map.scen")
         t = time.perf_counter()
-        grid.prepare(inflation_radius=COSTED["inflation_radius"], cost_scaling_factor=COSTED["cost_scaling_factor"])
+        prepared = grid.prepare(inflation_radius=COSTED["inflation_radius"],
+                                cost_scaling_factor=COSTED["cost_scaling_factor"])
         prepare_ms = (time.perf_counter() - t) * 1e3
         grid.prepare()
         planner.plan(grid, queries[0][0], queries[0][1])
         planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
-        b_ms, c_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean = ([] for _ in range(9))
+        build_s = prepared.build_landmarks(COSTED["cost_travel_multiplier"])  # the table the service builds
+        table = prepared.landmark_table
+        planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
+        b_ms, c_ms, p_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean = ([] for _ in range(10))
+        exp_plain, exp_marks, exp_uniform, st_plain, st_marks = [], [], [], [], []
         best_gain, best = -1.0, None
         for s, g, _ in queries:
             tb, b = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g))
+            tp, plain = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, preprocess="off", **COSTED))
             tc, c = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, **COSTED))
+            assert c.search_used == "astar_landmarks" and abs(c.grid_path_cost - plain.grid_path_cost) < 1e-6
             b_ms.append(tb)
+            p_ms.append(tp)
             c_ms.append(tc)
+            exp_plain.append(plain.expansions)
+            exp_marks.append(c.expansions)
+            exp_uniform.append(planner.astar(grid.prepare(), s, g, search="astar", heuristic="octile").expansions)
+            st_plain.append(_stages(plain))
+            st_marks.append(_stages(c))
             b_clear.append(b.min_clearance)
             c_clear.append(c.min_clearance)
             ratio.append(c.path_length / b.path_length if b.path_length > 0 else 1.0)
-            prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
             b_cost = planner.cost_stats(prepared, b.waypoints)
             b_mean.append(b_cost[1])
             b_max.append(b_cost[2])
@@ -137,27 +158,52 @@ def movingai_rows(data: Path, repeat: int):
                      med(np.subtract(c_clear, b_clear)), med(ceiling) - med(b_clear), med(ratio),
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
                      med(c_mean), med(b_max), med(c_max), prepare_ms])
+        marks.append([name, med(b_ms), med(p_ms), med(p_ms) / med(b_ms), med(c_ms), med(c_ms) / med(b_ms),
+                      med(exp_uniform), med(exp_plain), med(exp_marks), len(table.nodes), build_s,
+                      table.nbytes / 2**20])
+        for label, values in (("costed, no preprocessing", st_plain), ("costed, landmarks", st_marks)):
+            stages.append([name, label, *np.median(np.array(values), axis=0).tolist()])
         examples[name] = (grid, best)
         print(f"{name}: done", file=sys.stderr)
-    return rows, examples
+    return rows, marks, stages, examples
 
 
-def verdicts(rows) -> list[str]:
+def verdicts(rows, marks) -> list[str]:
     """The issue's targets against the measured medians, one line per map and target."""
-    out = ["Against the targets:", ""]
-    for name, _, _, _, gain, _, ceiling, ratio, _, _, _, slow, *_ in rows:
+    out = ["Against the targets (costed plans with the landmark table, as the service serves them once built):", ""]
+    for (name, _, _, _, gain, _, ceiling, ratio, _, _, _, slow, *_), mark in zip(rows, marks):
         out.append(f"- {name}: clearance {gain:+.2f} px ({'met' if gain >= 2 else f'missed by {2 - gain:.2f} px'}"
                    f"; the ceiling is {ceiling:+.2f} px), length ratio {ratio:.3f} "
                    f"({'met' if ratio <= 1.05 else 'missed'}), time ratio {slow:.1f}x "
-                   f"({'met' if slow <= 3 else f'missed by {slow / 3:.1f}x'}).")
+                   f"({'met' if slow <= 3 else f'missed by {slow / 3:.1f}x'}; {mark[3]:.1f}x without the "
+                   f"landmark table).")
     out += ["", "Where the clearance target is missed the endpoints or the narrowest passage on the way allow no "
-            "more (ceiling). The time target is missed because on a costmap the search is plain A* (jump point "
-            "search prunes only where every step costs its length): it expands every cell whose f is below the "
-            "optimum, tens of thousands on Milan, where the binary default's JPS needs a few hundred jump points. "
-            "A costed JPS variant (jumps only through the cost-0 region, full expansions next to costed cells) was "
-            "exact on 6000 random cases but 2x (Milan) to 5x (100by100_10) slower than plain A*, so it was not "
-            "kept. `heuristic=\"octile\"` (also admissible) cuts the costed search on Milan by about 40 %."]
+            "more (ceiling): a path contains its endpoints, so its clearance is at most theirs, and it must "
+            "pass the narrowest passage between them. On AR0500SR the median query has an endpoint "
+            "next to a wall, so the median ceiling is the median gain already reached.", "",
+            "Why the time target is missed: the binary default is jump point search, which puts a few hundred "
+            "jump points in the open list where plain A* puts tens of thousands of cells; its pruning is exact "
+            "only where every step costs its length, so an exact costed search is A*. The expansions are not "
+            "the costs' doing: uniform A* (column \"uniform A* expansions\", the binary map, octile) expands as "
+            "many cells. A* must expand every cell whose f is below the optimum, an ellipse around the path whose "
+            "width grows with the square root of the heuristic's relative error, so even a bound within a few per "
+            "cent leaves thousands of cells. The landmark table (ALT) tightens the bound where a landmark lies "
+            "behind the goal: half the expansions on AR0500SR, a tenth fewer on Milan, whose open streets "
+            "leave the octile bound only a few per cent off everywhere. A costed JPS variant (jumps only "
+            "through the cost-0 region, full expansions next to costed cells) was exact on 6000 random cases "
+            "but 2x (Milan) to 5x (100by100_10) slower than plain A* (most free cells of Milan are within the "
+            "inflation band), so it was not kept. Beyond the search, the costed key nodes and smoothing cost "
+            "more than the binary ones (stage table): the costed key path has about twice the key nodes (a "
+            "shortcut may not cost more, nor pass a costlier cell, than the path it replaces), so the APF runs "
+            "twice the legs, each also checking its cost."]
     return out
+
+
+def table_note() -> str:
+    from planner import landmarks
+
+    return (f"{landmarks.DEFAULT_LANDMARKS} landmarks by farthest-point selection, costs to and from each, "
+            f"the best {landmarks.ACTIVE_LANDMARKS} for each query")
 
 
 def figure(grid: planner.Grid, example, path: Path) -> None:
@@ -204,7 +250,7 @@ def main(argv=None):
     if not (NAV2 / "100by100_10.yaml").exists():
         sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
     nav2 = nav2_rows(args.pairs, args.nav2_repeat)
-    moving, examples = movingai_rows(data, args.repeat)
+    moving, marks, stages, examples = movingai_rows(data, args.repeat)
     command = "python -m bench.costmap " + " ".join(argv if argv is not None else sys.argv[1:])
     r, i, c = (NAV2_COSTMAP[k] for k in ("robot_radius", "inflation_radius", "cost_scaling_factor"))
     body = "\n".join([
@@ -220,7 +266,8 @@ def main(argv=None):
         table(["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "mean length (m)",
                "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"], nav2),
         "### Moving AI maps: costed (inflation_radius 5 px, cost_scaling_factor 0.5 /px, multiplier 2) vs binary", "",
-        f"Every `.scen` query (200 per map), binary default and costed plan interleaved, times the best of "
+        f"Every `.scen` query (200 per map), binary default and costed plan (on the prepared map's landmark "
+        f"table, below) interleaved, times the best of "
         f"{args.repeat}. Clearance: the final path's exact `min_clearance` along the whole polyline. Ceiling: "
         "the median over queries of the widest clearance any cell path between the two endpoints can keep "
         "(the bottleneck, capped by the endpoints' own clearance), minus the binary median: no planner can "
@@ -231,7 +278,20 @@ def main(argv=None):
                "length ratio p95", "binary ms (median)", "costed ms (median)", "time ratio (medians)",
                "binary mean cost", "costed mean cost", "binary max cost", "costed max cost", "prepare ms, once"],
               moving),
-        *verdicts(moving), "",
+        "### The costed plan's time: landmarks (per-map preprocessing) and stages", "",
+        "The same queries and runs. Binary: the default plan (online JPS). Costed without preprocessing: "
+        "`preprocess=\"off\"` (plain costed A*, euclidean as asked). Costed with landmarks: the prepared map's "
+        f"landmark table ({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, "
+        "counted in the prepared map's `nbytes`), `search_used` \"astar_landmarks\"; the same minimum cost "
+        "(checked per query). Expansions: medians; uniform A*: plain A* on the binary map (octile), for "
+        "comparison.", "",
+        table(["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
+               "uniform A* expansions", "costed expansions, no preprocessing", "costed expansions, landmarks",
+               "landmarks", "build s", "table MiB"], marks),
+        "Median milliseconds per stage of the costed plans (search, key nodes, APF smoothing, the rest: "
+        "metrics, headings, checks):", "",
+        table(["map", "plan", "search", "key nodes", "smoothing", "rest"], stages),
+        *verdicts(moving, marks), "",
         "![binary vs costed path](figures/costmap_paths.png)", "",
         "The binary path (blue) grazes corners; the costed one (green) keeps to the middle of the free space "
         "where the cost layer (shaded) allows it.", "",

@@ -17,66 +17,72 @@ _JIT = dict(cache=True, nogil=True)
 
 
 @njit(**_JIT)
-def _sift_up(keys, heap, pos, i):
-    node = heap[i]
-    key = keys[node]
+def _sift_up(hk, heap, pos, i, key, node):
+    """Place ``node`` with ``key`` at heap slot ``i`` or above (its key only ever decreases)."""
     while i > 0:
         up = (i - 1) >> 1
-        if keys[heap[up]] <= key:
+        if hk[up] <= key:
             break
+        hk[i] = hk[up]
         heap[i] = heap[up]
         pos[heap[i]] = i
         i = up
+    hk[i] = key
     heap[i] = node
     pos[node] = i
 
 
 @njit(**_JIT)
-def _pop(keys, heap, pos, size):
-    """Remove the root of the indexed heap; returns (node, new size)."""
+def _pop(hk, heap, pos, size):
+    """Remove the root of the indexed heap (keys ``hk`` kept beside the nodes, in heap order, so a sift reads
+    them in sequence); returns (node, new size)."""
     top = heap[0]
     pos[top] = -2  # settled
     size -= 1
     if size == 0:
         return top, 0
     node = heap[size]
-    key = keys[node]
+    key = hk[size]
     i = 0
     while True:
         child = 2 * i + 1
         if child >= size:
             break
-        if child + 1 < size and keys[heap[child + 1]] < keys[heap[child]]:
+        if child + 1 < size and hk[child + 1] < hk[child]:
             child += 1
-        if keys[heap[child]] >= key:
+        if hk[child] >= key:
             break
+        hk[i] = hk[child]
         heap[i] = heap[child]
         pos[heap[i]] = i
         i = child
+    hk[i] = key
     heap[i] = node
     pos[node] = i
     return top, size
 
 
 @njit(**_JIT)
-def dijkstra_all(passable, costs, scale, source, reverse, dist, heap, pos):
+def dijkstra_all(passable, costs, scale, source, reverse, dist, hk, heap, pos):
     """Least edge-cost sums from ``source`` to every cell (``reverse=False``) or from every cell to
     ``source`` (``reverse=True``: the step u -> v still pays for v, the cell entered), into ``dist``
-    (float64, inf where unreachable). ``heap``/``pos`` are int32 scratch of the grid's size (an indexed
-    binary heap with decrease-key, so its size never exceeds the cells). Returns the cells settled."""
+    (float64, inf where unreachable). ``hk`` (float64), ``heap`` and ``pos`` (int32) are scratch of the
+    grid's size (an indexed binary heap with decrease-key, so its size never exceeds the cells). Returns the
+    cells settled."""
     width = passable.shape[1]
     flat = passable.ravel()
     cflat = costs.ravel()
     dist[:] = np.inf
     pos[:] = -1  # -1 unseen, -2 settled, else the index in the heap
     dist[source] = 0.0
+    hk[0] = 0.0
     heap[0] = source
     pos[source] = 0
     size = 1
     offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
     settled = 0
     while size > 0:
-        node, size = _pop(dist, heap, pos, size)
+        node, size = _pop(hk, heap, pos, size)
         settled += 1
         d = dist[node]
         enter_node = 1.0 + scale * cflat[node]  # reverse: every step out of a neighbour enters this node
@@ -95,11 +101,11 @@ def dijkstra_all(passable, costs, scale, source, reverse, dist, heap, pos):
             nd = d + step * (enter_node if reverse else 1.0 + scale * cflat[nb])
             if nd < dist[nb]:
                 dist[nb] = nd
-                if pos[nb] == -1:
-                    heap[size] = nb
-                    pos[nb] = size
+                at = pos[nb]
+                if at == -1:
+                    at = size
                     size += 1
-                _sift_up(dist, heap, pos, pos[nb])
+                _sift_up(hk, heap, pos, at, nd, nb)
     return settled
 
 

@@ -17,8 +17,8 @@ For a plan with another multiplier m than the table's m1 the bound is scaled by 
 costs ``step * (1 + m c / 252)``, at least min(1, m / m1) times its cost at m1, so the scaled bound is a lower
 bound (and consistent) for m too, only weaker.
 
-Landmarks are chosen by farthest-point selection in the largest connected region (each one the cell farthest
-from those chosen before), which puts them in the map's far corners and dead ends: where a query's goal lies
+Landmarks are chosen by farthest-point selection in the largest connected region (the first the region's cell
+farthest from its centroid, each next one the cell farthest by cost from those chosen before), which puts them in the map's far corners and dead ends: where a query's goal lies
 "behind" a landmark the bound is close to exact. Queries in other regions get no landmark bound.
 Memory: 8 bytes per cell and landmark (two float32), counted in :attr:`planner.PreparedMap.nbytes`.
 """
@@ -34,9 +34,10 @@ from . import _kernels as k
 from . import _landmark_kernels as lk
 from .costmap import MAX_NON_OBSTACLE
 
-#: Landmarks per table: 2 Dijkstra runs each (plus one to find the first); about 0.3 s a run and 8.4 MB per
-#: landmark on a 1024x1024 map.
-DEFAULT_LANDMARKS = 6
+#: Landmarks per table: 2 Dijkstra runs each (about 0.2 s a run) and 8.4 MB per landmark on a 1024x1024
+#: map. More landmarks barely help on the Moving AI maps (docs/benchmarks.md): 6 or 16 expand about as many
+#: cells on Milan as 4, and take 1.5x to 4x the build time and memory.
+DEFAULT_LANDMARKS = 4
 #: Per query, the landmarks giving the largest bound at the start are used (fewer look-ups per cell).
 ACTIVE_LANDMARKS = 4
 
@@ -91,21 +92,23 @@ def build_landmark_table(passable: np.ndarray, costs: np.ndarray, multiplier: fl
     table = np.full((cells, 2 * count), np.inf, dtype=np.float32)
     if sizes.max(initial=0) == 0:
         return _frozen(np.empty(0, dtype=np.int64), table[:, :0], multiplier, t)
-    region = int(np.argmax(sizes))
-    seed = int(np.flatnonzero(flat_labels == region)[0])
+    region = np.flatnonzero(flat_labels == int(np.argmax(sizes)))
+    # the first landmark: the region's cell farthest from its centroid (a far corner, without a search)
+    width = passable.shape[1]
+    xs, ys = region % width, region // width
+    landmark = int(region[np.argmax((xs - xs.mean()) ** 2 + (ys - ys.mean()) ** 2)])
     dist = np.empty(cells, dtype=np.float64)
+    keys = np.empty(cells, dtype=np.float64)
     heap = np.empty(cells, dtype=np.int32)
     pos = np.empty(cells, dtype=np.int32)
     nearest = np.full(cells, np.inf, dtype=np.float64)
-    lk.dijkstra_all(passable, costs, scale, seed, False, dist, heap, pos)
-    landmark = lk.farthest_cell(dist, np.full(cells, np.inf, dtype=np.float64))
     nodes = []
     for j in range(count):
         nodes.append(landmark)
-        lk.dijkstra_all(passable, costs, scale, landmark, False, dist, heap, pos)
+        lk.dijkstra_all(passable, costs, scale, landmark, False, dist, keys, heap, pos)
         table[:, 2 * j] = dist
         nxt = lk.farthest_cell(dist, nearest)  # farthest (by cost from the landmarks) from all chosen so far
-        lk.dijkstra_all(passable, costs, scale, landmark, True, dist, heap, pos)
+        lk.dijkstra_all(passable, costs, scale, landmark, True, dist, keys, heap, pos)
         table[:, 2 * j + 1] = dist
         if nxt < 0 or nearest[nxt] == 0.0:
             table = np.ascontiguousarray(table[:, :2 * (j + 1)])
