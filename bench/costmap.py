@@ -126,7 +126,7 @@ def movingai_rows(data: Path, repeat: int):
         table = prepared.landmark_table
         planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
         b_ms, c_ms, p_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean = ([] for _ in range(10))
-        exp_plain, exp_marks, exp_uniform, st_plain, st_marks = [], [], [], [], []
+        exp_plain, exp_octile, exp_marks, exp_uniform, st_plain, st_marks = [], [], [], [], [], []
         best_gain, best = -1.0, None
         for s, g, _ in queries:
             tb, b = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g))
@@ -139,6 +139,8 @@ def movingai_rows(data: Path, repeat: int):
             exp_plain.append(plain.expansions)
             exp_marks.append(c.expansions)
             exp_uniform.append(planner.astar(grid.prepare(), s, g, search="astar", heuristic="octile").expansions)
+            exp_octile.append(planner.astar(prepared, s, g, heuristic="octile", use_table=False,
+                                            cost_travel_multiplier=COSTED["cost_travel_multiplier"]).expansions)
             st_plain.append(_stages(plain))
             st_marks.append(_stages(c))
             b_clear.append(b.min_clearance)
@@ -159,7 +161,7 @@ def movingai_rows(data: Path, repeat: int):
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
                      med(c_mean), med(b_max), med(c_max), prepare_ms])
         marks.append([name, med(b_ms), med(p_ms), med(p_ms) / med(b_ms), med(c_ms), med(c_ms) / med(b_ms),
-                      med(exp_uniform), med(exp_plain), med(exp_marks), len(table.nodes), build_s,
+                      med(exp_uniform), med(exp_plain), med(exp_octile), med(exp_marks), len(table.nodes), build_s,
                       table.nbytes / 2**20])
         for label, values in (("costed, no preprocessing", st_plain), ("costed, landmarks", st_marks)):
             stages.append([name, label, *np.median(np.array(values), axis=0).tolist()])
@@ -168,7 +170,7 @@ def movingai_rows(data: Path, repeat: int):
     return rows, marks, stages, examples
 
 
-def verdicts(rows, marks) -> list[str]:
+def verdicts(rows, marks, stages) -> list[str]:
     """The issue's targets against the measured medians, one line per map and target."""
     out = ["Against the targets (costed plans with the landmark table, as the service serves them once built):", ""]
     for (name, _, _, _, gain, _, ceiling, ratio, _, _, _, slow, *_), mark in zip(rows, marks):
@@ -184,18 +186,22 @@ def verdicts(rows, marks) -> list[str]:
             "Why the time target is missed: the binary default is jump point search, which puts a few hundred "
             "jump points in the open list where plain A* puts tens of thousands of cells; its pruning is exact "
             "only where every step costs its length, so an exact costed search is A*. The expansions are not "
-            "the costs' doing: uniform A* (column \"uniform A* expansions\", the binary map, octile) expands as "
-            "many cells. A* must expand every cell whose f is below the optimum, an ellipse around the path whose "
-            "width grows with the square root of the heuristic's relative error, so even a bound within a few per "
-            "cent leaves thousands of cells. The landmark table (ALT) tightens the bound where a landmark lies "
-            "behind the goal: half the expansions on AR0500SR, a tenth fewer on Milan, whose open streets "
-            "leave the octile bound only a few per cent off everywhere. A costed JPS variant (jumps only "
-            "through the cost-0 region, full expansions next to costed cells) was exact on 6000 random cases "
-            "but 2x (Milan) to 5x (100by100_10) slower than plain A* (most free cells of Milan are within the "
-            "inflation band), so it was not kept. Beyond the search, the costed key nodes and smoothing cost "
-            "more than the binary ones (stage table): the costed key path has about twice the key nodes (a "
+            "the costs' doing: uniform A* (column \"uniform A* expansions\", the binary map, octile) expands "
+            "about as many cells. A* must expand every cell whose f is below the optimum, an ellipse around the "
+            "path whose width grows with the square root of the heuristic's relative error, so even a bound "
+            "within a few per cent leaves thousands of cells. The landmark table (ALT) tightens the bound where "
+            "a landmark lies behind the goal: about half the octile search's expansions on AR0500SR, a tenth "
+            "fewer on Milan, whose open streets leave the octile bound only a few per cent off everywhere (16 "
+            "landmarks were measured at 45 500 median expansions on Milan against 51 300 for octile alone, and "
+            "take about 10 s to build). A costed JPS variant (jumps only through the cost-0 region, full "
+            "expansions next to costed cells) was exact on 6000 random cases but 2x (Milan) to 5x (100by100_10) "
+            "slower than plain A* (most free cells of Milan are within the inflation band), so it was not kept. "
+            "Beyond the search, the costed key nodes and smoothing take longer than the binary ones (stage "
+            "table): the costed key path has about twice the key nodes (17 against 9 on AR0500SR, median: a "
             "shortcut may not cost more, nor pass a costlier cell, than the path it replaces), so the APF runs "
-            "twice the legs, each also checking its cost."]
+            "twice the legs, each also checking its cost. " + " ".join(
+                f"On {name} key nodes, smoothing and the rest alone take {sum(st[1:]) / mark[1]:.1f}x the whole "
+                "binary plan." for (name, label, *st), mark in zip(stages[1::2], marks))]
     return out
 
 
@@ -283,15 +289,17 @@ def main(argv=None):
         "`preprocess=\"off\"` (plain costed A*, euclidean as asked). Costed with landmarks: the prepared map's "
         f"landmark table ({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, "
         "counted in the prepared map's `nbytes`), `search_used` \"astar_landmarks\"; the same minimum cost "
-        "(checked per query). Expansions: medians; uniform A*: plain A* on the binary map (octile), for "
-        "comparison.", "",
+        "(checked per query). Expansions: medians; \"the same, octile\": the costed search without the table "
+        "but with the octile bound (the landmark search takes the octile bound too), so the next column is the "
+        "landmarks' own gain; uniform A*: plain A* on the binary map (octile), for comparison.", "",
         table(["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
-               "uniform A* expansions", "costed expansions, no preprocessing", "costed expansions, landmarks",
+               "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
+               "costed expansions, landmarks",
                "landmarks", "build s", "table MiB"], marks),
         "Median milliseconds per stage of the costed plans (search, key nodes, APF smoothing, the rest: "
         "metrics, headings, checks):", "",
         table(["map", "plan", "search", "key nodes", "smoothing", "rest"], stages),
-        *verdicts(moving, marks), "",
+        *verdicts(moving, marks, stages), "",
         "![binary vs costed path](figures/costmap_paths.png)", "",
         "The binary path (blue) grazes corners; the costed one (green) keeps to the middle of the free space "
         "where the cost layer (shaded) allows it.", "",

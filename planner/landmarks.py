@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kernels as k
 from . import _landmark_kernels as lk
 from .costmap import MAX_NON_OBSTACLE
 
@@ -128,7 +127,3 @@ def table_nbytes(passable_shape: tuple[int, int], count: int = DEFAULT_LANDMARKS
     """Bytes of a table of ``count`` landmarks for a padded grid of this shape."""
     return 8 * count * passable_shape[0] * passable_shape[1]
 
-
-__all__ = ["ACTIVE_LANDMARKS", "DEFAULT_LANDMARKS", "LandmarkTable", "build_landmark_table", "table_nbytes"]
-# keep the kernel module's empty arguments in one place for the search
-NO_LANDMARKS, NO_LANDMARK_GOAL, NO_ACTIVE = k.NO_LANDMARKS, k.NO_LANDMARK_GOAL, k.NO_ACTIVE
