@@ -84,9 +84,10 @@ def nav2_rows(pairs_per_map: int, repeat: int):
     return rows
 
 
-def widest_clearance(grid: planner.Grid, queries) -> np.ndarray:
+def widest_clearance(grid: planner.Grid, queries) -> tuple[np.ndarray, np.ndarray]:
     """For each query, the largest clearance any 4-connected cell path between the endpoints keeps at its
-    cell centres (the bottleneck), capped by the endpoints' own clearance: what any path could reach."""
+    cell centres (the bottleneck), capped by the endpoints' own clearance: what any path could reach; and
+    the endpoints' clearance (the smaller of the two)."""
     f = grid.distance_field()
     levels = np.unique(f[(f > 0) & (f <= 40)])
     out = np.zeros(len(queries))
@@ -97,7 +98,7 @@ def widest_clearance(grid: planner.Grid, queries) -> np.ndarray:
             if a and a == b:
                 out[i] = r
     ends = np.array([min(f[s[1], s[0]], f[g[1], g[0]]) for s, g, _ in queries])
-    return np.minimum(out, ends)
+    return np.minimum(out, ends), ends
 
 
 def _stages(r) -> list[float]:
@@ -111,7 +112,8 @@ def movingai_rows(data: Path, repeat: int):
     costed plans' stage medians with and without it."""
     from tests.conftest import read_scen  # the one .scen reader
 
-    rows, marks, stages, examples = [], [], [], {}
+    rows, marks, stages, limits, examples = [], [], [], [], {}
+    med = lambda v: float(np.median(v))  # noqa: E731
     for name in MOVINGAI_MAPS:
         grid = planner.load_map(data / f"{name}.map")
         queries = read_scen(data / f"{name}.map.scen")
@@ -154,8 +156,8 @@ def movingai_rows(data: Path, repeat: int):
             same_way = c.path_length < 1.02 * b.path_length  # the same corridor, moved off the walls
             if same_way and 150 < b.path_length < 500 and c.min_clearance - b.min_clearance > best_gain:
                 best_gain, best = c.min_clearance - b.min_clearance, (s, g, b, c)
-        ceiling = widest_clearance(grid, queries)
-        med = lambda v: float(np.median(v))  # noqa: E731
+        ceiling, ends = widest_clearance(grid, queries)
+        limits.append((med(ceiling), float(np.mean(ceiling >= ends)), med(c_clear)))
         rows.append([name, len(queries), med(b_clear), med(c_clear), med(c_clear) - med(b_clear),
                      med(np.subtract(c_clear, b_clear)), med(ceiling) - med(b_clear), med(ratio),
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
@@ -167,10 +169,10 @@ def movingai_rows(data: Path, repeat: int):
             stages.append([name, label, *np.median(np.array(values), axis=0).tolist()])
         examples[name] = (grid, best)
         print(f"{name}: done", file=sys.stderr)
-    return rows, marks, stages, examples
+    return rows, marks, stages, limits, examples
 
 
-def verdicts(rows, marks, stages) -> list[str]:
+def verdicts(rows, marks, stages, limits) -> list[str]:
     """The issue's targets against the measured medians, one line per map and target."""
     out = ["Against the targets (costed plans with the landmark table, as the service serves them once built):", ""]
     for (name, _, _, _, gain, _, ceiling, ratio, _, _, _, slow, *_), mark in zip(rows, marks):
@@ -181,8 +183,10 @@ def verdicts(rows, marks, stages) -> list[str]:
                    f"landmark table).")
     out += ["", "Where the clearance target is missed the endpoints or the narrowest passage on the way allow no "
             "more (ceiling): a path contains its endpoints, so its clearance is at most theirs, and it must "
-            "pass the narrowest passage between them. On AR0500SR the median query has an endpoint "
-            "next to a wall, so the median ceiling is the median gain already reached.", "",
+            "pass the narrowest passage between them. " + " ".join(
+                f"On {name} the median ceiling is {top:.2f} px (the endpoints' own clearance sets it for "
+                f"{share:.0%} of the queries, the narrowest passage for the rest); the costed median reaches "
+                f"{reached:.2f} px." for (name, *_), (top, share, reached) in zip(rows, limits)), "",
             "Why the time target is missed: the binary default is jump point search, which puts a few hundred "
             "jump points in the open list where plain A* puts tens of thousands of cells; its pruning is exact "
             "only where every step costs its length, so an exact costed search is A*. The expansions are not "
@@ -255,13 +259,15 @@ def main(argv=None):
     data = require_data()
     if not (NAV2 / "100by100_10.yaml").exists():
         sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
+    load_start = os.getloadavg()[0]
     nav2 = nav2_rows(args.pairs, args.nav2_repeat)
-    moving, marks, stages, examples = movingai_rows(data, args.repeat)
+    moving, marks, stages, limits, examples = movingai_rows(data, args.repeat)
     command = "python -m bench.costmap " + " ".join(argv if argv is not None else sys.argv[1:])
     r, i, c = (NAV2_COSTMAP[k] for k in ("robot_radius", "inflation_radius", "cost_scaling_factor"))
     body = "\n".join([
         "## Costmaps: Nav2's benchmark maps, and clearance vs the binary default", "", stamp(command.strip()),
-        "The machine is shared (2 cores, up to five jobs at once): times are noisy, compare within a table.", "",
+        "The machine is shared (2 cores, up to five jobs at once): times are noisy, compare within a table "
+        f"(load average over 1 minute: {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end).", "",
         f"### Nav2's planner benchmark maps (2000x2000 at 0.05 m), {args.pairs} random pairs per map", "",
         f"As Nav2's `tools/planner_benchmarking`: pairs drawn with a fixed seed ({SEED}), {SIDE_BUFFER} cells from "
         f"the border, both ends of inflated cost below {MAX_PAIR_COST}, more than {MIN_PAIR_DISTANCE_M:g} m apart. "
@@ -276,8 +282,8 @@ def main(argv=None):
         f"table, below) interleaved, times the best of "
         f"{args.repeat}. Clearance: the final path's exact `min_clearance` along the whole polyline. Ceiling: "
         "the median over queries of the widest clearance any cell path between the two endpoints can keep "
-        "(the bottleneck, capped by the endpoints' own clearance), minus the binary median: no planner can "
-        "gain more. Costs of the binary path are read on the same cost layer. Targets: clearance +2 px, "
+        "(the bottleneck, capped by the endpoints' own clearance), minus the binary median: no cell path "
+        "gains more, and no path at all keeps more than its endpoints' clearance. Costs of the binary path are read on the same cost layer. Targets: clearance +2 px, "
         "length ratio <= 1.05, time ratio <= 3.", "",
         table(["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
                "gain (difference of medians)", "gain (median of differences)", "ceiling gain", "length ratio (median)",
@@ -299,7 +305,7 @@ def main(argv=None):
         "Median milliseconds per stage of the costed plans (search, key nodes, APF smoothing, the rest: "
         "metrics, headings, checks):", "",
         table(["map", "plan", "search", "key nodes", "smoothing", "rest"], stages),
-        *verdicts(moving, marks, stages), "",
+        *verdicts(moving, marks, stages, limits), "",
         "![binary vs costed path](figures/costmap_paths.png)", "",
         "The binary path (blue) grazes corners; the costed one (green) keeps to the middle of the free space "
         "where the cost layer (shaded) allows it.", "",
