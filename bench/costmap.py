@@ -283,7 +283,8 @@ def main(argv=None):
         f"{args.repeat}. Clearance: the final path's exact `min_clearance` along the whole polyline. Ceiling: "
         "the median over queries of the widest clearance any cell path between the two endpoints can keep "
         "(the bottleneck, capped by the endpoints' own clearance), minus the binary median: no cell path "
-        "gains more, and no path at all keeps more than its endpoints' clearance. Costs of the binary path are read on the same cost layer. Targets: clearance +2 px, "
+        "gains more, and no path at all keeps more than its endpoints' clearance. Costs of the binary path "
+        "are read on the same cost layer. Targets: clearance +2 px, "
         "length ratio <= 1.05, time ratio <= 3.", "",
         table(["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
                "gain (difference of medians)", "gain (median of differences)", "ceiling gain", "length ratio (median)",

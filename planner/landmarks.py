@@ -18,8 +18,9 @@ costs ``step * (1 + m c / 252)``, at least min(1, m / m1) times its cost at m1, 
 bound (and consistent) for m too, only weaker.
 
 Landmarks are chosen by farthest-point selection in the largest connected region (the first the region's cell
-farthest from its centroid, each next one the cell farthest by cost from those chosen before), which puts them in the map's far corners and dead ends: where a query's goal lies
-"behind" a landmark the bound is close to exact. Queries in other regions get no landmark bound.
+farthest from its centroid, each next one the cell farthest by cost from those chosen before), which puts
+them in the map's far corners and dead ends: where a query's goal lies "behind" a landmark the bound is close
+to exact. Queries in other regions get no landmark bound.
 Memory: 8 bytes per cell and landmark (two float32), counted in :attr:`planner.PreparedMap.nbytes`.
 """
 
