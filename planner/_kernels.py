@@ -27,8 +27,13 @@ _JIT = dict(cache=True, nogil=True)
 # --------------------------------------------------------------------------------------------- A* search
 @njit(**_JIT)
 def _heuristic(node, goal_x, goal_y, width, kind):
-    dx = abs(node % width - goal_x)
-    dy = abs(node // width - goal_y)
+    return _heuristic_xy(node % width, node // width, goal_x, goal_y, kind)
+
+
+@njit(**_JIT)
+def _heuristic_xy(x, y, goal_x, goal_y, kind):
+    dx = abs(x - goal_x)
+    dy = abs(y - goal_y)
     if kind == H_EUCLIDEAN:
         return math.sqrt(dx * dx + dy * dy)
     if kind == H_OCTILE:
@@ -85,9 +90,14 @@ def _heap_pop(hf, hh, hn, size):
     return top, size
 
 
+#: astar_run's neighbour order as (x, y) steps: -1, +1, -width, +width, then the diagonals
+_OFFSET_X = (-1, 1, 0, 0, -1, 1, -1, 1)
+_OFFSET_Y = (0, 0, -1, 1, -1, -1, 1, 1)
+
+
 @njit(**_JIT)
 def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
-              max_expansions):
+              max_expansions, landmarks, landmark_goal, active, landmark_scale):
     """Run (or resume) an 8-connected A* without corner cutting on the flattened padded grid; an edge into
     cell c costs ``step * (1 + multiplier * costs[c] / 252)`` (Smac 2D's traversal cost; ``multiplier`` 0 is
     the uniform grid, bit for bit). Every edge costs at least its length, so the euclidean and octile
@@ -95,6 +105,13 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
 
     ``stamp[n] == 2*gen`` marks n as open (g[n] valid), ``2*gen + 1`` as closed; other values mean unseen, so
     the per-map workspace is never cleared between queries. ``heap_size < 0`` starts a new search.
+
+    With ``active`` non-empty the heuristic is also bounded below by the landmarks (ALT, see
+    :mod:`planner.landmarks`): ``landmarks[n, 2j]`` is the cost from landmark j to n, ``[n, 2j + 1]`` from n to
+    it (float32), ``landmark_goal`` the goal's row (float64), each bound shrunk by its rounding error and
+    scaled by ``landmark_scale``. That bound is admissible but, rounded, only consistent to a few ulps, so a
+    closed cell reached more cheaply is opened again: the first expansion of the goal stays a minimum-cost
+    path. With ``active`` empty nothing changes (no re-opening), bit for bit.
     Returns (status, heap_size, expansions_done_in_this_call).
     """
     width = passable.shape[1]
@@ -105,11 +122,14 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
     closed_mark = open_mark + 1
     goal_x = goal % width
     goal_y = goal // width
+    use_landmarks = active.shape[0] > 0
     if heap_size < 0:
         g[start] = 0.0
         parent[start] = -1
         stamp[start] = open_mark
         h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        if use_landmarks:
+            h0 = max(h0, _landmark_bound(landmarks, start, landmark_goal, active, landmark_scale))
         heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
     capacity = hf.shape[0]
     offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
@@ -127,6 +147,8 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
             return FOUND, heap_size, expansions
         expansions += 1
         g_node = g[node]
+        x = node % width
+        y = node // width
         for k in range(8):
             nb = node + offsets[k]
             if flat[nb] == 0:
@@ -139,17 +161,49 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
                     continue
                 step_cost = SQRT2
             s = stamp[nb]
-            if s == closed_mark:
+            if s == closed_mark and not use_landmarks:
                 continue
             ng = g_node + step_cost * (1.0 + scale * cflat[nb])
-            if s == open_mark and ng >= g[nb]:
+            if (s == open_mark or s == closed_mark) and ng >= g[nb]:
                 continue
             g[nb] = ng
             parent[nb] = node
             stamp[nb] = open_mark
-            h = _heuristic(nb, goal_x, goal_y, width, kind)
+            h = _heuristic_xy(x + _OFFSET_X[k], y + _OFFSET_Y[k], goal_x, goal_y, kind)
+            if use_landmarks:
+                h = max(h, _landmark_bound(landmarks, nb, landmark_goal, active, landmark_scale))
             heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, nb)
     return NO_PATH, 0, expansions
+
+
+#: The relative rounding slack of a landmark bound: a float32 distance is within 2**-24 of the float64 one
+#: it was rounded from, and the float64 sums of the search and of the preprocessing differ by far less.
+LANDMARK_SLACK = 2.0 ** -22
+#: No landmark bound: empty arguments for astar_run.
+NO_LANDMARKS = np.empty((0, 0), dtype=np.float32)
+NO_LANDMARK_GOAL = np.empty(0, dtype=np.float64)
+NO_ACTIVE = np.empty(0, dtype=np.int64)
+
+
+@njit(**_JIT)
+def _landmark_bound(landmarks, node, goal_row, active, scale):
+    """The ALT lower bound on the cost from ``node`` to the goal: for each active landmark L,
+    d(L, goal) - d(L, node) and d(node, L) - d(goal, L) (triangle inequalities on the directed costs), each
+    less its rounding slack; an unreachable (inf) entry gives no bound."""
+    best = 0.0
+    for i in range(active.shape[0]):
+        j = 2 * active[i]
+        to_node = float(landmarks[node, j])
+        if to_node != np.inf:
+            b = goal_row[j] - to_node - (goal_row[j] + to_node) * LANDMARK_SLACK
+            if b > best:
+                best = b
+        from_node = float(landmarks[node, j + 1])
+        if from_node != np.inf:
+            b = from_node - goal_row[j + 1] - (from_node + goal_row[j + 1]) * LANDMARK_SLACK
+            if b > best:
+                best = b
+    return best * scale
 
 
 @njit(**_JIT)
@@ -717,6 +771,64 @@ def segment_cost(costs, ax, ay, bx, by):
 
 
 @njit(**_JIT)
+def _segment_fits(costs, ax, ay, bx, by, peak, scale, budget):
+    """Whether :func:`segment_cost`'s segment runs through no cell costlier than ``peak`` and costs
+    ``length + scale * integral <= budget``: the same walk and sums, stopped at the first costlier cell or
+    once the partial cost is over the budget (a sum of non-negative terms never shrinks, also rounded), so
+    the answer is the full computation's."""
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:
+        return 0.0 <= budget
+    h = costs.shape[0]
+    w = costs.shape[1]
+    inf = 1e300
+    if dx > 0:
+        tx = (math.floor(ax + 0.5) + 0.5 - ax) / dx
+        stx = 1.0 / dx
+    elif dx < 0:
+        tx = (math.floor(ax + 0.5) - 0.5 - ax) / dx
+        stx = -1.0 / dx
+    else:
+        tx = inf
+        stx = inf
+    if dy > 0:
+        ty = (math.floor(ay + 0.5) + 0.5 - ay) / dy
+        sty = 1.0 / dy
+    elif dy < 0:
+        ty = (math.floor(ay + 0.5) - 0.5 - ay) / dy
+        sty = -1.0 / dy
+    else:
+        ty = inf
+        sty = inf
+    t0 = 0.0
+    total = 0.0
+    while True:
+        t1 = min(tx, ty, 1.0)
+        if t1 > t0:
+            tm = 0.5 * (t0 + t1)
+            cx = int(math.floor(ax + tm * dx + 0.5))
+            cy = int(math.floor(ay + tm * dy + 0.5))
+            cx = min(max(cx, 0), w - 1)
+            cy = min(max(cy, 0), h - 1)
+            c = costs[cy, cx]
+            if c > peak:
+                return False
+            total += (t1 - t0) * length * c
+            if length + scale * total > budget:
+                return False
+        if t1 >= 1.0:
+            break
+        t0 = t1
+        if tx <= t1:
+            tx += stx
+        if ty <= t1:
+            ty += sty
+    return length + scale * total <= budget
+
+
+@njit(**_JIT)
 def polyline_cost(costs, points):
     """:func:`segment_cost` summed over a polyline (padded frame): (integral, length, largest cost)."""
     total = 0.0
@@ -779,8 +891,8 @@ def key_node_indices_costed(passable, costs, multiplier, path):
             peak = max(peak, costs[y1, x1])
             if not los_cells(passable, x0, y0, x1, y1):
                 break
-            integral, length, worst = segment_cost(costs, float(x0), float(y0), float(x1), float(y1))
-            if worst <= peak and length + scale * integral <= along[j] - along[i] + 1e-9:
+            if _segment_fits(costs, float(x0), float(y0), float(x1), float(y1), peak, scale,
+                             along[j] - along[i] + 1e-9):
                 nxt = j
         keep[k] = nxt
         k += 1
