@@ -42,6 +42,9 @@ class PlanOptions(_Wire):
     smoothing: Literal["apf", "none"] | None = Field(
         None, description="apf: artificial potential field through the key nodes; none: the key-node path")
     search: Literal["jps", "astar"] | None = Field(None, description="jump point search or plain A*")
+    key_nodes: Literal["taut", "refined", "greedy"] | None = Field(
+        None, description="taut (planner default): the key-node path pulled taut around the obstacle corners it "
+                          "wraps; refined / greedy: key nodes on grid-path cells (greedy: the paper's reduction)")
     robot_radius: Finite | None = Field(None, description="disc robot radius in cells (metres in the world "
                                                          "frame)")
     max_expansions: Int64 | None = Field(None, description="search expansion budget")
@@ -120,7 +123,8 @@ class PlanResponse(BaseModel):
     start: Point
     goal: Point
     waypoints: list[FloatPoint] = Field(description="the final path; first and last are start and goal")
-    key_nodes: list[Point]
+    key_nodes: list[FloatPoint] = Field(description="the key-node path: points at obstacle corners with the "
+                                                    "default key_nodes='taut', cell centres otherwise")
     grid_path: list[Point] | None = Field(None, description="only when include_grid_path is true")
     path_length: float
     grid_path_length: float

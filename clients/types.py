@@ -23,8 +23,8 @@ class PlanResult:
     """One planned path. Points are ``[x, y]`` = [column, row] in cells, origin top-left.
 
     ``waypoints``: ``(N, 2)`` float64, the final (smoothed) path from start to goal; ``key_nodes``: ``(K, 2)``
-    int64; ``grid_path``: ``(M, 2)`` int64 or None (only with ``include_grid_path=True``). Lengths are in
-    cells, ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
+    float64 (points at obstacle corners with the default key_nodes="taut", cell centres otherwise);
+    ``grid_path``: ``(M, 2)`` int64 or None (only with ``include_grid_path=True``). Lengths are in cells, ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
     On a map with a resolution, ``waypoints_world`` (metres) and ``path_length_m`` give the path in the
     world frame; ``goal_adjusted`` says whether ``goal_tolerance`` moved the goal (``requested_goal``).
     ``path_cost`` (the final path's length weighted by 1 + cost_travel_multiplier * c / 252), ``mean_cost`` and
@@ -66,7 +66,7 @@ class PlanResult:
     def from_response(cls, resp: PlanResponse, request_id: str | None = None) -> PlanResult:
         return cls(
             map_id=resp.map_id, start=tuple(resp.start), goal=tuple(resp.goal),
-            waypoints=_points(resp.waypoints, np.float64), key_nodes=_points(resp.key_nodes, np.int64),
+            waypoints=_points(resp.waypoints, np.float64), key_nodes=_points(resp.key_nodes, np.float64),
             grid_path=None if resp.grid_path is None else _points(resp.grid_path, np.int64),
             path_length=resp.path_length, grid_path_length=resp.grid_path_length,
             key_path_length=resp.key_path_length, run_time_ms=resp.run_time_ms, timings=dict(resp.timings),

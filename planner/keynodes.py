@@ -1,16 +1,20 @@
-"""Key nodes: the few path cells that straight, obstacle-free segments can join."""
+"""Key nodes: the few points (path cells, or obstacle corners with "taut") that straight, obstacle-free
+segments can join."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from . import _kernels as k
+from . import _taut
 from .costmap import PreparedMap, as_prepared
 from .grid import Grid
 
 #: Refinement passes over the key nodes, and the shortest candidates tried per node and pass.
 _REFINE_PASSES = 2
 _REFINE_TRIES = 6
+#: "taut": at most this many passes of the rubber band (it settles in 2-3 on the Moving AI maps)
+_TAUT_PASSES = 8
 
 
 def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float = 0.0, optimal: bool = False,
@@ -21,7 +25,10 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
     path to where its two segments are shortest in sight, and drops the ones its neighbours see past
     (:func:`planner._kernels.refine_key_indices`): every change shortens the path, so it is never longer
     than the greedy one, with the same sight rule. Both are never longer than the grid path (a segment is
-    no longer than any path between its ends). On a costed
+    no longer than any path between its ends). ``"taut"`` frees the key nodes from the cell centres: it
+    pulls the greedy path taut like a rubber band, so it bends only at the obstacle corners it wraps (a hair
+    off each, see :mod:`planner._taut`), as the shortest any-angle path of its homotopy class does; never
+    longer than ``"greedy"``, every new segment in exact sight with a margin of 1e-5 px. On a costed
     map (below) the costed rule applies whatever the method.
 
     ``optimal=True`` promises that ``path`` is a shortest path (as from an admissible heuristic), which lets
@@ -32,24 +39,37 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
     costs more than the grid path; the scan from a key node then stops at the first cell out of sight.
 
     Line of sight is exact between cell centres and blocked by touching a blocked cell, corners included
-    (see :func:`line_of_sight`). Returns ``(K, 2)`` int32 ``[x, y]``; first and last equal the path's.
+    (see :func:`line_of_sight`). Returns ``(K, 2)`` ``[x, y]``, int32 cells (float64 points for ``"taut"``
+    off the costed rule); first and last equal the path's.
     """
     prepared = as_prepared(map_, robot_radius)
     path = np.ascontiguousarray(path, dtype=np.int32)
     if path.ndim != 2 or path.shape[1] != 2 or len(path) == 0:
         raise ValueError(f"path must be a non-empty (N, 2) array of [x, y], got shape {path.shape}")
+    costed = prepared.costed and cost_travel_multiplier > 0
     if len(path) <= 2:
-        return path.copy()
-    if prepared.costed and cost_travel_multiplier > 0:
+        return path.astype(np.float64) if method == "taut" and not costed else path.copy()
+    if costed:
         keep = k.key_node_indices_costed(prepared.passable, prepared.costs, float(cost_travel_multiplier), path)
     elif method == "refined":
         keep = k.key_node_indices(prepared.passable, path, optimal)
         keep = k.refine_key_indices(prepared.passable, path, keep, _REFINE_PASSES, _REFINE_TRIES)
     elif method == "greedy":
         keep = k.key_node_indices(prepared.passable, path, optimal)
+    elif method == "taut":
+        return _taut_points(prepared, path, path[k.key_node_indices(prepared.passable, path, optimal)])
     else:
-        raise ValueError(f"method must be 'greedy' or 'refined', got {method!r}")
+        raise ValueError(f"method must be 'greedy', 'refined' or 'taut', got {method!r}")
     return path[keep]
+
+
+def _taut_points(prepared: PreparedMap, path: np.ndarray, greedy: np.ndarray) -> np.ndarray:
+    """The ``greedy`` key cells pulled taut (:func:`planner._taut.taut_path`): float64 points, unpadded."""
+    points = _taut.taut_path(prepared.passable, prepared.to_padded(greedy.astype(np.float64)), _TAUT_PASSES,
+                             _taut.CORNER_OFFSET, _taut.MARGIN)
+    points = prepared.from_padded(points)
+    points[0], points[-1] = path[0], path[-1]  # exactly the ends (they never move)
+    return points
 
 
 def line_of_sight(map_: Grid | PreparedMap, a: tuple[float, float], b: tuple[float, float], *,

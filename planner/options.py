@@ -13,7 +13,7 @@ Smoothing = Literal["apf", "none"]
 Search = Literal["jps", "astar"]
 Frame = Literal["pixel", "world"]
 Preprocess = Literal["use", "build", "off"]
-KeyNodes = Literal["refined", "greedy"]
+KeyNodes = Literal["taut", "refined", "greedy"]
 HEURISTICS: tuple[str, ...] = ("euclidean", "octile", "manhattan")
 #: Heuristics that never overestimate on the 8-connected grid, so the search returns a shortest path.
 ADMISSIBLE: frozenset[str] = frozenset({"euclidean", "octile"})
@@ -21,7 +21,7 @@ SMOOTHINGS: tuple[str, ...] = ("apf", "none")
 SEARCHES: tuple[str, ...] = ("jps", "astar")
 FRAMES: tuple[str, ...] = ("pixel", "world")
 PREPROCESS: tuple[str, ...] = ("use", "build", "off")
-KEY_NODES: tuple[str, ...] = ("refined", "greedy")
+KEY_NODES: tuple[str, ...] = ("taut", "refined", "greedy")
 
 
 @dataclass(frozen=True)
@@ -48,9 +48,12 @@ class PlanOptions:
       timeout_s        wall-time budget for the plan, checked during the search (None: unlimited); past it,
                        BudgetExceededError
     Key nodes
-      key_nodes        "refined" (default): the paper's greedy reduction, then each key node moved along the grid
+      key_nodes        "taut" (default): the greedy key nodes pulled taut like a rubber band, so the path bends
+                       only at the obstacle corners it wraps (1/256 px off each), as the shortest any-angle
+                       path does, in exact line of sight (never longer than "greedy"; real points);
+                       "refined": the paper's greedy reduction, then each key node moved along the grid
                        path while that shortens the path and every segment keeps exact line of sight (never
-                       longer than the greedy key path); "greedy": the paper's reduction alone
+                       longer than the greedy key path; integer cells); "greedy": the paper's reduction alone
     Smoothing ("apf": artificial potential field through the key nodes; "none": the key-node path)
       attractive_gain     G in F_att = G * d_g
       repulsive_gain      a in the improved repulsive field
@@ -81,7 +84,7 @@ class PlanOptions:
     search: Search = "jps"
     robot_radius: float = 0.0
     preprocess: Preprocess = "use"
-    key_nodes: KeyNodes = "refined"
+    key_nodes: KeyNodes = "taut"
     max_expansions: int | None = None
     timeout_s: float | None = None
     attractive_gain: float = 1.0

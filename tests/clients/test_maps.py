@@ -107,7 +107,7 @@ def test_plan_result_arrays(client: SyncOrAsync, fake: FakeServer) -> None:
     r = client.plan(np.full((5, 5), 255, np.uint8), (0, 0), (4, 4), smoothing="apf")
     assert isinstance(r, PlanResult)
     assert r.waypoints.dtype == np.float64 and r.waypoints.shape == (3, 2)
-    assert r.key_nodes.dtype == np.int64 and r.key_nodes.tolist() == [[0, 0], [4, 4]]
+    assert r.key_nodes.dtype == np.float64 and r.key_nodes.tolist() == [[0, 0], [4, 4]]
     assert r.grid_path is None and r.timings["total"] == 1.5 and r.run_time_ms == 1.5
     assert (r.path_length, r.grid_path_length, r.key_path_length) == (10.0, 11.0, 10.5)
     assert r.response is not None and r.response.expansions == 42 and r.cache == "miss"

@@ -104,9 +104,12 @@ def test_plan_key_nodes_option():
     free[5:35, 20] = False
     grid = planner.load_map(free)
     greedy = planner.plan(grid, (2, 38), (38, 2), key_nodes="greedy")
-    refined = planner.plan(grid, (2, 38), (38, 2))
-    assert refined.options.key_nodes == "refined"
+    refined = planner.plan(grid, (2, 38), (38, 2), key_nodes="refined")
+    taut = planner.plan(grid, (2, 38), (38, 2))
+    assert taut.options.key_nodes == "taut"
     assert refined.key_path_length <= greedy.key_path_length + 1e-9
+    assert taut.key_path_length < refined.key_path_length - 0.1  # the wall's end is wrapped at its corner
+    assert refined.key_nodes.dtype == np.int32 and taut.key_nodes.dtype == np.float64
 
 
 @pytest.mark.parametrize("seed", range(6))

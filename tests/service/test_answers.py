@@ -97,13 +97,16 @@ def test_batch_answers_are_bounded_in_total() -> None:
     with TestClient(create_app(Settings(workers=1, max_batch_points=limit)), raise_server_exceptions=False) as c:
         wait_ready(c)
         map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine(64)))}).json()["map_id"]
+        # cell key nodes: the APF then rounds every U-turn (about a thousand points); taut key nodes hug the
+        # wall ends, where no curve fits, and the answer is their 33 points
+        cells = {"key_nodes": "refined"}
         zigzag = {"start": [0, 0], "goal": [0, 63]}
-        one = c.post("/v1/plan", json={"map_id": map_id, **zigzag}).json()
+        one = c.post("/v1/plan", json={"map_id": map_id, **zigzag, "options": cells}).json()
         assert "error" not in one, one
         points = len(one["waypoints"]) + len(one["key_nodes"])
         assert limit / 4 < points < limit / 2, points
         n = 6
-        batch = c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [zigzag] * n})
+        batch = c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [zigzag] * n, "options": cells})
         assert batch.status_code == 200, batch.text[:300]
         items = batch.json()["items"]
         fits = limit // points
