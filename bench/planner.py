@@ -14,11 +14,13 @@ import csv
 import os
 import sys
 import time
+import warnings
 
 import numpy as np
 
 import planner
 from bench._report import MAPS, best_of, require_data, stamp, table, write_section
+from bench._visibility import any_angle_optimum, wrap_points
 from bench.checker import corner_cuts, count_collisions
 from planner import _kernels as k
 from planner import jps_plus
@@ -28,6 +30,10 @@ try:
     import pyastar2d
 except ImportError:  # the peer is optional: pip install -e '.[bench]'
     pyastar2d = None
+
+
+#: the exact reference tries every wrap point from every node it expands: maps with more are left out
+EXACT_MAX_CORNERS = 10_000
 
 
 def load_queries(data, name):
@@ -45,7 +51,7 @@ def read_answer(prepared, start, goal):
     return planner.path_length(path)
 
 
-def run_map(data, name, repeat):
+def run_map(data, name, repeat, exact_queries):
     grid = planner.load_map(data / f"{name}.map")
     t = time.perf_counter()
     grid.distance_field()
@@ -63,6 +69,9 @@ def run_map(data, name, repeat):
     pre = dict(build_ms=build_s * 1e3, mb=table.nbytes / 2**20, scan=jps_plus.mean_scan(table, forced.passable))
     prepared.build_jump_table(keep="if_worth")
     pre["state"] = prepared.jump_table_state
+    # the exact any-angle optimum under our own sight rule (bench/_visibility.py), where the map is small enough
+    corners = wrap_points(prepared.passable)
+    exact_n = exact_queries if len(corners) <= EXACT_MAX_CORNERS else 0
     rows = []
     for start, goal, optimum, anya in queries:
         ours_ms, r = best_of(repeat, lambda s=start, g=goal: planner.plan(grid, s, g))
@@ -71,6 +80,10 @@ def run_map(data, name, repeat):
         planner.astar(prepared, start, goal, use_table=False)
         floor_ms, _ = best_of(repeat, lambda s=start, g=goal: read_answer(prepared, s, g))
         greedy = planner.key_nodes(prepared, r.grid_path, optimal=True, method="greedy")
+        refined_ms, refined = best_of(repeat, lambda p=r.grid_path: planner.key_nodes(prepared, p, optimal=True,
+                                                                                     method="refined"))
+        taut_ms, _ = best_of(repeat, lambda p=r.grid_path: planner.key_nodes(prepared, p, optimal=True, method="taut"))
+        exact = any_angle_optimum(prepared.passable, corners, start, goal) if len(rows) < exact_n else float("nan")
         peer_ms, peer_len, peer_cuts = float("nan"), float("nan"), 0
         if pyastar2d is not None:
             peer_ms, path = best_of(repeat, lambda s=start, g=goal: pyastar2d.astar_path(
@@ -81,6 +94,8 @@ def run_map(data, name, repeat):
         rows.append(dict(
             ours=ours_ms, peer=peer_ms, online=online_ms, online_search=online.timings["astar"], floor=floor_ms,
             greedy_vs_anya=planner.path_length(greedy) / anya - 1, with_table=table_ms,
+            refined_vs_anya=planner.path_length(refined) / anya - 1, exact_vs_anya=exact / anya - 1,
+            key_vs_exact=r.key_path_length / exact - 1, refined_ms=refined_ms, taut_ms=taut_ms,
             jps_plus=r.search_used == "jps+", astar=r.timings["astar"], keynodes=r.timings["keynodes"],
             smoothing=r.timings["smoothing"], expansions=r.expansions, optimal=abs(r.grid_path_length - optimum) < 1e-6,
             key_vs_anya=r.key_path_length / anya - 1, final_vs_anya=r.path_length / anya - 1,
@@ -98,6 +113,9 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--maps", nargs="+", default=list(MAPS))
     ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    ap.add_argument("--exact", type=int, default=20, metavar="N",
+                    help="the exact any-angle optimum under our sight rule for the first N queries of the maps "
+                         f"with at most {EXACT_MAX_CORNERS} wrap points (AR0500SR, Milan: 0.1-1 s a query)")
     args = ap.parse_args(argv)
     data = require_data()
     if pyastar2d is None:
@@ -105,9 +123,11 @@ def main(argv=None):
     speed, stages, quality, prep, floor = [], [], [], [], []
     load = os.getloadavg()
     for name in args.maps:
-        grid, field_ms, rows, pre = run_map(data, name, args.repeat)
+        grid, field_ms, rows, pre = run_map(data, name, args.repeat, args.exact)
         col = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
-        med = {k: float(np.nanmedian(v)) for k, v in col.items()}
+        with warnings.catch_warnings():  # the exact columns are all NaN on maps without the reference
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = {k: float(np.nanmedian(v)) for k, v in col.items()}
         speed.append([name, f"{grid.width}x{grid.height}", len(rows), med["ours"],
                       float(np.percentile(col["ours"], 95)), med["peer"],
                       float(np.percentile(col["peer"], 95)) if pyastar2d else float("nan"),
@@ -121,7 +141,8 @@ def main(argv=None):
         floor.append([name, f, med["astar"] / f, med["keynodes"] / f, med["smoothing"] / f, med["ours"] / f])
         quality.append([
             name, f"{int(col['optimal'].sum())}/{len(rows)}", 100 * float(col["greedy_vs_anya"].mean()),
-            100 * float(col["key_vs_anya"].mean()),
+            100 * float(col["refined_vs_anya"].mean()), 100 * float(col["key_vs_anya"].mean()),
+            _mean_pct(col["exact_vs_anya"]), _mean_pct(col["key_vs_exact"]), med["refined_ms"], med["taut_ms"],
             100 * float(col["final_vs_anya"].mean()), int(col["final_longer"].sum()), med["key_turn"], med["turn"],
             med["turn_ratio"], med["max_turn"], f"{int(col['fallbacks'].sum())}/{int(col['legs'].sum())}",
             int(col["collisions"].sum()), 100 * float(col["peer_vs_opt"].mean()), int(col["peer_cuts"].sum())])
@@ -151,12 +172,21 @@ def main(argv=None):
         table(["map", "search", "key nodes", "smoothing", "median expansions (jump points)", "max expansions"],
               stages),
         "### Path quality", "",
-        "Lengths vs the `.scen` optimum (8-connected) and the Anya any-angle optimum (computed between cell "
-        "corners, so a lower reference). Turn per px: the largest heading change over any pixel of travel "
+        "Lengths vs the `.scen` optimum (8-connected) and the Anya any-angle optimum of `.anyangle.csv` (start "
+        "and goal at cell corners there, at cell centres here: the same coordinates, half a cell apart relative "
+        "to the obstacles, so a reference, not a bound). *Exact*: the any-angle optimum under our own sight "
+        f"rule, start and goal at cell centres (`bench/_visibility.py`), for the first {args.exact} queries of the "
+        f"maps with at most {EXACT_MAX_CORNERS} wrap points (empty: not computed); *taut vs exact* compares "
+        "the same queries. Key nodes: greedy (the paper's), refined (cells moved along the grid path), taut "
+        "(the default: pulled taut around the corners), each timed alone on the plan's grid path (best of the runs). "
+        "Turn per px: the largest heading change over any pixel of travel "
         "(`planner.max_turn_per_px`); ratio: median over queries of smoothed / key-node. Collisions: grid "
         "corner cuts plus key-node and final segments touching a blocked cell, by the independent checker "
         "(`bench/checker.py`).", "",
-        table(["map", "grid = optimum", "greedy key vs any-angle (mean %)", "refined key vs any-angle (mean %)", "final vs any-angle (mean %)",
+        table(["map", "grid = optimum", "greedy key vs any-angle (mean %)", "refined key vs any-angle (mean %)",
+               "taut key (default) vs any-angle (mean %)", "exact vs any-angle (mean %)", "taut key vs exact (mean %)",
+               "refined key nodes ms (median)", "taut key nodes ms (median)",
+               "final vs any-angle (mean %)",
                "final longer than grid", "key turn/px (median deg)", "final turn/px (median deg)",
                "turn/px ratio (median)", "final max turn (median deg)", "APF fallbacks / legs", "collisions",
                "pyastar2d vs optimum (mean %)", "pyastar2d corner cuts"], quality),
@@ -164,6 +194,11 @@ def main(argv=None):
     print(body)
     if not args.no_write:
         print(f"wrote {write_section('benchmarks.md', 'planner', body)}", file=sys.stderr)
+
+
+def _mean_pct(values):
+    values = values[np.isfinite(values)]
+    return f"{100 * float(values.mean()):.3g} ({len(values)})" if len(values) else ""
 
 
 if __name__ == "__main__":
