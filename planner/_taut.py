@@ -283,3 +283,21 @@ def taut_path(passable, points, passes, offset, margin):
         if not changed:
             break
     return cur
+
+
+@njit(**_JIT)
+def cell_guides(passable, points, margin):
+    """The taut path with each bend moved back to the centre of the free cell its point lies in, where the
+    segment from the previous guide and the one on to the next taut point stay clear with ``margin``: a
+    path with a little room at every corner, for a smoother that cannot curve round a point touching one.
+    Every guide segment is clear (a guide sees the next taut point, which sees the one after). Padded
+    points in and out; the ends stay."""
+    out = points.copy()
+    for i in range(1, points.shape[0] - 1):
+        cx = math.floor(points[i, 0] + 0.5)
+        cy = math.floor(points[i, 1] + 0.5)
+        if clear_with_margin(passable, out[i - 1, 0], out[i - 1, 1], cx, cy, margin) and \
+                clear_with_margin(passable, cx, cy, points[i + 1, 0], points[i + 1, 1], margin):
+            out[i, 0] = cx
+            out[i, 1] = cy
+    return out

@@ -24,7 +24,9 @@ the grid path, and never enters an inscribed or lethal cell (those are not passa
 not run through a cell costlier than the costliest cell of the key segments it replaces, so smoothing does
 not take the path nearer to walls than the key path went. Where the mix of
 curves and fallbacks would turn harder per pixel than the key-node path itself (narrow corridors), the
-key-node path is returned.
+key-node path is returned. Taut key nodes (``key_nodes="taut"``) touch the corners they wrap, where no curve
+passes inside; where their legs fall back on a short path, the legs are tried again through the free cells
+beside the corners (:func:`planner._taut.cell_guides`) and the answer that curves more is kept.
 """
 
 from __future__ import annotations
@@ -35,9 +37,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as k
+from . import _taut
 from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .grid import Grid
-from .metrics import max_turn_per_px
+from .metrics import max_turn_per_px, path_length
 from .options import PlanOptions
 
 #: A leg may take this many times its straight length in steps (plus a constant) before it is given up.
@@ -54,6 +57,9 @@ _GIVE_UP_AFTER_LEGS = 16
 #: From this many legs on (then at every doubling), a path with fallbacks whose settled part already turns
 #: harder per pixel than the whole key path stops: the end rule would return the key path anyway.
 _TURN_CHECK_FIRST = 8
+#: Taut key nodes whose curves were rejected are tried again through the cells beside them only on paths of
+#: fewer legs than this (the first turn check's leg: a longer rejected path is cluttered, see smooth_apf).
+_RETRY_MAX_LEGS = 8
 
 
 @dataclass(frozen=True)
@@ -82,18 +88,39 @@ def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOpt
     keys = np.asarray(key_nodes, dtype=np.float64)
     if len(keys) < 2:
         return SmoothResult(keys.copy(), 0)
+    first, rejected = _smooth(prepared, keys, keys, options, max_length, max_cost, start_heading)
+    costed = prepared.costed and options.cost_travel_multiplier > 0
+    # a path of many legs where the curves were rejected is a cluttered map: trying again is no use there (and
+    # the answer does not depend on when the turn check stopped the legs)
+    cluttered = rejected and len(keys) - 1 >= _RETRY_MAX_LEGS
+    if first.fallbacks == 0 or cluttered or costed or np.array_equal(keys, np.rint(keys)):
+        return first
+    # taut key nodes touch the corners they wrap, where no curve can pass inside: try again through the free
+    # cells beside them, and keep whichever answer curves more (fewer straight fallbacks; a tie keeps the first)
+    guides = prepared.from_padded(_taut.cell_guides(prepared.passable, prepared.to_padded(keys), _taut.MARGIN))
+    if max_length is not None and path_length(guides) > max_length:
+        return first
+    second, _ = _smooth(prepared, guides, keys, options, max_length, max_cost, start_heading)
+    return second if second.fallbacks < first.fallbacks else first
+
+
+def _smooth(prepared: PreparedMap, keys: np.ndarray, answer: np.ndarray, options: PlanOptions,
+            max_length: float | None, max_cost: float | None,
+            start_heading: tuple[float, float] | None) -> tuple[SmoothResult, bool]:
+    """The legs through ``keys``; where they turn harder than ``answer`` (the key path), ``answer``, and
+    then True (the curves were rejected)."""
     run = _LegRunner(prepared, prepared.to_padded(keys), options, max_length, max_cost)
     smoothed = run.smooth(start_heading)
     if smoothed is None:
-        return SmoothResult(keys.copy(), len(keys) - 1)
+        return SmoothResult(answer.copy(), len(answer) - 1), True
     points = prepared.from_padded(smoothed)
     points[0] = keys[0]
     points[-1] = keys[-1]
-    if run.fallbacks and max_turn_per_px(points) > max_turn_per_px(keys):
+    if run.fallbacks and max_turn_per_px(points) > max_turn_per_px(answer):
         # Where few legs could be curved (narrow corridors), joining curves to straight fallbacks can turn
         # harder than the key-node path itself: then the key-node path is the smoother answer.
-        return SmoothResult(keys.copy(), len(keys) - 1)
-    return SmoothResult(points, run.fallbacks)
+        return SmoothResult(answer.copy(), len(answer) - 1), True
+    return SmoothResult(points, run.fallbacks), False
 
 
 @dataclass(frozen=True, slots=True)

@@ -44,3 +44,23 @@ def test_early_turn_check_changes_no_answer(seed, monkeypatch):
         assert early.path_length <= early.grid_path_length + 1e-9
         stopped_early += early.apf_fallbacks == len(early.key_nodes) - 1
     assert stopped_early >= 1  # the cluttered case is exercised
+
+
+def test_taut_corners_are_smoothed_through_the_cells_beside_them():
+    """A thin wall's end holds two taut key nodes 1 px apart, touching its corners: leaving along a start
+    heading no curve reaches them, so the smoother tries the free cells beside them and curves there."""
+    import math
+
+    from planner import _taut
+
+    free = np.ones((40, 60), dtype=bool)
+    free[10:30, 30] = False
+    grid = planner.load_map(free)
+    r = planner.plan(grid, (5, 20, math.pi / 2), (55, 20))
+    assert r.options.key_nodes == "taut" and len(r.key_nodes) == 4  # both corners of the wall's lower end
+    assert r.apf_fallbacks == 0 and len(r.waypoints) > 20
+    assert count_collisions(free, r.waypoints) == 0 and r.path_length <= r.grid_path_length + 1e-9
+    prepared = grid.prepare()
+    guides = prepared.from_padded(_taut.cell_guides(prepared.passable, prepared.to_padded(r.key_nodes), _taut.MARGIN))
+    assert guides[1:-1].tolist() == [[29.0, 30.0], [31.0, 30.0]]  # the free cells diagonal to the corners
+    assert count_collisions(free, guides) == 0
