@@ -49,13 +49,15 @@ def test_the_batch_point_bound_holds_over_the_chunks() -> None:
     with TestClient(create_app(Settings(workers=2, max_batch_points=limit)), raise_server_exceptions=False) as c:
         wait_ready(c, workers=2)
         map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine(64)))}).json()["map_id"]
+        cells = {"key_nodes": "refined"}  # cell key nodes: the APF rounds every U-turn (see test_answers.py)
         zigzag = {"start": [0, 0], "goal": [0, 63]}
-        one = c.post("/v1/plan", json={"map_id": map_id, **zigzag}).json()
+        one = c.post("/v1/plan", json={"map_id": map_id, **zigzag, "options": cells}).json()
         points = len(one["waypoints"]) + len(one["key_nodes"])
         assert limit / 4 < points < limit / 2, points
         n = 6
         wait_ready(c, workers=2)
-        items = c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [zigzag] * n}).json()["items"]
+        items = c.post("/v1/plan/batch", json={"map_id": map_id, "queries": [zigzag] * n,
+                                               "options": cells}).json()["items"]
         fits = limit // points
         assert [i["result"] is not None for i in items] == [True] * fits + [False] * (n - fits)
         for item in items[fits:]:
