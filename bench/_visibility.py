@@ -64,8 +64,6 @@ def _vg_astar(passable, nodes, start, goal, margin):
 
 def any_angle_optimum(passable: np.ndarray, corners: np.ndarray, start, goal) -> float:
     """The shortest length from cell centre ``start`` to ``goal`` (unpadded [x, y]) under the sight rule."""
-    ends = np.array([[start[0] + 1.0, start[1] + 1.0], [goal[0] + 1.0, goal[1] + 1.0]])
-    nodes = np.ascontiguousarray(np.concatenate([ends, corners]))
     return any_angle_path(passable, corners, start, goal)[0]
 
 

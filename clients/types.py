@@ -24,7 +24,8 @@ class PlanResult:
 
     ``waypoints``: ``(N, 2)`` float64, the final (smoothed) path from start to goal; ``key_nodes``: ``(K, 2)``
     float64 (points at obstacle corners with the default key_nodes="taut", cell centres otherwise);
-    ``grid_path``: ``(M, 2)`` int64 or None (only with ``include_grid_path=True``). Lengths are in cells, ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
+    ``grid_path``: ``(M, 2)`` int64 or None (only with ``include_grid_path=True``). Lengths are in cells,
+    ``run_time_ms`` and ``timings`` (per stage) are the planning time in the server's worker.
     On a map with a resolution, ``waypoints_world`` (metres) and ``path_length_m`` give the path in the
     world frame; ``goal_adjusted`` says whether ``goal_tolerance`` moved the goal (``requested_goal``).
     ``path_cost`` (the final path's length weighted by 1 + cost_travel_multiplier * c / 252), ``mean_cost`` and

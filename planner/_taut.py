@@ -175,14 +175,16 @@ def taut_between(passable, ax, ay, vx, vy, bx, by, offset, chain, qx, qy, ox, oy
     m = 0
     for i in range(n):
         p = order[i]
-        while m >= 2 and _cross(qx[hull[m - 2]], qy[hull[m - 2]], qx[hull[m - 1]], qy[hull[m - 1]], qx[p], qy[p]) <= 0.0:
+        while m >= 2 and _cross(qx[hull[m - 2]], qy[hull[m - 2]], qx[hull[m - 1]], qy[hull[m - 1]],
+                                qx[p], qy[p]) <= 0.0:
             m -= 1
         hull[m] = p
         m += 1
     low = m + 1
     for i in range(n - 2, -1, -1):
         p = order[i]
-        while m >= low and _cross(qx[hull[m - 2]], qy[hull[m - 2]], qx[hull[m - 1]], qy[hull[m - 1]], qx[p], qy[p]) <= 0.0:
+        while m >= low and _cross(qx[hull[m - 2]], qy[hull[m - 2]], qx[hull[m - 1]], qy[hull[m - 1]],
+                                  qx[p], qy[p]) <= 0.0:
             m -= 1
         hull[m] = p
         m += 1
@@ -255,7 +257,8 @@ def taut_path(passable, points, passes, offset, margin):
             k = taut_between(passable, ax, ay, vx, vy, bx, by, offset, chain, qx, qy, ox, oy, hull)
             ok = k > 0 and m + k + (n - t) < out.shape[0]
             if ok:
-                length = math.hypot(chain[0, 0] - ax, chain[0, 1] - ay) + math.hypot(bx - chain[k - 1, 0], by - chain[k - 1, 1])
+                length = math.hypot(chain[0, 0] - ax, chain[0, 1] - ay) + \
+                    math.hypot(bx - chain[k - 1, 0], by - chain[k - 1, 1])
                 for i in range(k - 1):
                     length += math.hypot(chain[i + 1, 0] - chain[i, 0], chain[i + 1, 1] - chain[i, 1])
                 ok = length < math.hypot(vx - ax, vy - ay) + math.hypot(bx - vx, by - vy) - 1e-9
@@ -264,7 +267,8 @@ def taut_path(passable, points, passes, offset, margin):
                     clear_with_margin(passable, chain[k - 1, 0], chain[k - 1, 1], bx, by, margin)
                 for i in range(k - 1):
                     if ok:
-                        ok = clear_with_margin(passable, chain[i, 0], chain[i, 1], chain[i + 1, 0], chain[i + 1, 1], margin)
+                        ok = clear_with_margin(passable, chain[i, 0], chain[i, 1], chain[i + 1, 0],
+                                               chain[i + 1, 1], margin)
             if ok:
                 out[m:m + k] = chain[:k]
                 out_fresh[m - 1:m + k] = True
