@@ -66,6 +66,9 @@ class PlanOptions(_Wire):
     smoothing: Literal["apf", "none"] | None = Field(
         None, description="apf: artificial potential field through the key nodes; none: the key-node path")
     search: Literal["jps", "astar"] | None = Field(None, description="jump point search or plain A*")
+    key_nodes: Literal["taut", "refined", "greedy"] | None = Field(
+        None, description="taut (planner default): the key-node path pulled taut around the obstacle corners it "
+                          "wraps; refined / greedy: key nodes on grid-path cells (greedy: the paper's reduction)")
     robot_radius: Finite | None = Field(None, description="disc robot radius in cells (metres in the world "
                                                          "frame)")
     max_expansions: Int64 | None = Field(None, description="search expansion budget")
@@ -151,7 +154,8 @@ class PlanResponse(BaseModel):
                                                           "convention (counter-clockwise from +x, y up): the "
                                                           "path's tangent; the last is the goal's yaw when one "
                                                           "was given (unless use_final_approach_orientation)")
-    key_nodes: list[Point]
+    key_nodes: list[FloatPoint] = Field(description="the key-node path: points at obstacle corners with the "
+                                                    "default key_nodes='taut', cell centres otherwise")
     grid_path: list[Point] | None = Field(None, description="only when include_grid_path is true")
     path_length: float
     grid_path_length: float
