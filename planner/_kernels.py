@@ -648,6 +648,29 @@ def turn_stats(points, window):
 
 
 @njit(**_JIT)
+def tangent_yaws(points, origin_yaw):
+    """World yaw of each point's tangent (the first non-zero segment at or after it; the last point and
+    trailing repeats take the last one) for :func:`planner.poses.path_headings`, wrapped to (-pi, pi].
+    Returns (yaws, whether any segment has a length)."""
+    n = points.shape[0]
+    out = np.zeros(n, dtype=np.float64)
+    cur = 0.0
+    found = False
+    for i in range(n - 2, -1, -1):
+        dx = points[i + 1, 0] - points[i, 0]
+        dy = points[i + 1, 1] - points[i, 1]
+        if math.hypot(dx, dy) > 0.0:
+            a = (origin_yaw - math.atan2(dy, dx) + math.pi) % (2.0 * math.pi) - math.pi
+            cur = math.pi if a == -math.pi else a
+            if not found:
+                found = True
+                for j in range(i + 1, n):  # trailing repeats, and the last point
+                    out[j] = cur
+        out[i] = cur
+    return out, found
+
+
+@njit(**_JIT)
 def min_field(field, points):
     """Smallest bilinear field value at the points (padded frame)."""
     best = 1e300

@@ -33,6 +33,12 @@ def max_turn_per_px(points: np.ndarray, window: float = 1.0) -> float:
     return math.degrees(k.turn_stats(_points(points), float(window))[1]) / window
 
 
+def turn_summary(points: np.ndarray, window: float = 1.0) -> tuple[float, float]:
+    """(:func:`max_turn_deg`, :func:`max_turn_per_px`) from one pass over the path."""
+    sharpest, worst = k.turn_stats(_points(points), float(window))
+    return math.degrees(sharpest), math.degrees(worst) / window
+
+
 def min_clearance(map_: Grid | PreparedMap, points: np.ndarray) -> float:
     """Smallest distance from a path point to the nearest blocked cell centre (pixels; the map edge counts
     as blocked), sampling the grid's distance field bilinearly at every point (see :func:`path_clearance`

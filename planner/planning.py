@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -14,7 +14,7 @@ from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
-from .metrics import cost_stats, max_turn_deg, max_turn_per_px, path_clearance, path_cost, path_length
+from .metrics import cost_stats, path_clearance, path_cost, path_length, turn_summary
 from .options import ADMISSIBLE, PlanOptions
 from .poses import path_headings, split_pose, yaw_to_pixel_direction
 from .search import as_cell, astar
@@ -27,10 +27,10 @@ class PlanResult:
 
     ``waypoints`` is the final path (the smoothed one, or the key-node path with ``smoothing="none"``);
     its first and last points are exactly the start and the goal.
-    ``timings`` are milliseconds per stage (``preprocess``: building the JPS+ table in this plan, with
-    ``preprocess="build"`` on a map without one; 0 otherwise, also when served from a ready table): field (preparing the map: distance field, mask, costs; 0 when
-    already cached on the grid, then ``field_cached``),
-    astar, keynodes, smoothing, and total.
+    ``timings`` are milliseconds per stage: field (preparing the map: distance field, mask, costs; 0 when
+    already cached on the grid, then ``field_cached``), preprocess (building the per-map search structure in
+    this plan, with ``preprocess="build"`` on a map without one; 0 otherwise, also when served from a ready
+    one), astar, keynodes, smoothing, and total (the answer's metrics below are computed after it).
     ``max_turn_deg`` is the sharpest heading change at a vertex of ``waypoints``; ``max_turn_per_px`` the
     largest heading change over any pixel of travel (degrees per pixel); ``min_clearance`` the exact smallest
     distance from any point of the final path (segments included) to the nearest blocked cell centre.
@@ -124,10 +124,17 @@ def plan_prepared(prepared: PreparedMap, start: Sequence[float], goal: Sequence[
     return _run(prepared, start, goal, opts, t0, t0, True)
 
 
+#: The options of a plan given none (validated once: PlanOptions is frozen).
+_DEFAULTS = PlanOptions()
+_OPTION_NAMES = frozenset(f.name for f in fields(PlanOptions))
+
+
 def _merge(options: PlanOptions | None, overrides: dict[str, Any]) -> PlanOptions:
-    opts = options if options is not None else PlanOptions()
+    opts = options if options is not None else _DEFAULTS
     if overrides:
-        opts = PlanOptions.from_kwargs({**opts.as_dict(), **overrides})
+        if not _OPTION_NAMES.issuperset(overrides):
+            PlanOptions.from_kwargs(overrides)  # raises, naming the unknown option
+        opts = replace(opts, **overrides)  # validated again by PlanOptions.__post_init__
     return opts
 
 
@@ -186,31 +193,34 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
         waypoints, fallbacks = keys.astype(np.float64), 0
     t4 = time.perf_counter()
     cost, mean_cost, max_cost = cost_stats(prepared, waypoints, m)
+    turn_deg, turn_per_px = turn_summary(waypoints)
+    key_length, final_length = path_length(keys), path_length(waypoints)
     ms = 1000.0
     timings = {"field": 0.0 if cached else (t1 - t0) * ms, "astar": (t2 - t_search) * ms,
                "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "total": (t4 - t0) * ms,
                "preprocess": preprocess_ms}
     return PlanResult(
         map_id=grid.map_id, start=s, goal=g, grid_path=search.path, key_nodes=keys, waypoints=waypoints,
-        grid_path_length=grid_length, key_path_length=path_length(keys),
-        path_length=path_length(waypoints), expansions=search.expansions, apf_fallbacks=fallbacks,
-        max_turn_deg=max_turn_deg(waypoints), max_turn_per_px=max_turn_per_px(waypoints),
+        grid_path_length=grid_length, key_path_length=key_length,
+        path_length=final_length, expansions=search.expansions, apf_fallbacks=fallbacks,
+        max_turn_deg=turn_deg, max_turn_per_px=turn_per_px,
         min_clearance=path_clearance(prepared, waypoints), field_cached=cached, options=requested,
         timings=timings, requested_goal=requested_goal, goal_adjusted=g != requested_goal,
         path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost,
         search_used=search.method,
         headings=path_headings(waypoints, start_yaw=start_yaw, goal_yaw=goal_yaw, origin_yaw=origin_yaw,
                                use_final_approach_orientation=opts.use_final_approach_orientation),
-        **_in_metres(grid, search.path, keys, waypoints))
+        **_in_metres(grid, grid_length, key_length, final_length, keys, waypoints))
 
 
-def _in_metres(grid: Grid, cells: np.ndarray, keys: np.ndarray, waypoints: np.ndarray) -> dict[str, Any]:
+def _in_metres(grid: Grid, grid_length: float, key_length: float, final_length: float, keys: np.ndarray,
+               waypoints: np.ndarray) -> dict[str, Any]:
     if grid.resolution is None:
         return {}
     res = grid.resolution
     return {"waypoints_world": grid.cell_to_world(waypoints), "key_nodes_world": grid.cell_to_world(keys),
-            "path_length_m": path_length(waypoints) * res, "grid_path_length_m": path_length(cells) * res,
-            "key_path_length_m": path_length(keys) * res}
+            "path_length_m": final_length * res, "grid_path_length_m": grid_length * res,
+            "key_path_length_m": key_length * res}
 
 
 def _in_world_terms(exc: PointError, sent: Sequence[float], requested: PlanOptions) -> PointError:

@@ -72,25 +72,19 @@ def path_headings(points: np.ndarray, *, start_yaw: float | None = None, goal_ya
     the next distinct point); the last point takes ``goal_yaw`` unless it is None or
     ``use_final_approach_orientation``, then the direction it was reached from. A single point (start is
     goal) takes ``goal_yaw``, else ``start_yaw``, else 0."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    from . import _kernels as k  # here, not at the top: the API process reads split_pose without numba
+
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
     n = len(p)
-    out = np.zeros(n, dtype=np.float64)
     if n == 0:
-        return out
-    d = np.diff(p, axis=0)
-    moving = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) > 0)
-    if len(moving) == 0:
+        return np.zeros(0, dtype=np.float64)
+    out, moving = k.tangent_yaws(p, float(origin_yaw))  # compiled: a Python loop or numpy ops cost more
+    if not moving:
         fixed = goal_yaw if goal_yaw is not None else (start_yaw if start_yaw is not None else 0.0)
         out[:] = wrap(fixed)
         return out
-    # pixel_direction_to_yaw, vectorised (a smoothed path has hundreds of points)
-    angles = np.remainder(origin_yaw - np.arctan2(d[moving, 1], d[moving, 0]) + math.pi, 2.0 * math.pi) - math.pi
-    angles[angles == -math.pi] = math.pi  # wrap's (-pi, pi]
-    # each point heads along the first non-zero segment at or after it
-    nxt = np.searchsorted(moving, np.arange(n - 1))
-    nxt = np.minimum(nxt, len(moving) - 1)
-    out[:-1] = angles[nxt]
-    out[-1] = angles[-1] if goal_yaw is None or use_final_approach_orientation else wrap(goal_yaw)
+    if goal_yaw is not None and not use_final_approach_orientation:
+        out[-1] = wrap(goal_yaw)
     return out
 
 

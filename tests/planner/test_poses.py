@@ -32,6 +32,29 @@ def test_headings_are_the_tangent_and_the_goal_yaw_last():
     assert path_headings(np.array([[3.0, 3.0]]), start_yaw=0.5).tolist() == [0.5]
 
 
+def _naive_headings(points: np.ndarray, origin_yaw: float) -> list[float]:
+    """Each point heads along the first non-zero segment at or after it (the last one: the last segment)."""
+    steps = [(b - a) for a, b in zip(points[:-1], points[1:]) if np.hypot(*(b - a)) > 0]
+    out = []
+    for i in range(len(points)):
+        ahead = [points[j + 1] - points[j] for j in range(i, len(points) - 1) if np.hypot(*(points[j + 1] - points[j]))]
+        d = ahead[0] if ahead else steps[-1]
+        out.append(pixel_direction_to_yaw(float(d[0]), float(d[1]), origin_yaw))
+    return out
+
+
+def test_compiled_headings_match_the_obvious_loop():
+    rng = np.random.default_rng(7)
+    for _ in range(400):
+        pts = rng.integers(0, 3, size=(int(rng.integers(2, 9)), 2)).astype(float)  # many repeats and reversals
+        pts[1] += 1.0 + rng.random()  # at least one segment with a length
+        origin = float(rng.uniform(-3, 3))
+        got = path_headings(pts, origin_yaw=origin)
+        for a, b in zip(got, _naive_headings(pts, origin)):
+            assert abs(planner.poses.wrap(a - b)) < 1e-12
+            assert -math.pi < a <= math.pi
+
+
 @pytest.mark.parametrize("yaw", [float("nan"), float("inf"), "north", True, None])
 def test_a_yaw_that_is_not_a_finite_number_names_the_field(yaw):
     with pytest.raises(planner.InvalidArgumentError) as err:
