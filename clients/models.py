@@ -145,9 +145,10 @@ class PlanResponse(BaseModel):
     max_cost: float | None = Field(None, description="the largest Nav2 cell cost (0-254) along the final path")
     grid_path_cost: float | None = Field(None, description="the search's edge-cost sum over the grid path "
                                                            "(its optimum)")
-    search_used: Literal["jps+", "jps", "astar", "astar_costed"] | None = Field(
-        None, description="the search that served the plan: jps+ (the map's precomputed jump tables), jps, "
-                          "astar, or astar_costed (every costmap with a multiplier)")
+    search_used: Literal["jps+", "subgoals", "jps", "astar", "astar_costed"] | None = Field(
+        None, description="the search that served the plan: jps+ (the map's precomputed jump tables), subgoals "
+                          "(the map's subgoal graph), jps, astar, or astar_costed (every costmap with a "
+                          "multiplier)")
     requested_goal: Point | None = Field(None, description="the goal cell asked for (``goal`` is the one "
                                                            "planned to)")
     goal_adjusted: bool = Field(False, description="goal_tolerance moved the goal to a reachable cell")

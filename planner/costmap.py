@@ -143,6 +143,17 @@ class _JumpSlot:
         self.declined = False  # built once, found not to pay on this map, and dropped
 
 
+class _GraphSlot:
+    """A prepared map's subgoal graph (:mod:`planner.subgoals`): absent until built, built at most once."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.graph: Any = None
+        self.build_s = 0.0
+        self.declined = False  # built once and dropped: too large, or slower than online JPS on this map
+        self.probe_ms = (float("nan"), float("nan"))  # (online JPS, with the graph) over the keep probe
+
+
 @dataclass(frozen=True, eq=False)
 class PreparedMap:
     """One map prepared for one robot and cost model: built once, immutable, shared by every query.
@@ -164,6 +175,7 @@ class PreparedMap:
     _components: _Lazy = field(default_factory=_Lazy, repr=False)
     _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
     _jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
+    _subgoals: _GraphSlot = field(default_factory=lambda: _GraphSlot(), repr=False)
 
     @classmethod
     def build(cls, grid: Grid, params: CostParams, field_padded: np.ndarray) -> PreparedMap:
@@ -282,16 +294,69 @@ class PreparedMap:
             slot.table = table
             return seconds
 
+    # ------------------------------------------------------------------ subgoal graph (per-map preprocessing)
+    @property
+    def subgoal_graph(self) -> Any:
+        """The :class:`planner.subgoals.SubgoalGraph` when built and kept (JPS then searches it), else None."""
+        return self._subgoals.graph
+
+    @property
+    def subgoal_graph_state(self) -> str:
+        """"ready", "declined" (built once, too large or slower than online JPS here, dropped) or "absent"."""
+        slot = self._subgoals
+        return "ready" if slot.graph is not None else "declined" if slot.declined else "absent"
+
+    @property
+    def subgoal_graph_build_s(self) -> float:
+        """Seconds the build took (with ``keep="if_worth"``, its probe included)."""
+        return self._subgoals.build_s
+
+    @property
+    def subgoal_probe_ms(self) -> tuple[float, float]:
+        """(online JPS ms, subgoal graph ms) over the keep probe's queries (nan when not probed)."""
+        return self._subgoals.probe_ms
+
+    def build_subgoal_graph(self, *, keep: str = "always", max_bytes: int | None = None) -> float:
+        """Build the subgoal graph once (thread-safe; the kernels release the GIL). ``keep="if_worth"`` then
+        times a probe of queries with and without it (:func:`planner.subgoals.pays_off`) and drops it unless
+        it pays (remembered: never rebuilt); a graph over ``max_bytes`` (default
+        :data:`planner.subgoals.MAX_GRAPH_BYTES`) is declined. Only binary searches use it. Returns the
+        seconds spent here (0 when built or declined before)."""
+        import time
+
+        from . import subgoals
+
+        slot = self._subgoals
+        with slot.lock:
+            if slot.graph is not None or slot.declined:
+                return 0.0
+            t = time.perf_counter()
+            graph = subgoals.build_subgoal_graph(self.passable,
+                                                 subgoals.MAX_GRAPH_BYTES if max_bytes is None else max_bytes)
+            if graph is not None:
+                slot.graph = graph  # the probe's searches read it
+                if keep == "if_worth":
+                    slot.probe_ms = subgoals.pays_off(self)
+                    online, with_graph = slot.probe_ms
+                    if not with_graph <= subgoals.KEEP_RATIO * online:
+                        slot.graph = None
+            slot.declined = slot.graph is None
+            slot.build_s = time.perf_counter() - t
+            return slot.build_s
+
     @property
     def nbytes(self) -> int:
         """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components,
-        the JPS+ table when built."""
+        the JPS+ table and the subgoal graph when built."""
         total = self.field.nbytes + self.passable.nbytes
         if self.costs is not None:
             total += self.costs.nbytes
         table = self._jumps.table
         if table is not None:
             total += table.nbytes
+        graph = self._subgoals.graph
+        if graph is not None:
+            total += graph.nbytes
         for lazy in (self._components, self._binary_costs):
             if lazy.value is not None:
                 total += lazy.value.nbytes

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as k
+from . import _subgoal_kernels as sk
 from .costmap import INSCRIBED, LETHAL, UNKNOWN, PreparedMap, as_prepared
 from .errors import (
     BudgetExceededError,
@@ -39,7 +40,8 @@ class SearchResult:
     path: np.ndarray  # (N, 2) int32 cells [x, y], start first, goal last
     expansions: int
     cost: float = math.nan  # the sum of the edge costs (the length when nothing is costed)
-    #: which search ran: "jps+" (JPS reading the prepared map's jump table), "jps", "astar", "astar_costed"
+    #: which search ran: "jps+" (JPS reading the prepared map's jump table), "subgoals" (its subgoal graph),
+    #: "jps", "astar", "astar_costed"
     method: str = "jps"
 
 
@@ -57,13 +59,39 @@ class _Workspace:
         self.heap_f = np.empty(_INITIAL_HEAP, dtype=np.float64)
         self.heap_h = np.empty(_INITIAL_HEAP, dtype=np.float64)
         self.heap_n = np.empty(_INITIAL_HEAP, dtype=np.int32)
+        # subgoal-graph queries only (allocated on first use): the goal's neighbours, stamped by generation,
+        # and the scans' buffers
+        self.goal_mark: np.ndarray | None = None
+        self.reach = (np.empty(256, dtype=np.int32), np.empty(256, dtype=np.int32))
+        self.hierarchy: tuple[np.ndarray, ...] = ()  # contraction-hierarchy queries: see hierarchy_arrays
 
     def next_generation(self) -> int:
         self.gen += 1
         if 2 * self.gen + 1 >= _INT32_MAX:
             self.stamp.fill(0)
+            if self.goal_mark is not None:
+                self.goal_mark.fill(0)
+            for stamps in self.hierarchy[4:6]:
+                stamps.fill(0)
             self.gen = 1
         return self.gen
+
+    def hierarchy_arrays(self, nodes: int, edges: int) -> tuple[np.ndarray, ...]:
+        """(df, db, pf, pb, sf, sb, heap keys, heap nodes, heap keys, heap nodes) for a hierarchy's upward
+        searches: distances, predecessors and generation stamps per subgoal, and two heaps that hold every
+        push (at most one per upward edge and seed)."""
+        if not self.hierarchy or self.hierarchy[0].size != nodes or self.hierarchy[6].size < edges + nodes + 8:
+            heap = edges + nodes + 8
+            self.hierarchy = (np.empty(nodes), np.empty(nodes), np.empty(nodes, dtype=np.int32),
+                              np.empty(nodes, dtype=np.int32), np.zeros(nodes, dtype=np.int32),
+                              np.zeros(nodes, dtype=np.int32), np.empty(heap), np.empty(heap, dtype=np.int32),
+                              np.empty(heap), np.empty(heap, dtype=np.int32))
+        return self.hierarchy
+
+    def goal_marks(self) -> np.ndarray:
+        if self.goal_mark is None:
+            self.goal_mark = np.zeros(self.stamp.size, dtype=np.int32)
+        return self.goal_mark
 
     def grow_heap(self) -> None:
         self.heap_f = np.concatenate([self.heap_f, np.empty_like(self.heap_f)])
@@ -72,7 +100,9 @@ class _Workspace:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.g, self.parent, self.stamp, self.heap_f, self.heap_h, self.heap_n))
+        arrays = (self.g, self.parent, self.stamp, self.heap_f, self.heap_h, self.heap_n, *self.reach)
+        return sum(a.nbytes for a in (*arrays, *self.hierarchy)) + \
+            (0 if self.goal_mark is None else self.goal_mark.nbytes)
 
 
 _local = threading.local()
@@ -169,7 +199,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     a costed search is always plain A*. "manhattan" overestimates and may return a costlier path. With
     "jps", ``expansions`` counts jump points. With ``use_table`` JPS reads its scans from the prepared map's
     JPS+ table when one is built (:meth:`PreparedMap.build_jump_table`): the same expansions and path,
-    reported as ``method="jps+"``.
+    reported as ``method="jps+"``; else it searches the map's subgoal graph when one is built
+    (:meth:`PreparedMap.build_subgoal_graph`): a path of the same (optimal) length, ``expansions`` counting
+    subgoals, ``method="subgoals"``.
     Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
     BudgetExceededError.
     """
@@ -194,9 +226,20 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     budget = max_expansions if max_expansions is not None else _UNLIMITED
     heap_size, expansions = -1, 0
     code = _HEURISTIC_CODES[heuristic]
-    # the table is read once: a background build that finishes mid-search changes nothing for this query
+    # the per-map structures are read once: a background build that finishes mid-search changes nothing for
+    # this query. JPS+ where it was kept (open maps), else the subgoal graph where it was (mazes).
     jumps = prepared.jump_table if search == "jps" and use_table and not costed else None
-    method = "astar_costed" if costed else "jps+" if jumps is not None else search
+    graph = prepared.subgoal_graph if search == "jps" and use_table and not costed and jumps is None else None
+    method = "astar_costed" if costed else "jps+" if jumps is not None else "subgoals" if graph is not None \
+        else search
+    if graph is not None:  # join the start (the goal counted as a subgoal) and the goal to the graph
+        start_adj, n_start = sk.reach(passable, graph.sub_id, s_node, g_node, ws.reach[0])
+        goal_adj, n_goal = sk.reach(passable, graph.sub_id, g_node, -1, ws.reach[1])
+        ws.reach = (start_adj, goal_adj)  # grown buffers are kept
+        if graph.hierarchy:
+            return _hierarchy_search(prepared, graph, ws, gen, s, g, start_adj[:n_start], goal_adj[:n_goal],
+                                     max_expansions)
+        sk.mark_cells(goal_adj, n_goal, ws.goal_marks(), gen)
     interrupted: Callable[[], bool] | None = getattr(_local, "interrupt", None)
     while True:
         if interrupted is not None and interrupted():
@@ -214,13 +257,20 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
             costs, m = (prepared.costs, float(cost_travel_multiplier)) if costed else (passable, 0.0)
             status, heap_size, done = k.astar_run(passable, costs, m, s_node, g_node, code, ws.g, ws.parent,
                                                   ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+        elif graph is not None:
+            status, heap_size, done = sk.subgoal_run(passable, graph.sub_id, graph.offsets, graph.adj, s_node,
+                                                     g_node, start_adj, n_start, ws.goal_mark, code, ws.g,
+                                                     ws.parent, ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n,
+                                                     heap_size, chunk)
         else:  # JPS, reading the map's JPS+ table when it has one
             table = k.NO_JUMP_TABLE if jumps is None else jumps
             status, heap_size, done = k.jps_run(passable, table, s_node, g_node, code, ws.g, ws.parent, ws.stamp,
                                                 gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
         expansions += done
         if status == k.FOUND:
-            return SearchResult(k.trace_path(ws.parent, g_node, width), expansions, float(ws.g[g_node]), method)
+            path = k.trace_path(ws.parent, g_node, width) if graph is None else \
+                sk.trace_subgoal_path(passable, ws.parent, g_node)
+            return SearchResult(path, expansions, float(ws.g[g_node]), method)
         if status == k.NO_PATH:
             raise NoPathError(f"no path from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}] on the "
                               f"{grid.width}x{grid.height} map (robot_radius={robot_radius}); "
@@ -232,6 +282,50 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
             raise BudgetExceededError(f"search stopped after max_expansions={max_expansions} expansions "
                                       f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="max_expansions",
                                       value=max_expansions, expansions=expansions)
+
+
+def _hierarchy_search(prepared: PreparedMap, graph, ws: _Workspace, gen: int, s: tuple[int, int],
+                      g: tuple[int, int], start_adj: np.ndarray, goal_adj: np.ndarray,
+                      max_expansions: int | None) -> SearchResult:
+    """The subgoal graph's contraction hierarchy (:mod:`planner.subgoals`): upward searches from the subgoals
+    the start and the goal reach. It settles a few hundred subgoals, so it runs to its end in one call (no
+    clock checks); ``max_expansions`` still bounds the subgoals it settles (checked after)."""
+    passable = prepared.passable
+    width = passable.shape[1]
+    s_node, g_node = prepared.node(s), prepared.node(g)
+    if s_node == g_node or g_node in start_adj:
+        # the goal is h-reachable from the start: the octile distance, a lower bound, is met
+        path = sk.unfold_walks(passable, np.array([s_node, g_node] if s_node != g_node else [s_node],
+                                                  dtype=np.int32))
+        return SearchResult(path, 0, path_length_of(path), "subgoals")
+    seeds = []
+    for node, adj in ((s_node, start_adj), (g_node, goal_adj)):
+        cells = np.concatenate([adj, [node]]) if graph.sub_id[node] >= 0 else adj
+        dx, dy = np.abs(cells % width - node % width), np.abs(cells // width - node // width)
+        seeds.append((graph.sub_id[cells].astype(np.int32),
+                      np.maximum(dx, dy) + (math.sqrt(2.0) - 1.0) * np.minimum(dx, dy)))
+    (fseed, fdist), (bseed, bdist) = seeds
+    arrays = ws.hierarchy_arrays(graph.subgoals, graph.up_to.size)
+    best, meet, settled = sk.ch_query(graph.up_off, graph.up_to, graph.up_w, fseed, fdist, fseed.size, bseed, bdist,
+                                      bseed.size, *arrays[:6], gen, *arrays[6:])
+    if max_expansions is not None and settled > max_expansions:
+        raise BudgetExceededError(f"search stopped after max_expansions={max_expansions} expansions "
+                                  f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="max_expansions",
+                                  value=max_expansions, expansions=settled)
+    if meet < 0:
+        raise NoPathError(f"no path from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}] on the "
+                          f"{prepared.width}x{prepared.height} map (robot_radius={prepared.robot_radius}); "
+                          f"{settled} subgoals searched", start=list(s), goal=list(g), expansions=settled)
+    route = sk.ch_route(graph.up_off, graph.up_to, graph.up_mid, graph.rank, graph.cells, arrays[2], arrays[3],
+                        meet, graph.subgoals)
+    points = np.concatenate([[s_node], route, [g_node]]).astype(np.int32)
+    points = points[np.concatenate([[True], points[1:] != points[:-1]])]  # an endpoint that is a subgoal
+    path = sk.unfold_walks(passable, points)
+    return SearchResult(path, settled, float(best), "subgoals")
+
+
+def path_length_of(path: np.ndarray) -> float:
+    return float(k.polyline_length(np.ascontiguousarray(path, dtype=np.float64)))
 
 
 def _check_costed_endpoints(prepared: PreparedMap, start: tuple[int, int], goal: tuple[int, int]) -> None:

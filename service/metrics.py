@@ -55,9 +55,14 @@ class Metrics:
                                          "background threads, by outcome: kept, or declined (would not pay)",
                                          ["outcome"], registry=r)
         self.preprocess_seconds = Counter("fusion_preprocess_build_seconds", "seconds spent building per-map "
-                                          "JPS+ tables", registry=r)
+                                          "JPS+ tables and subgoal graphs", registry=r)
+        self.graph_builds = Counter("fusion_preprocess_subgoal_graphs", "per-map subgoal graphs built in the "
+                                    "workers' background threads (maps whose JPS+ table was declined), by "
+                                    "outcome: kept, or declined (too large, or slower than online JPS)",
+                                    ["outcome"], registry=r)
         self.plans_by_search = Counter("fusion_plans_by_search", "plans by the search that served them: jps+ "
-                                       "(a ready per-map table) or online", ["search"], registry=r)
+                                       "(a ready per-map table), subgoals (a ready subgoal graph) or online",
+                                       ["search"], registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
 
@@ -67,6 +72,7 @@ class Metrics:
         self._ok = self.plans.labels("ok")
         self._cache_results = {True: self.cache.labels("hit"), False: self.cache.labels("miss")}
         self._by_search = {True: self.plans_by_search.labels("jps+"), False: self.plans_by_search.labels("online")}
+        self._by_graph = self.plans_by_search.labels("subgoals")
         self._stage_children: dict[str, Any] = {}
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
@@ -93,13 +99,20 @@ class Metrics:
 
     def _observe_preprocess(self, timings: dict[str, float]) -> dict[str, float]:
         timings, counts = p.pop_counts(timings)
-        if p.SERVED_BY_TABLE in counts:
+        if counts.get(p.SERVED_BY_GRAPH):
+            self._by_graph.inc()
+        elif p.SERVED_BY_TABLE in counts:
             self._by_search[bool(counts[p.SERVED_BY_TABLE])].inc()
         if counts.get(p.BUILT):
             declined = int(counts.get(p.DECLINED, 0))
             self.preprocess_builds.labels("kept").inc(int(counts[p.BUILT]) - declined)
             self.preprocess_builds.labels("declined").inc(declined)
             self.preprocess_seconds.inc(counts.get(p.BUILD_MS, 0.0) / 1000.0)
+        if counts.get(p.GRAPH_BUILT):
+            declined = int(counts.get(p.GRAPH_DECLINED, 0))
+            self.graph_builds.labels("kept").inc(int(counts[p.GRAPH_BUILT]) - declined)
+            self.graph_builds.labels("declined").inc(declined)
+            self.preprocess_seconds.inc(counts.get(p.GRAPH_MS, 0.0) / 1000.0)
         return timings
 
     def render(self) -> bytes:

@@ -1,4 +1,5 @@
-"""Per-map preprocessing in the worker: JPS+ tables built in a background thread (planner.jps_plus).
+"""Per-map preprocessing in the worker: JPS+ tables (planner.jps_plus) and, where a table does not pay,
+subgoal graphs with their contraction hierarchy (planner.subgoals), built in a background thread.
 
 A prepared map (one map, one robot radius and cost model) gets its table once it has served
 ``BUILD_AFTER_PLANS`` plans by the online search: a map planned on once is not worth 16 bytes a cell. The
@@ -6,8 +7,11 @@ build runs in one daemon thread of the worker (the kernel releases the GIL), so 
 until the table is ready plans run on online JPS, and the first plan after it reads it (exact either way,
 same paths). A map where the table would not pay (:func:`planner.jps_plus.worth_keeping`: mazes, random
 clutter, where JPS's time is the open list, not the scans) has it dropped after the build and never
-rebuilt. The table counts in the prepared map's ``nbytes``, so the worker's byte-bounded cache
-(``FUSION_WORKER_CACHE_BYTES``) evicts it with its map.
+rebuilt. Such a map then gets a subgoal graph in the same job (mazes: a query 20x faster than online JPS),
+kept only when a probe of queries on the map says it is faster than online JPS
+(:meth:`planner.PreparedMap.build_subgoal_graph`, ``keep="if_worth"``), and never larger than the table's
+share of the cache nor :data:`planner.subgoals.MAX_GRAPH_BYTES`. Both count in the prepared map's ``nbytes``,
+so the worker's byte-bounded cache (``FUSION_WORKER_CACHE_BYTES``) evicts them with their map.
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
 to the worker's reply and :func:`pop_counts` takes them out again in the API process (service/metrics.py).
@@ -27,10 +31,13 @@ BUILD_AFTER_PLANS = 2
 #: maps up to about 2900x2900 cells); a larger map is served by online JPS only.
 MAX_TABLE_SHARE = 0.25
 # meta-timing keys (numbers, as the rest of the timings): builds finished since the last reply, their
-# milliseconds, tables dropped as not worth keeping, and whether this plan read a table (1) or not (0)
+# milliseconds, tables dropped as not worth keeping, and whether this plan read a table (1) or not (0); the
+# same for subgoal graphs
 BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE = "preprocess_built", "preprocess_build_ms", "preprocess_declined", \
     "jps_plus"
-_KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE)
+GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH = "subgoals_built", "subgoals_build_ms", \
+    "subgoals_declined", "subgoals"
+_KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH)
 
 
 class Preprocessor:
@@ -42,7 +49,7 @@ class Preprocessor:
         self.plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()
         self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.lock = threading.Lock()
-        self.unreported = [0, 0.0, 0]  # built, build ms, declined
+        self.unreported = [0, 0.0, 0, 0, 0.0, 0]  # tables built, build ms, declined; graphs the same
         self.thread: threading.Thread | None = None
 
     def after_plan(self, grid: Any, result: Any) -> None:
@@ -81,7 +88,18 @@ class Preprocessor:
                 self.unreported[0] += 1
                 self.unreported[1] += seconds * 1000.0
                 self.unreported[2] += prepared.jump_table_state == "declined"
+            if prepared.jump_table_state == "declined":
+                seconds = prepared.build_subgoal_graph(keep="if_worth", max_bytes=self._graph_bytes())
+                with self.lock:
+                    self.unreported[3] += 1
+                    self.unreported[4] += seconds * 1000.0
+                    self.unreported[5] += prepared.subgoal_graph_state == "declined"
             del prepared
+
+    def _graph_bytes(self) -> int:
+        from planner.subgoals import MAX_GRAPH_BYTES
+
+        return MAX_GRAPH_BYTES if self.max_table_bytes is None else min(MAX_GRAPH_BYTES, self.max_table_bytes)
 
     def wait_idle(self, timeout: float = 10.0) -> bool:
         """For tests: wait until the queue is empty and no build runs (polling)."""
@@ -89,8 +107,7 @@ class Preprocessor:
 
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if self.jobs.empty() and all(p.jump_table_state != "absent" for p, n in list(self.plans.items())
-                                         if n >= self.build_after):
+            if self.jobs.empty() and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after):
                 return True
             time.sleep(0.01)
         return False
@@ -98,12 +115,21 @@ class Preprocessor:
     def annotate(self, meta: Any, result: Any) -> Any:
         """The reply's meta with this plan's search and the builds finished since the last reply."""
         with self.lock:
-            built, ms, declined = self.unreported
-            self.unreported = [0, 0.0, 0]
-        extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0}
+            built, ms, declined, graphs, graph_ms, graphs_declined = self.unreported
+            self.unreported = [0, 0.0, 0, 0, 0.0, 0]
+        extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0,
+                 SERVED_BY_GRAPH: 1.0 if result.search_used == "subgoals" else 0.0}
         if built:
             extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
+        if graphs:
+            extra.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
         return replace(meta, timings={**meta.timings, **extra})
+
+
+def _settled(prepared: Any) -> bool:
+    """Whether a queued map's job is done: its table built, and where it was declined, its graph too."""
+    table = prepared.jump_table_state
+    return table == "ready" or (table == "declined" and prepared.subgoal_graph_state != "absent")
 
 
 def pop_counts(timings: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:
@@ -119,3 +145,8 @@ def _warm_up() -> None:
 
     grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
     planner.plan(grid, (0, 0), (7, 5), preprocess="build", smoothing="none")
+    maze = np.ones((8, 8), dtype=bool)
+    maze[1:7, 3] = False
+    prepared = planner.Grid.from_free(maze).prepare()
+    prepared.build_subgoal_graph()  # and the subgoal graph's, build and query
+    planner.astar(prepared, (0, 0), (7, 7))
