@@ -151,6 +151,7 @@ class _GraphSlot:
         self.graph: Any = None
         self.build_s = 0.0
         self.declined = False  # built once and dropped: too large, or slower than online JPS on this map
+        self.probing = False  # built, and being timed: not "ready" until kept
         self.probe_ms = (float("nan"), float("nan"))  # (online JPS, with the graph) over the keep probe
 
 
@@ -304,7 +305,7 @@ class PreparedMap:
     def subgoal_graph_state(self) -> str:
         """"ready", "declined" (built once, too large or slower than online JPS here, dropped) or "absent"."""
         slot = self._subgoals
-        return "ready" if slot.graph is not None else "declined" if slot.declined else "absent"
+        return "ready" if slot.graph is not None and not slot.probing else "declined" if slot.declined else "absent"
 
     @property
     def subgoal_graph_build_s(self) -> float:
@@ -334,9 +335,13 @@ class PreparedMap:
             graph = subgoals.build_subgoal_graph(self.passable,
                                                  subgoals.MAX_GRAPH_BYTES if max_bytes is None else max_bytes)
             if graph is not None:
-                slot.graph = graph  # the probe's searches read it
+                slot.graph = graph  # the probe's searches read it (exact: plans meanwhile may use it too)
                 if keep == "if_worth":
-                    slot.probe_ms = subgoals.pays_off(self)
+                    slot.probing = True
+                    try:
+                        slot.probe_ms = subgoals.pays_off(self)
+                    finally:
+                        slot.probing = False
                     online, with_graph = slot.probe_ms
                     if not with_graph <= subgoals.KEEP_RATIO * online:
                         slot.graph = None

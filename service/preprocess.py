@@ -51,6 +51,7 @@ class Preprocessor:
         self.lock = threading.Lock()
         self.unreported = [0, 0.0, 0, 0, 0.0, 0]  # tables built, build ms, declined; graphs the same
         self.thread: threading.Thread | None = None
+        self.pending = 0  # jobs queued or being built (their counts not yet in ``unreported``)
 
     def after_plan(self, grid: Any, result: Any) -> None:
         """Note a successful plan; queue its prepared map's table once it has served enough online plans."""
@@ -70,6 +71,8 @@ class Preprocessor:
         self.plans[prepared] = n
         if n == self.build_after:
             self._start()
+            with self.lock:
+                self.pending += 1
             self.jobs.put(weakref.ref(prepared))  # a map evicted before its turn is skipped
 
     def _start(self) -> None:
@@ -82,6 +85,8 @@ class Preprocessor:
         while True:
             prepared = self.jobs.get()()
             if prepared is None:
+                with self.lock:
+                    self.pending -= 1
                 continue
             seconds = prepared.build_jump_table(keep="if_worth")
             with self.lock:
@@ -95,6 +100,8 @@ class Preprocessor:
                     self.unreported[4] += seconds * 1000.0
                     self.unreported[5] += prepared.subgoal_graph_state == "declined"
             del prepared
+            with self.lock:
+                self.pending -= 1
 
     def _graph_bytes(self) -> int:
         from planner.subgoals import MAX_GRAPH_BYTES
@@ -107,7 +114,7 @@ class Preprocessor:
 
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if self.jobs.empty() and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after):
+            if not self.pending and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after):
                 return True
             time.sleep(0.01)
         return False

@@ -94,3 +94,59 @@ def test_no_table_past_its_share_of_the_cache_bound() -> None:
     for _ in range(2):
         roomy.after_plan(grid, planner.plan(grid, (0, 0), (99, 99)))
     assert roomy.wait_idle(30) and grid.prepare().jump_table_state == "ready"
+
+
+def _maze_png_free(side: int = 121, seed: int = 4) -> np.ndarray:
+    from tests.planner.test_subgoals import _maze
+
+    return _maze(side, seed)
+
+
+def test_a_maze_gets_a_subgoal_graph_where_its_table_is_declined() -> None:
+    pre = preprocess.Preprocessor()
+    grid = planner.load_map(_maze_png_free())
+    s, g = (1, 1), (119, 119)
+    for _ in range(2):
+        pre.after_plan(grid, planner.plan(grid, s, g))
+    assert pre.wait_idle(60)
+    prepared = grid.prepare()
+    assert prepared.jump_table_state == "declined"
+    assert prepared.subgoal_graph_state == "ready", prepared.subgoal_probe_ms
+    result = planner.plan(grid, s, g)
+    assert result.search_used == "subgoals"
+    meta = pre.annotate(planner_ok(), result)
+    assert meta.timings[preprocess.SERVED_BY_GRAPH] == 1.0 and meta.timings[preprocess.SERVED_BY_TABLE] == 0.0
+    assert meta.timings[preprocess.GRAPH_BUILT] == 1.0 and meta.timings[preprocess.GRAPH_DECLINED] == 0.0
+    assert meta.timings[preprocess.GRAPH_MS] > 0
+    metrics = Metrics()
+    metrics.observe_ok(True, meta.timings)
+    text = metrics.render().decode()
+    assert _counter(text, "fusion_preprocess_subgoal_graphs_total", '{outcome="kept"}') == 1
+    assert _counter(text, "fusion_plans_by_search_total", '{search="subgoals"}') == 1
+    assert _counter(text, "fusion_plans_by_search_total", '{search="online"}') == 0
+    assert 'stage="subgoals' not in text
+
+
+def test_subgoal_graphs_serve_plans_over_http(client: TestClient) -> None:
+    free = _maze_png_free()
+    map_id = client.post("/v1/maps", files={"file": ("maze.png", png(free))}).json()["map_id"]
+    body = {"map_id": map_id, "start": [1, 1], "goal": [119, 119]}
+    before = _counter(client.get("/metrics").text, "fusion_plans_by_search_total", '{search="subgoals"}')
+    kept_before = _counter(client.get("/metrics").text, "fusion_preprocess_subgoal_graphs_total",
+                           '{outcome="kept"}')
+    lengths, searches, served, kept = set(), [], 0.0, 0.0
+    end = time.monotonic() + 60
+    while time.monotonic() < end:  # a build is reported with its worker's next answer: wait for both
+        r = client.post("/v1/plan", json=body)
+        assert r.status_code == 200, r.text[:300]
+        lengths.add(round(r.json()["grid_path_length"], 9))
+        searches.append(r.json()["search_used"])
+        text = client.get("/metrics").text
+        served = _counter(text, "fusion_plans_by_search_total", '{search="subgoals"}') - before
+        kept = _counter(text, "fusion_preprocess_subgoal_graphs_total", '{outcome="kept"}') - kept_before
+        if served >= 1 and kept >= 1:
+            break
+        time.sleep(0.05)
+    assert served >= 1 and kept >= 1, f"no plan was served by a kept subgoal graph within 60 s: {searches}"
+    assert searches[0] == "jps" and searches.count("subgoals") == served
+    assert len(lengths) == 1  # the same optimal length whichever search served it
