@@ -21,7 +21,7 @@ import planner
 from bench._report import MAPS, best_of, require_data, stamp, table, write_section
 from bench.checker import corner_cuts, count_collisions
 from planner import _kernels as k
-from planner import jps_plus
+from planner import jps_plus, subgoals
 from planner.search import _workspace
 
 try:
@@ -62,12 +62,29 @@ def run_map(data, name, repeat):
     table = forced.jump_table
     pre = dict(build_ms=build_s * 1e3, mb=table.nbytes / 2**20, scan=jps_plus.mean_scan(table, forced.passable))
     prepared.build_jump_table(keep="if_worth")
+    if prepared.jump_table_state == "declined":  # then the service builds the subgoal graph, kept if it pays
+        prepared.build_subgoal_graph(keep="if_worth")
     pre["state"] = prepared.jump_table_state
+    pre["graph_state"] = prepared.subgoal_graph_state if prepared.jump_table_state == "declined" else "not built"
+    pre["probe"] = prepared.subgoal_probe_ms
+    # a subgoal graph kept whether it pays or not (its contraction hierarchy included)
+    with_graph = planner.load_map(data / f"{name}.map").prepare()
+    graph_s = with_graph.build_subgoal_graph(keep="always")
+    graph = with_graph.subgoal_graph
+    pre.update(graph_ms=graph_s * 1e3, graph_mb=graph.nbytes / 2**20 if graph else float("nan"),
+               subgoals=graph.subgoals if graph else 0, core=graph.core if graph else 0)
+    if graph is not None:
+        with_graph.plan(queries[0][0], queries[0][1])
     rows = []
     for start, goal, optimum, anya in queries:
         ours_ms, r = best_of(repeat, lambda s=start, g=goal: planner.plan(grid, s, g))
         online_ms, online = best_of(repeat, lambda s=start, g=goal: planner.plan(grid, s, g, preprocess="off"))
         table_ms = best_of(repeat, lambda s=start, g=goal: forced.plan(s, g))[0]
+        graph_search_ms = graph_plan_ms = float("nan")
+        if graph is not None:
+            graph_search_ms, gr = best_of(repeat, lambda s=start, g=goal: planner.astar(with_graph, s, g))
+            assert gr.method == "subgoals" and abs(planner.path_length(gr.path) - optimum) < 1e-6, (name, start, goal)
+            graph_plan_ms = best_of(repeat, lambda s=start, g=goal: with_graph.plan(s, g))[0]
         planner.astar(prepared, start, goal, use_table=False)
         floor_ms, _ = best_of(repeat, lambda s=start, g=goal: read_answer(prepared, s, g))
         greedy = planner.key_nodes(prepared, r.grid_path, optimal=True, method="greedy")
@@ -81,7 +98,10 @@ def run_map(data, name, repeat):
         rows.append(dict(
             ours=ours_ms, peer=peer_ms, online=online_ms, online_search=online.timings["astar"], floor=floor_ms,
             greedy_vs_anya=planner.path_length(greedy) / anya - 1, with_table=table_ms,
-            jps_plus=r.search_used == "jps+", astar=r.timings["astar"], keynodes=r.timings["keynodes"],
+            jps_plus=r.search_used == "jps+", subgoals=r.search_used == "subgoals", graph_search=graph_search_ms,
+            graph_plan=graph_plan_ms,
+            rest=ours_ms - r.timings["astar"] - r.timings["keynodes"] - r.timings["smoothing"],
+            astar=r.timings["astar"], keynodes=r.timings["keynodes"],
             smoothing=r.timings["smoothing"], expansions=r.expansions, optimal=abs(r.grid_path_length - optimum) < 1e-6,
             key_vs_anya=r.key_path_length / anya - 1, final_vs_anya=r.path_length / anya - 1,
             final_longer=r.path_length > r.grid_path_length + 1e-9, turn=r.max_turn_per_px, key_turn=key_turn,
@@ -102,7 +122,7 @@ def main(argv=None):
     data = require_data()
     if pyastar2d is None:
         print("pyastar2d is not installed (pip install -e '.[bench]'): its columns are empty", file=sys.stderr)
-    speed, stages, quality, prep, floor = [], [], [], [], []
+    speed, stages, quality, prep, floor, graphs = [], [], [], [], [], []
     load = os.getloadavg()
     for name in args.maps:
         grid, field_ms, rows, pre = run_map(data, name, args.repeat)
@@ -113,10 +133,15 @@ def main(argv=None):
                       float(np.percentile(col["peer"], 95)) if pyastar2d else float("nan"),
                       med["ours"] / med["peer"], float(np.percentile(col["ours"], 95) / np.percentile(col["peer"], 95)),
                       field_ms])
-        stages.append([name, med["astar"], med["keynodes"], med["smoothing"], int(med["expansions"]),
+        stages.append([name, med["astar"], med["keynodes"], med["smoothing"], med["rest"], int(med["expansions"]),
                        int(col["expansions"].max())])
         prep.append([name, pre["state"], pre["build_ms"], pre["mb"], pre["scan"], med["online_search"],
                      med["online"], med["with_table"], f"{int(col['jps_plus'].sum())}/{len(rows)}"])
+        online_probe, graph_probe = pre["probe"]
+        graphs.append([name, pre["graph_state"], pre["graph_ms"], pre["graph_mb"], pre["subgoals"], pre["core"],
+                       graph_probe / online_probe if online_probe > 0 else float("nan"), med["online_search"],
+                       med["graph_search"], float(np.percentile(col["graph_search"], 95)), med["online"],
+                       med["graph_plan"], f"{int(col['subgoals'].sum())}/{len(rows)}"])
         f = med["floor"]
         floor.append([name, f, med["astar"] / f, med["keynodes"] / f, med["smoothing"] / f, med["ours"] / f])
         quality.append([
@@ -142,14 +167,28 @@ def main(argv=None):
         "(16 bytes a padded cell, counted in the prepared map's `nbytes`). Times: medians, ms.", "",
         table(["map", "table", "build ms", "table MB", "mean scan (cells)", "search, online JPS",
                "plan, online JPS", "plan, with a table (kept or not)", "plans served by JPS+ (default)"], prep),
+        "### Per-map preprocessing (subgoal graphs with a contraction hierarchy, `planner.subgoals`)", "",
+        "Where the JPS+ table is declined the service builds the map's subgoal graph and its contraction "
+        "hierarchy in the same background job and keeps it only when a probe of "
+        f"{subgoals.PROBE_QUERIES} random queries on the map runs in at most {subgoals.KEEP_RATIO} of online "
+        "JPS's time (probe ratio column); the build's work is bounded "
+        f"({subgoals.CONTRACTION_WORK_PER_CELL} units a padded cell), past which the nodes left stay an "
+        "uncontracted core that queries search both ways. Here every map also gets a graph kept whatever the "
+        "probe says, to show what it would cost and give (memory: counted in the prepared map's `nbytes`). "
+        "Times: medians (p95 where said), ms; every graph path is checked against the `.scen` optimum.", "",
+        table(["map", "graph (default)", "build ms (with hierarchy)", "graph MB", "subgoals", "core left",
+               "probe: graph / online", "search, online JPS", "search, with the graph", "search with the graph, p95",
+               "plan, online JPS", "plan, with the graph", "plans served by the graph (default)"], graphs),
         "### The floor: reading the answer alone", "",
         "Floor: trace the search's parents into the grid path and compute its length (`read_answer`), the least "
         "any query must do; then each stage's median over the floor's median.", "",
         table(["map", "floor ms", "search / floor", "key nodes / floor", "smoothing / floor", "plan / floor"],
               floor),
         "### Stages (median ms) and search effort", "",
-        table(["map", "search", "key nodes", "smoothing", "median expansions (jump points)", "max expansions"],
-              stages),
+        "Rest: the plan's time minus its three stages (options, endpoint checks, the answer's metrics: lengths, "
+        "turns, clearance, cost, headings).", "",
+        table(["map", "search", "key nodes", "smoothing", "rest", "median expansions (jump points or subgoals)",
+               "max expansions"], stages),
         "### Path quality", "",
         "Lengths vs the `.scen` optimum (8-connected) and the Anya any-angle optimum (computed between cell "
         "corners, so a lower reference). Turn per px: the largest heading change over any pixel of travel "

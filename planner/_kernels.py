@@ -836,13 +836,12 @@ def _upper_distance(field, x, y):
 
 
 @njit(**_JIT)
-def _segment_clearance(field, ax, ay, bx, by, best):
+def _segment_clearance(field, ax, ay, bx, by, best, stack):
     """min(best, exact distance from the segment to the nearest blocked centre (field == 0)), padded frame.
     A piece whose midpoint is provably farther than ``best`` plus half its length is skipped; a long piece
     is halved; a short one scans the blocked centres in its bounding box grown by ``best``."""
     h = field.shape[0]
     w = field.shape[1]
-    stack = np.empty((256, 4), dtype=np.float64)
     stack[0, 0] = ax
     stack[0, 1] = ay
     stack[0, 2] = bx
@@ -895,12 +894,14 @@ def polyline_clearance(field, points):
     best = _upper_distance(field, points[0, 0], points[0, 1])
     for i in range(1, n):
         best = min(best, _upper_distance(field, points[i, 0], points[i, 1]))
+    stack = np.empty((256, 4), dtype=np.float64)  # one for all segments (``stack`` of _segment_clearance)
     if n == 1:
         x = points[0, 0]
         y = points[0, 1]
-        return _segment_clearance(field, x, y, x, y, best)
+        return _segment_clearance(field, x, y, x, y, best, stack)
     for i in range(n - 1):
-        best = _segment_clearance(field, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], best)
+        best = _segment_clearance(field, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], best,
+                                  stack)
     return best
 
 

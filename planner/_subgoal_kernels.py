@@ -476,6 +476,9 @@ def contract(offsets, adj_idx, weights, max_edges, max_work):
     qs = 0
     work = 0
     for v in range(n):
+        if work > max_work:  # no time left for an order: the rest goes to the core below
+            qs = _heap_push2(qk, qv, qs, 0.0, v)
+            continue
         m, gen, w_ = _shortcuts(nbr, wt, deg, v, dist, stamp, gen, hk, hv, su, sw, sd)
         work += w_
         qs = _heap_push2(qk, qv, qs, float(m - deg[v]), v)
