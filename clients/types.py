@@ -30,7 +30,7 @@ class PlanResult:
     ``path_cost`` (the final path's length weighted by 1 + cost_travel_multiplier * c / 252), ``mean_cost`` and
     ``max_cost`` (Nav2 cell costs 0-254 along it) and ``grid_path_cost`` (the search's optimum) describe the
     path on the costmap; ``search_used`` names the search that served it (``jps+`` when the map's jump tables
-    were ready); ``min_clearance`` is the smallest distance from the whole polyline to an obstacle.
+    were ready, ``subgoals`` when its subgoal graph was); ``min_clearance`` is the smallest distance from the whole polyline to an obstacle.
     ``response`` is the wire model as received.
     """
 

@@ -41,9 +41,11 @@ class PlanOptions:
                        "astar" (plain A*, every cell through the open list)
       robot_radius     plan for a disc robot: a cell is usable only if its centre is farther than this from
                        every blocked cell centre (the map edge counts as blocked)
-      preprocess       the per-map JPS+ table (planner.jps_plus; exact, same paths): "use" it when the prepared
-                       map has one (the service builds it in the background), "build" it first if missing (the
-                       plan's timings["preprocess"] is then the build time), or "off": online JPS only
+      preprocess       the per-map search structures (exact): "use" the prepared map's JPS+ table
+                       (planner.jps_plus; same paths) or else its subgoal graph (planner.subgoals; same optimal
+                       length) when one is built (the service builds them in the background), "build" the JPS+
+                       table first if missing (the plan's timings["preprocess"] is then the build time), or
+                       "off": online JPS only
       max_expansions   expansion budget (None: unlimited); past it, BudgetExceededError
       timeout_s        wall-time budget for the plan, checked during the search (None: unlimited); past it,
                        BudgetExceededError

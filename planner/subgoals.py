@@ -34,8 +34,13 @@ if TYPE_CHECKING:
 #: The most bytes a graph may take (the issue's bound for 1024x1024 maps); a larger one is not kept.
 MAX_GRAPH_BYTES = 64 << 20
 #: The contraction's work bound (witness nodes settled plus neighbour pairs checked) per padded cell: it bounds
-#: the build time (about TODO s for a 1024x1024 map on the 2-core machine); past it the rest is the core.
+#: the build time (a 1024x1024 maze: about 1.5 s on the 2-core machine); past it the rest is the core.
 CONTRACTION_WORK_PER_CELL = 20.0
+#: ... and at least this much on any map (a few milliseconds: small maps contract fully).
+MIN_CONTRACTION_WORK = 1_000_000
+#: Decline a hierarchy whose work bound left more than this share of the subgoals uncontracted (random
+#: clutter: the graph is dense and contracting it would take minutes; its queries would search the core).
+MAX_CORE_SHARE = 0.05
 #: Keep the graph when the probe's queries take at most this share of online JPS's time on the same queries.
 KEEP_RATIO = 0.7
 #: Queries of the probe (random pairs of one region, fixed seed), and the best of how many runs each.
@@ -86,9 +91,11 @@ class SubgoalGraph:
 
 
 def build_subgoal_graph(passable: np.ndarray, max_bytes: int = MAX_GRAPH_BYTES, *, hierarchy: bool = True,
-                        max_work: int | None = None) -> SubgoalGraph | None:
+                        max_work: int | None = None, max_core_share: float = MAX_CORE_SHARE
+                        ) -> SubgoalGraph | None:
     """The subgoal graph of a padded passable mask (with its contraction hierarchy unless ``hierarchy`` is
-    false), or None when it would take more than ``max_bytes``."""
+    false; its work bounded by ``max_work``, default :data:`CONTRACTION_WORK_PER_CELL` a cell), or None when it
+    would take more than ``max_bytes`` or leave more than ``max_core_share`` of the subgoals uncontracted."""
     t = time.perf_counter()
     passable = np.ascontiguousarray(passable, dtype=np.uint8)
     sub_id, cells = sk.mark_subgoals(passable)
@@ -100,14 +107,15 @@ def build_subgoal_graph(passable: np.ndarray, max_bytes: int = MAX_GRAPH_BYTES, 
         return None
     n = max(int(cells.size), 1)
     # both directions, each edge once: a scan may find a subgoal from one end only
-    key = np.unique(np.concatenate([src.astype(np.int64) * n + dst, dst.astype(np.int64) * n + src]))
+    key = np.sort(np.concatenate([src.astype(np.int64) * n + dst, dst.astype(np.int64) * n + src]))
+    key = key[np.concatenate([key[:1] == key[:1], key[1:] != key[:-1]])]  # not np.unique: 100x slower here
     frm, to = (key // n).astype(np.int32), (key % n).astype(np.int32)
     offsets = np.searchsorted(frm, np.arange(cells.size + 1, dtype=np.int32)).astype(np.int32)
     adj = cells[to]
     parts: dict[str, np.ndarray] = {}
     core = 0
     if max_work is None:
-        max_work = int(CONTRACTION_WORK_PER_CELL * passable.size)
+        max_work = int(max(CONTRACTION_WORK_PER_CELL * passable.size, MIN_CONTRACTION_WORK))
     if hierarchy:
         width = passable.shape[1]
         dx, dy = np.abs(cells[frm] % width - adj % width), np.abs(cells[frm] // width - adj // width)
@@ -115,8 +123,8 @@ def build_subgoal_graph(passable: np.ndarray, max_bytes: int = MAX_GRAPH_BYTES, 
         spent = sub_id.nbytes + 2 * cells.nbytes + 4 * adj.nbytes
         up_from, up_to, up_w, up_mid, rank, core, fits = sk.contract(offsets, to, weights,
                                                                      max(0, (max_bytes - spent) // 20), max_work)
-        if not fits:
-            return None
+        if not fits or core > max_core_share * cells.size:
+            return None  # too large, or mostly uncontracted: queries would search most of the graph
         order = np.argsort(up_from, kind="stable")
         parts = dict(up_off=np.searchsorted(up_from[order], np.arange(cells.size + 1)).astype(np.int32),
                      up_to=up_to[order], up_w=up_w[order], up_mid=up_mid[order], rank=rank)

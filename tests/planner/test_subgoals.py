@@ -93,8 +93,11 @@ def test_mazes_with_loops_as_dijkstra():
 def test_a_small_work_bound_leaves_a_core_and_stays_exact():
     free = _maze(41, 3)
     prepared = planner.load_map(free).prepare()
-    prepared._subgoals.graph = graph = subgoals.build_subgoal_graph(prepared.passable, max_work=2000)
+    prepared._subgoals.graph = graph = subgoals.build_subgoal_graph(prepared.passable, max_work=2000,
+                                                                         max_core_share=1.0)
     assert graph.hierarchy and 0 < graph.core <= graph.subgoals
+    # by default a hierarchy left mostly uncontracted is declined (its queries would search the core)
+    assert subgoals.build_subgoal_graph(prepared.passable, max_work=2000) is None
     cells = np.argwhere(free)
     for a, b in np.random.default_rng(1).integers(0, len(cells), size=(30, 2)):
         s, g = (int(cells[a][1]), int(cells[a][0])), (int(cells[b][1]), int(cells[b][0]))
