@@ -4,7 +4,10 @@
 
 For every query of every map (all 200) it times planner.plan with default options and pyastar2d on the
 same query, interleaved so both see the same machine noise (each time is the best of --repeat runs),
-checks every path with the independent checker, and writes the tables to docs/benchmarks.md.
+checks every path with the independent checker, and writes the tables to docs/benchmarks.md. Per map it also
+builds what the service would (a JPS+ table, kept where it pays; where not, a subgoal graph kept where its
+probe says it pays) and, for the tables' "kept or not" columns, a table and a graph kept whatever they give,
+so their build time, memory and query times with and without them are shown on every map.
 """
 
 from __future__ import annotations
@@ -72,7 +75,8 @@ def run_map(data, name, repeat):
     graph_s = with_graph.build_subgoal_graph(keep="always")
     graph = with_graph.subgoal_graph
     pre.update(graph_ms=graph_s * 1e3, graph_mb=graph.nbytes / 2**20 if graph else float("nan"),
-               subgoals=graph.subgoals if graph else 0, core=graph.core if graph else 0)
+               forced="built" if graph else "declined (scans too long, or mostly uncontracted)",
+               subgoals=graph.subgoals if graph else "", core=graph.core if graph else "")
     if graph is not None:
         with_graph.plan(queries[0][0], queries[0][1])
     rows = []
@@ -127,7 +131,7 @@ def main(argv=None):
     for name in args.maps:
         grid, field_ms, rows, pre = run_map(data, name, args.repeat)
         col = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
-        med = {k: float(np.nanmedian(v)) for k, v in col.items()}
+        med = {k: float(np.nanmedian(v)) if np.isfinite(v).any() else float("nan") for k, v in col.items()}
         speed.append([name, f"{grid.width}x{grid.height}", len(rows), med["ours"],
                       float(np.percentile(col["ours"], 95)), med["peer"],
                       float(np.percentile(col["peer"], 95)) if pyastar2d else float("nan"),
@@ -138,7 +142,8 @@ def main(argv=None):
         prep.append([name, pre["state"], pre["build_ms"], pre["mb"], pre["scan"], med["online_search"],
                      med["online"], med["with_table"], f"{int(col['jps_plus'].sum())}/{len(rows)}"])
         online_probe, graph_probe = pre["probe"]
-        graphs.append([name, pre["graph_state"], pre["graph_ms"], pre["graph_mb"], pre["subgoals"], pre["core"],
+        graphs.append([name, pre["graph_state"], pre["forced"], pre["graph_ms"], pre["graph_mb"], pre["subgoals"],
+                       pre["core"],
                        graph_probe / online_probe if online_probe > 0 else float("nan"), med["online_search"],
                        med["graph_search"], float(np.percentile(col["graph_search"], 95)), med["online"],
                        med["graph_plan"], f"{int(col['subgoals'].sum())}/{len(rows)}"])
@@ -173,10 +178,14 @@ def main(argv=None):
         f"{subgoals.PROBE_QUERIES} random queries on the map runs in at most {subgoals.KEEP_RATIO} of online "
         "JPS's time (probe ratio column); the build's work is bounded "
         f"({subgoals.CONTRACTION_WORK_PER_CELL} units a padded cell), past which the nodes left stay an "
-        "uncontracted core that queries search both ways. Here every map also gets a graph kept whatever the "
-        "probe says, to show what it would cost and give (memory: counted in the prepared map's `nbytes`). "
+        "uncontracted core that queries search both ways; a build is declined when its scans pass "
+        f"{subgoals.SCAN_CELLS_PER_CELL} cells a padded cell (open maps) or its core passes "
+        f"{subgoals.MAX_CORE_SHARE:.0%} of the subgoals (random clutter). Here every map also gets a graph kept "
+        "whatever the probe says, to show what it would cost and give (memory: counted in the prepared map's "
+        "`nbytes`). "
         "Times: medians (p95 where said), ms; every graph path is checked against the `.scen` optimum.", "",
-        table(["map", "graph (default)", "build ms (with hierarchy)", "graph MB", "subgoals", "core left",
+        table(["map", "graph (default)", "graph, kept or not", "build ms (with hierarchy)", "graph MB", "subgoals",
+               "core left",
                "probe: graph / online", "search, online JPS", "search, with the graph", "search with the graph, p95",
                "plan, online JPS", "plan, with the graph", "plans served by the graph (default)"], graphs),
         "### The floor: reading the answer alone", "",

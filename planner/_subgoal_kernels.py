@@ -78,12 +78,14 @@ def direct_h_reachable(flat, width, sub_id, s, extra, out):
     previous diagonal cell stopped (the paper's clearance bound): beyond it lie cells reached through the
     subgoal or around the wall that stopped it."""
     m = 0
+    scanned = 0
     cap = out.shape[0]
     for step in (1, -1, width, -width):
-        _, t = _clear(flat, sub_id, s, step, _FAR, extra)
+        n, t = _clear(flat, sub_id, s, step, _FAR, extra)
+        scanned += n + 1
         if t >= 0:
             if m >= cap:
-                return -1
+                return -1, scanned
             out[m] = t
             m += 1
     for sx in (1, -1):
@@ -95,27 +97,30 @@ def direct_h_reachable(flat, width, sub_id, s, extra, out):
                 if flat[cur + sx] == 0 or flat[cur + sy] == 0 or flat[cur + sx + sy] == 0:
                     break  # a wall, or a corner the move may not cut
                 cur += sx + sy
+                scanned += 1
                 if sub_id[cur] >= 0 or cur == extra:
                     if m >= cap:
-                        return -1
+                        return -1, scanned
                     out[m] = cur
                     m += 1
                     break
                 if lx > 0:
                     lx, t = _clear(flat, sub_id, cur, sx, lx, extra)
+                    scanned += lx + 1
                     if t >= 0:
                         if m >= cap:
-                            return -1
+                            return -1, scanned
                         out[m] = t
                         m += 1
                 if ly > 0:
                     ly, t = _clear(flat, sub_id, cur, sy, ly, extra)
+                    scanned += ly + 1
                     if t >= 0:
                         if m >= cap:
-                            return -1
+                            return -1, scanned
                         out[m] = t
                         m += 1
-    return m
+    return m, scanned
 
 
 @njit(**_JIT)
@@ -124,15 +129,16 @@ def reach(passable, sub_id, s, extra, out):
     flat = passable.ravel()
     width = passable.shape[1]
     while True:
-        m = direct_h_reachable(flat, width, sub_id, s, extra, out)
+        m, _ = direct_h_reachable(flat, width, sub_id, s, extra, out)
         if m >= 0:
             return out, m
         out = np.empty(2 * out.shape[0], dtype=np.int32)
 
 
 @njit(**_JIT)
-def subgoal_edges(passable, sub_id, cells, max_edges):
-    """(from, to) subgoal indices of every scan's finds, and False (with nothing) past ``max_edges``."""
+def subgoal_edges(passable, sub_id, cells, max_edges, max_scanned):
+    """(from, to) subgoal indices of every scan's finds, and False (with nothing) past ``max_edges`` edges or
+    ``max_scanned`` cells scanned (open maps: long scans from every subgoal)."""
     flat = passable.ravel()
     width = passable.shape[1]
     buf = np.empty(1024, dtype=np.int32)
@@ -140,13 +146,15 @@ def subgoal_edges(passable, sub_id, cells, max_edges):
     src = np.empty(cap, dtype=np.int32)
     dst = np.empty(cap, dtype=np.int32)
     total = 0
+    scanned = 0
     for i in range(cells.shape[0]):
         while True:
-            m = direct_h_reachable(flat, width, sub_id, cells[i], -1, buf)
+            m, cost = direct_h_reachable(flat, width, sub_id, cells[i], -1, buf)
+            scanned += cost
             if m >= 0:
                 break
             buf = np.empty(2 * buf.shape[0], dtype=np.int32)
-        if total + m > max_edges:
+        if total + m > max_edges or scanned > max_scanned:
             return np.empty(0, dtype=np.int32), np.empty(0, dtype=np.int32), False
         if total + m > src.shape[0]:
             grown = max(2 * src.shape[0], total + m)

@@ -33,6 +33,9 @@ if TYPE_CHECKING:
 
 #: The most bytes a graph may take (the issue's bound for 1024x1024 maps); a larger one is not kept.
 MAX_GRAPH_BYTES = 64 << 20
+#: The scans' bound, in cells scanned per padded cell: past it the graph is declined (an open map, where every
+#: subgoal sees far; JPS+ serves those): maze512 scans 2 a cell, random512 4.4, AR0500SR 9, Milan 121.
+SCAN_CELLS_PER_CELL = 40.0
 #: The contraction's work bound (witness nodes settled plus neighbour pairs checked) per padded cell: it bounds
 #: the build time (a 1024x1024 maze: about 1.5 s on the 2-core machine); past it the rest is the core.
 CONTRACTION_WORK_PER_CELL = 20.0
@@ -102,7 +105,8 @@ def build_subgoal_graph(passable: np.ndarray, max_bytes: int = MAX_GRAPH_BYTES, 
     fixed = sub_id.nbytes + 2 * cells.nbytes + 4
     # each edge found once from each end (4 bytes a direction), perhaps twice: bound the scan's finds
     max_edges = max(0, (max_bytes - fixed) // 4)
-    src, dst, fits = sk.subgoal_edges(passable, sub_id, cells, max_edges)
+    src, dst, fits = sk.subgoal_edges(passable, sub_id, cells, max_edges,
+                                      int(max(SCAN_CELLS_PER_CELL * passable.size, MIN_CONTRACTION_WORK)))
     if not fits:
         return None
     n = max(int(cells.size), 1)
