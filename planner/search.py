@@ -8,6 +8,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from .errors import (
 )
 from .grid import Grid
 from .options import HEURISTICS, SEARCHES
+
+if TYPE_CHECKING:
+    from .subgoals import SubgoalGraph
 
 _HEURISTIC_CODES = {"euclidean": k.H_EUCLIDEAN, "octile": k.H_OCTILE, "manhattan": k.H_MANHATTAN}
 #: Expansions between two looks at the clock when a time budget is set (about a millisecond of search).
@@ -284,7 +288,7 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
                                       value=max_expansions, expansions=expansions)
 
 
-def _hierarchy_search(prepared: PreparedMap, graph, ws: _Workspace, gen: int, s: tuple[int, int],
+def _hierarchy_search(prepared: PreparedMap, graph: SubgoalGraph, ws: _Workspace, gen: int, s: tuple[int, int],
                       g: tuple[int, int], start_adj: np.ndarray, goal_adj: np.ndarray,
                       max_expansions: int | None) -> SearchResult:
     """The subgoal graph's contraction hierarchy (:mod:`planner.subgoals`): upward searches from the subgoals
@@ -297,7 +301,7 @@ def _hierarchy_search(prepared: PreparedMap, graph, ws: _Workspace, gen: int, s:
         # the goal is h-reachable from the start: the octile distance, a lower bound, is met
         path = sk.unfold_walks(passable, np.array([s_node, g_node] if s_node != g_node else [s_node],
                                                   dtype=np.int32))
-        return SearchResult(path, 0, path_length_of(path), "subgoals")
+        return SearchResult(path, 0, _polyline_length(path), "subgoals")
     seeds = []
     for node, adj in ((s_node, start_adj), (g_node, goal_adj)):
         cells = np.concatenate([adj, [node]]) if graph.sub_id[node] >= 0 else adj
@@ -324,7 +328,7 @@ def _hierarchy_search(prepared: PreparedMap, graph, ws: _Workspace, gen: int, s:
     return SearchResult(path, settled, float(best), "subgoals")
 
 
-def path_length_of(path: np.ndarray) -> float:
+def _polyline_length(path: np.ndarray) -> float:
     return float(k.polyline_length(np.ascontiguousarray(path, dtype=np.float64)))
 
 
