@@ -61,7 +61,8 @@ class Metrics:
                                     "outcome: kept, or declined (too large, or slower than online JPS)",
                                     ["outcome"], registry=r)
         self.plans_by_search = Counter("fusion_plans_by_search", "plans by the search that served them: jps+ "
-                                       "(a ready per-map table), subgoals (a ready subgoal graph) or online",
+                                       "(a ready per-map table), subgoals (a ready subgoal graph), landmarks "
+                                       "(a costed plan with a ready landmark table) or online",
                                        ["search"], registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
@@ -73,6 +74,7 @@ class Metrics:
         self._cache_results = {True: self.cache.labels("hit"), False: self.cache.labels("miss")}
         self._by_search = {True: self.plans_by_search.labels("jps+"), False: self.plans_by_search.labels("online")}
         self._by_graph = self.plans_by_search.labels("subgoals")
+        self._by_landmarks = self.plans_by_search.labels("landmarks")
         self._stage_children: dict[str, Any] = {}
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
@@ -101,6 +103,8 @@ class Metrics:
         timings, counts = p.pop_counts(timings)
         if counts.get(p.SERVED_BY_GRAPH):
             self._by_graph.inc()
+        elif counts.get(p.SERVED_BY_LANDMARKS):
+            self._by_landmarks.inc()
         elif p.SERVED_BY_TABLE in counts:
             self._by_search[bool(counts[p.SERVED_BY_TABLE])].inc()
         if counts.get(p.BUILT):

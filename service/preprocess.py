@@ -38,12 +38,14 @@ BUILD_AFTER_PLANS = 2
 MAX_TABLE_SHARE = 0.25
 # meta-timing keys (numbers, as the rest of the timings): builds finished since the last reply, their
 # milliseconds, tables dropped as not worth keeping, and whether this plan read a table (1) or not (0); the
-# same for subgoal graphs
+# same for subgoal graphs; and whether a costed plan read its map's landmark table
 BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE = "preprocess_built", "preprocess_build_ms", "preprocess_declined", \
     "jps_plus"
 GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH = "subgoals_built", "subgoals_build_ms", \
     "subgoals_declined", "subgoals"
-_KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH)
+SERVED_BY_LANDMARKS = "landmarks"
+_KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH,
+         SERVED_BY_LANDMARKS)
 
 
 class Preprocessor:
@@ -164,7 +166,8 @@ class Preprocessor:
             built, ms, declined, graphs, graph_ms, graphs_declined = self.unreported
             self.unreported = [0, 0.0, 0, 0, 0.0, 0]
         extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0,
-                 SERVED_BY_GRAPH: 1.0 if result.search_used == "subgoals" else 0.0}
+                 SERVED_BY_GRAPH: 1.0 if result.search_used == "subgoals" else 0.0,
+                 SERVED_BY_LANDMARKS: 1.0 if result.search_used == "astar_landmarks" else 0.0}
         if built:
             extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
         if graphs:

@@ -67,7 +67,9 @@ def _counter(text: str, name: str, labels: str = "") -> float:
 def test_the_service_serves_costed_plans_from_landmarks(client: TestClient) -> None:
     map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(_rooms()))}).json()["map_id"]
     body = {"map_id": map_id, "start": [5, 5], "goal": [150, 110], "options": COSTED}
-    builds_before = _counter(client.get("/metrics").text, "fusion_preprocess_builds_total", '{outcome="kept"}')
+    text = client.get("/metrics").text
+    builds_before = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')
+    served_before = _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}')
     searches, costs = [], []
     end = time.monotonic() + 30
     while time.monotonic() < end:  # two workers: each builds its own after two costed plans
@@ -81,5 +83,7 @@ def test_the_service_serves_costed_plans_from_landmarks(client: TestClient) -> N
         time.sleep(0.05)
     assert searches[0] == "astar_costed" and searches[-1] == "astar_landmarks", searches
     assert costs == pytest.approx([costs[0]] * len(costs), abs=1e-9)  # the same optimum whichever search
-    kept = _counter(client.get("/metrics").text, "fusion_preprocess_builds_total", '{outcome="kept"}')
+    text = client.get("/metrics").text
+    kept = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')
     assert kept >= builds_before + 1
+    assert _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') == served_before + 1
