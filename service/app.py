@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import inspect
 import logging
 import os
@@ -24,6 +25,7 @@ from .metrics import Metrics
 from .middleware import RouteTemplates, ServiceMiddleware
 from .pool import WorkerPool
 from .routes import api, health
+from .routes.plan import plan_json
 from .store import make_store
 from .web import router as web_router
 
@@ -83,7 +85,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                         f"{DOCS_ASSETS}/{{path}}", "/v1/_debug/workers"])
     app.add_middleware(ServiceMiddleware, metrics=metrics, max_body_bytes=settings.max_upload_bytes + _BODY_SLACK,
                        templates=templates, keys=keys, max_json_bytes=settings.max_json_bytes,
-                       max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s)
+                       max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s,
+                       fast_routes={("POST", "/v1/plan"): functools.partial(plan_json, app)})
     return app
 
 

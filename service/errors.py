@@ -143,6 +143,13 @@ def validation_message(errors: list[dict[str, Any]]) -> str:
     return msg + (f" (and {len(errors) - 1} more)" if len(errors) > 1 else "")
 
 
+def validation_error(errors: list[dict[str, Any]]) -> ApiError:
+    """The 422 of schema errors (FastAPI's, or pydantic's with their ``loc`` prefixed as FastAPI does)."""
+    shown = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in errors]
+    field = ".".join(str(p) for p in shown[0]["loc"] if p != "body") if shown else None
+    return ApiError(422, "validation_error", validation_message(errors), field=field or None, errors=shown)
+
+
 def _short(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
@@ -168,11 +175,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-                  for e in exc.errors()]
-        field = ".".join(str(p) for p in errors[0]["loc"] if p != "body") if errors else None
-        return error_response(request, ApiError(422, "validation_error", validation_message(list(exc.errors())),
-                                                field=field or None, errors=errors))
+        return error_response(request, validation_error(list(exc.errors())))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -10,7 +10,7 @@ import re
 import sys
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import numpy as np
@@ -40,11 +40,16 @@ class RouteTemplates:
     def __init__(self, get_paths: Callable[[], list[str]]) -> None:
         self._get_paths = get_paths
         self._patterns: list[tuple[re.Pattern[str], str]] | None = None
+        self._exact: frozenset[str] = frozenset()  # templates without parameters: a set lookup, no regex
 
     def __call__(self, path: str) -> str:
         if self._patterns is None:
+            paths = self._get_paths()
+            self._exact = frozenset(t for t in paths if "{" not in t)
             self._patterns = [(re.compile("^" + re.sub(r"\\{[^/]+?\\}", "[^/]+", re.escape(t)) + "$"), t)
-                              for t in self._get_paths()]
+                              for t in paths]
+        if path in self._exact:
+            return path
         for pattern, template in self._patterns:
             if pattern.match(path):
                 return template
@@ -67,20 +72,42 @@ def _repeated(headers: list[tuple[bytes, bytes]], name: bytes) -> bool:
     return sum(1 for key, _ in headers if key == name) > 1
 
 
+#: A route served as plain ASGI from the body the middleware has read: (scope, body, receive, send).
+FastRoute = Callable[[Scope, bytes, Receive, Send], Awaitable[None]]
+
+
+async def _receive_within(receive: Receive, timeout_s: float) -> Message:
+    """``receive()`` within ``timeout_s`` (TimeoutError past it). ``asyncio.timeout`` (3.11+) only arms a
+    timer on this task; ``wait_for`` wraps the call in a new task, a cost on every body chunk."""
+    if _timeout is None:
+        return await asyncio.wait_for(receive(), timeout_s)
+    async with _timeout(timeout_s):
+        return await receive()
+
+
+_timeout = getattr(asyncio, "timeout", None)
+
+
 class ServiceMiddleware:
     """``max_body_bytes`` caps every body while it streams in; JSON bodies (``application/json``) are also
     capped at ``max_json_bytes``, read whole (they are small) and refused past ``max_json_depth`` before
     anything parses them. A client that stops sending its body for ``client_timeout_s`` gets 408. With
     API keys, protected paths need a valid key (401 otherwise) and the caller's principal is put in
-    ``scope["state"]["principal"]``."""
+    ``scope["state"]["principal"]``.
+
+    ``fast_routes`` maps (method, path) to a plain-ASGI handler of a JSON body (``application/json...``):
+    such a request, once its body has passed every check here, goes to it instead of the app (the plan
+    route: service/routes/plan.py ``plan_json``)."""
 
     def __init__(self, app: ASGIApp, *, metrics: Metrics, max_body_bytes: int, templates: RouteTemplates,
                  keys: ApiKeys | None = None, max_json_bytes: int | None = None, max_json_depth: int = 32,
-                 client_timeout_s: float | None = None) -> None:
+                 client_timeout_s: float | None = None,
+                 fast_routes: dict[tuple[str, str], FastRoute] | None = None) -> None:
         self.app, self.metrics, self.max_body_bytes, self.templates = app, metrics, max_body_bytes, templates
         self.keys = keys or ApiKeys([])
         self.max_json_bytes = max_json_bytes or max_body_bytes
         self.max_json_depth, self.client_timeout_s = max_json_depth, client_timeout_s
+        self.fast_routes = fast_routes or {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -118,8 +145,8 @@ class ServiceMiddleware:
                 message = await receive()  # after the body: only the disconnect, which may take its time
             else:
                 try:
-                    message = await asyncio.wait_for(receive(), self.client_timeout_s)
-                except asyncio.TimeoutError:
+                    message = await _receive_within(receive, self.client_timeout_s)
+                except (asyncio.TimeoutError, TimeoutError):
                     over["flag"], over["why"] = True, "stalled"
                     raise _Stalled() from None
             if message["type"] == "http.request":
@@ -193,6 +220,10 @@ class ServiceMiddleware:
                     await reply(422, "validation_error", f"body: the JSON is nested {depth} levels deep, more than "
                                 f"max_json_depth={self.max_json_depth}", field="body", value=depth,
                                 limit=self.max_json_depth)
+                    return
+                fast = self.fast_routes.get((scope["method"], path))
+                if fast is not None and headers.get(b"content-type", b"").startswith(b"application/json"):
+                    await fast(scope, body, receive, send_wrapper)
                     return
                 replayed = False
 

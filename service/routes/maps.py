@@ -164,14 +164,15 @@ async def get_cost_layer(request: Request, map_id: str, state: State, principal:
     by a worker on the map prepared as a plan with these options would prepare it (and cached with it)."""
     from clients.models import PlanOptions
 
-    from .plan import _parse, _run
+    from .plan import Call, _parse, _run
 
     opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
     stored = await get_map(state, map_id, principal=principal)
     from planner.render import render_scale  # 422 naming scale, before any work
 
     render_scale(stored.width, stored.height, scale, state.settings.max_render_pixels)
-    items = await _run(state, request, principal, stored, [(None, None)], opts, op="costs", scale=scale)
+    items = await _run(state, Call.of(request), principal, stored, [(None, None)], opts, op="costs",
+                       scale=scale)
     item = items[0]
     if isinstance(item, ApiError):
         raise item

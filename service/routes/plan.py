@@ -6,20 +6,21 @@ import asyncio
 import logging
 import math
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import orjson
 from fastapi import APIRouter, Query, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import Response
+from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
+from starlette.types import Receive, Scope, Send
 
 from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptions, PlanQuery, PlanRequest, PlanResponse
 
 from ..answer import fewest_grid_cells
 from ..auth import ANONYMOUS
 from ..deps import AppState, Principal, State, get_map
-from ..errors import ApiError, api_error, error_body, from_code, from_planner, request_id
+from ..errors import ApiError, api_error, error_body, from_code, from_planner, request_id, validation_error
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
 from ..protocol import Answer, Failed, Item, Limits, Ok, Op, Task
 from ..store import StoredMap
@@ -90,13 +91,27 @@ def cache_key(state: AppState, principal: str, map_id: str) -> str:
     return f"{principal}/{map_id}" if state.keys.enabled else map_id
 
 
-async def _disconnected(request: Request) -> None:
+async def _disconnected(receive: Receive) -> None:
     """Returns when the client has gone away (ASGI ``http.disconnect``; the body is already read)."""
-    while (await request.receive())["type"] != "http.disconnect":
+    while (await receive())["type"] != "http.disconnect":
         pass
 
 
-async def _run(state: AppState, request: Request, principal: str, stored: StoredMap,
+@dataclass(slots=True)
+class Call:
+    """What planning needs of the HTTP request: its ASGI ``receive`` (to hear the client leave) and its id;
+    ``pool_ms`` is set to the pool round trip (queue + IPC + plan), for Server-Timing."""
+
+    receive: Receive
+    request_id: str | None
+    pool_ms: float = 0.0
+
+    @classmethod
+    def of(cls, request: Request) -> Call:
+        return cls(request.receive, request_id(request))
+
+
+async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
                queries: list[tuple[Any, Any]], options: PlanOptions, *, grid_path: bool = False,
                op: Op = "plan", scale: int | None = None) -> list[tuple[Ok, bytes] | ApiError]:
     """Plan on a worker; each item is (its numbers, its final bytes: JSON or PNG) or an ApiError."""
@@ -122,7 +137,7 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
     me = asyncio.current_task()
     assert me is not None
     waiting = [True]  # past the pool call, a late disconnect must not cancel the answer being sent
-    gone = asyncio.ensure_future(_disconnected(request))
+    gone = asyncio.ensure_future(_disconnected(call.receive))
     gone.add_done_callback(lambda g: None if g.cancelled() or not waiting[0] else me.cancel())
     try:
         done: Answer | list[Answer] = await (runs[0] if len(runs) == 1 else _all(runs))
@@ -149,7 +164,7 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
     finally:
         waiting[0] = False
         gone.cancel()
-    request.state.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
+    call.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
     pairs = done.pairs() if isinstance(done, Answer) else [p for answer in done for p in answer.pairs()]
     if len(chunks) > 1 and s.max_batch_points:
         pairs = bound_points(pairs, s.max_batch_points)
@@ -162,7 +177,7 @@ async def _run(state: AppState, request: Request, principal: str, stored: Stored
             continue
         assert isinstance(item, Failed)
         state.metrics.plans.labels(item.code).inc()
-        out.append(_failed(item, s.request_timeout_s, request_id(request)))
+        out.append(_failed(item, s.request_timeout_s, call.request_id))
     return out
 
 
@@ -230,7 +245,41 @@ def _parse(model: type, raw: bytes | str, loc: str) -> Any:
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:  # same 422 shape as FastAPI's own body validation
-        raise RequestValidationError([{**e, "loc": (loc, *e["loc"])} for e in exc.errors()]) from None
+        raise validation_error([{**e, "loc": (loc, *e["loc"])} for e in exc.errors()]) from None
+
+
+def _timing(started: float, call: Call, meta: Ok) -> str:
+    """Server-Timing: the handler, the pool round trip (queue + IPC + plan), the plan in the worker."""
+    return (f"app;dur={(time.perf_counter() - started) * 1000:.3f}, pool;dur={call.pool_ms:.3f}, "
+            f"plan;dur={meta.run_time_ms:.3f}")
+
+
+async def plan_json(app: Any, scope: Scope, body: bytes, receive: Receive, send: Send) -> None:
+    """``POST /v1/plan`` with a JSON ``PlanRequest``, as plain ASGI: ServiceMiddleware calls it with the body it
+    has read (and limited, depth-checked, authenticated), skipping FastAPI's routing and request objects,
+    which cost more than the rest of the request. The same parsing (the wire model), the same pool call and
+    the same answers and error bodies as the FastAPI route below, which still serves multipart, documents
+    the route in OpenAPI and takes any request this one does not (tests/service/test_plan_fast_path.py)."""
+    started = time.perf_counter()
+    state: AppState = app.state.fusion
+    scope_state = scope["state"]
+    call = Call(receive, scope_state.get("request_id"))
+    try:
+        req = _parse(PlanRequest, body, "body")
+        stored = await get_map(state, req.map_id, principal=scope_state.get("principal") or ANONYMOUS)
+        meta, answer = _one(await _run(state, call, scope_state.get("principal") or ANONYMOUS, stored,
+                                       [(req.start, req.goal)], req.options, grid_path=req.include_grid_path))
+    except Exception as exc:  # the body and headers FastAPI's handlers give it (errors.error_response)
+        err = api_error(exc, retry_after_s=state.settings.retry_after_s)
+        if err is None:
+            raise  # a bug: ServiceMiddleware's last-resort 500
+        await JSONResponse(error_body(err.code, err.message, call.request_id, **err.details),
+                           status_code=err.status, headers=err.headers)(scope, receive, send)
+        return
+    await send({"type": "http.response.start", "status": 200, "headers": [
+        (b"content-length", str(len(answer)).encode()), (b"content-type", b"application/json"),
+        (b"server-timing", _timing(started, call, meta).encode())]})
+    await send({"type": "http.response.body", "body": answer})
 
 
 @router.post("", response_model=PlanResponse, openapi_extra=_PLAN_BODY, responses=_ERRORS,
@@ -239,8 +288,8 @@ async def plan(request: Request) -> Response:
     """JSON: a ``PlanRequest``. Multipart single-shot: a ``map`` file part and a ``request`` part holding a
     ``PlanQuery`` (the same JSON without ``map_id``); the map is stored, so later plans can use its id."""
     started = time.perf_counter()
-    # what Depends(get_state) / Depends(get_principal) give, read directly: the hot route skips FastAPI's
-    # dependency solving (two coroutines a request)
+    # what Depends(get_state) / Depends(get_principal) give, read directly (a JSON body normally takes the
+    # plain-ASGI plan_json above and never gets here)
     state: AppState = request.app.state.fusion
     principal = request.scope["state"].get("principal") or ANONYMOUS
     ctype = request.headers.get("content-type", "")
@@ -263,12 +312,11 @@ async def plan(request: Request) -> Response:
     else:
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported: "
                        "send application/json or multipart/form-data", field="content-type", value=ctype)
-    meta, body = _one(await _run(state, request, principal, stored, [(req.start, req.goal)], req.options,
+    call = Call.of(request)
+    meta, body = _one(await _run(state, call, principal, stored, [(req.start, req.goal)], req.options,
                                  grid_path=req.include_grid_path))
     response = Response(body, media_type="application/json")  # the worker's bytes, as they are
-    # where the time went: the handler, the pool round trip (queue + IPC + plan), the plan in the worker
-    response.headers["Server-Timing"] = (f"app;dur={(time.perf_counter() - started) * 1000:.3f}, "
-                                         f"pool;dur={request.state.pool_ms:.3f}, plan;dur={meta.run_time_ms:.3f}")
+    response.headers["Server-Timing"] = _timing(started, call, meta)
     return response
 
 
@@ -283,7 +331,7 @@ async def plan_batch(body: BatchRequest, request: Request, state: State, princip
         raise ApiError(422, "validation_error", f"queries has {len(body.queries)} items, more than "
                        f"max_batch={limit}", field="queries", value=len(body.queries), limit=limit)
     stored = await get_map(state, body.map_id, principal=principal)
-    items = await _run(state, request, principal, stored, [(q.start, q.goal) for q in body.queries],
+    items = await _run(state, Call.of(request), principal, stored, [(q.start, q.goal) for q in body.queries],
                        body.options, grid_path=body.include_grid_path)
     return Response(_batch_envelope(stored.map_id, items, request_id(request)), media_type="application/json")
 
@@ -330,6 +378,6 @@ async def plan_render(request: Request, state: State, principal: Principal, map_
     """A GET so a browser can show it: grid path (light blue), key nodes (orange), smoothed path (green)."""
     opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
     stored = await get_map(state, map_id, principal=principal)
-    _, png = _one(await _run(state, request, principal, stored, [(_point(start, "start"), _point(goal, "goal"))],
+    _, png = _one(await _run(state, Call.of(request), principal, stored, [(_point(start, "start"), _point(goal, "goal"))],
                              opts, op="render", scale=scale))
     return Response(png, media_type="image/png")
