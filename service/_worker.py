@@ -19,7 +19,7 @@ from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
 
-from .protocol import Failed, Item, Ok, Ready, Reply, Task
+from .protocol import Failed, Item, Ok, Ready, Reply, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
@@ -165,7 +165,9 @@ class _Worker:
         if ours:
             options["timeout_s"] = remaining
         try:
-            result = planner.plan(grid, start, goal, **options)
+            # one PlanOptions, validated once (plan(**options) would merge it into the defaults' as_dict and
+            # validate again)
+            result = planner.plan(grid, start, goal, options=planner.PlanOptions.from_kwargs(options))
         except planner.BudgetExceededError as exc:
             field = exc.details.get("field")
             if field == "interrupted" or self.cancelled():
@@ -276,6 +278,5 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
             reply, bodies = Reply(task.seq, items=[Failed("internal", "worker error",
                                                           {"traceback": traceback.format_exc()})]), []
             reply.evicted, reply.cache_bytes = [], worker.held_bytes()
-        conn.send(reply)
-        for body in bodies:
-            conn.send_bytes(body)
+        for message in reply_messages(reply, bodies):
+            conn.send_bytes(message)

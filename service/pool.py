@@ -2,11 +2,14 @@
 
 Design (docs/service.md, "Worker pool"):
 - each worker has its own duplex pipe; the loop watches the pipe with ``add_reader``, so a reply or the
-  EOF of a dead worker wakes the loop directly. A reply (``protocol.Reply``, small) is followed by the
-  answers' bytes; bodies past ``_INLINE_BYTES`` are read by a thread of the pool's own (never the loop,
-  never the default executor that other requests share), so a large answer cannot stall other clients;
+  EOF of a dead worker wakes the loop directly. A reply (``protocol.Reply``, small) carries the answers'
+  bytes in the same message up to ``protocol.INLINE_BYTES``; past it they follow, read by a thread of the
+  pool's own (never the loop, never the default executor that other requests share), so a large answer
+  cannot stall other clients;
 - a request takes an idle worker (preferring one that already holds its map) or waits in a bounded queue;
-  past ``backlog`` waiters it fails at once with ``Overloaded`` (503);
+  past ``backlog`` waiters it fails at once with ``Overloaded`` (503). A waiting task is sent by the pipe
+  callback that reads the answer freeing a worker, before anything else runs on the loop: the worker gets
+  its next task without waiting for the waiter's coroutine to be scheduled;
 - the remaining time to the request's deadline is the planner's ``timeout_s``, so the search stops itself;
   a worker still busy ``kill_grace_s`` after the deadline is killed and replaced;
 - a request whose client goes away (``run`` is cancelled) frees its backlog place at once; a running one
@@ -37,12 +40,9 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from . import _worker
-from .protocol import Answer, MapPayload, Ready, Reply, Task
+from .protocol import INLINE_BYTES, Answer, MapPayload, Ready, Reply, Task, read_message
 from .store import StoredMap
 
-#: Answer bytes up to this size are read on the loop (a plan answer is a few kB: no thread hop); more go
-#: to a reader thread.
-_INLINE_BYTES = 256 * 1024
 
 log = logging.getLogger("service.pool")
 
@@ -65,6 +65,18 @@ class WorkerCrashed(PoolError):
 
 class PoolClosed(PoolError):
     pass
+
+
+@dataclass(eq=False)
+@dataclass(eq=False)
+class _Job:
+    """A task waiting for a worker: ``sent`` gets the future of its reply once a worker has it."""
+
+    task: Task
+    stored: StoredMap
+    deadline: float  # loop time
+    sent: asyncio.Future[asyncio.Future[tuple[Reply, list[bytes]]]]
+    slot: _Slot | None = None
 
 
 @dataclass(eq=False)
@@ -96,7 +108,7 @@ class WorkerPool:
         self._ctx = multiprocessing.get_context(start_method)
         self._slots = [_Slot(i) for i in range(size)]
         self._idle: list[_Slot] = []
-        self._waiters: deque[asyncio.Future[_Slot]] = deque()
+        self._waiters: deque[_Job] = deque()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._all_ready: asyncio.Event | None = None
         self._closing = False
@@ -117,7 +129,7 @@ class WorkerPool:
 
     @property
     def queue_depth(self) -> int:
-        return sum(not f.done() for f in self._waiters)
+        return sum(not j.sent.done() for j in self._waiters)
 
     @property
     def idle_workers(self) -> int:
@@ -171,9 +183,9 @@ class WorkerPool:
 
     async def close(self) -> None:
         self._closing = True
-        for fut in self._waiters:
-            if not fut.done():
-                fut.set_exception(PoolClosed("the service is shutting down"))
+        for job in self._waiters:
+            if not job.sent.done():
+                job.sent.set_exception(PoolClosed("the service is shutting down"))
         for slot in self._slots:
             self._detach(slot)
             if slot.future is not None and not slot.future.done():
@@ -199,7 +211,7 @@ class WorkerPool:
         if slot.conn is not conn:  # a stale callback for a replaced worker
             return
         try:
-            msg = conn.recv()
+            msg, inline = read_message(conn.recv_bytes())
         except (EOFError, OSError):
             self._on_dead(slot)
             return
@@ -210,13 +222,8 @@ class WorkerPool:
             self._release(slot)
             return
         reply: Reply = msg
-        if reply.body_bytes <= _INLINE_BYTES:
-            try:
-                bodies = _read_bodies(conn, len(reply.sizes))
-            except (EOFError, OSError):
-                self._on_dead(slot)
-                return
-            self._complete(slot, reply, bodies)
+        if inline is not None:
+            self._complete(slot, reply, inline)
             return
         # a large answer: a reader thread takes it, the loop serves everyone else meanwhile
         assert self._loop is not None
@@ -275,44 +282,57 @@ class WorkerPool:
 
     # ---- scheduling
     def _release(self, slot: _Slot) -> None:
+        """``slot`` is free: it takes the first waiting task at once (sent from here), or goes idle."""
         while self._waiters:
-            fut = self._waiters.popleft()
-            if not fut.done():
-                fut.set_result(slot)
+            job = self._waiters.popleft()
+            if not job.sent.done():
+                job.sent.set_result(self._dispatch(slot, job))
                 self._on_change(self)
                 return
         self._idle.append(slot)
         self._on_change(self)
 
-    async def _acquire(self, cache_key: str, deadline: float, on_abandon: Callable[[str], None]) -> _Slot:
+    def _dispatch(self, slot: _Slot, job: _Job) -> asyncio.Future[tuple[Reply, list[bytes]]]:
+        assert self._loop is not None
+        task, job.slot = job.task, slot
+        task.seq = next(self._seq)
+        # the worker's clock is time.monotonic(); the loop's (uvloop's, say) may have another origin
+        task.deadline = time.monotonic() + job.deadline - self._loop.time()
+        return self._send(slot, task, job.stored)
+
+    async def _submit(self, job: _Job, on_abandon: Callable[[str], None]) -> asyncio.Future[tuple[Reply, list[bytes]]]:
+        """Send ``job`` to an idle worker, or queue it until ``_release`` sends it: the future of its reply."""
         if self._closing:
             raise PoolClosed("the service is shutting down")
         if self._idle:
             # most recently used first: its process and CPU caches are warm (LIFO beats round robin on latency)
-            slot = next((s for s in reversed(self._idle) if cache_key in s.maps), self._idle[-1])
+            key = job.task.cache_key
+            slot = next((s for s in reversed(self._idle) if key in s.maps), self._idle[-1])
             self._idle.remove(slot)
-            return slot
+            return self._dispatch(slot, job)
         if self.queue_depth >= self.backlog:
             raise Overloaded(f"all {self.size} workers are busy and {self.queue_depth} plans are waiting "
                              f"(backlog={self.backlog})")
         assert self._loop is not None
-        fut: asyncio.Future[_Slot] = self._loop.create_future()
-        self._waiters.append(fut)
+        self._waiters.append(job)
         self._on_change(self)
         try:
-            return await asyncio.wait_for(fut, deadline - self._loop.time())
-        except (asyncio.TimeoutError, asyncio.CancelledError) as exc:
-            if fut.done() and not fut.cancelled() and fut.exception() is None:
-                self._release(fut.result())  # handed a worker just as we gave up: pass it on
-            if isinstance(exc, asyncio.TimeoutError):
-                raise DeadlineExceeded("the deadline passed while waiting for a free worker") from None
-            on_abandon("queued")
-            raise
+            return await asyncio.wait_for(asyncio.shield(job.sent), job.deadline - self._loop.time())
+        except asyncio.TimeoutError:
+            if job.slot is not None:  # sent just as the deadline passed: it runs, and is waited for (and reaped)
+                return job.sent.result()
+            job.sent.cancel()
+            raise DeadlineExceeded("the deadline passed while waiting for a free worker") from None
+        except asyncio.CancelledError:
+            if job.slot is None:
+                job.sent.cancel()
+                on_abandon("queued")
+            raise  # sent already: run() tells the worker to stop
         finally:
             # a served waiter has left the queue already; deque.remove of a missing item would format its
             # repr for the ValueError (a future's repr shows its result: the slot, its process, a waitpid)
-            if fut in self._waiters:
-                self._waiters.remove(fut)
+            if job in self._waiters:
+                self._waiters.remove(job)
             self._on_change(self)
 
     async def run(self, task: Task, stored: StoredMap, deadline: float, *, answer_grace_s: float = 0.0,
@@ -326,19 +346,19 @@ class WorkerPool:
         """
         assert self._loop is not None
         abandon = on_abandon or (lambda stage: None)
-        slot = await self._acquire(task.cache_key, deadline, abandon)
-        task.seq = next(self._seq)
-        # the worker's clock is time.monotonic(); the loop's (uvloop's, say) may have another origin
-        task.deadline = time.monotonic() + deadline - self._loop.time()
+        job = _Job(task, stored, deadline, self._loop.create_future())
         try:
-            fut = self._send(slot, task, stored)
+            fut = await self._submit(job, abandon)
+            slot = job.slot
+            assert slot is not None
             reply, bodies = await self._wait(slot, fut, deadline + answer_grace_s)
             if reply.need_map:  # only if our view of the worker's cache was stale
                 slot.maps.discard(task.cache_key)
                 fut = self._send(slot, task, stored)
                 reply, bodies = await self._wait(slot, fut, deadline + answer_grace_s)
         except asyncio.CancelledError:
-            if slot.future is not None and slot.seq == task.seq:
+            slot = job.slot
+            if slot is not None and slot.future is not None and slot.seq == task.seq:
                 slot.cancel.value = task.seq  # the search stops at its next look at the clock
                 abandon("running")
                 self._loop.create_task(self._reap(slot, slot.future, "its client went away"))

@@ -10,6 +10,7 @@ Nothing here imports numpy, numba or OpenCV: both sides import this module.
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -90,6 +91,36 @@ class Reply:
     @property
     def body_bytes(self) -> int:
         return sum(self.sizes)
+
+
+#: A reply whose answers hold at most this many bytes goes as one pipe message, the answers after the pickled
+#: ``Reply`` (one write, one read); a larger one as the ``Reply`` and then one message per answer, so the API
+#: process can read the answers off its event loop.
+INLINE_BYTES = 256 * 1024
+_INLINE = b"I"  # first byte of an inline reply; a pickle starts with its protocol byte (0x80)
+
+
+def reply_messages(reply: Reply, bodies: list[bytes]) -> list[bytes]:
+    """The pipe messages that carry ``reply`` and its answers' bytes (read back by ``read_reply``)."""
+    head = pickle.dumps(reply, pickle.HIGHEST_PROTOCOL)
+    if reply.body_bytes > INLINE_BYTES:
+        return [head, *bodies]
+    return [b"".join((_INLINE, len(head).to_bytes(4, "little"), head, *bodies))]
+
+
+def read_message(raw: bytes) -> tuple[Any, list[bytes] | None]:
+    """A first pipe message: (the object, the answers' bytes when they came inline, else None: ``sizes``
+    messages follow)."""
+    if raw[:1] != _INLINE:
+        return pickle.loads(raw), None
+    view = memoryview(raw)
+    end = 5 + int.from_bytes(view[1:5], "little")
+    reply: Reply = pickle.loads(view[5:end])
+    bodies = []
+    for size in reply.sizes:
+        bodies.append(bytes(view[end:end + size]))
+        end += size
+    return reply, bodies
 
 
 @dataclass(frozen=True, slots=True)

@@ -117,7 +117,8 @@ def test_large_replies_under_uvloop() -> None:
     uvloop = pytest.importorskip("uvloop")
     import asyncio
 
-    from service.pool import _INLINE_BYTES, WorkerPool
+    from service.pool import WorkerPool
+    from service.protocol import INLINE_BYTES as _INLINE_BYTES
 
     free = serpentine(300, pitch=3)
     stored = StoredMap.from_free("u" * 32, free)
