@@ -76,7 +76,7 @@ class _Worker:
         self.libc = _libc()
         if self.libc is not None:
             self.libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
-        self.cancel = cancel  # shared with the pool: the seq of a task whose client went away
+        self.cancel = cancel  # shared with the pool: seqs of tasks whose client went away (a few, a ring)
         self.seq = -1
         from .preprocess import Preprocessor
 
@@ -85,7 +85,8 @@ class _Worker:
             self.search.set_interrupt(self.cancelled)
 
     def cancelled(self) -> bool:
-        return self.cancel is not None and self.cancel.value == self.seq
+        """The pool marked this task (running, or still in the pipe) as one whose client went away."""
+        return self.cancel is not None and self.seq in self.cancel[:]
 
     def grid(self, task: Task) -> tuple[Any, bool]:
         grid = self.grids.get(task.cache_key)

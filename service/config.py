@@ -20,6 +20,8 @@ class Settings(BaseSettings):
     workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=256,
                          description="planner worker processes (default: the CPU count)")
     backlog: int = Field(32, ge=0, description="plans that may wait for a busy pool before 503 overloaded")
+    worker_pipeline: int = Field(2, ge=1, le=8, description="tasks a worker may hold at once: with 2 it gets "
+                                 "its next task while it plans (1: one at a time)")
     request_timeout_s: float = Field(30.0, gt=0, description="per-request deadline for planning (504 past it)")
     kill_grace_s: float = Field(2.0, ge=0, description="a worker still busy this long after a deadline is "
                                                        "killed and replaced")

@@ -67,16 +67,33 @@ class PoolClosed(PoolError):
     pass
 
 
-@dataclass(eq=False)
+#: What a reply resolves: (the reply, its answers' bytes).
+_ReplyFuture = asyncio.Future[tuple["Reply", list[bytes]]]
+
+
+class _Resend(PoolError):
+    """A task sent to a worker that died before starting it: it is sent again (not the client's failure)."""
+
+
 @dataclass(eq=False)
 class _Job:
-    """A task waiting for a worker: ``sent`` gets the future of its reply once a worker has it."""
+    """A task on its way to a worker: ``sent`` gets the future of its reply once a worker has it."""
 
     task: Task
     stored: StoredMap
     deadline: float  # loop time
-    sent: asyncio.Future[asyncio.Future[tuple[Reply, list[bytes]]]]
+    sent: asyncio.Future[_ReplyFuture]
     slot: _Slot | None = None
+
+
+@dataclass(eq=False)
+class _InFlight:
+    """A task in a worker's pipe: the one at the front runs, the ones behind it wait there."""
+
+    seq: int
+    key: str  # its cache key
+    future: _ReplyFuture
+    job: _Job | None = None
 
 
 @dataclass(eq=False)
@@ -87,12 +104,16 @@ class _Slot:
     pid: int | None = None
     ready: bool = False
     maps: set[str] = field(default_factory=set)  # cache keys the worker holds
-    task_key: str | None = None
-    seq: int = 0  # the task running (or last run)
-    future: asyncio.Future[tuple[Reply, list[bytes]]] | None = None
-    cancel: Any = None  # shared with the worker: the seq of a task to stop
+    inflight: deque[_InFlight] = field(default_factory=deque)  # in the order the worker answers them
+    cancel: Any = None  # shared with the worker: seqs of tasks to stop (a ring, see _cancel)
+    cancel_next: int = 0
     cache_bytes: int = 0
     early_deaths: int = 0  # deaths before warming up, in a row: backs off a crash loop
+
+    @property
+    def future(self) -> _ReplyFuture | None:
+        """The running task's reply (None: idle)."""
+        return self.inflight[0].future if self.inflight else None
 
 
 def _read_bodies(conn: Connection, count: int) -> list[bytes]:
@@ -100,14 +121,17 @@ def _read_bodies(conn: Connection, count: int) -> list[bytes]:
 
 
 class WorkerPool:
+    """``pipeline``: tasks a worker may hold at once (1: one at a time). With 2, a busy worker gets its next
+    task while it plans, so it never waits for the API process between two plans; a task waiting in a
+    worker's pipe counts against ``backlog`` like one waiting here, and never runs past its deadline."""
+
     def __init__(self, size: int, *, backlog: int, kill_grace_s: float, worker_cache_bytes: int,
-                 max_pixels: int, start_method: str = "spawn",
+                 max_pixels: int, start_method: str = "spawn", pipeline: int = 2,
                  on_change: Callable[[WorkerPool], None] | None = None) -> None:
         self.size, self.backlog, self.kill_grace_s = size, backlog, kill_grace_s
-        self.worker_cache_bytes, self.max_pixels = worker_cache_bytes, max_pixels
+        self.worker_cache_bytes, self.max_pixels, self.pipeline = worker_cache_bytes, max_pixels, max(1, pipeline)
         self._ctx = multiprocessing.get_context(start_method)
         self._slots = [_Slot(i) for i in range(size)]
-        self._idle: list[_Slot] = []
         self._waiters: deque[_Job] = deque()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._all_ready: asyncio.Event | None = None
@@ -129,16 +153,19 @@ class WorkerPool:
 
     @property
     def queue_depth(self) -> int:
-        return sum(not j.sent.done() for j in self._waiters)
+        """Plans waiting: here for a worker, or in a worker's pipe behind its running task (not cancelled)."""
+        queued = sum(not j.sent.done() for j in self._waiters)
+        return queued + sum(not f.future.done() and not self._is_cancelled(s, f.seq)
+                            for s in self._slots for f in list(s.inflight)[1:])
 
     @property
     def idle_workers(self) -> int:
         """Workers ready and waiting for a task (a batch is split into this many chunks at most)."""
-        return len(self._idle)
+        return sum(s.ready and s.conn is not None and not s.inflight for s in self._slots)
 
     @property
     def busy(self) -> int:
-        return sum(s.ready and s.future is not None for s in self._slots)
+        return sum(s.ready and bool(s.inflight) for s in self._slots)
 
     @property
     def cache_bytes(self) -> list[int]:
@@ -148,7 +175,7 @@ class WorkerPool:
         return [s.pid for s in self._slots]
 
     def busy_slots(self) -> list[bool]:
-        return [s.future is not None for s in self._slots]
+        return [bool(s.inflight) for s in self._slots]
 
     # ---- lifecycle
     async def start(self) -> None:
@@ -163,14 +190,15 @@ class WorkerPool:
 
     def _spawn(self, slot: _Slot) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
-        cancel = self._ctx.RawValue("q", 0)
+        # room for every task a worker can hold (a need_map resend may add one) and one more
+        cancel = self._ctx.RawArray("q", self.pipeline + 2)
         proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
                                                             cancel),
                                  name=f"fusion-worker-{slot.index}", daemon=True)
         proc.start()
         child.close()  # only the worker holds its end, so its death reads as EOF here
         slot.proc, slot.conn, slot.pid, slot.ready, slot.cancel = proc, parent, proc.pid, False, cancel
-        slot.maps, slot.future, slot.task_key, slot.cache_bytes = set(), None, None, 0
+        slot.maps, slot.inflight, slot.cache_bytes, slot.cancel_next = set(), deque(), 0, 0
         self._watch(slot, parent)
 
     def _watch(self, slot: _Slot, conn: Connection) -> None:
@@ -188,8 +216,10 @@ class WorkerPool:
                 job.sent.set_exception(PoolClosed("the service is shutting down"))
         for slot in self._slots:
             self._detach(slot)
-            if slot.future is not None and not slot.future.done():
-                slot.future.set_exception(PoolClosed("the service is shutting down"))
+            for f in slot.inflight:
+                if not f.future.done():
+                    f.future.set_exception(PoolClosed("the service is shutting down"))
+            slot.inflight.clear()
             if slot.proc is not None and slot.proc.is_alive():
                 slot.proc.terminate()
         for slot in self._slots:
@@ -241,29 +271,34 @@ class WorkerPool:
         self._complete(slot, reply, reading.result())
 
     def _complete(self, slot: _Slot, reply: Reply, bodies: list[bytes]) -> None:
-        if not reply.need_map and slot.task_key is not None:
-            slot.maps.add(slot.task_key)
+        if not slot.inflight:  # pragma: no cover - a reply nobody sent a task for
+            log.error("worker %d answered task %d, which it was not given", slot.index, reply.seq)
+            return
+        done = slot.inflight.popleft()  # the worker answers its tasks in the order it got them
+        if not reply.need_map:
+            slot.maps.add(done.key)
             slot.maps.difference_update(reply.evicted)
             slot.cache_bytes = reply.cache_bytes
-        fut, slot.future, slot.task_key = slot.future, None, None
-        if fut is not None and not fut.done():
-            fut.set_result((reply, bodies))
-        if not reply.need_map:
-            self._release(slot)
-        else:
-            slot.future = fut  # stays busy: run() resends the task with the map
+        else:  # only if our view of the worker's cache was stale: run() sends it again, with the map
+            slot.maps.discard(done.key)
+        if not done.future.done():
+            done.future.set_result((reply, bodies))
+        self._release(slot)
 
     def _on_dead(self, slot: _Slot) -> None:
         pid = slot.pid
         self._detach(slot)
-        if slot in self._idle:
-            self._idle.remove(slot)
-        fut, slot.future = slot.future, None
+        inflight, slot.inflight = list(slot.inflight), deque()
         if not slot.ready:
             slot.early_deaths += 1
         slot.ready = False
-        if fut is not None and not fut.done():
-            fut.set_exception(WorkerCrashed(f"worker {slot.index} (pid {pid}) died while planning"))
+        for i, f in enumerate(inflight):
+            if f.future.done():
+                continue
+            if i == 0 or f.job is None:
+                f.future.set_exception(WorkerCrashed(f"worker {slot.index} (pid {pid}) died while planning"))
+            else:  # it waited in the pipe, never started: run() sends it again
+                f.future.set_exception(_Resend())
         if slot.proc is not None:
             slot.proc.join(0)
         if self._closing:
@@ -281,34 +316,56 @@ class WorkerPool:
             self._spawn(slot)
 
     # ---- scheduling
+    def _usable(self, slot: _Slot) -> bool:
+        return slot.ready and slot.conn is not None and len(slot.inflight) < self.pipeline
+
+    @staticmethod
+    def _takes(slot: _Slot, key: str) -> bool:
+        """A busy worker takes a task only for a map it holds (or has on its way): a map's bytes are sent
+        only to an idle worker, which reads them at once (a blocking send of a large map to a worker busy
+        planning would hold up the event loop until it finished)."""
+        return not slot.inflight or key in slot.maps
+
     def _release(self, slot: _Slot) -> None:
-        """``slot`` is free: it takes the first waiting task at once (sent from here), or goes idle."""
-        while self._waiters:
-            job = self._waiters.popleft()
+        """``slot`` has room: it takes waiting tasks at once (sent from here, before anything else runs on
+        the loop), in order, up to ``pipeline`` in its pipe."""
+        while self._waiters and self._usable(slot):
+            job = self._waiters[0]
             if not job.sent.done():
+                if not self._takes(slot, job.task.cache_key):
+                    break  # its map goes to an idle worker; the queue keeps its order
                 job.sent.set_result(self._dispatch(slot, job))
-                self._on_change(self)
-                return
-        self._idle.append(slot)
+            self._waiters.popleft()
         self._on_change(self)
 
-    def _dispatch(self, slot: _Slot, job: _Job) -> asyncio.Future[tuple[Reply, list[bytes]]]:
+    def _pick(self, key: str) -> _Slot | None:
+        """An idle worker, one holding the map first (the most recently used: its caches are warm); else, while
+        the backlog has room, a busy one with room in its pipe (fewest tasks first)."""
+        best: _Slot | None = None
+        for slot in reversed(self._slots):
+            if not self._usable(slot) or not self._takes(slot, key):
+                continue
+            rank = (len(slot.inflight), key not in slot.maps)
+            if best is None or rank < (len(best.inflight), key not in best.maps):
+                best = slot
+        if best is not None and best.inflight and self.queue_depth >= self.backlog:
+            return None  # a task in a pipe waits like one in the queue
+        return best
+
+    def _dispatch(self, slot: _Slot, job: _Job) -> _ReplyFuture:
         assert self._loop is not None
         task, job.slot = job.task, slot
         task.seq = next(self._seq)
         # the worker's clock is time.monotonic(); the loop's (uvloop's, say) may have another origin
         task.deadline = time.monotonic() + job.deadline - self._loop.time()
-        return self._send(slot, task, job.stored)
+        return self._send(slot, task, job.stored, job)
 
-    async def _submit(self, job: _Job, on_abandon: Callable[[str], None]) -> asyncio.Future[tuple[Reply, list[bytes]]]:
-        """Send ``job`` to an idle worker, or queue it until ``_release`` sends it: the future of its reply."""
+    async def _submit(self, job: _Job, on_abandon: Callable[[str], None]) -> _ReplyFuture:
+        """Send ``job`` to a worker with room, or queue it until ``_release`` sends it: its reply's future."""
         if self._closing:
             raise PoolClosed("the service is shutting down")
-        if self._idle:
-            # most recently used first: its process and CPU caches are warm (LIFO beats round robin on latency)
-            key = job.task.cache_key
-            slot = next((s for s in reversed(self._idle) if key in s.maps), self._idle[-1])
-            self._idle.remove(slot)
+        slot = self._pick(job.task.cache_key)
+        if slot is not None:
             return self._dispatch(slot, job)
         if self.queue_depth >= self.backlog:
             raise Overloaded(f"all {self.size} workers are busy and {self.queue_depth} plans are waiting "
@@ -341,38 +398,60 @@ class WorkerPool:
 
         ``answer_grace_s`` lets a batch wait a little past the deadline for the per-item timeouts the
         worker reports itself. When the caller is cancelled (its client went away), a waiting task leaves
-        the queue and a running one is told to stop (and killed past ``kill_grace_s``); ``on_abandon`` then
-        hears "queued" or "running".
+        the queue (or, in a worker's pipe, is marked so the worker answers it at once) and a running one is
+        told to stop (and killed past ``kill_grace_s``); ``on_abandon`` then hears "queued" or "running".
         """
         assert self._loop is not None
         abandon = on_abandon or (lambda stage: None)
-        job = _Job(task, stored, deadline, self._loop.create_future())
-        try:
-            fut = await self._submit(job, abandon)
-            slot = job.slot
-            assert slot is not None
-            reply, bodies = await self._wait(slot, fut, deadline + answer_grace_s)
-            if reply.need_map:  # only if our view of the worker's cache was stale
-                slot.maps.discard(task.cache_key)
-                fut = self._send(slot, task, stored)
+        while True:
+            job = _Job(task, stored, deadline, self._loop.create_future())
+            try:
+                fut = await self._submit(job, abandon)
+                slot = job.slot
+                assert slot is not None
                 reply, bodies = await self._wait(slot, fut, deadline + answer_grace_s)
-        except asyncio.CancelledError:
-            slot = job.slot
-            if slot is not None and slot.future is not None and slot.seq == task.seq:
-                slot.cancel.value = task.seq  # the search stops at its next look at the clock
-                abandon("running")
-                self._loop.create_task(self._reap(slot, slot.future, "its client went away"))
-            raise
-        return Answer(reply.items, bodies)
+                if reply.need_map:  # only if our view of the worker's cache was stale: again, with the map
+                    continue
+            except _Resend:
+                continue
+            except asyncio.CancelledError:
+                self._abandon(job.slot, task.seq, abandon)
+                raise
+            return Answer(reply.items, bodies)
 
-    def _send(self, slot: _Slot, task: Task, stored: StoredMap) -> asyncio.Future[tuple[Reply, list[bytes]]]:
+    def _abandon(self, slot: _Slot | None, seq: int, abandon: Callable[[str], None]) -> None:
+        """The client of task ``seq`` went away: the worker is told to stop it (or to skip it, if it still
+        waits in the pipe); a running one is killed if it has not stopped ``kill_grace_s`` later."""
+        assert self._loop is not None
+        entry = None if slot is None else next((f for f in slot.inflight if f.seq == seq), None)
+        if slot is None or entry is None:
+            return
+        self._cancel(slot, seq)  # the search stops at its next look at the clock
+        if entry is slot.inflight[0]:
+            abandon("running")
+            self._loop.create_task(self._reap(slot, entry.future, "its client went away"))
+        else:
+            abandon("queued")
+
+    @staticmethod
+    def _cancel(slot: _Slot, seq: int) -> None:
+        slot.cancel[slot.cancel_next % len(slot.cancel)] = seq
+        slot.cancel_next += 1
+
+    @staticmethod
+    def _is_cancelled(slot: _Slot, seq: int) -> bool:
+        return slot.cancel is not None and seq in slot.cancel[:]
+
+    def _send(self, slot: _Slot, task: Task, stored: StoredMap, job: _Job | None) -> _ReplyFuture:
         assert self._loop is not None and slot.conn is not None
         task.map = None if task.cache_key in slot.maps else MapPayload(
             stored.packed, stored.width, stored.height, stored.resolution, stored.origin, stored.costs)
-        fut: asyncio.Future[tuple[Reply, list[bytes]]] = self._loop.create_future()
+        if task.map is not None:
+            slot.maps.add(task.cache_key)  # on its way: the tasks behind it need not carry it again
+        fut: _ReplyFuture = self._loop.create_future()
         # nobody may be waiting when a worker dies after a 504: keep asyncio quiet about it
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())
-        slot.future, slot.task_key, slot.seq = fut, task.cache_key, task.seq
+        slot.inflight.append(_InFlight(task.seq, task.cache_key, fut, job))
         try:
             # plain pickle: a Task is plain data, and ForkingPickler copies its reducer table on every send;
             # the worker's conn.recv() reads either
@@ -381,8 +460,7 @@ class WorkerPool:
             self._on_dead(slot)
         return fut
 
-    async def _wait(self, slot: _Slot, fut: asyncio.Future[tuple[Reply, list[bytes]]],
-                    deadline: float) -> tuple[Reply, list[bytes]]:
+    async def _wait(self, slot: _Slot, fut: _ReplyFuture, deadline: float) -> tuple[Reply, list[bytes]]:
         assert self._loop is not None
         try:
             return await asyncio.wait_for(asyncio.shield(fut), max(0.0, deadline - self._loop.time()))
@@ -392,17 +470,25 @@ class WorkerPool:
 
     async def _reap(self, slot: _Slot, fut: asyncio.Future[Any], why: str) -> None:
         """After a 504 or an abandoned request: give the worker ``kill_grace_s`` to stop by itself, else kill
-        it (it is replaced)."""
-        try:
-            await asyncio.wait_for(asyncio.shield(fut), self.kill_grace_s)
-        except asyncio.TimeoutError:
-            if slot.future is fut and slot.pid is not None:
-                log.warning("worker %d (pid %d) is still busy %.1f s after %s: killing it", slot.index,
-                            slot.pid, self.kill_grace_s, why)
-                self.killed += 1
-                try:
-                    os.kill(slot.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-        except PoolError:
-            pass
+        it (it is replaced). Only a running task's worker is killed: a task still waiting in the pipe behind
+        another is answered at once ("timeout" or "cancelled") when the worker gets to it."""
+        grace = self.kill_grace_s
+        while True:
+            try:
+                await asyncio.wait_for(asyncio.shield(fut), grace)
+                return
+            except PoolError:
+                return
+            except asyncio.TimeoutError:
+                if slot.future is fut and slot.pid is not None:
+                    log.warning("worker %d (pid %d) is still busy %.1f s after %s: killing it", slot.index,
+                                slot.pid, self.kill_grace_s, why)
+                    self.killed += 1
+                    try:
+                        os.kill(slot.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    return
+                if not any(f.future is fut for f in slot.inflight):
+                    return
+                grace = max(grace, 0.05)  # behind another task: look again once that one has had its turn
