@@ -5,14 +5,17 @@
 
 One run measures, on this machine:
 
-- in-process capacity: the AR0500SR .scen queries with ``planner.plan`` (second pass, caches warm), median
-  ms, and capacity = cores x 1000 / median (plans/s if every core planned);
+- in-process capacity: the AR0500SR .scen queries with ``planner.plan`` as a worker plans them (the map's
+  JPS+ table built as the worker builds it in its background, ``timeout_s`` set as the worker sets it from
+  the request deadline; second pass, caches warm), median ms, and capacity = cores x 1000 / median (plans/s
+  if every core planned); the search that served them, beside the service's (from its /metrics);
 - a minimal FastAPI endpoint in its own uvicorn process (pydantic-validates the same JSON bodies, answers a
   ready 7.8 KB JSON), on uvicorn's h11 and httptools protocols: what one Python event loop can serve;
 - ``fusion-planner serve --workers 2`` with AR0500SR uploaded, its queries cycled by a wrk Lua script
   (POST /v1/plan with map_id), 8 connections: requests/s, latency percentiles, non-2xx answers, and CPU
   time per request of the API process and of each worker (utime + stime from /proc/PID/stat, before/after);
-  the same at 1 connection for the median latency;
+  the same at 1 connection for the median latency, and at 8 with ``FUSION_WORKER_PIPELINE=1`` (what a
+  worker's second task in its pipe pays);
 - Milan_1_1024 with ``search=astar`` (tens of ms a plan: CPU-bound) with 1 and with 2 workers;
 
 and checks issue 14's targets as ratios within the run. Servers listen on 127.0.0.1 only, run in their own
@@ -22,7 +25,9 @@ process groups and are always stopped; every wrk run is bounded by ``--duration`
 from __future__ import annotations
 
 import argparse
+import collections
 import os
+import re
 import resource
 import signal
 import statistics
@@ -59,6 +64,7 @@ WORKER_CPU_SLACK_MS = 0.2
 LATENCY_SLACK_MS = 1.0
 MIN_SCALING = 1.6
 DISTURBED_CORES = 0.25  # busy cores of other work above which a verdict is flagged
+REQUEST_TIMEOUT_S = 60.0  # bench/_wrk.py's service() deadline: the worker's timeout_s, and the in-process one
 
 
 @dataclass
@@ -85,26 +91,48 @@ class Results:
     local_mean_ms: float
     loads: dict[str, Load]
     load_average: tuple[str, str] = ("", "")
+    local_search: str = ""  # the search that served the in-process plans (jps+ with the map's table)
+    service_search: str = ""  # the same for the service's AR0500SR plans, from its /metrics
 
     @property
     def capacity(self) -> float:
         return CORES * 1000 / self.local_median_ms
 
 
-def in_process(data: Path, qs: list) -> list[float]:
-    """ms per ``planner.plan`` of each query, after a first pass that warms the kernels and caches (as the
-    service's workers hold the map and its distance field)."""
+def in_process(data: Path, qs: list) -> tuple[list[float], str]:
+    """ms per ``planner.plan`` of each query, planned as a worker plans it, and the searches that served them.
+
+    Like for like: the worker holds the map, its distance field and (built in its background after two plans,
+    kept where it pays) its JPS+ table, and gives every plan the time left to the request's deadline as
+    ``timeout_s`` (the search then looks at the clock); here the same, after a first pass that warms the
+    kernels and caches."""
     import planner
 
     grid = planner.load_map(data / "AR0500SR.map")
+    grid.prepare().build_jump_table(keep="if_worth")  # as service/preprocess.py does
+    options = planner.PlanOptions(timeout_s=REQUEST_TIMEOUT_S)
     for start, goal in qs:
-        planner.plan(grid, start, goal)
-    times = []
+        planner.plan(grid, start, goal, options=options)
+    times, used = [], collections.Counter()
     for start, goal in qs:
         t0 = time.perf_counter()
-        planner.plan(grid, start, goal)
+        result = planner.plan(grid, start, goal, options=options)
         times.append((time.perf_counter() - t0) * 1000)
-    return times
+        used[result.search_used] += 1
+    return times, _shares(used)
+
+
+def _shares(counts: collections.Counter) -> str:
+    total = sum(counts.values()) or 1
+    return ", ".join(f"{name} {100 * n / total:.0f} %" for name, n in counts.most_common())
+
+
+def service_searches(url: str) -> str:
+    """The searches that served the service's plans so far (fusion_plans_by_search_total: jps+ or online)."""
+    text = httpx.get(url + "/metrics", timeout=10).text
+    counts = collections.Counter({m.group(1): float(m.group(2)) for m in re.finditer(
+        r'^fusion_plans_by_search_total\{search="([^"]+)"\} (\S+)$', text, re.M)})
+    return _shares(counts)
 
 
 def bodies(map_id: str, qs: list, options: dict | None = None) -> list[dict]:
@@ -159,7 +187,7 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
         ar = scen_queries(data, "AR0500SR")[:n_queries]
         milan = scen_queries(data, "Milan_1_1024")[:n_queries]
         load_start = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-        local = in_process(data, ar)
+        local, local_search = in_process(data, ar)
         loads: dict[str, Load] = {}
         # the reference gets the same bodies (a well-formed map_id; it plans nothing)
         ref = write_script(work, "minimal", bodies("0" * 32, ar))
@@ -173,6 +201,13 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
                                        connections=CONNECTIONS, duration_s=duration_s, workers=pids)
             loads["service-1"] = drive("service, 2 workers, AR0500SR, 1 conn", url, proc.pid, script,
                                        connections=1, duration_s=duration_s, workers=pids)
+            service_search = service_searches(url)
+        with service(work, workers=2, env={"FUSION_WORKER_PIPELINE": "1"}) as (url, proc):
+            map_id = upload(url, data / "AR0500SR.map")
+            script = write_script(work, "ar0500sr-1", bodies(map_id, ar))
+            loads["service-8-pipeline-1"] = drive(
+                f"service, 2 workers, AR0500SR, {CONNECTIONS} conn, FUSION_WORKER_PIPELINE=1", url, proc.pid, script,
+                connections=CONNECTIONS, duration_s=duration_s, workers=worker_pids(url, proc.pid))
         for workers in (1, 2):
             with service(work, workers=workers) as (url, proc):
                 map_id = upload(url, data / "Milan_1_1024.map")
@@ -183,14 +218,14 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
                     workers=worker_pids(url, proc.pid), warmup_s=2.0)
         load_end = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     return Results(len(ar), duration_s, statistics.median(local), statistics.fmean(local), loads,
-                   (load_start, load_end))
+                   (load_start, load_end), local_search, service_search)
 
 
 # -- report --------------------------------------------------------------------------------------------
 def main_rows(r: Results) -> list[list[object]]:
     rows: list[list[object]] = [
-        ["in-process planner.plan, 1 core (median)", 1000 / r.local_median_ms, r.local_median_ms, "", "", "", "",
-         "", "", ""],
+        [f"in-process planner.plan, 1 core (median; {r.local_search})", 1000 / r.local_median_ms, r.local_median_ms,
+         "", "", "", "", "", "", ""],
         [f"in-process capacity, {CORES} cores ({CORES} x 1000 / median)", r.capacity, "", "", "", "", "", "", "",
          ""],
     ]
@@ -247,7 +282,9 @@ def render(r: Results, command: str) -> str:
            "API process (the server's process tree minus the planner workers) and each worker by pid. "
            "uvicorn's event loop: its default (uvloop when installed).\n\n")
     md += table(MAIN_HEADERS, main_rows(r))
-    md += (f"\nIn-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request is a mean). \"wrk\": "
+    md += (f"\nIn-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request is a mean); the "
+           f"service's AR0500SR plans were served by {r.service_search or '(no count)'}, the in-process ones by "
+           f"{r.local_search}. \"wrk\": "
            "the load generator's CPU (getrusage); \"others\": busy cores outside the server and wrk during the "
            "run (/proc/stat): other work on the shared machine, CPU the server could not have.\n\n")
     md += "Issue 14's targets (ratios within this run):\n\n"

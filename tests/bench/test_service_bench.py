@@ -17,9 +17,10 @@ from fastapi.testclient import TestClient
 from bench import _wrk
 from bench import service as bench
 
-ROWS = ["in-process planner.plan, 1 core (median)", "in-process capacity, 2 cores",
+ROWS = ["in-process planner.plan, 1 core (median; jps+", "in-process capacity, 2 cores",
         "minimal FastAPI endpoint, h11, 8 conn", "minimal FastAPI endpoint, httptools, 8 conn",
         "service, 2 workers, AR0500SR, 8 conn", "service, 2 workers, AR0500SR, 1 conn",
+        "service, 2 workers, AR0500SR, 8 conn, FUSION_WORKER_PIPELINE=1",
         "service, 1 worker, Milan_1_1024 search=astar, 8 conn",
         "service, 2 workers, Milan_1_1024 search=astar, 8 conn"]
 TARGETS = ["1. throughput", "2a. API-process CPU", "2b. worker CPU", "3. median latency", "4. Milan"]
@@ -39,8 +40,10 @@ def results(movingai: Path, tmp_path_factory: pytest.TempPathFactory) -> bench.R
 def test_every_load_ran_without_errors(results: bench.Results) -> None:
     assert results.queries == 8 and _finite_positive(results.local_median_ms)
     assert _finite_positive(results.local_mean_ms) and _finite_positive(results.capacity)
-    assert set(results.loads) == {"minimal-h11", "minimal-httptools", "service-8", "service-1", "milan-1",
-                                  "milan-2"}
+    assert set(results.loads) == {"minimal-h11", "minimal-httptools", "service-8", "service-1",
+                                  "service-8-pipeline-1", "milan-1", "milan-2"}
+    # like for like: the in-process plans read the map's JPS+ table, as the service's workers do
+    assert results.local_search.startswith("jps+") and "jps+" in results.service_search, results
     for key, load in results.loads.items():
         w = load.wrk
         assert w.requests > 0 and w.non_2xx == 0 and w.socket_errors == 0, (key, w)
@@ -50,7 +53,7 @@ def test_every_load_ran_without_errors(results: bench.Results) -> None:
         assert w.p50_ms <= w.p90_ms <= w.p99_ms <= w.max_ms, (key, w)
         assert 0 <= load.others_cores <= 2 * (os.cpu_count() or 1), load
         assert 0 < load.wrk_cores <= 2 * (os.cpu_count() or 1), load
-    for key, workers in (("service-8", 2), ("milan-1", 1), ("milan-2", 2)):
+    for key, workers in (("service-8", 2), ("service-8-pipeline-1", 2), ("milan-1", 1), ("milan-2", 2)):
         load = results.loads[key]
         assert len(load.worker_cpu_ms) == workers, load  # the workers were found by pid
         assert _finite_positive(load.workers_cpu_ms), load  # and they did the planning
