@@ -6,10 +6,10 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
 import re
 import sys
 import time
-import uuid
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -117,7 +117,7 @@ class ServiceMiddleware:
         raw_headers = scope.get("headers") or []
         headers = dict(raw_headers)
         given = headers.get(b"x-request-id", b"").decode("latin-1")
-        rid = given if _REQUEST_ID.match(given) else uuid.uuid4().hex
+        rid = given if _REQUEST_ID.match(given) else os.urandom(16).hex()  # uuid4().hex's 32 hex digits, cheaper
         state = scope.setdefault("state", {})
         state["request_id"] = rid
         status = {"code": 500, "sent": False}

@@ -40,9 +40,8 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from . import _worker
-from .protocol import INLINE_BYTES, Answer, MapPayload, Ready, Reply, Task, read_message
+from .protocol import Answer, MapPayload, Ready, Reply, Task, read_message
 from .store import StoredMap
-
 
 log = logging.getLogger("service.pool")
 

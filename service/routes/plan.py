@@ -378,6 +378,6 @@ async def plan_render(request: Request, state: State, principal: Principal, map_
     """A GET so a browser can show it: grid path (light blue), key nodes (orange), smoothed path (green)."""
     opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
     stored = await get_map(state, map_id, principal=principal)
-    _, png = _one(await _run(state, Call.of(request), principal, stored, [(_point(start, "start"), _point(goal, "goal"))],
-                             opts, op="render", scale=scale))
+    query = (_point(start, "start"), _point(goal, "goal"))
+    _, png = _one(await _run(state, Call.of(request), principal, stored, [query], opts, op="render", scale=scale))
     return Response(png, media_type="image/png")
