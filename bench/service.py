@@ -291,6 +291,12 @@ def render(r: Results, command: str) -> str:
     md += table(TARGET_HEADERS, targets(r))
     md += (f"\n\"(disturbed)\": other work used more than {DISTURBED_CORES:g} of the {CORES} cores during the run(s) "
            "the target is judged on (column \"others\"), so the verdict is not the service's alone.\n")
+    md += ("\nWhat the service does per plan request (issue 14): httptools + uvloop, no access log; the JSON "
+           "plan route served as plain ASGI from ServiceMiddleware (its checks, then the wire model, the pool "
+           "call and the worker's bytes, without FastAPI's routing and request objects); a worker holds up to "
+           "FUSION_WORKER_PIPELINE=2 tasks, so it gets its next task while it plans (the row with "
+           "FUSION_WORKER_PIPELINE=1 is the same service one task at a time); the worker answers the final "
+           "JSON bytes (orjson) with its reply in one pipe message.\n")
     return md
 
 
