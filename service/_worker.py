@@ -19,7 +19,7 @@ from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
 
-from .protocol import Failed, Item, Ok, Ready, Reply, Task
+from .protocol import Failed, Item, Ok, Ready, Reply, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
@@ -76,7 +76,7 @@ class _Worker:
         self.libc = _libc()
         if self.libc is not None:
             self.libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
-        self.cancel = cancel  # shared with the pool: the seq of a task whose client went away
+        self.cancel = cancel  # shared with the pool: seqs of tasks whose client went away (a few, a ring)
         self.seq = -1
         from .preprocess import Preprocessor
 
@@ -85,7 +85,8 @@ class _Worker:
             self.search.set_interrupt(self.cancelled)
 
     def cancelled(self) -> bool:
-        return self.cancel is not None and self.cancel.value == self.seq
+        """The pool marked this task (running, or still in the pipe) as one whose client went away."""
+        return self.cancel is not None and self.seq in self.cancel[:]
 
     def grid(self, task: Task) -> tuple[Any, bool]:
         grid = self.grids.get(task.cache_key)
@@ -165,7 +166,9 @@ class _Worker:
         if ours:
             options["timeout_s"] = remaining
         try:
-            result = planner.plan(grid, start, goal, **options)
+            # one PlanOptions, validated once (plan(**options) would merge it into the defaults' as_dict and
+            # validate again)
+            result = planner.plan(grid, start, goal, options=planner.PlanOptions.from_kwargs(options))
         except planner.BudgetExceededError as exc:
             field = exc.details.get("field")
             if field == "interrupted" or self.cancelled():
@@ -325,6 +328,5 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
             reply, bodies = Reply(task.seq, items=[Failed("internal", "worker error",
                                                           {"traceback": traceback.format_exc()})]), []
             reply.evicted, reply.cache_bytes = [], worker.held_bytes()
-        conn.send(reply)
-        for body in bodies:
-            conn.send_bytes(body)
+        for message in reply_messages(reply, bodies):
+            conn.send_bytes(message)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import inspect
 import logging
 import os
@@ -24,6 +25,7 @@ from .metrics import Metrics
 from .middleware import RouteTemplates, ServiceMiddleware
 from .pool import WorkerPool
 from .routes import api, health
+from .routes.plan import plan_json
 from .store import make_store
 from .web import router as web_router
 
@@ -54,7 +56,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         pool = WorkerPool(settings.workers, backlog=settings.backlog, kill_grace_s=settings.kill_grace_s,
                           worker_cache_bytes=settings.worker_cache_bytes, max_pixels=settings.max_map_pixels,
-                          start_method=settings.start_method)
+                          start_method=settings.start_method, pipeline=settings.worker_pipeline)
         store = make_store(settings.redis_url, ttl_s=settings.map_ttl_s, local_bytes=settings.store_bytes,
                            timeout_s=settings.store_timeout_s)
         app.state.fusion = AppState(settings=settings, store=store, pool=pool, metrics=metrics, keys=keys)
@@ -83,7 +85,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                         f"{DOCS_ASSETS}/{{path}}", "/v1/_debug/workers"])
     app.add_middleware(ServiceMiddleware, metrics=metrics, max_body_bytes=settings.max_upload_bytes + _BODY_SLACK,
                        templates=templates, keys=keys, max_json_bytes=settings.max_json_bytes,
-                       max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s)
+                       max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s,
+                       fast_routes={("POST", "/v1/plan"): functools.partial(plan_json, app)})
     return app
 
 

@@ -52,9 +52,10 @@ class WorkerArguments:
 async def run_op(state: AppState, request: Request, principal: str, stored: StoredMap, op: Op,
                  kwargs: dict[str, Any]) -> bytes:
     """One patch or validation on a worker (its deadline, cancellation and errors as for a plan): its bytes."""
-    from .plan import _one, _run
+    from .plan import Call, _one, _run
 
-    _, body = _one(await _run(state, request, principal, stored, [(None, None)], WorkerArguments(kwargs), op=op))
+    _, body = _one(await _run(state, Call.of(request), principal, stored, [(None, None)], WorkerArguments(kwargs),
+                              op=op))
     return body
 
 
@@ -101,10 +102,10 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
                     body: ThroughPosesRequest) -> list[Outcome]:
     """Every leg planned (in parallel over the idle workers), then the legs after a moved goal planned again
     from where the previous one ended, and those after a failure dropped (planner.missions.stitch_legs)."""
-    from .plan import _run
+    from .plan import Call, _run
 
     async def plan(queries: list[tuple[Any, Any]]) -> list[Outcome]:
-        items = await _run(state, request, principal, stored, queries, body.options,
+        items = await _run(state, Call.of(request), principal, stored, queries, body.options,
                            grid_path=body.include_grid_path)
         return [item if isinstance(item, ApiError) else orjson.loads(item[1]) for item in items]
 
