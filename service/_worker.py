@@ -73,6 +73,7 @@ class _Worker:
         self.planner, self.search = planner, planner.search
         self.cache_bytes = cache_bytes
         self.grids: OrderedDict[str, Any] = OrderedDict()
+        self.adopted: list[str] = []  # cache keys added by the current task beside its own (Reply.held)
         self.libc = _libc()
         if self.libc is not None:
             self.libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
@@ -260,6 +261,7 @@ class _Worker:
             key = task.cache_key[:len(task.cache_key) - len(grid.map_id)] + child.map_id
             self.grids[key] = child
             self.grids.move_to_end(key)
+            self.adopted.append(key)  # the reply tells the pool, so plans on the child come here without bytes
         head = orjson.dumps({"changed_cells": result.changed_cells, "incremental": result.incremental,
                              "patch_ms": ms})
         return Ok(run_time_ms=ms, timings={"patch": ms, "total": ms}), head + b"\n" + \
@@ -286,6 +288,7 @@ class _Worker:
             item, body = self.map_op(grid, task)
             del grid
             reply = Reply(task.seq, items=[item], sizes=[] if body is None else [len(body)])
+            reply.held, self.adopted = self.adopted, []
             reply.evicted = self.evict()
             reply.cache_bytes = self.held_bytes()
             return reply, [] if body is None else [body]

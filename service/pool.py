@@ -276,6 +276,7 @@ class WorkerPool:
         done = slot.inflight.popleft()  # the worker answers its tasks in the order it got them
         if not reply.need_map:
             slot.maps.add(done.key)
+            slot.maps.update(reply.held)
             slot.maps.difference_update(reply.evicted)
             slot.cache_bytes = reply.cache_bytes
         else:  # only if our view of the worker's cache was stale: run() sends it again, with the map

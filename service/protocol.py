@@ -89,6 +89,7 @@ class Reply:
     items: list[Item] = field(default_factory=list)
     sizes: list[int] = field(default_factory=list)  # lengths of the byte messages that follow (one per Ok)
     evicted: list[str] = field(default_factory=list)
+    held: list[str] = field(default_factory=list)  # cache keys the task added beside its own (a patch's child)
     cache_bytes: int = 0
     need_map: bool = False
 

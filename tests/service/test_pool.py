@@ -141,3 +141,32 @@ def test_large_replies_under_uvloop() -> None:
         assert isinstance(item, Ok), item
         assert body is not None and len(json.loads(body)["grid_path"]) > 20_000  # ~30k cells: hundreds of KB
         assert len(body) > _INLINE_BYTES  # so the reader thread took it (and gave the fd back to uvloop)
+
+
+def test_the_pool_knows_the_patching_worker_holds_the_child() -> None:
+    """A patch task leaves the derived child in its worker's cache; the reply says so (Reply.held), so the
+    pool sends plans on the child to that worker without the map's bytes."""
+    import asyncio
+
+    from service.pool import WorkerPool
+
+    stored = StoredMap.from_free("p" * 32, serpentine(40, pitch=4))
+    patch = Task(seq=0, op="patch", cache_key=stored.map_id, queries=[(None, None)],
+                 options={"patches": [{"op": "block", "rect": [0, 0, 1, 1]}]})
+
+    async def main() -> tuple[bytes, set[str]]:
+        pool = WorkerPool(1, backlog=2, kill_grace_s=5.0, worker_cache_bytes=1 << 26, max_pixels=10**7)
+        await pool.start()
+        try:
+            loop = asyncio.get_running_loop()
+            (item, body), = (await pool.run(patch, stored, loop.time() + 60)).pairs()
+            assert isinstance(item, Ok), item
+            return body, set(pool._slots[0].maps)
+        finally:
+            await pool.close()
+
+    body, held = asyncio.run(main())
+    child = json.loads(body.split(b"\n", 1)[0])
+    assert child["changed_cells"] > 0
+    child_id = StoredMap.decode(body.split(b"\n", 1)[1]).map_id
+    assert held == {stored.map_id, child_id}
