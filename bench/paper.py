@@ -35,11 +35,11 @@ MAP = ROOT / "examples" / "maps" / "paper.png"
 FIGURE = ROOT / "docs" / "figures" / "paper_cases.png"
 START = (25, 25)
 GOALS = ((180, 280), (280, 340), (250, 340), (330, 250), (270, 310), (320, 170))
-# the paper's algorithm: its greedy key-node reduction and online search (the library's defaults refine the
-# key nodes and read a per-map JPS+ table when one is built; neither is in the paper)
-PAPER = dict(key_nodes="greedy", preprocess="off")
+# the paper's algorithm: its euclidean heuristic, greedy key-node reduction and online search (the library's
+# defaults use the octile heuristic, pull the key nodes taut and read per-map structures; none is in the paper)
+PAPER = dict(heuristic="euclidean", key_nodes="greedy", preprocess="off")
 METHODS = {
-    "conventional A*": dict(heuristic="manhattan", search="astar", smoothing="none", **PAPER),
+    "conventional A*": {**PAPER, "heuristic": "manhattan", "search": "astar", "smoothing": "none"},
     "fusion": dict(PAPER),
     "fusion, A* search": dict(search="astar", **PAPER),
 }

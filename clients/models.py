@@ -62,7 +62,7 @@ class PlanOptions(_Wire):
         None, description="a blocked or unreachable goal moves to the nearest reachable cell within this "
                           "distance (in the request's units); 0: never")
     heuristic: Literal["euclidean", "octile", "manhattan"] | None = Field(
-        None, description="A* heuristic (planner default: euclidean)")
+        None, description="A* heuristic (planner default: octile)")
     smoothing: Literal["apf", "none"] | None = Field(
         None, description="apf: artificial potential field through the key nodes; none: the key-node path")
     search: Literal["jps", "astar"] | None = Field(None, description="jump point search or plain A*")

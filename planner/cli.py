@@ -72,7 +72,7 @@ def add_plan_arguments(p: argparse.ArgumentParser) -> None:
                    "path answers the legs planned so far")
     p.add_argument("--use-final-approach-orientation", action="store_true", help="the last heading is the "
                    "approach direction even when the goal has a yaw")
-    p.add_argument("--heuristic", choices=HEURISTICS, default="euclidean")
+    p.add_argument("--heuristic", choices=HEURISTICS, default="octile")
     p.add_argument("--search", choices=SEARCHES, default="jps")
     p.add_argument("--smoothing", choices=SMOOTHINGS, default="apf")
     p.add_argument("--robot-radius", type=float, default=0.0, metavar="R", help="pixels (metres with --frame "

@@ -35,7 +35,8 @@ class PlanOptions:
       goal_tolerance   if the goal is blocked or cannot be reached, plan to the nearest reachable usable cell
                        within this distance instead (the result says so); 0: never
     Search
-      heuristic        "euclidean" (the paper's), "octile" (tightest admissible), or "manhattan" (the paper's
+      heuristic        "octile" (the default: the tightest admissible one, the same optimal paths with fewer
+                       expansions), "euclidean" (the paper's), or "manhattan" (the paper's
                        "conventional A*": it overestimates on an 8-connected grid, so its paths may be longer)
       search           "jps" (jump point search: same optimal paths as A*, far fewer heap operations) or
                        "astar" (plain A*, every cell through the open list)
@@ -82,7 +83,7 @@ class PlanOptions:
 
     frame: Frame = "pixel"
     goal_tolerance: float = 0.0
-    heuristic: Heuristic = "euclidean"
+    heuristic: Heuristic = "octile"
     smoothing: Smoothing = "apf"
     search: Search = "jps"
     robot_radius: float = 0.0

@@ -192,7 +192,7 @@ def check_endpoints(grid: Grid, passable: np.ndarray, start: tuple[int, int], go
                            value=[x, y])
 
 
-def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float], *, heuristic: str = "euclidean",
+def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float], *, heuristic: str = "octile",
           search: str = "jps", robot_radius: float = 0.0, max_expansions: int | None = None,
           timeout_s: float | None = None, cost_travel_multiplier: float = 0.0,
           use_table: bool = True) -> SearchResult:
