@@ -163,7 +163,8 @@ class PlanResponse(BaseModel):
     run_time_ms: float = Field(description="planning time in the worker, milliseconds")
     timings: dict[str, float] = Field(description="milliseconds per stage: field (preparing the map: distance "
                                                   "field, mask, costs; 0 when cached), astar, keynodes, "
-                                                  "smoothing, total")
+                                                  "smoothing, metrics (the answer's lengths, costs, "
+                                                  "turns, clearance, headings), total (all of it)")
     expansions: int
     apf_fallbacks: int
     max_turn_deg: float

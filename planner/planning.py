@@ -30,7 +30,8 @@ class PlanResult:
     ``timings`` are milliseconds per stage: field (preparing the map: distance field, mask, costs; 0 when
     already cached on the grid, then ``field_cached``), preprocess (building the per-map search structure in
     this plan, with ``preprocess="build"`` on a map without one; 0 otherwise, also when served from a ready
-    one), astar, keynodes, smoothing, and total (the answer's metrics below are computed after it).
+    one), astar, keynodes, smoothing, metrics (the answer's lengths, costs, turns, clearance and headings),
+    and total (all of it: what ``run_time_ms`` reports).
     ``max_turn_deg`` is the sharpest heading change at a vertex of ``waypoints``; ``max_turn_per_px`` the
     largest heading change over any pixel of travel (degrees per pixel); ``min_clearance`` the exact smallest
     distance from any point of the final path (segments included) to the nearest blocked cell centre.
@@ -198,22 +199,24 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     cost, mean_cost, max_cost = cost_stats(prepared, waypoints, m)
     turn_deg, turn_per_px = turn_summary(waypoints)
     key_length, final_length = path_length(keys), path_length(waypoints)
+    clearance = path_clearance(prepared, waypoints)
+    headings = path_headings(waypoints, start_yaw=start_yaw, goal_yaw=goal_yaw, origin_yaw=origin_yaw,
+                             use_final_approach_orientation=opts.use_final_approach_orientation)
+    t5 = time.perf_counter()
     ms = 1000.0
     timings = {"field": 0.0 if cached else (t1 - t0) * ms, "astar": (t2 - t_search) * ms,
-               "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "total": (t4 - t0) * ms,
-               "preprocess": preprocess_ms}
+               "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "metrics": (t5 - t4) * ms,
+               "total": (t5 - t0) * ms, "preprocess": preprocess_ms}
     return PlanResult(
         map_id=grid.map_id, start=s, goal=g, grid_path=search.path, key_nodes=keys, waypoints=waypoints,
         grid_path_length=grid_length, key_path_length=key_length,
         path_length=final_length, expansions=search.expansions, apf_fallbacks=fallbacks,
         max_turn_deg=turn_deg, max_turn_per_px=turn_per_px,
-        min_clearance=path_clearance(prepared, waypoints), field_cached=cached, options=requested,
+        min_clearance=clearance, field_cached=cached, options=requested,
         timings=timings, requested_goal=requested_goal, goal_adjusted=g != requested_goal,
         path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost,
         search_used=search.method,
-        headings=path_headings(waypoints, start_yaw=start_yaw, goal_yaw=goal_yaw, origin_yaw=origin_yaw,
-                               use_final_approach_orientation=opts.use_final_approach_orientation),
-        **_in_metres(grid, grid_length, key_length, final_length, keys, waypoints))
+        headings=headings, **_in_metres(grid, grid_length, key_length, final_length, keys, waypoints))
 
 
 def _in_metres(grid: Grid, grid_length: float, key_length: float, final_length: float, keys: np.ndarray,

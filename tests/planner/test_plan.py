@@ -26,7 +26,10 @@ def test_plan_result_fields():
     assert r.key_path_length <= r.grid_path_length
     assert r.path_length <= r.grid_path_length
     assert r.path_length == pytest.approx(planner.path_length(r.waypoints))
-    assert set(r.timings) == {"field", "astar", "keynodes", "smoothing", "total", "preprocess"}
+    assert set(r.timings) == {"field", "astar", "keynodes", "smoothing", "metrics", "total", "preprocess"}
+    # the total covers every stage, the answer's metrics included: run_time_ms is the whole plan
+    stages = sum(r.timings[k] for k in ("field", "astar", "keynodes", "smoothing", "metrics"))
+    assert r.timings["metrics"] > 0 and r.timings["total"] >= stages - 1e-9
     assert r.timings["preprocess"] == 0.0 and r.search_used == "jps"  # no table unless asked for
     assert r.run_time_ms == r.timings["total"] >= r.timings["astar"]
     assert count_collisions(g.free, r.waypoints) == 0
