@@ -736,6 +736,17 @@ def min_field(field, points):
 
 # ------------------------------------------------------------------------------------------------- costs
 @njit(**_JIT)
+def _first_crossing(a, d):
+    """Walking ``a + t * d`` over t in [0, 1]: the t of the first cell boundary (cells centred on integers)
+    and the t between two boundaries; (1e300, 1e300) when it never crosses one."""
+    if d > 0:
+        return (math.floor(a + 0.5) + 0.5 - a) / d, 1.0 / d
+    if d < 0:
+        return (math.floor(a + 0.5) - 0.5 - a) / d, -1.0 / d
+    return 1e300, 1e300
+
+
+@njit(**_JIT)
 def segment_cost(costs, ax, ay, bx, by):
     """(integral of the cell cost along the segment, its length, the largest cost of a cell it runs through)
     for a segment between real points (padded frame; cell i spans [i - 0.5, i + 0.5]). The segment is cut
@@ -749,25 +760,8 @@ def segment_cost(costs, ax, ay, bx, by):
     length = math.sqrt(dx * dx + dy * dy)
     if length == 0.0:
         return 0.0, 0.0, -1
-    inf = 1e300
-    if dx > 0:
-        tx = (math.floor(ax + 0.5) + 0.5 - ax) / dx
-        stx = 1.0 / dx
-    elif dx < 0:
-        tx = (math.floor(ax + 0.5) - 0.5 - ax) / dx
-        stx = -1.0 / dx
-    else:
-        tx = inf
-        stx = inf
-    if dy > 0:
-        ty = (math.floor(ay + 0.5) + 0.5 - ay) / dy
-        sty = 1.0 / dy
-    elif dy < 0:
-        ty = (math.floor(ay + 0.5) - 0.5 - ay) / dy
-        sty = -1.0 / dy
-    else:
-        ty = inf
-        sty = inf
+    tx, stx = _first_crossing(ax, dx)
+    ty, sty = _first_crossing(ay, dy)
     t0 = 0.0
     total = 0.0
     worst = -1
@@ -806,25 +800,8 @@ def _segment_fits(costs, ax, ay, bx, by, peak, scale, budget):
         return 0.0 <= budget
     h = costs.shape[0]
     w = costs.shape[1]
-    inf = 1e300
-    if dx > 0:
-        tx = (math.floor(ax + 0.5) + 0.5 - ax) / dx
-        stx = 1.0 / dx
-    elif dx < 0:
-        tx = (math.floor(ax + 0.5) - 0.5 - ax) / dx
-        stx = -1.0 / dx
-    else:
-        tx = inf
-        stx = inf
-    if dy > 0:
-        ty = (math.floor(ay + 0.5) + 0.5 - ay) / dy
-        sty = 1.0 / dy
-    elif dy < 0:
-        ty = (math.floor(ay + 0.5) - 0.5 - ay) / dy
-        sty = -1.0 / dy
-    else:
-        ty = inf
-        sty = inf
+    tx, stx = _first_crossing(ax, dx)
+    ty, sty = _first_crossing(ay, dy)
     t0 = 0.0
     total = 0.0
     while True:
