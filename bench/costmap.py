@@ -293,12 +293,13 @@ def main(argv=None):
               moving),
         "### The costed plan's time: landmarks (per-map preprocessing) and stages", "",
         "The same queries and runs. Binary: the default plan (online JPS). Costed without preprocessing: "
-        "`preprocess=\"off\"` (plain costed A* with the default octile heuristic). Costed with landmarks: the prepared map's "
+        "`preprocess=\"off\"` (plain costed A* with the default octile heuristic). Costed with landmarks: the "
+        "prepared map's "
         f"landmark table ({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, "
         "counted in the prepared map's `nbytes`), `search_used` \"astar_landmarks\"; the same minimum cost "
         "(checked per query). Expansions: medians; \"the same, octile\": the costed search without the table "
-        "but with the octile bound (the landmark search takes the octile bound too; octile is now the default, so it "
-        "equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* on the binary map (octile), for comparison.", "",
+        "but with the octile bound (the landmark search takes the octile bound too; octile is now the default, "
+        "so it equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* on the binary map (octile), for comparison.", "",
         table(["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
                "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
                "costed expansions, landmarks",
