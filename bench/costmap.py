@@ -299,7 +299,8 @@ def main(argv=None):
         "counted in the prepared map's `nbytes`), `search_used` \"astar_landmarks\"; the same minimum cost "
         "(checked per query). Expansions: medians; \"the same, octile\": the costed search without the table "
         "but with the octile bound (the landmark search takes the octile bound too; octile is now the default, "
-        "so it equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* on the binary map (octile), for comparison.", "",
+        "so it equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* "
+        "on the binary map (octile), for comparison.", "",
         table(["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
                "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
                "costed expansions, landmarks",
