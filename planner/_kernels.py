@@ -652,6 +652,122 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
     return ITERATIONS, count, px, py, hx, hy, walked
 
 
+@njit(**_JIT)
+def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
+             k_att, k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
+             iteration_slack, scratch):
+    """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf`` without costs): the first steering limit
+    whose leg arrives or switches within the length budget. Returns (scratch, kept, count, qx, qy, qhx, qhy,
+    walked, switched); the leg's points are ``scratch[:count]`` (scratch grown when the leg needs more)."""
+    gx = keys[target, 0]
+    gy = keys[target, 1]
+    nx, ny = (keys[target + 1, 0], keys[target + 1, 1]) if allow_switch else (gx, gy)
+    chord = math.hypot(gx - px, gy - py)
+    max_iters = int(iteration_factor * chord / step) + iteration_slack
+    if scratch.shape[0] <= max_iters:
+        scratch = np.empty((2 * max_iters, 2), dtype=np.float64)
+    for turn in turns:
+        status, count, qx, qy, qhx, qhy, walked = apf_leg(
+            field, passable, px, py, hx, hy, gx, gy, nx, ny, allow_switch, k_att, k_rep, rho0, n_exp, step,
+            switch_radius, turn, stall_steps, max_iters, scratch)
+        if status != SWITCHED and status != ARRIVED:
+            continue
+        switched = status == SWITCHED
+        rest = math.hypot(nx - qx, ny - qy) + to_go[target + 1] if switched else to_go[target]
+        if travelled + walked + rest > budget:
+            continue
+        return scratch, True, count, qx, qy, qhx, qhy, walked, switched
+    return scratch, False, 0, px, py, hx, hy, 0.0, False
+
+
+@njit(**_JIT)
+def apf_path(field, passable, keys, to_go, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
+             turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after):
+    """Every leg of an uncosted smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step
+    (the same legs, redos, straight fallbacks, turn checks and give-up rule; see there). Padded frame.
+    Returns (points, fallbacks, kept): the path (keys[0], then every leg's points), and kept False where
+    the legs were given up (most fell back, or the settled part turned harder than the key path)."""
+    last = keys.shape[0] - 1
+    pts = np.empty((max(256, 4 * last), 2), dtype=np.float64)
+    pts[0, 0] = keys[0, 0]
+    pts[0, 1] = keys[0, 1]
+    top = 1
+    # the legs so far, a stack (a redo replaces the last): where their points begin, length, start pose
+    off = np.empty(last + 1, dtype=np.int64)
+    length = np.empty(last + 1, dtype=np.float64)
+    switched_leg = np.zeros(last + 1, dtype=np.bool_)
+    start = np.empty((last + 1, 4), dtype=np.float64)
+    nl = 0
+    scratch = np.empty((256, 2), dtype=np.float64)
+    travelled = 0.0
+    px = keys[0, 0]
+    py = keys[0, 1]
+    target = 1
+    check_at = turn_check_first
+    key_turn = -1.0
+    fallbacks = 0
+    while target <= last:
+        if target >= check_at and fallbacks:
+            check_at *= 2
+            if key_turn < 0.0:
+                key_turn = math.degrees(turn_stats(keys, 1.0)[1]) / 1.0
+            end = off[nl - 1] if nl > 0 else 1
+            if math.degrees(turn_stats(pts[:end], 1.0)[1]) / 1.0 > key_turn:
+                return pts[:top].copy(), fallbacks, False
+        scratch, kept, count, qx, qy, qhx, qhy, walked, switched = _apf_try(
+            field, passable, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
+            k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor, iteration_slack,
+            scratch)
+        redo = not kept and nl > 0 and switched_leg[nl - 1]
+        leg_target = target
+        if redo:
+            # the previous leg switched early and no curve fits from there: redo it to arrive at its key node
+            nl -= 1
+            travelled -= length[nl]
+            top = off[nl]
+            px, py, hx, hy = start[nl, 0], start[nl, 1], start[nl, 2], start[nl, 3]
+            leg_target = target - 1
+            scratch, kept, count, qx, qy, qhx, qhy, walked, switched = _apf_try(
+                field, passable, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
+                k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
+                iteration_slack, scratch)
+        if not kept:  # the straight fallback, clear (see the smoothing module)
+            fallbacks += 1
+            if not redo and target >= give_up_after and 2 * fallbacks > target:
+                return pts[:top].copy(), fallbacks, False
+            qx = keys[leg_target, 0]
+            qy = keys[leg_target, 1]
+            vx = qx - px
+            vy = qy - py
+            walked = math.hypot(vx, vy)
+            qhx, qhy = (vx / walked, vy / walked) if walked > 0 else (1.0, 0.0)
+            scratch[0, 0] = qx
+            scratch[0, 1] = qy
+            count = 1
+            switched = False
+            hx = 0.0
+            hy = 0.0
+        if top + count > pts.shape[0]:
+            grown = np.empty((2 * (top + count), 2), dtype=np.float64)
+            grown[:top] = pts[:top]
+            pts = grown
+        pts[top:top + count] = scratch[:count]
+        off[nl] = top
+        length[nl] = walked
+        switched_leg[nl] = switched
+        start[nl, 0] = px
+        start[nl, 1] = py
+        start[nl, 2] = hx
+        start[nl, 3] = hy
+        nl += 1
+        top += count
+        travelled += walked
+        px, py, hx, hy = qx, qy, qhx, qhy
+        if not redo:
+            target += 1
+    return pts[:top].copy(), fallbacks, True
+
+
 # ------------------------------------------------------------------------------------------------ metrics
 @njit(**_JIT)
 def polyline_length(points):

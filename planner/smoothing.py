@@ -170,9 +170,15 @@ class _LegRunner:
     def smooth(self, start_heading: tuple[float, float] | None = None) -> np.ndarray | None:
         """The smoothed path (padded frame), or None when most legs fell back (see _GIVE_UP_AFTER_LEGS)."""
         keys, last = self.keys, len(self.keys) - 1
+        heading = _unit(keys[1] - keys[0]) if start_heading is None else _unit(np.asarray(start_heading))
+        if self.costs is None:  # every leg in one compiled call (the loop below, step for step, without costs)
+            points, self.fallbacks, kept = k.apf_path(
+                self.field, self.passable, np.ascontiguousarray(keys), self.to_go, heading[0], heading[1],
+                self.budget, *self.gains, np.array(self.turns), _STALL_STEPS, _ITERATION_FACTOR, _ITERATION_SLACK,
+                _TURN_CHECK_FIRST, _GIVE_UP_AFTER_LEGS)
+            return points if kept else None
         legs: list[_Leg] = []
         travelled, paid = 0.0, 0.0
-        heading = _unit(keys[1] - keys[0]) if start_heading is None else _unit(np.asarray(start_heading))
         pos = (keys[0][0], keys[0][1])
         target = 1
         check_at = _TURN_CHECK_FIRST
