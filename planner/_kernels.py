@@ -770,6 +770,27 @@ def apf_path(field, passable, keys, to_go, hx, hy, budget, k_att, k_rep, rho0, n
 
 # ------------------------------------------------------------------------------------------------ metrics
 @njit(**_JIT)
+def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw):
+    """The metrics of a plan's answer in one call (the kernels :mod:`planner.metrics` and
+    :mod:`planner.poses` call one by one, on the same arrays, so every value is theirs to the bit): ``points``
+    (N >= 1, map frame) -> (cost integral, cost length, largest cost, sharpest turn, worst turn per window,
+    key path length, path length, clearance, tangent yaws, whether any segment has a length)."""
+    n = points.shape[0]
+    padded = np.empty((n, 2), dtype=np.float64)
+    clipped = np.empty((n, 2), dtype=np.float64)
+    for i in range(n):
+        padded[i, 0] = points[i, 0] + 1.0
+        padded[i, 1] = points[i, 1] + 1.0
+        clipped[i, 0] = min(max(points[i, 0], 0.0), width - 1.0) + 1.0
+        clipped[i, 1] = min(max(points[i, 1], 0.0), height - 1.0) + 1.0
+    integral, cost_length, worst = polyline_cost(costs, padded)
+    sharpest, turn = turn_stats(points, window)
+    yaws, moving = tangent_yaws(points, origin_yaw)
+    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), polyline_length(points),
+            polyline_clearance(field, clipped), yaws, moving)
+
+
+@njit(**_JIT)
 def polyline_length(points):
     total = 0.0
     for i in range(points.shape[0] - 1):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -90,7 +91,43 @@ def cost_stats(map_: Grid | PreparedMap, points: np.ndarray, cost_travel_multipl
     p = np.ascontiguousarray(prepared.to_padded(_points(points)))
     if len(p) == 0:
         return 0.0, 0.0, 0.0
-    integral, length, worst = k.polyline_cost(prepared.padded_costs(), p)
+    return _cost_summary(*k.polyline_cost(prepared.padded_costs(), p), cost_travel_multiplier)
+
+
+def _cost_summary(integral: float, length: float, worst: int, cost_travel_multiplier: float
+                  ) -> tuple[float, float, float]:
     cost = length + cost_travel_multiplier * integral / MAX_NON_OBSTACLE
     mean = integral / length if length > 0 else float(max(worst, 0))
     return float(cost), float(mean), float(max(worst, 0))
+
+
+@dataclass(frozen=True, slots=True)
+class AnswerMetrics:
+    """What a plan reports about its answer (see :class:`planner.PlanResult`), from :func:`answer_metrics`."""
+
+    path_cost: float
+    mean_cost: float
+    max_cost: float
+    max_turn_deg: float
+    max_turn_per_px: float
+    key_path_length: float
+    path_length: float
+    min_clearance: float
+    tangent_yaws: np.ndarray  # world yaw of the tangent at each waypoint (planner.poses.path_headings)
+    moving: bool  # whether any segment has a length
+
+
+def answer_metrics(prepared: PreparedMap, waypoints: np.ndarray, keys: np.ndarray, cost_travel_multiplier: float,
+                   origin_yaw: float) -> AnswerMetrics:
+    """:func:`cost_stats`, :func:`turn_summary`, :func:`path_length` of the key nodes and of the waypoints,
+    :func:`path_clearance` and the tangents of :func:`planner.poses.path_headings`, to the bit, in one
+    compiled call (one plan paid about 30 us of call overhead for them one by one)."""
+    p = _points(waypoints)
+    if len(p) == 0:
+        raise ValueError("answer_metrics needs at least one waypoint")
+    (integral, cost_length, worst, sharpest, worst_turn, key_length, length, clearance, yaws,
+     moving) = k.answer_metrics(prepared.padded_costs(), prepared.field, p, _points(keys), prepared.width,
+                                prepared.height, 1.0, float(origin_yaw))
+    cost, mean, top = _cost_summary(integral, cost_length, worst, cost_travel_multiplier)
+    return AnswerMetrics(cost, mean, top, math.degrees(sharpest), math.degrees(worst_turn) / 1.0, float(key_length),
+                         float(length), float(clearance), yaws, bool(moving))

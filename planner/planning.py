@@ -14,9 +14,9 @@ from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
 from .keynodes import key_nodes as reduce_to_key_nodes
-from .metrics import cost_stats, path_clearance, path_cost, path_length, turn_summary
+from .metrics import answer_metrics, path_cost, path_length
 from .options import ADMISSIBLE, PlanOptions
-from .poses import path_headings, split_pose, yaw_to_pixel_direction
+from .poses import headings_from_tangents, split_pose, yaw_to_pixel_direction
 from .search import as_cell, astar
 from .smoothing import smooth_apf
 
@@ -196,12 +196,12 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     else:
         waypoints, fallbacks = keys.astype(np.float64), 0
     t4 = time.perf_counter()
-    cost, mean_cost, max_cost = cost_stats(prepared, waypoints, m)
-    turn_deg, turn_per_px = turn_summary(waypoints)
-    key_length, final_length = path_length(keys), path_length(waypoints)
-    clearance = path_clearance(prepared, waypoints)
-    headings = path_headings(waypoints, start_yaw=start_yaw, goal_yaw=goal_yaw, origin_yaw=origin_yaw,
-                             use_final_approach_orientation=opts.use_final_approach_orientation)
+    answer = answer_metrics(prepared, waypoints, keys, m, origin_yaw)  # one compiled call for all of them
+    cost, mean_cost, max_cost = answer.path_cost, answer.mean_cost, answer.max_cost
+    turn_deg, turn_per_px = answer.max_turn_deg, answer.max_turn_per_px
+    key_length, final_length, clearance = answer.key_path_length, answer.path_length, answer.min_clearance
+    headings = headings_from_tangents(answer.tangent_yaws, answer.moving, start_yaw=start_yaw, goal_yaw=goal_yaw,
+                                      use_final_approach_orientation=opts.use_final_approach_orientation)
     t5 = time.perf_counter()
     ms = 1000.0
     timings = {"field": 0.0 if cached else (t1 - t0) * ms, "astar": (t2 - t_search) * ms,

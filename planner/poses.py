@@ -79,6 +79,15 @@ def path_headings(points: np.ndarray, *, start_yaw: float | None = None, goal_ya
     if n == 0:
         return np.zeros(0, dtype=np.float64)
     out, moving = k.tangent_yaws(p, float(origin_yaw))  # compiled: a Python loop or numpy ops cost more
+    return headings_from_tangents(out, moving, start_yaw=start_yaw, goal_yaw=goal_yaw,
+                                  use_final_approach_orientation=use_final_approach_orientation)
+
+
+def headings_from_tangents(out: np.ndarray, moving: bool, *, start_yaw: float | None, goal_yaw: float | None,
+                           use_final_approach_orientation: bool) -> np.ndarray:
+    """:func:`path_headings` from the kernel's tangent yaws ``out`` (changed in place and returned)."""
+    if len(out) == 0:
+        return out
     if not moving:
         fixed = goal_yaw if goal_yaw is not None else (start_yaw if start_yaw is not None else 0.0)
         out[:] = wrap(fixed)

@@ -30,3 +30,33 @@ def test_min_clearance():
     assert min_clearance(g, np.array([[0, 2], [2, 2]])) == pytest.approx(1.0)  # (0, 2) is next to the map edge
     assert min_clearance(g, np.array([[4, 1.5]])) == pytest.approx(0.5)  # halfway into the blocked cell
     assert min_clearance(g, np.array([[6.5, 2.0]])) == pytest.approx(2.0)  # between (6,2)=2 and (7,2)=2
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_answer_metrics_equal_the_metrics_one_by_one(seed):
+    """The plan's one compiled call gives every metric bit for bit as the public functions do, on costed and
+    binary maps, with points off the map (clipped for clearance), repeats and single points."""
+    from planner.metrics import answer_metrics, cost_stats, path_clearance, turn_summary
+    from planner.poses import headings_from_tangents, path_headings
+
+    rng = np.random.default_rng(seed)
+    free = rng.random((30, 40)) > 0.2
+    grid = planner.load_map(free)
+    prepared = grid.prepare(robot_radius=0.0, inflation_radius=4.0) if seed % 2 else grid.prepare()
+    n = int(rng.integers(1, 12))
+    points = rng.uniform(-2.0, 42.0, size=(n, 2))
+    if n > 2:
+        points[1] = points[0]  # a repeated point has no heading
+    keys = points[:: max(1, n // 3)]
+    m = float(rng.choice([0.0, 1.5]))
+    got = answer_metrics(prepared, points, keys, m, origin_yaw=0.25)
+    assert (got.path_cost, got.mean_cost, got.max_cost) == cost_stats(prepared, points, m)
+    assert (got.max_turn_deg, got.max_turn_per_px) == turn_summary(points)
+    assert (got.key_path_length, got.path_length) == (path_length(keys), path_length(points))
+    assert got.min_clearance == path_clearance(prepared, points)
+    for goal_yaw, final in [(None, False), (1.0, False), (1.0, True)]:
+        want = path_headings(points, start_yaw=0.5, goal_yaw=goal_yaw, origin_yaw=0.25,
+                             use_final_approach_orientation=final)
+        mine = headings_from_tangents(got.tangent_yaws.copy(), got.moving, start_yaw=0.5, goal_yaw=goal_yaw,
+                                      use_final_approach_orientation=final)
+        assert np.array_equal(mine, want)
