@@ -681,13 +681,27 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
 
 
 @njit(**_JIT)
-def apf_path(field, passable, keys, to_go, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
+def length_to_go(keys):
+    """The key path's length from each node to the end, as smoothing's numpy lines compute it (np.hypot is C's
+    hypot, as here; cumsum adds in order from the last segment)."""
+    n = keys.shape[0]
+    to_go = np.zeros(n, dtype=np.float64)
+    acc = 0.0
+    for i in range(n - 2, -1, -1):
+        acc += math.hypot(keys[i + 1, 0] - keys[i, 0], keys[i + 1, 1] - keys[i, 1])
+        to_go[i] = acc
+    return to_go
+
+
+@njit(**_JIT)
+def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
              turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after):
     """Every leg of an uncosted smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step
     (the same legs, redos, straight fallbacks, turn checks and give-up rule; see there). Padded frame.
     Returns (points, fallbacks, kept): the path (keys[0], then every leg's points), and kept False where
     the legs were given up (most fell back, or the settled part turned harder than the key path)."""
     last = keys.shape[0] - 1
+    to_go = length_to_go(keys)
     pts = np.empty((max(256, 4 * last), 2), dtype=np.float64)
     pts[0, 0] = keys[0, 0]
     pts[0, 1] = keys[0, 1]

@@ -31,6 +31,7 @@ beside the corners (:func:`planner._taut.cell_guides`) and the answer that curve
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -139,18 +140,26 @@ class _Leg:
 
 
 class _LegRunner:
+    #: uncosted legs in one compiled call (False: the Python loop below, which tests compare it against)
+    compiled = True
+
     def __init__(self, prepared: PreparedMap, keys: np.ndarray, options: PlanOptions, max_length: float | None,
                  max_cost: float | None) -> None:
+        self.fallbacks = 0
         self.field = prepared.field
         self.passable = prepared.passable
         self.keys = keys
         self.o = options
-        self.turns = _steering_limits(math.radians(options.max_turn_deg))
-        seg = np.hypot(*np.diff(keys, axis=0).T)
-        self.to_go = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # key length from node i to the end
+        self.turns = _steering_limits(options.max_turn_deg)
         self.budget = math.inf if max_length is None else max_length + 1e-9
         # the cost budget, only where costs steer the plan (else cost = length, and the length budget rules)
         self.costs = prepared.costs if prepared.costed and options.cost_travel_multiplier > 0 else None
+        self.gains = (options.attractive_gain, options.repulsive_gain, options.influence_distance,
+                      options.goal_exponent, options.step_size, options.switch_radius)
+        if self.costs is None and self.compiled:
+            return  # smooth() runs every leg in one compiled call, which needs nothing more
+        seg = np.hypot(*np.diff(keys, axis=0).T)
+        self.to_go = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # key length from node i to the end
         self.cost_scale = options.cost_travel_multiplier / MAX_NON_OBSTACLE
         self.cost_budget = math.inf if max_cost is None or self.costs is None else max_cost + 1e-9
         if self.costs is not None:
@@ -161,20 +170,16 @@ class _LegRunner:
             self.peak = np.array([worst for _, _, worst in stats] + [0])
         else:
             self.cost_to_go = self.to_go
-        self.fallbacks = 0
-        o = options
-        self.gains = (o.attractive_gain, o.repulsive_gain, o.influence_distance, o.goal_exponent, o.step_size,
-                      o.switch_radius)
         self.out = np.empty((256, 2), dtype=np.float64)  # reused by every leg, grown when a leg needs more
 
     def smooth(self, start_heading: tuple[float, float] | None = None) -> np.ndarray | None:
         """The smoothed path (padded frame), or None when most legs fell back (see _GIVE_UP_AFTER_LEGS)."""
         keys, last = self.keys, len(self.keys) - 1
         heading = _unit(keys[1] - keys[0]) if start_heading is None else _unit(np.asarray(start_heading))
-        if self.costs is None:  # every leg in one compiled call (the loop below, step for step, without costs)
+        if self.costs is None and self.compiled:  # every leg in one compiled call (the loop below, step for step, without costs)
             points, self.fallbacks, kept = k.apf_path(
-                self.field, self.passable, np.ascontiguousarray(keys), self.to_go, heading[0], heading[1],
-                self.budget, *self.gains, np.array(self.turns), _STALL_STEPS, _ITERATION_FACTOR, _ITERATION_SLACK,
+                self.field, self.passable, np.ascontiguousarray(keys), heading[0], heading[1],
+                self.budget, *self.gains, self.turns, _STALL_STEPS, _ITERATION_FACTOR, _ITERATION_SLACK,
                 _TURN_CHECK_FIRST, _GIVE_UP_AFTER_LEGS)
             return points if kept else None
         legs: list[_Leg] = []
@@ -268,10 +273,15 @@ class _LegRunner:
                     (0.0, 0.0))
 
 
-def _steering_limits(max_turn: float) -> tuple[float, ...]:
-    """The steering limit, then tighter turns for a leg that failed with it (a corner with little room)."""
-    limits = tuple(max_turn * f for f in _RETRY_TURN_FACTORS if max_turn * f <= math.pi / 2 + 1e-9)
-    return limits or (max_turn,)
+@functools.lru_cache(maxsize=64)
+def _steering_limits(max_turn_deg: float) -> np.ndarray:
+    """The steering limit (radians), then the wider ones a leg that failed with it tries (a corner with
+    little room). Cached per option value; read-only, as the kernels take it."""
+    max_turn = math.radians(max_turn_deg)
+    limits = [max_turn * f for f in _RETRY_TURN_FACTORS if max_turn * f <= math.pi / 2 + 1e-9] or [max_turn]
+    out = np.array(limits, dtype=np.float64)
+    out.flags.writeable = False
+    return out
 
 
 def _unit(v: np.ndarray) -> tuple[float, float]:

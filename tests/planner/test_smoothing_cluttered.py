@@ -64,3 +64,36 @@ def test_taut_corners_are_smoothed_through_the_cells_beside_them():
     guides = prepared.from_padded(_taut.cell_guides(prepared.passable, prepared.to_padded(r.key_nodes), _taut.MARGIN))
     assert guides[1:-1].tolist() == [[29.0, 30.0], [31.0, 30.0]]  # the free cells diagonal to the corners
     assert count_collisions(free, guides) == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_legs_equal_the_python_leg_loop(seed, monkeypatch):
+    """Uncosted smoothing runs every leg in one compiled call (kernels.apf_path): the same waypoints and
+    fallbacks, bit for bit, as the Python leg loop, on cluttered and open maps, with and without a start
+    heading and a length budget, for taut and greedy key nodes."""
+    free = _maze_like(seed) if seed % 2 else np.random.default_rng(seed).random((60, 90)) > 0.08
+    grid = planner.load_map(free)
+    cells = np.argwhere(free)
+    rng = np.random.default_rng(seed + 200)
+    compared = 0
+    for i in range(16):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        start = (int(sx), int(sy), float(rng.uniform(-3, 3))) if i % 2 else (int(sx), int(sy))
+        options = planner.PlanOptions(key_nodes="greedy" if i % 3 == 0 else "taut")
+        try:
+            fast = planner.plan(grid, start, (int(gx), int(gy)), options=options)
+        except planner.NoPathError:
+            continue
+        with monkeypatch.context() as m:
+            m.setattr(smoothing._LegRunner, "compiled", False)
+            slow = planner.plan(grid, start, (int(gx), int(gy)), options=options)
+        np.testing.assert_array_equal(fast.waypoints, slow.waypoints)
+        assert fast.apf_fallbacks == slow.apf_fallbacks
+        free_smooth = smoothing.smooth_apf(grid.prepare(), fast.key_nodes, options)  # no budget
+        with monkeypatch.context() as m:
+            m.setattr(smoothing._LegRunner, "compiled", False)
+            slow_smooth = smoothing.smooth_apf(grid.prepare(), fast.key_nodes, options)
+        np.testing.assert_array_equal(free_smooth.waypoints, slow_smooth.waypoints)
+        assert free_smooth.fallbacks == slow_smooth.fallbacks
+        compared += 1
+    assert compared >= 8
