@@ -16,7 +16,12 @@ from service_testlib import png, run_server, wall_map
 ENV = {"FUSION_BACKLOG": "4", "FUSION_REQUEST_TIMEOUT_S": "60", "FUSION_KILL_GRACE_S": "10"}
 
 
-def enclosed_goal(n: int = 2000) -> np.ndarray:
+#: the slow map's side: plain A* takes about 2 s to expand its 5.8 M free cells here (2000 became too quick
+#: for the test to tell a stopped plan from a finished one once the search got faster)
+SIDE = 2400
+
+
+def enclosed_goal(n: int = SIDE) -> np.ndarray:
     """An open n x n map whose goal corner is walled in: plain A* expands every free cell (seconds) and
     then finds no path, so the whole plan is search (which a cancel can stop)."""
     free = np.ones((n, n), dtype=bool)
@@ -47,7 +52,7 @@ def test_abandoned_plans_free_their_places_and_stop(tmp_path) -> None:
         quick = {"map_id": quick_map, "start": [0, 0], "goal": [5, 6]}
         assert c.post("/v1/plan", json=quick).status_code == 200
         pids = c.get("/v1/_debug/workers").json()["pids"]
-        slow = {"map_id": slow_map, "start": [0, 0], "goal": [1999, 1999],
+        slow = {"map_id": slow_map, "start": [0, 0], "goal": [SIDE - 1, SIDE - 1],
                 "options": {"search": "astar", "smoothing": "none"}}
         # one slow plan alone, to know what "computed to the end" costs here
         t0 = time.monotonic()
@@ -97,7 +102,7 @@ def test_the_backlog_place_of_a_queued_plan_is_freed_at_once(tmp_path) -> None:
     env = {**ENV, "FUSION_BACKLOG": "1"}
     with run_server(tmp_path, workers=1, env=env) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
         slow_map = c.post("/v1/maps", files={"file": ("enclosed.png", png(enclosed_goal()))}).json()["map_id"]
-        slow = {"map_id": slow_map, "start": [0, 0], "goal": [1999, 1999],
+        slow = {"map_id": slow_map, "start": [0, 0], "goal": [SIDE - 1, SIDE - 1],
                 "options": {"search": "astar", "smoothing": "none"}}
         running = post_then_hang_up(url, slow)
         time.sleep(0.3)
