@@ -207,19 +207,27 @@ def _landmark_bound(landmarks, node, goal_row, active, scale):
 
 
 @njit(**_JIT)
-def trace_path(parent, goal, width):
-    """Cells from start to goal as unpadded ``[x, y]`` int32 rows.
-
-    Consecutive parents may be several cells apart along one of the 8 directions (jump point search), so
-    the straight or diagonal run between them is filled in.
-    """
+def path_cells(parent, goal, width):
+    """How many cells the path to ``goal`` holds when the runs between its parents (straight or diagonal,
+    several cells apart: jump points, subgoals) are filled in."""
     total = 1
     node = goal
     while parent[node] != -1:
         p = parent[node]
         total += max(abs(node % width - p % width), abs(node // width - p // width))
         node = p
-    out = np.empty((total, 2), dtype=np.int32)
+    return total
+
+
+@njit(**_JIT)
+def trace_path(parent, goal, width):
+    """Cells from start to goal as unpadded ``[x, y]`` int32 rows.
+
+    Consecutive parents may be several cells apart along one of the 8 directions (jump point search), so
+    the straight or diagonal run between them is filled in.
+    """
+    out = np.empty((path_cells(parent, goal, width), 2), dtype=np.int32)
+    total = out.shape[0]
     i = total - 1
     node = goal
     out[i, 0] = node % width - 1

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._kernels import FOUND, HEAP_FULL, NO_PATH, PAUSED, SQRT2, _heap_pop, _heap_push, _heuristic
+from ._kernels import FOUND, HEAP_FULL, NO_PATH, PAUSED, SQRT2, _heap_pop, _heap_push, _heuristic, path_cells
 
 _JIT = dict(cache=True, nogil=True)
 _FAR = 1 << 30
@@ -277,13 +277,8 @@ def trace_subgoal_path(passable, parent, goal):
     scan took (diagonal first from the end that scanned: from a, or, reversed, from b)."""
     flat = passable.ravel()
     width = passable.shape[1]
-    total = 1
-    node = goal
-    while parent[node] != -1:
-        p = parent[node]
-        total += max(abs(node % width - p % width), abs(node // width - p // width))
-        node = p
-    out = np.empty((total, 2), dtype=np.int32)
+    out = np.empty((path_cells(parent, goal, width), 2), dtype=np.int32)
+    total = out.shape[0]
     i = total - 1
     node = goal
     out[i, 0] = node % width - 1
