@@ -12,6 +12,7 @@ level: OpenCV's pixel limit must be in the environment first.
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import time
 import traceback
@@ -25,6 +26,8 @@ _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
 #: to the system (glibc's default threshold grows with every large free, and the heap then keeps the pages).
 _MMAP_THRESHOLD = 1 << 20
+#: Distinct option sets whose validated PlanOptions a worker keeps (cleared when full).
+_OPTIONS_CACHE = 256
 
 
 def _libc() -> Any:
@@ -82,12 +85,36 @@ class _Worker:
         from .preprocess import Preprocessor
 
         self.preprocess = Preprocessor(cache_bytes)  # per-map JPS+ tables, built in the background
-        if cancel is not None:
-            self.search.set_interrupt(self.cancelled)
+        self.deadline = math.inf  # the running task's, time.monotonic()
+        # validated PlanOptions by the task's options (few distinct ones in practice): validating the same
+        # options again for every plan cost more than the rest of the task's bookkeeping
+        self.options: dict[Any, Any] = {}
+        # the search looks at this with its clock: the request deadline and a client that went away stop it
+        self.search.set_interrupt(self.should_stop)
 
     def cancelled(self) -> bool:
         """The pool marked this task (running, or still in the pipe) as one whose client went away."""
         return self.cancel is not None and self.seq in self.cancel[:]
+
+    def should_stop(self) -> bool:
+        """The running task's search must stop: its client went away or its request deadline passed."""
+        return time.monotonic() > self.deadline or self.cancelled()
+
+    def plan_options(self, options: dict[str, Any]) -> Any:
+        """``planner.PlanOptions`` of a task's options, validated once per distinct set (raises as
+        ``PlanOptions.from_kwargs`` does)."""
+        try:
+            key: Any = tuple(sorted(options.items()))
+            hash(key)
+        except TypeError:  # a value that is no JSON scalar: the planner refuses it, uncached
+            return self.planner.PlanOptions.from_kwargs(options)
+        opts = self.options.get(key)
+        if opts is None:
+            opts = self.planner.PlanOptions.from_kwargs(options)
+            if len(self.options) >= _OPTIONS_CACHE:
+                self.options.clear()
+            self.options[key] = opts
+        return opts
 
     def grid(self, task: Task) -> tuple[Any, bool]:
         grid = self.grids.get(task.cache_key)
@@ -116,11 +143,13 @@ class _Worker:
     def held_bytes(self) -> int:
         return sum(g.nbytes for g in self.grids.values()) + self.search.workspace_bytes()
 
-    def evict(self) -> list[str]:
+    def evict(self) -> tuple[list[str], int]:
         """Trim to ``cache_bytes``: the search workspaces first (cheap to allocate again), then the least
-        recently used maps, the one just used included when it alone is over the bound."""
-        if self.held_bytes() <= self.cache_bytes:
-            return []
+        recently used maps, the one just used included when it alone is over the bound. Returns the evicted
+        keys and the bytes held after (counted once: summing every map's structures is a cost per task)."""
+        held = self.held_bytes()
+        if held <= self.cache_bytes:
+            return [], held
         self.search.release_workspaces()
         evicted = []
         total = sum(g.nbytes for g in self.grids.values())
@@ -130,15 +159,13 @@ class _Worker:
             evicted.append(key)
         if self.libc is not None:
             self.libc.malloc_trim(0)
-        return evicted
+        return evicted, self.held_bytes()
 
     def plan_one(self, grid: Any, start: Any, goal: Any, task: Task, hit: bool,
                  points_left: int | None) -> tuple[Item, bytes | None]:
         planner = self.planner
-        options = dict(task.options)
-        remaining = task.deadline - time.monotonic()
-        user_timeout = options.get("timeout_s")
-        if remaining <= 0:
+        options = task.options
+        if time.monotonic() >= task.deadline:
             return Failed("timeout", "the request deadline passed before planning started"), None
         if task.op == "costs":
             return self.cost_layer(grid, task, hit)
@@ -162,19 +189,16 @@ class _Worker:
             if points_left is not None and need > points_left:
                 # not planned: its grid path alone cannot fit in what is left
                 return self._over_points(need, points_left, task.limits.max_points, at_least=True), None
-        # The deadline becomes the search's own time budget, so the search stops itself.
-        ours = user_timeout is None or remaining < user_timeout
-        if ours:
-            options["timeout_s"] = remaining
+        # The request deadline stops the search through its interrupt check (should_stop, looked at with its
+        # clock), so the options, and their validation, are the same for every plan with the same options;
+        # a caller's own timeout_s stays the planner's budget.
         try:
-            # one PlanOptions, validated once (plan(**options) would merge it into the defaults' as_dict and
-            # validate again)
-            result = planner.plan(grid, start, goal, options=planner.PlanOptions.from_kwargs(options))
+            result = planner.plan(grid, start, goal, options=self.plan_options(options))
         except planner.BudgetExceededError as exc:
-            field = exc.details.get("field")
-            if field == "interrupted" or self.cancelled():
+            # told from the caller's own budget by what stopped it (should_stop stays true once it was)
+            if self.cancelled():
                 return Failed("cancelled", "the client went away; planning stopped"), None
-            if ours and isinstance(exc, planner.PlannerTimedOutError):
+            if time.monotonic() > task.deadline:
                 return Failed("timeout", f"planning stopped at the request deadline "
                               f"({exc.details.get('expansions', 0)} expansions)"), None
             return Failed(exc.code, exc.message, exc.details), None
@@ -280,7 +304,7 @@ class _Worker:
             orjson.dumps({"is_valid": valid, "invalid_pose_indices": invalid})
 
     def handle(self, task: Task) -> tuple[Reply, list[bytes]]:
-        self.seq = task.seq
+        self.seq, self.deadline = task.seq, task.deadline
         grid, hit = self.grid(task)
         if grid is None:
             return Reply(task.seq, need_map=True), []
@@ -289,8 +313,7 @@ class _Worker:
             del grid
             reply = Reply(task.seq, items=[item], sizes=[] if body is None else [len(body)])
             reply.held, self.adopted = self.adopted, []
-            reply.evicted = self.evict()
-            reply.cache_bytes = self.held_bytes()
+            reply.evicted, reply.cache_bytes = self.evict()
             return reply, [] if body is None else [body]
         reply, bodies = Reply(task.seq), []
         points_left = task.limits.max_points or None
@@ -307,8 +330,7 @@ class _Worker:
             if isinstance(item, Ok) and points_left is not None:
                 points_left -= item.points
         del grid
-        reply.evicted = self.evict()
-        reply.cache_bytes = self.held_bytes()
+        reply.evicted, reply.cache_bytes = self.evict()
         return reply, bodies
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 import queue
 import threading
 import weakref
-from dataclasses import replace
 from typing import Any
 
 #: Plans served by the online search on one prepared map before its table is built.
@@ -161,7 +160,8 @@ class Preprocessor:
         return False
 
     def annotate(self, meta: Any, result: Any) -> Any:
-        """The reply's meta with this plan's search and the builds finished since the last reply."""
+        """The reply's meta with this plan's search and the builds finished since the last reply, added to its
+        timings (the meta is the plan's own, just made: a copy would cost more than the rest of this)."""
         with self.lock:
             built, ms, declined, graphs, graph_ms, graphs_declined = self.unreported
             self.unreported = [0, 0.0, 0, 0, 0.0, 0]
@@ -172,7 +172,8 @@ class Preprocessor:
             extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
         if graphs:
             extra.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
-        return replace(meta, timings={**meta.timings, **extra})
+        meta.timings.update(extra)
+        return meta
 
 
 class _LandmarkJob:

@@ -10,9 +10,10 @@ Nothing here imports numpy, numba or OpenCV: both sides import this module.
 
 from __future__ import annotations
 
+import operator
 import pickle
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal, TypeVar
 
 Op = Literal["plan", "render", "costs", "patch", "validate"]
 # costs: the prepared map's cost layer as PNG (no query); patch and validate (no query) take their arguments
@@ -21,6 +22,23 @@ Op = Literal["plan", "render", "costs", "patch", "validate"]
 # ValidateResponse JSON
 
 
+_T = TypeVar("_T")
+
+
+def _positional(cls: type[_T]) -> type[_T]:
+    """Pickle ``cls`` as its constructor and its field values in order: half the bytes and time of the
+    default pickling of a slotted dataclass (a state dict set slot by slot), paid on every task and reply."""
+    values = operator.attrgetter(*(f.name for f in fields(cls)))  # type: ignore[arg-type]
+
+    def __reduce__(self: Any) -> tuple[type, tuple[Any, ...]]:
+        got = values(self)
+        return cls, got if isinstance(got, tuple) else (got,)
+
+    cls.__reduce__ = __reduce__  # type: ignore[method-assign,assignment]
+    return cls
+
+
+@_positional
 @dataclass(frozen=True, slots=True)
 class MapPayload:
     """A map's packed occupancy (8 cells a byte) and its static cost layer (zlib-compressed uint8 Nav2 costs,
@@ -34,6 +52,7 @@ class MapPayload:
     costs: bytes | None = None
 
 
+@_positional
 @dataclass(slots=True)
 class Limits:
     """Bounds the worker applies to what it answers (0: no bound)."""
@@ -43,6 +62,7 @@ class Limits:
     max_render_pixels: int = 0  # pixels of a rendered image
 
 
+@_positional
 @dataclass(slots=True)
 class Task:
     """Plan (or render) ``queries`` on one map. ``cache_key`` names the map in the worker's cache: the
@@ -60,6 +80,7 @@ class Task:
     map: MapPayload | None = None
 
 
+@_positional
 @dataclass(frozen=True, slots=True)
 class Ok:
     """One answer; its bytes are the next byte message. The numbers are what metrics need."""
@@ -70,6 +91,7 @@ class Ok:
     points: int = 0
 
 
+@_positional
 @dataclass(frozen=True, slots=True)
 class Failed:
     """One query's error, in the planner's vocabulary (code, message, details) or a service code:
@@ -83,6 +105,7 @@ class Failed:
 Item = Ok | Failed
 
 
+@_positional
 @dataclass(slots=True)
 class Reply:
     seq: int
@@ -128,6 +151,7 @@ def read_message(raw: bytes) -> tuple[Any, list[bytes] | None]:
     return reply, bodies
 
 
+@_positional
 @dataclass(frozen=True, slots=True)
 class Ready:
     pid: int
