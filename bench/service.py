@@ -99,6 +99,17 @@ class Results:
         return CORES * 1000 / self.local_median_ms
 
 
+def warm_kernel_cache() -> None:
+    """Compile (or load) every numba kernel a worker loads, here, before any server starts: with a stale
+    kernel cache (planner sources changed since the last run) each worker would otherwise compile its
+    background builder's kernels (service/preprocess.py) during the first measured run, seconds of CPU that
+    are no request's."""
+    from service import _worker, preprocess
+
+    _worker._warm_up()
+    preprocess._warm_up()
+
+
 def in_process(data: Path, qs: list) -> tuple[list[float], str]:
     """ms per ``planner.plan`` of each query, planned as a worker plans it, and the searches that served them.
 
@@ -187,6 +198,7 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
         ar = scen_queries(data, "AR0500SR")[:n_queries]
         milan = scen_queries(data, "Milan_1_1024")[:n_queries]
         load_start = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+        warm_kernel_cache()
         local, local_search = in_process(data, ar)
         loads: dict[str, Load] = {}
         # the reference gets the same bodies (a well-formed map_id; it plans nothing)
