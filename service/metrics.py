@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from bisect import bisect_left
+from collections.abc import Iterator
 from typing import Any
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import CollectorRegistry, Counter, Gauge, generate_latest
+from prometheus_client.core import HistogramMetricFamily
+from prometheus_client.utils import floatToGoString
 
 from . import preprocess as p
 
@@ -28,15 +32,60 @@ def status_label(status: int) -> str:
     return str(status) if status in HTTP_STATUSES else f"{status // 100}xx"
 
 
+class LoopHistogram:
+    """A Prometheus histogram observed from the event loop's thread only: an observation is a bisect and two
+    additions (no lock, no per-bucket counter objects), about a tenth of prometheus_client's ``observe``,
+    which, with a plan's seven stage timings, cost more than the rest of its metrics. ``/metrics`` reads it
+    through ``collect`` (a scrape on another thread may see one observation's count before its sum)."""
+
+    def __init__(self, name: str, documentation: str, labelnames: list[str], buckets: tuple[float, ...],
+                 registry: CollectorRegistry) -> None:
+        self.name, self.documentation, self.labelnames = name, documentation, labelnames
+        self.bounds = (*(float(b) for b in buckets), float("inf"))
+        self._le = [floatToGoString(b) for b in self.bounds]
+        self._series: dict[tuple[str, ...], _Series] = {}
+        registry.register(self)
+
+    def labels(self, *values: str) -> _Series:
+        """The series of one label set (made on first use; callers keep it, as prometheus_client's child)."""
+        series = self._series.get(values)
+        if series is None:
+            if len(values) != len(self.labelnames):
+                raise ValueError(f"{self.name}: labels {values!r} do not match {self.labelnames!r}")
+            series = self._series[values] = _Series(self.bounds)
+        return series
+
+    def collect(self) -> Iterator[HistogramMetricFamily]:
+        family = HistogramMetricFamily(self.name, self.documentation, labels=self.labelnames)
+        for values, series in list(self._series.items()):
+            cumulative, total = [], 0
+            for le, n in zip(self._le, list(series.counts)):
+                total += n
+                cumulative.append((le, total))
+            family.add_metric(list(values), cumulative, series.sum)
+        yield family
+
+
+class _Series:
+    __slots__ = ("bounds", "counts", "sum")
+
+    def __init__(self, bounds: tuple[float, ...]) -> None:
+        self.bounds, self.counts, self.sum = bounds, [0] * len(bounds), 0.0
+
+    def observe(self, value: float) -> None:
+        self.counts[bisect_left(self.bounds, value)] += 1  # bucket "le": the first bound >= value
+        self.sum += value
+
+
 class Metrics:
     def __init__(self) -> None:
         r = self.registry = CollectorRegistry()
         self.requests = Counter("fusion_http_requests", "HTTP requests by route template, method and status",
                                 ["route", "method", "status"], registry=r)
-        self.latency = Histogram("fusion_http_request_duration_seconds", "HTTP request latency",
-                                 ["route", "method"], buckets=_LATENCY_BUCKETS, registry=r)
-        self.stages = Histogram("fusion_plan_stage_duration_seconds", "planning time per stage (in the worker)",
-                                ["stage"], buckets=_STAGE_BUCKETS, registry=r)
+        self.latency = LoopHistogram("fusion_http_request_duration_seconds", "HTTP request latency",
+                                     ["route", "method"], _LATENCY_BUCKETS, r)
+        self.stages = LoopHistogram("fusion_plan_stage_duration_seconds", "planning time per stage (in the worker)",
+                                    ["stage"], _STAGE_BUCKETS, r)
         self.plans = Counter("fusion_plans", "plans by outcome code (ok or an error code)", ["outcome"],
                              registry=r)
         self.cache = Counter("fusion_cache_lookups", "worker cache lookups (map and distance field)",
@@ -92,15 +141,19 @@ class Metrics:
     def observe_ok(self, cache_hit: bool, timings: dict[str, float]) -> None:
         self._ok.inc()
         self._cache_results[bool(cache_hit)].inc()
-        timings = self._observe_preprocess(timings)
+        counts: dict[str, float] = {}  # the preprocessing keys among the timings (service/preprocess.py)
+        children = self._stage_children
         for stage, ms in timings.items():
-            child = self._stage_children.get(stage)
+            if stage in p.COUNT_KEYS:
+                counts[stage] = ms
+                continue
+            child = children.get(stage)
             if child is None:
-                child = self._stage_children[stage] = self.stages.labels(stage)
+                child = children[stage] = self.stages.labels(stage)
             child.observe(ms / 1000.0)
+        self._observe_preprocess(counts)
 
-    def _observe_preprocess(self, timings: dict[str, float]) -> dict[str, float]:
-        timings, counts = p.pop_counts(timings)
+    def _observe_preprocess(self, counts: dict[str, float]) -> None:
         if counts.get(p.SERVED_BY_GRAPH):
             self._by_graph.inc()
         elif counts.get(p.SERVED_BY_LANDMARKS):
@@ -117,7 +170,6 @@ class Metrics:
             self.graph_builds.labels("kept").inc(int(counts[p.GRAPH_BUILT]) - declined)
             self.graph_builds.labels("declined").inc(declined)
             self.preprocess_seconds.inc(counts.get(p.GRAPH_MS, 0.0) / 1000.0)
-        return timings
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

@@ -20,7 +20,7 @@ scaled, still exact), within the same share of the cache bound; answers then say
 builds count in the same counters.
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
-to the worker's reply and :func:`pop_counts` takes them out again in the API process (service/metrics.py).
+to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH = "subgoals_built", "subg
 SERVED_BY_LANDMARKS = "landmarks"
 _KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH,
          SERVED_BY_LANDMARKS)
+COUNT_KEYS = frozenset(_KEYS)  # the meta-timing keys that are counts, not stage timings
 
 
 class Preprocessor:
@@ -190,12 +191,6 @@ def _settled(prepared: Any) -> bool:
     """Whether a queued map's job is done: its table built, and where it was declined, its graph too."""
     table = prepared.jump_table_state
     return table == "ready" or (table == "declined" and prepared.subgoal_graph_state != "absent")
-
-
-def pop_counts(timings: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:
-    """Split a reply's meta timings into (the stage timings, the preprocessing counts)."""
-    counts = {key: timings[key] for key in _KEYS if key in timings}
-    return {k: v for k, v in timings.items() if k not in counts}, counts
 
 
 def _warm_up() -> None:
