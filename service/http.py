@@ -19,6 +19,12 @@ Every refusal is answered in the service's one error shape (``{"error": {code, m
 the client still sends for ``linger_s`` and closes, so the client reads the answer instead of a reset and
 nothing pipelined after the refused head runs.
 
+The httptools protocol also puts a ``ClientGone`` in each request's ``scope["extensions"]`` under
+``CLIENT_GONE``: it calls what a handler adds to it once the request's client goes away (the connection is
+lost, or the body broke the framing), which is what uvicorn's ``http.disconnect`` tells, without a task per
+request waiting on ``receive()`` for it (service/routes/plan.py falls back to that task where the
+extension is missing: h11, test transports).
+
 ``HeadCounter`` and ``check_head`` know nothing of either parser: each protocol calls ``HeadCounter.feed``
 from ``data_received`` while no head is complete, and ``check_head`` once a head is parsed (h11: in
 ``next_event``; httptools: in ``on_headers_complete``). llhttp refuses Content-Length with
@@ -212,6 +218,37 @@ _MALFORMED = bad_request("the request is not valid HTTP/1.1 (malformed request l
                          "or both Content-Length and Transfer-Encoding)")
 
 
+#: ``scope["extensions"]`` key of a request's ``ClientGone`` (httptools protocol).
+CLIENT_GONE = "fusion.client_gone"
+
+
+class ClientGone:
+    """Calls its callbacks once, when a request's client goes away; one added after that is called at once."""
+
+    __slots__ = ("_callbacks", "gone")
+
+    def __init__(self) -> None:
+        self._callbacks: list[Any] = []
+        self.gone = False
+
+    def add(self, callback: Any) -> None:
+        if self.gone:
+            callback()
+        else:
+            self._callbacks.append(callback)
+
+    def discard(self, callback: Any) -> None:
+        if callback in self._callbacks:
+            self._callbacks.remove(callback)
+
+    def fire(self) -> None:
+        if not self.gone:
+            self.gone = True
+            callbacks, self._callbacks = self._callbacks, []
+            for callback in callbacks:
+                callback()
+
+
 class _Refusal(Exception):
     """Raised from a parser callback: httptools turns it into HttpParserCallbackError (an HttpParserError)."""
 
@@ -236,6 +273,7 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
         self._rejection: Rejection | None = None
         self._deferred: Rejection | None = None
         self._head_timer: asyncio.TimerHandle | None = None
+        self._gone: list[tuple[Any, ClientGone]] = []  # (cycle, its ClientGone) of requests not yet answered
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
@@ -268,6 +306,12 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
         super().on_headers_complete()
         if self.cycle is not None and self.cycle.transport is self.transport:
             self.cycle.transport = _OneWriteResponse(self.transport)  # type: ignore[assignment]
+        if self.cycle is not None:
+            # the request's task has not run yet: its scope gets the signal before the app reads it
+            gone = ClientGone()
+            self.cycle.scope.setdefault("extensions", {})[CLIENT_GONE] = gone
+            self._gone = [(c, g) for c, g in self._gone if not c.response_complete]
+            self._gone.append((self.cycle, gone))
 
     def on_message_complete(self) -> None:
         self._in_head = True  # the next byte starts the next request's head
@@ -280,6 +324,7 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
             # the body broke the framing mid-request (a refused head after a complete request waits instead)
             cycle.disconnected = True
             cycle.message_event.set()
+            self._client_gone(cycle)
             if cycle.response_started:
                 self.transport.close()
                 return
@@ -313,6 +358,15 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
             self._head_timer.cancel()
             self._head_timer = None
         super().connection_lost(exc)
+        for cycle, gone in self._gone:
+            if not cycle.response_complete:
+                gone.fire()
+        self._gone = []
+
+    def _client_gone(self, cycle: Any) -> None:
+        for c, gone in self._gone:
+            if c is cycle:
+                gone.fire()
 
     def _head_timed_out(self) -> None:
         self._head_timer = None

@@ -21,6 +21,7 @@ from ..answer import fewest_grid_cells
 from ..auth import ANONYMOUS
 from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError, api_error, error_body, from_code, from_planner, request_id, validation_error
+from ..http import CLIENT_GONE, ClientGone
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
 from ..protocol import Answer, Failed, Item, Limits, Ok, Op, Task
 from ..store import StoredMap
@@ -99,16 +100,23 @@ async def _disconnected(receive: Receive) -> None:
 
 @dataclass(slots=True)
 class Call:
-    """What planning needs of the HTTP request: its ASGI ``receive`` (to hear the client leave) and its id;
-    ``pool_ms`` is set to the pool round trip (queue + IPC + plan), for Server-Timing."""
+    """What planning needs of the HTTP request: how to hear its client leave (the protocol's ``ClientGone``
+    where it gives one, else its ASGI ``receive``) and its id; ``pool_ms`` is set to the pool round trip
+    (queue + IPC + plan), for Server-Timing."""
 
     receive: Receive
     request_id: str | None
     pool_ms: float = 0.0
+    gone: ClientGone | None = None
 
     @classmethod
     def of(cls, request: Request) -> Call:
-        return cls(request.receive, request_id(request))
+        return cls(request.receive, request_id(request), gone=client_gone(request.scope))
+
+
+def client_gone(scope: Scope) -> ClientGone | None:
+    extensions = scope.get("extensions")
+    return None if extensions is None else extensions.get(CLIENT_GONE)
 
 
 async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
@@ -137,12 +145,23 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
     me = asyncio.current_task()
     assert me is not None
     waiting = [True]  # past the pool call, a late disconnect must not cancel the answer being sent
-    gone = asyncio.ensure_future(_disconnected(call.receive))
-    gone.add_done_callback(lambda g: None if g.cancelled() or not waiting[0] else me.cancel())
+    left = [False]
+
+    def on_gone() -> None:
+        left[0] = True
+        if waiting[0]:
+            me.cancel()
+
+    watcher: asyncio.Future[None] | None = None
+    if call.gone is not None:  # the protocol tells us (service/http.py): no task waiting on receive()
+        call.gone.add(on_gone)
+    else:
+        watcher = asyncio.ensure_future(_disconnected(call.receive))
+        watcher.add_done_callback(lambda w: None if w.cancelled() else on_gone())
     try:
         done: Answer | list[Answer] = await (runs[0] if len(runs) == 1 else _all(runs))
     except asyncio.CancelledError:
-        if not gone.done() or gone.cancelled():
+        if not left[0]:
             raise  # we are cancelled ourselves (shutdown), not our client gone
         if hasattr(me, "uncancel"):  # Python 3.11+: the cancellation is handled, the 499 is this task's answer
             me.uncancel()
@@ -163,7 +182,10 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
         raise err from None
     finally:
         waiting[0] = False
-        gone.cancel()
+        if watcher is not None:
+            watcher.cancel()
+        elif call.gone is not None:
+            call.gone.discard(on_gone)
     call.pool_ms = (time.perf_counter() - t0) * 1000  # wait + IPC + planning, for Server-Timing
     pairs = done.pairs() if isinstance(done, Answer) else [p for answer in done for p in answer.pairs()]
     if len(chunks) > 1 and s.max_batch_points:
@@ -263,7 +285,7 @@ async def plan_json(app: Any, scope: Scope, body: bytes, receive: Receive, send:
     started = time.perf_counter()
     state: AppState = app.state.fusion
     scope_state = scope["state"]
-    call = Call(receive, scope_state.get("request_id"))
+    call = Call(receive, scope_state.get("request_id"), gone=client_gone(scope))
     try:
         req = _parse(PlanRequest, body, "body")
         stored = await get_map(state, req.map_id, principal=scope_state.get("principal") or ANONYMOUS)

@@ -11,6 +11,7 @@ import time
 
 import httpx
 import numpy as np
+import pytest
 from service_testlib import png, run_server, wall_map
 
 ENV = {"FUSION_BACKLOG": "4", "FUSION_REQUEST_TIMEOUT_S": "60", "FUSION_KILL_GRACE_S": "10"}
@@ -97,9 +98,11 @@ def test_abandoned_plans_free_their_places_and_stop(tmp_path) -> None:
               f"after 6 clients hung up")
 
 
-def test_the_backlog_place_of_a_queued_plan_is_freed_at_once(tmp_path) -> None:
-    """One worker busy, backlog 1: the waiting plan's client hangs up, and the next plan queues (not 503)."""
-    env = {**ENV, "FUSION_BACKLOG": "1"}
+@pytest.mark.parametrize("http", ["httptools", "h11"])
+def test_the_backlog_place_of_a_queued_plan_is_freed_at_once(tmp_path, http: str) -> None:
+    """One worker busy, backlog 1: the waiting plan's client hangs up, and the next plan queues (not 503).
+    httptools tells the route through its ClientGone, h11 through ``http.disconnect`` (the route's watcher)."""
+    env = {**ENV, "FUSION_BACKLOG": "1", "FUSION_HTTP_PROTOCOL": http}
     with run_server(tmp_path, workers=1, env=env) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
         slow_map = c.post("/v1/maps", files={"file": ("enclosed.png", png(enclosed_goal()))}).json()["map_id"]
         slow = {"map_id": slow_map, "start": [0, 0], "goal": [SIDE - 1, SIDE - 1],
@@ -115,3 +118,21 @@ def test_the_backlog_place_of_a_queued_plan_is_freed_at_once(tmp_path) -> None:
             time.sleep(0.02)
         assert time.monotonic() - t0 < 0.5
         running.close()
+
+
+def test_client_gone_calls_back_once_and_late_callbacks_at_once() -> None:
+    from service.http import ClientGone
+
+    calls: list[str] = []
+    gone = ClientGone()
+    gone.add(lambda: calls.append("a"))
+    kept = lambda: calls.append("b")  # noqa: E731
+    gone.add(kept)
+    gone.discard(kept)
+    gone.discard(kept)  # twice: no error
+    assert calls == [] and not gone.gone
+    gone.fire()
+    gone.fire()
+    assert calls == ["a"] and gone.gone
+    gone.add(lambda: calls.append("late"))
+    assert calls == ["a", "late"]
