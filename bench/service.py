@@ -308,7 +308,13 @@ def render(r: Results, command: str) -> str:
            "call and the worker's bytes, without FastAPI's routing and request objects); a worker holds up to "
            "FUSION_WORKER_PIPELINE=2 tasks, so it gets its next task while it plans (the row with "
            "FUSION_WORKER_PIPELINE=1 is the same service one task at a time); the worker answers the final "
-           "JSON bytes (orjson) with its reply in one pipe message.\n")
+           "JSON bytes (orjson) with its reply in one pipe message, validates each distinct option set once "
+           "(the request deadline reaches the search through its interrupt check, not as a timeout_s that "
+           "changes every plan) and pickles its protocol messages as constructor arguments; the API process "
+           "observes its histograms with a bisect (no prometheus_client lock per bucket) and hears a client "
+           "leave from the httptools protocol (no task per request waiting for http.disconnect). Every worker "
+           "kernel is loaded in this process before the first server starts, so a stale kernel cache is not "
+           "compiled inside a measured run.\n")
     return md
 
 
