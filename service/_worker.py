@@ -104,7 +104,8 @@ class _Worker:
         """``planner.PlanOptions`` of a task's options, validated once per distinct set (raises as
         ``PlanOptions.from_kwargs`` does)."""
         try:
-            key: Any = tuple(sorted(options.items()))
+            # the type too: 1, 1.0 and True are equal keys, but the planner may take one and refuse another
+            key: Any = tuple((name, type(value), value) for name, value in sorted(options.items()))
             hash(key)
         except TypeError:  # a value that is no JSON scalar: the planner refuses it, uncached
             return self.planner.PlanOptions.from_kwargs(options)

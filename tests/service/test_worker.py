@@ -78,6 +78,11 @@ def test_options_are_validated_once_per_set_and_refused_every_time(worker) -> No
         (item,) = reply.items
         assert isinstance(item, Failed) and item.code == "invalid_argument" and bodies == []
         assert item.details["field"] == "step_size" and item.details["value"] == -1.0
+    # equal values of another type are another set: the planner takes 5 and refuses 5.0 and True
+    assert worker.plan_options({"max_expansions": 5}).max_expansions == 5
+    for bad in (5.0, True):
+        with pytest.raises(planner.PlannerError, match="max_expansions"):
+            worker.plan_options({"max_expansions": bad})
     with pytest.raises(planner.PlannerError, match="unknown option 'colour'"):
         worker.plan_options({"colour": "red"})
     with pytest.raises(planner.PlannerError):
