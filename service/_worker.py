@@ -89,8 +89,6 @@ class _Worker:
         # validated PlanOptions by the task's options (few distinct ones in practice): validating the same
         # options again for every plan cost more than the rest of the task's bookkeeping
         self.options: dict[Any, Any] = {}
-        # the search looks at this with its clock: the request deadline and a client that went away stop it
-        self.search.set_interrupt(self.should_stop)
 
     def cancelled(self) -> bool:
         """The pool marked this task (running, or still in the pipe) as one whose client went away."""
@@ -305,7 +303,17 @@ class _Worker:
             orjson.dumps({"is_valid": valid, "invalid_pose_indices": invalid})
 
     def handle(self, task: Task) -> tuple[Reply, list[bytes]]:
+        """Run ``task``. While it runs, the searches of this thread look at ``should_stop`` with their clock
+        (the request deadline and a client that went away stop them); before and after, nothing does."""
         self.seq, self.deadline = task.seq, task.deadline
+        self.search.set_interrupt(self.should_stop)
+        try:
+            return self._handle(task)
+        finally:
+            self.search.set_interrupt(None)
+            self.deadline = math.inf
+
+    def _handle(self, task: Task) -> tuple[Reply, list[bytes]]:
         grid, hit = self.grid(task)
         if grid is None:
             return Reply(task.seq, need_map=True), []

@@ -47,6 +47,11 @@ def test_the_request_deadline_stops_the_search_by_itself(worker) -> None:
     (item,) = reply.items
     assert isinstance(item, Failed) and item.code == "timeout" and "request deadline" in item.message, item
     assert bodies == [] and 0.15 < took < 1.5, took
+    # outside a task nothing stops this thread's searches (the deadline above has passed)
+    import planner
+
+    assert len(planner.plan(planner.Grid.from_free(serpentine(300)), (0, 0), (299, 0), search="astar",
+                            smoothing="none").grid_path) > 300
     # the same options plan quickly on a small map within the deadline: nothing of the last one is left
     small = StoredMap.from_free("small", serpentine(60))
     reply, bodies = worker.handle(_task(small, (0, 0), (59, 0), options, 30.0, seq=2))
