@@ -6,9 +6,10 @@
 One run measures, on this machine:
 
 - in-process capacity: the AR0500SR .scen queries with ``planner.plan`` as a worker plans them (the map's
-  JPS+ table built as the worker builds it in its background, ``timeout_s`` set as the worker sets it from
-  the request deadline; second pass, caches warm), median ms, and capacity = cores x 1000 / median (plans/s
-  if every core planned); the search that served them, beside the service's (from its /metrics);
+  JPS+ table built as the worker builds it in its background, a ``timeout_s`` so the search looks at its
+  clock as the worker's does for the request deadline; second pass, caches warm; once before the service
+  runs and once right after the AR0500SR ones, pooled), median ms, and capacity = cores x 1000 / median
+  (plans/s if every core planned); the search that served them, beside the service's (from its /metrics);
 - a minimal FastAPI endpoint in its own uvicorn process (pydantic-validates the same JSON bodies, answers a
   ready 7.8 KB JSON), on uvicorn's h11 and httptools protocols: what one Python event loop can serve;
 - ``fusion-planner serve --workers 2`` with AR0500SR uploaded, its queries cycled by a wrk Lua script
@@ -93,6 +94,7 @@ class Results:
     load_average: tuple[str, str] = ("", "")
     local_search: str = ""  # the search that served the in-process plans (jps+ with the map's table)
     service_search: str = ""  # the same for the service's AR0500SR plans, from its /metrics
+    local_pass_medians: tuple[float, ...] = ()  # the in-process median of each pass (before, after the service)
 
     @property
     def capacity(self) -> float:
@@ -114,9 +116,9 @@ def in_process(data: Path, qs: list) -> tuple[list[float], str]:
     """ms per ``planner.plan`` of each query, planned as a worker plans it, and the searches that served them.
 
     Like for like: the worker holds the map, its distance field and (built in its background after two plans,
-    kept where it pays) its JPS+ table, and gives every plan the time left to the request's deadline as
-    ``timeout_s`` (the search then looks at the clock); here the same, after a first pass that warms the
-    kernels and caches."""
+    kept where it pays) its JPS+ table, and its searches look at the clock every few thousand expansions
+    (its interrupt check, for the request deadline); here a ``timeout_s`` makes them look the same way, after
+    a first pass that warms the kernels and caches."""
     import planner
 
     grid = planner.load_map(data / "AR0500SR.map")
@@ -214,6 +216,11 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
             loads["service-1"] = drive("service, 2 workers, AR0500SR, 1 conn", url, proc.pid, script,
                                        connections=1, duration_s=duration_s, workers=pids)
             service_search = service_searches(url)
+        # again right after the AR0500SR runs: the machine's speed drifts within a minute (by 40 % between two
+        # quiet runs here), and the targets compare the service with these figures; both passes count
+        again, _ = in_process(data, ar)
+        passes = (statistics.median(local), statistics.median(again))
+        local = local + again
         with service(work, workers=2, env={"FUSION_WORKER_PIPELINE": "1"}) as (url, proc):
             map_id = upload(url, data / "AR0500SR.map")
             script = write_script(work, "ar0500sr-1", bodies(map_id, ar))
@@ -230,7 +237,7 @@ def measure(data: Path, *, duration_s: float = 8.0, n_queries: int | None = None
                     workers=worker_pids(url, proc.pid), warmup_s=2.0)
         load_end = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     return Results(len(ar), duration_s, statistics.median(local), statistics.fmean(local), loads,
-                   (load_start, load_end), local_search, service_search)
+                   (load_start, load_end), local_search, service_search, passes)
 
 
 # -- report --------------------------------------------------------------------------------------------
@@ -294,7 +301,10 @@ def render(r: Results, command: str) -> str:
            "API process (the server's process tree minus the planner workers) and each worker by pid. "
            "uvicorn's event loop: its default (uvloop when installed).\n\n")
     md += table(MAIN_HEADERS, main_rows(r))
-    md += (f"\nIn-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request is a mean); the "
+    passes = " and ".join(f"{m:.3g}" for m in r.local_pass_medians)
+    md += (f"\nIn-process: two passes, before the service runs and right after the AR0500SR ones (medians "
+           f"{passes} ms), pooled. In-process mean: {r.local_mean_ms:.3g} ms (the bound of 2b: CPU per request "
+           "is a mean); the "
            f"service's AR0500SR plans were served by {r.service_search or '(no count)'}, the in-process ones by "
            f"{r.local_search}. \"wrk\": "
            "the load generator's CPU (getrusage); \"others\": busy cores outside the server and wrk during the "
