@@ -661,12 +661,57 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
 
 
 @njit(**_JIT)
+def _leg_cost(costs, px, py, points, count):
+    """:func:`polyline_cost` of the polyline ``[p] + points[:count]`` (a leg from where it began), without
+    building it: the same sums in the same order. Returns (integral, length, largest cost)."""
+    if count == 0:  # a single point: polyline_cost's cost of the cell it lies in
+        return 0.0, 0.0, int(costs[int(math.floor(py + 0.5)), int(math.floor(px + 0.5))])
+    total = 0.0
+    length = 0.0
+    worst = -1
+    ax = px
+    ay = py
+    for i in range(count):
+        a, b, c = segment_cost(costs, ax, ay, points[i, 0], points[i, 1])
+        total += a
+        length += b
+        worst = max(worst, c)
+        ax = points[i, 0]
+        ay = points[i, 1]
+    return total, length, worst
+
+
+@njit(**_JIT)
+def key_cost_to_go(costs, keys, scale):
+    """The key path's cost (``length + scale * integral`` per segment, as smoothing's numpy lines sum it: in
+    order from the last segment) from each node to the end, and each segment's costliest cell (0 after the
+    last node)."""
+    n = keys.shape[0]
+    to_go = np.zeros(n, dtype=np.float64)
+    peak = np.zeros(n, dtype=np.int64)
+    acc = 0.0
+    for i in range(n - 2, -1, -1):
+        integral, length, worst = segment_cost(costs, keys[i, 0], keys[i, 1], keys[i + 1, 0], keys[i + 1, 1])
+        acc += length + scale * integral
+        to_go[i] = acc
+        peak[i] = worst
+    return to_go, peak
+
+
+#: apf_path's costs argument where nothing is costed (read-only uint8, as a prepared map's costs)
+NO_COSTS = np.zeros((1, 1), dtype=np.uint8)
+NO_COSTS.setflags(write=False)
+
+
+@njit(**_JIT)
 def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
              k_att, k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
-             iteration_slack, scratch):
-    """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf`` without costs): the first steering limit
-    whose leg arrives or switches within the length budget. Returns (scratch, kept, count, qx, qy, qhx, qhy,
-    walked, switched); the leg's points are ``scratch[:count]`` (scratch grown when the leg needs more)."""
+             iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget):
+    """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf``): the first steering limit whose leg
+    arrives or switches within the length budget and, where ``costed``, within the cost budget and through
+    no cell costlier than the key segments' it replaces. Returns (scratch, kept, count, qx, qy, qhx, qhy,
+    walked, switched, cost); the leg's points are ``scratch[:count]`` (scratch grown when the leg needs more);
+    cost is the leg's :func:`polyline_cost` cost (its length where not costed)."""
     gx = keys[target, 0]
     gy = keys[target, 1]
     nx, ny = (keys[target + 1, 0], keys[target + 1, 1]) if allow_switch else (gx, gy)
@@ -684,8 +729,21 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
         rest = math.hypot(nx - qx, ny - qy) + to_go[target + 1] if switched else to_go[target]
         if travelled + walked + rest > budget:
             continue
-        return scratch, True, count, qx, qy, qhx, qhy, walked, switched
-    return scratch, False, 0, px, py, hx, hy, 0.0, False
+        cost = walked
+        if costed:
+            integral, length, worst = _leg_cost(costs, px, py, scratch, count)
+            cost = length + scale * integral
+            if worst > max(peak[target - 1], peak[target] if switched else 0):
+                continue
+            if switched:
+                on_i, on_l, _ = segment_cost(costs, qx, qy, nx, ny)
+                rest_cost = on_l + scale * on_i + cost_to_go[target + 1]
+            else:
+                rest_cost = cost_to_go[target]
+            if paid + cost + rest_cost > cost_budget:
+                continue
+        return scratch, True, count, qx, qy, qhx, qhy, walked, switched, cost
+    return scratch, False, 0, px, py, hx, hy, 0.0, False, 0.0
 
 
 @njit(**_JIT)
@@ -703,25 +761,34 @@ def length_to_go(keys):
 
 @njit(**_JIT)
 def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
-             turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after):
-    """Every leg of an uncosted smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step
-    (the same legs, redos, straight fallbacks, turn checks and give-up rule; see there). Padded frame.
-    Returns (points, fallbacks, kept): the path (keys[0], then every leg's points), and kept False where
-    the legs were given up (most fell back, or the settled part turned harder than the key path)."""
+             turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after,
+             costed, costs, scale, cost_budget):
+    """Every leg of a smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step (the same
+    legs, redos, straight fallbacks, cost checks, turn checks and give-up rule; see there). Padded frame.
+    ``costed``: check each leg against the cost budget and the key segments' costliest cells on ``costs``
+    (``scale`` = cost_travel_multiplier / 252; else ``costs`` is :data:`NO_COSTS` and only the length budget
+    applies). Returns (points, fallbacks, kept): the path (keys[0], then every leg's points), and kept False
+    where the legs were given up (most fell back, or the settled part turned harder than the key path)."""
     last = keys.shape[0] - 1
     to_go = length_to_go(keys)
+    if costed:
+        cost_to_go, peak = key_cost_to_go(costs, keys, scale)
+    else:
+        cost_to_go, peak = to_go, np.zeros(last + 1, dtype=np.int64)
     pts = np.empty((max(256, 4 * last), 2), dtype=np.float64)
     pts[0, 0] = keys[0, 0]
     pts[0, 1] = keys[0, 1]
     top = 1
-    # the legs so far, a stack (a redo replaces the last): where their points begin, length, start pose
+    # the legs so far, a stack (a redo replaces the last): where their points begin, length, cost, start pose
     off = np.empty(last + 1, dtype=np.int64)
     length = np.empty(last + 1, dtype=np.float64)
+    paid_leg = np.empty(last + 1, dtype=np.float64)
     switched_leg = np.zeros(last + 1, dtype=np.bool_)
     start = np.empty((last + 1, 4), dtype=np.float64)
     nl = 0
     scratch = np.empty((256, 2), dtype=np.float64)
     travelled = 0.0
+    paid = 0.0
     px = keys[0, 0]
     py = keys[0, 1]
     target = 1
@@ -736,23 +803,24 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             end = off[nl - 1] if nl > 0 else 1
             if math.degrees(turn_stats(pts[:end], 1.0)[1]) / 1.0 > key_turn:
                 return pts[:top].copy(), fallbacks, False
-        scratch, kept, count, qx, qy, qhx, qhy, walked, switched = _apf_try(
+        scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
             field, passable, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
             k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor, iteration_slack,
-            scratch)
+            scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         redo = not kept and nl > 0 and switched_leg[nl - 1]
         leg_target = target
         if redo:
             # the previous leg switched early and no curve fits from there: redo it to arrive at its key node
             nl -= 1
             travelled -= length[nl]
+            paid -= paid_leg[nl]
             top = off[nl]
             px, py, hx, hy = start[nl, 0], start[nl, 1], start[nl, 2], start[nl, 3]
             leg_target = target - 1
-            scratch, kept, count, qx, qy, qhx, qhy, walked, switched = _apf_try(
+            scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
                 field, passable, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
                 k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
-                iteration_slack, scratch)
+                iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         if not kept:  # the straight fallback, clear (see the smoothing module)
             fallbacks += 1
             if not redo and target >= give_up_after and 2 * fallbacks > target:
@@ -763,6 +831,10 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             vy = qy - py
             walked = math.hypot(vx, vy)
             qhx, qhy = (vx / walked, vy / walked) if walked > 0 else (1.0, 0.0)
+            cost = walked
+            if costed:
+                on_i, on_l, _ = segment_cost(costs, px, py, qx, qy)
+                cost = on_l + scale * on_i
             scratch[0, 0] = qx
             scratch[0, 1] = qy
             count = 1
@@ -776,6 +848,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
         pts[top:top + count] = scratch[:count]
         off[nl] = top
         length[nl] = walked
+        paid_leg[nl] = cost
         switched_leg[nl] = switched
         start[nl, 0] = px
         start[nl, 1] = py
@@ -784,6 +857,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
         nl += 1
         top += count
         travelled += walked
+        paid += cost
         px, py, hx, hy = qx, qy, qhx, qhy
         if not redo:
             target += 1

@@ -140,7 +140,7 @@ class _Leg:
 
 
 class _LegRunner:
-    #: uncosted legs in one compiled call (False: the Python loop below, which tests compare it against)
+    #: every leg in one compiled call (False: the Python loop below, which tests compare it against)
     compiled = True
 
     def __init__(self, prepared: PreparedMap, keys: np.ndarray, options: PlanOptions, max_length: float | None,
@@ -156,12 +156,12 @@ class _LegRunner:
         self.costs = prepared.costs if prepared.costed and options.cost_travel_multiplier > 0 else None
         self.gains = (options.attractive_gain, options.repulsive_gain, options.influence_distance,
                       options.goal_exponent, options.step_size, options.switch_radius)
-        if self.costs is None and self.compiled:
+        self.cost_scale = options.cost_travel_multiplier / MAX_NON_OBSTACLE
+        self.cost_budget = math.inf if max_cost is None or self.costs is None else max_cost + 1e-9
+        if self.compiled:
             return  # smooth() runs every leg in one compiled call, which needs nothing more
         seg = np.hypot(*np.diff(keys, axis=0).T)
         self.to_go = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # key length from node i to the end
-        self.cost_scale = options.cost_travel_multiplier / MAX_NON_OBSTACLE
-        self.cost_budget = math.inf if max_cost is None or self.costs is None else max_cost + 1e-9
         if self.costs is not None:
             stats = [k.polyline_cost(self.costs, np.ascontiguousarray(keys[i:i + 2])) for i in range(len(keys) - 1)]
             seg_cost = np.array([length + self.cost_scale * integral for integral, length, _ in stats])
@@ -176,11 +176,13 @@ class _LegRunner:
         """The smoothed path (padded frame), or None when most legs fell back (see _GIVE_UP_AFTER_LEGS)."""
         keys, last = self.keys, len(self.keys) - 1
         heading = _unit(keys[1] - keys[0]) if start_heading is None else _unit(np.asarray(start_heading))
-        if self.costs is None and self.compiled:  # every leg in one compiled call (the loop below, step for step, without costs)
+        if self.compiled:  # every leg in one compiled call (the loop below, step for step)
+            costed = self.costs is not None
             points, self.fallbacks, kept = k.apf_path(
                 self.field, self.passable, np.ascontiguousarray(keys), heading[0], heading[1],
                 self.budget, *self.gains, self.turns, _STALL_STEPS, _ITERATION_FACTOR, _ITERATION_SLACK,
-                _TURN_CHECK_FIRST, _GIVE_UP_AFTER_LEGS)
+                _TURN_CHECK_FIRST, _GIVE_UP_AFTER_LEGS, costed, self.costs if costed else k.NO_COSTS,
+                self.cost_scale, self.cost_budget)
             return points if kept else None
         legs: list[_Leg] = []
         travelled, paid = 0.0, 0.0
@@ -233,7 +235,7 @@ class _LegRunner:
         keys = self.keys
         gx, gy = keys[target]
         nx, ny = keys[target + 1] if allow_switch else (gx, gy)
-        chord = math.hypot(gx - pos[0], gy - pos[1])
+        chord = _hypot(gx - pos[0], gy - pos[1])
         max_iters = int(_ITERATION_FACTOR * chord / self.o.step_size) + _ITERATION_SLACK
         if len(self.out) <= max_iters:
             self.out = np.empty((2 * max_iters, 2), dtype=np.float64)
@@ -245,7 +247,7 @@ class _LegRunner:
                 continue
             switched = status == k.SWITCHED
             # the straight way on from where the leg ended: to the next key node (in sight after a switch)
-            rest = math.hypot(nx - qx, ny - qy) + self.to_go[target + 1] if switched else self.to_go[target]
+            rest = _hypot(nx - qx, ny - qy) + self.to_go[target + 1] if switched else self.to_go[target]
             if travelled + walked + rest > self.budget:
                 continue
             points = self.out[:count].copy()
@@ -267,10 +269,11 @@ class _LegRunner:
         a switch point from which this one was in sight."""
         self.fallbacks += 1
         end = self.keys[target]
-        length = math.hypot(end[0] - pos[0], end[1] - pos[1])
+        dx, dy = end[0] - pos[0], end[1] - pos[1]
+        length = _hypot(dx, dy)
         cost = self._cost(np.array([pos, end])) if self.costs is not None else length
-        return _Leg(end[None, :].copy(), length, cost, (end[0], end[1]), _unit(end - np.asarray(pos)), False, pos,
-                    (0.0, 0.0))
+        heading = (dx / length, dy / length) if length > 0 else (1.0, 0.0)
+        return _Leg(end[None, :].copy(), length, cost, (end[0], end[1]), heading, False, pos, (0.0, 0.0))
 
 
 @functools.lru_cache(maxsize=64)
@@ -282,6 +285,12 @@ def _steering_limits(max_turn_deg: float) -> np.ndarray:
     out = np.array(limits, dtype=np.float64)
     out.flags.writeable = False
     return out
+
+
+def _hypot(x: float, y: float) -> float:
+    """C's hypot, which the kernels' math.hypot is (Python's math.hypot rounds differently in about 0.6 % of
+    cases), so the Python leg loop computes what the compiled one does, to the bit."""
+    return float(np.hypot(x, y))
 
 
 def _unit(v: np.ndarray) -> tuple[float, float]:

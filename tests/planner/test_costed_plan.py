@@ -125,3 +125,73 @@ def test_plan_reports_clearance_and_costs():
     assert r.path_cost == pytest.approx(want) and r.max_cost == worst
     assert 0 <= r.mean_cost <= r.max_cost < 253
     assert r.grid_path_cost >= r.grid_path_length and math.isfinite(r.grid_path_cost)
+
+
+# ---- the compiled legs
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_costed_legs_equal_the_python_leg_loop(seed, monkeypatch):
+    """Costed smoothing runs every leg in one compiled call (kernels.apf_path with costs): the same waypoints
+    and fallbacks, bit for bit, as the Python leg loop (redos, fallbacks, cost and peak checks, give-up rule),
+    with and without a start heading and the length and cost budgets, on rooms and on cluttered random maps."""
+    from planner import smoothing
+
+    rng = np.random.default_rng(seed + 300)
+    if seed % 2:
+        g = planner.load_map(np.random.default_rng(seed).random((60, 90)) > 0.06)
+    else:
+        g = rooms(seed)
+    free = g.free
+    cells = np.argwhere(free)
+    compared = fell_back = 0
+    for i in range(14):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        start = (int(sx), int(sy), float(rng.uniform(-3, 3))) if i % 2 else (int(sx), int(sy))
+        opts = dict(robot_radius=float(rng.choice([0.0, 1.0])), inflation_radius=float(rng.choice([3.0, 5.0, 8.0])),
+                    cost_scaling_factor=0.5, cost_travel_multiplier=float(rng.choice([1.0, 2.0, 5.0])))
+        try:
+            fast = planner.plan(g, start, (int(gx), int(gy)), **opts)
+        except (planner.NoPathError, planner.PointError):
+            continue
+        with monkeypatch.context() as m:
+            m.setattr(smoothing._LegRunner, "compiled", False)
+            slow = planner.plan(g, start, (int(gx), int(gy)), **opts)
+        np.testing.assert_array_equal(fast.waypoints, slow.waypoints)
+        assert fast.apf_fallbacks == slow.apf_fallbacks
+        prepared = g.prepare(robot_radius=opts["robot_radius"], inflation_radius=opts["inflation_radius"],
+                             cost_scaling_factor=0.5)
+        options = planner.PlanOptions(**opts)
+        budget = planner.path_cost(prepared, fast.grid_path, opts["cost_travel_multiplier"])
+        for kwargs in ({}, {"max_cost": budget}, {"max_cost": budget, "max_length": fast.grid_path_length}):
+            a = smoothing.smooth_apf(prepared, fast.key_nodes, options, **kwargs)
+            with monkeypatch.context() as m:
+                m.setattr(smoothing._LegRunner, "compiled", False)
+                b = smoothing.smooth_apf(prepared, fast.key_nodes, options, **kwargs)
+            np.testing.assert_array_equal(a.waypoints, b.waypoints)
+            assert a.fallbacks == b.fallbacks
+        assert prepared.costed
+        compared += 1
+        fell_back += fast.apf_fallbacks > 0
+    assert compared >= 6 and fell_back >= 1  # the fallback paths are exercised
+
+
+def test_compiled_costed_legs_equal_the_python_leg_loop_on_milan(movingai, monkeypatch):
+    """The benchmark's costmap on Milan_1_1024 (long legs, redos and fallbacks; queries 132 and 181 once told
+    Python's math.hypot from the kernels' C hypot): compiled and Python legs agree to the bit."""
+    from planner import smoothing
+    from tests.conftest import read_scen
+
+    grid = planner.load_map(movingai / "Milan_1_1024.map")
+    queries = read_scen(movingai / "Milan_1_1024.map.scen")
+    opts = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
+    fell_back = 0
+    for s, g, _ in queries[132:133] + queries[181:182] + queries[::25]:
+        fast = planner.plan(grid, s, g, **opts)
+        with monkeypatch.context() as m:
+            m.setattr(smoothing._LegRunner, "compiled", False)
+            slow = planner.plan(grid, s, g, **opts)
+        np.testing.assert_array_equal(fast.waypoints, slow.waypoints)
+        assert fast.apf_fallbacks == slow.apf_fallbacks
+        fell_back += fast.apf_fallbacks > 0
+    assert fell_back >= 2
