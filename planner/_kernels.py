@@ -1111,22 +1111,30 @@ def key_node_indices_costed(passable, costs, multiplier, path):
     scale = multiplier / 252.0
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
+    peak = np.empty(n, dtype=np.int64)  # peak[j]: the costliest path cell from i to j
     k = 1
     i = 0
     while i < n - 1:
         x0 = path[i, 0] + 1
         y0 = path[i, 1] + 1
-        nxt = i + 1
-        peak = max(costs[y0, x0], costs[path[i + 1, 1] + 1, path[i + 1, 0] + 1])
+        peak[i + 1] = max(costs[y0, x0], costs[path[i + 1, 1] + 1, path[i + 1, 0] + 1])
+        # the first cell out of sight ends the scan; of the cells before it, the farthest whose segment fits
+        # is the next key node: found from the far end down (the first fit met), the same as a scan upwards
+        # keeping the last fit, with one segment walk where most segments fit
+        end = n
         for j in range(i + 2, n):
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
-            peak = max(peak, costs[y1, x1])
+            peak[j] = max(peak[j - 1], costs[y1, x1])
             if not los_cells(passable, x0, y0, x1, y1):
+                end = j
                 break
-            if _segment_fits(costs, float(x0), float(y0), float(x1), float(y1), peak, scale,
-                             along[j] - along[i] + 1e-9):
+        nxt = i + 1
+        for j in range(end - 1, i + 1, -1):
+            if _segment_fits(costs, float(x0), float(y0), float(path[j, 0] + 1), float(path[j, 1] + 1), peak[j],
+                             scale, along[j] - along[i] + 1e-9):
                 nxt = j
+                break
         keep[k] = nxt
         k += 1
         i = nxt

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import planner
 from planner import _kernels as k
-from tests.naive import polyline_clearance, polyline_cost
+from tests.naive import line_of_sight, polyline_clearance, polyline_cost
 from tests.planner.strategies import grids_with_endpoints
 
 
@@ -74,6 +74,39 @@ def test_costed_key_nodes_on_random_maps(case, radius, inflation, multiplier):
     assert planner.path_cost(prepared, smooth.waypoints, multiplier) <= \
         planner.path_cost(prepared, path, multiplier) + 1e-9
     assert_clear(prepared, smooth.waypoints)
+
+
+def naive_costed_key_nodes(passable: np.ndarray, costs: np.ndarray, multiplier: float, path: np.ndarray) -> list[int]:
+    """The costed key-node rule as written (planner.key_nodes), slowly: from key node i scan j = i+2, i+3, ...
+    up to the first cell out of sight (rational line of sight), keeping the last j whose segment costs no more
+    than the grid sub-path (clipping every cell) and passes no cell costlier than the sub-path's costliest."""
+    keep, i, n = [0], 0, len(path)
+    while i < n - 1:
+        nxt = i + 1
+        for j in range(i + 2, n):
+            if not line_of_sight(passable, path[i], path[j]):
+                break
+            sub_cost, sub_peak = polyline_cost(costs, path[i:j + 1].astype(float), multiplier)
+            seg_cost, seg_peak = polyline_cost(costs, path[[i, j]].astype(float), multiplier)
+            if seg_cost <= sub_cost + 1e-9 and seg_peak <= sub_peak:
+                nxt = j
+        keep.append(nxt)
+        i = nxt
+    return keep
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids_with_endpoints(max_side=12), st.sampled_from([0.0, 1.0]), st.sampled_from([3.0, 6.0]),
+       st.sampled_from([1.0, 3.0]))
+def test_costed_key_nodes_equal_the_rule_as_written(case, radius, inflation, multiplier):
+    free, s, goal = case
+    prepared = planner.load_map(free).prepare(robot_radius=radius, inflation_radius=inflation)
+    try:
+        path = planner.astar(prepared, s, goal, cost_travel_multiplier=multiplier).path
+    except (planner.NoPathError, planner.PointError):
+        return
+    want = naive_costed_key_nodes(prepared.passable[1:-1, 1:-1].astype(bool), prepared.cost_grid, multiplier, path)
+    assert planner.key_nodes(prepared, path, cost_travel_multiplier=multiplier).tolist() == path[want].tolist()
 
 
 # ---- metrics against brute force
