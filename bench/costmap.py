@@ -1,6 +1,6 @@
 """Costmap benchmark: Nav2's planner benchmark maps, and clearance vs the binary default on Moving AI maps.
 
-    python -m bench.costmap [--pairs 50] [--repeat 3] [--no-write]
+    python -m bench.costmap [--pairs 50] [--repeat 3] [--no-write] [--only movingai|nav2]
 
 1. Nav2's ``100by100_10/15/20`` (2000x2000 at 0.05 m), the way Nav2's tools/planner_benchmarking does it:
    random start/goal pairs (fixed seed, 100 cells from the border) whose inflated cost is below 210 and that
@@ -11,7 +11,8 @@
    time ratio; the issue's targets: +2 px, <= 1.05, <= 3x), the costed plan with and without the prepared
    map's landmark table (planner.landmarks: build time, memory, expansions) and its stages.
 3. A figure (docs/figures/costmap_paths.png): the binary and the costed path over the shaded cost layer.
-Writes the tables to docs/benchmarks.md (section "costmap").
+Writes the tables to docs/benchmarks.md (section "costmap"); ``--only`` runs one part and prints it (the
+section is written only from a full run).
 """
 
 from __future__ import annotations
@@ -36,6 +37,18 @@ MAX_PAIR_COST, MIN_PAIR_DISTANCE_M, SIDE_BUFFER, SEED = 210, 3.0, 100, 33
 MULTIPLIERS = (0.0, 1.0, 2.0)
 COSTED = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
 MOVINGAI_MAPS = ("AR0500SR", "Milan_1_1024")
+#: the tables' column headers
+NAV2_HEADER = ["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "mean length (m)",
+               "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"]
+MOVINGAI_HEADER = ["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
+                   "gain (difference of medians)", "gain (median of differences)", "ceiling gain",
+                   "length ratio (median)", "length ratio p95", "binary ms (median)", "costed ms (median)", "time ratio (medians)",
+                   "binary mean cost", "costed mean cost", "binary max cost", "costed max cost", "prepare ms, once"]
+MARKS_HEADER = ["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
+                "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
+                "costed expansions, landmarks",
+                "landmarks", "build s", "table MiB"]
+STAGES_HEADER = ["map", "plan", "search", "key nodes", "smoothing", "rest"]
 
 
 def random_pairs(costs: np.ndarray, count: int, resolution: float, rng: np.random.Generator):
@@ -255,7 +268,11 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3, help="each Moving AI time is the best of this many runs")
     ap.add_argument("--nav2-repeat", type=int, default=1, help="each Nav2 time is the best of this many runs")
     ap.add_argument("--no-write", action="store_true", help="print only; leave docs/ alone")
+    ap.add_argument("--only", choices=("movingai", "nav2"),
+                    help="run one part and print its tables (implies --no-write: the section needs both)")
     args = ap.parse_args(argv)
+    if args.only:
+        return _only(args)
     data = require_data()
     if not (NAV2 / "100by100_10.yaml").exists():
         sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
@@ -275,8 +292,7 @@ def main(argv=None):
         f"(4.4 px, 11 px, 0.5 /px). Full plans (search, key nodes, APF) on the prepared map, times the best of "
         f"{args.nav2_repeat}; length, mean and max cost of the final path (Nav2 cost 0-254), averaged over the pairs; "
         "the map is prepared once (last column).", "",
-        table(["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "mean length (m)",
-               "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"], nav2),
+        table(NAV2_HEADER, nav2),
         "### Moving AI maps: costed (inflation_radius 5 px, cost_scaling_factor 0.5 /px, multiplier 2) vs binary", "",
         f"Every `.scen` query (200 per map), binary default and costed plan (on the prepared map's landmark "
         f"table, below) interleaved, times the best of "
@@ -286,10 +302,7 @@ def main(argv=None):
         "gains more, and no path at all keeps more than its endpoints' clearance. Costs of the binary path "
         "are read on the same cost layer. Targets: clearance +2 px, "
         "length ratio <= 1.05, time ratio <= 3.", "",
-        table(["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
-               "gain (difference of medians)", "gain (median of differences)", "ceiling gain", "length ratio (median)",
-               "length ratio p95", "binary ms (median)", "costed ms (median)", "time ratio (medians)",
-               "binary mean cost", "costed mean cost", "binary max cost", "costed max cost", "prepare ms, once"],
+        table(MOVINGAI_HEADER,
               moving),
         "### The costed plan's time: landmarks (per-map preprocessing) and stages", "",
         "The same queries and runs. Binary: the default plan (online JPS). Costed without preprocessing: "
@@ -301,13 +314,10 @@ def main(argv=None):
         "but with the octile bound (the landmark search takes the octile bound too; octile is now the default, "
         "so it equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* "
         "on the binary map (octile), for comparison.", "",
-        table(["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
-               "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
-               "costed expansions, landmarks",
-               "landmarks", "build s", "table MiB"], marks),
+        table(MARKS_HEADER, marks),
         "Median milliseconds per stage of the costed plans (search, key nodes, APF smoothing, the rest: "
         "metrics, headings, checks):", "",
-        table(["map", "plan", "search", "key nodes", "smoothing", "rest"], stages),
+        table(STAGES_HEADER, stages),
         *verdicts(moving, marks, stages, limits), "",
         "![binary vs costed path](figures/costmap_paths.png)", "",
         "The binary path (blue) grazes corners; the costed one (green) keeps to the middle of the free space "
@@ -319,6 +329,21 @@ def main(argv=None):
         if example is not None:
             figure(grid, example, ROOT / "docs" / "figures" / "costmap_paths.png")
         print(f"wrote {write_section('benchmarks.md', 'costmap', body)}", file=sys.stderr)
+
+
+def _only(args) -> None:
+    """One part's tables, printed (``--only``), with the load average around it."""
+    load_start = os.getloadavg()[0]
+    if args.only == "nav2":
+        if not (NAV2 / "100by100_10.yaml").exists():
+            sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
+        body = [table(NAV2_HEADER, nav2_rows(args.pairs, args.nav2_repeat))]
+    else:
+        moving, marks, stages, limits, _ = movingai_rows(require_data(), args.repeat)
+        body = [table(MOVINGAI_HEADER, moving), table(MARKS_HEADER, marks), table(STAGES_HEADER, stages),
+                *verdicts(moving, marks, stages, limits)]
+    print(f"load average over 1 minute: {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end\n")
+    print("\n".join(body))
 
 
 if __name__ == "__main__":
