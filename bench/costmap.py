@@ -42,8 +42,9 @@ NAV2_HEADER = ["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms"
                "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"]
 MOVINGAI_HEADER = ["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
                    "gain (difference of medians)", "gain (median of differences)", "ceiling gain",
-                   "length ratio (median)", "length ratio p95", "binary ms (median)", "costed ms (median)", "time ratio (medians)",
-                   "binary mean cost", "costed mean cost", "binary max cost", "costed max cost", "prepare ms, once"]
+                   "length ratio (median)", "length ratio p95", "binary ms (median)", "costed ms (median)",
+                   "time ratio (medians)", "binary mean cost", "costed mean cost", "binary max cost",
+                   "costed max cost", "prepare ms, once"]
 MARKS_HEADER = ["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
                 "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
                 "costed expansions, landmarks",
@@ -170,7 +171,9 @@ def movingai_rows(data: Path, repeat: int):
             if same_way and 150 < b.path_length < 500 and c.min_clearance - b.min_clearance > best_gain:
                 best_gain, best = c.min_clearance - b.min_clearance, (s, g, b, c)
         ceiling, ends = widest_clearance(grid, queries)
-        limits.append((med(ceiling), float(np.mean(ceiling >= ends)), med(c_clear)))
+        passable = prepared.passable.astype(bool)
+        limits.append((med(ceiling), float(np.mean(ceiling >= ends)), med(c_clear),
+                       float(np.mean(prepared.costs[passable] == 0))))
         rows.append([name, len(queries), med(b_clear), med(c_clear), med(c_clear) - med(b_clear),
                      med(np.subtract(c_clear, b_clear)), med(ceiling) - med(b_clear), med(ratio),
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
@@ -199,7 +202,7 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
             "pass the narrowest passage between them. " + " ".join(
                 f"On {name} the median ceiling is {top:.2f} px (the endpoints' own clearance sets it for "
                 f"{share:.0%} of the queries, the narrowest passage for the rest); the costed median reaches "
-                f"{reached:.2f} px." for (name, *_), (top, share, reached) in zip(rows, limits)), "",
+                f"{reached:.2f} px." for (name, *_), (top, share, reached, _) in zip(rows, limits)), "",
             "Why the time target is missed: the binary default is jump point search, which puts a few hundred "
             "jump points in the open list where plain A* puts tens of thousands of cells; its pruning is exact "
             "only where every step costs its length, so an exact costed search is A*. The expansions are not "
@@ -212,12 +215,28 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
             "landmarks were measured at 45 500 median expansions on Milan against 51 300 for octile alone, and "
             "take about 10 s to build). A costed JPS variant (jumps only through the cost-0 region, full "
             "expansions next to costed cells) was exact on 6000 random cases but 2x (Milan) to 5x (100by100_10) "
-            "slower than plain A* (most free cells of Milan are within the inflation band), so it was not kept. "
-            "Beyond the search, the costed key nodes and smoothing take longer than the binary ones (stage "
-            "table): the costed key path has about twice the key nodes (17 against 9 on AR0500SR, median: a "
-            "shortcut may not cost more, nor pass a costlier cell, than the path it replaces), so the APF runs "
-            "twice the legs, each also checking its cost. " + " ".join(
-                f"On {name} key nodes, smoothing and the rest alone take {sum(st[1:]) / mark[1]:.1f}x the whole "
+            "slower than plain A*, so it was not kept (" + ", ".join(
+                f"{zero:.0%} of the passable cells of {name} cost 0 here" for (name, *_), (*_, zero) in
+                zip(rows, limits)) + "). "
+            "The open list is not where the time goes (measured 2026-12-16 09:13, load 2.5, 50 queries a map, "
+            "with the landmark table; every variant returned the same paths and expansions): a search pushes "
+            "about 3 (AR0500SR) to 5 (Milan) cells per expansion, most of them again, cells already seen "
+            "that got a cheaper g, yet an indexed heap with decrease-key (no stale entries) took 0.543 against "
+            "0.509 ms on AR0500SR and 9.29 against 9.32 ms on Milan, a 4-ary heap 0.572 and 11.4 ms; keeping each "
+            "cell's heuristic so a re-push does not recompute the landmark bound took 0.452 and 9.05 ms (-11 % "
+            "and -3 %, for 8 more bytes a cell in every search workspace: not kept). The rest of the 0.22 us an "
+            "expansion is the neighbour loop itself (corner checks; g, parent, stamp, cost and the landmark row "
+            "of each neighbour). At that rate 3x the binary plan on Milan, less the other stages, leaves room "
+            "for 10 000 to 15 000 expansions, a quarter to a third of what the landmarks reach; an exact "
+            "hierarchical search on the costed graph (directed edges: a step pays the cell it "
+            "enters) within 5 s and 64 MB for 1024x1024 was not attempted in this round (the landmark table "
+            "alone is half that memory). "
+            "Beyond the search, the costed key nodes and smoothing are one compiled call each, as the binary "
+            "ones (the key nodes scan for the farthest fitting cell from the far end down; the smoothing's legs, "
+            "with their cost and peak checks, run in kernels.apf_path), but the costed key path has about twice "
+            "the key nodes (17 against 9 on AR0500SR, median: a shortcut may not cost more, nor pass a costlier "
+            "cell, than the path it replaces), so the APF runs twice the legs. " + " ".join(
+                f"On {name} key nodes, smoothing and the rest take {sum(st[1:]) / mark[1]:.1f}x the whole "
                 "binary plan." for (name, label, *st), mark in zip(stages[1::2], marks))]
     return out
 
