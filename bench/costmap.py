@@ -292,6 +292,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.only:
         return _only(args)
+    if not args.no_write:  # the figure is drawn after the whole run: fail now, not then
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            sys.exit("the figure needs matplotlib: pip install -e '.[bench]', or pass --no-write")
     data = require_data()
     if not (NAV2 / "100by100_10.yaml").exists():
         sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
