@@ -1,6 +1,6 @@
 """Costmap benchmark: Nav2's planner benchmark maps, and clearance vs the binary default on Moving AI maps.
 
-    python -m bench.costmap [--pairs 50] [--repeat 3] [--no-write]
+    python -m bench.costmap [--pairs 50] [--repeat 3] [--no-write] [--only movingai|nav2]
 
 1. Nav2's ``100by100_10/15/20`` (2000x2000 at 0.05 m), the way Nav2's tools/planner_benchmarking does it:
    random start/goal pairs (fixed seed, 100 cells from the border) whose inflated cost is below 210 and that
@@ -11,7 +11,8 @@
    time ratio; the issue's targets: +2 px, <= 1.05, <= 3x), the costed plan with and without the prepared
    map's landmark table (planner.landmarks: build time, memory, expansions) and its stages.
 3. A figure (docs/figures/costmap_paths.png): the binary and the costed path over the shaded cost layer.
-Writes the tables to docs/benchmarks.md (section "costmap").
+Writes the tables to docs/benchmarks.md (section "costmap"); ``--only`` runs one part and prints it (the
+section is written only from a full run).
 """
 
 from __future__ import annotations
@@ -36,6 +37,19 @@ MAX_PAIR_COST, MIN_PAIR_DISTANCE_M, SIDE_BUFFER, SEED = 210, 3.0, 100, 33
 MULTIPLIERS = (0.0, 1.0, 2.0)
 COSTED = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
 MOVINGAI_MAPS = ("AR0500SR", "Milan_1_1024")
+#: the tables' column headers
+NAV2_HEADER = ["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "mean length (m)",
+               "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"]
+MOVINGAI_HEADER = ["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
+                   "gain (difference of medians)", "gain (median of differences)", "ceiling gain",
+                   "length ratio (median)", "length ratio p95", "binary ms (median)", "costed ms (median)",
+                   "time ratio (medians)", "binary mean cost", "costed mean cost", "binary max cost",
+                   "costed max cost", "prepare ms, once"]
+MARKS_HEADER = ["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
+                "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
+                "costed expansions, landmarks",
+                "landmarks", "build s", "table MiB"]
+STAGES_HEADER = ["map", "plan", "search", "key nodes", "smoothing", "rest"]
 
 
 def random_pairs(costs: np.ndarray, count: int, resolution: float, rng: np.random.Generator):
@@ -157,7 +171,9 @@ def movingai_rows(data: Path, repeat: int):
             if same_way and 150 < b.path_length < 500 and c.min_clearance - b.min_clearance > best_gain:
                 best_gain, best = c.min_clearance - b.min_clearance, (s, g, b, c)
         ceiling, ends = widest_clearance(grid, queries)
-        limits.append((med(ceiling), float(np.mean(ceiling >= ends)), med(c_clear)))
+        passable = prepared.passable.astype(bool)
+        limits.append((med(ceiling), float(np.mean(ceiling >= ends)), med(c_clear),
+                       float(np.mean(prepared.costs[passable] == 0))))
         rows.append([name, len(queries), med(b_clear), med(c_clear), med(c_clear) - med(b_clear),
                      med(np.subtract(c_clear, b_clear)), med(ceiling) - med(b_clear), med(ratio),
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
@@ -186,7 +202,7 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
             "pass the narrowest passage between them. " + " ".join(
                 f"On {name} the median ceiling is {top:.2f} px (the endpoints' own clearance sets it for "
                 f"{share:.0%} of the queries, the narrowest passage for the rest); the costed median reaches "
-                f"{reached:.2f} px." for (name, *_), (top, share, reached) in zip(rows, limits)), "",
+                f"{reached:.2f} px." for (name, *_), (top, share, reached, _) in zip(rows, limits)), "",
             "Why the time target is missed: the binary default is jump point search, which puts a few hundred "
             "jump points in the open list where plain A* puts tens of thousands of cells; its pruning is exact "
             "only where every step costs its length, so an exact costed search is A*. The expansions are not "
@@ -199,12 +215,30 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
             "landmarks were measured at 45 500 median expansions on Milan against 51 300 for octile alone, and "
             "take about 10 s to build). A costed JPS variant (jumps only through the cost-0 region, full "
             "expansions next to costed cells) was exact on 6000 random cases but 2x (Milan) to 5x (100by100_10) "
-            "slower than plain A* (most free cells of Milan are within the inflation band), so it was not kept. "
-            "Beyond the search, the costed key nodes and smoothing take longer than the binary ones (stage "
-            "table): the costed key path has about twice the key nodes (17 against 9 on AR0500SR, median: a "
-            "shortcut may not cost more, nor pass a costlier cell, than the path it replaces), so the APF runs "
-            "twice the legs, each also checking its cost. " + " ".join(
-                f"On {name} key nodes, smoothing and the rest alone take {sum(st[1:]) / mark[1]:.1f}x the whole "
+            "slower than plain A*, so it was not kept (" + ", ".join(
+                f"{zero:.0%} of the passable cells of {name} cost 0 here" for (name, *_), (*_, zero) in
+                zip(rows, limits)) + "). "
+            "The open list is not where the time goes (measured 2026-12-16 09:13, load 2.5, 50 queries a map, "
+            "with the landmark table; every variant returned the same paths and expansions): a search pushes "
+            "about 3 (AR0500SR) to 5 (Milan) cells per expansion, most of them again, cells already seen "
+            "that got a cheaper g, yet an indexed heap with decrease-key (no stale entries) took 0.543 against "
+            "0.509 ms on AR0500SR and 9.29 against 9.32 ms on Milan, a 4-ary heap 0.572 and 11.4 ms; keeping each "
+            "cell's heuristic so a re-push does not recompute the landmark bound took 0.452 and 9.05 ms (-11 % "
+            "and -3 %, for 8 more bytes a cell in every search workspace: not kept). The rest of the 0.22 us an "
+            "expansion is the neighbour loop itself (corner checks; g, parent, stamp, cost and the landmark row "
+            "of each neighbour); reading the four side cells once an expansion gave the same answers and no gain "
+            "(09:37, old and new kernel alternated 3 times: AR0500SR 0.54 / 0.56 / 0.66 against 0.62 / 0.55 / "
+            "0.59 ms, Milan 10.5 / 14.0 / 14.2 against 11.5 / 14.5 / 15.3 ms). At that rate 3x the binary "
+            "plan on Milan, less the other stages, leaves room for 10 000 to 15 000 expansions, a quarter to "
+            "a third of what the landmarks reach; an exact hierarchical search on the costed graph (directed "
+            "edges: a step pays the cell it enters) within 5 s and 64 MB for 1024x1024 was not attempted in "
+            "this round (the landmark table alone is half that memory). "
+            "Beyond the search, the costed key nodes and smoothing are one compiled call each, as the binary "
+            "ones (the key nodes scan for the farthest fitting cell from the far end down; the smoothing's legs, "
+            "with their cost and peak checks, run in kernels.apf_path), but the costed key path has about twice "
+            "the key nodes (17 against 9 on AR0500SR, median: a shortcut may not cost more, nor pass a costlier "
+            "cell, than the path it replaces), so the APF runs twice the legs. " + " ".join(
+                f"On {name} key nodes, smoothing and the rest take {sum(st[1:]) / mark[1]:.1f}x the whole "
                 "binary plan." for (name, label, *st), mark in zip(stages[1::2], marks))]
     return out
 
@@ -255,7 +289,16 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3, help="each Moving AI time is the best of this many runs")
     ap.add_argument("--nav2-repeat", type=int, default=1, help="each Nav2 time is the best of this many runs")
     ap.add_argument("--no-write", action="store_true", help="print only; leave docs/ alone")
+    ap.add_argument("--only", choices=("movingai", "nav2"),
+                    help="run one part and print its tables (implies --no-write: the section needs both)")
     args = ap.parse_args(argv)
+    if args.only:
+        return _only(args)
+    if not args.no_write:  # the figure is drawn after the whole run: fail now, not then
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            sys.exit("the figure needs matplotlib: pip install -e '.[bench]', or pass --no-write")
     data = require_data()
     if not (NAV2 / "100by100_10.yaml").exists():
         sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
@@ -275,8 +318,7 @@ def main(argv=None):
         f"(4.4 px, 11 px, 0.5 /px). Full plans (search, key nodes, APF) on the prepared map, times the best of "
         f"{args.nav2_repeat}; length, mean and max cost of the final path (Nav2 cost 0-254), averaged over the pairs; "
         "the map is prepared once (last column).", "",
-        table(["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "mean length (m)",
-               "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"], nav2),
+        table(NAV2_HEADER, nav2),
         "### Moving AI maps: costed (inflation_radius 5 px, cost_scaling_factor 0.5 /px, multiplier 2) vs binary", "",
         f"Every `.scen` query (200 per map), binary default and costed plan (on the prepared map's landmark "
         f"table, below) interleaved, times the best of "
@@ -286,10 +328,7 @@ def main(argv=None):
         "gains more, and no path at all keeps more than its endpoints' clearance. Costs of the binary path "
         "are read on the same cost layer. Targets: clearance +2 px, "
         "length ratio <= 1.05, time ratio <= 3.", "",
-        table(["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
-               "gain (difference of medians)", "gain (median of differences)", "ceiling gain", "length ratio (median)",
-               "length ratio p95", "binary ms (median)", "costed ms (median)", "time ratio (medians)",
-               "binary mean cost", "costed mean cost", "binary max cost", "costed max cost", "prepare ms, once"],
+        table(MOVINGAI_HEADER,
               moving),
         "### The costed plan's time: landmarks (per-map preprocessing) and stages", "",
         "The same queries and runs. Binary: the default plan (online JPS). Costed without preprocessing: "
@@ -301,13 +340,10 @@ def main(argv=None):
         "but with the octile bound (the landmark search takes the octile bound too; octile is now the default, "
         "so it equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* "
         "on the binary map (octile), for comparison.", "",
-        table(["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
-               "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
-               "costed expansions, landmarks",
-               "landmarks", "build s", "table MiB"], marks),
+        table(MARKS_HEADER, marks),
         "Median milliseconds per stage of the costed plans (search, key nodes, APF smoothing, the rest: "
         "metrics, headings, checks):", "",
-        table(["map", "plan", "search", "key nodes", "smoothing", "rest"], stages),
+        table(STAGES_HEADER, stages),
         *verdicts(moving, marks, stages, limits), "",
         "![binary vs costed path](figures/costmap_paths.png)", "",
         "The binary path (blue) grazes corners; the costed one (green) keeps to the middle of the free space "
@@ -319,6 +355,21 @@ def main(argv=None):
         if example is not None:
             figure(grid, example, ROOT / "docs" / "figures" / "costmap_paths.png")
         print(f"wrote {write_section('benchmarks.md', 'costmap', body)}", file=sys.stderr)
+
+
+def _only(args) -> None:
+    """One part's tables, printed (``--only``), with the load average around it."""
+    load_start = os.getloadavg()[0]
+    if args.only == "nav2":
+        if not (NAV2 / "100by100_10.yaml").exists():
+            sys.exit(f"Nav2 maps not found in {NAV2}: set FUSION_NAV2 or check out ../shared/data/nav2")
+        body = [table(NAV2_HEADER, nav2_rows(args.pairs, args.nav2_repeat))]
+    else:
+        moving, marks, stages, limits, _ = movingai_rows(require_data(), args.repeat)
+        body = [table(MOVINGAI_HEADER, moving), table(MARKS_HEADER, marks), table(STAGES_HEADER, stages),
+                *verdicts(moving, marks, stages, limits)]
+    print(f"load average over 1 minute: {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end\n")
+    print("\n".join(body))
 
 
 if __name__ == "__main__":
