@@ -206,6 +206,32 @@ def _landmark_bound(landmarks, node, goal_row, active, scale):
     return best * scale
 
 
+#: jps_run's landmark arguments when there is no landmark bound
+NO_UNIFORM_LANDMARKS = np.empty((0, 0), dtype=np.uint16)
+NO_UNIFORM_GOAL = np.empty(0, dtype=np.int64)
+#: uint16 entries of a uniform landmark table: 1/16 cell, floored; 65535 none (planner.landmarks)
+_UNIFORM_QUANTUM = 16.0
+_UNIFORM_NONE = 65535
+
+
+@njit(**_JIT)
+def _uniform_landmark_bound(distances, node, goal_row, active):
+    """The differential heuristic: max over the active landmarks L of |d(L, goal) - d(L, node)| (the grid
+    is undirected, so both triangle inequalities read the one distance). Entries are floored sixteenths, so
+    the difference of two is at most one sixteenth above the true one: that much is taken off. A missing
+    entry gives no bound (the goal's were skipped when the landmarks were chosen)."""
+    best = 0
+    for i in range(active.shape[0]):
+        j = active[i]
+        d = np.int64(distances[node, j])
+        if d == _UNIFORM_NONE:
+            continue
+        b = abs(goal_row[j] - d)
+        if b > best:
+            best = b
+    return (best - 1) / _UNIFORM_QUANTUM if best > 1 else 0.0
+
+
 @njit(**_JIT)
 def path_cells(parent, goal, width):
     """How many cells the path to ``goal`` holds when the runs between its parents (straight or diagonal,
@@ -303,11 +329,20 @@ NO_JUMP_TABLE = np.empty((8, 0), dtype=np.int16)
 
 
 @njit(**_JIT)
-def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
+def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions,
+            distances, goal_row, active):
     """Jump point search with the same contract as :func:`astar_run` (expansions count jump points).
 
     ``jumps`` is a :func:`jps_plus_build` table (JPS+: each scan is one look-up, the same successors and
-    result) or :data:`NO_JUMP_TABLE` (the scans walk the grid)."""
+    result) or :data:`NO_JUMP_TABLE` (the scans walk the grid).
+
+    With ``active`` non-empty the heuristic is also bounded below by a uniform landmark table (the
+    differential heuristic, :mod:`planner.landmarks`): ``distances[n, j]`` is the grid distance between
+    landmark j and cell n (uint16 sixteenths, floored; the graph is undirected), ``goal_row`` the goal's row
+    (int64). Quantised, that bound is admissible but consistent only to a sixteenth, so a closed jump point
+    reached more cheaply is opened again (as :func:`astar_run` does): the first expansion of the goal stays
+    a shortest path. With ``active`` empty
+    nothing changes, bit for bit."""
     width = passable.shape[1]
     flat = passable.ravel()
     use_table = jumps.shape[1] > 0
@@ -315,11 +350,14 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
     closed_mark = open_mark + 1
     goal_x = goal % width
     goal_y = goal // width
+    use_landmarks = active.shape[0] > 0
     if heap_size < 0:
         g[start] = 0.0
         parent[start] = -1
         stamp[start] = open_mark
         h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        if use_landmarks:
+            h0 = max(h0, _uniform_landmark_bound(distances, start, goal_row, active))
         heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
     capacity = hf.shape[0]
     dirs_x = np.empty(8, dtype=np.int64)
@@ -398,16 +436,18 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
             if jp == -1:
                 continue
             s = stamp[jp]
-            if s == closed_mark:
+            if s == closed_mark and not use_landmarks:
                 continue
             run = max(abs(jp % width - x), abs(jp // width - y))
             ng = g_node + (run * SQRT2 if ddx != 0 and ddy != 0 else float(run))
-            if s == open_mark and ng >= g[jp]:
+            if (s == open_mark or s == closed_mark) and ng >= g[jp]:
                 continue
             g[jp] = ng
             parent[jp] = node
             stamp[jp] = open_mark
             h = _heuristic(jp, goal_x, goal_y, width, kind)
+            if use_landmarks:
+                h = max(h, _uniform_landmark_bound(distances, jp, goal_row, active))
             heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
     return NO_PATH, 0, expansions
 

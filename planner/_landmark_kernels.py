@@ -125,3 +125,13 @@ def farthest_cell(dist, nearest):
             best_d = nearest[i]
             best = i
     return best
+
+
+@njit(**_JIT)
+def quantize_distances(dist, quantum, missing, table, column):
+    """``table[:, column]`` = floor(dist * quantum) (uint16), ``missing`` where dist is inf or that would not
+    fit below ``missing`` (the uniform landmark table, :mod:`planner.landmarks`)."""
+    limit = float(missing)
+    for i in range(dist.shape[0]):
+        q = math.floor(dist[i] * quantum) if dist[i] != np.inf else limit
+        table[i, column] = missing if q >= limit else np.uint16(q)

@@ -308,7 +308,8 @@ class PreparedMap:
     @property
     def landmark_table(self) -> Any:
         """The :class:`planner.landmarks.LandmarkTable` when built (costed searches then add its lower bound),
-        else None."""
+        on a map without costs the :class:`planner.landmarks.UniformLandmarkTable` when built (online JPS then
+        adds its bound, :meth:`build_uniform_landmarks`), else None."""
         return self._landmarks.table
 
     def build_landmarks(self, cost_travel_multiplier: float, **kwargs: Any) -> float:
@@ -328,6 +329,22 @@ class PreparedMap:
                                          self.components(), **kwargs)
             slot.table = table
             return table.build_s
+
+    def build_uniform_landmarks(self, **kwargs: Any) -> float:
+        """Build the uniform landmark table once (:class:`planner.landmarks.UniformLandmarkTable`: online
+        JPS's differential heuristic; thread-safe, the kernels release the GIL), in the same slot as the costed
+        one: only a map without costs has one. Returns the seconds spent here (0 when built before or not
+        applicable)."""
+        from .landmarks import build_uniform_landmark_table
+
+        slot = self._landmarks
+        if self.costed:
+            return 0.0
+        with slot.lock:
+            if slot.table is not None:
+                return 0.0
+            slot.table = build_uniform_landmark_table(self.passable, self.components(), **kwargs)
+            return slot.table.build_s
     # ------------------------------------------------------------------ subgoal graph (per-map preprocessing)
     @property
     def subgoal_graph(self) -> Any:

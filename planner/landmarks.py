@@ -22,6 +22,19 @@ farthest from its centroid, each next one the cell farthest by cost from those c
 them in the map's far corners and dead ends: where a query's goal lies "behind" a landmark the bound is close
 to exact. Queries in other regions get no landmark bound.
 Memory: 8 bytes per cell and landmark (two float32), counted in :attr:`planner.PreparedMap.nbytes`.
+
+**Uniform maps** (no costs: the shortest path, online JPS) get a :class:`UniformLandmarkTable`, the
+differential heuristic of Sturtevant et al. for JPS (:func:`planner._kernels.jps_run`). The graph is
+undirected, so one distance per cell and landmark serves both inequalities: h(n) = max_L |d(L, g) - d(L, n)|.
+It is kept for the maps where neither JPS+ nor the subgoal graph pays (random clutter: the octile bound is
+5-10 % low over a long query, and JPS expands thousands of jump points inside that gap). The landmarks are
+spread evenly along the map's border (the nearest cell of the largest region to each of ``count`` evenly
+spaced border points): on such a map shortest paths run nearly straight, and for a query the landmarks
+"behind" its goal or start as seen along the query give a bound close to exact; per query the
+:data:`UNIFORM_ACTIVE` with the largest bound at the start are read. Distances are stored in uint16
+sixteenths of a cell, floored (:data:`QUANTUM`), so each bound is shrunk by one sixteenth to stay a lower
+bound; a distance past the range (65534 / 16 = 4096 cells) or unreachable is :data:`NO_DISTANCE` (no bound).
+Memory: 2 bytes per padded cell and landmark.
 """
 
 from __future__ import annotations
@@ -122,6 +135,112 @@ def _frozen(nodes: np.ndarray, table: np.ndarray, multiplier: float, t0: float) 
     table.setflags(write=False)
     nodes.setflags(write=False)
     return LandmarkTable(nodes, table, float(multiplier), time.perf_counter() - t0)
+
+
+#: Uniform tables: at most this many landmarks, and at most this many cells settled by their Dijkstra runs in
+#: all (about 60 ms per 512x512 run): 32 landmarks on a 512x512 map, 8 on a 1024x1024 one (1.7 s, 17 MB).
+UNIFORM_LANDMARKS = 32
+UNIFORM_BUILD_CELLS = 32 * 514 * 514
+#: Per query, the uniform landmarks read (those with the largest bound at the start): on random512 8 of 32
+#: expand about as many jump points as all 32 and read a quarter of the entries.
+UNIFORM_ACTIVE = 8
+#: uint16 distances are in 1/QUANTUM cells, floored; NO_DISTANCE: unreachable or out of range.
+QUANTUM = 16
+NO_DISTANCE = 65535
+
+
+@dataclass(frozen=True, eq=False)
+class UniformLandmarkTable:
+    """``distances[n, j]``: the grid distance between landmark j and padded cell n in uint16 sixteenths,
+    floored (:data:`NO_DISTANCE` where unreachable or past the range). ``nodes``: the landmarks' padded
+    indices."""
+
+    nodes: np.ndarray
+    distances: np.ndarray
+    build_s: float
+
+    @property
+    def nbytes(self) -> int:
+        return self.distances.nbytes + self.nodes.nbytes
+
+    def query(self, start: int, goal: int, active: int = UNIFORM_ACTIVE) -> tuple[np.ndarray, np.ndarray]:
+        """(goal row as int64, the active landmarks' indices) for :func:`planner._kernels.jps_run`: the
+        ``active`` landmarks whose bound at the start is largest, skipping those without a distance to the
+        goal (another region, or out of range)."""
+        goal_row = self.distances[goal].astype(np.int64)
+        start_row = self.distances[start].astype(np.int64)
+        usable = (goal_row != NO_DISTANCE) & (start_row != NO_DISTANCE)
+        bound = np.where(usable, np.abs(goal_row - start_row), -1)
+        order = np.argsort(-bound, kind="stable")[:active]
+        return goal_row, np.ascontiguousarray(order[usable[order]], dtype=np.int64)
+
+
+def uniform_landmark_count(passable_shape: tuple[int, int]) -> int:
+    """Landmarks of a uniform table for a padded grid of this shape (the build's bound above)."""
+    cells = passable_shape[0] * passable_shape[1]
+    return max(1, min(UNIFORM_LANDMARKS, UNIFORM_BUILD_CELLS // cells))
+
+
+def uniform_table_nbytes(passable_shape: tuple[int, int]) -> int:
+    """Bytes of the uniform table :func:`build_uniform_landmark_table` builds for this padded shape."""
+    return 2 * uniform_landmark_count(passable_shape) * passable_shape[0] * passable_shape[1]
+
+
+def build_uniform_landmark_table(passable: np.ndarray, labels: np.ndarray, *,
+                                 count: int | None = None) -> UniformLandmarkTable:
+    """``count`` (default :func:`uniform_landmark_count`) landmarks spread along the border of the largest
+    region of ``labels`` (padded int32 region labels) and their grid distances to every cell of the padded
+    grid ``passable`` (8-connected, no corner cutting)."""
+    t = time.perf_counter()
+    passable = np.ascontiguousarray(passable)
+    count = uniform_landmark_count(passable.shape) if count is None else int(count)
+    cells = passable.size
+    flat_labels = labels.ravel()
+    sizes = np.bincount(flat_labels)
+    sizes[0] = 0
+    if sizes.max(initial=0) == 0:
+        return _frozen_uniform(np.empty(0, dtype=np.int64), np.empty((cells, 0), dtype=np.uint16), t)
+    region = np.flatnonzero(flat_labels == int(np.argmax(sizes)))
+    nodes = _border_spread(region, passable.shape, count)
+    table = np.empty((cells, nodes.size), dtype=np.uint16)
+    dist = np.empty(cells, dtype=np.float64)
+    keys = np.empty(cells, dtype=np.float64)
+    heap = np.empty(cells, dtype=np.int32)
+    pos = np.empty(cells, dtype=np.int32)
+    for j, landmark in enumerate(nodes):
+        lk.dijkstra_all(passable, passable, 0.0, int(landmark), False, dist, keys, heap, pos)  # scale 0: uniform
+        lk.quantize_distances(dist, QUANTUM, NO_DISTANCE, table, j)
+    return _frozen_uniform(nodes, table, t)
+
+
+def _border_spread(region: np.ndarray, shape: tuple[int, int], count: int) -> np.ndarray:
+    """For ``count`` points evenly spaced along the grid's border, the nearest cell of ``region`` (flat padded
+    indices) to each, without repeats."""
+    height, width = shape
+    xs, ys = (region % width).astype(np.float64), (region // width).astype(np.float64)
+    perimeter = 2.0 * (width + height - 2)
+    chosen: list[int] = []
+    for i in range(count):
+        t = (i + 0.5) / count * perimeter  # walk the border clockwise from the top-left corner
+        if t < width - 1:
+            px, py = t, 0.0
+        elif t < width + height - 2:
+            px, py = width - 1.0, t - (width - 1)
+        elif t < 2 * width + height - 3:
+            px, py = width - 1.0 - (t - (width + height - 2)), height - 1.0
+        else:
+            px, py = 0.0, height - 1.0 - (t - (2 * width + height - 3))
+        cell = int(region[np.argmin((xs - px) ** 2 + (ys - py) ** 2)])
+        if cell not in chosen:
+            chosen.append(cell)
+    return np.asarray(chosen, dtype=np.int64)
+
+
+def _frozen_uniform(nodes: np.ndarray, table: np.ndarray, t0: float) -> UniformLandmarkTable:
+    table = np.ascontiguousarray(table)
+    table.setflags(write=False)
+    nodes.setflags(write=False)
+    return UniformLandmarkTable(nodes, table, time.perf_counter() - t0)
 
 
 def table_nbytes(passable_shape: tuple[int, int], count: int = DEFAULT_LANDMARKS) -> int:

@@ -26,6 +26,7 @@ from .errors import (
     StartOutsideMapError,
 )
 from .grid import Grid
+from .landmarks import UniformLandmarkTable
 from .options import ADMISSIBLE, HEURISTICS, SEARCHES
 
 if TYPE_CHECKING:
@@ -39,6 +40,8 @@ _INT32_MAX = 2**31 - 1
 _UNLIMITED = 2**62
 #: astar_run's landmark arguments when there is no landmark bound
 _NO_BOUND = (k.NO_LANDMARKS, k.NO_LANDMARK_GOAL, k.NO_ACTIVE, 1.0)
+#: jps_run's (uniform) landmark arguments when there is no landmark bound
+_NO_UNIFORM_BOUND = (k.NO_UNIFORM_LANDMARKS, k.NO_UNIFORM_GOAL, k.NO_ACTIVE)
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,8 @@ class SearchResult:
     expansions: int
     cost: float = math.nan  # the sum of the edge costs (the length when nothing is costed)
     #: which search ran: "jps+" (JPS reading the prepared map's jump table), "subgoals" (its subgoal graph),
-    #: "jps", "astar", "astar_costed", "astar_landmarks" (costed A* with the prepared map's landmark bound)
+    #: "jps", "astar", "astar_costed", "astar_landmarks" (costed A* with the prepared map's landmark bound),
+    #: "jps_landmarks" (online JPS with the prepared map's uniform landmark bound)
     method: str = "jps"
 
 
@@ -250,6 +254,15 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         # octile is never below euclidean and as admissible: the same optimum cost, a tighter bound
         code = k.H_OCTILE
         method = "astar_landmarks"
+    uniform = _NO_UNIFORM_BOUND
+    table_read = prepared.landmark_table
+    if search == "jps" and use_table and not costed and jumps is None and graph is None \
+            and heuristic in ADMISSIBLE and isinstance(table_read, UniformLandmarkTable):
+        # the differential heuristic beside the geometric one (planner.landmarks); octile is the tighter
+        goal_row, active = table_read.query(s_node, g_node)
+        uniform = (table_read.distances, goal_row, active)
+        code = k.H_OCTILE
+        method = "jps_landmarks"
     if graph is not None:  # join the start (the goal counted as a subgoal) and the goal to the graph
         start_adj, n_start = sk.reach(passable, graph.sub_id, s_node, g_node, ws.reach[0])
         goal_adj, n_goal = sk.reach(passable, graph.sub_id, g_node, -1, ws.reach[1])
@@ -284,7 +297,7 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         else:  # JPS, reading the map's JPS+ table when it has one
             table = k.NO_JUMP_TABLE if jumps is None else jumps
             status, heap_size, done = k.jps_run(passable, table, s_node, g_node, code, ws.g, ws.parent, ws.stamp,
-                                                gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk)
+                                                gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk, *uniform)
         expansions += done
         if status == k.FOUND:
             path = k.trace_path(ws.parent, g_node, width) if graph is None else \

@@ -20,7 +20,7 @@ def _run(prepared, start, goal, table):
     ws = _workspace(prepared.passable.size)
     gen = ws.next_generation()
     args = (prepared.node(start), prepared.node(goal), k.H_EUCLIDEAN, ws.g, ws.parent, ws.stamp, gen, ws.heap_f,
-            ws.heap_h, ws.heap_n, -1, 2**62)
+            ws.heap_h, ws.heap_n, -1, 2**62, k.NO_UNIFORM_LANDMARKS, k.NO_UNIFORM_GOAL, k.NO_ACTIVE)
     if table is None:
         status, _, expansions = k.jps_run(prepared.passable, k.NO_JUMP_TABLE, *args)
     else:
