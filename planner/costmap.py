@@ -139,6 +139,8 @@ class _LandmarkSlot:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.table: Any = None
+        self.declined = False  # a uniform table built once, found not to pay on this map, and dropped
+        self.probe_ms = (float("nan"), float("nan"))  # (online JPS, with the uniform table) over its probe
 
 
 class _JumpSlot:
@@ -330,21 +332,44 @@ class PreparedMap:
             slot.table = table
             return table.build_s
 
-    def build_uniform_landmarks(self, **kwargs: Any) -> float:
+    @property
+    def landmark_table_state(self) -> str:
+        """"ready", "declined" (a uniform table built once, slower than online JPS here, dropped) or "absent"."""
+        slot = self._landmarks
+        return "ready" if slot.table is not None else "declined" if slot.declined else "absent"
+
+    @property
+    def landmark_probe_ms(self) -> tuple[float, float]:
+        """(online JPS ms, with the uniform landmark table ms) over its keep probe (nan when not probed)."""
+        return self._landmarks.probe_ms
+
+    def build_uniform_landmarks(self, *, keep: str = "always", **kwargs: Any) -> float:
         """Build the uniform landmark table once (:class:`planner.landmarks.UniformLandmarkTable`: online
         JPS's differential heuristic; thread-safe, the kernels release the GIL), in the same slot as the costed
-        one: only a map without costs has one. Returns the seconds spent here (0 when built before or not
-        applicable)."""
-        from .landmarks import build_uniform_landmark_table
+        one: only a map without costs has one. ``keep="if_worth"`` then times the subgoal graph's probe of
+        queries with and without it (:func:`planner.subgoals.pays_off`) and drops it unless it takes at most
+        :data:`planner.landmarks.UNIFORM_KEEP_RATIO` of online JPS's time (remembered: never rebuilt). Returns
+        the seconds spent here, the probe included (0 when built or declined before, or not applicable)."""
+        import time
+
+        from . import subgoals
+        from .landmarks import UNIFORM_KEEP_RATIO, build_uniform_landmark_table
 
         slot = self._landmarks
         if self.costed:
             return 0.0
         with slot.lock:
-            if slot.table is not None:
+            if slot.table is not None or slot.declined:
                 return 0.0
+            t = time.perf_counter()
             slot.table = build_uniform_landmark_table(self.passable, self.components(), **kwargs)
-            return slot.table.build_s
+            if keep == "if_worth":  # plans meanwhile may read it: exact either way
+                slot.probe_ms = subgoals.pays_off(self)
+                online, with_table = slot.probe_ms
+                if not with_table <= UNIFORM_KEEP_RATIO * online:
+                    slot.table = None
+                    slot.declined = True
+            return time.perf_counter() - t
     # ------------------------------------------------------------------ subgoal graph (per-map preprocessing)
     @property
     def subgoal_graph(self) -> Any:

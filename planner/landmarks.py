@@ -144,6 +144,9 @@ UNIFORM_BUILD_CELLS = 32 * 514 * 514
 #: Per query, the uniform landmarks read (those with the largest bound at the start): on random512 8 of 32
 #: expand about as many jump points as all 32 and read a quarter of the entries.
 UNIFORM_ACTIVE = 8
+#: A uniform table built with ``keep="if_worth"`` is kept when the probe's queries take at most this share of
+#: online JPS's time with it (random512: about 0.2).
+UNIFORM_KEEP_RATIO = 0.7
 #: uint16 distances are in 1/QUANTUM cells, floored; NO_DISTANCE: unreachable or out of range.
 QUANTUM = 16
 NO_DISTANCE = 65535

@@ -55,14 +55,18 @@ class Metrics:
                                          "background threads, by outcome: kept, or declined (would not pay)",
                                          ["outcome"], registry=r)
         self.preprocess_seconds = Counter("fusion_preprocess_build_seconds", "seconds spent building per-map "
-                                          "JPS+ tables and subgoal graphs", registry=r)
+                                          "JPS+ tables, subgoal graphs and landmark tables", registry=r)
         self.graph_builds = Counter("fusion_preprocess_subgoal_graphs", "per-map subgoal graphs built in the "
                                     "workers' background threads (maps whose JPS+ table was declined), by "
                                     "outcome: kept, or declined (too large, or slower than online JPS)",
                                     ["outcome"], registry=r)
+        self.landmark_builds = Counter("fusion_preprocess_landmark_tables", "per-map uniform landmark tables "
+                                       "built in the workers' background threads (maps whose JPS+ table and "
+                                       "subgoal graph were declined), by outcome: kept, or declined (slower "
+                                       "than online JPS)", ["outcome"], registry=r)
         self.plans_by_search = Counter("fusion_plans_by_search", "plans by the search that served them: jps+ "
                                        "(a ready per-map table), subgoals (a ready subgoal graph), landmarks "
-                                       "(a costed plan with a ready landmark table) or online",
+                                       "(a ready landmark table: costed A*, or online JPS on clutter) or online",
                                        ["search"], registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
@@ -117,6 +121,11 @@ class Metrics:
             self.graph_builds.labels("kept").inc(int(counts[p.GRAPH_BUILT]) - declined)
             self.graph_builds.labels("declined").inc(declined)
             self.preprocess_seconds.inc(counts.get(p.GRAPH_MS, 0.0) / 1000.0)
+        if counts.get(p.MARKS_BUILT):
+            declined = int(counts.get(p.MARKS_DECLINED, 0))
+            self.landmark_builds.labels("kept").inc(int(counts[p.MARKS_BUILT]) - declined)
+            self.landmark_builds.labels("declined").inc(declined)
+            self.preprocess_seconds.inc(counts.get(p.MARKS_MS, 0.0) / 1000.0)
         return timings
 
     def render(self) -> bytes:

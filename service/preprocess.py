@@ -13,6 +13,13 @@ kept only when a probe of queries on the map says it is faster than online JPS
 share of the cache nor :data:`planner.subgoals.MAX_GRAPH_BYTES`. Both count in the prepared map's ``nbytes``,
 so the worker's byte-bounded cache (``FUSION_WORKER_CACHE_BYTES``) evicts them with their map.
 
+Where both are declined (random clutter: the search is thousands of jump points inside the octile bound's
+gap), the same job builds the map's uniform landmark table (planner.landmarks: the differential heuristic
+online JPS then reads, the same shortest paths with fewer jump points), kept only when the same probe says it
+pays (:meth:`planner.PreparedMap.build_uniform_landmarks`, ``keep="if_worth"``) and never larger than the
+table's share of the cache (2 bytes a padded cell and landmark: 17 MB for 1024x1024); answers then say
+"jps_landmarks".
+
 A costed plan (search "astar_costed") counts the same way towards its prepared map's landmark table
 (planner.landmarks, ALT: a lower bound that cuts the costed search's expansions, the same minimum cost),
 built by the same thread for the multiplier of the plan that queued it (plans with another multiplier read it
@@ -44,8 +51,12 @@ BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE = "preprocess_built", "preprocess_bui
 GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH = "subgoals_built", "subgoals_build_ms", \
     "subgoals_declined", "subgoals"
 SERVED_BY_LANDMARKS = "landmarks"
+# and the uniform landmark tables of the maps where both were declined (their plans: SERVED_BY_LANDMARKS too)
+MARKS_BUILT, MARKS_MS, MARKS_DECLINED = "landmarks_built", "landmarks_build_ms", "landmarks_declined"
 _KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH,
-         SERVED_BY_LANDMARKS)
+         SERVED_BY_LANDMARKS, MARKS_BUILT, MARKS_MS, MARKS_DECLINED)
+#: the searches that read a landmark table
+_LANDMARK_SEARCHES = ("astar_landmarks", "jps_landmarks")
 
 
 class Preprocessor:
@@ -58,7 +69,8 @@ class Preprocessor:
         self.costed_plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()  # landmarks
         self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.lock = threading.Lock()
-        self.unreported = [0, 0.0, 0, 0, 0.0, 0]  # tables built, build ms, declined; graphs the same
+        # tables built, build ms, declined; graphs the same; uniform landmark tables the same
+        self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
         self.thread: threading.Thread | None = None
         self.pending = 0  # jobs queued or being built (their counts not yet in ``unreported``)
 
@@ -138,9 +150,20 @@ class Preprocessor:
                     self.unreported[3] += 1
                     self.unreported[4] += seconds * 1000.0
                     self.unreported[5] += prepared.subgoal_graph_state == "declined"
+                if prepared.subgoal_graph_state == "declined" and self._uniform_fits(prepared):
+                    seconds = prepared.build_uniform_landmarks(keep="if_worth")
+                    with self.lock:
+                        self.unreported[6] += 1
+                        self.unreported[7] += seconds * 1000.0
+                        self.unreported[8] += prepared.landmark_table_state == "declined"
             del prepared
             with self.lock:
                 self.pending -= 1
+
+    def _uniform_fits(self, prepared: Any) -> bool:
+        from planner.landmarks import uniform_table_nbytes
+
+        return self.max_table_bytes is None or uniform_table_nbytes(prepared.passable.shape) <= self.max_table_bytes
 
     def _graph_bytes(self) -> int:
         from planner.subgoals import MAX_GRAPH_BYTES
@@ -163,15 +186,18 @@ class Preprocessor:
     def annotate(self, meta: Any, result: Any) -> Any:
         """The reply's meta with this plan's search and the builds finished since the last reply."""
         with self.lock:
-            built, ms, declined, graphs, graph_ms, graphs_declined = self.unreported
-            self.unreported = [0, 0.0, 0, 0, 0.0, 0]
+            built, ms, declined, graphs, graph_ms, graphs_declined, marks, marks_ms, marks_declined = \
+                self.unreported
+            self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
         extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0,
                  SERVED_BY_GRAPH: 1.0 if result.search_used == "subgoals" else 0.0,
-                 SERVED_BY_LANDMARKS: 1.0 if result.search_used == "astar_landmarks" else 0.0}
+                 SERVED_BY_LANDMARKS: 1.0 if result.search_used in _LANDMARK_SEARCHES else 0.0}
         if built:
             extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
         if graphs:
             extra.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
+        if marks:
+            extra.update({MARKS_BUILT: float(marks), MARKS_MS: marks_ms, MARKS_DECLINED: float(marks_declined)})
         return replace(meta, timings={**meta.timings, **extra})
 
 

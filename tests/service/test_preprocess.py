@@ -6,6 +6,7 @@ import re
 import time
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 from service_testlib import png
 
@@ -150,3 +151,78 @@ def test_subgoal_graphs_serve_plans_over_http(client: TestClient) -> None:
     assert served >= 1 and kept >= 1, f"no plan was served by a kept subgoal graph within 60 s: {searches}"
     assert searches[0] == "jps" and searches.count("subgoals") == served
     assert len(lengths) == 1  # the same optimal length whichever search served it
+
+
+def _clutter(side: int = 200, seed: int = 2) -> np.ndarray:
+    free = np.random.default_rng(seed).random((side, side)) >= 0.2
+    free[:3, :3] = free[-3:, -3:] = True  # corners joined to the clutter
+    return free
+
+
+def test_clutter_gets_a_landmark_table_where_table_and_graph_are_declined() -> None:
+    pre = preprocess.Preprocessor()
+    grid = planner.load_map(_clutter())
+    s, g = (0, 0), (199, 199)
+    first = planner.plan(grid, s, g)
+    pre.after_plan(grid, first)
+    pre.after_plan(grid, planner.plan(grid, s, g))
+    assert first.search_used == "jps"  # served online until a structure is ready
+    assert pre.wait_idle(60)
+    prepared = grid.prepare()
+    assert prepared.jump_table_state == "declined" and prepared.subgoal_graph_state == "declined"
+    assert prepared.landmark_table_state == "ready", prepared.landmark_probe_ms
+    result = planner.plan(grid, s, g)
+    assert result.search_used == "jps_landmarks" and result.timings["preprocess"] == 0.0
+    assert result.grid_path_length == pytest.approx(first.grid_path_length, abs=1e-9)
+    assert result.expansions < first.expansions
+    meta = pre.annotate(planner_ok(), result)
+    assert meta.timings[preprocess.SERVED_BY_LANDMARKS] == 1.0 and meta.timings[preprocess.SERVED_BY_TABLE] == 0.0
+    assert meta.timings[preprocess.MARKS_BUILT] == 1.0 and meta.timings[preprocess.MARKS_DECLINED] == 0.0
+    assert meta.timings[preprocess.MARKS_MS] > 0
+    metrics = Metrics()
+    metrics.observe_ok(True, meta.timings)
+    text = metrics.render().decode()
+    assert _counter(text, "fusion_preprocess_landmark_tables_total", '{outcome="kept"}') == 1
+    assert _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') == 1
+    assert _counter(text, "fusion_plans_by_search_total", '{search="online"}') == 0
+    assert 'stage="landmarks' not in text
+
+
+def test_no_landmark_table_past_its_share_of_the_cache_bound() -> None:
+    from planner.landmarks import uniform_table_nbytes
+
+    grid = planner.load_map(_clutter(120, 3))
+    shape = grid.prepare().passable.shape
+    # room for the (declined) JPS+ table, not for the landmark table
+    assert planner.jps_plus.table_nbytes(shape) < uniform_table_nbytes(shape)
+    pre = preprocess.Preprocessor(cache_bytes=int(planner.jps_plus.table_nbytes(shape) / preprocess.MAX_TABLE_SHARE))
+    for _ in range(2):
+        pre.after_plan(grid, planner.plan(grid, (0, 0), (119, 119)))
+    assert pre.wait_idle(60)
+    assert grid.prepare().subgoal_graph_state == "declined" and grid.prepare().landmark_table_state == "absent"
+    assert planner.plan(grid, (0, 0), (119, 119)).search_used == "jps"
+
+
+def test_landmark_tables_serve_plans_over_http(client: TestClient) -> None:
+    map_id = client.post("/v1/maps", files={"file": ("clutter.png", png(_clutter()))}).json()["map_id"]
+    body = {"map_id": map_id, "start": [0, 0], "goal": [199, 199]}
+    text = client.get("/metrics").text
+    before = _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}')
+    kept_before = _counter(text, "fusion_preprocess_landmark_tables_total", '{outcome="kept"}')
+    lengths, searches, served, kept = set(), [], 0.0, 0.0
+    end = time.monotonic() + 60
+    while time.monotonic() < end:  # a build is reported with its worker's next answer: wait for both
+        r = client.post("/v1/plan", json=body)
+        assert r.status_code == 200, r.text[:300]
+        lengths.add(round(r.json()["grid_path_length"], 9))
+        searches.append(r.json()["search_used"])
+        assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
+        text = client.get("/metrics").text
+        served = _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') - before
+        kept = _counter(text, "fusion_preprocess_landmark_tables_total", '{outcome="kept"}') - kept_before
+        if served >= 1 and kept >= 1:
+            break
+        time.sleep(0.05)
+    assert served >= 1 and kept >= 1, f"no plan was served by a kept landmark table within 60 s: {searches}"
+    assert searches[0] == "jps" and searches.count("jps_landmarks") == served
+    assert len(lengths) == 1  # the same shortest length whichever search served it
