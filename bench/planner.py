@@ -7,7 +7,11 @@ same query, interleaved so both see the same machine noise (each time is the bes
 checks every path with the independent checker, and writes the tables to docs/benchmarks.md. Per map it also
 builds what the service would (a JPS+ table, kept where it pays; where not, a subgoal graph kept where its
 probe says it pays) and, for the tables' "kept or not" columns, a table and a graph kept whatever they give,
-so their build time, memory and query times with and without them are shown on every map.
+so their build time, memory and query times with and without them are shown on every map. Where both are
+declined (random clutter) the service builds a uniform landmark table (online JPS's differential heuristic,
+kept where its probe pays), so the default plan reads it there; a table kept whatever is built on every map
+for its table too, and a 1024x1024 clutter map (random512 tiled 2x2) shows the build against issue 15's
+5 s / 64 MB.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from bench._report import MAPS, best_of, require_data, stamp, table, write_secti
 from bench._visibility import any_angle_optimum, wrap_points
 from bench.checker import corner_cuts, count_collisions
 from planner import _kernels as k
-from planner import jps_plus, subgoals
+from planner import jps_plus, landmarks, subgoals
 from planner.search import _workspace
 
 try:
@@ -72,9 +76,20 @@ def run_map(data, name, repeat, exact_queries):
     prepared.build_jump_table(keep="if_worth")
     if prepared.jump_table_state == "declined":  # then the service builds the subgoal graph, kept if it pays
         prepared.build_subgoal_graph(keep="if_worth")
+        if prepared.subgoal_graph_state == "declined":  # and then the uniform landmark table, kept if it pays
+            prepared.build_uniform_landmarks(keep="if_worth")
     pre["state"] = prepared.jump_table_state
     pre["graph_state"] = prepared.subgoal_graph_state if prepared.jump_table_state == "declined" else "not built"
+    pre["marks_state"] = prepared.landmark_table_state if pre["graph_state"] == "declined" else "not built"
     pre["probe"] = prepared.subgoal_probe_ms
+    pre["marks_probe"] = prepared.landmark_probe_ms
+    # a uniform landmark table kept whether it pays or not (online JPS reads it: no table, no graph here)
+    with_marks = planner.load_map(data / f"{name}.map").prepare()
+    with_marks.components()  # the region labels are the map's, not the table's
+    marks_s = with_marks.build_uniform_landmarks()
+    marks = with_marks.landmark_table
+    pre.update(marks_ms=marks_s * 1e3, marks_mb=marks.nbytes / 2**20, marks_count=marks.nodes.size)
+    with_marks.plan(queries[0][0], queries[0][1])
     # a subgoal graph kept whether it pays or not (its contraction hierarchy included)
     with_graph = planner.load_map(data / f"{name}.map").prepare()
     graph_s = with_graph.build_subgoal_graph(keep="always")
@@ -97,7 +112,10 @@ def run_map(data, name, repeat, exact_queries):
             graph_search_ms, gr = best_of(repeat, lambda s=start, g=goal: planner.astar(with_graph, s, g))
             assert gr.method == "subgoals" and abs(planner.path_length(gr.path) - optimum) < 1e-6, (name, start, goal)
             graph_plan_ms = best_of(repeat, lambda s=start, g=goal: with_graph.plan(s, g))[0]
-        planner.astar(prepared, start, goal, use_table=False)
+        marks_search_ms, mr = best_of(repeat, lambda s=start, g=goal: planner.astar(with_marks, s, g))
+        assert mr.method == "jps_landmarks" and abs(planner.path_length(mr.path) - optimum) < 1e-6, (name, start, goal)
+        marks_plan_ms = best_of(repeat, lambda s=start, g=goal: with_marks.plan(s, g))[0]
+        online_exp = planner.astar(prepared, start, goal, use_table=False).expansions
         floor_ms, _ = best_of(repeat, lambda s=start, g=goal: read_answer(prepared, s, g))
         greedy = planner.key_nodes(prepared, r.grid_path, optimal=True, method="greedy")
         refined_ms, refined = best_of(repeat, lambda p=r.grid_path: planner.key_nodes(prepared, p, optimal=True,
@@ -117,7 +135,8 @@ def run_map(data, name, repeat, exact_queries):
             refined_vs_anya=planner.path_length(refined) / anya - 1, exact_vs_anya=exact / anya - 1,
             key_vs_exact=r.key_path_length / exact - 1, refined_ms=refined_ms, taut_ms=taut_ms,
             jps_plus=r.search_used == "jps+", subgoals=r.search_used == "subgoals", graph_search=graph_search_ms,
-            graph_plan=graph_plan_ms,
+            graph_plan=graph_plan_ms, marks_search=marks_search_ms, marks_plan=marks_plan_ms,
+            marks_expansions=mr.expansions, online_expansions=online_exp, landmarks=r.search_used == "jps_landmarks",
             rest=ours_ms - r.timings["astar"] - r.timings["keynodes"] - r.timings["smoothing"],
             astar=r.timings["astar"], keynodes=r.timings["keynodes"],
             smoothing=r.timings["smoothing"], expansions=r.expansions, optimal=abs(r.grid_path_length - optimum) < 1e-6,
@@ -143,7 +162,7 @@ def main(argv=None):
     data = require_data()
     if pyastar2d is None:
         print("pyastar2d is not installed (pip install -e '.[bench]'): its columns are empty", file=sys.stderr)
-    speed, stages, quality, prep, floor, graphs = [], [], [], [], [], []
+    speed, stages, quality, prep, floor, graphs, marks, targets = [], [], [], [], [], [], [], []
     load = os.getloadavg()
     for name in args.maps:
         grid, field_ms, rows, pre = run_map(data, name, args.repeat, args.exact)
@@ -164,6 +183,15 @@ def main(argv=None):
                        graph_probe / online_probe if online_probe > 0 else float("nan"), med["online_search"],
                        med["graph_search"], float(np.percentile(col["graph_search"], 95)), med["online"],
                        med["graph_plan"], f"{int(col['subgoals'].sum())}/{len(rows)}"])
+        online_probe, marks_probe = pre["marks_probe"]
+        marks.append([name, pre["marks_state"], pre["marks_ms"], pre["marks_mb"], pre["marks_count"],
+                      marks_probe / online_probe if online_probe > 0 else float("nan"), med["online_expansions"],
+                      med["marks_expansions"], med["online_search"], float(np.percentile(col["online_search"], 95)),
+                      med["marks_search"], float(np.percentile(col["marks_search"], 95)), med["online"],
+                      med["marks_plan"], f"{int(col['landmarks'].sum())}/{len(rows)}"])
+        targets.append(_verdict(name, med["ours"] / med["peer"], float(np.percentile(col["ours"], 95)
+                                                                         / np.percentile(col["peer"], 95)),
+                                f"{int(col['optimal'].sum())}/{len(rows)}"))
         f = med["floor"]
         floor.append([name, f, med["astar"] / f, med["keynodes"] / f, med["smoothing"] / f, med["ours"] / f])
         quality.append([
@@ -206,6 +234,27 @@ def main(argv=None):
                "core left",
                "probe: graph / online", "search, online JPS", "search, with the graph", "search with the graph, p95",
                "plan, online JPS", "plan, with the graph", "plans served by the graph (default)"], graphs),
+        "### Per-map preprocessing (uniform landmark tables, `planner.landmarks`)", "",
+        "Where the JPS+ table and the subgoal graph are both declined the service builds a uniform landmark "
+        "table in the same background job (`PreparedMap.build_uniform_landmarks`: the grid distance from "
+        f"{landmarks.UNIFORM_LANDMARKS} landmarks spread along the border, fewer on large maps, at most "
+        f"{landmarks.UNIFORM_BUILD_CELLS:,} cells settled in all; uint16 sixteenths, 2 bytes a padded cell and "
+        "landmark, counted in the prepared map's `nbytes`) and keeps it when the same probe runs in at most "
+        f"{landmarks.UNIFORM_KEEP_RATIO} of online JPS's time with it; online JPS then adds the differential "
+        f"heuristic max |d(L, goal) - d(L, n)| over the {landmarks.UNIFORM_ACTIVE} landmarks best at the start. "
+        "Here every map also gets a table kept whatever (its build and memory, and its queries: online JPS "
+        "reading it; every path checked against the `.scen` optimum). Expansions: jump points, medians. "
+        "Times: medians (p95 where said), ms.", "",
+        table(["map", "table (default)", "build ms", "table MB", "landmarks", "probe: with / online",
+               "expansions, online JPS", "expansions, with the table", "search, online JPS", "search, online p95",
+               "search, with the table", "search with the table, p95", "plan, online JPS", "plan, with the table",
+               "plans served by the table (default)"], marks),
+        _tiled_build(data, args.maps), "",
+        "### Targets (issue 15.1)", "",
+        "Full plan (default options, the service's preprocessing) over pyastar2d in this run; the grid path "
+        "equal to the `.scen` optimum on every query.", "",
+        table(["map", "median ratio", "median target", "p95 ratio (target <= 1)", "grid = optimum", "verdict"],
+              targets),
         "### The floor: reading the answer alone", "",
         "Floor: trace the search's parents into the grid path and compute its length (`read_answer`), the least "
         "any query must do; then each stage's median over the floor's median.", "",
@@ -239,6 +288,29 @@ def main(argv=None):
     print(body)
     if not args.no_write:
         print(f"wrote {write_section('benchmarks.md', 'planner', body)}", file=sys.stderr)
+
+
+#: issue 15's full-plan median targets (fusion / pyastar2d); the p95 target is 1.0 on every map
+MEDIAN_TARGETS = {"AR0500SR": 0.5, "maze512-2-5": 0.5, "random512-20-0": 1.0, "Milan_1_1024": 0.5}
+
+
+def _verdict(name, median_ratio, p95_ratio, optimal):
+    target = MEDIAN_TARGETS.get(name, float("nan"))
+    met = median_ratio <= target and p95_ratio <= 1.0 and optimal.split("/")[0] == optimal.split("/")[1]
+    return [name, median_ratio, target, p95_ratio, optimal, "met" if met else "missed"]
+
+
+def _tiled_build(data, names):
+    """The uniform landmark build on a 1024x1024 clutter map (random512 tiled 2x2), against issue 15's bound."""
+    if "random512-20-0" not in names:
+        return ""
+    free = np.tile(planner.load_map(data / "random512-20-0.map").free, (2, 2))
+    prepared = planner.load_map(free).prepare()
+    prepared.components()
+    seconds = prepared.build_uniform_landmarks()
+    table = prepared.landmark_table
+    return (f"A 1024x1024 clutter map (random512 tiled 2x2): {table.nodes.size} landmarks built in "
+            f"{seconds:.2f} s, {table.nbytes / 2**20:.1f} MB (issue 15: at most 5 s and 64 MB).")
 
 
 def _mean_pct(values):

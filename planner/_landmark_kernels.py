@@ -135,3 +135,80 @@ def quantize_distances(dist, quantum, missing, table, column):
     for i in range(dist.shape[0]):
         q = math.floor(dist[i] * quantum) if dist[i] != np.inf else limit
         table[i, column] = missing if q >= limit else np.uint16(q)
+
+
+@njit(**_JIT)
+def _unlink(node, bucket, head, nxt, prv):
+    b = bucket[node]
+    if prv[node] >= 0:
+        nxt[prv[node]] = nxt[node]
+    else:
+        head[b] = nxt[node]
+    if nxt[node] >= 0:
+        prv[nxt[node]] = prv[node]
+
+
+@njit(**_JIT)
+def _link(node, b, bucket, head, nxt, prv):
+    bucket[node] = b
+    prv[node] = -1
+    nxt[node] = head[b]
+    if head[b] >= 0:
+        prv[head[b]] = node
+    head[b] = node
+
+
+@njit(**_JIT)
+def dijkstra_uniform(passable, source, dist, bucket, nxt, prv):
+    """Grid distances from ``source`` to every cell of the uniform grid (the search's edges: 8-connected, no
+    corner cutting, straight 1, diagonal sqrt 2) into ``dist`` (float64, inf where unreachable), by Dial's
+    buckets one unit wide (Dinitz): every edge is at least 1 long, so when the search reaches the bucket
+    [b, b + 1) no cell in it can still improve another in it, and all of them are final; an edge is at most
+    sqrt 2 < 2, so three buckets in a ring hold every open cell. No heap: a constant time per cell, a few
+    times faster than :func:`dijkstra_all`. ``bucket``, ``nxt``, ``prv`` (int32) are scratch of the grid's
+    size (doubly linked bucket lists, so a cell sits in one bucket at a time). Returns the cells settled."""
+    width = passable.shape[1]
+    flat = passable.ravel()
+    dist[:] = np.inf
+    bucket[:] = -1  # -1 unseen, -2 settled, else the bucket (0..2) the cell is in
+    head = np.full(3, -1, dtype=np.int64)
+    dist[source] = 0.0
+    _link(source, 0, bucket, head, nxt, prv)
+    offsets = (-1, 1, -width, width, -width - 1, -width + 1, width - 1, width + 1)
+    settled = 0
+    level = 0  # the integer part of the distances of the bucket being settled
+    empty = 0  # consecutive empty buckets: three means none is left
+    while empty < 3:
+        b = level % 3
+        if head[b] < 0:
+            empty += 1
+            level += 1
+            continue
+        empty = 0
+        while head[b] >= 0:
+            node = head[b]
+            head[b] = nxt[node]
+            if head[b] >= 0:
+                prv[head[b]] = -1
+            bucket[node] = -2
+            settled += 1
+            d = dist[node]
+            for k in range(8):
+                nb = node + offsets[k]
+                if flat[nb] == 0 or bucket[nb] == -2:
+                    continue
+                step = 1.0
+                if k >= 4:
+                    dx_off = 1 if (k == 5 or k == 7) else -1
+                    dy_off = width if k >= 6 else -width
+                    if flat[node + dx_off] == 0 or flat[node + dy_off] == 0:
+                        continue
+                    step = SQRT2
+                nd = d + step
+                if nd < dist[nb]:
+                    if bucket[nb] >= 0:
+                        _unlink(nb, bucket, head, nxt, prv)
+                    dist[nb] = nd
+                    _link(nb, int(nd) % 3, bucket, head, nxt, prv)
+        level += 1
+    return settled

@@ -138,12 +138,12 @@ def _frozen(nodes: np.ndarray, table: np.ndarray, multiplier: float, t0: float) 
 
 
 #: Uniform tables: at most this many landmarks, and at most this many cells settled by their Dijkstra runs in
-#: all (about 60 ms per 512x512 run): 32 landmarks on a 512x512 map, 8 on a 1024x1024 one (1.7 s, 17 MB).
-UNIFORM_LANDMARKS = 32
-UNIFORM_BUILD_CELLS = 32 * 514 * 514
-#: Per query, the uniform landmarks read (those with the largest bound at the start): on random512 8 of 32
-#: expand about as many jump points as all 32 and read a quarter of the entries.
-UNIFORM_ACTIVE = 8
+#: all (about 25 ms per 512x512 run): 48 landmarks on a 512x512 map (25 MB), 12 on a 1024x1024 one (25 MB).
+UNIFORM_LANDMARKS = 48
+UNIFORM_BUILD_CELLS = 48 * 514 * 514
+#: Per query, the uniform landmarks read (those with the largest bound at the start): on random512 12 of 48
+#: expand about as many jump points as 16 and fewer than 8 (docs/benchmarks.md).
+UNIFORM_ACTIVE = 12
 #: A uniform table built with ``keep="if_worth"`` is kept when the probe's queries take at most this share of
 #: online JPS's time with it (random512: about 0.2).
 UNIFORM_KEEP_RATIO = 0.7
@@ -207,11 +207,9 @@ def build_uniform_landmark_table(passable: np.ndarray, labels: np.ndarray, *,
     nodes = _border_spread(region, passable.shape, count)
     table = np.empty((cells, nodes.size), dtype=np.uint16)
     dist = np.empty(cells, dtype=np.float64)
-    keys = np.empty(cells, dtype=np.float64)
-    heap = np.empty(cells, dtype=np.int32)
-    pos = np.empty(cells, dtype=np.int32)
+    scratch = [np.empty(cells, dtype=np.int32) for _ in range(3)]
     for j, landmark in enumerate(nodes):
-        lk.dijkstra_all(passable, passable, 0.0, int(landmark), False, dist, keys, heap, pos)  # scale 0: uniform
+        lk.dijkstra_uniform(passable, int(landmark), dist, *scratch)
         lk.quantize_distances(dist, QUANTUM, NO_DISTANCE, table, j)
     return _frozen_uniform(nodes, table, t)
 

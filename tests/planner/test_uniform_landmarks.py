@@ -150,3 +150,22 @@ def test_every_random512_query_is_optimal_with_the_table(movingai):
         assert planner.path_length(r.path) == pytest.approx(optimum, abs=1e-6), (start, goal)
         fewer += r.expansions < planner.astar(prepared, start, goal, use_table=False).expansions
     assert fewer >= 150  # the point of it: most queries expand fewer jump points (about a sixth, median)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grids_with_endpoints(max_side=20))
+def test_bucket_dijkstra_equals_the_heap_one(case):
+    from planner import _landmark_kernels as lk
+
+    free, s, _ = case
+    passable = planner.load_map(free).prepare().passable
+    cells = passable.size
+    source = (s[1] + 1) * passable.shape[1] + s[0] + 1
+    heap_dist, bucket_dist = np.empty(cells), np.empty(cells)
+    lk.dijkstra_all(passable, passable, 0.0, source, False, heap_dist, np.empty(cells),
+                    np.empty(cells, dtype=np.int32), np.empty(cells, dtype=np.int32))
+    settled = lk.dijkstra_uniform(passable, source, bucket_dist, *[np.empty(cells, dtype=np.int32) for _ in range(3)])
+    assert np.array_equal(np.isfinite(heap_dist), np.isfinite(bucket_dist))
+    assert settled == int(np.isfinite(bucket_dist).sum())
+    finite = np.isfinite(heap_dist)
+    assert np.allclose(heap_dist[finite], bucket_dist[finite], rtol=0, atol=1e-9)
