@@ -153,7 +153,7 @@ def test_subgoal_graphs_serve_plans_over_http(client: TestClient) -> None:
     assert len(lengths) == 1  # the same optimal length whichever search served it
 
 
-def _clutter(side: int = 200, seed: int = 2) -> np.ndarray:
+def _clutter(side: int = 300, seed: int = 2) -> np.ndarray:
     free = np.random.default_rng(seed).random((side, side)) >= 0.2
     free[:3, :3] = free[-3:, -3:] = True  # corners joined to the clutter
     return free
@@ -162,7 +162,7 @@ def _clutter(side: int = 200, seed: int = 2) -> np.ndarray:
 def test_clutter_gets_a_landmark_table_where_table_and_graph_are_declined() -> None:
     pre = preprocess.Preprocessor()
     grid = planner.load_map(_clutter())
-    s, g = (0, 0), (199, 199)
+    s, g = (0, 0), (299, 299)
     first = planner.plan(grid, s, g)
     pre.after_plan(grid, first)
     pre.after_plan(grid, planner.plan(grid, s, g))
@@ -205,7 +205,7 @@ def test_no_landmark_table_past_its_share_of_the_cache_bound() -> None:
 
 def test_landmark_tables_serve_plans_over_http(client: TestClient) -> None:
     map_id = client.post("/v1/maps", files={"file": ("clutter.png", png(_clutter()))}).json()["map_id"]
-    body = {"map_id": map_id, "start": [0, 0], "goal": [199, 199]}
+    body = {"map_id": map_id, "start": [0, 0], "goal": [299, 299]}
     text = client.get("/metrics").text
     before = _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}')
     kept_before = _counter(text, "fusion_preprocess_landmark_tables_total", '{outcome="kept"}')
