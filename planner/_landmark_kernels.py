@@ -212,3 +212,31 @@ def dijkstra_uniform(passable, source, dist, bucket, nxt, prv):
                     _link(nb, int(nd) % 3, bucket, head, nxt, prv)
         level += 1
     return settled
+
+
+@njit(**_JIT)
+def choose_uniform_landmarks(distances, start, goal, count, missing):
+    """(the goal's row as int64, the ``count`` landmarks with the largest bound |d(L, goal) - d(L, start)|,
+    first index first among equals) of a uniform table; landmarks with a ``missing`` entry at either end
+    are never chosen."""
+    n = distances.shape[1]
+    goal_row = np.empty(n, dtype=np.int64)
+    bound = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        gd = np.int64(distances[goal, j])
+        sd = np.int64(distances[start, j])
+        goal_row[j] = gd
+        bound[j] = abs(gd - sd) if gd != missing and sd != missing else -1
+    active = np.empty(min(count, n), dtype=np.int64)
+    chosen = 0
+    while chosen < active.shape[0]:
+        best = -1
+        for j in range(n):
+            if bound[j] >= 0 and (best < 0 or bound[j] > bound[best]):
+                best = j
+        if best < 0:
+            break
+        active[chosen] = best
+        bound[best] = -1
+        chosen += 1
+    return goal_row, active[:chosen]

@@ -170,12 +170,7 @@ class UniformLandmarkTable:
         """(goal row as int64, the active landmarks' indices) for :func:`planner._kernels.jps_run`: the
         ``active`` landmarks whose bound at the start is largest, skipping those without a distance to the
         goal (another region, or out of range)."""
-        goal_row = self.distances[goal].astype(np.int64)
-        start_row = self.distances[start].astype(np.int64)
-        usable = (goal_row != NO_DISTANCE) & (start_row != NO_DISTANCE)
-        bound = np.where(usable, np.abs(goal_row - start_row), -1)
-        order = np.argsort(-bound, kind="stable")[:active]
-        return goal_row, np.ascontiguousarray(order[usable[order]], dtype=np.int64)
+        return lk.choose_uniform_landmarks(self.distances, start, goal, active, NO_DISTANCE)  # 1 us, not 30 in numpy
 
 
 def uniform_landmark_count(passable_shape: tuple[int, int]) -> int:

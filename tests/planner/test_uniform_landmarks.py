@@ -169,3 +169,19 @@ def test_bucket_dijkstra_equals_the_heap_one(case):
     assert settled == int(np.isfinite(bucket_dist).sum())
     finite = np.isfinite(heap_dist)
     assert np.allclose(heap_dist[finite], bucket_dist[finite], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_longer_searches_on_larger_clutter_stay_shortest(seed):
+    """60x90 clutter, 20 queries each: long enough searches for the table's bound to re-open jump points."""
+    rng = np.random.default_rng(100 + seed)
+    free = rng.random((60, 90)) >= rng.choice([0.1, 0.2, 0.3])
+    prepared = _with_table(free, int(rng.integers(2, 20)))
+    cells = np.argwhere(free)
+    for _ in range(20):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        s, g = (int(sx), int(sy)), (int(gx), int(gy))
+        expected = dijkstra_length(free, s, g)
+        if expected is None:
+            continue
+        assert planner.path_length(planner.astar(prepared, s, g).path) == pytest.approx(expected, abs=1e-9), (s, g)
