@@ -301,16 +301,25 @@ def _verdict(name, median_ratio, p95_ratio, optimal):
 
 
 def _tiled_build(data, names):
-    """The uniform landmark build on a 1024x1024 clutter map (random512 tiled 2x2), against issue 15's bound."""
+    """The whole background job on a 1024x1024 clutter map (random512 tiled 2x2), in the order the service's
+    preprocessor runs it (service/preprocess.py: the JPS+ table, then the subgoal graph, then the uniform
+    landmark table, each kept only if it pays), against issue 15's bound."""
     if "random512-20-0" not in names:
         return ""
     free = np.tile(planner.load_map(data / "random512-20-0.map").free, (2, 2))
     prepared = planner.load_map(free).prepare()
     prepared.components()
-    seconds = prepared.build_uniform_landmarks()
+    t = time.perf_counter()
+    table_s = prepared.build_jump_table(keep="if_worth")
+    graph_s = prepared.build_subgoal_graph(keep="if_worth")
+    marks_s = prepared.build_uniform_landmarks(keep="if_worth")
+    job_s = time.perf_counter() - t
     table = prepared.landmark_table
-    return (f"A 1024x1024 clutter map (random512 tiled 2x2): {table.nodes.size} landmarks built in "
-            f"{seconds:.2f} s, {table.nbytes / 2**20:.1f} MB (issue 15: at most 5 s and 64 MB).")
+    return (f"A 1024x1024 clutter map (random512 tiled 2x2), the background job as the service runs it: "
+            f"JPS+ table {prepared.jump_table_state} in {table_s:.2f} s, subgoal graph "
+            f"{prepared.subgoal_graph_state} in {graph_s:.2f} s, landmark table {prepared.landmark_table_state} "
+            f"({table.nodes.size} landmarks, {table.nbytes / 2**20:.1f} MB) in {marks_s:.2f} s with its probe: "
+            f"{job_s:.2f} s in all (issue 15: at most 5 s and 64 MB).")
 
 
 def _mean_pct(values):

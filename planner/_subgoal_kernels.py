@@ -443,13 +443,15 @@ def _remove_edge(nbr, wt, mid, deg, u, x):
 
 
 @njit(**_JIT)
-def contract(offsets, adj_idx, weights, max_edges, max_work):
+def contract(offsets, adj_idx, weights, max_edges, max_work, max_core):
     """Contract the graph (CSR over subgoal indices, float64 weights). Returns the upward edges as
     (from, to, weight, middle node or -1) arrays, each node's rank (its place in the order), the size of the
     core and True, or empty arrays and False past ``max_edges``. Once the work (witness nodes settled, pairs
     checked) passes ``max_work`` the nodes left become the *core*: uncontracted, each keeping its edges to the
     others, which a query then searches like a plain graph (both ways) after climbing to it; exact, just
-    slower where the core is large."""
+    slower where the core is large. When the budget cannot leave a core of at most ``max_core`` nodes (the
+    order alone takes over half of it, or the work left cannot contract enough nodes at the pace so far) it
+    stops there and returns empty edge arrays with that core, which the caller declines."""
     n = offsets.shape[0] - 1
     cap = 8
     for i in range(n):
@@ -478,7 +480,14 @@ def contract(offsets, adj_idx, weights, max_edges, max_work):
     qv = np.empty(n + 1, dtype=np.int32)
     qs = 0
     work = 0
+    up_from0 = np.empty(0, dtype=np.int32)
     for v in range(n):
+        # Contracting a node costs at least what choosing its place did (its neighbours only get denser), so
+        # when choosing the order alone takes over half the budget, the contraction stops with most nodes
+        # left: the core would be too large (random clutter), and the rest of the budget is not spent on it.
+        if work > max_work // 2 + max_work // 20 and max_core < n:
+            return up_from0[:0], up_from0[:0], np.empty(0, dtype=np.float64), up_from0[:0], \
+                np.zeros(n, dtype=np.int32), n, True
         if work > max_work:  # no time left for an order: the rest goes to the core below
             qs = _heap_push2(qk, qv, qs, 0.0, v)
             continue
@@ -493,7 +502,12 @@ def contract(offsets, adj_idx, weights, max_edges, max_work):
     rank = np.empty(n, dtype=np.int32)
     order = 0
     ups = 0
+    ordered = work  # the work of choosing the order: the pace below is the contraction's own
     while qs > 0:
+        # The same while contracting: the work per node only grows, so if the work left cannot contract the
+        # nodes above max_core even at the pace so far, the core will be too large.
+        if work - ordered > max_work // 8 and (qs - max_core) * (work - ordered) > (max_work - work) * order:
+            return up_from[:0], up_to[:0], up_w[:0], up_mid[:0], rank, qs, True
         if work > max_work:  # the rest is the core: every remaining edge is kept, from both ends
             core = qs
             total = ups

@@ -126,7 +126,8 @@ def build_subgoal_graph(passable: np.ndarray, max_bytes: int = MAX_GRAPH_BYTES, 
         weights = np.maximum(dx, dy) + (np.sqrt(2.0) - 1.0) * np.minimum(dx, dy)
         spent = sub_id.nbytes + 2 * cells.nbytes + 4 * adj.nbytes
         up_from, up_to, up_w, up_mid, rank, core, fits = sk.contract(offsets, to, weights,
-                                                                     max(0, (max_bytes - spent) // 20), max_work)
+                                                                     max(0, (max_bytes - spent) // 20), max_work,
+                                                                     int(max_core_share * cells.size))
         if not fits or core > max_core_share * cells.size:
             return None  # too large, or mostly uncontracted: queries would search most of the graph
         order = np.argsort(up_from, kind="stable")

@@ -106,6 +106,17 @@ def test_a_small_work_bound_leaves_a_core_and_stays_exact():
         assert planner.path_length(r.path) == pytest.approx(dijkstra_length(free, s, g), abs=1e-9)
 
 
+def test_clutter_is_declined_early_only_where_the_full_build_leaves_a_large_core():
+    """On random clutter the contraction stops as soon as its budget cannot leave a small core (the order alone
+    takes over half of it); run to the end of the budget (any core allowed), the same build leaves most of
+    the subgoals uncontracted, so declining early loses no graph that would have been kept."""
+    free = np.random.default_rng(7).random((300, 300)) >= 0.2
+    passable = planner.load_map(free).prepare().passable
+    assert subgoals.build_subgoal_graph(passable) is None
+    full = subgoals.build_subgoal_graph(passable, max_core_share=1.0)
+    assert full is not None and full.core > subgoals.MAX_CORE_SHARE * full.subgoals
+
+
 def test_counted_in_bytes_built_once_and_bounded():
     free = _maze(61, 0)
     grid = planner.load_map(free)
