@@ -79,8 +79,16 @@ def _state(pid: int) -> str:
     return stat[stat.rindex(")") + 2:].split()[0]
 
 
-def _plans(lb: local.Nginx) -> list[local.LogEntry]:
-    return [e for e in local.read_access_log(lb.access_log) if e.uri == "/v1/plan"]
+def _plans(lb: local.Nginx, answered_at_least: int = 0) -> list[local.LogEntry]:
+    """The plan requests of nginx's access log. nginx writes a request's line after sending its response, so
+    the last lines of a run may land just after wrk has counted their answers: wait (a few seconds at most)
+    until at least ``answered_at_least`` answered requests are logged."""
+    deadline = time.monotonic() + 5.0
+    while True:
+        plans = [e for e in local.read_access_log(lb.access_log) if e.uri == "/v1/plan"]
+        if sum(e.status != CLIENT_CLOSED for e in plans) >= answered_at_least or time.monotonic() > deadline:
+            return plans
+        time.sleep(0.05)
 
 
 def test_render_for_local_ports(tmp_path: Path) -> None:
@@ -103,7 +111,7 @@ def test_render_for_local_ports(tmp_path: Path) -> None:
 def test_both_replicas_serve_through_nginx(stack: Stack) -> None:
     result = _wrk.run_wrk(stack.lb.url, stack.script, connections=CONNECTIONS, duration_s=2)
     assert result.requests > 20 and result.non_2xx == 0 and result.socket_errors == 0, result
-    plans = _plans(stack.lb)
+    plans = _plans(stack.lb, answered_at_least=result.requests)
     answered = [e for e in plans if e.status != CLIENT_CLOSED]
     assert all(e.status == 200 for e in answered), {e.status for e in answered}
     assert len(answered) >= result.requests and len(plans) - len(answered) <= CONNECTIONS
