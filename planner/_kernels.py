@@ -454,6 +454,67 @@ def los_cells(passable, x0, y0, x1, y1):
 
 
 @njit(**_JIT)
+def first_blocked(passable, x0, y0, x1, y1):
+    """:func:`los_cells`'s walk, saying where it stopped: -1 when in sight, else the flat index (padded) of
+    the first blocked cell it met. (The same walk, kept apart: the plain one is faster where only the
+    answer is needed.)"""
+    w = passable.shape[1]
+    dx = abs(x1 - x0)
+    dy = abs(y1 - y0)
+    sx = 1 if x1 > x0 else -1
+    sy = 1 if y1 > y0 else -1
+    x = x0
+    y = y0
+    if passable[y, x] == 0:
+        return y * w + x
+    ix = 0
+    iy = 0
+    while ix < dx or iy < dy:
+        lhs = (2 * ix + 1) * dy
+        rhs = (2 * iy + 1) * dx
+        if lhs == rhs:
+            if passable[y, x + sx] == 0:
+                return y * w + x + sx
+            if passable[y + sy, x] == 0:
+                return (y + sy) * w + x
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif lhs < rhs:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        if passable[y, x] == 0:
+            return y * w + x
+    return -1
+
+
+@njit(**_JIT)
+def meets_cell(x0, y0, x1, y1, cx, cy):
+    """Whether the segment between the centres of cells (x0, y0) and (x1, y1) meets the closed square of
+    cell (cx, cy), exactly (integers, doubled so the square's sides are odd integers): their bounding boxes
+    overlap and the segment's line does not pass strictly to one side of all four corners. For a blocked
+    cell that is exactly :func:`los_cells`'s rule, so it may answer for it."""
+    if 2 * max(x0, x1) < 2 * cx - 1 or 2 * min(x0, x1) > 2 * cx + 1:
+        return False
+    if 2 * max(y0, y1) < 2 * cy - 1 or 2 * min(y0, y1) > 2 * cy + 1:
+        return False
+    ex = x1 - x0
+    ey = y1 - y0
+    above = False
+    below = False
+    for qx in (2 * cx - 1, 2 * cx + 1):
+        for qy in (2 * cy - 1, 2 * cy + 1):
+            c = ex * (qy - 2 * y0) - ey * (qx - 2 * x0)
+            above = above or c >= 0
+            below = below or c <= 0
+    return above and below
+
+
+@njit(**_JIT)
 def segment_clear(passable, ax, ay, bx, by):
     """Whether the segment between two real points (padded coordinates) stays in passable cells.
 
@@ -525,12 +586,15 @@ def key_node_indices(passable, path, optimal):
     If ``optimal`` (the path is a shortest path), a candidate j is skipped without walking the segment when
     the path from i to j is longer than |dx| + |dy|: cells in sight of each other are joined by a
     4-connected run of free cells along the segment, so the shortest path between them is at most that long.
+    A candidate whose segment meets the blocked cell that stopped the previous candidate's walk is out of
+    sight without a walk (:func:`meets_cell`); the result is the same, the farthest cell in sight.
     """
     n = path.shape[0]
     along = np.empty(n, dtype=np.float64)
     along[0] = 0.0
     for i in range(1, n):
         along[i] = along[i - 1] + (SQRT2 if path[i, 0] != path[i - 1, 0] and path[i, 1] != path[i - 1, 1] else 1.0)
+    w = passable.shape[1]
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
     k = 1
@@ -540,6 +604,7 @@ def key_node_indices(passable, path, optimal):
         y0 = path[i, 1]
         nxt = i + 1  # the next path cell is always visible: grid moves are valid segments
         j = n - 1
+        blocker = -1  # the blocked cell the last failed sight from i met (padded flat index)
         while j > i + 1:
             if optimal:
                 excess = along[j] - along[i] - (abs(path[j, 0] - x0) + abs(path[j, 1] - y0)) - 1e-9
@@ -548,7 +613,15 @@ def key_node_indices(passable, path, optimal):
                     # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen
                     j -= max(1, int(math.ceil(excess / (2.0 + SQRT2) * (1.0 - 1e-12))))
                     continue
-            if los_cells(passable, x0 + 1, y0 + 1, path[j, 0] + 1, path[j, 1] + 1):
+            x1 = path[j, 0] + 1
+            y1 = path[j, 1] + 1
+            # the next candidates' segments sweep slowly past the cell that blocked the last one (the nearest
+            # blocked cell to i on it): where it still blocks, no walk is needed
+            if blocker >= 0 and meets_cell(x0 + 1, y0 + 1, x1, y1, blocker % w, blocker // w):
+                j -= 1
+                continue
+            blocker = first_blocked(passable, x0 + 1, y0 + 1, x1, y1)
+            if blocker < 0:
                 nxt = j
                 break
             j -= 1

@@ -40,6 +40,27 @@ def test_los_matches_exact_reference(case):
     assert bool(k.segment_clear(passable, a[0] + 1.0, a[1] + 1.0, b[0] + 1.0, b[1] + 1.0)) == want
 
 
+@settings(max_examples=200, deadline=None)
+@given(grids_with_endpoints(max_side=9))
+def test_the_blocked_cell_a_walk_meets_and_the_exact_square_test(case):
+    # first_blocked is los_cells saying where it stopped (a blocked cell the segment meets), and meets_cell is
+    # the exact closed-square test the greedy key nodes trust in place of a walk: both against the rationals
+    free, a, b = case
+    passable = planner.load_map(free).prepare().passable
+    ax, ay, bx, by = a[0] + 1, a[1] + 1, b[0] + 1, b[1] + 1
+    met = k.first_blocked(passable, ax, ay, bx, by)
+    assert (met < 0) == naive_los(free, a, b) == k.los_cells(passable, ax, ay, bx, by)
+    w = passable.shape[1]
+    if met >= 0:
+        assert passable.flat[met] == 0 and k.meets_cell(ax, ay, bx, by, met % w, met // w)
+    for cy in range(passable.shape[0]):
+        for cx in range(w):
+            one = np.ones((passable.shape[0] - 2, w - 2), dtype=bool)  # only cell (cx, cy) blocked
+            if 0 < cx < w - 1 and 0 < cy < passable.shape[0] - 1:
+                one[cy - 1, cx - 1] = False
+                assert k.meets_cell(ax, ay, bx, by, cx, cy) == (not naive_los(one, a, b)), (cx, cy)
+
+
 @settings(max_examples=150, deadline=None)
 @given(grids_with_endpoints())
 def test_key_nodes_properties(case):
