@@ -869,7 +869,8 @@ def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw
     """The metrics of a plan's answer in one call (the kernels :mod:`planner.metrics` and
     :mod:`planner.poses` call one by one, on the same arrays, so every value is theirs to the bit): ``points``
     (N >= 1, map frame) -> (cost integral, cost length, largest cost, sharpest turn, worst turn per window,
-    key path length, path length, clearance, tangent yaws, whether any segment has a length)."""
+    key path length, path length, clearance, tangent yaws, whether any segment has a length). The segments'
+    lengths and headings are taken once for the length, the turns and the tangents."""
     n = points.shape[0]
     padded = np.empty((n, 2), dtype=np.float64)
     clipped = np.empty((n, 2), dtype=np.float64)
@@ -879,9 +880,13 @@ def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw
         clipped[i, 0] = min(max(points[i, 0], 0.0), width - 1.0) + 1.0
         clipped[i, 1] = min(max(points[i, 1], 0.0), height - 1.0) + 1.0
     integral, cost_length, worst = polyline_cost(costs, padded)
-    sharpest, turn = turn_stats(points, window)
-    yaws, moving = tangent_yaws(points, origin_yaw)
-    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), polyline_length(points),
+    seg, heading = segment_headings(points)
+    sharpest, turn = _turns(seg, heading, window)
+    yaws, moving = _tangents(seg, heading, n, origin_yaw)
+    length = 0.0
+    for i in range(n - 1):  # polyline_length's sum, in its order
+        length += seg[i]
+    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), length,
             polyline_clearance(field, clipped), yaws, moving)
 
 
@@ -894,31 +899,48 @@ def polyline_length(points):
 
 
 @njit(**_JIT)
+def segment_headings(points):
+    """(length, heading) of each segment of a polyline: ``hypot`` and ``atan2`` of its step."""
+    n = max(points.shape[0] - 1, 0)
+    seg = np.empty(n, dtype=np.float64)
+    heading = np.empty(n, dtype=np.float64)
+    for i in range(n):
+        dx = points[i + 1, 0] - points[i, 0]
+        dy = points[i + 1, 1] - points[i, 1]
+        seg[i] = math.hypot(dx, dy)
+        heading[i] = math.atan2(dy, dx)
+    return seg, heading
+
+
+@njit(**_JIT)
 def turn_stats(points, window):
     """(sharpest heading change at a vertex, largest total heading change over any arc [s, s + window))
     in radians; repeated points are skipped (they have no heading)."""
-    n = points.shape[0]
+    seg, heading = segment_headings(points)
+    return _turns(seg, heading, window)
+
+
+@njit(**_JIT)
+def _turns(seg, heading, window):
+    """:func:`turn_stats` from :func:`segment_headings`."""
+    n = seg.shape[0]
     turns = np.empty(n, dtype=np.float64)
     at = np.empty(n, dtype=np.float64)
     m = 0
     s = 0.0
     prev = 0.0
     have_prev = False
-    for i in range(n - 1):
-        dx = points[i + 1, 0] - points[i, 0]
-        dy = points[i + 1, 1] - points[i, 1]
-        seg = math.hypot(dx, dy)
-        if seg <= 1e-9:
+    for i in range(n):
+        if seg[i] <= 1e-9:
             continue
-        heading = math.atan2(dy, dx)
         if have_prev:
-            d = abs((heading - prev + math.pi) % (2 * math.pi) - math.pi)
+            d = abs((heading[i] - prev + math.pi) % (2 * math.pi) - math.pi)
             turns[m] = d
             at[m] = s
             m += 1
-        prev = heading
+        prev = heading[i]
         have_prev = True
-        s += seg
+        s += seg[i]
     sharpest = 0.0
     worst = 0.0
     acc = 0.0
@@ -938,15 +960,19 @@ def tangent_yaws(points, origin_yaw):
     """World yaw of each point's tangent (the first non-zero segment at or after it; the last point and
     trailing repeats take the last one) for :func:`planner.poses.path_headings`, wrapped to (-pi, pi].
     Returns (yaws, whether any segment has a length)."""
-    n = points.shape[0]
+    seg, heading = segment_headings(points)
+    return _tangents(seg, heading, points.shape[0], origin_yaw)
+
+
+@njit(**_JIT)
+def _tangents(seg, heading, n, origin_yaw):
+    """:func:`tangent_yaws` of ``n`` points from their :func:`segment_headings`."""
     out = np.zeros(n, dtype=np.float64)
     cur = 0.0
     found = False
     for i in range(n - 2, -1, -1):
-        dx = points[i + 1, 0] - points[i, 0]
-        dy = points[i + 1, 1] - points[i, 1]
-        if math.hypot(dx, dy) > 0.0:
-            a = (origin_yaw - math.atan2(dy, dx) + math.pi) % (2.0 * math.pi) - math.pi
+        if seg[i] > 0.0:
+            a = (origin_yaw - heading[i] + math.pi) % (2.0 * math.pi) - math.pi
             cur = math.pi if a == -math.pi else a
             if not found:
                 found = True
