@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernels import segment_clear
+from ._kernels import key_node_indices, segment_clear
 
 _JIT = dict(cache=True, nogil=True)
 
@@ -119,23 +119,45 @@ def taut_between(passable, ax, ay, vx, vy, bx, by, offset, chain, qx, qy, ox, oy
     qx[0], qy[0], ox[0], oy[0] = ax, ay, math.nan, math.nan  # ox, oy: where each hull point goes (a, b: NaN)
     qx[1], qy[1], ox[1], oy[1] = bx, by, math.nan, math.nan
     n = 2
+    # each edge's x on a row's corner line, x = px + (cy - py) * slope: rounding moves a row's range by far less
+    # than a cell, which the range's half-cell slack covers, and every corner in it is tested exactly below
+    s_av = (vx - ax) / (vy - ay) if vy != ay else 0.0
+    s_vb = (bx - vx) / (by - vy) if by != vy else 0.0
+    s_ba = (ax - bx) / (ay - by) if ay != by else 0.0
     for y in range(y0, y1 + 1):
         # only the corners of this row between the triangle's edges (thin triangles are the common case)
         cy = y + 0.5
         lo = 1e300
         hi = -1e300
-        for e in range(3):
-            px, py, qx_, qy_ = (ax, ay, vx, vy) if e == 0 else ((vx, vy, bx, by) if e == 1 else (bx, by, ax, ay))
-            if (py - cy) * (qy_ - cy) <= 0.0 and py != qy_:
-                xc = px + (cy - py) * (qx_ - px) / (qy_ - py)
-                lo = min(lo, xc)
-                hi = max(hi, xc)
+        if (ay - cy) * (vy - cy) <= 0.0 and ay != vy:
+            xc = ax + (cy - ay) * s_av
+            lo = min(lo, xc)
+            hi = max(hi, xc)
+        if (vy - cy) * (by - cy) <= 0.0 and vy != by:
+            xc = vx + (cy - vy) * s_vb
+            lo = min(lo, xc)
+            hi = max(hi, xc)
+        if (by - cy) * (ay - cy) <= 0.0 and by != ay:
+            xc = bx + (cy - by) * s_ba
+            lo = min(lo, xc)
+            hi = max(hi, xc)
         if lo > hi:
             continue
-        for x in range(max(x0, int(math.floor(lo - 0.5))), min(x1, int(math.ceil(hi - 0.5))) + 1):
-            sx, sy = _wrap_direction(passable, x, y)
-            if sx == 0.0:
+        xa = max(x0, int(math.floor(lo - 0.5)))
+        # _wrap_direction along the row, each column's two cells read once (the left pair is the last right pair)
+        ul = passable[y, xa] == 0
+        ll = passable[y + 1, xa] == 0
+        for x in range(xa, min(x1, int(math.ceil(hi - 0.5))) + 1):
+            ur = passable[y, x + 1] == 0
+            lr = passable[y + 1, x + 1] == 0
+            single = ul + ur + ll + lr == 1
+            lower_left = ll
+            ul = ur
+            ll = lr
+            if not single:
                 continue
+            sx = -1.0 if (ur or lr) else 1.0
+            sy = -1.0 if (lower_left or lr) else 1.0
             cx = x + 0.5
             cy = y + 0.5
             # inside the triangle, strictly off a-v and v-b (a corner on them would block them); exact
@@ -287,6 +309,28 @@ def taut_path(passable, points, passes, offset, margin):
         if not changed:
             break
     return cur
+
+
+@njit(**_JIT)
+def taut_key_nodes(passable, path, optimal, passes, offset, margin):
+    """``key_nodes(method="taut")`` in one call: the greedy key cells of a grid path (unpadded int cells,
+    :func:`planner._kernels.key_node_indices`) pulled taut (:func:`taut_path`); unpadded float points, the
+    ends exactly the path's."""
+    keep = key_node_indices(passable, path, optimal)
+    greedy = np.empty((keep.shape[0], 2), dtype=np.float64)
+    for i in range(keep.shape[0]):
+        greedy[i, 0] = path[keep[i], 0] + 1.0
+        greedy[i, 1] = path[keep[i], 1] + 1.0
+    points = taut_path(passable, greedy, passes, offset, margin)
+    m = points.shape[0]
+    for i in range(m):
+        points[i, 0] -= 1.0
+        points[i, 1] -= 1.0
+    points[0, 0] = path[0, 0]  # exactly the ends (they never move)
+    points[0, 1] = path[0, 1]
+    points[m - 1, 0] = path[path.shape[0] - 1, 0]
+    points[m - 1, 1] = path[path.shape[0] - 1, 1]
+    return points
 
 
 @njit(**_JIT)

@@ -56,20 +56,12 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
         keep = k.refine_key_indices(prepared.passable, path, keep, _REFINE_PASSES, _REFINE_TRIES)
     elif method == "greedy":
         keep = k.key_node_indices(prepared.passable, path, optimal)
-    elif method == "taut":
-        return _taut_points(prepared, path, path[k.key_node_indices(prepared.passable, path, optimal)])
+    elif method == "taut":  # the greedy key cells pulled taut, in one compiled call
+        return _taut.taut_key_nodes(prepared.passable, path, optimal, _TAUT_PASSES, _taut.CORNER_OFFSET,
+                                    _taut.MARGIN)
     else:
         raise ValueError(f"method must be 'greedy', 'refined' or 'taut', got {method!r}")
     return path[keep]
-
-
-def _taut_points(prepared: PreparedMap, path: np.ndarray, greedy: np.ndarray) -> np.ndarray:
-    """The ``greedy`` key cells pulled taut (:func:`planner._taut.taut_path`): float64 points, unpadded."""
-    points = _taut.taut_path(prepared.passable, prepared.to_padded(greedy.astype(np.float64)), _TAUT_PASSES,
-                             _taut.CORNER_OFFSET, _taut.MARGIN)
-    points = prepared.from_padded(points)
-    points[0], points[-1] = path[0], path[-1]  # exactly the ends (they never move)
-    return points
 
 
 def line_of_sight(map_: Grid | PreparedMap, a: tuple[float, float], b: tuple[float, float], *,
