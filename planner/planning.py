@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -142,9 +143,17 @@ def _merge(options: PlanOptions | None, overrides: dict[str, Any]) -> PlanOption
 
 def _cost_params(grid: Grid, opts: PlanOptions) -> CostParams:
     res = grid.metres_per_cell() if opts.frame == "world" else None
-    return CostParams.make(robot_radius=opts.robot_radius, inflation_radius=opts.inflation_radius,
-                           cost_scaling_factor=opts.cost_scaling_factor, allow_unknown=opts.allow_unknown,
-                           resolution=res)
+    return _pixel_params(opts.robot_radius, opts.inflation_radius, opts.cost_scaling_factor, opts.allow_unknown, res)
+
+
+@functools.lru_cache(maxsize=64, typed=True)
+def _pixel_params(robot_radius: float, inflation_radius: float, cost_scaling_factor: float | None,
+                  allow_unknown: bool, resolution: float | None) -> CostParams:
+    """CostParams.make, once per set of values (validated options: hashable; a plan repeats them; errors are
+    not cached, so bad values raise every time)."""
+    return CostParams.make(robot_radius=robot_radius, inflation_radius=inflation_radius,
+                           cost_scaling_factor=cost_scaling_factor, allow_unknown=allow_unknown,
+                           resolution=resolution)
 
 
 def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], opts: PlanOptions, t0: float,
@@ -207,7 +216,7 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     timings = {"field": 0.0 if cached else (t1 - t0) * ms, "astar": (t2 - t_search) * ms,
                "keynodes": (t3 - t2) * ms, "smoothing": (t4 - t3) * ms, "metrics": (t5 - t4) * ms,
                "total": (t5 - t0) * ms, "preprocess": preprocess_ms}
-    return PlanResult(
+    return _plan_result(
         map_id=grid.map_id, start=s, goal=g, grid_path=search.path, key_nodes=keys, waypoints=waypoints,
         grid_path_length=grid_length, key_path_length=key_length,
         path_length=final_length, expansions=search.expansions, apf_fallbacks=fallbacks,
@@ -217,6 +226,21 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
         path_cost=cost, mean_cost=mean_cost, max_cost=max_cost, grid_path_cost=search.cost,
         search_used=search.method,
         headings=headings, **_in_metres(grid, grid_length, key_length, final_length, keys, waypoints))
+
+
+#: PlanResult's fields in order, with their defaults (timings, the one default_factory, is always given)
+_RESULT_FIELDS = {f.name: f.default for f in fields(PlanResult)}
+
+
+def _plan_result(**values: Any) -> PlanResult:
+    """``PlanResult(**values)`` without the frozen dataclass's ``__init__``, which sets each of its ~36 fields
+    through ``object.__setattr__`` (about 5 us a plan); the same object, fields in the same order
+    (test_plan.py::test_plan_result_is_the_dataclass_s_own checks it)."""
+    result = object.__new__(PlanResult)
+    state = _RESULT_FIELDS.copy()
+    state.update(values)
+    result.__dict__.update(state)
+    return result
 
 
 def _in_metres(grid: Grid, grid_length: float, key_length: float, final_length: float, keys: np.ndarray,

@@ -29,9 +29,14 @@ import numpy as np
 from .errors import InvalidArgumentError
 
 
+_PAIRS = (tuple, list)
+
+
 def split_pose(pose: Any, name: str) -> tuple[Any, float | None]:
     """``(point, yaw)`` of a pose ``[x, y]`` or ``[x, y, yaw]`` (the point is checked where it is used; the
     yaw here: a finite number of radians, else InvalidArgumentError naming ``name``)."""
+    if type(pose) in _PAIRS and len(pose) == 2:  # the common case, without the ABC check below
+        return pose, None
     if isinstance(pose, (str, bytes)) or not isinstance(pose, (Sequence, np.ndarray)):
         return pose, None
     if len(pose) != 3:

@@ -38,6 +38,30 @@ def test_plan_result_fields():
     assert r.max_turn_per_px < planner.max_turn_per_px(r.key_nodes)
 
 
+@pytest.mark.parametrize("world", [False, True])
+def test_plan_result_is_the_dataclass_s_own(world):
+    """A plan builds its PlanResult without the frozen dataclass's __init__ (planning._plan_result): it must
+    be the object PlanResult(**fields) is, every field the same, in the same order, and still frozen."""
+    import dataclasses
+    import pickle
+
+    free = rooms().free
+    g = planner.Grid.from_free(free, resolution=0.05, origin=(1.0, 2.0, 0.3)) if world else planner.load_map(free)
+    r = planner.plan(g, (5, 5, 0.5), (70, 55, 1.0))
+    want = planner.PlanResult(**{f.name: getattr(r, f.name) for f in dataclasses.fields(planner.PlanResult)})
+    assert list(vars(r)) == list(vars(want)) == [f.name for f in dataclasses.fields(planner.PlanResult)]
+    for name, value in vars(want).items():
+        mine = getattr(r, name)
+        assert type(mine) is type(value), name
+        assert np.array_equal(mine, value) if isinstance(value, np.ndarray) else mine == value, name
+    assert (r.waypoints_world is not None) == world and (r.headings is not None)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.path_length = 0.0  # type: ignore[misc]
+    again = pickle.loads(pickle.dumps(r))
+    assert list(vars(again)) == list(vars(r)) and again.path_length == r.path_length
+    assert dataclasses.replace(r, apf_fallbacks=7).apf_fallbacks == 7
+
+
 def test_field_cached_on_grid():
     g = rooms()
     first = planner.plan(g, (5, 5), (70, 55))
