@@ -234,14 +234,105 @@ def taut_between(passable, ax, ay, vx, vy, bx, by, offset, chain, qx, qy, ox, oy
     return k
 
 
+#: how near a segment the corners :func:`stays_wrapped` looks at are (px): past the slivers' width, 2 * sqrt(2) *
+#: CORNER_OFFSET (0.011), with room for rounding
+_SLIVER_REACH = 1.0 / 32.0
+
+
 @njit(**_JIT)
-def taut_path(passable, points, passes, offset, margin):
+def stays_wrapped(passable, ax, ay, vx, vy, bx, by, offset):
+    """True when :func:`taut_between` (a, v, b) would leave v where it is, shown without its triangle scan.
+
+    That is so when v is the wrap point of a convex corner c (``v = c + offset * (sx, sy)``) that is one of the
+    corners it collects (strictly inside the triangle, off the base) and every other point it collects lies
+    in the closed triangle (a, c, b): c is then a vertex of their hull, so v is in the chain it returns, which
+    is then no shorter than a-v-b (through v) and is rejected. The triangle (a, v, b) outside (a, c, b) is two
+    slivers within |v - c| (0.0055 px) of a-v and v-b, so only the lattice corners next to those two segments
+    need a look (:func:`_near_corners_inside`). False means "not shown" (the caller runs taut_between); exact
+    arithmetic throughout, as in taut_between (corners are halves, points multiples of ``offset``)."""
+    x = int(math.floor(vx))
+    y = int(math.floor(vy))
+    h = passable.shape[0]
+    w = passable.shape[1]
+    if x < 0 or y < 0 or x > w - 2 or y > h - 2:
+        return False
+    sx, sy = _wrap_direction(passable, x, y)
+    cx = x + 0.5
+    cy = y + 0.5
+    if sx == 0.0 or vx != cx + sx * offset or vy != cy + sy * offset:
+        return False
+    turn = _cross(ax, ay, vx, vy, bx, by)
+    if turn == 0.0:
+        return False
+    sgn = 1.0 if turn > 0 else -1.0
+    if sgn * _cross(ax, ay, vx, vy, cx, cy) <= 0.0 or sgn * _cross(vx, vy, bx, by, cx, cy) <= 0.0 or \
+            sgn * _cross(bx, by, ax, ay, cx, cy) <= 0.0:
+        return False
+    return _near_corners_inside(passable, ax, ay, vx, vy, ax, ay, vx, vy, bx, by, cx, cy, sgn, offset) and \
+        _near_corners_inside(passable, vx, vy, bx, by, ax, ay, vx, vy, bx, by, cx, cy, sgn, offset)
+
+
+@njit(**_JIT)
+def _near_corners_inside(passable, px, py, qx, qy, ax, ay, vx, vy, bx, by, cx, cy, sgn, offset):
+    """Whether every point :func:`taut_between` (a, v, b) collects from the lattice corners within
+    _SLIVER_REACH of segment p-q lies in the closed triangle (a, c, b) (c itself excepted). Walks the corner
+    lines across the segment's longer axis: on each, only the corner nearest the segment can be that near."""
+    h = passable.shape[0]
+    w = passable.shape[1]
+    dx = qx - px
+    dy = qy - py
+    if dx == 0.0 and dy == 0.0:
+        return False
+    along_x = abs(dx) >= abs(dy)
+    slope = dy / dx if along_x else dx / dy
+    lo = min(px, qx) if along_x else min(py, qy)
+    hi = max(px, qx) if along_x else max(py, qy)
+    start = px if along_x else py
+    base = py if along_x else px
+    reach = _SLIVER_REACH * 1.5  # along the shorter axis: a distance times at most sqrt(2)
+    for i in range(int(math.floor(lo - _SLIVER_REACH - 0.5)), int(math.ceil(hi + _SLIVER_REACH - 0.5)) + 1):
+        major = i + 0.5
+        minor = base + (major - start) * slope
+        j = int(math.floor(minor))
+        if abs(minor - (j + 0.5)) > reach:
+            continue
+        x, y = (i, j) if along_x else (j, i)
+        if x < 0 or y < 0 or x > w - 2 or y > h - 2:
+            continue
+        sx, sy = _wrap_direction(passable, x, y)
+        if sx == 0.0:
+            continue
+        sx_ = x + 0.5
+        sy_ = y + 0.5
+        if sx_ == cx and sy_ == cy:
+            continue
+        # the point taut_between would collect for this corner, if any (its rules, in its order)
+        if sgn * _cross(ax, ay, vx, vy, sx_, sy_) <= 0.0 or sgn * _cross(vx, vy, bx, by, sx_, sy_) <= 0.0:
+            continue
+        b = sgn * _cross(bx, by, ax, ay, sx_, sy_)
+        if b < 0.0:
+            continue
+        if b == 0.0:
+            wx = sx_ + sx * offset
+            wy = sy_ + sy * offset
+            if sgn * _cross(bx, by, ax, ay, wx, wy) <= 0.0:
+                continue
+            sx_ = wx
+            sy_ = wy
+        if sgn * _cross(ax, ay, cx, cy, sx_, sy_) < 0.0 or sgn * _cross(cx, cy, bx, by, sx_, sy_) < 0.0:
+            return False
+    return True
+
+
+@njit(**_JIT)
+def taut_path(passable, points, passes, offset, margin, certify=True):
     """Pull a key-node polyline (padded points, ends fixed, every segment clear) taut: each interior node in
     turn is dropped where its neighbours see each other, or replaced by :func:`taut_between` of its
     neighbours when that is shorter and every new segment is clear with ``margin``. Repeated (a later pass
     looks again only at nodes next to a change), this converges to the shortest path that bends the way the
     input does, a hair off each corner; every change shortens the path, so the result is never longer than
-    the input. Returns the new points."""
+    the input. Returns the new points. ``certify``: skip :func:`taut_between` where :func:`stays_wrapped`
+    proves it would change nothing (the same result; False only for the tests that check it)."""
     cap = 1024  # corners a triangle's hull may hold; more, and the node stays as it is
     chain = np.empty((cap, 2), dtype=np.float64)
     qx = np.empty(cap + 2, dtype=np.float64)
@@ -276,7 +367,10 @@ def taut_path(passable, points, passes, offset, margin):
                 out_fresh[m - 1] = True
                 touch = True
                 continue
-            k = taut_between(passable, ax, ay, vx, vy, bx, by, offset, chain, qx, qy, ox, oy, hull)
+            if certify and stays_wrapped(passable, ax, ay, vx, vy, bx, by, offset):
+                k = 0  # taut_between would leave v where it is (see stays_wrapped)
+            else:
+                k = taut_between(passable, ax, ay, vx, vy, bx, by, offset, chain, qx, qy, ox, oy, hull)
             ok = k > 0 and m + k + (n - t) < out.shape[0]
             if ok:
                 length = math.hypot(chain[0, 0] - ax, chain[0, 1] - ay) + \

@@ -133,3 +133,42 @@ def test_taut_plan_is_clear_and_no_longer_than_the_grid_path():
         assert count_collisions(free, r.key_nodes) == 0 and count_collisions(free, r.waypoints) == 0
         assert r.key_path_length <= r.grid_path_length + 1e-9 and r.path_length <= r.grid_path_length + 1e-9
     assert planned >= 5
+
+
+def _taut_both_ways(free: np.ndarray, s, g) -> None:
+    """taut_path with and without the stays_wrapped shortcut: the same points, bit for bit."""
+    from planner import _kernels as k
+
+    grid = planner.load_map(free)
+    prepared = grid.prepare()
+    try:
+        path = planner.astar(prepared, s, g).path
+    except planner.NoPathError:
+        return
+    greedy = path[k.key_node_indices(prepared.passable, path, True)].astype(np.float64) + 1.0
+    fast = _taut.taut_path(prepared.passable, greedy, 8, _taut.CORNER_OFFSET, _taut.MARGIN, True)
+    slow = _taut.taut_path(prepared.passable, greedy, 8, _taut.CORNER_OFFSET, _taut.MARGIN, False)
+    np.testing.assert_array_equal(fast, slow)
+
+
+@settings(max_examples=300, deadline=None)
+@given(grids_with_endpoints(max_side=40))
+def test_the_wrapped_shortcut_changes_no_point(case):
+    # stays_wrapped skips taut_between where it proves the node stays: the result must be the same
+    free, s, g = case
+    _taut_both_ways(free, s, g)
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_the_wrapped_shortcut_on_aligned_pillars(seed):
+    # pillars on a lattice put many corners on one line: the slivers beside a wrapped corner are then
+    # where another corner may sit (the case stays_wrapped must see and leave to taut_between)
+    rng = np.random.default_rng(seed)
+    free = np.ones((60, 60), dtype=bool)
+    step = int(rng.integers(2, 6))
+    free[1::step, 1::step] = False
+    free[rng.random(free.shape) < 0.03] = False
+    cells = np.argwhere(free)
+    for _ in range(10):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        _taut_both_ways(free, (int(sx), int(sy)), (int(gx), int(gy)))
