@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,6 +18,11 @@ def _points(points: np.ndarray) -> np.ndarray:
 
 def path_length(points: np.ndarray) -> float:
     """Sum of the segment lengths (pixels)."""
+    if isinstance(points, np.ndarray) and points.dtype == np.int32 and points.ndim == 2 and points.shape[1] == 2 \
+            and points.flags.c_contiguous:
+        # a grid path as the search returns it: the kernel takes it as is (the same sums: its steps are exact
+        # in floats), without a float copy
+        return float(k.polyline_length(points))
     return float(k.polyline_length(_points(points)))
 
 
@@ -101,9 +106,9 @@ def _cost_summary(integral: float, length: float, worst: int, cost_travel_multip
     return float(cost), float(mean), float(max(worst, 0))
 
 
-@dataclass(frozen=True, slots=True)
-class AnswerMetrics:
-    """What a plan reports about its answer (see :class:`planner.PlanResult`), from :func:`answer_metrics`."""
+class AnswerMetrics(NamedTuple):
+    """What a plan reports about its answer (see :class:`planner.PlanResult`), from :func:`answer_metrics` (a
+    named tuple: built once a plan, and a frozen dataclass's ``__init__`` costs a microsecond more)."""
 
     path_cost: float
     mean_cost: float

@@ -28,7 +28,6 @@ import numpy as np
 
 from .errors import InvalidArgumentError
 
-
 _PAIRS = (tuple, list)
 
 

@@ -60,3 +60,20 @@ def test_answer_metrics_equal_the_metrics_one_by_one(seed):
         mine = headings_from_tangents(got.tangent_yaws.copy(), got.moving, start_yaw=0.5, goal_yaw=goal_yaw,
                                       use_final_approach_orientation=final)
         assert np.array_equal(mine, want)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_grid_path_s_length_is_its_float_copy_s(seed):
+    # path_length takes a search's int32 path without a float copy: the same value to the bit
+    rng = np.random.default_rng(seed)
+    free = rng.random((70, 90)) > 0.3
+    cells = np.argwhere(free)
+    grid = planner.load_map(free)
+    for _ in range(10):
+        (sy, sx), (gy, gx) = cells[rng.integers(len(cells), size=2)]
+        try:
+            path = planner.astar(grid, (int(sx), int(sy)), (int(gx), int(gy))).path
+        except planner.NoPathError:
+            continue
+        assert path.dtype == np.int32
+        assert path_length(path) == path_length(path.astype(np.float64)) == path_length(path.tolist())
