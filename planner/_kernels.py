@@ -578,6 +578,10 @@ def segment_clear(passable, ax, ay, bx, by):
     return True
 
 
+#: 1 / (2 + sqrt 2), a hair less (so a skip never reaches the first cell the bound lets through)
+_SKIP_PER_EXCESS = 1.0 / (2.0 + SQRT2) * (1.0 - 1e-12)
+
+
 @njit(**_JIT)
 def key_node_indices(passable, path, optimal):
     """Greedy reduction: from each key node keep the farthest later path node in line of sight.
@@ -610,8 +614,9 @@ def key_node_indices(passable, path, optimal):
                 excess = along[j] - along[i] - (abs(path[j, 0] - x0) + abs(path[j, 1] - y0)) - 1e-9
                 if excess > 0.0:
                     # d cells back, the path is at most sqrt 2 d shorter and |dx| + |dy| at most 2 d larger, so
-                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen
-                    j -= max(1, int(math.ceil(excess / (2.0 + SQRT2) * (1.0 - 1e-12))))
+                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen (a product and
+                    # a truncation, not a division and a ceil: maze paths take ~30 of these a key node)
+                    j -= int(excess * _SKIP_PER_EXCESS) + 1
                     continue
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
