@@ -39,7 +39,7 @@ def longest_query(name: str) -> tuple[list[int], list[int]]:
     return [int(r[4]), int(r[5])], [int(r[6]), int(r[7])]
 
 
-def serpentine(n: int = 1500, pitch: int = 4) -> np.ndarray:
+def serpentine(n: int = 2000, pitch: int = 4) -> np.ndarray:
     """A maze of horizontal walls with alternating gaps: the path from (0, 0) to (0, n-1) zigzags through
     every corridor (~n*n/4 cells long): a slow plan (seconds with SLOW_QUERY) without test-only code."""
     free = np.ones((n, n), dtype=bool)
@@ -50,5 +50,7 @@ def serpentine(n: int = 1500, pitch: int = 4) -> np.ndarray:
 
 
 # plain A* with the (inadmissible) Manhattan heuristic on serpentine(): about 6 s on a 2-core machine in
-# late 2026, mostly key-node reduction of the 560k-cell path; tests never wait for it to finish.
-SLOW_QUERY = {"start": [0, 0], "goal": [0, 1499], "options": {"search": "astar", "heuristic": "manhattan"}}
+# late 2026, mostly key-node reduction of the 1M-cell path (a key node's scan checks every later cell: no
+# shortest-path skip); tests never wait for it to finish. (The map was 1500 a side until the key nodes'
+# blocked-cell memo made that plan 3x faster, too quick for a 3 s deadline.)
+SLOW_QUERY = {"start": [0, 0], "goal": [0, 1999], "options": {"search": "astar", "heuristic": "manhattan"}}
