@@ -920,14 +920,36 @@ def segment_headings(points):
 @njit(**_JIT)
 def turn_stats(points, window):
     """(sharpest heading change at a vertex, largest total heading change over any arc [s, s + window))
-    in radians; repeated points are skipped (they have no heading)."""
-    seg, heading = segment_headings(points)
-    return _turns(seg, heading, window)
+    in radians; repeated points are skipped (they have no heading). :func:`_turns`'s loop on the points
+    themselves (no arrays of lengths and headings: the smoothing's turn checks call it on every leg)."""
+    n = points.shape[0]
+    turns = np.empty(n, dtype=np.float64)
+    at = np.empty(n, dtype=np.float64)
+    m = 0
+    s = 0.0
+    prev = 0.0
+    have_prev = False
+    for i in range(n - 1):
+        dx = points[i + 1, 0] - points[i, 0]
+        dy = points[i + 1, 1] - points[i, 1]
+        seg = math.hypot(dx, dy)
+        if seg <= 1e-9:
+            continue
+        heading = math.atan2(dy, dx)
+        if have_prev:
+            d = abs((heading - prev + math.pi) % (2 * math.pi) - math.pi)
+            turns[m] = d
+            at[m] = s
+            m += 1
+        prev = heading
+        have_prev = True
+        s += seg
+    return _window_turns(turns, at, m, window)
 
 
 @njit(**_JIT)
 def _turns(seg, heading, window):
-    """:func:`turn_stats` from :func:`segment_headings`."""
+    """:func:`turn_stats` from :func:`segment_headings` (the same steps, on the lengths and headings)."""
     n = seg.shape[0]
     turns = np.empty(n, dtype=np.float64)
     at = np.empty(n, dtype=np.float64)
@@ -946,6 +968,13 @@ def _turns(seg, heading, window):
         prev = heading[i]
         have_prev = True
         s += seg[i]
+    return _window_turns(turns, at, m, window)
+
+
+@njit(**_JIT)
+def _window_turns(turns, at, m, window):
+    """(sharpest, largest sum over an arc shorter than ``window``) of the first ``m`` vertex turns at arc
+    lengths ``at``."""
     sharpest = 0.0
     worst = 0.0
     acc = 0.0
