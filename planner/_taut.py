@@ -12,6 +12,9 @@ of two, so every such point is exact in floating point.
 How: :func:`taut_path` replaces each key node by the shortest way between its neighbours that bends the
 same way (:func:`taut_between`: the convex hull of the corners inside the triangle they span), until
 nothing changes: the classic rubber band, which ends on the shortest path of the input's homotopy class.
+A later pass looks again at the nodes next to a change, and where a node is the wrap point of a corner that
+stays on the hull (:func:`stays_wrapped`, from the few corners next to its two segments) the triangle scan
+is skipped: it would leave the node where it is.
 
 Segments that end at a pulled point are checked with a margin (:func:`clear_with_margin`): a segment
 between two such points may pass a third corner very closely, and a near-touch that an independent checker
