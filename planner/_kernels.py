@@ -494,6 +494,67 @@ def los_cells(passable, x0, y0, x1, y1):
 
 
 @njit(**_JIT)
+def first_blocked(passable, x0, y0, x1, y1):
+    """:func:`los_cells`'s walk, saying where it stopped: -1 when in sight, else the flat index (padded) of
+    the first blocked cell it met. (The same walk, kept apart: the plain one is faster where only the
+    answer is needed.)"""
+    w = passable.shape[1]
+    dx = abs(x1 - x0)
+    dy = abs(y1 - y0)
+    sx = 1 if x1 > x0 else -1
+    sy = 1 if y1 > y0 else -1
+    x = x0
+    y = y0
+    if passable[y, x] == 0:
+        return y * w + x
+    ix = 0
+    iy = 0
+    while ix < dx or iy < dy:
+        lhs = (2 * ix + 1) * dy
+        rhs = (2 * iy + 1) * dx
+        if lhs == rhs:
+            if passable[y, x + sx] == 0:
+                return y * w + x + sx
+            if passable[y + sy, x] == 0:
+                return (y + sy) * w + x
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif lhs < rhs:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        if passable[y, x] == 0:
+            return y * w + x
+    return -1
+
+
+@njit(**_JIT)
+def meets_cell(x0, y0, x1, y1, cx, cy):
+    """Whether the segment between the centres of cells (x0, y0) and (x1, y1) meets the closed square of
+    cell (cx, cy), exactly (integers, doubled so the square's sides are odd integers): their bounding boxes
+    overlap and the segment's line does not pass strictly to one side of all four corners. For a blocked
+    cell that is exactly :func:`los_cells`'s rule, so it may answer for it."""
+    if 2 * max(x0, x1) < 2 * cx - 1 or 2 * min(x0, x1) > 2 * cx + 1:
+        return False
+    if 2 * max(y0, y1) < 2 * cy - 1 or 2 * min(y0, y1) > 2 * cy + 1:
+        return False
+    ex = x1 - x0
+    ey = y1 - y0
+    above = False
+    below = False
+    for qx in (2 * cx - 1, 2 * cx + 1):
+        for qy in (2 * cy - 1, 2 * cy + 1):
+            c = ex * (qy - 2 * y0) - ey * (qx - 2 * x0)
+            above = above or c >= 0
+            below = below or c <= 0
+    return above and below
+
+
+@njit(**_JIT)
 def segment_clear(passable, ax, ay, bx, by):
     """Whether the segment between two real points (padded coordinates) stays in passable cells.
 
@@ -557,6 +618,10 @@ def segment_clear(passable, ax, ay, bx, by):
     return True
 
 
+#: 1 / (2 + sqrt 2), a hair less (so a skip never reaches the first cell the bound lets through)
+_SKIP_PER_EXCESS = 1.0 / (2.0 + SQRT2) * (1.0 - 1e-12)
+
+
 @njit(**_JIT)
 def key_node_indices(passable, path, optimal):
     """Greedy reduction: from each key node keep the farthest later path node in line of sight.
@@ -565,12 +630,15 @@ def key_node_indices(passable, path, optimal):
     If ``optimal`` (the path is a shortest path), a candidate j is skipped without walking the segment when
     the path from i to j is longer than |dx| + |dy|: cells in sight of each other are joined by a
     4-connected run of free cells along the segment, so the shortest path between them is at most that long.
+    A candidate whose segment meets the blocked cell that stopped the previous candidate's walk is out of
+    sight without a walk (:func:`meets_cell`); the result is the same, the farthest cell in sight.
     """
     n = path.shape[0]
     along = np.empty(n, dtype=np.float64)
     along[0] = 0.0
     for i in range(1, n):
         along[i] = along[i - 1] + (SQRT2 if path[i, 0] != path[i - 1, 0] and path[i, 1] != path[i - 1, 1] else 1.0)
+    w = passable.shape[1]
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
     k = 1
@@ -580,15 +648,25 @@ def key_node_indices(passable, path, optimal):
         y0 = path[i, 1]
         nxt = i + 1  # the next path cell is always visible: grid moves are valid segments
         j = n - 1
+        blocker = -1  # the blocked cell the last failed sight from i met (padded flat index)
         while j > i + 1:
             if optimal:
                 excess = along[j] - along[i] - (abs(path[j, 0] - x0) + abs(path[j, 1] - y0)) - 1e-9
                 if excess > 0.0:
                     # d cells back, the path is at most sqrt 2 d shorter and |dx| + |dy| at most 2 d larger, so
-                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen
-                    j -= max(1, int(math.ceil(excess / (2.0 + SQRT2) * (1.0 - 1e-12))))
+                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen (a product and
+                    # a truncation, not a division and a ceil: maze paths take ~30 of these a key node)
+                    j -= int(excess * _SKIP_PER_EXCESS) + 1
                     continue
-            if los_cells(passable, x0 + 1, y0 + 1, path[j, 0] + 1, path[j, 1] + 1):
+            x1 = path[j, 0] + 1
+            y1 = path[j, 1] + 1
+            # the next candidates' segments sweep slowly past the cell that blocked the last one (the nearest
+            # blocked cell to i on it): where it still blocks, no walk is needed
+            if blocker >= 0 and meets_cell(x0 + 1, y0 + 1, x1, y1, blocker % w, blocker // w):
+                j -= 1
+                continue
+            blocker = first_blocked(passable, x0 + 1, y0 + 1, x1, y1)
+            if blocker < 0:
                 nxt = j
                 break
             j -= 1
@@ -910,7 +988,8 @@ def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw
     """The metrics of a plan's answer in one call (the kernels :mod:`planner.metrics` and
     :mod:`planner.poses` call one by one, on the same arrays, so every value is theirs to the bit): ``points``
     (N >= 1, map frame) -> (cost integral, cost length, largest cost, sharpest turn, worst turn per window,
-    key path length, path length, clearance, tangent yaws, whether any segment has a length)."""
+    key path length, path length, clearance, tangent yaws, whether any segment has a length). The segments'
+    lengths and headings are taken once for the length, the turns and the tangents."""
     n = points.shape[0]
     padded = np.empty((n, 2), dtype=np.float64)
     clipped = np.empty((n, 2), dtype=np.float64)
@@ -920,9 +999,13 @@ def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw
         clipped[i, 0] = min(max(points[i, 0], 0.0), width - 1.0) + 1.0
         clipped[i, 1] = min(max(points[i, 1], 0.0), height - 1.0) + 1.0
     integral, cost_length, worst = polyline_cost(costs, padded)
-    sharpest, turn = turn_stats(points, window)
-    yaws, moving = tangent_yaws(points, origin_yaw)
-    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), polyline_length(points),
+    seg, heading = segment_headings(points)
+    sharpest, turn = _turns(seg, heading, window)
+    yaws, moving = _tangents(seg, heading, n, origin_yaw)
+    length = 0.0
+    for i in range(n - 1):  # polyline_length's sum, in its order
+        length += seg[i]
+    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), length,
             polyline_clearance(field, clipped), yaws, moving)
 
 
@@ -935,9 +1018,24 @@ def polyline_length(points):
 
 
 @njit(**_JIT)
+def segment_headings(points):
+    """(length, heading) of each segment of a polyline: ``hypot`` and ``atan2`` of its step."""
+    n = max(points.shape[0] - 1, 0)
+    seg = np.empty(n, dtype=np.float64)
+    heading = np.empty(n, dtype=np.float64)
+    for i in range(n):
+        dx = points[i + 1, 0] - points[i, 0]
+        dy = points[i + 1, 1] - points[i, 1]
+        seg[i] = math.hypot(dx, dy)
+        heading[i] = math.atan2(dy, dx)
+    return seg, heading
+
+
+@njit(**_JIT)
 def turn_stats(points, window):
     """(sharpest heading change at a vertex, largest total heading change over any arc [s, s + window))
-    in radians; repeated points are skipped (they have no heading)."""
+    in radians; repeated points are skipped (they have no heading). :func:`_turns`'s loop on the points
+    themselves (no arrays of lengths and headings: the smoothing's turn checks call it on every leg)."""
     n = points.shape[0]
     turns = np.empty(n, dtype=np.float64)
     at = np.empty(n, dtype=np.float64)
@@ -960,6 +1058,37 @@ def turn_stats(points, window):
         prev = heading
         have_prev = True
         s += seg
+    return _window_turns(turns, at, m, window)
+
+
+@njit(**_JIT)
+def _turns(seg, heading, window):
+    """:func:`turn_stats` from :func:`segment_headings` (the same steps, on the lengths and headings)."""
+    n = seg.shape[0]
+    turns = np.empty(n, dtype=np.float64)
+    at = np.empty(n, dtype=np.float64)
+    m = 0
+    s = 0.0
+    prev = 0.0
+    have_prev = False
+    for i in range(n):
+        if seg[i] <= 1e-9:
+            continue
+        if have_prev:
+            d = abs((heading[i] - prev + math.pi) % (2 * math.pi) - math.pi)
+            turns[m] = d
+            at[m] = s
+            m += 1
+        prev = heading[i]
+        have_prev = True
+        s += seg[i]
+    return _window_turns(turns, at, m, window)
+
+
+@njit(**_JIT)
+def _window_turns(turns, at, m, window):
+    """(sharpest, largest sum over an arc shorter than ``window``) of the first ``m`` vertex turns at arc
+    lengths ``at``."""
     sharpest = 0.0
     worst = 0.0
     acc = 0.0
@@ -979,15 +1108,19 @@ def tangent_yaws(points, origin_yaw):
     """World yaw of each point's tangent (the first non-zero segment at or after it; the last point and
     trailing repeats take the last one) for :func:`planner.poses.path_headings`, wrapped to (-pi, pi].
     Returns (yaws, whether any segment has a length)."""
-    n = points.shape[0]
+    seg, heading = segment_headings(points)
+    return _tangents(seg, heading, points.shape[0], origin_yaw)
+
+
+@njit(**_JIT)
+def _tangents(seg, heading, n, origin_yaw):
+    """:func:`tangent_yaws` of ``n`` points from their :func:`segment_headings`."""
     out = np.zeros(n, dtype=np.float64)
     cur = 0.0
     found = False
     for i in range(n - 2, -1, -1):
-        dx = points[i + 1, 0] - points[i, 0]
-        dy = points[i + 1, 1] - points[i, 1]
-        if math.hypot(dx, dy) > 0.0:
-            a = (origin_yaw - math.atan2(dy, dx) + math.pi) % (2.0 * math.pi) - math.pi
+        if seg[i] > 0.0:
+            a = (origin_yaw - heading[i] + math.pi) % (2.0 * math.pi) - math.pi
             cur = math.pi if a == -math.pi else a
             if not found:
                 found = True
