@@ -67,8 +67,8 @@ class PlanResult:
     mean_cost: float = 0.0
     max_cost: float = 0.0
     grid_path_cost: float = 0.0
-    #: the search that ran: "jps+" (JPS on the prepared map's jump table), "jps", "astar", "astar_costed" or
-    #: "astar_landmarks" (costed A* reading the prepared map's landmark table)
+    #: the search that ran (planner.search.SearchResult.method): "jps+", "subgoals", "jps", "jps_landmarks",
+    #: "astar", "astar_costed" or "astar_landmarks"
     search_used: str = "jps"
     requested_goal: tuple[int, int] | None = None
     goal_adjusted: bool = False
