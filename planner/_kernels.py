@@ -206,6 +206,32 @@ def _landmark_bound(landmarks, node, goal_row, active, scale):
     return best * scale
 
 
+#: jps_run's landmark arguments when there is no landmark bound
+NO_UNIFORM_LANDMARKS = np.empty((0, 0), dtype=np.uint16)
+NO_UNIFORM_GOAL = np.empty(0, dtype=np.int64)
+#: uint16 entries of a uniform landmark table: 1/16 cell, floored; 65535 none (planner.landmarks)
+_UNIFORM_QUANTUM = 16.0
+_UNIFORM_NONE = 65535
+
+
+@njit(**_JIT)
+def _uniform_landmark_bound(distances, node, goal_row, active):
+    """The differential heuristic: max over the active landmarks L of |d(L, goal) - d(L, node)| (the grid
+    is undirected, so both triangle inequalities read the one distance). Entries are floored sixteenths, so
+    the difference of two is at most one sixteenth above the true one: that much is taken off. A missing
+    entry gives no bound (the goal's were skipped when the landmarks were chosen)."""
+    best = 0
+    for i in range(active.shape[0]):
+        j = active[i]
+        d = np.int64(distances[node, j])
+        if d == _UNIFORM_NONE:
+            continue
+        b = abs(goal_row[j] - d)
+        if b > best:
+            best = b
+    return (best - 1) / _UNIFORM_QUANTUM if best > 1 else 0.0
+
+
 @njit(**_JIT)
 def path_cells(parent, goal, width):
     """How many cells the path to ``goal`` holds when the runs between its parents (straight or diagonal,
@@ -303,11 +329,20 @@ NO_JUMP_TABLE = np.empty((8, 0), dtype=np.int16)
 
 
 @njit(**_JIT)
-def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions):
+def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions,
+            distances, goal_row, active):
     """Jump point search with the same contract as :func:`astar_run` (expansions count jump points).
 
     ``jumps`` is a :func:`jps_plus_build` table (JPS+: each scan is one look-up, the same successors and
-    result) or :data:`NO_JUMP_TABLE` (the scans walk the grid)."""
+    result) or :data:`NO_JUMP_TABLE` (the scans walk the grid).
+
+    With ``active`` non-empty the heuristic is also bounded below by a uniform landmark table (the
+    differential heuristic, :mod:`planner.landmarks`): ``distances[n, j]`` is the grid distance between
+    landmark j and cell n (uint16 sixteenths, floored; the graph is undirected), ``goal_row`` the goal's row
+    (int64). Quantised, that bound is admissible but consistent only to a sixteenth, so a closed jump point
+    reached more cheaply is opened again (as :func:`astar_run` does): the first expansion of the goal stays
+    a shortest path. With ``active`` empty
+    nothing changes, bit for bit."""
     width = passable.shape[1]
     flat = passable.ravel()
     use_table = jumps.shape[1] > 0
@@ -315,11 +350,14 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
     closed_mark = open_mark + 1
     goal_x = goal % width
     goal_y = goal // width
+    use_landmarks = active.shape[0] > 0
     if heap_size < 0:
         g[start] = 0.0
         parent[start] = -1
         stamp[start] = open_mark
         h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        if use_landmarks:
+            h0 = max(h0, _uniform_landmark_bound(distances, start, goal_row, active))
         heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
     capacity = hf.shape[0]
     dirs_x = np.empty(8, dtype=np.int64)
@@ -398,16 +436,18 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
             if jp == -1:
                 continue
             s = stamp[jp]
-            if s == closed_mark:
+            if s == closed_mark and not use_landmarks:
                 continue
             run = max(abs(jp % width - x), abs(jp // width - y))
             ng = g_node + (run * SQRT2 if ddx != 0 and ddy != 0 else float(run))
-            if s == open_mark and ng >= g[jp]:
+            if (s == open_mark or s == closed_mark) and ng >= g[jp]:
                 continue
             g[jp] = ng
             parent[jp] = node
             stamp[jp] = open_mark
             h = _heuristic(jp, goal_x, goal_y, width, kind)
+            if use_landmarks:
+                h = max(h, _uniform_landmark_bound(distances, jp, goal_row, active))
             heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
     return NO_PATH, 0, expansions
 
@@ -451,6 +491,67 @@ def los_cells(passable, x0, y0, x1, y1):
         if passable[y, x] == 0:
             return False
     return True
+
+
+@njit(**_JIT)
+def first_blocked(passable, x0, y0, x1, y1):
+    """:func:`los_cells`'s walk, saying where it stopped: -1 when in sight, else the flat index (padded) of
+    the first blocked cell it met. (The same walk, kept apart: the plain one is faster where only the
+    answer is needed.)"""
+    w = passable.shape[1]
+    dx = abs(x1 - x0)
+    dy = abs(y1 - y0)
+    sx = 1 if x1 > x0 else -1
+    sy = 1 if y1 > y0 else -1
+    x = x0
+    y = y0
+    if passable[y, x] == 0:
+        return y * w + x
+    ix = 0
+    iy = 0
+    while ix < dx or iy < dy:
+        lhs = (2 * ix + 1) * dy
+        rhs = (2 * iy + 1) * dx
+        if lhs == rhs:
+            if passable[y, x + sx] == 0:
+                return y * w + x + sx
+            if passable[y + sy, x] == 0:
+                return (y + sy) * w + x
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif lhs < rhs:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        if passable[y, x] == 0:
+            return y * w + x
+    return -1
+
+
+@njit(**_JIT)
+def meets_cell(x0, y0, x1, y1, cx, cy):
+    """Whether the segment between the centres of cells (x0, y0) and (x1, y1) meets the closed square of
+    cell (cx, cy), exactly (integers, doubled so the square's sides are odd integers): their bounding boxes
+    overlap and the segment's line does not pass strictly to one side of all four corners. For a blocked
+    cell that is exactly :func:`los_cells`'s rule, so it may answer for it."""
+    if 2 * max(x0, x1) < 2 * cx - 1 or 2 * min(x0, x1) > 2 * cx + 1:
+        return False
+    if 2 * max(y0, y1) < 2 * cy - 1 or 2 * min(y0, y1) > 2 * cy + 1:
+        return False
+    ex = x1 - x0
+    ey = y1 - y0
+    above = False
+    below = False
+    for qx in (2 * cx - 1, 2 * cx + 1):
+        for qy in (2 * cy - 1, 2 * cy + 1):
+            c = ex * (qy - 2 * y0) - ey * (qx - 2 * x0)
+            above = above or c >= 0
+            below = below or c <= 0
+    return above and below
 
 
 @njit(**_JIT)
@@ -517,6 +618,10 @@ def segment_clear(passable, ax, ay, bx, by):
     return True
 
 
+#: 1 / (2 + sqrt 2), a hair less (so a skip never reaches the first cell the bound lets through)
+_SKIP_PER_EXCESS = 1.0 / (2.0 + SQRT2) * (1.0 - 1e-12)
+
+
 @njit(**_JIT)
 def key_node_indices(passable, path, optimal):
     """Greedy reduction: from each key node keep the farthest later path node in line of sight.
@@ -525,12 +630,15 @@ def key_node_indices(passable, path, optimal):
     If ``optimal`` (the path is a shortest path), a candidate j is skipped without walking the segment when
     the path from i to j is longer than |dx| + |dy|: cells in sight of each other are joined by a
     4-connected run of free cells along the segment, so the shortest path between them is at most that long.
+    A candidate whose segment meets the blocked cell that stopped the previous candidate's walk is out of
+    sight without a walk (:func:`meets_cell`); the result is the same, the farthest cell in sight.
     """
     n = path.shape[0]
     along = np.empty(n, dtype=np.float64)
     along[0] = 0.0
     for i in range(1, n):
         along[i] = along[i - 1] + (SQRT2 if path[i, 0] != path[i - 1, 0] and path[i, 1] != path[i - 1, 1] else 1.0)
+    w = passable.shape[1]
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
     k = 1
@@ -540,15 +648,25 @@ def key_node_indices(passable, path, optimal):
         y0 = path[i, 1]
         nxt = i + 1  # the next path cell is always visible: grid moves are valid segments
         j = n - 1
+        blocker = -1  # the blocked cell the last failed sight from i met (padded flat index)
         while j > i + 1:
             if optimal:
                 excess = along[j] - along[i] - (abs(path[j, 0] - x0) + abs(path[j, 1] - y0)) - 1e-9
                 if excess > 0.0:
                     # d cells back, the path is at most sqrt 2 d shorter and |dx| + |dy| at most 2 d larger, so
-                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen
-                    j -= max(1, int(math.ceil(excess / (2.0 + SQRT2) * (1.0 - 1e-12))))
+                    # the test still fails for every d < excess / (2 + sqrt 2): skip those unseen (a product and
+                    # a truncation, not a division and a ceil: maze paths take ~30 of these a key node)
+                    j -= int(excess * _SKIP_PER_EXCESS) + 1
                     continue
-            if los_cells(passable, x0 + 1, y0 + 1, path[j, 0] + 1, path[j, 1] + 1):
+            x1 = path[j, 0] + 1
+            y1 = path[j, 1] + 1
+            # the next candidates' segments sweep slowly past the cell that blocked the last one (the nearest
+            # blocked cell to i on it): where it still blocks, no walk is needed
+            if blocker >= 0 and meets_cell(x0 + 1, y0 + 1, x1, y1, blocker % w, blocker // w):
+                j -= 1
+                continue
+            blocker = first_blocked(passable, x0 + 1, y0 + 1, x1, y1)
+            if blocker < 0:
                 nxt = j
                 break
             j -= 1
@@ -661,12 +779,57 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
 
 
 @njit(**_JIT)
+def _leg_cost(costs, px, py, points, count):
+    """:func:`polyline_cost` of the polyline ``[p] + points[:count]`` (a leg from where it began), without
+    building it: the same sums in the same order. Returns (integral, length, largest cost)."""
+    if count == 0:  # a single point: polyline_cost's cost of the cell it lies in
+        return 0.0, 0.0, int(costs[int(math.floor(py + 0.5)), int(math.floor(px + 0.5))])
+    total = 0.0
+    length = 0.0
+    worst = -1
+    ax = px
+    ay = py
+    for i in range(count):
+        a, b, c = segment_cost(costs, ax, ay, points[i, 0], points[i, 1])
+        total += a
+        length += b
+        worst = max(worst, c)
+        ax = points[i, 0]
+        ay = points[i, 1]
+    return total, length, worst
+
+
+@njit(**_JIT)
+def key_cost_to_go(costs, keys, scale):
+    """The key path's cost (``length + scale * integral`` per segment, as smoothing's numpy lines sum it: in
+    order from the last segment) from each node to the end, and each segment's costliest cell (0 after the
+    last node)."""
+    n = keys.shape[0]
+    to_go = np.zeros(n, dtype=np.float64)
+    peak = np.zeros(n, dtype=np.int64)
+    acc = 0.0
+    for i in range(n - 2, -1, -1):
+        integral, length, worst = segment_cost(costs, keys[i, 0], keys[i, 1], keys[i + 1, 0], keys[i + 1, 1])
+        acc += length + scale * integral
+        to_go[i] = acc
+        peak[i] = worst
+    return to_go, peak
+
+
+#: apf_path's costs argument where nothing is costed (read-only uint8, as a prepared map's costs)
+NO_COSTS = np.zeros((1, 1), dtype=np.uint8)
+NO_COSTS.setflags(write=False)
+
+
+@njit(**_JIT)
 def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
              k_att, k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
-             iteration_slack, scratch):
-    """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf`` without costs): the first steering limit
-    whose leg arrives or switches within the length budget. Returns (scratch, kept, count, qx, qy, qhx, qhy,
-    walked, switched); the leg's points are ``scratch[:count]`` (scratch grown when the leg needs more)."""
+             iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget):
+    """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf``): the first steering limit whose leg
+    arrives or switches within the length budget and, where ``costed``, within the cost budget and through
+    no cell costlier than the key segments' it replaces. Returns (scratch, kept, count, qx, qy, qhx, qhy,
+    walked, switched, cost); the leg's points are ``scratch[:count]`` (scratch grown when the leg needs more);
+    cost is the leg's :func:`polyline_cost` cost (its length where not costed)."""
     gx = keys[target, 0]
     gy = keys[target, 1]
     nx, ny = (keys[target + 1, 0], keys[target + 1, 1]) if allow_switch else (gx, gy)
@@ -684,8 +847,21 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
         rest = math.hypot(nx - qx, ny - qy) + to_go[target + 1] if switched else to_go[target]
         if travelled + walked + rest > budget:
             continue
-        return scratch, True, count, qx, qy, qhx, qhy, walked, switched
-    return scratch, False, 0, px, py, hx, hy, 0.0, False
+        cost = walked
+        if costed:
+            integral, length, worst = _leg_cost(costs, px, py, scratch, count)
+            cost = length + scale * integral
+            if worst > max(peak[target - 1], peak[target] if switched else 0):
+                continue
+            if switched:
+                on_i, on_l, _ = segment_cost(costs, qx, qy, nx, ny)
+                rest_cost = on_l + scale * on_i + cost_to_go[target + 1]
+            else:
+                rest_cost = cost_to_go[target]
+            if paid + cost + rest_cost > cost_budget:
+                continue
+        return scratch, True, count, qx, qy, qhx, qhy, walked, switched, cost
+    return scratch, False, 0, px, py, hx, hy, 0.0, False, 0.0
 
 
 @njit(**_JIT)
@@ -703,25 +879,34 @@ def length_to_go(keys):
 
 @njit(**_JIT)
 def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
-             turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after):
-    """Every leg of an uncosted smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step
-    (the same legs, redos, straight fallbacks, turn checks and give-up rule; see there). Padded frame.
-    Returns (points, fallbacks, kept): the path (keys[0], then every leg's points), and kept False where
-    the legs were given up (most fell back, or the settled part turned harder than the key path)."""
+             turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after,
+             costed, costs, scale, cost_budget):
+    """Every leg of a smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step (the same
+    legs, redos, straight fallbacks, cost checks, turn checks and give-up rule; see there). Padded frame.
+    ``costed``: check each leg against the cost budget and the key segments' costliest cells on ``costs``
+    (``scale`` = cost_travel_multiplier / 252; else ``costs`` is :data:`NO_COSTS` and only the length budget
+    applies). Returns (points, fallbacks, kept): the path (keys[0], then every leg's points), and kept False
+    where the legs were given up (most fell back, or the settled part turned harder than the key path)."""
     last = keys.shape[0] - 1
     to_go = length_to_go(keys)
+    if costed:
+        cost_to_go, peak = key_cost_to_go(costs, keys, scale)
+    else:
+        cost_to_go, peak = to_go, np.zeros(last + 1, dtype=np.int64)
     pts = np.empty((max(256, 4 * last), 2), dtype=np.float64)
     pts[0, 0] = keys[0, 0]
     pts[0, 1] = keys[0, 1]
     top = 1
-    # the legs so far, a stack (a redo replaces the last): where their points begin, length, start pose
+    # the legs so far, a stack (a redo replaces the last): where their points begin, length, cost, start pose
     off = np.empty(last + 1, dtype=np.int64)
     length = np.empty(last + 1, dtype=np.float64)
+    paid_leg = np.empty(last + 1, dtype=np.float64)
     switched_leg = np.zeros(last + 1, dtype=np.bool_)
     start = np.empty((last + 1, 4), dtype=np.float64)
     nl = 0
     scratch = np.empty((256, 2), dtype=np.float64)
     travelled = 0.0
+    paid = 0.0
     px = keys[0, 0]
     py = keys[0, 1]
     target = 1
@@ -736,23 +921,24 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             end = off[nl - 1] if nl > 0 else 1
             if math.degrees(turn_stats(pts[:end], 1.0)[1]) / 1.0 > key_turn:
                 return pts[:top].copy(), fallbacks, False
-        scratch, kept, count, qx, qy, qhx, qhy, walked, switched = _apf_try(
+        scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
             field, passable, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
             k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor, iteration_slack,
-            scratch)
+            scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         redo = not kept and nl > 0 and switched_leg[nl - 1]
         leg_target = target
         if redo:
             # the previous leg switched early and no curve fits from there: redo it to arrive at its key node
             nl -= 1
             travelled -= length[nl]
+            paid -= paid_leg[nl]
             top = off[nl]
             px, py, hx, hy = start[nl, 0], start[nl, 1], start[nl, 2], start[nl, 3]
             leg_target = target - 1
-            scratch, kept, count, qx, qy, qhx, qhy, walked, switched = _apf_try(
+            scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
                 field, passable, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
                 k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
-                iteration_slack, scratch)
+                iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         if not kept:  # the straight fallback, clear (see the smoothing module)
             fallbacks += 1
             if not redo and target >= give_up_after and 2 * fallbacks > target:
@@ -763,6 +949,10 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             vy = qy - py
             walked = math.hypot(vx, vy)
             qhx, qhy = (vx / walked, vy / walked) if walked > 0 else (1.0, 0.0)
+            cost = walked
+            if costed:
+                on_i, on_l, _ = segment_cost(costs, px, py, qx, qy)
+                cost = on_l + scale * on_i
             scratch[0, 0] = qx
             scratch[0, 1] = qy
             count = 1
@@ -776,6 +966,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
         pts[top:top + count] = scratch[:count]
         off[nl] = top
         length[nl] = walked
+        paid_leg[nl] = cost
         switched_leg[nl] = switched
         start[nl, 0] = px
         start[nl, 1] = py
@@ -784,6 +975,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
         nl += 1
         top += count
         travelled += walked
+        paid += cost
         px, py, hx, hy = qx, qy, qhx, qhy
         if not redo:
             target += 1
@@ -796,7 +988,8 @@ def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw
     """The metrics of a plan's answer in one call (the kernels :mod:`planner.metrics` and
     :mod:`planner.poses` call one by one, on the same arrays, so every value is theirs to the bit): ``points``
     (N >= 1, map frame) -> (cost integral, cost length, largest cost, sharpest turn, worst turn per window,
-    key path length, path length, clearance, tangent yaws, whether any segment has a length)."""
+    key path length, path length, clearance, tangent yaws, whether any segment has a length). The segments'
+    lengths and headings are taken once for the length, the turns and the tangents."""
     n = points.shape[0]
     padded = np.empty((n, 2), dtype=np.float64)
     clipped = np.empty((n, 2), dtype=np.float64)
@@ -806,9 +999,13 @@ def answer_metrics(costs, field, points, keys, width, height, window, origin_yaw
         clipped[i, 0] = min(max(points[i, 0], 0.0), width - 1.0) + 1.0
         clipped[i, 1] = min(max(points[i, 1], 0.0), height - 1.0) + 1.0
     integral, cost_length, worst = polyline_cost(costs, padded)
-    sharpest, turn = turn_stats(points, window)
-    yaws, moving = tangent_yaws(points, origin_yaw)
-    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), polyline_length(points),
+    seg, heading = segment_headings(points)
+    sharpest, turn = _turns(seg, heading, window)
+    yaws, moving = _tangents(seg, heading, n, origin_yaw)
+    length = 0.0
+    for i in range(n - 1):  # polyline_length's sum, in its order
+        length += seg[i]
+    return (integral, cost_length, worst, sharpest, turn, polyline_length(keys), length,
             polyline_clearance(field, clipped), yaws, moving)
 
 
@@ -821,9 +1018,24 @@ def polyline_length(points):
 
 
 @njit(**_JIT)
+def segment_headings(points):
+    """(length, heading) of each segment of a polyline: ``hypot`` and ``atan2`` of its step."""
+    n = max(points.shape[0] - 1, 0)
+    seg = np.empty(n, dtype=np.float64)
+    heading = np.empty(n, dtype=np.float64)
+    for i in range(n):
+        dx = points[i + 1, 0] - points[i, 0]
+        dy = points[i + 1, 1] - points[i, 1]
+        seg[i] = math.hypot(dx, dy)
+        heading[i] = math.atan2(dy, dx)
+    return seg, heading
+
+
+@njit(**_JIT)
 def turn_stats(points, window):
     """(sharpest heading change at a vertex, largest total heading change over any arc [s, s + window))
-    in radians; repeated points are skipped (they have no heading)."""
+    in radians; repeated points are skipped (they have no heading). :func:`_turns`'s loop on the points
+    themselves (no arrays of lengths and headings: the smoothing's turn checks call it on every leg)."""
     n = points.shape[0]
     turns = np.empty(n, dtype=np.float64)
     at = np.empty(n, dtype=np.float64)
@@ -846,6 +1058,37 @@ def turn_stats(points, window):
         prev = heading
         have_prev = True
         s += seg
+    return _window_turns(turns, at, m, window)
+
+
+@njit(**_JIT)
+def _turns(seg, heading, window):
+    """:func:`turn_stats` from :func:`segment_headings` (the same steps, on the lengths and headings)."""
+    n = seg.shape[0]
+    turns = np.empty(n, dtype=np.float64)
+    at = np.empty(n, dtype=np.float64)
+    m = 0
+    s = 0.0
+    prev = 0.0
+    have_prev = False
+    for i in range(n):
+        if seg[i] <= 1e-9:
+            continue
+        if have_prev:
+            d = abs((heading[i] - prev + math.pi) % (2 * math.pi) - math.pi)
+            turns[m] = d
+            at[m] = s
+            m += 1
+        prev = heading[i]
+        have_prev = True
+        s += seg[i]
+    return _window_turns(turns, at, m, window)
+
+
+@njit(**_JIT)
+def _window_turns(turns, at, m, window):
+    """(sharpest, largest sum over an arc shorter than ``window``) of the first ``m`` vertex turns at arc
+    lengths ``at``."""
     sharpest = 0.0
     worst = 0.0
     acc = 0.0
@@ -865,15 +1108,19 @@ def tangent_yaws(points, origin_yaw):
     """World yaw of each point's tangent (the first non-zero segment at or after it; the last point and
     trailing repeats take the last one) for :func:`planner.poses.path_headings`, wrapped to (-pi, pi].
     Returns (yaws, whether any segment has a length)."""
-    n = points.shape[0]
+    seg, heading = segment_headings(points)
+    return _tangents(seg, heading, points.shape[0], origin_yaw)
+
+
+@njit(**_JIT)
+def _tangents(seg, heading, n, origin_yaw):
+    """:func:`tangent_yaws` of ``n`` points from their :func:`segment_headings`."""
     out = np.zeros(n, dtype=np.float64)
     cur = 0.0
     found = False
     for i in range(n - 2, -1, -1):
-        dx = points[i + 1, 0] - points[i, 0]
-        dy = points[i + 1, 1] - points[i, 1]
-        if math.hypot(dx, dy) > 0.0:
-            a = (origin_yaw - math.atan2(dy, dx) + math.pi) % (2.0 * math.pi) - math.pi
+        if seg[i] > 0.0:
+            a = (origin_yaw - heading[i] + math.pi) % (2.0 * math.pi) - math.pi
             cur = math.pi if a == -math.pi else a
             if not found:
                 found = True
@@ -1037,22 +1284,30 @@ def key_node_indices_costed(passable, costs, multiplier, path):
     scale = multiplier / 252.0
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
+    peak = np.empty(n, dtype=np.int64)  # peak[j]: the costliest path cell from i to j
     k = 1
     i = 0
     while i < n - 1:
         x0 = path[i, 0] + 1
         y0 = path[i, 1] + 1
-        nxt = i + 1
-        peak = max(costs[y0, x0], costs[path[i + 1, 1] + 1, path[i + 1, 0] + 1])
+        peak[i + 1] = max(costs[y0, x0], costs[path[i + 1, 1] + 1, path[i + 1, 0] + 1])
+        # the first cell out of sight ends the scan; of the cells before it, the farthest whose segment fits
+        # is the next key node: found from the far end down (the first fit met), the same as a scan upwards
+        # keeping the last fit, with one segment walk where most segments fit
+        end = n
         for j in range(i + 2, n):
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
-            peak = max(peak, costs[y1, x1])
+            peak[j] = max(peak[j - 1], costs[y1, x1])
             if not los_cells(passable, x0, y0, x1, y1):
+                end = j
                 break
-            if _segment_fits(costs, float(x0), float(y0), float(x1), float(y1), peak, scale,
-                             along[j] - along[i] + 1e-9):
+        nxt = i + 1
+        for j in range(end - 1, i + 1, -1):
+            if _segment_fits(costs, float(x0), float(y0), float(path[j, 0] + 1), float(path[j, 1] + 1), peak[j],
+                             scale, along[j] - along[i] + 1e-9):
                 nxt = j
+                break
         keep[k] = nxt
         k += 1
         i = nxt
