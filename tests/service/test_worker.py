@@ -14,8 +14,13 @@ from service.protocol import Failed, Limits, MapPayload, Ok, Ready, Reply, Task
 from service.store import StoredMap
 
 
+#: the slow maze's side: plain A* across it takes most of a second here (1200 became too quick for a 0.2 s
+#: deadline once the search got faster)
+SIDE = 2400
+
+
 def serpentine(n: int) -> np.ndarray:
-    """A maze of long corridors: a plain A* across it takes seconds."""
+    """A maze of long corridors: a plain A* across a large one takes a long time."""
     free = np.ones((n, n), dtype=bool)
     for i, x in enumerate(range(2, n - 2, 4)):
         free[:, x] = False
@@ -39,14 +44,15 @@ def _task(stored: StoredMap, start, goal, options: dict, deadline_s: float, seq:
 def test_the_request_deadline_stops_the_search_by_itself(worker) -> None:
     """No timeout_s option: the deadline reaches the search through its interrupt check, so a long plain A*
     stops at its next look at the clock (well before it would finish) and answers the service's timeout."""
-    stored = StoredMap.from_free("maze", serpentine(1200))
+    stored = StoredMap.from_free("maze", serpentine(SIDE))
     options = {"search": "astar", "smoothing": "none"}
     t0 = time.monotonic()
-    reply, bodies = worker.handle(_task(stored, (0, 0), (1199, 0), options, 0.2))
+    reply, bodies = worker.handle(_task(stored, (0, 0), (SIDE - 1, 0), options, 0.3))
     took = time.monotonic() - t0
     (item,) = reply.items
-    assert isinstance(item, Failed) and item.code == "timeout" and "request deadline" in item.message, item
-    assert bodies == [] and 0.15 < took < 1.5, took
+    assert isinstance(item, Failed) and item.code == "timeout" and "stopped at the request deadline" in item.message, \
+        item
+    assert bodies == [] and 0.25 < took < 1.5, took
     # outside a task nothing stops this thread's searches (the deadline above has passed)
     import planner
 
@@ -60,9 +66,9 @@ def test_the_request_deadline_stops_the_search_by_itself(worker) -> None:
 
 def test_a_callers_own_timeout_is_the_planners_budget(worker) -> None:
     """A timeout_s the caller set (shorter than the deadline) stays the planner's: budget_exceeded."""
-    stored = StoredMap.from_free("maze", serpentine(1200))
-    reply, _ = worker.handle(_task(stored, (0, 0), (1199, 0), {"search": "astar", "smoothing": "none",
-                                                               "timeout_s": 0.05}, 30.0))
+    stored = StoredMap.from_free("maze", serpentine(SIDE))
+    reply, _ = worker.handle(_task(stored, (0, 0), (SIDE - 1, 0), {"search": "astar", "smoothing": "none",
+                                                                   "timeout_s": 0.05}, 30.0))
     (item,) = reply.items
     assert isinstance(item, Failed) and item.code == "budget_exceeded", item
     assert item.details["field"] == "timeout_s" and 0.04 < item.details["value"] <= 0.05  # less its preparing
