@@ -27,7 +27,7 @@ scaled, still exact), within the same share of the cache bound; answers then say
 builds count in the same counters.
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
-to the worker's reply and :func:`pop_counts` takes them out again in the API process (service/metrics.py).
+to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ from __future__ import annotations
 import queue
 import threading
 import weakref
-from dataclasses import replace
 from typing import Any
 
 #: Plans served by the online search on one prepared map before its table is built.
@@ -55,6 +54,7 @@ SERVED_BY_LANDMARKS = "landmarks"
 MARKS_BUILT, MARKS_MS, MARKS_DECLINED = "landmarks_built", "landmarks_build_ms", "landmarks_declined"
 _KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH,
          SERVED_BY_LANDMARKS, MARKS_BUILT, MARKS_MS, MARKS_DECLINED)
+COUNT_KEYS = frozenset(_KEYS)  # the meta-timing keys that are counts, not stage timings
 #: the searches that read a landmark table
 _LANDMARK_SEARCHES = ("astar_landmarks", "jps_landmarks")
 
@@ -184,7 +184,8 @@ class Preprocessor:
         return False
 
     def annotate(self, meta: Any, result: Any) -> Any:
-        """The reply's meta with this plan's search and the builds finished since the last reply."""
+        """The reply's meta with this plan's search and the builds finished since the last reply, added to its
+        timings (the meta is the plan's own, just made: a copy would cost more than the rest of this)."""
         with self.lock:
             built, ms, declined, graphs, graph_ms, graphs_declined, marks, marks_ms, marks_declined = \
                 self.unreported
@@ -198,7 +199,8 @@ class Preprocessor:
             extra.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
         if marks:
             extra.update({MARKS_BUILT: float(marks), MARKS_MS: marks_ms, MARKS_DECLINED: float(marks_declined)})
-        return replace(meta, timings={**meta.timings, **extra})
+        meta.timings.update(extra)
+        return meta
 
 
 class _LandmarkJob:
@@ -215,12 +217,6 @@ def _settled(prepared: Any) -> bool:
     """Whether a queued map's job is done: its table built, and where it was declined, its graph too."""
     table = prepared.jump_table_state
     return table == "ready" or (table == "declined" and prepared.subgoal_graph_state != "absent")
-
-
-def pop_counts(timings: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:
-    """Split a reply's meta timings into (the stage timings, the preprocessing counts)."""
-    counts = {key: timings[key] for key in _KEYS if key in timings}
-    return {k: v for k, v in timings.items() if k not in counts}, counts
 
 
 def _warm_up() -> None:
