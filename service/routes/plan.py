@@ -125,7 +125,8 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
     """Plan on a worker; each item is (its numbers, its final bytes: JSON or PNG) or an ApiError."""
     s, pool = state.settings, state.pool
     kwargs = options.planner_kwargs()
-    if op == "plan":
+    plans = op == "plan"  # fusion_plans_total counts plans, not renders, cost layers, patches or validations
+    if plans:
         _check_answer_bounds(state, stored, queries, kwargs, grid_path)
     # a render's scale is checked by the worker before it plans (planner.render.render_scale)
     limits = Limits(max_waypoints=s.max_waypoints, max_points=s.max_batch_points,
@@ -165,14 +166,15 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
             raise  # we are cancelled ourselves (shutdown), not our client gone
         if hasattr(me, "uncancel"):  # Python 3.11+: the cancellation is handled, the 499 is this task's answer
             me.uncancel()
-        state.metrics.plans.labels("cancelled").inc()
+        if plans:
+            state.metrics.plans.labels("cancelled").inc()
         raise ApiError(499, "client_closed_request", "the client closed the connection before the answer; "
                        "the plan was dropped or stopped") from None
     except PoolError as exc:
         outcome = _POOL_OUTCOMES.get(type(exc))
         if outcome == "rejected":
             state.metrics.rejected.inc()
-        elif outcome is not None:
+        elif outcome is not None and plans:
             state.metrics.plans.labels(outcome).inc()
         err = api_error(exc, retry_after_s=s.retry_after_s)
         assert err is not None
@@ -193,12 +195,13 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
     out: list[tuple[Ok, bytes] | ApiError] = []
     for item, body in pairs:
         if isinstance(item, Ok) and body is not None:
-            if op == "plan":
+            if plans:
                 state.metrics.observe_ok(item.cache_hit, item.timings)
             out.append((item, body))
             continue
         assert isinstance(item, Failed)
-        state.metrics.plans.labels(item.code).inc()
+        if plans:
+            state.metrics.plans.labels(item.code).inc()
         out.append(_failed(item, s.request_timeout_s, call.request_id))
     return out
 

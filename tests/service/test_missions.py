@@ -385,3 +385,25 @@ def test_through_poses_joins_the_grid_paths(server: httpx.Client, map_id: str) -
     joined = np.concatenate([r.grid_path if i == 0 else r.grid_path[1:] for i, r in enumerate(ref.results)])
     assert np.array_equal(body["grid_path"], joined)
     assert body["grid_path_length"] == pytest.approx(sum(r.grid_path_length for r in ref.results))
+
+
+def _plan_outcomes(server: httpx.Client) -> dict[str, float]:
+    lines = server.get("/metrics").text.splitlines()
+    found = (re.match(r'fusion_plans_total\{outcome="([^"]+)"\} (\S+)$', ln) for ln in lines)
+    return {m[1]: float(m[2]) for m in found if m}
+
+
+def test_patches_and_validations_are_not_counted_as_plans(server: httpx.Client, map_id: str) -> None:
+    """fusion_plans_total counts plans: patches (one refused by the planner in the worker) and validations
+    (one of a path leaving the map) leave it as it was; a plan and a failed plan count once each."""
+    before = _plan_outcomes(server)
+    ok(server.post(f"/v1/maps/{map_id}/patches", json={"patches": [{"op": "block", "rect": [40, 40, 41, 41]}]}), 201)
+    refused = server.post(f"/v1/maps/{map_id}/patches", json={"patches": [{"op": "block", "rect": [60, 60, 90, 90]}]})
+    assert 400 <= refused.status_code < 500, refused.text[:300]
+    assert ok(server.post("/v1/paths/validate", json={"map_id": map_id, "path": [[2, 30], [20, 30]]}))["is_valid"]
+    assert not ok(server.post("/v1/paths/validate", json={"map_id": map_id, "path": [[2, 30], [200, 30]]}))["is_valid"]
+    assert _plan_outcomes(server) == before
+    ok(server.post("/v1/plan", json={"map_id": map_id, "start": [2, 30], "goal": [20, 30]}))
+    error(server.post("/v1/plan", json={"map_id": map_id, "start": [2, 30], "goal": [52, 6]}), 422, "no_path")
+    after = _plan_outcomes(server)
+    assert after.get("ok", 0) == before.get("ok", 0) + 1 and after.get("no_path", 0) == before.get("no_path", 0) + 1
