@@ -460,44 +460,16 @@ def los_cells(passable, x0, y0, x1, y1):
     Walks every cell whose closed square the segment meets; where it passes exactly through a cell corner
     the two side cells are checked too, so touching a blocked corner blocks (as for diagonal moves).
     Integer arithmetic: the crossing of the next vertical boundary is at t = (2*ix+1) / (2*dx), of the next
-    horizontal one at (2*iy+1) / (2*dy), compared by cross-multiplying.
+    horizontal one at (2*iy+1) / (2*dy), compared by cross-multiplying (the walk is :func:`first_blocked`:
+    one walk for both, as fast here as a walk of its own).
     """
-    dx = abs(x1 - x0)
-    dy = abs(y1 - y0)
-    sx = 1 if x1 > x0 else -1
-    sy = 1 if y1 > y0 else -1
-    x = x0
-    y = y0
-    if passable[y, x] == 0:
-        return False
-    ix = 0
-    iy = 0
-    while ix < dx or iy < dy:
-        lhs = (2 * ix + 1) * dy
-        rhs = (2 * iy + 1) * dx
-        if lhs == rhs:
-            if passable[y, x + sx] == 0 or passable[y + sy, x] == 0:
-                return False
-            x += sx
-            y += sy
-            ix += 1
-            iy += 1
-        elif lhs < rhs:
-            x += sx
-            ix += 1
-        else:
-            y += sy
-            iy += 1
-        if passable[y, x] == 0:
-            return False
-    return True
+    return first_blocked(passable, x0, y0, x1, y1) < 0
 
 
 @njit(**_JIT)
 def first_blocked(passable, x0, y0, x1, y1):
-    """:func:`los_cells`'s walk, saying where it stopped: -1 when in sight, else the flat index (padded) of
-    the first blocked cell it met. (The same walk, kept apart: the plain one is faster where only the
-    answer is needed.)"""
+    """The walk of :func:`los_cells`, saying where it stopped: -1 when in sight, else the flat index (padded)
+    of the first blocked cell it met."""
     w = passable.shape[1]
     dx = abs(x1 - x0)
     dy = abs(y1 - y0)
