@@ -37,7 +37,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, TypeVar
 
 from . import _worker
 from .protocol import Answer, MapPayload, Ready, Reply, Task, read_message
@@ -117,6 +117,33 @@ class _Slot:
 
 def _read_bodies(conn: Connection, count: int) -> list[bytes]:
     return [conn.recv_bytes() for _ in range(count)]
+
+
+_T = TypeVar("_T")
+
+
+async def _within(fut: asyncio.Future[_T], timeout_s: float) -> _T:
+    """``fut``'s result within ``timeout_s`` (``asyncio.TimeoutError`` past it); ``fut`` itself is never
+    cancelled. Not ``wait_for(shield(fut))``: up to Python 3.11, a cancel that arrives in the loop turn where
+    ``fut`` completes is swallowed and the result returned (CPython gh-86296), so a queued plan sent to a worker
+    just as its client left was never told to stop and ran to its end."""
+    loop = asyncio.get_running_loop()
+    woken: asyncio.Future[None] = loop.create_future()
+
+    def wake(_: object = None) -> None:
+        if not woken.done():
+            woken.set_result(None)
+
+    fut.add_done_callback(wake)
+    timer = loop.call_later(max(0.0, timeout_s), wake)
+    try:
+        await woken  # a cancel of this task raises here, even in the turn where ``woken`` got its result
+    finally:
+        timer.cancel()
+        fut.remove_done_callback(wake)
+    if not fut.done():
+        raise asyncio.TimeoutError
+    return fut.result()
 
 
 class WorkerPool:
@@ -374,7 +401,7 @@ class WorkerPool:
         self._waiters.append(job)
         self._on_change(self)
         try:
-            return await asyncio.wait_for(asyncio.shield(job.sent), job.deadline - self._loop.time())
+            return await _within(job.sent, job.deadline - self._loop.time())
         except asyncio.TimeoutError:
             if job.slot is not None:  # sent just as the deadline passed: it runs, and is waited for (and reaped)
                 return job.sent.result()
@@ -463,7 +490,7 @@ class WorkerPool:
     async def _wait(self, slot: _Slot, fut: _ReplyFuture, deadline: float) -> tuple[Reply, list[bytes]]:
         assert self._loop is not None
         try:
-            return await asyncio.wait_for(asyncio.shield(fut), max(0.0, deadline - self._loop.time()))
+            return await _within(fut, deadline - self._loop.time())
         except asyncio.TimeoutError:
             self._loop.create_task(self._reap(slot, fut, "it overran its deadline"))
             raise DeadlineExceeded("the deadline passed while planning") from None

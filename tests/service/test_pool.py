@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import asyncio
 import json
 import re
 import threading
@@ -170,3 +171,39 @@ def test_the_pool_knows_the_patching_worker_holds_the_child() -> None:
     assert child["changed_cells"] > 0
     child_id = StoredMap.decode(body.split(b"\n", 1)[1]).map_id
     assert held == {stored.map_id, child_id}
+
+
+def test_a_cancel_in_the_turn_a_wait_ends_is_not_lost() -> None:
+    """The pool's waits (a queued task for its worker, a sent one for its reply) raise the caller's cancel even
+    when it lands in the loop turn where the awaited future completes: a queued plan sent to a worker just as
+    its client left must be told to stop (``wait_for`` returned the result then, up to Python 3.11, and the
+    plan ran to its end). The awaited future itself is never cancelled, and the timeout still applies."""
+    from service.pool import _within
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[int] = loop.create_future()
+        waiter = asyncio.ensure_future(_within(fut, 10.0))
+        await asyncio.sleep(0)  # the waiter waits
+        fut.set_result(7)
+        waiter.cancel()  # the same turn
+        with pytest.raises(asyncio.CancelledError):
+            await waiter
+        assert fut.result() == 7
+
+        pending: asyncio.Future[int] = loop.create_future()
+        waiter = asyncio.ensure_future(_within(pending, 10.0))
+        await asyncio.sleep(0)
+        waiter.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await waiter
+        assert not pending.done()  # cancelling the wait leaves the future to its owner
+
+        t0 = loop.time()
+        with pytest.raises(asyncio.TimeoutError):
+            await _within(pending, 0.05)
+        assert 0.04 <= loop.time() - t0 < 1.0 and not pending.done()
+        pending.set_result(3)
+        assert await _within(pending, 0.0) == 3  # done already: no wait
+
+    asyncio.run(main())
