@@ -46,6 +46,16 @@ def post_then_hang_up(url: str, body: dict) -> socket.socket:
     return s
 
 
+def until(c: httpx.Client, ok, timeout_s: float = 10.0) -> bool:
+    """Polls /metrics until ``ok(text)`` holds (True) or ``timeout_s`` passes (False)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if ok(c.get("/metrics").text):
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def test_abandoned_plans_free_their_places_and_stop(tmp_path) -> None:
     with run_server(tmp_path, workers=2, env=ENV) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
         slow_map = c.post("/v1/maps", files={"file": ("enclosed.png", png(enclosed_goal()))}).json()["map_id"]
@@ -62,13 +72,22 @@ def test_abandoned_plans_free_their_places_and_stop(tmp_path) -> None:
         assert r.status_code == 422 and r.json()["error"]["code"] == "no_path", r.text[:300]
         assert full > 1.5, f"the slow plan took only {full:.2f} s: not slow enough to tell"
 
-        socks = [post_then_hang_up(url, slow) for _ in range(6)]  # 2 run, 4 wait (backlog 4)
-        time.sleep(0.5)
-        text = c.get("/metrics").text
-        assert metric(text, "fusion_pool_queue_depth") == 4 and metric(text, "fusion_pool_busy_workers") == 2
+        # two run, then four wait (backlog 4: two in the workers' pipes, two in the queue); each group is sent
+        # once the one before is in place, so the test knows which clients wait
+        running = [post_then_hang_up(url, slow) for _ in range(2)]
+        assert until(c, lambda text: metric(text, "fusion_pool_busy_workers") == 2)
+        waiting = [post_then_hang_up(url, slow) for _ in range(4)]
+        assert until(c, lambda text: metric(text, "fusion_pool_queue_depth") == 4)
         overloaded = c.post("/v1/plan", json=quick)
         assert overloaded.status_code == 503, overloaded.text[:200]  # the backlog is full
-        for s in socks:
+        # the waiting clients leave first: their places free, the running plans go on
+        for s in waiting:
+            s.close()
+        assert until(c, lambda text: metric(text, "fusion_pool_queue_depth") == 0)
+        text = c.get("/metrics").text
+        assert metric(text, "fusion_pool_abandoned_total", stage="queued") == 4
+        assert metric(text, "fusion_pool_abandoned_total", stage="running") == 0
+        for s in running:
             s.close()
         t0 = time.monotonic()
         while True:  # new plans are served as soon as the abandoned ones are gone
