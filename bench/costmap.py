@@ -46,8 +46,8 @@ MOVINGAI_HEADER = ["map", "queries", "binary clearance (median px)", "costed cle
                    "time ratio (medians)", "binary mean cost", "costed mean cost", "binary max cost",
                    "costed max cost", "prepare ms, once"]
 MARKS_HEADER = ["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
-                "uniform A* expansions", "costed expansions, no preprocessing", "the same, octile",
-                "costed expansions, landmarks",
+                "costed A* ms, landmarks", "ratio", "uniform A* expansions", "costed expansions, no preprocessing",
+                "costed expansions, landmarks", "costed A* expansions, landmarks",
                 "landmarks", "build s", "table MiB"]
 STAGES_HEADER = ["map", "plan", "search", "key nodes", "smoothing", "rest"]
 
@@ -142,21 +142,25 @@ def movingai_rows(data: Path, repeat: int):
         table = prepared.landmark_table
         planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
         b_ms, c_ms, p_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean = ([] for _ in range(10))
-        exp_plain, exp_octile, exp_marks, exp_uniform, st_plain, st_marks = [], [], [], [], [], []
+        exp_plain, exp_astar, exp_marks, exp_uniform, st_plain, st_marks, a_ms = [], [], [], [], [], [], []
         best_gain, best = -1.0, None
         for s, g, _ in queries:
             tb, b = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g))
             tp, plain = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, preprocess="off", **COSTED))
             tc, c = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, **COSTED))
-            assert c.search_used == "astar_landmarks" and abs(c.grid_path_cost - plain.grid_path_cost) < 1e-6
+            # the same plan by costed A* (the search before costed JPS), in the same run
+            ta, a = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, search="astar", **COSTED))
+            assert c.search_used == "jps_costed_landmarks" and a.search_used == "astar_landmarks"
+            assert abs(c.grid_path_cost - plain.grid_path_cost) < 1e-6
+            assert abs(a.grid_path_cost - c.grid_path_cost) < 1e-6
+            a_ms.append(ta)
+            exp_astar.append(a.expansions)
             b_ms.append(tb)
             p_ms.append(tp)
             c_ms.append(tc)
             exp_plain.append(plain.expansions)
             exp_marks.append(c.expansions)
             exp_uniform.append(planner.astar(grid.prepare(), s, g, search="astar", heuristic="octile").expansions)
-            exp_octile.append(planner.astar(prepared, s, g, heuristic="octile", use_table=False,
-                                            cost_travel_multiplier=COSTED["cost_travel_multiplier"]).expansions)
             st_plain.append(_stages(plain))
             st_marks.append(_stages(c))
             b_clear.append(b.min_clearance)
@@ -179,7 +183,8 @@ def movingai_rows(data: Path, repeat: int):
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
                      med(c_mean), med(b_max), med(c_max), prepare_ms])
         marks.append([name, med(b_ms), med(p_ms), med(p_ms) / med(b_ms), med(c_ms), med(c_ms) / med(b_ms),
-                      med(exp_uniform), med(exp_plain), med(exp_octile), med(exp_marks), len(table.nodes), build_s,
+                      med(a_ms), med(a_ms) / med(b_ms), med(exp_uniform), med(exp_plain), med(exp_marks),
+                      med(exp_astar), len(table.nodes), build_s,
                       table.nbytes / 2**20])
         for label, values in (("costed, no preprocessing", st_plain), ("costed, landmarks", st_marks)):
             stages.append([name, label, *np.median(np.array(values), axis=0).tolist()])
@@ -203,36 +208,27 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
                 f"On {name} the median ceiling is {top:.2f} px (the endpoints' own clearance sets it for "
                 f"{share:.0%} of the queries, the narrowest passage for the rest); the costed median reaches "
                 f"{reached:.2f} px." for (name, *_), (top, share, reached, _) in zip(rows, limits)), "",
-            "Why the time target is missed: the binary default is jump point search, which puts a few hundred "
-            "jump points in the open list where plain A* puts tens of thousands of cells; its pruning is exact "
-            "only where every step costs its length, so an exact costed search is A*. The expansions are not "
-            "the costs' doing: uniform A* (column \"uniform A* expansions\", the binary map, octile) expands "
-            "about as many cells. A* must expand every cell whose f is below the optimum, an ellipse around the "
-            "path whose width grows with the square root of the heuristic's relative error, so even a bound "
-            "within a few per cent leaves thousands of cells. The landmark table (ALT) tightens the bound where "
-            "a landmark lies behind the goal: about half the octile search's expansions on AR0500SR, a tenth "
-            "fewer on Milan, whose open streets leave the octile bound only a few per cent off everywhere (16 "
-            "landmarks were measured at 45 500 median expansions on Milan against 51 300 for octile alone, and "
-            "take about 10 s to build). A costed JPS variant (jumps only through the cost-0 region, full "
-            "expansions next to costed cells) was exact on 6000 random cases but 2x (Milan) to 5x (100by100_10) "
-            "slower than plain A*, so it was not kept (" + ", ".join(
+            "Why the time target is missed: the binary default reads the map's JPS+ table (every scan one "
+            "look-up), and the costed plan is a search over a graph whose edges cost more near walls. The costed "
+            "search is jump point search too (planner._kernels.jps_costed_run): the uniform pruning holds "
+            "wherever a cell and its 8 neighbours are passable at cost 0, so jumps run through those cells and "
+            "stop at every other one, which is expanded in all directions as A* would (" + ", ".join(
                 f"{zero:.0%} of the passable cells of {name} cost 0 here" for (name, *_), (*_, zero) in
-                zip(rows, limits)) + "). "
-            "The open list is not where the time goes (measured 2026-12-16 09:13, load 2.5, 50 queries a map, "
-            "with the landmark table; every variant returned the same paths and expansions): a search pushes "
-            "about 3 (AR0500SR) to 5 (Milan) cells per expansion, most of them again, cells already seen "
-            "that got a cheaper g, yet an indexed heap with decrease-key (no stale entries) took 0.543 against "
-            "0.509 ms on AR0500SR and 9.29 against 9.32 ms on Milan, a 4-ary heap 0.572 and 11.4 ms; keeping each "
-            "cell's heuristic so a re-push does not recompute the landmark bound took 0.452 and 9.05 ms (-11 % "
-            "and -3 %, for 8 more bytes a cell in every search workspace: not kept). The rest of the 0.22 us an "
-            "expansion is the neighbour loop itself (corner checks; g, parent, stamp, cost and the landmark row "
-            "of each neighbour); reading the four side cells once an expansion gave the same answers and no gain "
-            "(09:37, old and new kernel alternated 3 times: AR0500SR 0.54 / 0.56 / 0.66 against 0.62 / 0.55 / "
-            "0.59 ms, Milan 10.5 / 14.0 / 14.2 against 11.5 / 14.5 / 15.3 ms). At that rate 3x the binary "
-            "plan on Milan, less the other stages, leaves room for 10 000 to 15 000 expansions, a quarter to "
-            "a third of what the landmarks reach; an exact hierarchical search on the costed graph (directed "
-            "edges: a step pays the cell it enters) within 5 s and 64 MB for 1024x1024 was not attempted in "
-            "this round (the landmark table alone is half that memory). "
+                zip(rows, limits)) + "). Against costed A* with the same landmark table in this run it takes " +
+            ", ".join(f"{mark[4] / mark[6]:.2f}x the time on {mark[0]} ({mark[10]:.0f} against {mark[11]:.0f} "
+                      "expansions)" for mark in marks) + ": on AR0500SR, where most cells near the paths carry "
+            "inflation, it expands fewer nodes but each costs its scans. Its scans walk the grid. A JPS+ "
+            "table over the same open cells (every scan one look-up, 16 bytes a cell) was tried by hand "
+            "(2026-12-16 12:50, a test run beside it, 200 queries, with the landmark table): Milan's search "
+            "2.67 against 4.69 ms (median, the same 10 296 jump points), AR0500SR's 0.72 against 0.62 ms (its "
+            "scans are short); with the other stages still about 4x the binary plan on Milan, so not "
+            "integrated (a second table per prepared map, built and bounded by the service) this round. "
+            "The landmark table (ALT) tightens the octile bound where a landmark lies behind the goal (16 "
+            "landmarks were measured at 45 500 median A* expansions on Milan against 51 300 for octile alone). "
+            "The open list was not where the time went (measured 2026-12-16 09:13 on costed A*: an indexed heap "
+            "with decrease-key, a 4-ary heap and a cached heuristic gained at most 11 %, not kept); an exact "
+            "hierarchical search on the costed graph (directed edges: a step pays the cell it enters) within 5 s "
+            "and 64 MB for 1024x1024 was not attempted. "
             "Beyond the search, the costed key nodes and smoothing are one compiled call each, as the binary "
             "ones (the key nodes scan for the farthest fitting cell from the far end down; the smoothing's legs, "
             "with their cost and peak checks, run in kernels.apf_path), but the costed key path has about twice "
@@ -332,14 +328,13 @@ def main(argv=None):
               moving),
         "### The costed plan's time: landmarks (per-map preprocessing) and stages", "",
         "The same queries and runs. Binary: the default plan (online JPS). Costed without preprocessing: "
-        "`preprocess=\"off\"` (plain costed A* with the default octile heuristic). Costed with landmarks: the "
+        "`preprocess=\"off\"` (costed JPS with the default octile heuristic). Costed with landmarks: the "
         "prepared map's "
         f"landmark table ({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, "
-        "counted in the prepared map's `nbytes`), `search_used` \"astar_landmarks\"; the same minimum cost "
-        "(checked per query). Expansions: medians; \"the same, octile\": the costed search without the table "
-        "but with the octile bound (the landmark search takes the octile bound too; octile is now the default, "
-        "so it equals the column before), so the next column is the landmarks' own gain; uniform A*: plain A* "
-        "on the binary map (octile), for comparison.", "",
+        "counted in the prepared map's `nbytes`), `search_used` \"jps_costed_landmarks\"; costed A*: the same "
+        "with `search=\"astar\"` (`astar_landmarks`, the costed search before costed JPS); the same minimum "
+        "cost (checked per query). Expansions: medians (jump points for JPS); uniform A*: plain A* on the "
+        "binary map (octile), for comparison.", "",
         table(MARKS_HEADER, marks),
         "Median milliseconds per stage of the costed plans (search, key nodes, APF smoothing, the rest: "
         "metrics, headings, checks):", "",

@@ -181,14 +181,15 @@ class PlanResponse(BaseModel):
     max_cost: float | None = Field(None, description="the largest Nav2 cell cost (0-254) along the final path")
     grid_path_cost: float | None = Field(None, description="the search's edge-cost sum over the grid path "
                                                            "(its optimum)")
-    search_used: Literal["jps+", "subgoals", "jps", "jps_landmarks", "astar", "astar_costed",
-                         "astar_landmarks"] | None = Field(
+    search_used: Literal["jps+", "subgoals", "jps", "jps_landmarks", "jps_costed", "jps_costed_landmarks",
+                         "astar", "astar_costed", "astar_landmarks"] | None = Field(
         None, description="the search that served the plan: jps+ (the map's precomputed jump tables), subgoals "
                           "(the map's subgoal graph), jps, jps_landmarks (jps with the map's landmark table, "
                           "on clutter where neither of those pays: the same shortest length, fewer jump points), "
-                          "astar, astar_costed (every costmap with a multiplier), "
-                          "or astar_landmarks (a costmap whose landmark table is ready: the same minimum cost, "
-                          "fewer expansions)")
+                          "jps_costed (every costmap with a multiplier: jumps through the cells whose "
+                          "neighbourhood costs 0), jps_costed_landmarks (a costmap whose landmark table is ready: "
+                          "the same minimum cost, fewer expansions), astar, and astar_costed or astar_landmarks "
+                          "(the same with search=astar)")
     requested_goal: Point | None = Field(None, description="the goal cell asked for (``goal`` is the one "
                                                            "planned to)")
     goal_adjusted: bool = Field(False, description="goal_tolerance moved the goal to a reachable cell")

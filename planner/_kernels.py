@@ -452,6 +452,139 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
     return NO_PATH, 0, expansions
 
 
+# ------------------------------------------------------------------------------ jump point search, costed
+# On a costed grid the uniform pruning holds wherever a cell and its 8 neighbours are passable and cost 0
+# ("open": ``cells`` 1): every path the pruning compares lies in that 3x3 block, so its edges all cost their
+# length. Every other passable cell ("edge": ``cells`` 2, near an obstacle or a cost) stops a jump and is
+# expanded in all 8 directions, as plain A* would. An open cell has no forced neighbour (its block is free),
+# so the scans only look for edge cells; a run's cells are open but its last, so it costs its length plus
+# the last cell's cost. Exact for the costed problem: tests/naive.py's Dijkstra on random maps and Moving AI.
+OPEN_CELL, EDGE_CELL = 1, 2
+
+
+@njit(**_JIT)
+def _scan_open(cells, c, step, goal):
+    """From cell c (entered) along ``step``: the first edge cell or the goal, or -1 at an obstacle."""
+    while True:
+        v = cells[c]
+        if v == 0:
+            return -1
+        if v == EDGE_CELL or c == goal:
+            return c
+        c += step
+
+
+@njit(**_JIT)
+def _jump_open(cells, width, c, dx, dy, goal):
+    """The next jump point from cell c (entered) in direction (dx, dy) over open cells, or -1."""
+    if dx != 0 and dy != 0:
+        vstep = dy * width
+        while True:
+            v = cells[c]
+            if v == 0:
+                return -1
+            if v == EDGE_CELL or c == goal:
+                return c
+            if _scan_open(cells, c + dx, dx, goal) != -1 or _scan_open(cells, c + vstep, vstep, goal) != -1:
+                return c
+            c += dx + vstep  # c is open: both cells beside the diagonal step are passable
+    return _scan_open(cells, c, dx if dx != 0 else dy * width, goal)
+
+
+@njit(**_JIT)
+def jps_costed_run(cells, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
+                   max_expansions, landmarks, landmark_goal, active, landmark_scale):
+    """Jump point search on a costed grid, with the contract of :func:`astar_run` (the same edge costs,
+    the same minimum cost; expansions count jump points). ``cells``: padded uint8, 0 blocked, ``OPEN_CELL``
+    or ``EDGE_CELL`` (:meth:`planner.PreparedMap.jump_cells`). The landmark arguments are astar_run's
+    (ALT; a closed jump point reached more cheaply is then opened again)."""
+    width = cells.shape[1]
+    flat = cells.ravel()
+    cflat = costs.ravel()
+    scale = multiplier / 252.0
+    open_mark = 2 * gen
+    closed_mark = open_mark + 1
+    goal_x = goal % width
+    goal_y = goal // width
+    use_landmarks = active.shape[0] > 0
+    if heap_size < 0:
+        g[start] = 0.0
+        parent[start] = -1
+        stamp[start] = open_mark
+        h0 = _heuristic(start, goal_x, goal_y, width, kind)
+        if use_landmarks:
+            h0 = max(h0, _landmark_bound(landmarks, start, landmark_goal, active, landmark_scale))
+        heap_size = _heap_push(hf, hh, hn, 0, h0, h0, start)
+    capacity = hf.shape[0]
+    dirs_x = np.empty(8, dtype=np.int64)
+    dirs_y = np.empty(8, dtype=np.int64)
+    expansions = 0
+    while heap_size > 0:
+        if expansions >= max_expansions:
+            return PAUSED, heap_size, expansions
+        if heap_size + 8 > capacity:
+            return HEAP_FULL, heap_size, expansions
+        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+        if stamp[node] == closed_mark:
+            continue
+        stamp[node] = closed_mark
+        if node == goal:
+            return FOUND, heap_size, expansions
+        expansions += 1
+        x = node % width
+        y = node // width
+        p = parent[node]
+        nd = 0
+        if p == -1 or flat[node] == EDGE_CELL:  # every direction
+            for ddy in range(-1, 2):
+                for ddx in range(-1, 2):
+                    if ddx != 0 or ddy != 0:
+                        dirs_x[nd] = ddx
+                        dirs_y[nd] = ddy
+                        nd += 1
+        else:  # an open cell: its natural neighbours only
+            dx = _sign(x - p % width)
+            dy = _sign(y - p // width)
+            dirs_x[0] = dx
+            dirs_y[0] = dy
+            nd = 1
+            if dx != 0 and dy != 0:
+                dirs_x[1] = dx
+                dirs_y[1] = 0
+                dirs_x[2] = 0
+                dirs_y[2] = dy
+                nd = 3
+        g_node = g[node]
+        for i in range(nd):
+            ddx = dirs_x[i]
+            ddy = dirs_y[i]
+            first = node + ddx + ddy * width
+            if flat[first] == 0:
+                continue
+            diagonal = ddx != 0 and ddy != 0
+            if diagonal and (flat[node + ddx] == 0 or flat[node + ddy * width] == 0):
+                continue  # no corner cutting
+            jp = _jump_open(flat, width, first, ddx, ddy, goal)
+            if jp == -1:
+                continue
+            s = stamp[jp]
+            if s == closed_mark and not use_landmarks:
+                continue
+            step = SQRT2 if diagonal else 1.0
+            run = max(abs(jp % width - x), abs(jp // width - y))
+            ng = g_node + step * (run + scale * cflat[jp])
+            if (s == open_mark or s == closed_mark) and ng >= g[jp]:
+                continue
+            g[jp] = ng
+            parent[jp] = node
+            stamp[jp] = open_mark
+            h = _heuristic(jp, goal_x, goal_y, width, kind)
+            if use_landmarks:
+                h = max(h, _landmark_bound(landmarks, jp, landmark_goal, active, landmark_scale))
+            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
+    return NO_PATH, 0, expansions
+
+
 # ------------------------------------------------------------------------------------------ line of sight
 @njit(**_JIT)
 def los_cells(passable, x0, y0, x1, y1):

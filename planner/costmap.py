@@ -185,6 +185,7 @@ class PreparedMap:
     costed: bool = False
     _components: _Lazy = field(default_factory=_Lazy, repr=False)
     _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
+    _jump_cells: _Lazy = field(default_factory=_Lazy, repr=False)
     _jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
     _landmarks: _LandmarkSlot = field(default_factory=lambda: _LandmarkSlot(), repr=False)
     _subgoals: _GraphSlot = field(default_factory=lambda: _GraphSlot(), repr=False)
@@ -238,6 +239,18 @@ class PreparedMap:
             return self.costs
         return self._binary_costs.get(lambda: np.where(self.passable != 0, FREE, LETHAL).astype(np.uint8))
 
+    def jump_cells(self) -> np.ndarray:
+        """uint8 ``[H+2, W+2]`` for the costed jump point search (planner._kernels.jps_costed_run): 0 not
+        passable, 1 "open" (the cell and its 8 neighbours passable at cost 0: a jump runs through it), 2 any
+        other passable cell (a jump stops there). Computed on first use, on a costed prepared map."""
+        def compute() -> np.ndarray:
+            assert self.costs is not None
+            zero = ((self.passable != 0) & (self.costs == 0)).astype(np.uint8)
+            open_ = cv2.erode(zero, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+            return self.passable * np.uint8(2) - open_
+
+        return self._jump_cells.get(compute)
+
     def components(self) -> np.ndarray:
         """int32 ``[H+2, W+2]`` labels of the regions the robot can move within (0: not passable).
 
@@ -290,8 +303,8 @@ class PreparedMap:
         """Build the JPS+ table once (thread-safe; the kernel releases the GIL, so a background thread can
         do it while plans run on the online search). ``keep="if_worth"`` drops it again when
         :func:`planner.jps_plus.worth_keeping` says it would not pay on this map (remembered: never rebuilt).
-        Only binary searches use it (a costed search is plain A*). Returns the seconds spent here (0 when
-        built or declined before)."""
+        Only binary searches use it (a costed search jumps over :meth:`jump_cells`). Returns the seconds spent
+        here (0 when built or declined before)."""
         from . import jps_plus
 
         slot = self._jumps
@@ -440,7 +453,7 @@ class PreparedMap:
         graph = self._subgoals.graph
         if graph is not None:
             total += graph.nbytes
-        for lazy in (self._components, self._binary_costs):
+        for lazy in (self._components, self._binary_costs, self._jump_cells):
             if lazy.value is not None:
                 total += lazy.value.nbytes
         return total

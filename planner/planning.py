@@ -68,7 +68,7 @@ class PlanResult:
     max_cost: float = 0.0
     grid_path_cost: float = 0.0
     #: the search that ran (planner.search.SearchResult.method): "jps+", "subgoals", "jps", "jps_landmarks",
-    #: "astar", "astar_costed" or "astar_landmarks"
+    #: "jps_costed", "jps_costed_landmarks", "astar", "astar_costed" or "astar_landmarks"
     search_used: str = "jps"
     requested_goal: tuple[int, int] | None = None
     goal_adjusted: bool = False

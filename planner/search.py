@@ -50,8 +50,9 @@ class SearchResult:
     expansions: int
     cost: float = math.nan  # the sum of the edge costs (the length when nothing is costed)
     #: which search ran: "jps+" (JPS reading the prepared map's jump table), "subgoals" (its subgoal graph),
-    #: "jps", "astar", "astar_costed", "astar_landmarks" (costed A* with the prepared map's landmark bound),
-    #: "jps_landmarks" (online JPS with the prepared map's uniform landmark bound)
+    #: "jps", "astar", "jps_costed" (JPS on a costed map), "astar_costed", "jps_costed_landmarks" and
+    #: "astar_landmarks" (the two with the prepared map's landmark bound), "jps_landmarks" (online JPS with the
+    #: prepared map's uniform landmark bound)
     method: str = "jps"
 
 
@@ -205,8 +206,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
 
     Edge cost: ``step * (1 + cost_travel_multiplier * c / 252)``, c the cost of the cell entered; with
     multiplier 0 (or no costs) the shortest path. ``search="jps"`` (jump point search) and ``"astar"`` (plain
-    A*) both return an optimal path for "euclidean" and "octile"; JPS is exact only for uniform costs, so
-    a costed search is always plain A*. "manhattan" overestimates and may return a costlier path. With
+    A*) both return an optimal path for "euclidean" and "octile"; on a costed map JPS jumps only through the
+    cells whose 3x3 block is free at cost 0 (where its pruning is exact) and expands every other cell as A*
+    does (``method="jps_costed"``). "manhattan" overestimates and may return a costlier path. With
     "jps", ``expansions`` counts jump points. With ``use_table`` JPS reads its scans from the prepared map's
     JPS+ table when one is built (:meth:`PreparedMap.build_jump_table`): the same expansions and path,
     reported as ``method="jps+"``; else it searches the map's subgoal graph when one is built
@@ -244,8 +246,10 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     # this query. JPS+ where it was kept (open maps), else the subgoal graph where it was (mazes).
     jumps = prepared.jump_table if search == "jps" and use_table and not costed else None
     graph = prepared.subgoal_graph if search == "jps" and use_table and not costed and jumps is None else None
-    method = "astar_costed" if costed else "jps+" if jumps is not None else "subgoals" if graph is not None \
-        else search
+    costed_jps = costed and search == "jps"
+    method = ("jps_costed" if costed_jps else "astar_costed") if costed else "jps+" if jumps is not None \
+        else "subgoals" if graph is not None else search
+    cells = prepared.jump_cells() if costed_jps else None
     bound = _NO_BOUND
     marks = prepared.landmark_table if costed and use_table and heuristic in ADMISSIBLE else None
     if marks is not None:  # ALT: the landmarks' lower bound beside the geometric one (planner.landmarks)
@@ -253,7 +257,7 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         bound = (marks.distances, goal_row, active, scale)
         # octile is never below euclidean and as admissible: the same optimum cost, a tighter bound
         code = k.H_OCTILE
-        method = "astar_landmarks"
+        method = "jps_costed_landmarks" if costed_jps else "astar_landmarks"
     uniform = _NO_UNIFORM_BOUND
     table_read = prepared.landmark_table
     if search == "jps" and use_table and not costed and jumps is None and graph is None \
@@ -284,7 +288,11 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         chunk = budget - expansions
         if deadline is not None or interrupted is not None:
             chunk = min(chunk, _CLOCK_CHUNK)
-        if costed or search == "astar":  # one A* kernel: a uniform grid is its costs 0 (multiplier 0)
+        if cells is not None:
+            status, heap_size, done = k.jps_costed_run(cells, prepared.costs, float(cost_travel_multiplier), s_node,
+                                                       g_node, code, ws.g, ws.parent, ws.stamp, gen, ws.heap_f,
+                                                       ws.heap_h, ws.heap_n, heap_size, chunk, *bound)
+        elif costed or search == "astar":  # one A* kernel: a uniform grid is its costs 0 (multiplier 0)
             costs, m = (prepared.costs, float(cost_travel_multiplier)) if costed else (passable, 0.0)
             status, heap_size, done = k.astar_run(passable, costs, m, s_node, g_node, code, ws.g, ws.parent,
                                                   ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n, heap_size, chunk,

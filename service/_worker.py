@@ -53,7 +53,7 @@ def _warm_up() -> None:
         result = planner.plan(grid, (2, 12), (22, 12), **kw)
     encode_plan(result, True, False)
     encode_png(render(grid, result))
-    # the costed kernels (costed A*, costed key nodes, path cost and clearance), on an inflated map and on a
+    # the costed kernels (costed JPS and A*, costed key nodes, path cost and clearance), on an inflated map and on a
     # static cost layer with unknown cells, so the first costed request compiles nothing either
     costs = np.where(free, 0, 254).astype(np.uint8)
     costs[2:4, 2:10] = 120

@@ -20,11 +20,11 @@ pays (:meth:`planner.PreparedMap.build_uniform_landmarks`, ``keep="if_worth"``) 
 table's share of the cache (2 bytes a padded cell and landmark: 17 MB for 1024x1024); answers then say
 "jps_landmarks".
 
-A costed plan (search "astar_costed") counts the same way towards its prepared map's landmark table
-(planner.landmarks, ALT: a lower bound that cuts the costed search's expansions, the same minimum cost),
-built by the same thread for the multiplier of the plan that queued it (plans with another multiplier read it
-scaled, still exact), within the same share of the cache bound; answers then say "astar_landmarks", and the
-builds count in the same counters.
+A costed plan (search "jps_costed", or "astar_costed" when it asked for plain A*) counts the same way towards
+its prepared map's landmark table (planner.landmarks, ALT: a lower bound that cuts the costed search's
+expansions, the same minimum cost), built by the same thread for the multiplier of the plan that queued it
+(plans with another multiplier read it scaled, still exact), within the same share of the cache bound; answers
+then say "jps_costed_landmarks" (or "astar_landmarks"), and the builds count in the same counters.
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
 to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
@@ -56,7 +56,7 @@ _KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAP
          SERVED_BY_LANDMARKS, MARKS_BUILT, MARKS_MS, MARKS_DECLINED)
 COUNT_KEYS = frozenset(_KEYS)  # the meta-timing keys that are counts, not stage timings
 #: the searches that read a landmark table
-_LANDMARK_SEARCHES = ("astar_landmarks", "jps_landmarks")
+_LANDMARK_SEARCHES = ("jps_costed_landmarks", "astar_landmarks", "jps_landmarks")
 
 
 class Preprocessor:
@@ -76,7 +76,7 @@ class Preprocessor:
 
     def after_plan(self, grid: Any, result: Any) -> None:
         """Note a successful plan; queue its prepared map's table once it has served enough online plans."""
-        if result.search_used == "astar_costed":
+        if result.search_used in ("jps_costed", "astar_costed"):
             self._after_costed_plan(grid, result)
             return
         if result.search_used != "jps":

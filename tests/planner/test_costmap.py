@@ -98,6 +98,8 @@ def test_prepared_map_plan_and_nbytes():
     a = prepared.plan((2, 2), (57, 37), cost_travel_multiplier=2.0)
     b = planner.plan(g, (2, 2), (57, 37), robot_radius=1.0, inflation_radius=5.0, cost_travel_multiplier=2.0)
     np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    # the costed search's open-cell marks: computed by that first costed plan, then counted
+    assert prepared.nbytes == sum(a.nbytes for a in held) + prepared.jump_cells().nbytes
     assert b.field_cached
     with pytest.raises(planner.InvalidArgumentError) as err:
         prepared.plan((2, 2), (57, 37), robot_radius=2.0)
@@ -247,6 +249,59 @@ def test_costed_search_is_exact_on_cost_patches(case, radius, inflation, multipl
             assert r.path[0].tolist() == list(s) and r.path[-1].tolist() == list(g)
             assert passable[r.path[:, 1], r.path[:, 0]].all()
             assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, abs=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.0, 3.0, 6.0]), MULTIPLIERS)
+def test_costed_jump_point_search_is_exact_on_larger_maps(seed, inflation, multiplier):
+    """Long jumps through open cells between walls, inflation and cost patches: costed JPS (the default
+    search, planner._kernels.jps_costed_run) has the reference's minimum cost, the path paying it step by
+    step, on maps large enough for its open regions to matter."""
+    rng = np.random.default_rng(seed)
+    h, w = rng.integers(20, 65, size=2)
+    costs = np.zeros((h, w), dtype=np.uint8)
+    for _ in range(rng.integers(0, 8)):  # walls
+        y, x = rng.integers(0, h), rng.integers(0, w)
+        costs[y:y + rng.integers(1, 4), x:x + rng.integers(1, 25)] = 254
+        costs[y:y + rng.integers(1, 25), x:x + rng.integers(1, 4)] = 254
+    for _ in range(rng.integers(0, 6)):  # weighted zones
+        y, x = rng.integers(0, h), rng.integers(0, w)
+        patch = costs[y:y + rng.integers(1, 12), x:x + rng.integers(1, 12)]
+        patch[patch == 0] = rng.integers(1, 253)
+    prepared = planner.Grid.from_costs(costs).prepare(inflation_radius=inflation, cost_scaling_factor=0.5)
+    passable = prepared.passable[1:-1, 1:-1] != 0
+    cells = np.argwhere(passable)
+    if len(cells) < 2:
+        return
+    for _ in range(4):
+        (sy, sx), (gy, gx) = cells[rng.integers(0, len(cells), size=2)]
+        s, g = (int(sx), int(sy)), (int(gx), int(gy))
+        want = dijkstra_cost(passable, prepared.cost_grid, multiplier, s, g)
+        if want is None:
+            with pytest.raises(planner.NoPathError):
+                planner.astar(prepared, s, g, cost_travel_multiplier=multiplier)
+            continue
+        r = planner.astar(prepared, s, g, cost_travel_multiplier=multiplier)
+        assert r.method == ("jps_costed" if prepared.costed and multiplier > 0 else "jps")
+        assert r.cost == pytest.approx(want, rel=1e-12, abs=1e-9), (s, g)
+        assert r.path[0].tolist() == list(s) and r.path[-1].tolist() == list(g)
+        assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, rel=1e-12, abs=1e-9)
+
+
+def test_jump_cells_mark_where_the_uniform_pruning_holds():
+    """Open (1): the cell and its 8 neighbours passable at cost 0; edge (2): any other passable cell; 0:
+    not passable (the padding too)."""
+    costs = np.zeros((7, 9), dtype=np.uint8)
+    costs[1, 1] = 254  # an obstacle
+    costs[5, 6] = 40  # a weighted cell
+    prepared = planner.Grid.from_costs(costs).prepare()
+    cells = prepared.jump_cells()[1:-1, 1:-1]
+    assert prepared.jump_cells().shape == prepared.passable.shape and cells[1, 1] == 0
+    assert (prepared.jump_cells()[0] == 0).all() and (prepared.jump_cells()[:, -1] == 0).all()
+    assert cells[0, 0] == cells[2, 2] == cells[0, 2] == 2  # beside the obstacle
+    assert cells[5, 6] == cells[4, 5] == cells[6, 7] == 2  # the weighted cell and its neighbours
+    assert cells[0, 4] == 2 and cells[1, 4] == cells[3, 3] == cells[3, 7] == 1  # the map's edge; open ones
+    assert cells[3, 8] == 2 and cells[3, 7] == 1
 
 
 def edge_cost_sum(prepared: planner.PreparedMap, path: np.ndarray, multiplier: float) -> float:

@@ -73,10 +73,10 @@ def test_costed_search_never_reads_the_table():
     costs[5:15, 5:15] = 100
     grid = planner.Grid.from_free(np.ones((20, 20), dtype=bool)).with_costs(costs)
     r = planner.plan(grid, (0, 10), (19, 10), preprocess="off", cost_travel_multiplier=2.0)
-    assert r.search_used == "astar_costed" and r.timings["preprocess"] == 0.0
+    assert r.search_used == "jps_costed" and r.timings["preprocess"] == 0.0
     # "build" on a costed plan builds the landmark table (planner.landmarks), never a JPS+ table
     built = planner.plan(grid, (0, 10), (19, 10), preprocess="build", cost_travel_multiplier=2.0)
-    assert built.search_used == "astar_landmarks" and built.timings["preprocess"] > 0.0
+    assert built.search_used == "jps_costed_landmarks" and built.timings["preprocess"] > 0.0
     assert grid.prepare().jump_table_state == "absent" and built.grid_path_cost == pytest.approx(r.grid_path_cost)
 
 

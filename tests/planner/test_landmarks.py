@@ -67,15 +67,16 @@ def test_search_with_landmarks_is_exact(case, radius, inflation, built_for, mult
     prepared.build_landmarks(built_for, count=count)
     want = dijkstra_cost(passable, prepared.cost_grid, multiplier, s, g)
     for heuristic in ("euclidean", "octile"):
-        if want is None:
-            with pytest.raises(planner.NoPathError):
-                planner.astar(prepared, s, g, heuristic=heuristic, cost_travel_multiplier=multiplier)
-            continue
-        r = planner.astar(prepared, s, g, heuristic=heuristic, cost_travel_multiplier=multiplier)
-        assert r.method == "astar_landmarks"
-        assert r.cost == pytest.approx(want, abs=1e-9)
-        assert r.path[0].tolist() == list(s) and r.path[-1].tolist() == list(g)
-        assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, abs=1e-9)
+        for search, method in (("jps", "jps_costed_landmarks"), ("astar", "astar_landmarks")):
+            if want is None:
+                with pytest.raises(planner.NoPathError):
+                    planner.astar(prepared, s, g, heuristic=heuristic, search=search, cost_travel_multiplier=multiplier)
+                continue
+            r = planner.astar(prepared, s, g, heuristic=heuristic, search=search, cost_travel_multiplier=multiplier)
+            assert r.method == method
+            assert r.cost == pytest.approx(want, abs=1e-9)
+            assert r.path[0].tolist() == list(s) and r.path[-1].tolist() == list(g)
+            assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, abs=1e-9)
 
 
 @settings(max_examples=60, deadline=None)
@@ -120,7 +121,7 @@ def test_landmarks_are_exact_and_expand_less_on_movingai(movingai, params, multi
             continue
         r = planner.astar(prepared, start, goal, cost_travel_multiplier=multiplier)
         off = planner.astar(prepared, start, goal, cost_travel_multiplier=multiplier, use_table=False)
-        assert r.method == "astar_landmarks" and off.method == "astar_costed"
+        assert r.method == "jps_costed_landmarks" and off.method == "jps_costed"
         assert r.cost == pytest.approx(want, rel=1e-12, abs=1e-9) == off.cost
         assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, rel=1e-12)
         plain += off.expansions
@@ -138,21 +139,22 @@ def test_plans_build_use_and_ignore_the_table():
     kw = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
     prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
     prepared.components()  # the build labels the regions (counted in nbytes on their own)
+    prepared.jump_cells()  # and the costed search marks its open cells (likewise)
     before = prepared.nbytes
     plain = planner.plan(grid, (2, 2), (57, 37), **kw)
-    assert plain.search_used == "astar_costed" and prepared.landmark_table is None  # "use": none built
+    assert plain.search_used == "jps_costed" and prepared.landmark_table is None  # "use": none built
     built = planner.plan(grid, (2, 2), (57, 37), preprocess="build", **kw)
-    assert built.search_used == "astar_landmarks" and built.timings["preprocess"] > 0
+    assert built.search_used == "jps_costed_landmarks" and built.timings["preprocess"] > 0
     table = prepared.landmark_table
     assert prepared.nbytes == before + table.nbytes
     assert table.nbytes == landmarks.table_nbytes(prepared.passable.shape, len(table.nodes)) + table.nodes.nbytes
     again = planner.plan(grid, (2, 2), (57, 37), **kw)
-    assert again.search_used == "astar_landmarks" and again.timings["preprocess"] == 0.0
+    assert again.search_used == "jps_costed_landmarks" and again.timings["preprocess"] == 0.0
     assert prepared.build_landmarks(2.0) == 0.0 and prepared.landmark_table is table  # built once
     off = planner.plan(grid, (2, 2), (57, 37), preprocess="off", **kw)
-    assert off.search_used == "astar_costed"
+    assert off.search_used == "jps_costed"
     manhattan = planner.plan(grid, (2, 2), (57, 37), heuristic="manhattan", **kw)
-    assert manhattan.search_used == "astar_costed"  # an inadmissible heuristic is left as asked
+    assert manhattan.search_used == "jps_costed"  # an inadmissible heuristic is left as asked
     assert built.grid_path_cost == pytest.approx(plain.grid_path_cost) == again.grid_path_cost == off.grid_path_cost
     # the final path keeps its guarantees: never costlier than its grid path
     assert built.path_cost <= planner.path_cost(prepared, built.grid_path, 2.0) + 1e-9

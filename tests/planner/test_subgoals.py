@@ -152,7 +152,7 @@ def test_a_table_comes_first_and_a_costed_search_ignores_the_graph():
     assert costed.costed
     costed.build_subgoal_graph()
     r = planner.astar(costed, (2, 20), (38, 20), cost_travel_multiplier=1.0)
-    assert r.method == "astar_costed"
+    assert r.method == "jps_costed"
 
 
 def test_built_in_a_thread_while_plans_run():

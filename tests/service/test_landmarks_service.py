@@ -1,5 +1,5 @@
 """Landmark tables (planner.landmarks) in the service: built in the workers' background for costed maps,
-answers then say astar_landmarks with the same optimum; never built on request, never past the cache share."""
+answers then say jps_costed_landmarks with the same optimum; never built on request, never past the cache share."""
 
 from __future__ import annotations
 
@@ -30,14 +30,14 @@ def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
     grid = planner.load_map(_rooms())
     prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
     first = planner.plan(grid, (5, 5), (150, 110), **COSTED)
-    assert first.search_used == "astar_costed"
+    assert first.search_used == "jps_costed"
     pre.after_plan(grid, first)
     assert prepared.landmark_table is None  # one plan: not yet
     pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
     assert pre.wait_idle(30) and prepared.landmark_table is not None
     assert grid.prepare().jump_table_state == "absent"  # the binary map was not touched
     after = planner.plan(grid, (5, 5), (150, 110), **COSTED)
-    assert after.search_used == "astar_landmarks" and after.timings["preprocess"] == 0.0
+    assert after.search_used == "jps_costed_landmarks" and after.timings["preprocess"] == 0.0
     assert after.grid_path_cost == pytest.approx(first.grid_path_cost, abs=1e-9)
     from service.protocol import Ok
 
@@ -78,10 +78,10 @@ def test_the_service_serves_costed_plans_from_landmarks(client: TestClient) -> N
         searches.append(r.json()["search_used"])
         costs.append(r.json()["grid_path_cost"])
         assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
-        if searches[-1] == "astar_landmarks":
+        if searches[-1] == "jps_costed_landmarks":
             break
         time.sleep(0.05)
-    assert searches[0] == "astar_costed" and searches[-1] == "astar_landmarks", searches
+    assert searches[0] == "jps_costed" and searches[-1] == "jps_costed_landmarks", searches
     assert costs == pytest.approx([costs[0]] * len(costs), abs=1e-9)  # the same optimum whichever search
     text = client.get("/metrics").text
     kept = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')

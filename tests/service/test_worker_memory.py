@@ -199,7 +199,8 @@ def test_costed_prepared_maps_are_counted_and_evicted() -> None:
     grid = planner.Grid.from_costs(costs, obstacles=~free)
     stored = StoredMap.from_grid(grid)
     assert stored.costs is not None and stored.nbytes == len(stored.packed) + len(stored.costs)
-    bound = 3 * MiB  # the grid, its field and two prepared maps fit (search workspaces are released first)
+    bound = 3.5 * MiB  # the grid, its field and two prepared maps fit (each with its cost grid, mask and jump cells;
+    # search workspaces are released first)
     worker = _Worker(bound)
 
     def task(options: dict) -> Task:
