@@ -45,10 +45,12 @@ MOVINGAI_HEADER = ["map", "queries", "binary clearance (median px)", "costed cle
                    "length ratio (median)", "length ratio p95", "binary ms (median)", "costed ms (median)",
                    "time ratio (medians)", "binary mean cost", "costed mean cost", "binary max cost",
                    "costed max cost", "prepare ms, once"]
-MARKS_HEADER = ["map", "binary ms", "costed ms, no preprocessing", "ratio", "costed ms, landmarks", "ratio",
-                "costed A* ms, landmarks", "ratio", "uniform A* expansions", "costed expansions, no preprocessing",
-                "costed expansions, landmarks", "costed A* expansions, landmarks",
-                "landmarks", "build s", "table MiB"]
+MARKS_HEADER = ["map", "binary JPS+ table", "binary ms", "binary ms, no preprocessing",
+                "costed ms, no preprocessing", "ratio to binary, no preprocessing", "costed ms, preprocessed",
+                "ratio to binary", "costed A* ms, landmarks", "ratio to binary", "uniform A* expansions",
+                "costed expansions, no preprocessing", "costed expansions, preprocessed",
+                "costed A* expansions, landmarks", "costed JPS+ table", "table build s", "landmarks", "build s",
+                "landmarks MiB"]
 STAGES_HEADER = ["map", "plan", "search", "key nodes", "smoothing", "rest"]
 
 
@@ -135,17 +137,23 @@ def movingai_rows(data: Path, repeat: int):
         prepared = grid.prepare(inflation_radius=COSTED["inflation_radius"],
                                 cost_scaling_factor=COSTED["cost_scaling_factor"])
         prepare_ms = (time.perf_counter() - t) * 1e3
-        grid.prepare()
+        # what the service builds in the background: for the binary map its JPS+ table where it pays (as
+        # bench.planner), for the costed map the costed JPS+ table where it pays, then the landmark table
+        grid.prepare().build_jump_table(keep="if_worth")
+        binary_table = grid.prepare().jump_table_state  # "ready" (kept) or "declined"
         planner.plan(grid, queries[0][0], queries[0][1])
         planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
-        build_s = prepared.build_landmarks(COSTED["cost_travel_multiplier"])  # the table the service builds
+        jump_s = prepared.build_costed_jump_table(keep="if_worth")
+        build_s = prepared.build_landmarks(COSTED["cost_travel_multiplier"])
         table = prepared.landmark_table
         planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
-        b_ms, c_ms, p_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean = ([] for _ in range(10))
+        b_ms, c_ms, p_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean, bo_ms = ([] for _ in range(11))
         exp_plain, exp_astar, exp_marks, exp_uniform, st_plain, st_marks, a_ms = [], [], [], [], [], [], []
         best_gain, best = -1.0, None
         for s, g, _ in queries:
             tb, b = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g))
+            tbo, _ = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, preprocess="off"))
+            bo_ms.append(tbo)
             tp, plain = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, preprocess="off", **COSTED))
             tc, c = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, **COSTED))
             # the same plan by costed A* (the search before costed JPS), in the same run
@@ -182,11 +190,13 @@ def movingai_rows(data: Path, repeat: int):
                      med(np.subtract(c_clear, b_clear)), med(ceiling) - med(b_clear), med(ratio),
                      float(np.percentile(ratio, 95)), med(b_ms), med(c_ms), med(c_ms) / med(b_ms), med(b_mean),
                      med(c_mean), med(b_max), med(c_max), prepare_ms])
-        marks.append([name, med(b_ms), med(p_ms), med(p_ms) / med(b_ms), med(c_ms), med(c_ms) / med(b_ms),
+        marks.append([name, binary_table, med(b_ms), med(bo_ms), med(p_ms), med(p_ms) / med(bo_ms), med(c_ms),
+                      med(c_ms) / med(b_ms),
                       med(a_ms), med(a_ms) / med(b_ms), med(exp_uniform), med(exp_plain), med(exp_marks),
-                      med(exp_astar), len(table.nodes), build_s,
+                      med(exp_astar), "kept" if prepared.costed_jump_table is not None else "declined", jump_s,
+                      len(table.nodes), build_s,
                       table.nbytes / 2**20])
-        for label, values in (("costed, no preprocessing", st_plain), ("costed, landmarks", st_marks)):
+        for label, values in (("costed, no preprocessing", st_plain), ("costed, preprocessed", st_marks)):
             stages.append([name, label, *np.median(np.array(values), axis=0).tolist()])
         examples[name] = (grid, best)
         print(f"{name}: done", file=sys.stderr)
@@ -195,34 +205,36 @@ def movingai_rows(data: Path, repeat: int):
 
 def verdicts(rows, marks, stages, limits) -> list[str]:
     """The issue's targets against the measured medians, one line per map and target."""
-    out = ["Against the targets (costed plans with the landmark table, as the service serves them once built):", ""]
+    out = ["Against the targets (both plans as the service serves them once its background builds are done: "
+           "the binary map with its JPS+ table where kept, the costed one with its costed JPS+ table where kept "
+           "and its landmark table):", ""]
     for (name, _, _, _, gain, _, ceiling, ratio, _, _, _, slow, *_), mark in zip(rows, marks):
         out.append(f"- {name}: clearance {gain:+.2f} px ({'met' if gain >= 2 else f'missed by {2 - gain:.2f} px'}"
                    f"; the ceiling is {ceiling:+.2f} px), length ratio {ratio:.3f} "
                    f"({'met' if ratio <= 1.05 else 'missed'}), time ratio {slow:.1f}x "
-                   f"({'met' if slow <= 3 else f'missed by {slow / 3:.1f}x'}; {mark[3]:.1f}x without the "
-                   f"landmark table).")
+                   f"({'met' if slow <= 3 else f'missed by {slow / 3:.1f}x'}; {mark[5]:.1f}x with neither map "
+                   f"preprocessed).")
     out += ["", "Where the clearance target is missed the endpoints or the narrowest passage on the way allow no "
             "more (ceiling): a path contains its endpoints, so its clearance is at most theirs, and it must "
             "pass the narrowest passage between them. " + " ".join(
                 f"On {name} the median ceiling is {top:.2f} px (the endpoints' own clearance sets it for "
                 f"{share:.0%} of the queries, the narrowest passage for the rest); the costed median reaches "
                 f"{reached:.2f} px." for (name, *_), (top, share, reached, _) in zip(rows, limits)), "",
-            "Why the time target is missed: the binary default reads the map's JPS+ table (every scan one "
-            "look-up), and the costed plan is a search over a graph whose edges cost more near walls. The costed "
-            "search is jump point search too (planner._kernels.jps_costed_run): the uniform pruning holds "
-            "wherever a cell and its 8 neighbours are passable at cost 0, so jumps run through those cells and "
-            "stop at every other one, which is expanded in all directions as A* would (" + ", ".join(
+            "Why the time target is missed: the costed plan searches a graph whose edges cost more near walls, "
+            "and the binary one a uniform grid. The costed search is jump point search too "
+            "(planner._kernels.jps_costed_run): the uniform pruning holds wherever a cell and its 8 neighbours "
+            "are passable at cost 0, so jumps run through those cells and stop at every other one, which is "
+            "expanded in all directions as A* would (" + ", ".join(
                 f"{zero:.0%} of the passable cells of {name} cost 0 here" for (name, *_), (*_, zero) in
-                zip(rows, limits)) + "). Against costed A* with the same landmark table in this run it takes " +
-            ", ".join(f"{mark[4] / mark[6]:.2f}x the time on {mark[0]} ({mark[10]:.0f} against {mark[11]:.0f} "
-                      "expansions)" for mark in marks) + ": on AR0500SR, where most cells near the paths carry "
-            "inflation, it expands fewer nodes but each costs its scans. Its scans walk the grid. A JPS+ "
-            "table over the same open cells (every scan one look-up, 16 bytes a cell) was tried by hand "
-            "(2026-12-16 12:50, a test run beside it, 200 queries, with the landmark table): Milan's search "
-            "2.67 against 4.69 ms (median, the same 10 296 jump points), AR0500SR's 0.72 against 0.62 ms (its "
-            "scans are short); with the other stages still about 4x the binary plan on Milan, so not "
-            "integrated (a second table per prepared map, built and bounded by the service) this round. "
+                zip(rows, limits)) + "). Every cell within the inflation of a wall is such a stop, so where "
+            "the paths run near walls the search is A*-like there. Against costed A* with the same landmark "
+            "table, in this run, the preprocessed costed plan takes " +
+            ", ".join(f"{mark[6] / mark[8]:.2f}x the time on {mark[0]} ({mark[12]:.0f} against {mark[13]:.0f} "
+                      "expansions)" for mark in marks) + ". Its JPS+ table (the scans over the open cells "
+            "looked up, 16 bytes a cell) is kept by the binary table's rule: where the open runs are short "
+            "(AR0500SR inflated by 5 px: 5.8 cells on average) its look-ups cost more than the scans they "
+            "save (measured by hand, 12:50: AR0500SR's search 0.72 against 0.62 ms online), where they are "
+            "long (Milan: 123) it halves the search (2.59 against 4.8 ms, the same jump points and paths). "
             "The landmark table (ALT) tightens the octile bound where a landmark lies behind the goal (16 "
             "landmarks were measured at 45 500 median A* expansions on Milan against 51 300 for octile alone). "
             "The open list was not where the time went (measured 2026-12-16 09:13 on costed A*: an indexed heap "
@@ -234,7 +246,7 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
             "with their cost and peak checks, run in kernels.apf_path), but the costed key path has about twice "
             "the key nodes (17 against 9 on AR0500SR, median: a shortcut may not cost more, nor pass a costlier "
             "cell, than the path it replaces), so the APF runs twice the legs. " + " ".join(
-                f"On {name} key nodes, smoothing and the rest take {sum(st[1:]) / mark[1]:.1f}x the whole "
+                f"On {name} key nodes, smoothing and the rest take {sum(st[1:]) / mark[2]:.1f}x the whole "
                 "binary plan." for (name, label, *st), mark in zip(stages[1::2], marks))]
     return out
 
@@ -316,8 +328,8 @@ def main(argv=None):
         "the map is prepared once (last column).", "",
         table(NAV2_HEADER, nav2),
         "### Moving AI maps: costed (inflation_radius 5 px, cost_scaling_factor 0.5 /px, multiplier 2) vs binary", "",
-        f"Every `.scen` query (200 per map), binary default and costed plan (on the prepared map's landmark "
-        f"table, below) interleaved, times the best of "
+        f"Every `.scen` query (200 per map), binary default and costed plan (each on its prepared map's "
+        f"background structures, below) interleaved, times the best of "
         f"{args.repeat}. Clearance: the final path's exact `min_clearance` along the whole polyline. Ceiling: "
         "the median over queries of the widest clearance any cell path between the two endpoints can keep "
         "(the bottleneck, capped by the endpoints' own clearance), minus the binary median: no cell path "
@@ -326,12 +338,15 @@ def main(argv=None):
         "length ratio <= 1.05, time ratio <= 3.", "",
         table(MOVINGAI_HEADER,
               moving),
-        "### The costed plan's time: landmarks (per-map preprocessing) and stages", "",
-        "The same queries and runs. Binary: the default plan (online JPS). Costed without preprocessing: "
-        "`preprocess=\"off\"` (costed JPS with the default octile heuristic). Costed with landmarks: the "
-        "prepared map's "
-        f"landmark table ({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, "
-        "counted in the prepared map's `nbytes`), `search_used` \"jps_costed_landmarks\"; costed A*: the same "
+        "### The costed plan's time: per-map preprocessing and stages", "",
+        "The same queries and runs. Binary: the default plan on the binary map with its JPS+ table where "
+        "`build_jump_table(keep=\"if_worth\")` keeps it (as the service builds it; \"declined\": online JPS), "
+        "and with `preprocess=\"off\"` (online JPS). Costed without preprocessing: `preprocess=\"off\"` "
+        "(costed JPS, online scans, the default octile heuristic). Costed, preprocessed: as the service serves "
+        "it once its background job is done: the costed JPS+ table where "
+        "`build_costed_jump_table(keep=\"if_worth\")` keeps it, and the landmark table "
+        f"({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, counted in "
+        "the prepared map's `nbytes`), `search_used` \"jps_costed_landmarks\"; costed A*: the same "
         "with `search=\"astar\"` (`astar_landmarks`, the costed search before costed JPS); the same minimum "
         "cost (checked per query). Expansions: medians (jump points for JPS); uniform A*: plain A* on the "
         "binary map (octile), for comparison.", "",

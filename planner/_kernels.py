@@ -492,15 +492,17 @@ def _jump_open(cells, width, c, dx, dy, goal):
 
 
 @njit(**_JIT)
-def jps_costed_run(cells, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size,
-                   max_expansions, landmarks, landmark_goal, active, landmark_scale):
+def jps_costed_run(cells, jumps, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn,
+                   heap_size, max_expansions, landmarks, landmark_goal, active, landmark_scale):
     """Jump point search on a costed grid, with the contract of :func:`astar_run` (the same edge costs,
     the same minimum cost; expansions count jump points). ``cells``: padded uint8, 0 blocked, ``OPEN_CELL``
-    or ``EDGE_CELL`` (:meth:`planner.PreparedMap.jump_cells`). The landmark arguments are astar_run's
-    (ALT; a closed jump point reached more cheaply is then opened again)."""
+    or ``EDGE_CELL`` (:meth:`planner.PreparedMap.jump_cells`). ``jumps``: :func:`jps_plus_build` of
+    ``cells`` (every scan one look-up: the same successors) or :data:`NO_JUMP_TABLE`. The landmark arguments
+    are astar_run's (ALT; a closed jump point reached more cheaply is then opened again)."""
     width = cells.shape[1]
     flat = cells.ravel()
     cflat = costs.ravel()
+    use_table = jumps.shape[1] > 0
     scale = multiplier / 252.0
     open_mark = 2 * gen
     closed_mark = open_mark + 1
@@ -558,13 +560,16 @@ def jps_costed_run(cells, costs, multiplier, start, goal, kind, g, parent, stamp
         for i in range(nd):
             ddx = dirs_x[i]
             ddy = dirs_y[i]
-            first = node + ddx + ddy * width
-            if flat[first] == 0:
-                continue
             diagonal = ddx != 0 and ddy != 0
-            if diagonal and (flat[node + ddx] == 0 or flat[node + ddy * width] == 0):
-                continue  # no corner cutting
-            jp = _jump_open(flat, width, first, ddx, ddy, goal)
+            if use_table:
+                jp = _jump_plus(jumps, node, x, y, ddx, ddy, goal, goal_x, goal_y, width)
+            else:
+                first = node + ddx + ddy * width
+                if flat[first] == 0:
+                    continue
+                if diagonal and (flat[node + ddx] == 0 or flat[node + ddy * width] == 0):
+                    continue  # no corner cutting
+                jp = _jump_open(flat, width, first, ddx, ddy, goal)
             if jp == -1:
                 continue
             s = stamp[jp]
@@ -1548,7 +1553,8 @@ def _forced(flat, n, step, side):
 
 @njit(**_JIT)
 def jps_plus_build(passable, out):
-    """Fill ``out`` (8, H*W; int16 or int32) with the jump distances of every cell (see above)."""
+    """Fill ``out`` (8, H*W; int16 or int32) with the jump distances of every cell (see above). ``passable``
+    may be a costed search's ``jump cells`` (:func:`jps_costed_run`): an edge cell is then a jump point."""
     h, w = passable.shape
     flat = passable.ravel()
     out[:, :] = 0
@@ -1566,7 +1572,7 @@ def jps_plus_build(passable, out):
                     n = c + step
                     if flat[n] == 0:
                         out[d, c] = 0
-                    elif _forced(flat, n, step, side):
+                    elif flat[n] == EDGE_CELL or _forced(flat, n, step, side):
                         out[d, c] = 1
                     else:
                         v = out[d, n]
@@ -1580,7 +1586,7 @@ def jps_plus_build(passable, out):
                     n = c + step
                     if flat[n] == 0:
                         out[d, c] = 0
-                    elif _forced(flat, n, step, side):
+                    elif flat[n] == EDGE_CELL or _forced(flat, n, step, side):
                         out[d, c] = 1
                     else:
                         v = out[d, n]
@@ -1599,7 +1605,7 @@ def jps_plus_build(passable, out):
                 n = c + step
                 if flat[n] == 0 or flat[c + dx] == 0 or flat[c + dy * w] == 0:
                     out[d, c] = 0
-                elif out[sh, n] > 0 or out[sv, n] > 0:
+                elif flat[n] == EDGE_CELL or out[sh, n] > 0 or out[sv, n] > 0:
                     out[d, c] = 1
                 else:
                     v = out[d, n]

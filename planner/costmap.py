@@ -187,6 +187,7 @@ class PreparedMap:
     _binary_costs: _Lazy = field(default_factory=_Lazy, repr=False)
     _jump_cells: _Lazy = field(default_factory=_Lazy, repr=False)
     _jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
+    _costed_jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
     _landmarks: _LandmarkSlot = field(default_factory=lambda: _LandmarkSlot(), repr=False)
     _subgoals: _GraphSlot = field(default_factory=lambda: _GraphSlot(), repr=False)
 
@@ -319,6 +320,35 @@ class PreparedMap:
             slot.table = table
             return seconds
 
+    @property
+    def costed_jump_table(self) -> np.ndarray | None:
+        """The costed search's JPS+ table (its scans over :meth:`jump_cells`, looked up) when built, else None."""
+        return self._costed_jumps.table
+
+    def build_costed_jump_table(self, *, keep: str = "always") -> float:
+        """Build the costed search's JPS+ table once (thread-safe, the kernel releases the GIL): the jumps of
+        :meth:`jump_cells` (a jump stops at every edge cell), the same successors as the online scans, so the
+        same paths and costs. Only a costed map has one. ``keep="if_worth"`` drops it (remembered) by the
+        binary table's rule, :func:`planner.jps_plus.worth_keeping`: where the open runs are short (AR0500SR
+        inflated by 5 px: 5.8 cells on average) the look-ups cost more than the scans they save; where they
+        are long (Milan: 123) the search takes half the time. Returns the seconds spent here (0 when built
+        or declined before, or not applicable)."""
+        from . import jps_plus
+
+        slot = self._costed_jumps
+        if not self.costed:
+            return 0.0
+        with slot.lock:
+            if slot.table is not None or slot.declined:
+                return 0.0
+            cells = self.jump_cells()
+            table, slot.build_s = jps_plus.build_jump_table(cells)
+            if keep == "if_worth" and not jps_plus.worth_keeping(table, cells):
+                slot.declined = True
+            else:
+                slot.table = table
+            return slot.build_s
+
     # ------------------------------------------------------------------ landmarks (costed per-map preprocessing)
     @property
     def landmark_table(self) -> Any:
@@ -440,13 +470,13 @@ class PreparedMap:
     @property
     def nbytes(self) -> int:
         """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components,
-        the JPS+ table and the subgoal graph when built."""
+        the JPS+ tables, the landmark table and the subgoal graph when built."""
         total = self.field.nbytes + self.passable.nbytes
         if self.costs is not None:
             total += self.costs.nbytes
-        table = self._jumps.table
-        if table is not None:
-            total += table.nbytes
+        for table in (self._jumps.table, self._costed_jumps.table):
+            if table is not None:
+                total += table.nbytes
         marks = self._landmarks.table
         if marks is not None:
             total += marks.nbytes

@@ -179,8 +179,8 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     preprocess_ms = 0.0
     if opts.preprocess == "build" and not (prepared.costed and m > 0):
         preprocess_ms = prepared.build_jump_table() * 1000.0
-    elif opts.preprocess == "build":  # a costed search reads landmarks instead (planner.landmarks)
-        preprocess_ms = prepared.build_landmarks(m) * 1000.0
+    elif opts.preprocess == "build":  # a costed search reads its own jump table and landmarks (planner.landmarks)
+        preprocess_ms = (prepared.build_costed_jump_table(keep="if_worth") + prepared.build_landmarks(m)) * 1000.0
     t_search = time.perf_counter()
     try:
         search = astar(prepared, s, g, heuristic=opts.heuristic, search=opts.search,

@@ -217,7 +217,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     map's landmark table when one is built (:meth:`PreparedMap.build_landmarks`; ALT, see
     :mod:`planner.landmarks`): its bound is the larger of the landmarks' and the octile one, so the minimum
     cost is the same with fewer expansions (the path may be another one of that cost), reported as
-    ``method="astar_landmarks"``.
+    ``method="jps_costed_landmarks"`` (``"astar_landmarks"`` with ``search="astar"``), and costed JPS reads
+    its scans from the map's costed JPS+ table when one is built (:meth:`PreparedMap.build_costed_jump_table`:
+    the same expansions, path and cost).
     Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
     BudgetExceededError.
     """
@@ -250,6 +252,8 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     method = ("jps_costed" if costed_jps else "astar_costed") if costed else "jps+" if jumps is not None \
         else "subgoals" if graph is not None else search
     cells = prepared.jump_cells() if costed_jps else None
+    costed_table = prepared.costed_jump_table if costed_jps and use_table else None
+    costed_jumps = k.NO_JUMP_TABLE if costed_table is None else costed_table
     bound = _NO_BOUND
     marks = prepared.landmark_table if costed and use_table and heuristic in ADMISSIBLE else None
     if marks is not None:  # ALT: the landmarks' lower bound beside the geometric one (planner.landmarks)
@@ -289,9 +293,10 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         if deadline is not None or interrupted is not None:
             chunk = min(chunk, _CLOCK_CHUNK)
         if cells is not None:
-            status, heap_size, done = k.jps_costed_run(cells, prepared.costs, float(cost_travel_multiplier), s_node,
-                                                       g_node, code, ws.g, ws.parent, ws.stamp, gen, ws.heap_f,
-                                                       ws.heap_h, ws.heap_n, heap_size, chunk, *bound)
+            status, heap_size, done = k.jps_costed_run(cells, costed_jumps, prepared.costs,
+                                                       float(cost_travel_multiplier), s_node, g_node, code, ws.g,
+                                                       ws.parent, ws.stamp, gen, ws.heap_f, ws.heap_h, ws.heap_n,
+                                                       heap_size, chunk, *bound)
         elif costed or search == "astar":  # one A* kernel: a uniform grid is its costs 0 (multiplier 0)
             costs, m = (prepared.costs, float(cost_travel_multiplier)) if costed else (passable, 0.0)
             status, heap_size, done = k.astar_run(passable, costs, m, s_node, g_node, code, ws.g, ws.parent,

@@ -24,7 +24,10 @@ A costed plan (search "jps_costed", or "astar_costed" when it asked for plain A*
 its prepared map's landmark table (planner.landmarks, ALT: a lower bound that cuts the costed search's
 expansions, the same minimum cost), built by the same thread for the multiplier of the plan that queued it
 (plans with another multiplier read it scaled, still exact), within the same share of the cache bound; answers
-then say "jps_costed_landmarks" (or "astar_landmarks"), and the builds count in the same counters.
+then say "jps_costed_landmarks" (or "astar_landmarks"), and the builds count in the same counters. The same job
+first builds the costed search's own JPS+ table (:meth:`planner.PreparedMap.build_costed_jump_table`, the scans
+over the open cells looked up), kept by the binary table's rule and within the same share (counted, and
+declined, as a table build).
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
 to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
@@ -134,6 +137,12 @@ class Preprocessor:
                     self.pending -= 1
                 continue
             if isinstance(job, _LandmarkJob):
+                if self._table_fits(prepared):  # first the costed search's own JPS+ table, where it pays
+                    seconds = prepared.build_costed_jump_table(keep="if_worth")
+                    with self.lock:
+                        self.unreported[0] += 1
+                        self.unreported[1] += seconds * 1000.0
+                        self.unreported[2] += prepared.costed_jump_table is None
                 seconds = prepared.build_landmarks(job.multiplier)
                 with self.lock:
                     self.unreported[0] += 1
@@ -159,6 +168,11 @@ class Preprocessor:
             del prepared
             with self.lock:
                 self.pending -= 1
+
+    def _table_fits(self, prepared: Any) -> bool:
+        from planner.jps_plus import table_nbytes
+
+        return self.max_table_bytes is None or table_nbytes(prepared.passable.shape) <= self.max_table_bytes
 
     def _uniform_fits(self, prepared: Any) -> bool:
         from planner.landmarks import uniform_table_nbytes

@@ -256,7 +256,8 @@ def test_costed_search_is_exact_on_cost_patches(case, radius, inflation, multipl
 def test_costed_jump_point_search_is_exact_on_larger_maps(seed, inflation, multiplier):
     """Long jumps through open cells between walls, inflation and cost patches: costed JPS (the default
     search, planner._kernels.jps_costed_run) has the reference's minimum cost, the path paying it step by
-    step, on maps large enough for its open regions to matter."""
+    step, on maps large enough for its open regions to matter; with the map's costed JPS+ table it gives the
+    same answers."""
     rng = np.random.default_rng(seed)
     h, w = rng.integers(20, 65, size=2)
     costs = np.zeros((h, w), dtype=np.uint8)
@@ -273,6 +274,7 @@ def test_costed_jump_point_search_is_exact_on_larger_maps(seed, inflation, multi
     cells = np.argwhere(passable)
     if len(cells) < 2:
         return
+    queries, online = [], []
     for _ in range(4):
         (sy, sx), (gy, gx) = cells[rng.integers(0, len(cells), size=2)]
         s, g = (int(sx), int(sy)), (int(gx), int(gy))
@@ -281,11 +283,36 @@ def test_costed_jump_point_search_is_exact_on_larger_maps(seed, inflation, multi
             with pytest.raises(planner.NoPathError):
                 planner.astar(prepared, s, g, cost_travel_multiplier=multiplier)
             continue
+        queries.append((s, g))
         r = planner.astar(prepared, s, g, cost_travel_multiplier=multiplier)
         assert r.method == ("jps_costed" if prepared.costed and multiplier > 0 else "jps")
         assert r.cost == pytest.approx(want, rel=1e-12, abs=1e-9), (s, g)
         assert r.path[0].tolist() == list(s) and r.path[-1].tolist() == list(g)
         assert edge_cost_sum(prepared, r.path, multiplier) == pytest.approx(want, rel=1e-12, abs=1e-9)
+        online.append(r)
+    # the costed JPS+ table: every scan looked up, the same successors, so the same answers to the bit
+    prepared.build_costed_jump_table()
+    assert (prepared.costed_jump_table is not None) == prepared.costed
+    for (s, g), r in zip(queries, online):
+        t = planner.astar(prepared, s, g, cost_travel_multiplier=multiplier)
+        assert (t.cost, t.expansions, t.method) == (r.cost, r.expansions, r.method)
+        np.testing.assert_array_equal(t.path, r.path)
+
+
+def test_the_costed_jump_table_is_kept_where_its_runs_are_long(movingai):
+    """keep="if_worth" by the binary table's rule (mean scan length): AR0500SR inflated by 5 px has short
+    open runs (declined, remembered, no bytes), Milan long ones (kept, counted in nbytes); a binary prepared
+    map gets none."""
+    for name, kept in (("AR0500SR", False), ("Milan_1_1024", True)):
+        prepared = planner.load_map(movingai / f"{name}.map").prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+        prepared.jump_cells()
+        before = prepared.nbytes
+        assert prepared.build_costed_jump_table(keep="if_worth") > 0.0
+        assert (prepared.costed_jump_table is not None) == kept
+        assert prepared.build_costed_jump_table(keep="if_worth") == 0.0  # decided once
+        assert prepared.nbytes == before + (prepared.costed_jump_table.nbytes if kept else 0)
+    binary = planner.load_map(movingai / "AR0500SR.map").prepare()
+    assert binary.build_costed_jump_table() == 0.0 and binary.costed_jump_table is None
 
 
 def test_jump_cells_mark_where_the_uniform_pruning_holds():

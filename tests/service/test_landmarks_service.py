@@ -35,6 +35,7 @@ def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
     assert prepared.landmark_table is None  # one plan: not yet
     pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
     assert pre.wait_idle(30) and prepared.landmark_table is not None
+    assert prepared.costed_jump_table is not None  # the same job: the costed search's table (long open runs)
     assert grid.prepare().jump_table_state == "absent"  # the binary map was not touched
     after = planner.plan(grid, (5, 5), (150, 110), **COSTED)
     assert after.search_used == "jps_costed_landmarks" and after.timings["preprocess"] == 0.0
@@ -42,7 +43,8 @@ def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
     from service.protocol import Ok
 
     meta = pre.annotate(Ok(run_time_ms=1.0, timings={"total": 1.0}), after)
-    assert meta.timings[preprocess.BUILT] == 1.0 and meta.timings[preprocess.BUILD_MS] > 0
+    assert meta.timings[preprocess.BUILT] == 2.0 and meta.timings[preprocess.BUILD_MS] > 0  # table, landmarks
+    assert meta.timings[preprocess.DECLINED] == 0.0
     assert meta.timings[preprocess.SERVED_BY_TABLE] == 0.0  # that key counts JPS+ plans only
 
 
@@ -57,6 +59,7 @@ def test_no_landmarks_past_the_cache_share_or_with_preprocess_off() -> None:
     for _ in range(3):
         off.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), preprocess="off", **COSTED))
     assert tight.wait_idle(5) and off.wait_idle(5) and prepared.landmark_table is None
+    assert prepared.costed_jump_table is None
 
 
 def _counter(text: str, name: str, labels: str = "") -> float:
