@@ -38,8 +38,9 @@ MULTIPLIERS = (0.0, 1.0, 2.0)
 COSTED = dict(inflation_radius=5.0, cost_scaling_factor=0.5, cost_travel_multiplier=2.0)
 MOVINGAI_MAPS = ("AR0500SR", "Milan_1_1024")
 #: the tables' column headers
-NAV2_HEADER = ["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "mean length (m)",
-               "mean of mean cost", "mean of max cost", "largest max cost", "prepare ms, once"]
+NAV2_HEADER = ["map", "cost_travel_multiplier", "planned", "median ms", "p95 ms", "median ms, preprocessed",
+               "search used, preprocessed", "mean length (m)", "mean of mean cost", "mean of max cost",
+               "largest max cost", "prepare ms, once", "preprocessing s, once"]
 MOVINGAI_HEADER = ["map", "queries", "binary clearance (median px)", "costed clearance (median px)",
                    "gain (difference of medians)", "gain (median of differences)", "ceiling gain",
                    "length ratio (median)", "length ratio p95", "binary ms (median)", "costed ms (median)",
@@ -81,7 +82,8 @@ def nav2_rows(pairs_per_map: int, repeat: int):
         prepare_ms = (time.perf_counter() - t) * 1e3
         pairs = random_pairs(prepared.cost_grid, pairs_per_map, res, np.random.default_rng(SEED))
         prepared.plan(*pairs[0])  # compile / load the kernels outside the timing
-        for m in MULTIPLIERS:
+        measured = {}
+        for m in MULTIPLIERS:  # without preprocessing: the first plans on a map
             times, lengths, means, maxes, failed = [], [], [], [], 0
             for s, g in pairs:
                 try:
@@ -93,9 +95,28 @@ def nav2_rows(pairs_per_map: int, repeat: int):
                 lengths.append(r.path_length * res)
                 means.append(r.mean_cost)
                 maxes.append(r.max_cost)
+            measured[m] = (times, lengths, means, maxes)
+        # then as the service serves them once its background jobs are done: the binary search's JPS+ table
+        # (multiplier 0), the costed one's and the landmark table, built for the largest multiplier
+        t = time.perf_counter()
+        prepared.build_jump_table(keep="if_worth")
+        prepared.build_costed_jump_table(keep="if_worth")
+        prepared.build_landmarks(max(MULTIPLIERS))
+        preprocess_s = time.perf_counter() - t
+        for m in MULTIPLIERS:
+            served, used = [], set()
+            for s, g in pairs:
+                try:
+                    ms, r = best_of(repeat, lambda s=s, g=g, p=prepared, m=m: p.plan(s, g, cost_travel_multiplier=m))
+                except planner.PlannerError:
+                    continue
+                served.append(ms)
+                used.add(r.search_used)
+            times, lengths, means, maxes = measured[m]
             rows.append([name, m, f"{len(times)}/{len(pairs)}", float(np.median(times)),
-                         float(np.percentile(times, 95)), float(np.mean(lengths)), float(np.mean(means)),
-                         float(np.mean(maxes)), float(np.max(maxes)), prepare_ms])
+                         float(np.percentile(times, 95)), float(np.median(served)), " ".join(sorted(used)),
+                         float(np.mean(lengths)), float(np.mean(means)), float(np.mean(maxes)), float(np.max(maxes)),
+                         prepare_ms, preprocess_s])
             print(f"{name} m={m}: done", file=sys.stderr)
     return rows
 
@@ -331,7 +352,10 @@ def main(argv=None):
         f"Costmap: Nav2's defaults robot_radius {r} m, inflation_radius {i} m, cost_scaling_factor {c} /m "
         f"(4.4 px, 11 px, 0.5 /px). Full plans (search, key nodes, APF) on the prepared map, times the best of "
         f"{args.nav2_repeat}; length, mean and max cost of the final path (Nav2 cost 0-254), averaged over the pairs; "
-        "the map is prepared once (last column).", "",
+        "the map is prepared once. Median ms: the first plans on a prepared map (no per-map preprocessing); "
+        "preprocessed: the same pairs again once the structures the service builds in the background are "
+        "ready (the binary JPS+ table for multiplier 0, the costed JPS+ table and the landmark table built for "
+        "multiplier 2, each where it is kept; their build time in the last column).", "",
         table(NAV2_HEADER, nav2),
         "### Moving AI maps: costed (inflation_radius 5 px, cost_scaling_factor 0.5 /px, multiplier 2) vs binary", "",
         f"Every `.scen` query (200 per map), binary default and costed plan (each on its prepared map's "
