@@ -100,8 +100,9 @@ class Metrics:
                                 registry=r)
         self.abandoned = Counter("fusion_pool_abandoned", "plans whose client went away, by where they were: "
                                  "queued (dropped) or running (told to stop)", ["stage"], registry=r)
-        self.preprocess_builds = Counter("fusion_preprocess_builds", "per-map JPS+ tables built in the workers' "
-                                         "background threads, by outcome: kept, or declined (would not pay)",
+        self.preprocess_builds = Counter("fusion_preprocess_builds", "per-map JPS+ tables (binary and costed) and "
+                                         "costed landmark tables built in the workers' background threads, by "
+                                         "outcome: kept, or declined (would not pay)",
                                          ["outcome"], registry=r)
         self.preprocess_seconds = Counter("fusion_preprocess_build_seconds", "seconds spent building per-map "
                                           "JPS+ tables, subgoal graphs and landmark tables", registry=r)
