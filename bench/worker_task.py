@@ -77,6 +77,16 @@ def _settle(pid: int, timeout_s: float = 60.0) -> None:
         time.sleep(1.0)
 
 
+def _switches(pid: int) -> int:
+    """Voluntary context switches of the worker's threads so far: how often it blocked."""
+    total = 0
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        for line in Path(f"/proc/{pid}/task/{tid}/status").read_text().splitlines():
+            if line.startswith("voluntary_ctxt_switches"):
+                total += int(line.split(":")[1])
+    return total
+
+
 def _threads(pid: int) -> dict[int, float]:
     return {int(t): _cpu_s(pid, int(t)) for t in os.listdir(f"/proc/{pid}/task")}
 
@@ -88,7 +98,12 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
     from service.protocol import read_message
 
     ctx = multiprocessing.get_context("spawn")
-    parent, child = ctx.Pipe(duplex=True)
+    try:  # the pool's pipes (an older checkout: its one duplex socket pair)
+        from service.pool import _pipes
+    except ImportError:
+        parent, child = ctx.Pipe(duplex=True)
+    else:
+        parent, child = _pipes(ctx)
     cancel = ctx.RawArray("q", 4)
     for i in range(len(cancel)):
         cancel[i] = -1
@@ -108,7 +123,7 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
             _settle(proc.pid)
         threads0 = _threads(proc.pid)
         per_task, overhead = [], []
-        times0 = _times(proc.pid)
+        times0, switches0 = _times(proc.pid), _switches(proc.pid)
         for _ in range(rounds):
             plan_ms = 0.0
             c0 = _cpu_s(proc.pid)
@@ -128,7 +143,8 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
                   flush=True)
         times1 = _times(proc.pid)
         user, system = ((b - a) * 1000 / (n * rounds) for a, b in zip(times0, times1))
-        print(f"of which user {user:.3f} ms/task, system {system:.3f} ms/task")
+        blocks = (_switches(proc.pid) - switches0) / (n * rounds)
+        print(f"of which user {user:.3f} ms/task, system {system:.3f} ms/task; {blocks:.2f} blocking waits a task")
         threads1 = _threads(proc.pid)
         print("CPU s of each worker thread during the rounds: "
               + ", ".join(f"{threads1[t] - threads0.get(t, 0.0):.2f}" for t in sorted(threads1)))
