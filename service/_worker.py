@@ -17,9 +17,10 @@ import os
 import time
 import traceback
 from collections import OrderedDict
+from multiprocessing.connection import Connection
 from typing import Any
 
-from .protocol import Channel, Failed, Item, Ok, Ready, Reply, Task, reply_messages
+from .protocol import Failed, Item, Ok, Ready, Reply, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
@@ -342,7 +343,7 @@ class _Worker:
         return reply, bodies
 
 
-def main(conn: Channel, cache_bytes: int, max_pixels: int, cancel: Any = None) -> None:
+def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None) -> None:
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
     _warm_up()
     worker = _Worker(cache_bytes, cancel)

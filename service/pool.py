@@ -25,8 +25,6 @@ Design (docs/service.md, "Worker pool"):
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import fcntl
 import itertools
 import logging
 import multiprocessing
@@ -38,16 +36,14 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 from . import _worker
-from .protocol import INLINE_BYTES, Answer, Channel, MapPayload, Ready, Reply, Task, read_message
+from .protocol import Answer, MapPayload, Ready, Reply, Task, read_message
 from .store import StoredMap
 
 log = logging.getLogger("service.pool")
-
-#: room in each of a worker's pipes: a whole inline reply (protocol.INLINE_BYTES and its header), a power of two
-_PIPE_BYTES = 2 * INLINE_BYTES
 
 
 class PoolError(Exception):
@@ -103,7 +99,7 @@ class _InFlight:
 class _Slot:
     index: int
     proc: Any = None
-    conn: Channel | None = None
+    conn: Connection | None = None
     pid: int | None = None
     ready: bool = False
     maps: set[str] = field(default_factory=set)  # cache keys the worker holds
@@ -119,18 +115,7 @@ class _Slot:
         return self.inflight[0].future if self.inflight else None
 
 
-def _pipes(ctx: Any) -> tuple[Channel, Channel]:
-    """The pool's and the worker's ends of a worker's two one-way pipes (why two: ``protocol.Channel``), each
-    with room for a whole inline reply where the system allows, so neither side waits inside a message."""
-    tasks_in, tasks_out = ctx.Pipe(duplex=False)
-    replies_in, replies_out = ctx.Pipe(duplex=False)
-    for end in (tasks_out, replies_out):
-        with contextlib.suppress(OSError, AttributeError):  # not Linux, or over the user's pipe limit
-            fcntl.fcntl(end.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
-    return Channel(replies_in, tasks_out), Channel(tasks_in, replies_out)
-
-
-def _read_bodies(conn: Channel, count: int) -> list[bytes]:
+def _read_bodies(conn: Connection, count: int) -> list[bytes]:
     return [conn.recv_bytes() for _ in range(count)]
 
 
@@ -230,7 +215,7 @@ class WorkerPool:
         await self._all_ready.wait()
 
     def _spawn(self, slot: _Slot) -> None:
-        parent, child = _pipes(self._ctx)
+        parent, child = self._ctx.Pipe(duplex=True)
         # room for every task a worker can hold (a need_map resend may add one) and one more
         cancel = self._ctx.RawArray("q", self.pipeline + 2)
         proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
@@ -242,7 +227,7 @@ class WorkerPool:
         slot.maps, slot.inflight, slot.cache_bytes, slot.cancel_next = set(), deque(), 0, 0
         self._watch(slot, parent)
 
-    def _watch(self, slot: _Slot, conn: Channel) -> None:
+    def _watch(self, slot: _Slot, conn: Connection) -> None:
         assert self._loop is not None
         self._loop.add_reader(conn.fileno(), self._on_readable, slot, conn)
         # uvloop's add_reader makes the fd non-blocking; then recv() of a reply that has not fully arrived
@@ -278,7 +263,7 @@ class WorkerPool:
             slot.conn = None
 
     # ---- pipe events
-    def _on_readable(self, slot: _Slot, conn: Channel) -> None:
+    def _on_readable(self, slot: _Slot, conn: Connection) -> None:
         if slot.conn is not conn:  # a stale callback for a replaced worker
             return
         try:
@@ -302,7 +287,7 @@ class WorkerPool:
         reading = self._loop.run_in_executor(self._readers, _read_bodies, conn, len(reply.sizes))
         reading.add_done_callback(lambda f: self._on_bodies(slot, conn, reply, f))
 
-    def _on_bodies(self, slot: _Slot, conn: Channel, reply: Reply, reading: asyncio.Future[list[bytes]]) -> None:
+    def _on_bodies(self, slot: _Slot, conn: Connection, reply: Reply, reading: asyncio.Future[list[bytes]]) -> None:
         if slot.conn is not conn:  # detached meanwhile (shutting down)
             return
         if reading.cancelled() or reading.exception() is not None:

@@ -170,39 +170,3 @@ class Answer:
         for item in self.items:
             out.append((item, next(it) if isinstance(item, Ok) else None))
         return out
-
-
-class Channel:
-    """One end of a worker's two one-way pipes (tasks to it, replies from it), with a ``Connection``'s calls.
-
-    Not one duplex socket pair: there, the API process reading a reply wakes the worker asleep on the same
-    socket waiting for its next task (the freed send buffer wakes every waiter on the socket), so a worker
-    woke twice a task, and each wake of an idle core costs more CPU than the rest of the task's overhead.
-    ``fileno`` is the incoming pipe's: what a selector waits on."""
-
-    __slots__ = ("incoming", "outgoing")
-
-    def __init__(self, incoming: Any, outgoing: Any) -> None:
-        self.incoming, self.outgoing = incoming, outgoing
-
-    def __reduce__(self) -> tuple[type, tuple[Any, Any]]:
-        return Channel, (self.incoming, self.outgoing)
-
-    def fileno(self) -> int:
-        return self.incoming.fileno()
-
-    def recv(self) -> Any:
-        return self.incoming.recv()
-
-    def recv_bytes(self) -> bytes:
-        return self.incoming.recv_bytes()
-
-    def send(self, obj: Any) -> None:
-        self.outgoing.send(obj)
-
-    def send_bytes(self, data: bytes) -> None:
-        self.outgoing.send_bytes(data)
-
-    def close(self) -> None:
-        self.incoming.close()
-        self.outgoing.close()
