@@ -150,6 +150,8 @@ def astar_run(passable, costs, multiplier, start, goal, kind, g, parent, stamp, 
         x = node % width
         y = node // width
         for k in range(8):
+            # the move rule is written out here and in the landmark Dijkstras: a shared njit helper, even
+            # inline="always", made costed A* and the landmark builds 20-40 % slower (measured 2026-12-16 13:00)
             nb = node + offsets[k]
             if flat[nb] == 0:
                 continue

@@ -54,16 +54,25 @@ def test_costed_plan_never_costs_more_than_its_grid_path(seed, radius, inflation
     assert r.max_cost < 253  # never in an inscribed or lethal cell
 
 
+def costed_grid_path(case, radius: float, inflation: float, multiplier: float):
+    """A hypothesis case's prepared map and costed grid path, or None where the endpoints have no path."""
+    free, s, goal = case
+    prepared = planner.load_map(free).prepare(robot_radius=radius, inflation_radius=inflation)
+    try:
+        return prepared, planner.astar(prepared, s, goal, cost_travel_multiplier=multiplier).path
+    except (planner.NoPathError, planner.PointError):
+        return None
+
+
 @settings(max_examples=80, deadline=None)
 @given(grids_with_endpoints(max_side=12), st.sampled_from([0.0, 0.5, 1.0]), st.sampled_from([2.0, 4.0]),
        st.sampled_from([1.0, 3.0]))
 def test_costed_key_nodes_on_random_maps(case, radius, inflation, multiplier):
-    free, s, goal = case
-    prepared = planner.load_map(free).prepare(robot_radius=radius, inflation_radius=inflation)
-    try:
-        path = planner.astar(prepared, s, goal, cost_travel_multiplier=multiplier).path
-    except (planner.NoPathError, planner.PointError):
+    _, s, goal = case
+    planned = costed_grid_path(case, radius, inflation, multiplier)
+    if planned is None:
         return
+    prepared, path = planned
     keys = planner.key_nodes(prepared, path, cost_travel_multiplier=multiplier)
     assert keys[0].tolist() == list(s) and keys[-1].tolist() == list(goal)
     assert planner.path_cost(prepared, keys, multiplier) <= planner.path_cost(prepared, path, multiplier) + 1e-9
@@ -99,12 +108,10 @@ def naive_costed_key_nodes(passable: np.ndarray, costs: np.ndarray, multiplier: 
 @given(grids_with_endpoints(max_side=12), st.sampled_from([0.0, 1.0]), st.sampled_from([3.0, 6.0]),
        st.sampled_from([1.0, 3.0]))
 def test_costed_key_nodes_equal_the_rule_as_written(case, radius, inflation, multiplier):
-    free, s, goal = case
-    prepared = planner.load_map(free).prepare(robot_radius=radius, inflation_radius=inflation)
-    try:
-        path = planner.astar(prepared, s, goal, cost_travel_multiplier=multiplier).path
-    except (planner.NoPathError, planner.PointError):
+    planned = costed_grid_path(case, radius, inflation, multiplier)
+    if planned is None:
         return
+    prepared, path = planned
     want = naive_costed_key_nodes(prepared.passable[1:-1, 1:-1].astype(bool), prepared.cost_grid, multiplier, path)
     assert planner.key_nodes(prepared, path, cost_travel_multiplier=multiplier).tolist() == path[want].tolist()
 
