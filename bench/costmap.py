@@ -51,7 +51,8 @@ MARKS_HEADER = ["map", "binary JPS+ table", "binary ms", "binary ms, no preproce
                 "ratio to binary", "costed A* ms, landmarks", "ratio to binary", "uniform A* expansions",
                 "costed expansions, no preprocessing", "costed expansions, preprocessed",
                 "costed A* expansions, landmarks", "costed JPS+ table", "table build s", "landmarks", "build s",
-                "landmarks MiB"]
+                "landmarks MiB", "costed hierarchy", "hierarchy build s", "hierarchy MiB",
+                "costed JPS ms, landmarks"]
 STAGES_HEADER = ["map", "plan", "search", "key nodes", "smoothing", "rest"]
 
 
@@ -159,7 +160,8 @@ def movingai_rows(data: Path, repeat: int):
                                 cost_scaling_factor=COSTED["cost_scaling_factor"])
         prepare_ms = (time.perf_counter() - t) * 1e3
         # what the service builds in the background: for the binary map its JPS+ table where it pays (as
-        # bench.planner), for the costed map the costed JPS+ table where it pays, then the landmark table
+        # bench.planner), for the costed map the costed JPS+ table where it pays, the landmark table, then
+        # the costed hierarchy where the map is small enough
         grid.prepare().build_jump_table(keep="if_worth")
         binary_table = grid.prepare().jump_table_state  # "ready" (kept) or "declined"
         planner.plan(grid, queries[0][0], queries[0][1])
@@ -167,9 +169,18 @@ def movingai_rows(data: Path, repeat: int):
         jump_s = prepared.build_costed_jump_table(keep="if_worth")
         build_s = prepared.build_landmarks(COSTED["cost_travel_multiplier"])
         table = prepared.landmark_table
+        hierarchy_s = prepared.build_costed_hierarchy(COSTED["cost_travel_multiplier"])
+        hierarchy = prepared.costed_hierarchy
+        served_by = "jps_costed_landmarks" if hierarchy is None else "costed_hierarchy"
+        multiplier = COSTED["cost_travel_multiplier"]
+        twin = None  # where the hierarchy is kept: the same prepared map without it, for comparison
+        if hierarchy is not None:
+            twin = planner.PreparedMap.build(grid, prepared.params, prepared.field)
+            twin.build_costed_jump_table(keep="if_worth")
+            twin.build_landmarks(multiplier)
         planner.plan(grid, queries[0][0], queries[0][1], **COSTED)
         b_ms, c_ms, p_ms, b_clear, c_clear, ratio, b_max, c_max, b_mean, c_mean, bo_ms = ([] for _ in range(11))
-        exp_plain, exp_astar, exp_marks, exp_uniform, st_plain, st_marks, a_ms = [], [], [], [], [], [], []
+        exp_plain, exp_astar, exp_marks, exp_uniform, st_plain, st_marks, a_ms, j_ms = ([] for _ in range(8))
         best_gain, best = -1.0, None
         for s, g, _ in queries:
             tb, b = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g))
@@ -179,9 +190,15 @@ def movingai_rows(data: Path, repeat: int):
             tc, c = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, **COSTED))
             # the same plan by costed A* (the search before costed JPS), in the same run
             ta, a = best_of(repeat, lambda s=s, g=g, m=grid: planner.plan(m, s, g, search="astar", **COSTED))
-            assert c.search_used == "jps_costed_landmarks" and a.search_used == "astar_landmarks"
+            assert c.search_used == served_by and a.search_used == "astar_landmarks"
             assert abs(c.grid_path_cost - plain.grid_path_cost) < 1e-6
             assert abs(a.grid_path_cost - c.grid_path_cost) < 1e-6
+            if twin is None:
+                j_ms.append(tc)
+            else:  # costed JPS with the landmarks: how the map was served before its hierarchy was ready
+                tj, j = best_of(repeat, lambda s=s, g=g, t=twin, m=multiplier: t.plan(s, g, cost_travel_multiplier=m))
+                assert j.search_used == "jps_costed_landmarks" and abs(j.grid_path_cost - c.grid_path_cost) < 1e-6
+                j_ms.append(tj)
             a_ms.append(ta)
             exp_astar.append(a.expansions)
             b_ms.append(tb)
@@ -215,8 +232,8 @@ def movingai_rows(data: Path, repeat: int):
                       med(c_ms) / med(b_ms),
                       med(a_ms), med(a_ms) / med(b_ms), med(exp_uniform), med(exp_plain), med(exp_marks),
                       med(exp_astar), "kept" if prepared.costed_jump_table is not None else "declined", jump_s,
-                      len(table.nodes), build_s,
-                      table.nbytes / 2**20])
+                      len(table.nodes), build_s, table.nbytes / 2**20, prepared.costed_hierarchy_state,
+                      hierarchy_s, 0.0 if hierarchy is None else hierarchy.nbytes / 2**20, med(j_ms)])
         for label, values in (("costed, no preprocessing", st_plain), ("costed, preprocessed", st_marks)):
             stages.append([name, label, *np.median(np.array(values), axis=0).tolist()])
         examples[name] = (grid, best)
@@ -226,9 +243,11 @@ def movingai_rows(data: Path, repeat: int):
 
 def verdicts(rows, marks, stages, limits) -> list[str]:
     """The issue's targets against the measured medians, one line per map and target."""
+    from planner import hierarchy
+
     out = ["Against the targets (both plans as the service serves them once its background builds are done: "
-           "the binary map with its JPS+ table where kept, the costed one with its costed JPS+ table where kept "
-           "and its landmark table):", ""]
+           "the binary map with its JPS+ table where kept, the costed one with its costed hierarchy where kept, "
+           "else its costed JPS+ table where kept and its landmark table):", ""]
     for (name, _, _, _, gain, _, ceiling, ratio, _, _, _, slow, *_), mark in zip(rows, marks):
         out.append(f"- {name}: clearance {gain:+.2f} px ({'met' if gain >= 2 else f'missed by {2 - gain:.2f} px'}"
                    f"; the ceiling is {ceiling:+.2f} px), length ratio {ratio:.3f} "
@@ -265,9 +284,16 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
             "The landmark table (ALT) tightens the octile bound where a landmark lies behind the goal (16 "
             "landmarks were measured at 45 500 median A* expansions on Milan against 51 300 for octile alone). "
             "The open list was not where the time went (measured 2026-12-16 09:13 on costed A*: an indexed heap "
-            "with decrease-key, a 4-ary heap and a cached heuristic gained at most 11 %, not kept); an exact "
-            "hierarchical search on the costed graph (directed edges: a step pays the cell it enters) within 5 s "
-            "and 64 MB for 1024x1024 was not attempted. "
+            "with decrease-key, a 4-ary heap and a cached heuristic gained at most 11 %, not kept). The exact "
+            "hierarchical search on the costed graph (planner.hierarchy: a contraction hierarchy of the directed "
+            "grid, a step paying the cell it enters; upward searches with stall-on-demand) is kept where the map "
+            "is small enough to contract: " + "; ".join(
+                f"{mark[0]}: built in {mark[20]:.1f} s, {mark[21]:.1f} MiB, the costed plan then "
+                f"{mark[6]:.3g} ms against {mark[22]:.3g} ms by costed JPS with its landmarks"
+                if mark[19] == "ready" else
+                f"{mark[0]}: declined (over {hierarchy.MAX_NODES} passable cells; Milan_1_1024's 796 000 still "
+                "had 140 000 uncontracted after 200 s of the same build, measured 2026-12-16 13:33)"
+                for mark in marks) + ". "
             "Beyond the search, the costed key nodes and smoothing are one compiled call each, as the binary "
             "ones (the key nodes scan for the farthest fitting cell from the far end down; the smoothing's legs, "
             "with their cost and peak checks, run in kernels.apf_path), but the costed key path has about twice "
@@ -375,8 +401,11 @@ def main(argv=None):
         "(costed JPS, online scans, the default octile heuristic). Costed, preprocessed: as the service serves "
         "it once its background job is done: the costed JPS+ table where "
         "`build_costed_jump_table(keep=\"if_worth\")` keeps it, and the landmark table "
-        f"({table_note()}) built once for multiplier 2 (build seconds and MiB in the last columns, counted in "
-        "the prepared map's `nbytes`), `search_used` \"jps_costed_landmarks\"; costed A*: the same "
+        f"({table_note()}) built once for multiplier 2 (build seconds and MiB in the columns after, counted in "
+        "the prepared map's `nbytes`), `search_used` \"jps_costed_landmarks\", and where "
+        "`build_costed_hierarchy(2)` keeps it (small maps) the costed contraction hierarchy, `search_used` "
+        "\"costed_hierarchy\" (its build and MiB in the last columns; \"costed JPS ms, landmarks\": the same "
+        "plans on a twin prepared map without the hierarchy); costed A*: the same "
         "with `search=\"astar\"` (`astar_landmarks`, the costed search before costed JPS); the same minimum "
         "cost (checked per query). Expansions: medians (jump points for JPS); uniform A*: plain A* on the "
         "binary map (octile), for comparison.", "",

@@ -182,13 +182,15 @@ class PlanResponse(BaseModel):
     grid_path_cost: float | None = Field(None, description="the search's edge-cost sum over the grid path "
                                                            "(its optimum)")
     search_used: Literal["jps+", "subgoals", "jps", "jps_landmarks", "jps_costed", "jps_costed_landmarks",
-                         "astar", "astar_costed", "astar_landmarks"] | None = Field(
+                         "costed_hierarchy", "astar", "astar_costed", "astar_landmarks"] | None = Field(
         None, description="the search that served the plan: jps+ (the map's precomputed jump tables), subgoals "
                           "(the map's subgoal graph), jps, jps_landmarks (jps with the map's landmark table, "
                           "on clutter where neither of those pays: the same shortest length, fewer jump points), "
                           "jps_costed (every costmap with a multiplier: jumps through the cells whose "
                           "neighbourhood costs 0), jps_costed_landmarks (a costmap whose landmark table is ready: "
-                          "the same minimum cost, fewer expansions), astar, and astar_costed or astar_landmarks "
+                          "the same minimum cost, fewer expansions), costed_hierarchy (a small costmap whose "
+                          "contraction hierarchy for the plan's multiplier is ready: the same minimum cost, a "
+                          "few hundred nodes settled), astar, and astar_costed or astar_landmarks "
                           "(the same with search=astar)")
     requested_goal: Point | None = Field(None, description="the goal cell asked for (``goal`` is the one "
                                                            "planned to)")

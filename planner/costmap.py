@@ -190,6 +190,7 @@ class PreparedMap:
     _costed_jumps: _JumpSlot = field(default_factory=lambda: _JumpSlot(), repr=False)
     _landmarks: _LandmarkSlot = field(default_factory=lambda: _LandmarkSlot(), repr=False)
     _subgoals: _GraphSlot = field(default_factory=lambda: _GraphSlot(), repr=False)
+    _hierarchy: _GraphSlot = field(default_factory=lambda: _GraphSlot(), repr=False)
 
     @classmethod
     def build(cls, grid: Grid, params: CostParams, field_padded: np.ndarray) -> PreparedMap:
@@ -467,10 +468,45 @@ class PreparedMap:
             slot.build_s = time.perf_counter() - t
             return slot.build_s
 
+    # ------------------------------------------------------------------ costed contraction hierarchy
+    @property
+    def costed_hierarchy(self) -> Any:
+        """The :class:`planner.hierarchy.CostedHierarchy` when built (costed plans with its multiplier then
+        search it), else None."""
+        return self._hierarchy.graph
+
+    @property
+    def costed_hierarchy_state(self) -> str:
+        """"ready", "declined" (its build passed its work or byte bound, given up) or "absent"."""
+        slot = self._hierarchy
+        return "ready" if slot.graph is not None else "declined" if slot.declined else "absent"
+
+    def build_costed_hierarchy(self, cost_travel_multiplier: float, **kwargs: Any) -> float:
+        """Build the costed contraction hierarchy once, for ``cost_travel_multiplier`` (thread-safe; the
+        kernels release the GIL). Only a costed map with a multiplier > 0 has one, and only plans with that
+        multiplier read it; a build past its bounds (``kwargs``: see
+        :func:`planner.hierarchy.build_costed_hierarchy`) is declined and never tried again. Returns the
+        seconds spent here (0 when built or declined before, or not applicable)."""
+        import time
+
+        from .hierarchy import build_costed_hierarchy
+
+        slot = self._hierarchy
+        if not (self.costed and cost_travel_multiplier > 0):
+            return 0.0
+        with slot.lock:
+            if slot.graph is not None or slot.declined:
+                return 0.0
+            t = time.perf_counter()
+            slot.graph = build_costed_hierarchy(self.passable, self.costs, float(cost_travel_multiplier), **kwargs)
+            slot.declined = slot.graph is None
+            slot.build_s = time.perf_counter() - t
+            return slot.build_s
+
     @property
     def nbytes(self) -> int:
         """Bytes held: the field (shared with the grid, counted once there too), mask, costs, components,
-        the JPS+ tables, the landmark table and the subgoal graph when built."""
+        the JPS+ tables, the landmark table, the subgoal graph and the costed hierarchy when built."""
         total = self.field.nbytes + self.passable.nbytes
         if self.costs is not None:
             total += self.costs.nbytes
@@ -480,9 +516,9 @@ class PreparedMap:
         marks = self._landmarks.table
         if marks is not None:
             total += marks.nbytes
-        graph = self._subgoals.graph
-        if graph is not None:
-            total += graph.nbytes
+        for graph in (self._subgoals.graph, self._hierarchy.graph):
+            if graph is not None:
+                total += graph.nbytes
         for lazy in (self._components, self._binary_costs, self._jump_cells):
             if lazy.value is not None:
                 total += lazy.value.nbytes

@@ -45,11 +45,13 @@ class PlanOptions:
       preprocess       the per-map search structures (exact): "use" the prepared map's JPS+ table
                        (planner.jps_plus; same paths) or else its subgoal graph (planner.subgoals; same optimal
                        length) or else its uniform landmark table (planner.landmarks, online JPS's bound; same
-                       optimal length), or on a costed plan its costed JPS+ table and landmark table (the
-                       same minimum cost), when built (the service builds them in the background); "build"
-                       the JPS+ table (or, costed, the costed JPS+ table where it pays and the landmark
-                       table) first if missing (the plan's timings["preprocess"] is then the build time); or
-                       "off": the plain search only
+                       optimal length), or on a costed plan its costed contraction hierarchy
+                       (planner.hierarchy, for the plan's multiplier) or else its costed JPS+ table and
+                       landmark table (the same minimum cost), when built (the service builds them in the
+                       background); "build" the JPS+ table (or, costed, the costed JPS+ table where it pays
+                       and the landmark table; not the hierarchy, seconds long: see
+                       PreparedMap.build_costed_hierarchy) first if missing (the plan's
+                       timings["preprocess"] is then the build time); or "off": the plain search only
       max_expansions   expansion budget (None: unlimited); past it, BudgetExceededError
       timeout_s        wall-time budget for the plan, checked during the search (None: unlimited); past it,
                        BudgetExceededError

@@ -30,6 +30,7 @@ from .landmarks import UniformLandmarkTable
 from .options import ADMISSIBLE, HEURISTICS, SEARCHES
 
 if TYPE_CHECKING:
+    from .hierarchy import CostedHierarchy
     from .subgoals import SubgoalGraph
 
 _HEURISTIC_CODES = {"euclidean": k.H_EUCLIDEAN, "octile": k.H_OCTILE, "manhattan": k.H_MANHATTAN}
@@ -52,7 +53,8 @@ class SearchResult:
     #: which search ran: "jps+" (JPS reading the prepared map's jump table), "subgoals" (its subgoal graph),
     #: "jps", "astar", "jps_costed" (JPS on a costed map), "astar_costed", "jps_costed_landmarks" and
     #: "astar_landmarks" (the two with the prepared map's landmark bound), "jps_landmarks" (online JPS with the
-    #: prepared map's uniform landmark bound)
+    #: prepared map's uniform landmark bound), "costed_hierarchy" (the prepared map's costed contraction
+    #: hierarchy)
     method: str = "jps"
 
 
@@ -219,7 +221,10 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     cost is the same with fewer expansions (the path may be another one of that cost), reported as
     ``method="jps_costed_landmarks"`` (``"astar_landmarks"`` with ``search="astar"``), and costed JPS reads
     its scans from the map's costed JPS+ table when one is built (:meth:`PreparedMap.build_costed_jump_table`:
-    the same expansions, path and cost).
+    the same expansions, path and cost). Before any of these, a costed JPS search with an admissible heuristic
+    reads the prepared map's costed contraction hierarchy when one is built for this multiplier
+    (:meth:`PreparedMap.build_costed_hierarchy`): the same minimum cost (the path may be another one of that
+    cost), ``expansions`` counting the nodes it settles, ``method="costed_hierarchy"``.
     Raises StartOutsideMapError, GoalOutsideMapError, StartOccupiedError, GoalOccupiedError, NoPathError,
     BudgetExceededError.
     """
@@ -271,6 +276,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         uniform = (table_read.distances, goal_row, active)
         code = k.H_OCTILE
         method = "jps_landmarks"
+    hierarchy = prepared.costed_hierarchy if costed_jps and use_table and heuristic in ADMISSIBLE else None
+    if hierarchy is not None and hierarchy.multiplier == float(cost_travel_multiplier):
+        return _costed_hierarchy_search(prepared, hierarchy, ws, gen, s, g, max_expansions)
     if graph is not None:  # join the start (the goal counted as a subgoal) and the goal to the graph
         start_adj, n_start = sk.reach(passable, graph.sub_id, s_node, g_node, ws.reach[0])
         goal_adj, n_goal = sk.reach(passable, graph.sub_id, g_node, -1, ws.reach[1])
@@ -367,6 +375,28 @@ def _hierarchy_search(prepared: PreparedMap, graph: SubgoalGraph, ws: _Workspace
     points = points[np.concatenate([[True], points[1:] != points[:-1]])]  # an endpoint that is a subgoal
     path = sk.unfold_walks(passable, points)
     return SearchResult(path, settled, float(best), "subgoals")
+
+
+def _costed_hierarchy_search(prepared: PreparedMap, hierarchy: CostedHierarchy, ws: _Workspace, gen: int,
+                             s: tuple[int, int], g: tuple[int, int], max_expansions: int | None) -> SearchResult:
+    """The costed contraction hierarchy (:mod:`planner.hierarchy`): it settles a few hundred nodes, so it
+    runs to its end in one call (no clock checks); ``max_expansions`` still bounds the nodes it settles."""
+    heap = _INITIAL_HEAP
+    while True:  # the heaps start small (the searches settle a few hundred nodes) and grow when they fill up
+        found = hierarchy.route(prepared.node(s), prepared.node(g), ws.hierarchy_arrays(hierarchy.nodes, heap), gen)
+        if found is not None:
+            break
+        heap, gen = 4 * heap, ws.next_generation()
+    path, cost, settled = found
+    if max_expansions is not None and settled > max_expansions:
+        raise BudgetExceededError(f"search stopped after max_expansions={max_expansions} expansions "
+                                  f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="max_expansions",
+                                  value=max_expansions, expansions=settled)
+    if path.size == 0:
+        raise NoPathError(f"no path from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}] on the "
+                          f"{prepared.width}x{prepared.height} map (robot_radius={prepared.robot_radius}); "
+                          f"{settled} nodes searched", start=list(s), goal=list(g), expansions=settled)
+    return SearchResult(path, settled, cost, "costed_hierarchy")
 
 
 def _polyline_length(path: np.ndarray) -> float:

@@ -105,7 +105,8 @@ class Metrics:
                                          "outcome: kept, or declined (would not pay)",
                                          ["outcome"], registry=r)
         self.preprocess_seconds = Counter("fusion_preprocess_build_seconds", "seconds spent building per-map "
-                                          "JPS+ tables, subgoal graphs and landmark tables", registry=r)
+                                          "JPS+ tables, subgoal graphs, landmark tables and costed hierarchies",
+                                          registry=r)
         self.graph_builds = Counter("fusion_preprocess_subgoal_graphs", "per-map subgoal graphs built in the "
                                     "workers' background threads (maps whose JPS+ table was declined), by "
                                     "outcome: kept, or declined (too large, or slower than online JPS)",
@@ -114,9 +115,14 @@ class Metrics:
                                        "built in the workers' background threads (maps whose JPS+ table and "
                                        "subgoal graph were declined), by outcome: kept, or declined (slower "
                                        "than online JPS)", ["outcome"], registry=r)
+        self.hierarchy_builds = Counter("fusion_preprocess_costed_hierarchies", "per-map costed contraction "
+                                        "hierarchies built in the workers' background threads (small costmaps), by "
+                                        "outcome: kept, or declined (too large to contract)", ["outcome"],
+                                        registry=r)
         self.plans_by_search = Counter("fusion_plans_by_search", "plans by the search that served them: jps+ "
                                        "(a ready per-map table), subgoals (a ready subgoal graph), landmarks "
-                                       "(a ready landmark table: costed A*, or online JPS on clutter) or online",
+                                       "(a ready landmark table: costed A*, or online JPS on clutter), hierarchy "
+                                       "(a ready costed contraction hierarchy) or online",
                                        ["search"], registry=r)
         self.rejected = Counter("fusion_pool_rejected", "plans refused at once because the backlog was full",
                                 registry=r)
@@ -129,6 +135,7 @@ class Metrics:
         self._by_search = {True: self.plans_by_search.labels("jps+"), False: self.plans_by_search.labels("online")}
         self._by_graph = self.plans_by_search.labels("subgoals")
         self._by_landmarks = self.plans_by_search.labels("landmarks")
+        self._by_hierarchy = self.plans_by_search.labels("hierarchy")
         self._stage_children: dict[str, Any] = {}
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
@@ -161,6 +168,8 @@ class Metrics:
     def _observe_preprocess(self, counts: dict[str, float]) -> None:
         if counts.get(p.SERVED_BY_GRAPH):
             self._by_graph.inc()
+        elif counts.get(p.SERVED_BY_HIERARCHY):
+            self._by_hierarchy.inc()
         elif counts.get(p.SERVED_BY_LANDMARKS):
             self._by_landmarks.inc()
         elif p.SERVED_BY_TABLE in counts:
@@ -180,6 +189,11 @@ class Metrics:
             self.landmark_builds.labels("kept").inc(int(counts[p.MARKS_BUILT]) - declined)
             self.landmark_builds.labels("declined").inc(declined)
             self.preprocess_seconds.inc(counts.get(p.MARKS_MS, 0.0) / 1000.0)
+        if counts.get(p.HIER_BUILT):
+            declined = int(counts.get(p.HIER_DECLINED, 0))
+            self.hierarchy_builds.labels("kept").inc(int(counts[p.HIER_BUILT]) - declined)
+            self.hierarchy_builds.labels("declined").inc(declined)
+            self.preprocess_seconds.inc(counts.get(p.HIER_MS, 0.0) / 1000.0)
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

@@ -27,7 +27,9 @@ expansions, the same minimum cost), built by the same thread for the multiplier 
 then say "jps_costed_landmarks" (or "astar_landmarks"), and the builds count in the same counters. The same job
 first builds the costed search's own JPS+ table (:meth:`planner.PreparedMap.build_costed_jump_table`, the scans
 over the open cells looked up), kept by the binary table's rule and within the same share (counted, and
-declined, as a table build).
+declined, as a table build), and last the map's costed contraction hierarchy for that multiplier
+(planner.hierarchy: small maps only, within the subgoal graph's byte bound); answers then say
+"costed_hierarchy".
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
 to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
@@ -55,8 +57,12 @@ GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH = "subgoals_built", "subg
 SERVED_BY_LANDMARKS = "landmarks"
 # and the uniform landmark tables of the maps where both were declined (their plans: SERVED_BY_LANDMARKS too)
 MARKS_BUILT, MARKS_MS, MARKS_DECLINED = "landmarks_built", "landmarks_build_ms", "landmarks_declined"
+# and the costed contraction hierarchies
+HIER_BUILT, HIER_MS, HIER_DECLINED, SERVED_BY_HIERARCHY = "hierarchies_built", "hierarchies_build_ms", \
+    "hierarchies_declined", "hierarchy"
 _KEYS = (BUILT, BUILD_MS, DECLINED, SERVED_BY_TABLE, GRAPH_BUILT, GRAPH_MS, GRAPH_DECLINED, SERVED_BY_GRAPH,
-         SERVED_BY_LANDMARKS, MARKS_BUILT, MARKS_MS, MARKS_DECLINED)
+         SERVED_BY_LANDMARKS, MARKS_BUILT, MARKS_MS, MARKS_DECLINED, HIER_BUILT, HIER_MS, HIER_DECLINED,
+         SERVED_BY_HIERARCHY)
 COUNT_KEYS = frozenset(_KEYS)  # the meta-timing keys that are counts, not stage timings
 #: the searches that read a landmark table
 _LANDMARK_SEARCHES = ("jps_costed_landmarks", "astar_landmarks", "jps_landmarks")
@@ -72,8 +78,8 @@ class Preprocessor:
         self.costed_plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()  # landmarks
         self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.lock = threading.Lock()
-        # tables built, build ms, declined; graphs the same; uniform landmark tables the same
-        self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
+        # tables built, build ms, declined; graphs the same; uniform landmark tables the same; hierarchies
+        self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
         self.thread: threading.Thread | None = None
         self.pending = 0  # jobs queued or being built (their counts not yet in ``unreported``)
 
@@ -147,6 +153,12 @@ class Preprocessor:
                 with self.lock:
                     self.unreported[0] += 1
                     self.unreported[1] += seconds * 1000.0
+                # then the costed contraction hierarchy, where the map is small enough to contract
+                seconds = prepared.build_costed_hierarchy(job.multiplier, max_bytes=self._graph_bytes())
+                with self.lock:
+                    self.unreported[9] += 1
+                    self.unreported[10] += seconds * 1000.0
+                    self.unreported[11] += prepared.costed_hierarchy_state == "declined"
             else:
                 seconds = prepared.build_jump_table(keep="if_worth")
                 with self.lock:
@@ -191,8 +203,8 @@ class Preprocessor:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if not self.pending and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after) \
-                    and all(p.landmark_table is not None for p, n in list(self.costed_plans.items())
-                            if n >= self.build_after):
+                    and all(p.landmark_table is not None and p.costed_hierarchy_state != "absent"
+                            for p, n in list(self.costed_plans.items()) if n >= self.build_after):
                 return True
             time.sleep(0.01)
         return False
@@ -201,11 +213,12 @@ class Preprocessor:
         """The reply's meta with this plan's search and the builds finished since the last reply, added to its
         timings (the meta is the plan's own, just made: a copy would cost more than the rest of this)."""
         with self.lock:
-            built, ms, declined, graphs, graph_ms, graphs_declined, marks, marks_ms, marks_declined = \
-                self.unreported
-            self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
+            built, ms, declined, graphs, graph_ms, graphs_declined, marks, marks_ms, marks_declined, \
+                hierarchies, hierarchy_ms, hierarchies_declined = self.unreported
+            self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
         extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0,
                  SERVED_BY_GRAPH: 1.0 if result.search_used == "subgoals" else 0.0,
+                 SERVED_BY_HIERARCHY: 1.0 if result.search_used == "costed_hierarchy" else 0.0,
                  SERVED_BY_LANDMARKS: 1.0 if result.search_used in _LANDMARK_SEARCHES else 0.0}
         if built:
             extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
@@ -213,6 +226,9 @@ class Preprocessor:
             extra.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
         if marks:
             extra.update({MARKS_BUILT: float(marks), MARKS_MS: marks_ms, MARKS_DECLINED: float(marks_declined)})
+        if hierarchies:
+            extra.update({HIER_BUILT: float(hierarchies), HIER_MS: hierarchy_ms,
+                          HIER_DECLINED: float(hierarchies_declined)})
         meta.timings.update(extra)
         return meta
 
@@ -247,3 +263,6 @@ def _warm_up() -> None:
     planner.astar(prepared, (0, 0), (7, 7))
     planner.plan(grid, (0, 0), (7, 5), preprocess="build", smoothing="none", inflation_radius=3.0,
                  cost_travel_multiplier=1.0)  # the landmark kernels
+    costed = planner.Grid.from_free(maze).prepare(inflation_radius=3.0)
+    costed.build_costed_hierarchy(1.0)  # and the costed hierarchy's, build and query
+    planner.astar(costed, (0, 0), (7, 7), cost_travel_multiplier=1.0)

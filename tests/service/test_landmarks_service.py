@@ -1,5 +1,6 @@
-"""Landmark tables (planner.landmarks) in the service: built in the workers' background for costed maps,
-answers then say jps_costed_landmarks with the same optimum; never built on request, never past the cache share."""
+"""Landmark tables (planner.landmarks) and costed hierarchies (planner.hierarchy) in the service: built in the
+workers' background for costed maps, answers then say jps_costed_landmarks or costed_hierarchy with the same
+optimum; never built on request, never past the cache share."""
 
 from __future__ import annotations
 
@@ -37,15 +38,25 @@ def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
     assert pre.wait_idle(30) and prepared.landmark_table is not None
     assert prepared.costed_jump_table is not None  # the same job: the costed search's table (long open runs)
     assert grid.prepare().jump_table_state == "absent"  # the binary map was not touched
+    # and last the costed hierarchy, for the multiplier of the plans that queued it (a small map)
+    assert prepared.costed_hierarchy_state == "ready" and prepared.costed_hierarchy.multiplier == 2.0
     after = planner.plan(grid, (5, 5), (150, 110), **COSTED)
-    assert after.search_used == "jps_costed_landmarks" and after.timings["preprocess"] == 0.0
+    assert after.search_used == "costed_hierarchy" and after.timings["preprocess"] == 0.0
     assert after.grid_path_cost == pytest.approx(first.grid_path_cost, abs=1e-9)
+    other = planner.plan(grid, (5, 5), (150, 110), **{**COSTED, "cost_travel_multiplier": 1.0})
+    assert other.search_used == "jps_costed_landmarks"  # another multiplier reads the landmarks, scaled
+    assert other.grid_path_cost == pytest.approx(
+        planner.plan(grid, (5, 5), (150, 110), preprocess="off",
+                     **{**COSTED, "cost_travel_multiplier": 1.0}).grid_path_cost, abs=1e-9)
     from service.protocol import Ok
 
     meta = pre.annotate(Ok(run_time_ms=1.0, timings={"total": 1.0}), after)
     assert meta.timings[preprocess.BUILT] == 2.0 and meta.timings[preprocess.BUILD_MS] > 0  # table, landmarks
     assert meta.timings[preprocess.DECLINED] == 0.0
+    assert meta.timings[preprocess.HIER_BUILT] == 1.0 and meta.timings[preprocess.HIER_MS] > 0
+    assert meta.timings[preprocess.HIER_DECLINED] == 0.0
     assert meta.timings[preprocess.SERVED_BY_TABLE] == 0.0  # that key counts JPS+ plans only
+    assert meta.timings[preprocess.SERVED_BY_HIERARCHY] == 1.0
 
 
 def test_no_landmarks_past_the_cache_share_or_with_preprocess_off() -> None:
@@ -67,12 +78,15 @@ def _counter(text: str, name: str, labels: str = "") -> float:
     return float(m.group(1)) if m else 0.0
 
 
-def test_the_service_serves_costed_plans_from_landmarks(client: TestClient) -> None:
+def test_the_service_serves_costed_plans_from_landmarks_then_the_hierarchy(client: TestClient) -> None:
+    """Online first, then (the worker's job: the costed JPS+ table and the landmarks, then the hierarchy)
+    perhaps a few plans from the landmarks, and then the hierarchy: the same optimum throughout, counted."""
     map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(_rooms()))}).json()["map_id"]
     body = {"map_id": map_id, "start": [5, 5], "goal": [150, 110], "options": COSTED}
     text = client.get("/metrics").text
     builds_before = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')
     served_before = _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}')
+    by_hierarchy_before = _counter(text, "fusion_plans_by_search_total", '{search="hierarchy"}')
     searches, costs = [], []
     end = time.monotonic() + 30
     while time.monotonic() < end:  # two workers: each builds its own after two costed plans
@@ -81,12 +95,16 @@ def test_the_service_serves_costed_plans_from_landmarks(client: TestClient) -> N
         searches.append(r.json()["search_used"])
         costs.append(r.json()["grid_path_cost"])
         assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
-        if searches[-1] == "jps_costed_landmarks":
+        if searches[-1] == "costed_hierarchy":
             break
         time.sleep(0.05)
-    assert searches[0] == "jps_costed" and searches[-1] == "jps_costed_landmarks", searches
+    assert searches[0] == "jps_costed" and searches[-1] == "costed_hierarchy", searches
+    assert set(searches) <= {"jps_costed", "jps_costed_landmarks", "costed_hierarchy"}, searches
     assert costs == pytest.approx([costs[0]] * len(costs), abs=1e-9)  # the same optimum whichever search
     text = client.get("/metrics").text
     kept = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')
     assert kept >= builds_before + 1
-    assert _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') == served_before + 1
+    assert _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') == \
+        served_before + searches.count("jps_costed_landmarks")
+    assert _counter(text, "fusion_plans_by_search_total", '{search="hierarchy"}') == by_hierarchy_before + 1
+    assert _counter(text, "fusion_preprocess_costed_hierarchies_total", '{outcome="kept"}') >= 1
