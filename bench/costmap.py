@@ -169,6 +169,10 @@ def movingai_rows(data: Path, repeat: int):
         jump_s = prepared.build_costed_jump_table(keep="if_worth")
         build_s = prepared.build_landmarks(COSTED["cost_travel_multiplier"])
         table = prepared.landmark_table
+        walled = np.ones((6, 6), dtype=bool)
+        walled[1:5, 3] = False
+        warm = planner.Grid.from_free(walled).prepare(inflation_radius=2.0)
+        assert warm.costed and warm.build_costed_hierarchy(1.0) > 0  # the kernels loaded outside the timing
         hierarchy_s = prepared.build_costed_hierarchy(COSTED["cost_travel_multiplier"])
         hierarchy = prepared.costed_hierarchy
         served_by = "jps_costed_landmarks" if hierarchy is None else "costed_hierarchy"
@@ -260,7 +264,9 @@ def verdicts(rows, marks, stages, limits) -> list[str]:
                 f"On {name} the median ceiling is {top:.2f} px (the endpoints' own clearance sets it for "
                 f"{share:.0%} of the queries, the narrowest passage for the rest); the costed median reaches "
                 f"{reached:.2f} px." for (name, *_), (top, share, reached, _) in zip(rows, limits)), "",
-            "Why the time target is missed: the costed plan searches a graph whose edges cost more near walls, "
+            "Why the time target is " + ("missed on " + " and ".join(
+                mark[0] for mark in marks if mark[7] > 3) + ": " if any(mark[7] > 3 for mark in marks) else
+                "hard (met here): ") + "the costed plan searches a graph whose edges cost more near walls, "
             "and the binary one a uniform grid. The costed search is jump point search too "
             "(planner._kernels.jps_costed_run): the uniform pruning holds wherever a cell and its 8 neighbours "
             "are passable at cost 0, so jumps run through those cells and stop at every other one, which is "
