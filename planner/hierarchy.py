@@ -8,9 +8,12 @@ searches, from the start and backwards from the goal, with stall-on-demand, and 
 the best meeting into the grid path: the minimum cost exactly, as costed A* gives (the path may be another
 one of that cost). Only a plan with the table's multiplier reads it.
 
-Costs: the build contracts every node (about 5 s for AR0500SR's 29 000 passable cells, 2 cores shared);
-memory about 34 bytes per upward edge (about 8 edges a node each way) plus 8 per padded cell. A build that
-would pass its work budget or its bytes is given up (None): the costed JPS then serves the map.
+Costs: the build contracts every node, choosing the order by edge difference with lazy updates (AR0500SR
+inflated by 5 px: 29 000 nodes, 440 000 upward edges, 9.3 MiB, about 6 s on this 2-core machine); a query
+settles about 300 nodes (median) where costed JPS with its landmark table expands about 2 500 jump points.
+Contraction hierarchies of 2D grids grow dense at the top (the separators), so the work per node grows with
+the map: larger maps are declined before any work (:data:`MAX_NODES`), and a build that would pass its work
+budget or its bytes is given up (None); costed JPS then serves the map.
 """
 
 from __future__ import annotations
@@ -23,8 +26,8 @@ import numpy as np
 from . import _hierarchy_kernels as hk
 
 #: The build's work budget (witness nodes settled and pairs checked): AR0500SR (29 000 passable cells
-#: inflated by 5 px) takes 5.7e7, about 5 s here; past the budget the build is given up.
-MAX_WORK = 120_000_000
+#: inflated by 5 px) takes 5.7e7, about 6 s here; past the budget the build is given up.
+MAX_WORK = 100_000_000
 #: Maps with more passable cells are not tried: the work per node grows with the map (Milan_1_1024's 796 000
 #: cells had 140 000 left after 200 s), so such a build would only spend its budget and give up.
 MAX_NODES = 100_000
