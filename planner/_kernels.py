@@ -19,7 +19,7 @@ FOUND, NO_PATH, PAUSED, HEAP_FULL = 0, 1, 2, 3
 # heuristic codes
 H_EUCLIDEAN, H_OCTILE, H_MANHATTAN = 0, 1, 2
 # APF leg status codes
-ARRIVED, SWITCHED, COLLIDED, STALLED, ITERATIONS = 0, 1, 2, 3, 4
+ARRIVED, SWITCHED, COLLIDED, STALLED, ITERATIONS, REJECTED = 0, 1, 2, 3, 4, 5
 
 _JIT = dict(cache=True, nogil=True)
 
@@ -730,6 +730,63 @@ def segment_clear(passable, ax, ay, bx, by):
     return True
 
 
+#: A segment farther than this from a cell centre misses the cell's closed square (half its diagonal, a
+#: hair more, which also covers the field's float32 rounding)
+_HALF_DIAGONAL = 0.5 * SQRT2 + 1e-3
+#: clear_by_field gives up after this many field look-ups plus so many per pixel of the segment (then the
+#: exact walk answers, at about 1.4 cells a pixel: a segment grazing a wall would take many tiny steps)
+_TRACE_BUDGET = 1.0
+_TRACE_PER_PX = 0.15
+
+
+@njit(**_JIT)
+def _free_radius(field, radius, x, y):
+    """A lower bound on how far point (x, y) (padded frame) may move and still miss every closed square of a
+    cell whose centre is within ``radius`` of an obstacle centre: the field is the exact distance to the
+    nearest obstacle centre at each cell centre and 1-Lipschitz, so from the nearest centre c the point is at
+    least field(c) - |p - c| from any obstacle centre, and at least that minus ``radius`` from such a cell's
+    centre; minus half a diagonal, from its square."""
+    cx = int(math.floor(x + 0.5))
+    cy = int(math.floor(y + 0.5))
+    ex = x - cx
+    ey = y - cy
+    return field[cy, cx] - math.sqrt(ex * ex + ey * ey) - radius - _HALF_DIAGONAL
+
+
+@njit(**_JIT)
+def clear_by_field(field, radius, ax, ay, bx, by, skip):
+    """Whether the distance field proves the segment a-b (padded frame) in sight, by sphere tracing: each point
+    p of it is at least :func:`_free_radius` from every blocked square, so the segment is clear up to that far
+    on; the first ``skip`` of its length are known clear (a disk around a proven free).
+
+    A sufficient test, for maps whose blocked cells are exactly those within ``radius`` of an obstacle centre
+    (:func:`planner.keynodes.field_sight_radius`; ``radius < 0``: none such, always False): True implies
+    :func:`los_cells` / :func:`segment_clear` say True; False says nothing (ask them)."""
+    if radius < 0.0:
+        return False
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    t = skip  # the segment is proven clear before t
+    budget = _TRACE_BUDGET + length * _TRACE_PER_PX
+    while t <= length:
+        f = 0.0 if length == 0.0 else t / length
+        free = _free_radius(field, radius, ax + f * dx, ay + f * dy)
+        if free <= 0.0:
+            return False
+        budget -= 1.0
+        if budget < 0.0 and t + free <= length:
+            return False
+        t += free  # clear from t up to t + free
+    return True
+
+
+@njit(**_JIT)
+def _clear(field, passable, sight_radius, ax, ay, bx, by):
+    """:func:`segment_clear`, answered by :func:`clear_by_field` where the field proves it."""
+    return clear_by_field(field, sight_radius, ax, ay, bx, by, 0.0) or segment_clear(passable, ax, ay, bx, by)
+
+
 #: 1 / (2 + sqrt 2), a hair less (so a skip never reaches the first cell the bound lets through)
 _SKIP_PER_EXCESS = 1.0 / (2.0 + SQRT2) * (1.0 - 1e-12)
 
@@ -807,8 +864,8 @@ def _field_at(field, x, y):
 
 
 @njit(**_JIT)
-def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
-            k_att, k_rep, rho0, n_exp, step, switch_radius, max_turn, stall_steps, max_iters, out):
+def apf_leg(field, passable, sight_radius, px, py, hx, hy, gx, gy, nx, ny, has_next,
+            k_att, k_rep, rho0, n_exp, step, switch_radius, max_turn, stall_steps, max_iters, out, costs, peak_limit):
     """Drive from p towards local goal g with the improved APF; padded coordinates.
 
     Each step moves ``step`` along the heading, which turns towards the resultant force by at most
@@ -817,30 +874,42 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
     - ``has_next`` and the robot is within ``switch_radius`` of g with the next goal n in sight (SWITCHED;
       the caller continues towards n), or
     - a step would leave the passable cells (COLLIDED), the distance to g has not improved for
-      ``stall_steps`` steps (STALLED: a local minimum or an orbit), or ``max_iters`` ran out (ITERATIONS).
-    Returns (status, points_written, px, py, hx, hy, length_walked).
+      ``stall_steps`` steps (STALLED: a local minimum or an orbit), ``max_iters`` ran out (ITERATIONS), or
+      (with ``peak_limit >= 0``) it ran through a cell of ``costs`` costlier than ``peak_limit`` (REJECTED: the
+      caller would reject it at its end, so it stops there).
+    Returns (status, points_written, px, py, hx, hy, length_walked, integral, length, largest cost): the last
+    three are :func:`polyline_cost` of the leg (p, then the points written), the same sums in the same order,
+    where ``peak_limit >= 0`` (else zeros). Sight is :func:`segment_clear`'s, proven from the field first
+    where it can (:func:`clear_by_field`, ``sight_radius``; -1: never): the same answers.
     """
     count = 0
     walked = 0.0
     best = 1e300
     since_best = 0
+    tracked = peak_limit >= 0
+    integral = 0.0
+    cost_length = 0.0
+    worst = int(costs[int(math.floor(py + 0.5)), int(math.floor(px + 0.5))]) if tracked else 0
     for _ in range(max_iters):
         dgx = gx - px
         dgy = gy - py
         dg = math.sqrt(dgx * dgx + dgy * dgy)
-        if has_next and dg <= switch_radius and segment_clear(passable, px, py, nx, ny):
-            return SWITCHED, count, px, py, hx, hy, walked
+        if has_next and dg <= switch_radius and _clear(field, passable, sight_radius, px, py, nx, ny):
+            return SWITCHED, count, px, py, hx, hy, walked, integral, cost_length, worst
         # the last step onto the goal obeys the steering limit too, or the robot would pivot on the spot
         if dg <= step and (dg < 1e-9 or math.acos(min(1.0, max(-1.0, (hx * dgx + hy * dgy) / dg))) <= max_turn):
-            if not segment_clear(passable, px, py, gx, gy):
-                return COLLIDED, count, px, py, hx, hy, walked
+            if not _clear(field, passable, sight_radius, px, py, gx, gy):
+                return COLLIDED, count, px, py, hx, hy, walked, integral, cost_length, worst
             out[count, 0] = gx
             out[count, 1] = gy
+            if tracked:
+                integral, cost_length, worst = _add_piece(costs, px, py, gx, gy, count, integral, cost_length,
+                                                          worst)
             count += 1
             if dg > 0.0:
                 hx = dgx / dg
                 hy = dgy / dg
-            return ARRIVED, count, gx, gy, hx, hy, walked + dg
+            return ARRIVED, count, gx, gy, hx, hy, walked + dg, integral, cost_length, worst
         ugx = dgx / dg
         ugy = dgy / dg
         fx = k_att * dg * ugx
@@ -872,43 +941,36 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
             hx, hy = c * hx - s * hy, s * hx + c * hy
         qx = px + step * hx
         qy = py + step * hy
-        if not segment_clear(passable, px, py, qx, qy):
-            return COLLIDED, count, px, py, hx, hy, walked
+        if not _clear(field, passable, sight_radius, px, py, qx, qy):
+            return COLLIDED, count, px, py, hx, hy, walked, integral, cost_length, worst
+        if tracked:
+            integral, cost_length, worst = _add_piece(costs, px, py, qx, qy, count, integral, cost_length, worst)
         px = qx
         py = qy
         walked += step
         out[count, 0] = px
         out[count, 1] = py
         count += 1
+        if tracked and worst > peak_limit:
+            return REJECTED, count, px, py, hx, hy, walked, integral, cost_length, worst
         if dg < best - 1e-9:
             best = dg
             since_best = 0
         else:
             since_best += 1
             if since_best > stall_steps:
-                return STALLED, count, px, py, hx, hy, walked
-    return ITERATIONS, count, px, py, hx, hy, walked
+                return STALLED, count, px, py, hx, hy, walked, integral, cost_length, worst
+    return ITERATIONS, count, px, py, hx, hy, walked, integral, cost_length, worst
 
 
 @njit(**_JIT)
-def _leg_cost(costs, px, py, points, count):
-    """:func:`polyline_cost` of the polyline ``[p] + points[:count]`` (a leg from where it began), without
-    building it: the same sums in the same order. Returns (integral, length, largest cost)."""
-    if count == 0:  # a single point: polyline_cost's cost of the cell it lies in
-        return 0.0, 0.0, int(costs[int(math.floor(py + 0.5)), int(math.floor(px + 0.5))])
-    total = 0.0
-    length = 0.0
-    worst = -1
-    ax = px
-    ay = py
-    for i in range(count):
-        a, b, c = segment_cost(costs, ax, ay, points[i, 0], points[i, 1])
-        total += a
-        length += b
-        worst = max(worst, c)
-        ax = points[i, 0]
-        ay = points[i, 1]
-    return total, length, worst
+def _add_piece(costs, ax, ay, bx, by, index, integral, length, worst):
+    """A leg's :func:`polyline_cost` sums after its segment number ``index`` (a -> b): the first replaces the
+    cost of the start cell, which counts only for a leg of no segment (polyline_cost of a single point)."""
+    a, b, c = segment_cost(costs, ax, ay, bx, by)
+    if index == 0:
+        worst = -1
+    return integral + a, length + b, max(worst, c)
 
 
 @njit(**_JIT)
@@ -934,7 +996,7 @@ NO_COSTS.setflags(write=False)
 
 
 @njit(**_JIT)
-def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
+def _apf_try(field, passable, sight_radius, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
              k_att, k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
              iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget):
     """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf``): the first steering limit whose leg
@@ -949,10 +1011,12 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
     max_iters = int(iteration_factor * chord / step) + iteration_slack
     if scratch.shape[0] <= max_iters:
         scratch = np.empty((2 * max_iters, 2), dtype=np.float64)
+    # a leg through a cell costlier than both key segments it may replace is rejected: stop it there
+    peak_limit = max(peak[target - 1], peak[target] if allow_switch else 0) if costed else -1
     for turn in turns:
-        status, count, qx, qy, qhx, qhy, walked = apf_leg(
-            field, passable, px, py, hx, hy, gx, gy, nx, ny, allow_switch, k_att, k_rep, rho0, n_exp, step,
-            switch_radius, turn, stall_steps, max_iters, scratch)
+        status, count, qx, qy, qhx, qhy, walked, integral, length, worst = apf_leg(
+            field, passable, sight_radius, px, py, hx, hy, gx, gy, nx, ny, allow_switch, k_att, k_rep, rho0,
+            n_exp, step, switch_radius, turn, stall_steps, max_iters, scratch, costs, peak_limit)
         if status != SWITCHED and status != ARRIVED:
             continue
         switched = status == SWITCHED
@@ -960,8 +1024,7 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
         if travelled + walked + rest > budget:
             continue
         cost = walked
-        if costed:
-            integral, length, worst = _leg_cost(costs, px, py, scratch, count)
+        if costed:  # the leg's polyline_cost, summed as it walked
             cost = length + scale * integral
             if worst > max(peak[target - 1], peak[target] if switched else 0):
                 continue
@@ -990,7 +1053,7 @@ def length_to_go(keys):
 
 
 @njit(**_JIT)
-def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
+def apf_path(field, passable, sight_radius, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
              turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after,
              costed, costs, scale, cost_budget):
     """Every leg of a smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step (the same
@@ -1034,7 +1097,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             if math.degrees(turn_stats(pts[:end], 1.0)[1]) / 1.0 > key_turn:
                 return pts[:top].copy(), fallbacks, False
         scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
-            field, passable, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
+            field, passable, sight_radius, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
             k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor, iteration_slack,
             scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         redo = not kept and nl > 0 and switched_leg[nl - 1]
@@ -1048,7 +1111,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             px, py, hx, hy = start[nl, 0], start[nl, 1], start[nl, 2], start[nl, 3]
             leg_target = target - 1
             scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
-                field, passable, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
+                field, passable, sight_radius, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
                 k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
                 iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         if not kept:  # the straight fallback, clear (see the smoothing module)
@@ -1384,13 +1447,16 @@ def grid_path_prefix_costs(costs, path, multiplier):
 
 
 @njit(**_JIT)
-def key_node_indices_costed(passable, costs, multiplier, path):
+def key_node_indices_costed(passable, costs, multiplier, path, field, sight_radius):
     """Key nodes on a costmap: from key node i keep the farthest later path cell j such that every cell in
     between along the path is reachable in sight from i and the segment i-j costs no more than the path
     from i to j (so the key path never costs more than the grid path). The scan from i stops at the first
     cell out of sight (a shortest-path argument no longer bounds where sight can resume). The segment must
     not run through a cell costlier than the costliest cell of the sub-path either: cost falls with the
-    distance to obstacles, so a shortcut never takes the path nearer to a wall than the grid path went."""
+    distance to obstacles, so a shortcut never takes the path nearer to a wall than the grid path went.
+
+    Sight is :func:`los_cells`'s; ``field`` and ``sight_radius`` let :func:`clear_by_field` prove most of the
+    scan's segments in sight first without their cell walk (``sight_radius < 0``: never), the same answers."""
     n = path.shape[0]
     along = grid_path_prefix_costs(costs, path, multiplier)
     scale = multiplier / 252.0
@@ -1407,10 +1473,16 @@ def key_node_indices_costed(passable, costs, multiplier, path):
         # is the next key node: found from the far end down (the first fit met), the same as a scan upwards
         # keeping the last fit, with one segment walk where most segments fit
         end = n
+        # every segment from i is clear up to this far from it (one field look-up for the whole scan)
+        skip = _free_radius(field, sight_radius, float(x0), float(y0)) if sight_radius >= 0.0 else 0.0
+        traced = sight_radius if skip > 0.0 else -1.0
         for j in range(i + 2, n):
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
             peak[j] = max(peak[j - 1], costs[y1, x1])
+            if clear_by_field(field, traced, float(x0), float(y0), float(x1), float(y1), skip):
+                continue
+            traced = -1.0  # the scan has reached a wall's reach: the later segments graze it too, walk them
             if not los_cells(passable, x0, y0, x1, y1):
                 end = j
                 break

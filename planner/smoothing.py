@@ -41,6 +41,7 @@ from . import _kernels as k
 from . import _taut
 from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .grid import Grid
+from .keynodes import field_sight_radius
 from .metrics import max_turn_per_px, path_length
 from .options import PlanOptions
 
@@ -147,6 +148,7 @@ class _LegRunner:
                  max_cost: float | None) -> None:
         self.fallbacks = 0
         self.field = prepared.field
+        self.sight_radius = field_sight_radius(prepared)  # lets the field prove most steps clear, unwalked
         self.passable = prepared.passable
         self.keys = keys
         self.o = options
@@ -179,7 +181,7 @@ class _LegRunner:
         if self.compiled:  # every leg in one compiled call (the loop below, step for step)
             costed = self.costs is not None
             points, self.fallbacks, kept = k.apf_path(
-                self.field, self.passable, np.ascontiguousarray(keys), heading[0], heading[1],
+                self.field, self.passable, self.sight_radius, np.ascontiguousarray(keys), heading[0], heading[1],
                 self.budget, *self.gains, self.turns, _STALL_STEPS, _ITERATION_FACTOR, _ITERATION_SLACK,
                 _TURN_CHECK_FIRST, _GIVE_UP_AFTER_LEGS, costed, self.costs if costed else k.NO_COSTS,
                 self.cost_scale, self.cost_budget)
@@ -240,9 +242,11 @@ class _LegRunner:
         if len(self.out) <= max_iters:
             self.out = np.empty((2 * max_iters, 2), dtype=np.float64)
         for turn in self.turns:
-            status, count, qx, qy, qhx, qhy, walked = k.apf_leg(
-                self.field, self.passable, pos[0], pos[1], heading[0], heading[1], gx, gy, nx, ny, allow_switch,
-                *self.gains, turn, _STALL_STEPS, max_iters, self.out)
+            # the reference the compiled loop is tested against: every sight walked (no field proofs, sight
+            # radius -1), no costs tracked on the way (peak limit -1): this loop costs each whole leg itself
+            status, count, qx, qy, qhx, qhy, walked, *_ = k.apf_leg(
+                self.field, self.passable, -1.0, pos[0], pos[1], heading[0], heading[1], gx, gy, nx, ny,
+                allow_switch, *self.gains, turn, _STALL_STEPS, max_iters, self.out, k.NO_COSTS, -1)
             if status != k.SWITCHED and status != k.ARRIVED:
                 continue
             switched = status == k.SWITCHED

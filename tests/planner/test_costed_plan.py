@@ -235,3 +235,45 @@ def test_compiled_costed_legs_equal_the_python_leg_loop_on_milan(movingai, monke
         assert fast.apf_fallbacks == slow.apf_fallbacks
         fell_back += fast.apf_fallbacks > 0
     assert fell_back >= 2
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_leg_tracks_its_cost_as_polyline_cost_sums_it_and_stops_once_over_its_peak(seed):
+    """kernels.apf_leg with a peak limit: the cost sums of the points it wrote are polyline_cost's of the leg
+    (from where it began), to the bit; it stops (REJECTED) only once a cell costlier than the limit is passed,
+    and the same leg without the limit runs through such a cell before it ends the way it would have."""
+    from planner.smoothing import _STALL_STEPS, _steering_limits
+
+    g = rooms(seed)
+    prepared = g.prepare(inflation_radius=6.0, cost_scaling_factor=0.5)
+    field, passable, costs = prepared.field, prepared.passable, prepared.costs
+    o = planner.PlanOptions()
+    gains = (o.attractive_gain, o.repulsive_gain, o.influence_distance, o.goal_exponent, o.step_size,
+             o.switch_radius)
+    turn = float(_steering_limits(o.max_turn_deg)[0])
+    rng = np.random.default_rng(seed)
+    cells = np.argwhere(passable != 0)
+    rejected = 0
+    for _ in range(60):
+        (py, px), (gy, gx), (ny, nx) = cells[rng.integers(len(cells), size=3)]
+        limit = int(rng.choice([0, 20, 60, 120, 252]))
+        heading = rng.normal(size=2)
+        heading /= np.hypot(*heading)
+        args = (float(px), float(py), heading[0], heading[1], float(gx), float(gy), float(nx), float(ny),
+                bool(rng.random() < 0.5), *gains, turn, _STALL_STEPS, 400)
+        out = np.empty((800, 2))
+        free_run = np.empty((800, 2))
+        status, count, *_, integral, length, worst = k.apf_leg(field, passable, 0.0, *args, out, costs, limit)
+        plain, plain_count, *_ = k.apf_leg(field, passable, -1.0, *args, free_run, k.NO_COSTS, -1)
+        leg = np.concatenate([[[px, py]], out[:count]]).astype(np.float64)
+        assert (integral, length, worst) == k.polyline_cost(costs, leg)
+        if status == k.REJECTED:
+            rejected += 1
+            assert worst > limit and plain_count >= count
+            np.testing.assert_array_equal(free_run[:count], out[:count])  # the same leg, stopped there
+        else:
+            assert status == plain and count == plain_count
+            np.testing.assert_array_equal(free_run[:count], out[:count])
+            if status != k.ARRIVED and count > 0:  # every step but an arrival's last is checked
+                assert worst <= limit
+    assert rejected >= 5
