@@ -754,10 +754,11 @@ def _free_radius(field, radius, x, y):
 
 
 @njit(**_JIT)
-def clear_by_field(field, radius, ax, ay, bx, by, skip):
+def clear_by_field(field, radius, ax, ay, bx, by, skip, end_skip=0.0):
     """Whether the distance field proves the segment a-b (padded frame) in sight, by sphere tracing: each point
     p of it is at least :func:`_free_radius` from every blocked square, so the segment is clear up to that far
-    on; the first ``skip`` of its length are known clear (a disk around a proven free).
+    on; the first ``skip`` and the last ``end_skip`` of its length are known clear (disks around its ends,
+    their free radii: at most those).
 
     A sufficient test, for maps whose blocked cells are exactly those within ``radius`` of an obstacle centre
     (:func:`planner.keynodes.field_sight_radius`; ``radius < 0``: none such, always False): True implies
@@ -769,7 +770,7 @@ def clear_by_field(field, radius, ax, ay, bx, by, skip):
     length = math.sqrt(dx * dx + dy * dy)
     t = skip  # the segment is proven clear before t
     budget = _TRACE_BUDGET + length * _TRACE_PER_PX
-    while t <= length:
+    while t <= length - end_skip:
         f = 0.0 if length == 0.0 else t / length
         free = _free_radius(field, radius, ax + f * dx, ay + f * dy)
         if free <= 0.0:
@@ -1409,6 +1410,39 @@ def _segment_fits(costs, ax, ay, bx, by, peak, scale, budget):
     return length + scale * total <= budget
 
 
+#: _passes_costlier samples the segment down to this spacing (pixels), coarse to fine
+_SAMPLE_SPACING = 3.0
+#: ... at points this far (pixels) from every cell boundary, where a walk's rounding cannot tell the cell
+_SAMPLE_MARGIN = 1e-6
+
+
+@njit(**_JIT)
+def _passes_costlier(costs, ax, ay, bx, by, peak):
+    """Whether a few points of the segment a-b (padded frame), the midpoint first, then the quarters and so on
+    down to :data:`_SAMPLE_SPACING`, lie in a cell costlier than ``peak``: a point inside a cell (off its
+    boundaries) lies on a piece of positive length of :func:`segment_cost`'s walk in that cell, so True means
+    :func:`_segment_fits` says False (its walk meets that cell); False says nothing."""
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:  # no piece of positive length: the walk charges no cell
+        return False
+    parts = 2
+    while True:
+        for m in range(1, parts, 2):
+            t = m / parts
+            x = ax + t * dx + 0.5
+            y = ay + t * dy + 0.5
+            fx = math.floor(x)
+            fy = math.floor(y)
+            if min(x - fx, fx + 1.0 - x) > _SAMPLE_MARGIN and min(y - fy, fy + 1.0 - y) > _SAMPLE_MARGIN \
+                    and costs[int(fy), int(fx)] > peak:
+                return True
+        if length < parts * _SAMPLE_SPACING:
+            return False
+        parts *= 2
+
+
 @njit(**_JIT)
 def polyline_cost(costs, points):
     """:func:`segment_cost` summed over a polyline (padded frame): (integral, length, largest cost)."""
@@ -1480,16 +1514,22 @@ def key_node_indices_costed(passable, costs, multiplier, path, field, sight_radi
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
             peak[j] = max(peak[j - 1], costs[y1, x1])
-            if clear_by_field(field, traced, float(x0), float(y0), float(x1), float(y1), skip):
-                continue
+            if traced >= 0.0:
+                # the disks around both ends may cover it, else the trace need not enter the far one
+                end_skip = max(_free_radius(field, traced, float(x1), float(y1)), 0.0)
+                if clear_by_field(field, traced, float(x0), float(y0), float(x1), float(y1), skip, end_skip):
+                    continue
             traced = -1.0  # the scan has reached a wall's reach: the later segments graze it too, walk them
             if not los_cells(passable, x0, y0, x1, y1):
                 end = j
                 break
         nxt = i + 1
         for j in range(end - 1, i + 1, -1):
-            if _segment_fits(costs, float(x0), float(y0), float(path[j, 0] + 1), float(path[j, 1] + 1), peak[j],
-                             scale, along[j] - along[i] + 1e-9):
+            x1 = float(path[j, 0] + 1)
+            y1 = float(path[j, 1] + 1)
+            if _passes_costlier(costs, float(x0), float(y0), x1, y1, peak[j]):
+                continue  # found without the walk: _segment_fits would stop at that cell
+            if _segment_fits(costs, float(x0), float(y0), x1, y1, peak[j], scale, along[j] - along[i] + 1e-9):
                 nxt = j
                 break
         keep[k] = nxt

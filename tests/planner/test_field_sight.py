@@ -52,8 +52,9 @@ def test_a_proof_of_sight_is_never_wrong(case, radius, seed, inflation):
     field, passable = prepared.field, prepared.passable
     ax, ay, bx, by = a[0] + 1, a[1] + 1, b[0] + 1, b[1] + 1
     skip = max(k._free_radius(field, r, float(ax), float(ay)), 0.0)
-    for start in (0.0, skip):
-        if k.clear_by_field(field, r, float(ax), float(ay), float(bx), float(by), start):
+    end_skip = max(k._free_radius(field, r, float(bx), float(by)), 0.0)
+    for start, end in ((0.0, 0.0), (skip, 0.0), (skip, end_skip), (0.0, end_skip)):
+        if k.clear_by_field(field, r, float(ax), float(ay), float(bx), float(by), start, end):
             assert k.los_cells(passable, ax, ay, bx, by)
             assert naive_los(passable[1:-1, 1:-1] != 0, a, b)
     # real endpoints anywhere in the map, as the smoothing's steps and switch checks have them
@@ -117,3 +118,30 @@ def test_segments_grazing_a_blocked_square_are_never_proven(radius):
             assert k.segment_clear(passable, a[0], a[1], b[0], b[1]), (a, b)
         touched += not k.segment_clear(passable, a[0], a[1], b[0], b[1])
     assert touched > 300  # many of them do touch it
+
+
+@settings(max_examples=200, deadline=None)
+@given(grids_with_endpoints(max_side=16), st.sampled_from([0.0, 1.0]), st.integers(0, 2**31))
+def test_a_sampled_costlier_cell_is_one_the_cost_walk_meets(case, radius, seed):
+    # kernels._passes_costlier rejects a key node segment without the walk: only where _segment_fits would
+    free, a, b = case
+    prepared = _prepared(free, radius, 6.0)
+    costs = prepared.padded_costs()
+    rng = np.random.default_rng(seed)
+    h, w = free.shape
+    ends = [(a[0] + 1.0, a[1] + 1.0, b[0] + 1.0, b[1] + 1.0)]
+    ends += [tuple(rng.integers(1, [w + 1, h + 1, w + 1, h + 1]).astype(float)) for _ in range(10)]
+    ends += [tuple(rng.uniform(0.5, [w + 0.5, h + 0.5, w + 0.5, h + 0.5])) for _ in range(10)]
+    # diagonals whose sample points fall on cell corners, where the cell a point "lies in" is ambiguous
+    for _ in range(10):
+        x, y = rng.integers(1, [w + 1, h + 1])
+        n = int(rng.integers(1, 4))
+        sx, sy = rng.choice([-1, 1], size=2)
+        if 1 <= x + sx * n <= w and 1 <= y + sy * n <= h:
+            ends.append((float(x), float(y), float(x + sx * n), float(y + sy * n)))
+    for ax, ay, bx, by in ends:
+        _, _, worst = k.segment_cost(costs, ax, ay, bx, by)
+        for peak in (0, 40, 120, 252):
+            if k._passes_costlier(costs, ax, ay, bx, by, peak):
+                assert worst > peak
+                assert not k._segment_fits(costs, ax, ay, bx, by, peak, 1.0, 1e300)
