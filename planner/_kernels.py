@@ -1462,6 +1462,46 @@ def polyline_cost(costs, points):
     return total, length, worst
 
 
+#: half a diagonal step: segment_cost's piece of a step between neighbouring centres in each of its cells
+_HALF_SQRT2 = 0.5 * SQRT2
+
+
+@njit(**_JIT)
+def polyline_cost_cells(costs, cells):
+    """:func:`polyline_cost` of a polyline of unpadded integer cells (a grid path: ``cells + 1`` in the padded
+    frame), to the bit, without the float copy: a step between neighbouring centres is two pieces, half its
+    length in each cell, as :func:`segment_cost` cuts it (its t's are 0, 1/2 and 1 there, exactly), so its
+    integral is ``0.5 L c_a + 0.5 L c_b`` summed in that order; any other step takes segment_cost itself.
+    At least two cells."""
+    h = costs.shape[0]
+    w = costs.shape[1]
+    total = 0.0
+    length = 0.0
+    worst = -1
+    for i in range(cells.shape[0] - 1):
+        ax = cells[i, 0] + 1
+        ay = cells[i, 1] + 1
+        bx = cells[i + 1, 0] + 1
+        by = cells[i + 1, 1] + 1
+        dx = abs(bx - ax)
+        dy = abs(by - ay)
+        inside = 0 <= min(ax, bx) and max(ax, bx) < w and 0 <= min(ay, by) and max(ay, by) < h
+        if inside and dx <= 1 and dy <= 1 and dx + dy > 0:
+            step = SQRT2 if dx + dy == 2 else 1.0
+            half = _HALF_SQRT2 if dx + dy == 2 else 0.5
+            ca = costs[ay, ax]
+            cb = costs[by, bx]
+            total += half * ca + half * cb
+            length += step
+            worst = max(worst, ca, cb)
+        else:
+            a, b, c = segment_cost(costs, float(ax), float(ay), float(bx), float(by))
+            total += a
+            length += b
+            worst = max(worst, c)
+    return total, length, worst
+
+
 @njit(**_JIT)
 def grid_path_prefix_costs(costs, path, multiplier):
     """Prefix sums of :func:`segment_cost`'s path cost along a grid path (unpadded cells): a step of length L

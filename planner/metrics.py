@@ -16,10 +16,15 @@ def _points(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
 
 
+def _is_cells(points: object) -> bool:
+    """Whether ``points`` is a C-contiguous int32 ``(N, 2)`` array, as the search returns a grid path."""
+    return isinstance(points, np.ndarray) and points.dtype == np.int32 and points.ndim == 2 \
+        and points.shape[1] == 2 and points.flags.c_contiguous
+
+
 def path_length(points: np.ndarray) -> float:
     """Sum of the segment lengths (pixels)."""
-    if isinstance(points, np.ndarray) and points.dtype == np.int32 and points.ndim == 2 and points.shape[1] == 2 \
-            and points.flags.c_contiguous:
+    if _is_cells(points):
         # a grid path as the search returns it: the kernel takes it as is (the same sums: its steps are exact
         # in floats), without a float copy
         return float(k.polyline_length(points))
@@ -93,6 +98,9 @@ def cost_stats(map_: Grid | PreparedMap, points: np.ndarray, cost_travel_multipl
     """(:func:`path_cost`, mean cell cost along the path weighted by length, largest cost of a cell the path
     runs through). A single point has its cell's cost as mean and max."""
     prepared = as_prepared(map_)
+    if _is_cells(points) and len(points) > 1:
+        # a grid path (or key cells) as the search returns it: the same sums without the padded float copy
+        return _cost_summary(*k.polyline_cost_cells(prepared.padded_costs(), points), cost_travel_multiplier)
     p = np.ascontiguousarray(prepared.to_padded(_points(points)))
     if len(p) == 0:
         return 0.0, 0.0, 0.0

@@ -277,3 +277,24 @@ def test_a_leg_tracks_its_cost_as_polyline_cost_sums_it_and_stops_once_over_its_
             if status != k.ARRIVED and count > 0:  # every step but an arrival's last is checked
                 assert worst <= limit
     assert rejected >= 5
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids_with_endpoints(max_side=14), st.sampled_from([0.0, 1.0]), st.sampled_from([1.0, 3.0]),
+       st.integers(0, 2**31))
+def test_the_cost_of_a_grid_path_is_the_polyline_cost_of_its_centres_to_the_bit(case, radius, multiplier, seed):
+    # metrics.path_cost takes a grid path (int32 cells) without the float copy (kernels.polyline_cost_cells)
+    planned = costed_grid_path(case, radius, 4.0, multiplier)
+    if planned is None:
+        return
+    prepared, path = planned
+    costs = prepared.padded_costs()
+    rng = np.random.default_rng(seed)
+    jumpy = path[np.sort(rng.choice(len(path), size=min(len(path), 4), replace=False))]  # key-cell-like steps
+    for cells in (path, np.ascontiguousarray(jumpy, dtype=np.int32), np.ascontiguousarray(path[::-1])):
+        if len(cells) < 2:
+            continue
+        want = k.polyline_cost(costs, cells.astype(np.float64) + 1.0)
+        assert k.polyline_cost_cells(costs, cells) == want
+        assert planner.cost_stats(prepared, cells, multiplier) == planner.cost_stats(prepared, cells.astype(float),
+                                                                                       multiplier)
