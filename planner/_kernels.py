@@ -1666,9 +1666,23 @@ def polyline_clearance(field, points):
         x = points[0, 0]
         y = points[0, 1]
         return _segment_clearance(field, x, y, x, y, best, stack)
-    for i in range(n - 1):
+    i = 0
+    while i < n - 1:
+        # the segments within a ball around point i that keeps clear of every blocked centre by more than best
+        # are skipped unseen: none of them could lower best (their exact distances and upper bounds are all
+        # larger, by more than any rounding), so the answer is the one segment by segment
+        cx = int(math.floor(points[i, 0] + 0.5))
+        cy = int(math.floor(points[i, 1] + 0.5))
+        reach = field[cy, cx] - math.hypot(points[i, 0] - cx, points[i, 1] - cy) - best - 1e-9
+        j = i
+        while j + 1 < n and math.hypot(points[j + 1, 0] - points[i, 0], points[j + 1, 1] - points[i, 1]) < reach:
+            j += 1
+        if j > i:
+            i = j
+            continue
         best = _segment_clearance(field, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], best,
                                   stack)
+        i += 1
     return best
 
 
