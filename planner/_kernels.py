@@ -942,7 +942,9 @@ def apf_leg(field, passable, sight_radius, px, py, hx, hy, gx, gy, nx, ny, has_n
             hx, hy = c * hx - s * hy, s * hx + c * hy
         qx = px + step * hx
         qy = py + step * hy
-        if not _clear(field, passable, sight_radius, px, py, qx, qy):
+        # the step stays within the free disk around p (one look-up), or the walks answer
+        near = sight_radius < 0.0 or _free_radius(field, sight_radius, px, py) <= step + 1e-9
+        if near and not segment_clear(passable, px, py, qx, qy):
             return COLLIDED, count, px, py, hx, hy, walked, integral, cost_length, worst
         if tracked:
             integral, cost_length, worst = _add_piece(costs, px, py, qx, qy, count, integral, cost_length, worst)
