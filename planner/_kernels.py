@@ -1344,6 +1344,27 @@ def segment_cost(costs, ax, ay, bx, by):
     length = math.sqrt(dx * dx + dy * dy)
     if length == 0.0:
         return 0.0, 0.0, -1
+    # a short segment (an APF step) whose bounding box's cells are all free: every piece charges 0, so the
+    # walk's sums are (0, length, 0) exactly (its first piece has a length: the first crossing lies ahead).
+    # The box is grown by a hair: a piece's midpoint may round past an end lying on a cell boundary
+    x0 = int(math.floor(min(ax, bx) - 1e-9 + 0.5))
+    x1 = int(math.floor(max(ax, bx) + 1e-9 + 0.5))
+    y0 = int(math.floor(min(ay, by) - 1e-9 + 0.5))
+    y1 = int(math.floor(max(ay, by) + 1e-9 + 0.5))
+    if x1 - x0 <= 1 and y1 - y0 <= 1 and 0 <= x0 and x1 < w and 0 <= y0 and y1 < h \
+            and costs[y0, x0] == 0 and costs[y0, x1] == 0 and costs[y1, x0] == 0 and costs[y1, x1] == 0:
+        return 0.0, length, 0
+    return segment_cost_walk(costs, ax, ay, bx, by)
+
+
+@njit(**_JIT)
+def segment_cost_walk(costs, ax, ay, bx, by):
+    """:func:`segment_cost` by its walk alone (every piece; a segment of positive length)."""
+    h = costs.shape[0]
+    w = costs.shape[1]
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
     tx, stx = _first_crossing(ax, dx)
     ty, sty = _first_crossing(ay, dy)
     t0 = 0.0

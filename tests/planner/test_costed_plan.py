@@ -298,3 +298,30 @@ def test_the_cost_of_a_grid_path_is_the_polyline_cost_of_its_centres_to_the_bit(
         assert k.polyline_cost_cells(costs, cells) == want
         assert planner.cost_stats(prepared, cells, multiplier) == planner.cost_stats(prepared, cells.astype(float),
                                                                                        multiplier)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_short_segment_in_free_cells_costs_what_the_walk_says(seed):
+    """kernels.segment_cost answers a short segment whose bounding box's cells are all free without the walk:
+    the same (integral, length, largest cost) to the bit, on APF-like steps, ones ending on cell boundaries and
+    corners, and ones near costed cells."""
+    g = rooms(seed)
+    costs = g.prepare(inflation_radius=4.0, cost_scaling_factor=0.5).padded_costs()
+    h, w = costs.shape
+    rng = np.random.default_rng(seed)
+    shortcut = 0
+    for _ in range(4000):
+        ax, ay = rng.uniform(1.0, [w - 2.0, h - 2.0])
+        if rng.random() < 0.3:  # on a boundary or a corner
+            ax, ay = np.floor([ax, ay]) + 0.5 * rng.integers(0, 2, size=2)
+        angle = rng.uniform(0, 2 * np.pi)
+        step = rng.choice([1.0, 0.5, rng.uniform(0, 1.5)])
+        bx, by = ax + step * np.cos(angle), ay + step * np.sin(angle)
+        if rng.random() < 0.2:
+            bx, by = np.floor([bx, by]) + 0.5
+        got = k.segment_cost(costs, ax, ay, bx, by)
+        if got[1] == 0.0:
+            continue
+        assert got == k.segment_cost_walk(costs, ax, ay, bx, by), (ax, ay, bx, by)
+        shortcut += got[2] == 0
+    assert shortcut > 1000  # the free case is exercised
