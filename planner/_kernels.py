@@ -19,7 +19,7 @@ FOUND, NO_PATH, PAUSED, HEAP_FULL = 0, 1, 2, 3
 # heuristic codes
 H_EUCLIDEAN, H_OCTILE, H_MANHATTAN = 0, 1, 2
 # APF leg status codes
-ARRIVED, SWITCHED, COLLIDED, STALLED, ITERATIONS = 0, 1, 2, 3, 4
+ARRIVED, SWITCHED, COLLIDED, STALLED, ITERATIONS, REJECTED = 0, 1, 2, 3, 4, 5
 
 _JIT = dict(cache=True, nogil=True)
 
@@ -730,6 +730,64 @@ def segment_clear(passable, ax, ay, bx, by):
     return True
 
 
+#: A segment farther than this from a cell centre misses the cell's closed square (half its diagonal, a
+#: hair more, which also covers the field's float32 rounding)
+_HALF_DIAGONAL = 0.5 * SQRT2 + 1e-3
+#: clear_by_field gives up after this many field look-ups plus so many per pixel of the segment (then the
+#: exact walk answers, at about 1.4 cells a pixel: a segment grazing a wall would take many tiny steps)
+_TRACE_BUDGET = 1.0
+_TRACE_PER_PX = 0.15
+
+
+@njit(**_JIT)
+def _free_radius(field, radius, x, y):
+    """A lower bound on how far point (x, y) (padded frame) may move and still miss every closed square of a
+    cell whose centre is within ``radius`` of an obstacle centre: the field is the exact distance to the
+    nearest obstacle centre at each cell centre and 1-Lipschitz, so from the nearest centre c the point is at
+    least field(c) - |p - c| from any obstacle centre, and at least that minus ``radius`` from such a cell's
+    centre; minus half a diagonal, from its square."""
+    cx = int(math.floor(x + 0.5))
+    cy = int(math.floor(y + 0.5))
+    ex = x - cx
+    ey = y - cy
+    return field[cy, cx] - math.sqrt(ex * ex + ey * ey) - radius - _HALF_DIAGONAL
+
+
+@njit(**_JIT)
+def clear_by_field(field, radius, ax, ay, bx, by, skip, end_skip=0.0):
+    """Whether the distance field proves the segment a-b (padded frame) in sight, by sphere tracing: each point
+    p of it is at least :func:`_free_radius` from every blocked square, so the segment is clear up to that far
+    on; the first ``skip`` and the last ``end_skip`` of its length are known clear (disks around its ends,
+    their free radii: at most those).
+
+    A sufficient test, for maps whose blocked cells are exactly those within ``radius`` of an obstacle centre
+    (:func:`planner.keynodes.field_sight_radius`; ``radius < 0``: none such, always False): True implies
+    :func:`los_cells` / :func:`segment_clear` say True; False says nothing (ask them)."""
+    if radius < 0.0:
+        return False
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    t = skip  # the segment is proven clear before t
+    budget = _TRACE_BUDGET + length * _TRACE_PER_PX
+    while t <= length - end_skip:
+        f = 0.0 if length == 0.0 else t / length
+        free = _free_radius(field, radius, ax + f * dx, ay + f * dy)
+        if free <= 0.0:
+            return False
+        budget -= 1.0
+        if budget < 0.0 and t + free <= length:
+            return False
+        t += free  # clear from t up to t + free
+    return True
+
+
+@njit(**_JIT)
+def _clear(field, passable, sight_radius, ax, ay, bx, by):
+    """:func:`segment_clear`, answered by :func:`clear_by_field` where the field proves it."""
+    return clear_by_field(field, sight_radius, ax, ay, bx, by, 0.0) or segment_clear(passable, ax, ay, bx, by)
+
+
 #: 1 / (2 + sqrt 2), a hair less (so a skip never reaches the first cell the bound lets through)
 _SKIP_PER_EXCESS = 1.0 / (2.0 + SQRT2) * (1.0 - 1e-12)
 
@@ -807,8 +865,8 @@ def _field_at(field, x, y):
 
 
 @njit(**_JIT)
-def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
-            k_att, k_rep, rho0, n_exp, step, switch_radius, max_turn, stall_steps, max_iters, out):
+def apf_leg(field, passable, sight_radius, px, py, hx, hy, gx, gy, nx, ny, has_next,
+            k_att, k_rep, rho0, n_exp, step, switch_radius, max_turn, stall_steps, max_iters, out, costs, peak_limit):
     """Drive from p towards local goal g with the improved APF; padded coordinates.
 
     Each step moves ``step`` along the heading, which turns towards the resultant force by at most
@@ -817,30 +875,42 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
     - ``has_next`` and the robot is within ``switch_radius`` of g with the next goal n in sight (SWITCHED;
       the caller continues towards n), or
     - a step would leave the passable cells (COLLIDED), the distance to g has not improved for
-      ``stall_steps`` steps (STALLED: a local minimum or an orbit), or ``max_iters`` ran out (ITERATIONS).
-    Returns (status, points_written, px, py, hx, hy, length_walked).
+      ``stall_steps`` steps (STALLED: a local minimum or an orbit), ``max_iters`` ran out (ITERATIONS), or
+      (with ``peak_limit >= 0``) it ran through a cell of ``costs`` costlier than ``peak_limit`` (REJECTED: the
+      caller would reject it at its end, so it stops there).
+    Returns (status, points_written, px, py, hx, hy, length_walked, integral, length, largest cost): the last
+    three are :func:`polyline_cost` of the leg (p, then the points written), the same sums in the same order,
+    where ``peak_limit >= 0`` (else zeros). Sight is :func:`segment_clear`'s, proven from the field first
+    where it can (:func:`clear_by_field`, ``sight_radius``; -1: never): the same answers.
     """
     count = 0
     walked = 0.0
     best = 1e300
     since_best = 0
+    tracked = peak_limit >= 0
+    integral = 0.0
+    cost_length = 0.0
+    worst = int(costs[int(math.floor(py + 0.5)), int(math.floor(px + 0.5))]) if tracked else 0
     for _ in range(max_iters):
         dgx = gx - px
         dgy = gy - py
         dg = math.sqrt(dgx * dgx + dgy * dgy)
-        if has_next and dg <= switch_radius and segment_clear(passable, px, py, nx, ny):
-            return SWITCHED, count, px, py, hx, hy, walked
+        if has_next and dg <= switch_radius and _clear(field, passable, sight_radius, px, py, nx, ny):
+            return SWITCHED, count, px, py, hx, hy, walked, integral, cost_length, worst
         # the last step onto the goal obeys the steering limit too, or the robot would pivot on the spot
         if dg <= step and (dg < 1e-9 or math.acos(min(1.0, max(-1.0, (hx * dgx + hy * dgy) / dg))) <= max_turn):
-            if not segment_clear(passable, px, py, gx, gy):
-                return COLLIDED, count, px, py, hx, hy, walked
+            if not _clear(field, passable, sight_radius, px, py, gx, gy):
+                return COLLIDED, count, px, py, hx, hy, walked, integral, cost_length, worst
             out[count, 0] = gx
             out[count, 1] = gy
+            if tracked:
+                integral, cost_length, worst = _add_piece(costs, px, py, gx, gy, count, integral, cost_length,
+                                                          worst)
             count += 1
             if dg > 0.0:
                 hx = dgx / dg
                 hy = dgy / dg
-            return ARRIVED, count, gx, gy, hx, hy, walked + dg
+            return ARRIVED, count, gx, gy, hx, hy, walked + dg, integral, cost_length, worst
         ugx = dgx / dg
         ugy = dgy / dg
         fx = k_att * dg * ugx
@@ -872,43 +942,38 @@ def apf_leg(field, passable, px, py, hx, hy, gx, gy, nx, ny, has_next,
             hx, hy = c * hx - s * hy, s * hx + c * hy
         qx = px + step * hx
         qy = py + step * hy
-        if not segment_clear(passable, px, py, qx, qy):
-            return COLLIDED, count, px, py, hx, hy, walked
+        # the step stays within the free disk around p (one look-up), or the walks answer
+        near = sight_radius < 0.0 or _free_radius(field, sight_radius, px, py) <= step + 1e-9
+        if near and not segment_clear(passable, px, py, qx, qy):
+            return COLLIDED, count, px, py, hx, hy, walked, integral, cost_length, worst
+        if tracked:
+            integral, cost_length, worst = _add_piece(costs, px, py, qx, qy, count, integral, cost_length, worst)
         px = qx
         py = qy
         walked += step
         out[count, 0] = px
         out[count, 1] = py
         count += 1
+        if tracked and worst > peak_limit:
+            return REJECTED, count, px, py, hx, hy, walked, integral, cost_length, worst
         if dg < best - 1e-9:
             best = dg
             since_best = 0
         else:
             since_best += 1
             if since_best > stall_steps:
-                return STALLED, count, px, py, hx, hy, walked
-    return ITERATIONS, count, px, py, hx, hy, walked
+                return STALLED, count, px, py, hx, hy, walked, integral, cost_length, worst
+    return ITERATIONS, count, px, py, hx, hy, walked, integral, cost_length, worst
 
 
 @njit(**_JIT)
-def _leg_cost(costs, px, py, points, count):
-    """:func:`polyline_cost` of the polyline ``[p] + points[:count]`` (a leg from where it began), without
-    building it: the same sums in the same order. Returns (integral, length, largest cost)."""
-    if count == 0:  # a single point: polyline_cost's cost of the cell it lies in
-        return 0.0, 0.0, int(costs[int(math.floor(py + 0.5)), int(math.floor(px + 0.5))])
-    total = 0.0
-    length = 0.0
-    worst = -1
-    ax = px
-    ay = py
-    for i in range(count):
-        a, b, c = segment_cost(costs, ax, ay, points[i, 0], points[i, 1])
-        total += a
-        length += b
-        worst = max(worst, c)
-        ax = points[i, 0]
-        ay = points[i, 1]
-    return total, length, worst
+def _add_piece(costs, ax, ay, bx, by, index, integral, length, worst):
+    """A leg's :func:`polyline_cost` sums after its segment number ``index`` (a -> b): the first replaces the
+    cost of the start cell, which counts only for a leg of no segment (polyline_cost of a single point)."""
+    a, b, c = segment_cost(costs, ax, ay, bx, by)
+    if index == 0:
+        worst = -1
+    return integral + a, length + b, max(worst, c)
 
 
 @njit(**_JIT)
@@ -934,7 +999,7 @@ NO_COSTS.setflags(write=False)
 
 
 @njit(**_JIT)
-def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
+def _apf_try(field, passable, sight_radius, keys, to_go, px, py, hx, hy, target, allow_switch, travelled, budget,
              k_att, k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
              iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget):
     """One leg of :func:`apf_path` (smoothing's ``_LegRunner._apf``): the first steering limit whose leg
@@ -949,10 +1014,12 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
     max_iters = int(iteration_factor * chord / step) + iteration_slack
     if scratch.shape[0] <= max_iters:
         scratch = np.empty((2 * max_iters, 2), dtype=np.float64)
+    # a leg through a cell costlier than both key segments it may replace is rejected: stop it there
+    peak_limit = max(peak[target - 1], peak[target] if allow_switch else 0) if costed else -1
     for turn in turns:
-        status, count, qx, qy, qhx, qhy, walked = apf_leg(
-            field, passable, px, py, hx, hy, gx, gy, nx, ny, allow_switch, k_att, k_rep, rho0, n_exp, step,
-            switch_radius, turn, stall_steps, max_iters, scratch)
+        status, count, qx, qy, qhx, qhy, walked, integral, length, worst = apf_leg(
+            field, passable, sight_radius, px, py, hx, hy, gx, gy, nx, ny, allow_switch, k_att, k_rep, rho0,
+            n_exp, step, switch_radius, turn, stall_steps, max_iters, scratch, costs, peak_limit)
         if status != SWITCHED and status != ARRIVED:
             continue
         switched = status == SWITCHED
@@ -960,8 +1027,7 @@ def _apf_try(field, passable, keys, to_go, px, py, hx, hy, target, allow_switch,
         if travelled + walked + rest > budget:
             continue
         cost = walked
-        if costed:
-            integral, length, worst = _leg_cost(costs, px, py, scratch, count)
+        if costed:  # the leg's polyline_cost, summed as it walked
             cost = length + scale * integral
             if worst > max(peak[target - 1], peak[target] if switched else 0):
                 continue
@@ -990,7 +1056,7 @@ def length_to_go(keys):
 
 
 @njit(**_JIT)
-def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
+def apf_path(field, passable, sight_radius, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, step, switch_radius,
              turns, stall_steps, iteration_factor, iteration_slack, turn_check_first, give_up_after,
              costed, costs, scale, cost_budget):
     """Every leg of a smoothing in one call: ``planner.smoothing._LegRunner.smooth`` step for step (the same
@@ -1034,7 +1100,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             if math.degrees(turn_stats(pts[:end], 1.0)[1]) / 1.0 > key_turn:
                 return pts[:top].copy(), fallbacks, False
         scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
-            field, passable, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
+            field, passable, sight_radius, keys, to_go, px, py, hx, hy, target, target < last, travelled, budget, k_att,
             k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor, iteration_slack,
             scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         redo = not kept and nl > 0 and switched_leg[nl - 1]
@@ -1048,7 +1114,7 @@ def apf_path(field, passable, keys, hx, hy, budget, k_att, k_rep, rho0, n_exp, s
             px, py, hx, hy = start[nl, 0], start[nl, 1], start[nl, 2], start[nl, 3]
             leg_target = target - 1
             scratch, kept, count, qx, qy, qhx, qhy, walked, switched, cost = _apf_try(
-                field, passable, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
+                field, passable, sight_radius, keys, to_go, px, py, hx, hy, leg_target, False, travelled, budget, k_att,
                 k_rep, rho0, n_exp, step, switch_radius, turns, stall_steps, iteration_factor,
                 iteration_slack, scratch, costed, costs, scale, cost_to_go, peak, paid, cost_budget)
         if not kept:  # the straight fallback, clear (see the smoothing module)
@@ -1278,6 +1344,27 @@ def segment_cost(costs, ax, ay, bx, by):
     length = math.sqrt(dx * dx + dy * dy)
     if length == 0.0:
         return 0.0, 0.0, -1
+    # a short segment (an APF step) whose bounding box's cells are all free: every piece charges 0, so the
+    # walk's sums are (0, length, 0) exactly (its first piece has a length: the first crossing lies ahead).
+    # The box is grown by a hair: a piece's midpoint may round past an end lying on a cell boundary
+    x0 = int(math.floor(min(ax, bx) - 1e-9 + 0.5))
+    x1 = int(math.floor(max(ax, bx) + 1e-9 + 0.5))
+    y0 = int(math.floor(min(ay, by) - 1e-9 + 0.5))
+    y1 = int(math.floor(max(ay, by) + 1e-9 + 0.5))
+    if x1 - x0 <= 1 and y1 - y0 <= 1 and 0 <= x0 and x1 < w and 0 <= y0 and y1 < h \
+            and costs[y0, x0] == 0 and costs[y0, x1] == 0 and costs[y1, x0] == 0 and costs[y1, x1] == 0:
+        return 0.0, length, 0
+    return segment_cost_walk(costs, ax, ay, bx, by)
+
+
+@njit(**_JIT)
+def segment_cost_walk(costs, ax, ay, bx, by):
+    """:func:`segment_cost` by its walk alone (every piece; a segment of positive length)."""
+    h = costs.shape[0]
+    w = costs.shape[1]
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
     tx, stx = _first_crossing(ax, dx)
     ty, sty = _first_crossing(ay, dy)
     t0 = 0.0
@@ -1346,6 +1433,39 @@ def _segment_fits(costs, ax, ay, bx, by, peak, scale, budget):
     return length + scale * total <= budget
 
 
+#: _passes_costlier samples the segment down to this spacing (pixels), coarse to fine
+_SAMPLE_SPACING = 3.0
+#: ... at points this far (pixels) from every cell boundary, where a walk's rounding cannot tell the cell
+_SAMPLE_MARGIN = 1e-6
+
+
+@njit(**_JIT)
+def _passes_costlier(costs, ax, ay, bx, by, peak):
+    """Whether a few points of the segment a-b (padded frame), the midpoint first, then the quarters and so on
+    down to :data:`_SAMPLE_SPACING`, lie in a cell costlier than ``peak``: a point inside a cell (off its
+    boundaries) lies on a piece of positive length of :func:`segment_cost`'s walk in that cell, so True means
+    :func:`_segment_fits` says False (its walk meets that cell); False says nothing."""
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:  # no piece of positive length: the walk charges no cell
+        return False
+    parts = 2
+    while True:
+        for m in range(1, parts, 2):
+            t = m / parts
+            x = ax + t * dx + 0.5
+            y = ay + t * dy + 0.5
+            fx = math.floor(x)
+            fy = math.floor(y)
+            if min(x - fx, fx + 1.0 - x) > _SAMPLE_MARGIN and min(y - fy, fy + 1.0 - y) > _SAMPLE_MARGIN \
+                    and costs[int(fy), int(fx)] > peak:
+                return True
+        if length < parts * _SAMPLE_SPACING:
+            return False
+        parts *= 2
+
+
 @njit(**_JIT)
 def polyline_cost(costs, points):
     """:func:`segment_cost` summed over a polyline (padded frame): (integral, length, largest cost)."""
@@ -1362,6 +1482,46 @@ def polyline_cost(costs, points):
         total += a
         length += b
         worst = max(worst, c)
+    return total, length, worst
+
+
+#: half a diagonal step: segment_cost's piece of a step between neighbouring centres in each of its cells
+_HALF_SQRT2 = 0.5 * SQRT2
+
+
+@njit(**_JIT)
+def polyline_cost_cells(costs, cells):
+    """:func:`polyline_cost` of a polyline of unpadded integer cells (a grid path: ``cells + 1`` in the padded
+    frame), to the bit, without the float copy: a step between neighbouring centres is two pieces, half its
+    length in each cell, as :func:`segment_cost` cuts it (its t's are 0, 1/2 and 1 there, exactly), so its
+    integral is ``0.5 L c_a + 0.5 L c_b`` summed in that order; any other step takes segment_cost itself.
+    At least two cells."""
+    h = costs.shape[0]
+    w = costs.shape[1]
+    total = 0.0
+    length = 0.0
+    worst = -1
+    for i in range(cells.shape[0] - 1):
+        ax = cells[i, 0] + 1
+        ay = cells[i, 1] + 1
+        bx = cells[i + 1, 0] + 1
+        by = cells[i + 1, 1] + 1
+        dx = abs(bx - ax)
+        dy = abs(by - ay)
+        inside = 0 <= min(ax, bx) and max(ax, bx) < w and 0 <= min(ay, by) and max(ay, by) < h
+        if inside and dx <= 1 and dy <= 1 and dx + dy > 0:
+            step = SQRT2 if dx + dy == 2 else 1.0
+            half = _HALF_SQRT2 if dx + dy == 2 else 0.5
+            ca = costs[ay, ax]
+            cb = costs[by, bx]
+            total += half * ca + half * cb
+            length += step
+            worst = max(worst, ca, cb)
+        else:
+            a, b, c = segment_cost(costs, float(ax), float(ay), float(bx), float(by))
+            total += a
+            length += b
+            worst = max(worst, c)
     return total, length, worst
 
 
@@ -1384,13 +1544,16 @@ def grid_path_prefix_costs(costs, path, multiplier):
 
 
 @njit(**_JIT)
-def key_node_indices_costed(passable, costs, multiplier, path):
+def key_node_indices_costed(passable, costs, multiplier, path, field, sight_radius):
     """Key nodes on a costmap: from key node i keep the farthest later path cell j such that every cell in
     between along the path is reachable in sight from i and the segment i-j costs no more than the path
     from i to j (so the key path never costs more than the grid path). The scan from i stops at the first
     cell out of sight (a shortest-path argument no longer bounds where sight can resume). The segment must
     not run through a cell costlier than the costliest cell of the sub-path either: cost falls with the
-    distance to obstacles, so a shortcut never takes the path nearer to a wall than the grid path went."""
+    distance to obstacles, so a shortcut never takes the path nearer to a wall than the grid path went.
+
+    Sight is :func:`los_cells`'s; ``field`` and ``sight_radius`` let :func:`clear_by_field` prove most of the
+    scan's segments in sight first without their cell walk (``sight_radius < 0``: never), the same answers."""
     n = path.shape[0]
     along = grid_path_prefix_costs(costs, path, multiplier)
     scale = multiplier / 252.0
@@ -1407,17 +1570,29 @@ def key_node_indices_costed(passable, costs, multiplier, path):
         # is the next key node: found from the far end down (the first fit met), the same as a scan upwards
         # keeping the last fit, with one segment walk where most segments fit
         end = n
+        # every segment from i is clear up to this far from it (one field look-up for the whole scan)
+        skip = _free_radius(field, sight_radius, float(x0), float(y0)) if sight_radius >= 0.0 else 0.0
+        traced = sight_radius if skip > 0.0 else -1.0
         for j in range(i + 2, n):
             x1 = path[j, 0] + 1
             y1 = path[j, 1] + 1
             peak[j] = max(peak[j - 1], costs[y1, x1])
+            if traced >= 0.0:
+                # the disks around both ends may cover it, else the trace need not enter the far one
+                end_skip = max(_free_radius(field, traced, float(x1), float(y1)), 0.0)
+                if clear_by_field(field, traced, float(x0), float(y0), float(x1), float(y1), skip, end_skip):
+                    continue
+            traced = -1.0  # the scan has reached a wall's reach: the later segments graze it too, walk them
             if not los_cells(passable, x0, y0, x1, y1):
                 end = j
                 break
         nxt = i + 1
         for j in range(end - 1, i + 1, -1):
-            if _segment_fits(costs, float(x0), float(y0), float(path[j, 0] + 1), float(path[j, 1] + 1), peak[j],
-                             scale, along[j] - along[i] + 1e-9):
+            x1 = float(path[j, 0] + 1)
+            y1 = float(path[j, 1] + 1)
+            if _passes_costlier(costs, float(x0), float(y0), x1, y1, peak[j]):
+                continue  # found without the walk: _segment_fits would stop at that cell
+            if _segment_fits(costs, float(x0), float(y0), x1, y1, peak[j], scale, along[j] - along[i] + 1e-9):
                 nxt = j
                 break
         keep[k] = nxt
@@ -1514,9 +1689,23 @@ def polyline_clearance(field, points):
         x = points[0, 0]
         y = points[0, 1]
         return _segment_clearance(field, x, y, x, y, best, stack)
-    for i in range(n - 1):
+    i = 0
+    while i < n - 1:
+        # the segments within a ball around point i that keeps clear of every blocked centre by more than best
+        # are skipped unseen: none of them could lower best (their exact distances and upper bounds are all
+        # larger, by more than any rounding), so the answer is the one segment by segment
+        cx = int(math.floor(points[i, 0] + 0.5))
+        cy = int(math.floor(points[i, 1] + 0.5))
+        reach = field[cy, cx] - math.hypot(points[i, 0] - cx, points[i, 1] - cy) - best - 1e-9
+        j = i
+        while j + 1 < n and math.hypot(points[j + 1, 0] - points[i, 0], points[j + 1, 1] - points[i, 1]) < reach:
+            j += 1
+        if j > i:
+            i = j
+            continue
         best = _segment_clearance(field, points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], best,
                                   stack)
+        i += 1
     return best
 
 

@@ -235,3 +235,93 @@ def test_compiled_costed_legs_equal_the_python_leg_loop_on_milan(movingai, monke
         assert fast.apf_fallbacks == slow.apf_fallbacks
         fell_back += fast.apf_fallbacks > 0
     assert fell_back >= 2
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_leg_tracks_its_cost_as_polyline_cost_sums_it_and_stops_once_over_its_peak(seed):
+    """kernels.apf_leg with a peak limit: the cost sums of the points it wrote are polyline_cost's of the leg
+    (from where it began), to the bit; it stops (REJECTED) only once a cell costlier than the limit is passed,
+    and the same leg without the limit runs through such a cell before it ends the way it would have."""
+    from planner.smoothing import _STALL_STEPS, _steering_limits
+
+    g = rooms(seed)
+    prepared = g.prepare(inflation_radius=6.0, cost_scaling_factor=0.5)
+    field, passable, costs = prepared.field, prepared.passable, prepared.costs
+    o = planner.PlanOptions()
+    gains = (o.attractive_gain, o.repulsive_gain, o.influence_distance, o.goal_exponent, o.step_size,
+             o.switch_radius)
+    turn = float(_steering_limits(o.max_turn_deg)[0])
+    rng = np.random.default_rng(seed)
+    cells = np.argwhere(passable != 0)
+    rejected = 0
+    for _ in range(60):
+        (py, px), (gy, gx), (ny, nx) = cells[rng.integers(len(cells), size=3)]
+        limit = int(rng.choice([0, 20, 60, 120, 252]))
+        heading = rng.normal(size=2)
+        heading /= np.hypot(*heading)
+        args = (float(px), float(py), heading[0], heading[1], float(gx), float(gy), float(nx), float(ny),
+                bool(rng.random() < 0.5), *gains, turn, _STALL_STEPS, 400)
+        out = np.empty((800, 2))
+        free_run = np.empty((800, 2))
+        status, count, *_, integral, length, worst = k.apf_leg(field, passable, 0.0, *args, out, costs, limit)
+        plain, plain_count, *_ = k.apf_leg(field, passable, -1.0, *args, free_run, k.NO_COSTS, -1)
+        leg = np.concatenate([[[px, py]], out[:count]]).astype(np.float64)
+        assert (integral, length, worst) == k.polyline_cost(costs, leg)
+        if status == k.REJECTED:
+            rejected += 1
+            assert worst > limit and plain_count >= count
+            np.testing.assert_array_equal(free_run[:count], out[:count])  # the same leg, stopped there
+        else:
+            assert status == plain and count == plain_count
+            np.testing.assert_array_equal(free_run[:count], out[:count])
+            if status != k.ARRIVED and count > 0:  # every step but an arrival's last is checked
+                assert worst <= limit
+    assert rejected >= 5
+
+
+@settings(max_examples=80, deadline=None)
+@given(grids_with_endpoints(max_side=14), st.sampled_from([0.0, 1.0]), st.sampled_from([1.0, 3.0]),
+       st.integers(0, 2**31))
+def test_the_cost_of_a_grid_path_is_the_polyline_cost_of_its_centres_to_the_bit(case, radius, multiplier, seed):
+    # metrics.path_cost takes a grid path (int32 cells) without the float copy (kernels.polyline_cost_cells)
+    planned = costed_grid_path(case, radius, 4.0, multiplier)
+    if planned is None:
+        return
+    prepared, path = planned
+    costs = prepared.padded_costs()
+    rng = np.random.default_rng(seed)
+    jumpy = path[np.sort(rng.choice(len(path), size=min(len(path), 4), replace=False))]  # key-cell-like steps
+    for cells in (path, np.ascontiguousarray(jumpy, dtype=np.int32), np.ascontiguousarray(path[::-1])):
+        if len(cells) < 2:
+            continue
+        want = k.polyline_cost(costs, cells.astype(np.float64) + 1.0)
+        assert k.polyline_cost_cells(costs, cells) == want
+        assert planner.cost_stats(prepared, cells, multiplier) == planner.cost_stats(prepared, cells.astype(float),
+                                                                                       multiplier)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_short_segment_in_free_cells_costs_what_the_walk_says(seed):
+    """kernels.segment_cost answers a short segment whose bounding box's cells are all free without the walk:
+    the same (integral, length, largest cost) to the bit, on APF-like steps, ones ending on cell boundaries and
+    corners, and ones near costed cells."""
+    g = rooms(seed)
+    costs = g.prepare(inflation_radius=4.0, cost_scaling_factor=0.5).padded_costs()
+    h, w = costs.shape
+    rng = np.random.default_rng(seed)
+    shortcut = 0
+    for _ in range(4000):
+        ax, ay = rng.uniform(1.0, [w - 2.0, h - 2.0])
+        if rng.random() < 0.3:  # on a boundary or a corner
+            ax, ay = np.floor([ax, ay]) + 0.5 * rng.integers(0, 2, size=2)
+        angle = rng.uniform(0, 2 * np.pi)
+        step = rng.choice([1.0, 0.5, rng.uniform(0, 1.5)])
+        bx, by = ax + step * np.cos(angle), ay + step * np.sin(angle)
+        if rng.random() < 0.2:
+            bx, by = np.floor([bx, by]) + 0.5
+        got = k.segment_cost(costs, ax, ay, bx, by)
+        if got[1] == 0.0:
+            continue
+        assert got == k.segment_cost_walk(costs, ax, ay, bx, by), (ax, ay, bx, by)
+        shortcut += got[2] == 0
+    assert shortcut > 1000  # the free case is exercised
