@@ -761,7 +761,7 @@ def clear_by_field(field, radius, ax, ay, bx, by, skip, end_skip=0.0):
     their free radii: at most those).
 
     A sufficient test, for maps whose blocked cells are exactly those within ``radius`` of an obstacle centre
-    (:func:`planner.keynodes.field_sight_radius`; ``radius < 0``: none such, always False): True implies
+    (:attr:`planner.PreparedMap.sight_radius`; ``radius < 0``: none such, always False): True implies
     :func:`los_cells` / :func:`segment_clear` say True; False says nothing (ask them)."""
     if radius < 0.0:
         return False

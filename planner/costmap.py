@@ -262,6 +262,15 @@ class PreparedMap:
         return self._components.get(
             lambda: cv2.connectedComponents(self.passable, connectivity=4, ltype=cv2.CV_32S)[1])
 
+    @property
+    def sight_radius(self) -> float:
+        """The radius r for which this map's blocked cells are exactly those whose centre is within r of an
+        obstacle centre (its field), so the field proves sight (:func:`planner._kernels.clear_by_field`); -1
+        where some blocked cells are not (a static cost layer or mask: grey lethal cells, keep-out zones)."""
+        # no static layer: blocked is the map's obstacles (field 0) or, with a robot radius, field <= radius
+        # (inscribed), on a binary prepared map and on a costed one alike (see build)
+        return self.robot_radius if self.grid.costs is None else -1.0
+
     def is_passable(self, x: int, y: int) -> bool:
         return bool(self.passable[y + 1, x + 1])
 

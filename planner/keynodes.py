@@ -51,7 +51,7 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
         return path.astype(np.float64) if method == "taut" and not costed else path.copy()
     if costed:
         keep = k.key_node_indices_costed(prepared.passable, prepared.costs, float(cost_travel_multiplier), path,
-                                         prepared.field, field_sight_radius(prepared))
+                                         prepared.field, prepared.sight_radius)
     elif method == "refined":
         keep = k.key_node_indices(prepared.passable, path, optimal)
         keep = k.refine_key_indices(prepared.passable, path, keep, _REFINE_PASSES, _REFINE_TRIES)
@@ -63,15 +63,6 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
     else:
         raise ValueError(f"method must be 'greedy', 'refined' or 'taut', got {method!r}")
     return path[keep]
-
-
-def field_sight_radius(prepared: PreparedMap) -> float:
-    """The radius r for which a prepared map's blocked cells are exactly those whose centre is within r of an
-    obstacle centre (its field), so the field proves sight (:func:`planner._kernels.clear_by_field`); -1
-    where some blocked cells are not (a static cost layer or mask: grey lethal cells, keep-out zones)."""
-    # no static layer: blocked is the map's obstacles (field 0) or, with a robot radius, field <= radius
-    # (inscribed), on a binary prepared map and on a costed one alike (planner.costmap.PreparedMap.build)
-    return prepared.robot_radius if prepared.grid.costs is None else -1.0
 
 
 def line_of_sight(map_: Grid | PreparedMap, a: tuple[float, float], b: tuple[float, float], *,

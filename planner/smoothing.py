@@ -41,7 +41,6 @@ from . import _kernels as k
 from . import _taut
 from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .grid import Grid
-from .keynodes import field_sight_radius
 from .metrics import max_turn_per_px, path_length
 from .options import PlanOptions
 
@@ -148,7 +147,7 @@ class _LegRunner:
                  max_cost: float | None) -> None:
         self.fallbacks = 0
         self.field = prepared.field
-        self.sight_radius = field_sight_radius(prepared)  # lets the field prove most steps clear, unwalked
+        self.sight_radius = prepared.sight_radius  # lets the field prove most steps clear, unwalked
         self.passable = prepared.passable
         self.keys = keys
         self.o = options

@@ -8,7 +8,6 @@ from hypothesis import strategies as st
 
 import planner
 from planner import _kernels as k
-from planner.keynodes import field_sight_radius
 from tests.naive import line_of_sight as naive_los
 from tests.planner.strategies import grids_with_endpoints
 
@@ -26,7 +25,7 @@ def test_blocked_cells_are_exactly_those_within_the_sight_radius(case, radius, i
     # the premise clear_by_field rests on, on binary and costed prepared maps without a static layer
     free, _, _ = case
     prepared = _prepared(free, radius, inflation)
-    r = field_sight_radius(prepared)
+    r = prepared.sight_radius
     assert r == radius
     np.testing.assert_array_equal(prepared.passable == 0, prepared.field <= r)
 
@@ -36,7 +35,7 @@ def test_no_sight_radius_where_a_static_layer_blocks_cells_the_field_does_not_se
     costs[4, 4] = 254  # an obstacle: a source of the field
     costs[8, 2:10] = 253  # grey inscribed cells of the map's own layer: blocked, far from any obstacle
     prepared = planner.Grid.from_costs(costs).prepare(inflation_radius=3.0)
-    assert field_sight_radius(prepared) == -1.0
+    assert prepared.sight_radius == -1.0
     assert prepared.passable[9, 5] == 0 and prepared.field[9, 5] > 3  # the premise fails here
     # and the proof is never tried: a segment through the grey row is not proven clear
     assert not k.clear_by_field(prepared.field, -1.0, 5.0, 7.0, 5.0, 11.0, 0.0)
@@ -48,7 +47,7 @@ def test_no_sight_radius_where_a_static_layer_blocks_cells_the_field_does_not_se
 def test_a_proof_of_sight_is_never_wrong(case, radius, seed, inflation):
     free, a, b = case
     prepared = _prepared(free, radius, inflation)
-    r = field_sight_radius(prepared)
+    r = prepared.sight_radius
     field, passable = prepared.field, prepared.passable
     ax, ay, bx, by = a[0] + 1, a[1] + 1, b[0] + 1, b[1] + 1
     skip = max(k._free_radius(field, r, float(ax), float(ay)), 0.0)
@@ -74,7 +73,7 @@ def test_open_segments_are_proven_and_grazing_ones_are_left_to_the_walk(radius):
     free = np.ones((60, 80), dtype=bool)
     free[20:30, 30:40] = False
     prepared = _prepared(free, radius, 5.0)
-    r, field, passable = field_sight_radius(prepared), prepared.field, prepared.passable
+    r, field, passable = prepared.sight_radius, prepared.field, prepared.passable
     rng = np.random.default_rng(7)
     proven = clear = 0
     for _ in range(400):
@@ -101,7 +100,7 @@ def test_segments_grazing_a_blocked_square_are_never_proven(radius):
     free = np.ones((21, 21), dtype=bool)
     free[10, 10] = False
     prepared = _prepared(free, radius, 0.0)
-    r, field, passable = field_sight_radius(prepared), prepared.field, prepared.passable
+    r, field, passable = prepared.sight_radius, prepared.field, prepared.passable
     ox, oy = 11.0, 11.0  # the blocked cell, padded
     rng = np.random.default_rng(3)
     touched = 0
