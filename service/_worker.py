@@ -69,7 +69,7 @@ def _warm_up() -> None:
 
 
 class _Worker:
-    def __init__(self, cache_bytes: int, cancel: Any = None) -> None:
+    def __init__(self, cache_bytes: int, cancel: Any = None, hierarchy_after_s: float = 30.0) -> None:
         import planner
         import planner.search
 
@@ -84,7 +84,8 @@ class _Worker:
         self.seq = -1
         from .preprocess import Preprocessor
 
-        self.preprocess = Preprocessor(cache_bytes)  # per-map JPS+ tables, built in the background
+        # per-map JPS+ tables and the rest, built in the background
+        self.preprocess = Preprocessor(cache_bytes, hierarchy_after_s=hierarchy_after_s)
         self.deadline = math.inf  # the running task's, time.monotonic()
         # validated PlanOptions by the task's options (few distinct ones in practice): validating the same
         # options again for every plan cost more than the rest of the task's bookkeeping
@@ -343,10 +344,11 @@ class _Worker:
         return reply, bodies
 
 
-def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None) -> None:
+def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None,
+         hierarchy_after_s: float = 30.0) -> None:
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
     _warm_up()
-    worker = _Worker(cache_bytes, cancel)
+    worker = _Worker(cache_bytes, cancel, hierarchy_after_s)
     worker.evict()  # the warm-up's workspaces count too
     conn.send(Ready(os.getpid()))
     while True:

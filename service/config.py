@@ -76,6 +76,10 @@ class Settings(BaseSettings):
     store_timeout_s: float = Field(0.5, gt=0, description="with Redis: connect/read timeout per call")
     worker_cache_bytes: int = Field(512 * 2**20, ge=1, description="per-worker LRU of decoded maps and "
                                                                    "distance fields, bytes")
+    hierarchy_after_s: float = Field(30.0, ge=0, description="a costed map gets its contraction hierarchy "
+                                                             "(seconds of a worker's background CPU) once it "
+                                                             "has served costed plans for this long, so maps "
+                                                             "replaced every few seconds never pay for one")
     start_method: Literal["spawn", "forkserver"] = Field("spawn", description="multiprocessing start method")
     debug_endpoints: bool = Field(False, description="expose GET /v1/_debug/workers (worker pids), for tests")
     log_level: str = Field("info", description="uvicorn/service log level")

@@ -152,10 +152,11 @@ class WorkerPool:
     worker's pipe counts against ``backlog`` like one waiting here, and never runs past its deadline."""
 
     def __init__(self, size: int, *, backlog: int, kill_grace_s: float, worker_cache_bytes: int,
-                 max_pixels: int, start_method: str = "spawn", pipeline: int = 2,
+                 max_pixels: int, start_method: str = "spawn", pipeline: int = 2, hierarchy_after_s: float = 30.0,
                  on_change: Callable[[WorkerPool], None] | None = None) -> None:
         self.size, self.backlog, self.kill_grace_s = size, backlog, kill_grace_s
         self.worker_cache_bytes, self.max_pixels, self.pipeline = worker_cache_bytes, max_pixels, max(1, pipeline)
+        self.hierarchy_after_s = hierarchy_after_s
         self._ctx = multiprocessing.get_context(start_method)
         self._slots = [_Slot(i) for i in range(size)]
         self._waiters: deque[_Job] = deque()
@@ -219,7 +220,7 @@ class WorkerPool:
         # room for every task a worker can hold (a need_map resend may add one) and one more
         cancel = self._ctx.RawArray("q", self.pipeline + 2)
         proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
-                                                            cancel),
+                                                            cancel, self.hierarchy_after_s),
                                  name=f"fusion-worker-{slot.index}", daemon=True)
         proc.start()
         child.close()  # only the worker holds its end, so its death reads as EOF here

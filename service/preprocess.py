@@ -27,9 +27,10 @@ expansions, the same minimum cost), built by the same thread for the multiplier 
 then say "jps_costed_landmarks" (or "astar_landmarks"), and the builds count in the same counters. The same job
 first builds the costed search's own JPS+ table (:meth:`planner.PreparedMap.build_costed_jump_table`, the scans
 over the open cells looked up), kept by the binary table's rule and within the same share (counted, and
-declined, as a table build), and last the map's costed contraction hierarchy for that multiplier
-(planner.hierarchy: small maps only, within the subgoal graph's byte bound); answers then say
-"costed_hierarchy".
+declined, as a table build). Once the landmarks serve its plans and the map has served costed plans for
+``hierarchy_after_s`` (``FUSION_HIERARCHY_AFTER_S``, 30 s: a map replaced every few seconds never pays for it),
+a plan queues the map's costed contraction hierarchy for its multiplier (planner.hierarchy: seconds of CPU,
+small maps only, within the subgoal graph's byte bound); answers then say "costed_hierarchy".
 
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
 to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
@@ -44,6 +45,9 @@ from typing import Any
 
 #: Plans served by the online search on one prepared map before its table is built.
 BUILD_AFTER_PLANS = 2
+#: Seconds a costed map must have served costed plans before its contraction hierarchy is built (seconds of
+#: background CPU): a map replaced every few seconds (live patches) never pays for one (FUSION_HIERARCHY_AFTER_S).
+HIERARCHY_AFTER_S = 30.0
 #: A table may take at most this share of the worker's cache bound (16 bytes a cell: with the default 512 MiB,
 #: maps up to about 2900x2900 cells); a larger map is served by online JPS only.
 MAX_TABLE_SHARE = 0.25
@@ -71,11 +75,15 @@ _LANDMARK_SEARCHES = ("jps_costed_landmarks", "astar_landmarks", "jps_landmarks"
 class Preprocessor:
     """Counts plans per prepared map and builds tables in one background thread."""
 
-    def __init__(self, cache_bytes: int | None = None, build_after: int = BUILD_AFTER_PLANS) -> None:
-        self.build_after = build_after
+    def __init__(self, cache_bytes: int | None = None, build_after: int = BUILD_AFTER_PLANS,
+                 hierarchy_after_s: float = HIERARCHY_AFTER_S) -> None:
+        self.build_after, self.hierarchy_after_s = build_after, hierarchy_after_s
         self.max_table_bytes = None if cache_bytes is None else int(cache_bytes * MAX_TABLE_SHARE)
         self.plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()
         self.costed_plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()  # landmarks
+        # when each costed map served its first costed plan, and the maps whose hierarchy was queued
+        self.first_costed: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
+        self.hierarchy_queued: weakref.WeakSet[Any] = weakref.WeakSet()
         self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.lock = threading.Lock()
         # tables built, build ms, declined; graphs the same; uniform landmark tables the same; hierarchies
@@ -85,7 +93,7 @@ class Preprocessor:
 
     def after_plan(self, grid: Any, result: Any) -> None:
         """Note a successful plan; queue its prepared map's table once it has served enough online plans."""
-        if result.search_used in ("jps_costed", "astar_costed"):
+        if result.search_used in ("jps_costed", "astar_costed", "jps_costed_landmarks"):
             self._after_costed_plan(grid, result)
             return
         if result.search_used != "jps":
@@ -109,14 +117,31 @@ class Preprocessor:
             self.jobs.put(weakref.ref(prepared))  # a map evicted before its turn is skipped
 
     def _after_costed_plan(self, grid: Any, result: Any) -> None:
-        """The landmark counterpart of after_plan: queue the landmark table of a costed plan's prepared map."""
+        """The landmark counterpart of after_plan: queue the landmark table of a costed plan's prepared map,
+        and once that serves plans and the map has served costed plans for ``hierarchy_after_s``, its costed
+        contraction hierarchy (for the multiplier of the plan that queues it)."""
+        import time
+
         from planner.landmarks import table_nbytes
 
         o = result.options
+        if not o.preprocess == "use":
+            return
         prepared = grid.prepare(robot_radius=o.robot_radius, inflation_radius=o.inflation_radius,
                                 cost_scaling_factor=o.cost_scaling_factor, allow_unknown=o.allow_unknown,
                                 frame=o.frame)
-        if prepared.landmark_table is not None or not o.preprocess == "use":
+        now = time.monotonic()
+        first = self.first_costed.setdefault(prepared, now)
+        if result.search_used == "jps_costed_landmarks":  # the plans a hierarchy would serve
+            if now - first >= self.hierarchy_after_s and prepared.costed_hierarchy_state == "absent" \
+                    and prepared not in self.hierarchy_queued:
+                self.hierarchy_queued.add(prepared)
+                self._start()
+                with self.lock:
+                    self.pending += 1
+                self.jobs.put(_CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier), hierarchy=True))
+            return
+        if prepared.landmark_table is not None:
             return
         if self.max_table_bytes is not None and table_nbytes(prepared.passable.shape) > self.max_table_bytes:
             return
@@ -126,7 +151,7 @@ class Preprocessor:
             self._start()
             with self.lock:
                 self.pending += 1
-            self.jobs.put(_LandmarkJob(weakref.ref(prepared), float(o.cost_travel_multiplier)))
+            self.jobs.put(_CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier)))
 
     def _start(self) -> None:
         if self.thread is None:
@@ -142,7 +167,14 @@ class Preprocessor:
                 with self.lock:
                     self.pending -= 1
                 continue
-            if isinstance(job, _LandmarkJob):
+            costed = isinstance(job, _CostedJob)
+            if costed and job.hierarchy:
+                seconds = prepared.build_costed_hierarchy(job.multiplier, max_bytes=self._graph_bytes())
+                with self.lock:
+                    self.unreported[9] += 1
+                    self.unreported[10] += seconds * 1000.0
+                    self.unreported[11] += prepared.costed_hierarchy_state == "declined"
+            elif costed:
                 if self._table_fits(prepared):  # first the costed search's own JPS+ table, where it pays
                     seconds = prepared.build_costed_jump_table(keep="if_worth")
                     with self.lock:
@@ -153,19 +185,13 @@ class Preprocessor:
                 with self.lock:
                     self.unreported[0] += 1
                     self.unreported[1] += seconds * 1000.0
-                # then the costed contraction hierarchy, where the map is small enough to contract
-                seconds = prepared.build_costed_hierarchy(job.multiplier, max_bytes=self._graph_bytes())
-                with self.lock:
-                    self.unreported[9] += 1
-                    self.unreported[10] += seconds * 1000.0
-                    self.unreported[11] += prepared.costed_hierarchy_state == "declined"
             else:
                 seconds = prepared.build_jump_table(keep="if_worth")
                 with self.lock:
                     self.unreported[0] += 1
                     self.unreported[1] += seconds * 1000.0
                     self.unreported[2] += prepared.jump_table_state == "declined"
-            if not isinstance(job, _LandmarkJob) and prepared.jump_table_state == "declined":
+            if not costed and prepared.jump_table_state == "declined":
                 seconds = prepared.build_subgoal_graph(keep="if_worth", max_bytes=self._graph_bytes())
                 with self.lock:
                     self.unreported[3] += 1
@@ -203,8 +229,9 @@ class Preprocessor:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if not self.pending and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after) \
-                    and all(p.landmark_table is not None and p.costed_hierarchy_state != "absent"
-                            for p, n in list(self.costed_plans.items()) if n >= self.build_after):
+                    and all(p.landmark_table is not None for p, n in list(self.costed_plans.items())
+                            if n >= self.build_after) \
+                    and all(p.costed_hierarchy_state != "absent" for p in list(self.hierarchy_queued)):
                 return True
             time.sleep(0.01)
         return False
@@ -233,11 +260,12 @@ class Preprocessor:
         return meta
 
 
-class _LandmarkJob:
-    """A queued landmark build: the prepared map (weakly: an evicted map is skipped) and its multiplier."""
+class _CostedJob:
+    """A queued costed build: the prepared map (weakly: an evicted map is skipped), its multiplier, and which
+    build: its costed JPS+ table and landmarks, or its costed hierarchy."""
 
-    def __init__(self, ref: weakref.ref, multiplier: float) -> None:
-        self.ref, self.multiplier = ref, multiplier
+    def __init__(self, ref: weakref.ref, multiplier: float, hierarchy: bool = False) -> None:
+        self.ref, self.multiplier, self.hierarchy = ref, multiplier, hierarchy
 
     def __call__(self) -> Any:
         return self.ref()

@@ -27,7 +27,7 @@ def _rooms() -> np.ndarray:
 
 
 def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
-    pre = preprocess.Preprocessor()
+    pre = preprocess.Preprocessor(hierarchy_after_s=0.0)
     grid = planner.load_map(_rooms())
     prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
     first = planner.plan(grid, (5, 5), (150, 110), **COSTED)
@@ -38,8 +38,21 @@ def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
     assert pre.wait_idle(30) and prepared.landmark_table is not None
     assert prepared.costed_jump_table is not None  # the same job: the costed search's table (long open runs)
     assert grid.prepare().jump_table_state == "absent"  # the binary map was not touched
-    # and last the costed hierarchy, for the multiplier of the plans that queued it (a small map)
-    assert prepared.costed_hierarchy_state == "ready" and prepared.costed_hierarchy.multiplier == 2.0
+    assert prepared.costed_hierarchy_state == "absent"  # not in that job
+    served = planner.plan(grid, (5, 5), (150, 110), **COSTED)
+    assert served.search_used == "jps_costed_landmarks" and served.timings["preprocess"] == 0.0
+    assert served.grid_path_cost == pytest.approx(first.grid_path_cost, abs=1e-9)
+    from service.protocol import Ok
+
+    meta = pre.annotate(Ok(run_time_ms=1.0, timings={"total": 1.0}), served)
+    assert meta.timings[preprocess.BUILT] == 2.0 and meta.timings[preprocess.BUILD_MS] > 0  # table, landmarks
+    assert meta.timings[preprocess.DECLINED] == 0.0 and preprocess.HIER_BUILT not in meta.timings
+    assert meta.timings[preprocess.SERVED_BY_TABLE] == 0.0  # that key counts JPS+ plans only
+    assert meta.timings[preprocess.SERVED_BY_LANDMARKS] == 1.0
+    # a plan the landmarks served queues the costed hierarchy, for its multiplier (a small map)
+    pre.after_plan(grid, served)
+    assert pre.wait_idle(60) and prepared.costed_hierarchy_state == "ready"
+    assert prepared.costed_hierarchy.multiplier == 2.0
     after = planner.plan(grid, (5, 5), (150, 110), **COSTED)
     assert after.search_used == "costed_hierarchy" and after.timings["preprocess"] == 0.0
     assert after.grid_path_cost == pytest.approx(first.grid_path_cost, abs=1e-9)
@@ -48,15 +61,39 @@ def test_landmarks_are_built_in_the_background_after_two_costed_plans() -> None:
     assert other.grid_path_cost == pytest.approx(
         planner.plan(grid, (5, 5), (150, 110), preprocess="off",
                      **{**COSTED, "cost_travel_multiplier": 1.0}).grid_path_cost, abs=1e-9)
-    from service.protocol import Ok
-
     meta = pre.annotate(Ok(run_time_ms=1.0, timings={"total": 1.0}), after)
-    assert meta.timings[preprocess.BUILT] == 2.0 and meta.timings[preprocess.BUILD_MS] > 0  # table, landmarks
-    assert meta.timings[preprocess.DECLINED] == 0.0
     assert meta.timings[preprocess.HIER_BUILT] == 1.0 and meta.timings[preprocess.HIER_MS] > 0
-    assert meta.timings[preprocess.HIER_DECLINED] == 0.0
-    assert meta.timings[preprocess.SERVED_BY_TABLE] == 0.0  # that key counts JPS+ plans only
+    assert meta.timings[preprocess.HIER_DECLINED] == 0.0 and preprocess.BUILT not in meta.timings
     assert meta.timings[preprocess.SERVED_BY_HIERARCHY] == 1.0
+    pre.after_plan(grid, after)  # a plan it served queues nothing more
+    assert pre.pending == 0
+
+
+def test_the_hierarchy_waits_until_the_map_has_served_costed_plans_for_a_while() -> None:
+    """A map replaced every few seconds (live patches) never pays for a hierarchy: it is queued only by a plan
+    at least ``hierarchy_after_s`` after the map's first costed plan."""
+    pre = preprocess.Preprocessor(hierarchy_after_s=0.6)
+    grid = planner.load_map(_rooms())
+    prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+    t0 = time.monotonic()
+    for _ in range(2):
+        pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    assert pre.wait_idle(30) and prepared.landmark_table is not None
+    early = planner.plan(grid, (5, 5), (150, 110), **COSTED)
+    assert early.search_used == "jps_costed_landmarks"
+    if time.monotonic() - t0 < 0.6:  # (a slow machine may already be past it)
+        pre.after_plan(grid, early)
+        assert pre.pending == 0 and pre.wait_idle(5) and prepared.costed_hierarchy_state == "absent"
+    time.sleep(max(0.0, t0 + 0.65 - time.monotonic()))
+    pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    assert pre.wait_idle(60) and prepared.costed_hierarchy_state == "ready"
+    slow = preprocess.Preprocessor()  # the default: 30 s
+    assert slow.hierarchy_after_s == preprocess.HIERARCHY_AFTER_S == 30.0
+    other = planner.load_map(_rooms()[::-1])
+    for _ in range(4):
+        slow.after_plan(other, planner.plan(other, (5, 5), (150, 110), **COSTED))
+    assert slow.wait_idle(30)
+    assert other.prepare(inflation_radius=5.0, cost_scaling_factor=0.5).costed_hierarchy_state == "absent"
 
 
 def test_no_landmarks_past_the_cache_share_or_with_preprocess_off() -> None:
@@ -78,33 +115,53 @@ def _counter(text: str, name: str, labels: str = "") -> float:
     return float(m.group(1)) if m else 0.0
 
 
-def test_the_service_serves_costed_plans_from_landmarks_then_the_hierarchy(client: TestClient) -> None:
-    """Online first, then (the worker's job: the costed JPS+ table and the landmarks, then the hierarchy)
-    perhaps a few plans from the landmarks, and then the hierarchy: the same optimum throughout, counted."""
-    map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(_rooms()))}).json()["map_id"]
-    body = {"map_id": map_id, "start": [5, 5], "goal": [150, 110], "options": COSTED}
-    text = client.get("/metrics").text
-    builds_before = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')
-    served_before = _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}')
-    by_hierarchy_before = _counter(text, "fusion_plans_by_search_total", '{search="hierarchy"}')
-    searches, costs = [], []
-    end = time.monotonic() + 30
-    while time.monotonic() < end:  # two workers: each builds its own after two costed plans
+def test_the_service_serves_costed_plans_from_landmarks_then_the_hierarchy() -> None:
+    """Online first, then (the worker's job: the costed JPS+ table and the landmarks) plans from the
+    landmarks, which (FUSION_HIERARCHY_AFTER_S=0 here) queue the hierarchy, and then the hierarchy: the same
+    optimum throughout, counted."""
+    from service_testlib import wait_ready
+
+    from service.app import create_app
+    from service.config import Settings
+
+    app = create_app(Settings(workers=1, request_timeout_s=20, hierarchy_after_s=0.0))
+    with TestClient(app, raise_server_exceptions=False) as client:
+        wait_ready(client)
+        map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(_rooms()))}).json()["map_id"]
+        body = {"map_id": map_id, "start": [5, 5], "goal": [150, 110], "options": COSTED}
+        searches, costs = [], []
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            r = client.post("/v1/plan", json=body)
+            assert r.status_code == 200, r.text[:300]
+            searches.append(r.json()["search_used"])
+            costs.append(r.json()["grid_path_cost"])
+            assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
+            if searches[-1] == "costed_hierarchy":
+                break
+            time.sleep(0.05)
+        assert searches[0] == "jps_costed" and searches[-1] == "costed_hierarchy", searches
+        assert "jps_costed_landmarks" in searches, searches  # the hierarchy waits for a plan they served
+        assert set(searches) <= {"jps_costed", "jps_costed_landmarks", "costed_hierarchy"}, searches
+        assert costs == pytest.approx([costs[0]] * len(costs), abs=1e-9)  # the same optimum whichever search
+        text = client.get("/metrics").text
+        assert _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}') >= 2  # table, landmarks
+        assert _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') == \
+            searches.count("jps_costed_landmarks")
+        assert _counter(text, "fusion_plans_by_search_total", '{search="hierarchy"}') == 1
+        assert _counter(text, "fusion_preprocess_costed_hierarchies_total", '{outcome="kept"}') == 1
+
+
+def test_the_default_service_does_not_contract_a_map_in_its_first_seconds(client: TestClient) -> None:
+    """FUSION_HIERARCHY_AFTER_S's default (30 s): a costed map served for a few seconds gets its landmarks
+    but no hierarchy."""
+    map_id = client.post("/v1/maps", files={"file": ("rooms.png", png(_rooms()[:, ::-1]))}).json()["map_id"]
+    body = {"map_id": map_id, "start": [150, 5], "goal": [5, 110], "options": COSTED}
+    searches = []
+    end = time.monotonic() + 20
+    while time.monotonic() < end and searches.count("jps_costed_landmarks") < 4:
         r = client.post("/v1/plan", json=body)
         assert r.status_code == 200, r.text[:300]
         searches.append(r.json()["search_used"])
-        costs.append(r.json()["grid_path_cost"])
-        assert r.json()["timings"]["preprocess"] == 0.0  # no request builds: the thread does
-        if searches[-1] == "costed_hierarchy":
-            break
         time.sleep(0.05)
-    assert searches[0] == "jps_costed" and searches[-1] == "costed_hierarchy", searches
-    assert set(searches) <= {"jps_costed", "jps_costed_landmarks", "costed_hierarchy"}, searches
-    assert costs == pytest.approx([costs[0]] * len(costs), abs=1e-9)  # the same optimum whichever search
-    text = client.get("/metrics").text
-    kept = _counter(text, "fusion_preprocess_builds_total", '{outcome="kept"}')
-    assert kept >= builds_before + 1
-    assert _counter(text, "fusion_plans_by_search_total", '{search="landmarks"}') == \
-        served_before + searches.count("jps_costed_landmarks")
-    assert _counter(text, "fusion_plans_by_search_total", '{search="hierarchy"}') == by_hierarchy_before + 1
-    assert _counter(text, "fusion_preprocess_costed_hierarchies_total", '{outcome="kept"}') >= 1
+    assert searches.count("jps_costed_landmarks") == 4 and "costed_hierarchy" not in searches, searches
