@@ -257,38 +257,9 @@ def contract_directed(offsets, to, cost, max_work, max_slots):
             m, gen, w_ = _shortcuts(onbr, owt, odeg, inbr, iwt, ideg, v, dist, stamp, mark, gen, hk, hv, su, sw,
                                     sd)
             work += w_
-        if nf + odeg[v] > f_from.shape[0] or nb + ideg[v] > b_from.shape[0]:
-            grown = 2 * max(f_from.shape[0], b_from.shape[0]) + odeg[v] + ideg[v]
-            f_from2 = np.empty(grown, dtype=np.int32)
-            f_to2 = np.empty(grown, dtype=np.int32)
-            f_w2 = np.empty(grown, dtype=np.float64)
-            f_mid2 = np.empty(grown, dtype=np.int32)
-            f_from2[:nf] = f_from[:nf]
-            f_to2[:nf] = f_to[:nf]
-            f_w2[:nf] = f_w[:nf]
-            f_mid2[:nf] = f_mid[:nf]
-            f_from, f_to, f_w, f_mid = f_from2, f_to2, f_w2, f_mid2
-            b_from2 = np.empty(grown, dtype=np.int32)
-            b_to2 = np.empty(grown, dtype=np.int32)
-            b_w2 = np.empty(grown, dtype=np.float64)
-            b_mid2 = np.empty(grown, dtype=np.int32)
-            b_from2[:nb] = b_from[:nb]
-            b_to2[:nb] = b_to[:nb]
-            b_w2[:nb] = b_w[:nb]
-            b_mid2[:nb] = b_mid[:nb]
-            b_from, b_to, b_w, b_mid = b_from2, b_to2, b_w2, b_mid2
-        for e in range(odeg[v]):
-            f_from[nf] = v
-            f_to[nf] = onbr[v, e]
-            f_w[nf] = owt[v, e]
-            f_mid[nf] = omid[v, e]
-            nf += 1
-        for e in range(ideg[v]):
-            b_from[nb] = v
-            b_to[nb] = inbr[v, e]
-            b_w[nb] = iwt[v, e]
-            b_mid[nb] = imid[v, e]
-            nb += 1
+        # v's remaining edges all lead to nodes contracted after it: they are its upward edges
+        f_from, f_to, f_w, f_mid, nf = _record(v, onbr, owt, omid, odeg, f_from, f_to, f_w, f_mid, nf)
+        b_from, b_to, b_w, b_mid, nb = _record(v, inbr, iwt, imid, ideg, b_from, b_to, b_w, b_mid, nb)
         for e in range(odeg[v]):
             x = onbr[v, e]
             _remove(inbr, iwt, imid, ideg, x, v)
@@ -328,6 +299,30 @@ def contract_directed(offsets, to, cost, max_work, max_slots):
     f_off, f_to, f_w, f_mid = _csr(n, f_from[:nf], f_to[:nf], f_w[:nf], f_mid[:nf])
     b_off, b_to, b_w, b_mid = _csr(n, b_from[:nb], b_to[:nb], b_w[:nb], b_mid[:nb])
     return f_off, f_to, f_w, f_mid, b_off, b_to, b_w, b_mid, True
+
+
+@njit(**_JIT)
+def _grown(a, used, size):
+    out = np.empty(size, dtype=a.dtype)
+    out[:used] = a[:used]
+    return out
+
+
+@njit(**_JIT)
+def _record(v, nbr, wt, mid, deg, owner, target, weight, middle, n):
+    """Append node v's edges (one direction) to the edge list from ``n`` on, growing it when full; returns the
+    list's arrays and its new length."""
+    if n + deg[v] > owner.shape[0]:
+        size = 2 * owner.shape[0] + deg[v]
+        owner, target = _grown(owner, n, size), _grown(target, n, size)
+        weight, middle = _grown(weight, n, size), _grown(middle, n, size)
+    for e in range(deg[v]):
+        owner[n] = v
+        target[n] = nbr[v, e]
+        weight[n] = wt[v, e]
+        middle[n] = mid[v, e]
+        n += 1
+    return owner, target, weight, middle, n
 
 
 @njit(**_JIT)
