@@ -6,7 +6,7 @@ directed graph; contracting its nodes one by one, with shortcuts where no witnes
 every node's "upward" edges (see :mod:`planner._hierarchy_kernels`). A query runs two upward Dijkstra
 searches, from the start and backwards from the goal, with stall-on-demand, and unfolds the shortcuts of
 the best meeting into the grid path: the minimum cost exactly, as costed A* gives (the path may be another
-one of that cost). Only a plan with the table's multiplier reads it.
+one of that cost). Only a plan with the hierarchy's multiplier reads it.
 
 Costs: the build contracts every node, choosing the order by edge difference with lazy updates (AR0500SR
 inflated by 5 px: 29 000 nodes, 440 000 upward edges, 9.3 MiB, about 6 s on this 2-core machine); a query
