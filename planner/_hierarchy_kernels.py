@@ -71,27 +71,76 @@ def costed_graph(passable, costs, scale):
     return node_of, cells, offsets, to[:e].copy(), cost[:e].copy()
 
 
+# The adjacency while contracting, one per direction: node v's edges are the slots off[v] .. off[v] + deg[v]
+# of the pooled arrays (far end, cost, middle), with room for cap[v]; a full node moves to the pool's end with
+# twice the room, and a full pool is compacted into a larger one. Nodes differ widely in degree late in the
+# build (a few dozen at the separators, 8 or so elsewhere), so this holds about a third of a table as wide as
+# the widest node.
+
+
 @njit(**_JIT)
-def _find(nbr, deg, v, x):
-    for e in range(deg[v]):
-        if nbr[v, e] == x:
+def _find(nbr, off, deg, v, x):
+    for e in range(off[v], off[v] + deg[v]):
+        if nbr[e] == x:
             return e
     return -1
 
 
 @njit(**_JIT)
-def _remove(nbr, wt, mid, deg, v, x):
-    e = _find(nbr, deg, v, x)
+def _remove(nbr, wt, mid, off, deg, v, x):
+    e = _find(nbr, off, deg, v, x)
     if e >= 0:
-        last = deg[v] - 1
-        nbr[v, e] = nbr[v, last]
-        wt[v, e] = wt[v, last]
-        mid[v, e] = mid[v, last]
-        deg[v] = last
+        last = off[v] + deg[v] - 1
+        nbr[e] = nbr[last]
+        wt[e] = wt[last]
+        mid[e] = mid[last]
+        deg[v] -= 1
 
 
 @njit(**_JIT)
-def _witness(onbr, owt, odeg, src, skip, limit, targets, dist, stamp, mark, gen, hk, hv):
+def _append(nbr, wt, mid, off, deg, cap, end, v, x, w, m, max_slots):
+    """Add the edge (x, w, m) to node v; returns the pool's arrays (new ones when it grew) and False when it
+    would pass ``max_slots``."""
+    if deg[v] == cap[v]:
+        if end[0] + 2 * cap[v] > nbr.shape[0]:  # compact the live slots into a pool with room to spare
+            live = 0
+            for u in range(off.shape[0]):
+                live += cap[u]
+            size = 2 * live + 2 * cap[v]
+            if size > max_slots:
+                return nbr, wt, mid, False
+            nbr2 = np.empty(size, dtype=np.int32)
+            wt2 = np.empty(size, dtype=np.float64)
+            mid2 = np.empty(size, dtype=np.int32)
+            at = 0
+            for u in range(off.shape[0]):
+                for k in range(deg[u]):
+                    nbr2[at + k] = nbr[off[u] + k]
+                    wt2[at + k] = wt[off[u] + k]
+                    mid2[at + k] = mid[off[u] + k]
+                off[u] = at
+                at += cap[u]
+            nbr, wt, mid = nbr2, wt2, mid2
+            end[0] = at
+        o = off[v]
+        e0 = end[0]
+        for k in range(deg[v]):
+            nbr[e0 + k] = nbr[o + k]
+            wt[e0 + k] = wt[o + k]
+            mid[e0 + k] = mid[o + k]
+        off[v] = e0
+        cap[v] *= 2
+        end[0] += cap[v]
+    e = off[v] + deg[v]
+    nbr[e] = x
+    wt[e] = w
+    mid[e] = m
+    deg[v] += 1
+    return nbr, wt, mid, True
+
+
+@njit(**_JIT)
+def _witness(onbr, owt, ooff, odeg, src, skip, limit, targets, dist, stamp, mark, gen, hk, hv):
     """Bounded Dijkstra over the remaining out-edges from src, avoiding ``skip``, until it settles the
     ``targets`` nodes marked ``mark == gen`` or passes ``limit``: fills dist where stamp == gen; returns the
     nodes settled (the build's work)."""
@@ -110,11 +159,11 @@ def _witness(onbr, owt, odeg, src, skip, limit, targets, dist, stamp, mark, gen,
             targets -= 1
             if targets == 0:
                 break
-        for e in range(odeg[u]):
-            x = onbr[u, e]
+        for e in range(ooff[u], ooff[u] + odeg[u]):
+            x = onbr[e]
             if x == skip:
                 continue
-            nd = d + owt[u, e]
+            nd = d + owt[e]
             if nd > limit:
                 continue
             if stamp[x] != gen or nd < dist[x]:
@@ -127,31 +176,33 @@ def _witness(onbr, owt, odeg, src, skip, limit, targets, dist, stamp, mark, gen,
 
 
 @njit(**_JIT)
-def _shortcuts(onbr, owt, odeg, inbr, iwt, ideg, v, dist, stamp, mark, gen, hk, hv, out_u, out_w, out_d):
+def _shortcuts(onbr, owt, ooff, odeg, inbr, iwt, ioff, ideg, v, dist, stamp, mark, gen, hk, hv, out_u, out_w,
+               out_d):
     """The shortcuts contracting v needs (in-neighbour u -> out-neighbour w with no witness); returns
     (count, gen, work). Counts past the buffers are returned but not written."""
     m = 0
     work = 0
-    for i in range(ideg[v]):
-        u = inbr[v, i]
-        wu = iwt[v, i]
+    for i in range(ioff[v], ioff[v] + ideg[v]):
+        u = inbr[i]
+        wu = iwt[i]
         gen += 1
         limit = 0.0
         targets = 0
-        for j in range(odeg[v]):
-            w = onbr[v, j]
+        for j in range(ooff[v], ooff[v] + odeg[v]):
+            w = onbr[j]
             if w != u:
-                limit = max(limit, wu + owt[v, j])
+                limit = max(limit, wu + owt[j])
                 mark[w] = gen
                 targets += 1
         if targets == 0:
             continue
-        work += _witness(onbr, owt, odeg, u, v, limit + _EPS, targets, dist, stamp, mark, gen, hk, hv) + odeg[v]
-        for j in range(odeg[v]):
-            w = onbr[v, j]
+        work += _witness(onbr, owt, ooff, odeg, u, v, limit + _EPS, targets, dist, stamp, mark, gen, hk, hv) + \
+            odeg[v]
+        for j in range(ooff[v], ooff[v] + odeg[v]):
+            w = onbr[j]
             if w == u:
                 continue
-            d = wu + owt[v, j]
+            d = wu + owt[j]
             if stamp[w] == gen and dist[w] <= d + _EPS:
                 continue
             if m < out_u.shape[0]:
@@ -163,48 +214,42 @@ def _shortcuts(onbr, owt, odeg, inbr, iwt, ideg, v, dist, stamp, mark, gen, hk, 
 
 
 @njit(**_JIT)
-def _grow(nbr, wt, mid):
-    cap = 2 * nbr.shape[1]
-    n = nbr.shape[0]
-    nbr2 = np.empty((n, cap), dtype=np.int32)
-    wt2 = np.empty((n, cap), dtype=np.float64)
-    mid2 = np.empty((n, cap), dtype=np.int32)
-    nbr2[:, :nbr.shape[1]] = nbr
-    wt2[:, :nbr.shape[1]] = wt
-    mid2[:, :nbr.shape[1]] = mid
-    return nbr2, wt2, mid2
-
-
-@njit(**_JIT)
 def contract_directed(offsets, to, cost, max_work, max_slots):
     """Contract the directed graph (CSR out-edges). Returns (forward offsets, targets, costs, middles;
     backward the same; ok). Node v's forward edges are its out-edges v -> x to the nodes contracted after it,
     its backward edges its in-edges x -> v from them (``targets`` holds x); a middle is -1 for a grid step.
     ok is False, with empty arrays, once the work (witness nodes settled, pairs checked) passes ``max_work``
-    or the adjacency would need more than ``max_slots`` slots per direction (the nodes times the widest)."""
+    or the adjacency would need more than ``max_slots`` pooled slots in either direction."""
     n = offsets.shape[0] - 1
-    cap = 16
+    first = 12  # a grid node has at most 8 edges each way
+    pool = n * first + n * first // 2
     empty_i = np.empty(0, dtype=np.int32)
     empty_f = np.empty(0, dtype=np.float64)
     empty_o = np.zeros(1, dtype=np.int64)
-    if n * cap > max_slots:
+    if pool > max_slots:
         return empty_o, empty_i, empty_f, empty_i, empty_o, empty_i, empty_f, empty_i, False
-    onbr = np.empty((n, cap), dtype=np.int32)
-    owt = np.empty((n, cap), dtype=np.float64)
-    omid = np.full((n, cap), -1, dtype=np.int32)
-    inbr = np.empty((n, cap), dtype=np.int32)
-    iwt = np.empty((n, cap), dtype=np.float64)
-    imid = np.full((n, cap), -1, dtype=np.int32)
+    ooff = np.arange(n, dtype=np.int64) * first
+    ioff = ooff.copy()
+    ocap = np.full(n, first, dtype=np.int32)
+    icap = ocap.copy()
+    oend = np.full(1, n * first, dtype=np.int64)
+    iend = oend.copy()
+    onbr = np.empty(pool, dtype=np.int32)
+    owt = np.empty(pool, dtype=np.float64)
+    omid = np.full(pool, -1, dtype=np.int32)
+    inbr = np.empty(pool, dtype=np.int32)
+    iwt = np.empty(pool, dtype=np.float64)
+    imid = np.full(pool, -1, dtype=np.int32)
     odeg = np.zeros(n, dtype=np.int32)
     ideg = np.zeros(n, dtype=np.int32)
     for v in range(n):
         for e in range(offsets[v], offsets[v + 1]):
             x = to[e]
-            onbr[v, odeg[v]] = x
-            owt[v, odeg[v]] = cost[e]
+            onbr[ooff[v] + odeg[v]] = x
+            owt[ooff[v] + odeg[v]] = cost[e]
             odeg[v] += 1
-            inbr[x, ideg[x]] = v
-            iwt[x, ideg[x]] = cost[e]
+            inbr[ioff[x] + ideg[x]] = v
+            iwt[ioff[x] + ideg[x]] = cost[e]
             ideg[x] += 1
     dist = np.empty(n, dtype=np.float64)
     stamp = np.zeros(n, dtype=np.int64)
@@ -225,7 +270,8 @@ def contract_directed(offsets, to, cost, max_work, max_slots):
     # it (the first priorities only) AR0500SR took 365 s and 6x the edges; a geometric nested-dissection
     # order (no priorities) gave twice the edges and 3x slower queries (measured 2026-12-16 13:35).
     for v in range(n):
-        m, gen, w_ = _shortcuts(onbr, owt, odeg, inbr, iwt, ideg, v, dist, stamp, mark, gen, hk, hv, su, sw, sd)
+        m, gen, w_ = _shortcuts(onbr, owt, ooff, odeg, inbr, iwt, ioff, ideg, v, dist, stamp, mark, gen, hk, hv, su, sw,
+                                sd)
         work += w_
         qs = _heap_push2(qk, qv, qs, float(m - odeg[v] - ideg[v]), v)
     # the upward edges, in node order of contraction: (owner, target, cost, middle) per direction
@@ -244,7 +290,8 @@ def contract_directed(offsets, to, cost, max_work, max_slots):
         if work > max_work:
             return empty_o, empty_i, empty_f, empty_i, empty_o, empty_i, empty_f, empty_i, False
         p, v, qs = _heap_pop2(qk, qv, qs)
-        m, gen, w_ = _shortcuts(onbr, owt, odeg, inbr, iwt, ideg, v, dist, stamp, mark, gen, hk, hv, su, sw, sd)
+        m, gen, w_ = _shortcuts(onbr, owt, ooff, odeg, inbr, iwt, ioff, ideg, v, dist, stamp, mark, gen, hk, hv, su, sw,
+                                sd)
         work += w_
         now = float(m - odeg[v] - ideg[v] + deleted[v])
         if qs > 0 and now > qk[0]:
@@ -254,48 +301,42 @@ def contract_directed(offsets, to, cost, max_work, max_slots):
             su = np.empty(2 * m, dtype=np.int32)
             sw = np.empty(2 * m, dtype=np.int32)
             sd = np.empty(2 * m, dtype=np.float64)
-            m, gen, w_ = _shortcuts(onbr, owt, odeg, inbr, iwt, ideg, v, dist, stamp, mark, gen, hk, hv, su, sw,
-                                    sd)
+            m, gen, w_ = _shortcuts(onbr, owt, ooff, odeg, inbr, iwt, ioff, ideg, v, dist, stamp, mark, gen, hk,
+                                    hv, su, sw, sd)
             work += w_
         # v's remaining edges all lead to nodes contracted after it: they are its upward edges
-        f_from, f_to, f_w, f_mid, nf = _record(v, onbr, owt, omid, odeg, f_from, f_to, f_w, f_mid, nf)
-        b_from, b_to, b_w, b_mid, nb = _record(v, inbr, iwt, imid, ideg, b_from, b_to, b_w, b_mid, nb)
-        for e in range(odeg[v]):
-            x = onbr[v, e]
-            _remove(inbr, iwt, imid, ideg, x, v)
+        f_from, f_to, f_w, f_mid, nf = _record(v, onbr, owt, omid, ooff, odeg, f_from, f_to, f_w, f_mid, nf)
+        b_from, b_to, b_w, b_mid, nb = _record(v, inbr, iwt, imid, ioff, ideg, b_from, b_to, b_w, b_mid, nb)
+        for e in range(ooff[v], ooff[v] + odeg[v]):
+            x = onbr[e]
+            _remove(inbr, iwt, imid, ioff, ideg, x, v)
             deleted[x] += 1
-        for e in range(ideg[v]):
-            x = inbr[v, e]
-            _remove(onbr, owt, omid, odeg, x, v)
+        for e in range(ioff[v], ioff[v] + ideg[v]):
+            x = inbr[e]
+            _remove(onbr, owt, omid, ooff, odeg, x, v)
             deleted[x] += 1
         odeg[v] = 0
         ideg[v] = 0
+        ocap[v] = 0  # its slots are free at the next compaction
+        icap[v] = 0
         for k in range(m):
             u = su[k]
             w = sw[k]
             d = sd[k]
-            e = _find(onbr, odeg, u, w)
+            e = _find(onbr, ooff, odeg, u, w)
             if e >= 0:
-                if d < owt[u, e]:
-                    owt[u, e] = d
-                    omid[u, e] = v
-                    e2 = _find(inbr, ideg, w, u)
-                    iwt[w, e2] = d
-                    imid[w, e2] = v
+                if d < owt[e]:
+                    owt[e] = d
+                    omid[e] = v
+                    e2 = _find(inbr, ioff, ideg, w, u)
+                    iwt[e2] = d
+                    imid[e2] = v
                 continue
-            if odeg[u] >= onbr.shape[1] or ideg[w] >= inbr.shape[1]:
-                if 2 * onbr.shape[0] * onbr.shape[1] > max_slots:
-                    return empty_o, empty_i, empty_f, empty_i, empty_o, empty_i, empty_f, empty_i, False
-                onbr, owt, omid = _grow(onbr, owt, omid)
-                inbr, iwt, imid = _grow(inbr, iwt, imid)
-            onbr[u, odeg[u]] = w
-            owt[u, odeg[u]] = d
-            omid[u, odeg[u]] = v
-            odeg[u] += 1
-            inbr[w, ideg[w]] = u
-            iwt[w, ideg[w]] = d
-            imid[w, ideg[w]] = v
-            ideg[w] += 1
+            onbr, owt, omid, ok = _append(onbr, owt, omid, ooff, odeg, ocap, oend, u, w, d, v, max_slots)
+            if ok:
+                inbr, iwt, imid, ok = _append(inbr, iwt, imid, ioff, ideg, icap, iend, w, u, d, v, max_slots)
+            if not ok:
+                return empty_o, empty_i, empty_f, empty_i, empty_o, empty_i, empty_f, empty_i, False
     f_off, f_to, f_w, f_mid = _csr(n, f_from[:nf], f_to[:nf], f_w[:nf], f_mid[:nf])
     b_off, b_to, b_w, b_mid = _csr(n, b_from[:nb], b_to[:nb], b_w[:nb], b_mid[:nb])
     return f_off, f_to, f_w, f_mid, b_off, b_to, b_w, b_mid, True
@@ -309,18 +350,18 @@ def _grown(a, used, size):
 
 
 @njit(**_JIT)
-def _record(v, nbr, wt, mid, deg, owner, target, weight, middle, n):
+def _record(v, nbr, wt, mid, off, deg, owner, target, weight, middle, n):
     """Append node v's edges (one direction) to the edge list from ``n`` on, growing it when full; returns the
     list's arrays and its new length."""
     if n + deg[v] > owner.shape[0]:
         size = 2 * owner.shape[0] + deg[v]
         owner, target = _grown(owner, n, size), _grown(target, n, size)
         weight, middle = _grown(weight, n, size), _grown(middle, n, size)
-    for e in range(deg[v]):
+    for e in range(off[v], off[v] + deg[v]):
         owner[n] = v
-        target[n] = nbr[v, e]
-        weight[n] = wt[v, e]
-        middle[n] = mid[v, e]
+        target[n] = nbr[e]
+        weight[n] = wt[e]
+        middle[n] = mid[e]
         n += 1
     return owner, target, weight, middle, n
 

@@ -31,7 +31,7 @@ MAX_WORK = 100_000_000
 #: Maps with more passable cells are not tried: the work per node grows with the map (Milan_1_1024's 796 000
 #: cells had 140 000 left after 200 s), so such a build would only spend its budget and give up.
 MAX_NODES = 100_000
-#: Bytes of the adjacency while contracting: the widest node's slots times the nodes, both directions.
+#: Bytes of the adjacency while contracting (both directions' pooled slots, 16 bytes each).
 MAX_BUILD_BYTES = 1 << 28
 
 

@@ -51,7 +51,8 @@ def test_hierarchy_equals_costed_jps_on_a_moving_ai_map(movingai, name):
     .scen query, and a full plan that reads it keeps every costmap guarantee the JPS plan does."""
     grid = planner.load_map(movingai / f"{name}.map")
     prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
-    assert prepared.build_costed_hierarchy(2.0) > 0 and prepared.costed_hierarchy_state == "ready"
+    # its adjacency fits 24 MiB while contracting (pooled per node: a table as wide as the widest node took 60 MB)
+    assert prepared.build_costed_hierarchy(2.0, max_bytes=24 << 20) > 0 and prepared.costed_hierarchy_state == "ready"
     for q in read_scen(movingai / f"{name}.map.scen")[::4]:
         s, g = q[0], q[1]
         if not (prepared.is_passable(*s) and prepared.is_passable(*g)):
