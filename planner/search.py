@@ -256,6 +256,9 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     costed_jps = costed and search == "jps"
     method = ("jps_costed" if costed_jps else "astar_costed") if costed else "jps+" if jumps is not None \
         else "subgoals" if graph is not None else search
+    hierarchy = prepared.costed_hierarchy if costed_jps and use_table and heuristic in ADMISSIBLE else None
+    if hierarchy is not None and hierarchy.multiplier == float(cost_travel_multiplier):
+        return _costed_hierarchy_search(prepared, hierarchy, ws, gen, s, g, max_expansions)
     cells = prepared.jump_cells() if costed_jps else None
     costed_table = prepared.costed_jump_table if costed_jps and use_table else None
     costed_jumps = k.NO_JUMP_TABLE if costed_table is None else costed_table
@@ -276,9 +279,6 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
         uniform = (table_read.distances, goal_row, active)
         code = k.H_OCTILE
         method = "jps_landmarks"
-    hierarchy = prepared.costed_hierarchy if costed_jps and use_table and heuristic in ADMISSIBLE else None
-    if hierarchy is not None and hierarchy.multiplier == float(cost_travel_multiplier):
-        return _costed_hierarchy_search(prepared, hierarchy, ws, gen, s, g, max_expansions)
     if graph is not None:  # join the start (the goal counted as a subgoal) and the goal to the graph
         start_adj, n_start = sk.reach(passable, graph.sub_id, s_node, g_node, ws.reach[0])
         goal_adj, n_goal = sk.reach(passable, graph.sub_id, g_node, -1, ws.reach[1])
