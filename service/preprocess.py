@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 import weakref
 from typing import Any
 
@@ -120,8 +121,6 @@ class Preprocessor:
         """The landmark counterpart of after_plan: queue the landmark table of a costed plan's prepared map,
         and once that serves plans and the map has served costed plans for ``hierarchy_after_s``, its costed
         contraction hierarchy (for the multiplier of the plan that queues it)."""
-        import time
-
         from planner.landmarks import table_nbytes
 
         o = result.options
@@ -224,8 +223,6 @@ class Preprocessor:
 
     def wait_idle(self, timeout: float = 10.0) -> bool:
         """For tests: wait until the queue is empty and no build runs (polling)."""
-        import time
-
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if not self.pending and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after) \
