@@ -74,8 +74,8 @@ def costed_graph(passable, costs, scale):
 # The adjacency while contracting, one per direction: node v's edges are the slots off[v] .. off[v] + deg[v]
 # of the pooled arrays (far end, cost, middle), with room for cap[v]; a full node moves to the pool's end with
 # twice the room, and a full pool is compacted into a larger one. Nodes differ widely in degree late in the
-# build (a few dozen at the separators, 8 or so elsewhere), so this holds about a third of a table as wide as
-# the widest node.
+# build (a few dozen at the separators, 8 or so elsewhere), so this holds about 40 % of a table as wide as the
+# widest node (AR0500SR: within 24 MiB, against 60 MB).
 
 
 @njit(**_JIT)
