@@ -430,6 +430,8 @@ def hierarchy_query(f_off, f_to, f_w, b_off, b_to, b_w, s, t, df, db, pf, pb, sf
     bs = _heap_push2(hk2, hv2, 0, 0.0, t)
     settled = 0
     forward = True
+    # the two sides stay written out: one helper popping and settling for either side gave the same searches
+    # but 20-40 % slower queries (AR0500SR, 0.13-0.19 against 0.11-0.12 ms median, alternated, 2026-12-16 15:14)
     while fs > 0 or bs > 0:
         if fs == 0:
             forward = False
