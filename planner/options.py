@@ -22,6 +22,8 @@ SEARCHES: tuple[str, ...] = ("jps", "astar")
 FRAMES: tuple[str, ...] = ("pixel", "world")
 PREPROCESS: tuple[str, ...] = ("use", "build", "off")
 KEY_NODES: tuple[str, ...] = ("taut", "refined", "greedy")
+#: The smallest APF step (cells) a plan may ask for.
+MIN_STEP_SIZE = 0.05
 
 
 @dataclass(frozen=True)
@@ -67,7 +69,7 @@ class PlanOptions:
       repulsive_gain      a in the improved repulsive field
       influence_distance  rho0: obstacles farther than this do not repel
       goal_exponent       n: the repulsion scales with d_g^n, so it vanishes at the local goal
-      step_size           distance travelled per APF step
+      step_size           distance travelled per APF step, in cells: 0.05 (a twentieth of a cell) to 10
       switch_radius       head for the next key node once this close to the current one (and it is in sight)
       max_turn_deg        steering limit: the most the heading may turn in one step
     Costs (Nav2's model and names, see planner.costmap; lengths in the frame's unit like robot_radius)
@@ -127,7 +129,9 @@ class PlanOptions:
         _number("repulsive_gain", self.repulsive_gain, low=0.0, high=1e6)
         _number("influence_distance", self.influence_distance, low=0.0, high=1e3, open_low=True)
         _number("goal_exponent", self.goal_exponent, low=1.0, high=4.0)
-        _number("step_size", self.step_size, low=0.0, high=10.0, open_low=True)
+        # a leg may take 4 x its chord / step_size steps, and its point buffer is sized for them up front: the
+        # floor keeps that to about 15 MB on the largest map the service takes (a step of 1e-9 asked for GBs)
+        _number("step_size", self.step_size, low=MIN_STEP_SIZE, high=10.0)
         _number("switch_radius", self.switch_radius, low=0.0, high=1e3)
         _number("max_turn_deg", self.max_turn_deg, low=0.0, high=180.0, open_low=True)
         _number("inflation_radius", self.inflation_radius, low=0.0, high=1e6)

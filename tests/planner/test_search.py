@@ -156,6 +156,7 @@ def test_budgets():
     (dict(robot_radius=-1.0), "robot_radius"),
     (dict(robot_radius=float("nan")), "robot_radius"),
     (dict(step_size=0.0), "step_size"),
+    (dict(step_size=1e-9), "step_size"),  # its leg buffers would take gigabytes: a MemoryError, once
     (dict(max_expansions=0), "max_expansions"),
     (dict(timeout_s=float("inf")), "timeout_s"),
     (dict(goal_exponent=0.5), "goal_exponent"),

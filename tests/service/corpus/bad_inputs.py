@@ -527,6 +527,7 @@ def request_cases(*, max_batch: int, max_json_bytes: int) -> list[Case]:
             "negative-radius", "POST", p, 422, "validation_error", "robot_radius", _plan(options={"robot_radius": -1})
         ),
         Case("zero-step", "POST", p, 422, "validation_error", "step_size", _plan(options={"step_size": 0})),
+        Case("tiny-step", "POST", p, 422, "validation_error", "step_size", _plan(options={"step_size": 1e-9})),
         Case("nan-timeout", "POST", p, 422, "validation_error", "timeout_s", _plan(options={"timeout_s": nan})),
         Case(
             "inf-gain", "POST", p, 422, "validation_error", "attractive_gain", _plan(options={"attractive_gain": inf})
