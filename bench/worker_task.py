@@ -5,6 +5,7 @@ pool sends them.
     python bench/worker_task.py --replay             # in-process: thread CPU of recv, handle - plan, reply, send
     python bench/worker_task.py --profile            # the same and a cProfile of it
     PYTHONPATH=/work/main python bench/worker_task.py --replay     # another checkout's service (A/B)
+    python bench/worker_task.py --versions 400       # with 400 patched versions of the map cached first
 
 The real-process mode starts ``service._worker.main`` as the pool does (spawn, a pipe, the cancel ring), sends
 one pickled ``Task`` at a time and reads its reply with ``read_message``, and reports the worker's CPU per task
@@ -24,6 +25,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 if os.environ.get("PYTHONPATH"):  # an A/B against another checkout: its planner and service, this script
@@ -47,10 +49,10 @@ def _cpu_s(pid: int, tid: int | None = None) -> float:
 
 
 def _tasks(data: Path, n: int) -> tuple[list, object]:
+    import numpy as np
+
     import planner
     from service.protocol import Limits, MapPayload, Task
-
-    import numpy as np
 
     grid = planner.load_map(data / "AR0500SR.map")
     packed = np.packbits(np.asarray(grid.free), axis=None).tobytes()
@@ -91,9 +93,36 @@ def _threads(pid: int) -> dict[int, float]:
     return {int(t): _cpu_s(pid, int(t)) for t in os.listdir(f"/proc/{pid}/task")}
 
 
-def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm: int = 400) -> tuple[float, float]:
+def _versions(parent: Any, data: Path, count: int) -> None:
+    """``count`` versions of the map made by patch tasks (one blocked cell each, as a live map's updates),
+    each planned on twice as a navigator would (the second queues its JPS+ table): all cached in the worker."""
+    import numpy as np
+
+    import planner
+    from service.protocol import Limits, Task, read_message
+
+    grid = planner.load_map(data / "AR0500SR.map")
+    ys, xs = np.nonzero(np.asarray(grid.free))
+    s, g = scen_queries(data, "AR0500SR")[0]
+    query = ([float(v) for v in s], [float(v) for v in g])
+    for i in range(count):
+        j = (i * 7919) % len(xs)
+        patches = [{"op": "block", "cells": [[int(xs[j]), int(ys[j])]]}]
+        child = planner.patch_grid(grid, patches).grid.map_id
+        tasks = [Task(seq=-1, op="patch", cache_key="m" * 32, queries=[], options={"patches": patches},
+                      deadline=time.monotonic() + 3600, limits=Limits())]
+        tasks += [Task(seq=-1, op="plan", cache_key=child, queries=[query], options={},
+                       deadline=time.monotonic() + 3600, limits=Limits())] * 2
+        for t in tasks:
+            parent.send_bytes(pickle.dumps(t, pickle.HIGHEST_PROTOCOL))
+            read_message(parent.recv_bytes())
+
+
+def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm: int = 400,
+         versions: int = 0) -> tuple[float, float]:
     """A real worker process fed ``n`` tasks ``rounds`` times, ``window`` of them in its pipe at once: the
-    medians of its CPU per task and of that minus the plan time its replies report (ms)."""
+    medians of its CPU per task and of that minus the plan time its replies report (ms). ``versions``:
+    patched versions of the map cached in the worker first (see ``_versions``)."""
     from service import _worker
     from service.protocol import read_message
 
@@ -117,6 +146,8 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
         for t in tasks[: min(n, warm)]:  # warm: the map decoded, its field and JPS+ table built
             parent.send_bytes(pickle.dumps(t, pickle.HIGHEST_PROTOCOL))
             read_message(parent.recv_bytes())
+        if versions:
+            _versions(parent, data, versions)
         if not settle:
             time.sleep(1.0)
         else:
@@ -237,6 +268,8 @@ def main() -> None:
                     "blocks between tasks, as at one connection)")
     ap.add_argument("--replay", action="store_true", help="in-process, per-stage thread CPU")
     ap.add_argument("--profile", action="store_true", help="in-process, with cProfile")
+    ap.add_argument("--versions", type=int, default=0, help="patched versions of the map cached in the "
+                    "worker before the rounds (a live map's history)")
     ap.add_argument("--no-settle", action="store_true", help="measure 1 s after the warm-up tasks, as "
                     "bench/service.py does, not once the background builds are done")
     args = ap.parse_args()
@@ -244,7 +277,7 @@ def main() -> None:
     if args.replay or args.profile:
         replay(data, args.tasks, args.rounds, args.profile)
     else:
-        real(data, args.tasks, args.rounds, args.window, not args.no_settle)
+        real(data, args.tasks, args.rounds, args.window, not args.no_settle, versions=args.versions)
 
 
 if __name__ == "__main__":

@@ -76,6 +76,12 @@ class _Worker:
         self.planner, self.search = planner, planner.search
         self.cache_bytes = cache_bytes
         self.grids: OrderedDict[str, Any] = OrderedDict()
+        # each cached grid's bytes as last counted, and their sum: Grid.nbytes walks every prepared map's
+        # structures, so summing it over hundreds of cached map versions after every task cost milliseconds;
+        # a grid is counted again only after a task used it or a background build on it finished
+        self.sizes: dict[str, int] = {}
+        self.counted = 0
+        self.touched: list[str] = []  # cache keys used by the current task, to be counted again
         self.adopted: list[str] = []  # cache keys added by the current task beside its own (Reply.held)
         self.libc = _libc()
         if self.libc is not None:
@@ -118,6 +124,7 @@ class _Worker:
 
     def grid(self, task: Task) -> tuple[Any, bool]:
         grid = self.grids.get(task.cache_key)
+        self.touched.append(task.cache_key)
         if grid is not None:
             self.grids.move_to_end(task.cache_key)
             return grid, True
@@ -141,7 +148,19 @@ class _Worker:
         return self.planner.Grid.from_costs(costs, obstacles=~free, resolution=m.resolution, origin=m.origin)
 
     def held_bytes(self) -> int:
-        return sum(g.nbytes for g in self.grids.values()) + self.search.workspace_bytes()
+        """Bytes of the cached grids (those used or grown by background builds since the last call counted
+        again: a build still running is counted once it finished) and the search workspaces."""
+        for key in self.touched + self.preprocess.take_grown():
+            self._count(key)
+        self.touched.clear()
+        return self.counted + self.search.workspace_bytes()
+
+    def _count(self, key: str) -> None:
+        grid = self.grids.get(key)
+        size = 0 if grid is None else grid.nbytes
+        self.counted += size - self.sizes.pop(key, 0)
+        if grid is not None:
+            self.sizes[key] = size
 
     def evict(self) -> tuple[list[str], int]:
         """Trim to ``cache_bytes``: the search workspaces first (cheap to allocate again), then the least
@@ -152,10 +171,9 @@ class _Worker:
             return [], held
         self.search.release_workspaces()
         evicted = []
-        total = sum(g.nbytes for g in self.grids.values())
-        while total > self.cache_bytes and self.grids:
-            key, grid = self.grids.popitem(last=False)
-            total -= grid.nbytes
+        while self.counted > self.cache_bytes and self.grids:
+            key, _ = self.grids.popitem(last=False)
+            self.counted -= self.sizes.pop(key, 0)
             evicted.append(key)
         if self.libc is not None:
             self.libc.malloc_trim(0)
@@ -227,7 +245,7 @@ class _Worker:
             return self._over_points(answer_points(result, task.grid_path), points_left, task.limits.max_points), \
                 None
         body, meta = encode_plan(result, task.grid_path, hit and result.field_cached)
-        self.preprocess.after_plan(grid, result)
+        self.preprocess.after_plan(grid, result, task.cache_key)
         return self.preprocess.annotate(meta, result), body
 
     def cost_layer(self, grid: Any, task: Task, hit: bool) -> tuple[Item, bytes | None]:
@@ -285,6 +303,7 @@ class _Worker:
             key = task.cache_key[:len(task.cache_key) - len(grid.map_id)] + child.map_id
             self.grids[key] = child
             self.grids.move_to_end(key)
+            self.touched.append(key)
             self.adopted.append(key)  # the reply tells the pool, so plans on the child come here without bytes
         head = orjson.dumps({"changed_cells": result.changed_cells, "incremental": result.incremental,
                              "patch_ms": ms})

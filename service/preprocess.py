@@ -91,11 +91,14 @@ class Preprocessor:
         self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
         self.thread: threading.Thread | None = None
         self.pending = 0  # jobs queued or being built (their counts not yet in ``unreported``)
+        # the caller's keys of the maps whose finished builds grew them (``after_plan``'s ``key``), not yet taken
+        self.grown: list[Any] = []
 
-    def after_plan(self, grid: Any, result: Any) -> None:
-        """Note a successful plan; queue its prepared map's table once it has served enough online plans."""
+    def after_plan(self, grid: Any, result: Any, key: Any = None) -> None:
+        """Note a successful plan; queue its prepared map's table once it has served enough online plans.
+        ``key``: the caller's name for ``grid``, handed back by ``take_grown`` once a build on it finished."""
         if result.search_used in ("jps_costed", "astar_costed", "jps_costed_landmarks"):
-            self._after_costed_plan(grid, result)
+            self._after_costed_plan(grid, result, key)
             return
         if result.search_used != "jps":
             return
@@ -115,9 +118,9 @@ class Preprocessor:
             self._start()
             with self.lock:
                 self.pending += 1
-            self.jobs.put(weakref.ref(prepared))  # a map evicted before its turn is skipped
+            self.jobs.put((key, weakref.ref(prepared)))  # a map evicted before its turn is skipped
 
-    def _after_costed_plan(self, grid: Any, result: Any) -> None:
+    def _after_costed_plan(self, grid: Any, result: Any, key: Any) -> None:
         """The landmark counterpart of after_plan: queue the landmark table of a costed plan's prepared map,
         and once that serves plans and the map has served costed plans for ``hierarchy_after_s``, its costed
         contraction hierarchy (for the multiplier of the plan that queues it)."""
@@ -138,7 +141,8 @@ class Preprocessor:
                 self._start()
                 with self.lock:
                     self.pending += 1
-                self.jobs.put(_CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier), hierarchy=True))
+                self.jobs.put((key, _CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier),
+                                               hierarchy=True)))
             return
         if prepared.landmark_table is not None:
             return
@@ -150,7 +154,7 @@ class Preprocessor:
             self._start()
             with self.lock:
                 self.pending += 1
-            self.jobs.put(_CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier)))
+            self.jobs.put((key, _CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier))))
 
     def _start(self) -> None:
         if self.thread is None:
@@ -160,7 +164,7 @@ class Preprocessor:
     def _run(self) -> None:
         _warm_up()  # load the JPS+ kernels here, so no request pays for it when it first reads a table
         while True:
-            job = self.jobs.get()
+            key, job = self.jobs.get()
             prepared = job()
             if prepared is None:
                 with self.lock:
@@ -205,6 +209,14 @@ class Preprocessor:
             del prepared
             with self.lock:
                 self.pending -= 1
+                if key is not None:
+                    self.grown.append(key)
+
+    def take_grown(self) -> list[Any]:
+        """The keys of the maps that finished builds grew since the last call (repeats possible)."""
+        with self.lock:
+            grown, self.grown = self.grown, []
+        return grown
 
     def _table_fits(self, prepared: Any) -> bool:
         from planner.jps_plus import table_nbytes

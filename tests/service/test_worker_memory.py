@@ -222,3 +222,50 @@ def test_costed_prepared_maps_are_counted_and_evicted() -> None:
     # each prepared map adds at least its cost grid and mask (2 bytes a padded cell)
     assert all(b - a >= 2 * 602 * 502 for a, b in zip(held, held[1:])), held
     assert len(held) == 2 and reply.evicted == [stored.map_id] and stored.map_id not in worker.grids
+
+
+def test_the_worker_counts_only_the_maps_a_task_used_or_a_build_grew(monkeypatch) -> None:
+    """A worker holding many map versions (live patches make one per patch) counts a grid's bytes again only
+    after a task used it or a background build on it finished: a task's bookkeeping does not grow with the
+    number of cached maps (it summed Grid.nbytes over all of them after every task, milliseconds with a few
+    hundred), and the count stays exact: the sum of every cached grid's bytes."""
+    import planner
+    from service._worker import _Worker
+    from service.protocol import Limits, MapPayload, Task
+    from service.store import StoredMap
+
+    worker = _Worker(512 * MiB)
+    stored = []
+    for i in range(40):  # 40 distinct maps, each planned on twice (the second queues its JPS+ table's build)
+        free = rooms(60, 50)
+        free[25, 3 + i] = False
+        s = StoredMap.from_grid(planner.Grid.from_free(free))
+        stored.append(s)
+        for _ in range(2):
+            reply, _ = worker.handle(Task(seq=1, op="plan", cache_key=s.map_id, queries=[((1, 1), (58, 48))],
+                                          options={}, deadline=time.monotonic() + 60, limits=Limits(),
+                                          map=MapPayload(s.packed, s.width, s.height, None, None, None)))
+            assert reply.items[0].__class__.__name__ == "Ok", reply.items
+    assert worker.preprocess.wait_idle(60)
+
+    def exact() -> int:
+        return sum(g.nbytes for g in worker.grids.values()) + worker.search.workspace_bytes()
+
+    assert worker.held_bytes() == exact()  # the builds finished since are counted too
+    assert any(g._derived.prepared and next(iter(g._derived.prepared.values())).jump_table_state == "ready"
+               for g in worker.grids.values())
+    counted = []
+    real = planner.Grid.nbytes
+
+    def counting(grid: planner.Grid) -> int:
+        counted.append(grid.map_id)
+        return real.fget(grid)
+
+    monkeypatch.setattr(planner.Grid, "nbytes", property(counting))
+    s = stored[7]
+    reply, _ = worker.handle(Task(seq=2, op="plan", cache_key=s.map_id, queries=[((1, 1), (58, 48))],
+                                  options={"robot_radius": 1.0}, deadline=time.monotonic() + 60, limits=Limits()))
+    assert reply.items[0].__class__.__name__ == "Ok" and reply.cache_bytes == worker.held_bytes()
+    assert set(counted) == {s.map_id}, f"{len(counted)} grids counted for one task on one map"
+    monkeypatch.setattr(planner.Grid, "nbytes", real)
+    assert worker.held_bytes() == exact()
