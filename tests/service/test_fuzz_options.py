@@ -18,7 +18,8 @@ from planner.options import MIN_STEP_SIZE
 
 GRAY = np.full((40, 60), 254, dtype=np.uint8)
 GRAY[5:, 30] = 0  # a wall with a gap at the top
-YAML = b"image: lab.pgm\nresolution: 0.1\norigin: [-2.0, 1.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+YAML = (b"image: lab.pgm\nresolution: 0.1\norigin: [-2.0, 1.0, 0.0]\nnegate: 0\n"
+        b"occupied_thresh: 0.65\nfree_thresh: 0.196\n")
 # each option's range as planner.PlanOptions checks it (low, high, whether low itself is refused) and the
 # largest value drawn inside it besides the bounds (a 1e4-cell robot_radius fits no map, say)
 RANGES = {"goal_tolerance": (0.0, 1e6, False, 20.0), "robot_radius": (0.0, 1e4, False, 4.0),
