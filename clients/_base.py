@@ -509,8 +509,8 @@ class BasePlanner:
 
     @staticmethod
     def _render_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], scale: int | None) -> Call:
-        s, g = point(start, "start", options), point(goal, "goal", options)
-        params: dict[str, Any] = {"map_id": map_id, "start": f"{s[0]},{s[1]}", "goal": f"{g[0]},{g[1]}"}
+        s, g = pose(start, "start", options), pose(goal, "goal", options)  # 'X,Y' or 'X,Y,YAW'
+        params: dict[str, Any] = {"map_id": map_id, "start": ",".join(map(str, s)), "goal": ",".join(map(str, g))}
         opts = plan_options(options)
         if opts:
             params["options"] = json.dumps(opts, separators=(",", ":"))

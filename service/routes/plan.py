@@ -378,24 +378,27 @@ def _batch_envelope(map_id: str, items: list[tuple[Ok, bytes] | ApiError], rid: 
     return b"".join(parts)
 
 
-def _point(text: str, name: str) -> tuple[float, float]:
-    """'X,Y': cells, or metres with frame=world (the planner checks which)."""
+def _point(text: str, name: str) -> tuple[float, ...]:
+    """'X,Y' or a pose 'X,Y,YAW' (as the JSON routes' [x, y] and [x, y, yaw]): cells, or metres with
+    frame=world (the planner checks which), yaw in radians."""
     try:
-        x, y = (float(v) for v in text.split(","))
+        values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise ApiError(422, "validation_error", f"{name} {text!r} is not 'X,Y' numbers", field=name,
-                       value=text[:80]) from None
-    if not all(math.isfinite(v) and abs(v) <= 1e9 for v in (x, y)):  # the bounds of the JSON routes
+        values = ()
+    if len(values) not in (2, 3):
+        raise ApiError(422, "validation_error", f"{name} {text!r} is not 'X,Y' or 'X,Y,YAW' numbers", field=name,
+                       value=text[:80])
+    if not all(math.isfinite(v) and abs(v) <= 1e9 for v in values):  # the bounds of the JSON routes
         raise ApiError(422, "validation_error", f"{name} {text!r} must be finite numbers within +-1e9",
                        field=name, value=text[:80])
-    return x, y
+    return values
 
 
 @router.get("/render", response_class=Response, summary="The plan drawn on its map, as PNG",
             responses={200: {"content": {"image/png": {}}}, **_ERRORS})
 async def plan_render(request: Request, state: State, principal: Principal, map_id: str,
-                      start: str = Query(..., examples=["25,25"]),
-                      goal: str = Query(..., examples=["180,280"]),
+                      start: str = Query(..., examples=["25,25"], description="'X,Y' or a pose 'X,Y,YAW'"),
+                      goal: str = Query(..., examples=["180,280"], description="'X,Y' or a pose 'X,Y,YAW'"),
                       options: str | None = Query(None, description="PlanOptions as JSON",
                                                   examples=['{"smoothing": "apf"}']),
                       scale: int | None = Query(None, ge=1, le=8, description="upscale (default: ~800 px)"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import uuid
 from pathlib import Path
 
@@ -65,6 +66,8 @@ def test_sync_flow(server: str, ar0500: Path) -> None:
         png = p.render(ar0500, START, GOAL, smoothing="apf")
         image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
         assert image is not None and image.shape[0] >= 320
+        turned = p.render(ar0500, (*START, math.pi), GOAL, smoothing="apf")  # a start pose: the drawing bends
+        assert turned.startswith(b"\x89PNG") and turned != png
         occupancy = decode_png(p.map_image(info.map_id))
         assert occupancy.shape == (320, 320) and occupancy[START[1], START[0]] > 127
 

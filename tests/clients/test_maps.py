@@ -133,6 +133,8 @@ def test_render_health_ready(client: SyncOrAsync, fake: FakeServer) -> None:
     q = fake.calls[-1].url.params
     assert (q["map_id"], q["start"], q["goal"], q["scale"]) == (MAP_ID, "1,2", "3,4", "2")
     assert json.loads(q["options"]) == {"smoothing": "none"}
+    client.render(MAP_ID, (1, 2, 0.5), (3, 4))  # a pose, as plan() takes it
+    assert fake.calls[-1].url.params["start"] == "1,2,0.5"
     assert client.health().status == "ok"
     assert client.ready().status == "ready"
 

@@ -208,6 +208,22 @@ def test_render(client: TestClient, map_id: str) -> None:
           "start_occupied")
 
 
+def test_render_takes_poses_as_the_json_routes_do(client: TestClient, map_id: str) -> None:
+    """'X,Y,YAW' is a pose: a start heading away from the goal bends the drawn path as it bends the plan's."""
+    def render(start: str, goal: str = "60,30"):  # noqa: ANN202
+        return client.get("/v1/plan/render", params={"map_id": map_id, "start": start, "goal": goal, "scale": 1})
+
+    plain, turned = render("2,50"), render("2,50,1.5708")
+    assert plain.status_code == turned.status_code == 200
+    assert turned.content != plain.content  # the heading changed the drawing
+    bent = client.post("/v1/plan", json={"map_id": map_id, "start": [2, 50, 1.5708], "goal": [60, 30]}).json()
+    straight = client.post("/v1/plan", json={"map_id": map_id, "start": [2, 50], "goal": [60, 30]}).json()
+    assert bent["waypoints"] != straight["waypoints"]  # as the plan's path
+    for bad in ("2,30,nan", "2,30,1,4", "2"):
+        body = error(render(bad), 422, "validation_error")
+        assert body["field"] == "start" and bad in body["message"]
+
+
 def test_framework_errors_have_the_shape(client: TestClient) -> None:
     body = error(client.get("/nowhere"), 404, "not_found")
     assert "/nowhere" in body["message"]
