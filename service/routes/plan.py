@@ -114,6 +114,21 @@ class Call:
         return cls(request.receive, request_id(request), gone=client_gone(request.scope))
 
 
+def _refuse_bad_options(kwargs: dict[str, Any]) -> None:
+    """Raise the 422 a worker would answer for ``kwargs`` (``planner.PlanOptions``' own checks: names, types,
+    ranges; pure Python, no numba): for a request refused before any worker saw it. Checks that need the map
+    (metres in cells, points) stay the worker's. Without the planner package here, nothing is checked."""
+    try:
+        from planner.errors import InvalidArgumentError
+        from planner.options import PlanOptions
+    except ImportError:
+        return
+    try:
+        PlanOptions.from_kwargs(kwargs)
+    except InvalidArgumentError as exc:
+        raise from_planner(exc.code, exc.message, exc.details) from None
+
+
 def client_gone(scope: Scope) -> ClientGone | None:
     extensions = scope.get("extensions")
     return None if extensions is None else extensions.get(CLIENT_GONE)
@@ -174,6 +189,8 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
         outcome = _POOL_OUTCOMES.get(type(exc))
         if outcome == "rejected":
             state.metrics.rejected.inc()
+            if op in ("plan", "render"):
+                _refuse_bad_options(kwargs)  # a bad request is a 422 under load too, not a 503 to retry
         elif outcome is not None and plans:
             state.metrics.plans.labels(outcome).inc()
         err = api_error(exc, retry_after_s=s.retry_after_s)

@@ -42,6 +42,12 @@ def test_overloaded_then_timeout(tight_client: TestClient) -> None:
     r = c.post("/v1/plan", json={**slow, "options": {}})
     assert r.status_code == 503 and r.json()["error"]["code"] == "overloaded", r.text[:500]
     assert r.headers["retry-after"] == "1"
+    # a request no worker would take is refused as such, not with a 503 that invites a retry
+    r = c.post("/v1/plan", json={**slow, "options": {"step_size": 0}})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "step_size", r.text[:500]
+    r = c.get("/v1/plan/render", params={"map_id": map_id, "start": "0,0", "goal": "5,6",
+                                         "options": json.dumps({"goal_exponent": 9})})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "goal_exponent", r.text[:500]
     t.join(10)
     slow_r = out["r"]
     assert slow_r.status_code == 504 and slow_r.json()["error"]["code"] == "timeout", slow_r.text[:500]
@@ -56,7 +62,7 @@ def test_overloaded_then_timeout(tight_client: TestClient) -> None:
         time.sleep(0.1)
     assert r.status_code == 200, r.text[:500]
     rejected = re.search(r"^fusion_pool_rejected_total (\S+)$", c.get("/metrics").text, re.M)
-    assert rejected and float(rejected.group(1)) >= 1
+    assert rejected and float(rejected.group(1)) >= 3  # the two 422s above were refused by the pool too
 
 
 def test_ready_only_after_warm_up() -> None:
