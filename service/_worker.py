@@ -37,6 +37,18 @@ def _libc() -> Any:
         return None
 
 
+def _batch_scheduling() -> None:
+    """Run this worker under SCHED_BATCH (Linux): its plans are CPU-bound batch work, and the API process is
+    the interactive one. A worker woken for a task then no longer preempts the event loop (or the load
+    generator) mid-request on a shared core, which evicted its caches and the loop's: on the 2-core machine
+    this cut worker and API CPU per request by 5-14 % and raised throughput by 5-15 % (docs/benchmarks.md).
+    Where the policy is missing or refused, the default one stays."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 def _warm_up() -> None:
     """Load (or compile) every numba kernel a request can reach, so the first request is not slow."""
     import numpy as np
@@ -366,6 +378,7 @@ class _Worker:
 def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None,
          hierarchy_after_s: float = 30.0) -> None:
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
+    _batch_scheduling()
     _warm_up()
     worker = _Worker(cache_bytes, cancel, hierarchy_after_s)
     worker.evict()  # the warm-up's workspaces count too

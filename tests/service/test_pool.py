@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import asyncio
 import json
+import os
 import re
 import threading
 import time
@@ -213,3 +214,12 @@ def test_a_cancel_in_the_turn_a_wait_ends_is_not_lost() -> None:
         assert await _within(pending, 0.0) == 3  # done already: no wait
 
     asyncio.run(main())
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_workers_run_as_batch_work_and_the_api_process_does_not(client: TestClient) -> None:
+    """The planner workers are CPU-bound batch work (SCHED_BATCH: a worker woken for a task does not preempt
+    the event loop mid-request); the API process keeps the default policy."""
+    pids = client.get("/v1/_debug/workers").json()["pids"]
+    assert pids and all(os.sched_getscheduler(pid) == os.SCHED_BATCH for pid in pids), pids
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
