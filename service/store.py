@@ -23,6 +23,13 @@ class StoreUnavailable(Exception):
     """The shared store cannot be reached (503 store_unavailable)."""
 
 
+# First line of a stored map with a cost layer. A replica from before cost layers (they share the store during
+# a rolling upgrade) read the JSON line and the first zlib stream and silently dropped the rest: it would have
+# planned through keep-out zones. This line is not JSON, so such a replica fails on the entry instead (its
+# answer is an error, never a plan); binary maps keep the old format, which every version reads.
+COSTED = b"fusion-map costed\n"
+
+
 @dataclass(frozen=True)
 class StoredMap:
     """What the service keeps per map: the metadata, the occupancy packed 8 cells a byte and, for a map with a
@@ -71,18 +78,18 @@ class StoredMap:
 
     def encode(self) -> bytes:
         """One JSON line of metadata, then the zlib-compressed packed cells (maps compress well), then the
-        compressed cost layer if any (``costs_bytes`` long)."""
+        compressed cost layer if any (``costs_bytes`` long), the whole after a ``COSTED`` line."""
         meta = {"map_id": self.map_id, "width": self.width, "height": self.height,
                 "free_fraction": self.free_fraction, "resolution": self.resolution, "origin": self.origin}
-        tail = b""
+        head, tail = b"", b""
         if self.costs is not None:
             meta["costs_bytes"] = len(self.costs)
-            tail = self.costs
-        return json.dumps(meta).encode() + b"\n" + zlib.compress(self.packed, 6) + tail
+            head, tail = COSTED, self.costs
+        return head + json.dumps(meta).encode() + b"\n" + zlib.compress(self.packed, 6) + tail
 
     @classmethod
     def decode(cls, data: bytes) -> StoredMap:
-        head, _, body = data.partition(b"\n")
+        head, _, body = data.removeprefix(COSTED).partition(b"\n")
         meta = json.loads(head)
         origin = meta.get("origin")
         n = int(meta.get("costs_bytes", 0))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import time
+import zlib
 
 import httpx
 import numpy as np
@@ -40,6 +42,33 @@ def test_store_round_trip_and_ttl(redis_server):
     with pytest.raises(StoreUnavailable):
         other.get("b" * 32)
     assert other.status()["available"] is False
+
+
+def _decode_before_cost_layers(data: bytes) -> tuple[dict, bytes]:
+    """What a replica from before cost layers read of a stored map (StoredMap.decode at e431010^): the JSON
+    line and one zlib stream of packed cells (zlib ignores what follows the stream)."""
+    head, _, body = data.partition(b"\n")
+    return json.loads(head), zlib.decompress(body)
+
+
+def test_a_replica_from_before_cost_layers_reads_binary_maps_and_fails_on_costed_ones(redis_server):
+    """Sharing Redis during a rolling upgrade: an older replica reads the binary maps this one stores, and
+    fails on a map with a cost layer (keep-out) instead of planning on its bare occupancy."""
+    free = wall_map()
+    costs = np.where(free, 0, 254).astype(np.uint8)
+    costs[10:20, 10:20] = 254  # a keep-out square
+    binary = StoredMap.from_free("b" * 32, free, resolution=0.05)
+    costed = StoredMap.from_free("c" * 32, free, resolution=0.05, costs=costs)
+    store = RedisMapStore(redis_server.url, ttl_s=60, local_bytes=1 << 20)
+    store.put(binary), store.put(costed)
+    raw = {item.map_id: store._redis.get(RedisMapStore.PREFIX + item.map_id) for item in (binary, costed)}
+    meta, packed = _decode_before_cost_layers(raw[binary.map_id])
+    assert meta["map_id"] == binary.map_id and packed == binary.packed
+    with pytest.raises(ValueError):  # without the costed marker it read the occupancy, cost layer dropped
+        _decode_before_cost_layers(raw[costed.map_id])
+    other = RedisMapStore(redis_server.url, ttl_s=60, local_bytes=1 << 20)  # this version reads both
+    got = other.get(costed.map_id)
+    assert got == costed and np.array_equal(got.cost_grid(), costs) and other.get(binary.map_id) == binary
 
 
 def test_two_replicas_share_maps_and_survive_faults(redis_server, tmp_path):
