@@ -97,7 +97,10 @@ def test_no_table_past_its_share_of_the_cache_bound() -> None:
     assert roomy.wait_idle(30) and grid.prepare().jump_table_state == "ready"
 
 
-def _maze_png_free(side: int = 121, seed: int = 4) -> np.ndarray:
+def _maze_png_free(side: int = 241, seed: int = 4) -> np.ndarray:
+    """A maze where the subgoal graph's probe wins clearly, since keeping it is a timed decision: on a maze
+    of 121 cells a side the graph took 0.75-0.89 of online JPS's time on an AMD EPYC machine (kept at 0.7 or
+    less: declined), at 241 cells 0.30."""
     from tests.planner.test_subgoals import _maze
 
     return _maze(side, seed)
@@ -106,7 +109,7 @@ def _maze_png_free(side: int = 121, seed: int = 4) -> np.ndarray:
 def test_a_maze_gets_a_subgoal_graph_where_its_table_is_declined() -> None:
     pre = preprocess.Preprocessor()
     grid = planner.load_map(_maze_png_free())
-    s, g = (1, 1), (119, 119)
+    s, g = (1, 1), (239, 239)
     for _ in range(2):
         pre.after_plan(grid, planner.plan(grid, s, g))
     assert pre.wait_idle(60)
@@ -131,7 +134,7 @@ def test_a_maze_gets_a_subgoal_graph_where_its_table_is_declined() -> None:
 def test_subgoal_graphs_serve_plans_over_http(client: TestClient) -> None:
     free = _maze_png_free()
     map_id = client.post("/v1/maps", files={"file": ("maze.png", png(free))}).json()["map_id"]
-    body = {"map_id": map_id, "start": [1, 1], "goal": [119, 119]}
+    body = {"map_id": map_id, "start": [1, 1], "goal": [239, 239]}
     before = _counter(client.get("/metrics").text, "fusion_plans_by_search_total", '{search="subgoals"}')
     kept_before = _counter(client.get("/metrics").text, "fusion_preprocess_subgoal_graphs_total",
                            '{outcome="kept"}')
