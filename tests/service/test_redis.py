@@ -56,11 +56,12 @@ def test_a_replica_from_before_cost_layers_reads_binary_maps_and_fails_on_costed
     fails on a map with a cost layer (keep-out) instead of planning on its bare occupancy."""
     free = wall_map()
     costs = np.where(free, 0, 254).astype(np.uint8)
-    costs[10:20, 10:20] = 254  # a keep-out square
+    costs[10:20, 10:20] = 254  # a keep-out square, lethal as a mask's 100 is
     binary = StoredMap.from_free("b" * 32, free, resolution=0.05)
     costed = StoredMap.from_free("c" * 32, free, resolution=0.05, costs=costs)
     store = RedisMapStore(redis_server.url, ttl_s=60, local_bytes=1 << 20)
-    store.put(binary), store.put(costed)
+    for item in (binary, costed):
+        store.put(item)
     raw = {item.map_id: store._redis.get(RedisMapStore.PREFIX + item.map_id) for item in (binary, costed)}
     meta, packed = _decode_before_cost_layers(raw[binary.map_id])
     assert meta["map_id"] == binary.map_id and packed == binary.packed
