@@ -29,6 +29,17 @@ _ASSETS = {"app.js": "text/javascript; charset=utf-8", "app.css": "text/css; cha
 _MEDIA = {".png": "image/png", ".map": "text/plain; charset=utf-8"}
 # the page and its assets change with the service version: revalidate rather than cache blindly
 _NO_CACHE = {"Cache-Control": "no-cache"}
+# what the browser must refuse on the page's behalf: it runs only its own script and style sheet, talks only to
+# this service, draws maps from blobs, and may not be framed by another site (clickjacking) or sniffed
+_PAGE_POLICY = {
+    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; "
+                               "img-src 'self' blob: data:; connect-src 'self'; frame-ancestors 'none'; "
+                               "base-uri 'none'; form-action 'none'",
+    "X-Frame-Options": "DENY",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+}
+_PAGE_HEADERS = {**_NO_CACHE, **_PAGE_POLICY}
 _404 = {404: {"model": ErrorResponse}}
 
 
@@ -39,7 +50,7 @@ def _manifest() -> dict[str, dict[str, Any]]:
 
 @router.get("/", response_class=HTMLResponse, summary="The interactive planning page")
 async def page() -> HTMLResponse:
-    return HTMLResponse((_STATIC / "index.html").read_text(encoding="utf-8"), headers=_NO_CACHE)
+    return HTMLResponse((_STATIC / "index.html").read_text(encoding="utf-8"), headers=_PAGE_HEADERS)
 
 
 @router.get("/ui/static/{name}", response_class=Response, summary="The page's script and style sheet",
@@ -48,7 +59,7 @@ async def asset(name: str) -> Response:
     if name not in _ASSETS:
         raise ApiError(404, "not_found", f"no page asset {name!r}; there are: {', '.join(sorted(_ASSETS))}",
                        field="name", value=name)
-    return Response((_STATIC / name).read_bytes(), media_type=_ASSETS[name], headers=_NO_CACHE)
+    return Response((_STATIC / name).read_bytes(), media_type=_ASSETS[name], headers=_PAGE_HEADERS)
 
 
 @router.get("/ui/examples", summary="The bundled example maps, with a suggested start and goal each")
@@ -66,7 +77,7 @@ async def example(name: str) -> Response:
                        field="name", value=name)
     file = entry["file"]
     return Response((_EXAMPLES / file).read_bytes(), media_type=_MEDIA[file[file.rindex("."):]],
-                    headers={"Content-Disposition": f'inline; filename="{file}"'})
+                    headers={"Content-Disposition": f'inline; filename="{file}"', **_PAGE_POLICY})
 
 
 @router.get("/ui/defaults", summary="The planner's default for each plan option (the page's placeholders)")

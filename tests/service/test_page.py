@@ -52,6 +52,13 @@ def test_page_and_assets_are_local(server: str) -> None:
         js = c.get("/ui/static/app.js").text
         assert not re.search(r"https?://", js)
         assert c.get("/ui/static/app.js").headers["content-type"].startswith("text/javascript")
+        for url in ("/", "/ui/static/app.js", "/ui/static/app.css", "/ui/examples/maze"):
+            headers = c.get(url).headers
+            assert headers["x-content-type-options"] == "nosniff", url
+            assert headers["x-frame-options"] == "DENY", url
+            csp = headers["content-security-policy"]
+            assert "frame-ancestors 'none'" in csp and "script-src 'self'" in csp, url
+            assert "unsafe" not in csp, url  # no inline script or style, no eval
         missing = c.get("/ui/static/secret.py")
         assert missing.status_code == 404 and missing.json()["error"]["code"] == "not_found"
 
@@ -122,19 +129,24 @@ def page(browser: Any, server: str) -> Iterator[Any]:
     page.set_default_timeout(20_000)
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
+    # the page must work under its own Content-Security-Policy: any refusal is a failure
+    page.add_init_script("window.__refused = []; document.addEventListener('securitypolicyviolation', "
+                         "e => window.__refused.push(e.violatedDirective + ' ' + e.blockedURI));")
     page.goto(server + "/")
     # the page loads the first example by itself; wait for it, so it cannot replace the upload below
-    page.wait_for_function("document.body.dataset.phase === 'ready'")
+    page.wait_for_function("() => document.body.dataset.phase === 'ready'")
     yield page
+    refused = page.evaluate("window.__refused")
     page.close()
     assert not errors, errors
+    assert not refused, f"the page's Content-Security-Policy refused: {refused}"
 
 
 def upload(page: Any, tmp_path: Path) -> None:
     path = tmp_path / "wall.png"
     path.write_bytes(png(wall_map(64)))
     page.set_input_files("#upload", str(path))
-    page.wait_for_function("document.body.dataset.phase === 'ready' && "
+    page.wait_for_function("() => document.body.dataset.phase === 'ready' && "
                            "document.getElementById('status').textContent.startsWith('Uploaded')")
     assert page.inner_text("#map-info").startswith("64 × 64 cells")
 
@@ -182,7 +194,7 @@ def test_upload_click_plan_and_draw(page: Any, server: str, tmp_path: Path) -> N
     page.fill("#opt-robot_radius", "1.5")
     page.select_option("#opt-heuristic", "octile")
     page.get_by_role("button", name="Plan").press("Enter")  # keyboard-usable
-    page.wait_for_function("document.body.dataset.phase === 'done'")
+    page.wait_for_function("() => document.body.dataset.phase === 'done'")
 
     with httpx.Client(base_url=server, timeout=20) as c:
         map_id = c.post("/v1/maps", files={"file": ("wall.png", png(wall_map(64)))}).json()["map_id"]
@@ -212,7 +224,7 @@ def test_api_error_is_a_readable_message(page: Any, tmp_path: Path) -> None:
     click_cell(page, START)
     click_cell(page, IN_WALL)
     page.click("#plan")
-    page.wait_for_function("document.body.dataset.phase === 'error'")
+    page.wait_for_function("() => document.body.dataset.phase === 'error'")
     text = page.inner_text("#error")
     assert "goal_occupied" in text and "Goal occupied" in text and "[32, 20]" in text, text
     assert "{" not in text and '"error"' not in text, text  # a message, not raw JSON
@@ -223,7 +235,7 @@ def test_api_error_is_a_readable_message(page: Any, tmp_path: Path) -> None:
     click_cell(page, GOAL)
     page.fill("#opt-max_turn_deg", "500")
     page.click("#plan")
-    page.wait_for_function("document.body.dataset.phase === 'error'")
+    page.wait_for_function("() => document.body.dataset.phase === 'error'")
     text = page.inner_text("#error")
     assert "validation_error" in text and "max_turn_deg" in text, text
 
@@ -242,7 +254,7 @@ def test_points_by_keyboard(page: Any, tmp_path: Path) -> None:
     page.fill("#goal-x", "56")
     page.fill("#goal-y", "8")
     page.keyboard.press("Enter")  # Enter in a field submits the form: plans
-    page.wait_for_function("['done', 'error'].includes(document.body.dataset.phase)")
+    page.wait_for_function("() => ['done', 'error'].includes(document.body.dataset.phase)")
     assert page.is_hidden("#error"), page.inner_text("#error")
     assert float(page.locator('td[data-field="path_length"]').inner_text()) > 30
 
@@ -274,7 +286,7 @@ def test_cost_layer_toggle_shows_the_costs_under_the_path(page: Any, tmp_path: P
     page.fill("#opt-inflation_radius", "6")
     page.fill("#opt-robot_radius", "1")
     page.check("#show-costs")
-    page.wait_for_function("document.body.dataset.costs === 'shown'")
+    page.wait_for_function("() => document.body.dataset.costs === 'shown'")
     scale = float(page.evaluate("document.getElementById('map').dataset.scale"))
     costs = planner.Grid.from_free(wall_map(64)).prepare(robot_radius=1.0, inflation_radius=6.0).cost_grid
     free_costed = int(((costs > 0) & wall_map(64)).sum())  # blocked cells are black under any colour
@@ -282,16 +294,16 @@ def test_cost_layer_toggle_shows_the_costs_under_the_path(page: Any, tmp_path: P
     assert 0.85 * free_costed * scale**2 <= changed <= 1.15 * costs.size * scale**2, (changed, free_costed, scale)
     assert count_pixels(page, (255, 40, 60), tol=60) > 0  # next to the wall: red (high cost)
     page.uncheck("#show-costs")
-    page.wait_for_function("document.body.dataset.costs === 'hidden'")
+    page.wait_for_function("() => document.body.dataset.costs === 'hidden'")
     assert _changed_pixels(page) == 0
     page.check("#show-costs")
-    page.wait_for_function("document.body.dataset.costs === 'shown'")
+    page.wait_for_function("() => document.body.dataset.costs === 'shown'")
     assert _changed_pixels(page) == changed  # the same layer (cached by its options)
     for sel, value in zip(("#start-x", "#start-y", "#goal-x", "#goal-y"), (*START, *GOAL)):
         page.fill(sel, str(value))  # typed: the costmap fieldset may have scrolled the canvas away
     page.fill("#opt-cost_travel_multiplier", "2")
     page.click("#plan")
-    page.wait_for_function("['done', 'error'].includes(document.body.dataset.phase)")
+    page.wait_for_function("() => ['done', 'error'].includes(document.body.dataset.phase)")
     assert page.is_hidden("#error"), page.inner_text("#error")
     assert page.evaluate("document.body.dataset.costs") == "shown"
     assert count_pixels(page, GREEN) > 500  # the path over the layer
@@ -326,7 +338,7 @@ def shown_map_id(page: Any) -> str:
 
 def plan_and_wait(page: Any) -> dict[str, Any]:
     page.click("#plan")
-    page.wait_for_function("['done', 'error'].includes(document.body.dataset.phase)")
+    page.wait_for_function("() => ['done', 'error'].includes(document.body.dataset.phase)")
     assert page.is_hidden("#error"), page.inner_text("#error")
     return page.evaluate("window.fusionPage.state.result")
 
@@ -467,7 +479,7 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     page.fill("#patch-ttl", "-5")
     page.check("#mode-patch")
     drag_cells(page, (10, 30), (14, 34))
-    page.wait_for_function("document.body.dataset.phase === 'error'")
+    page.wait_for_function("() => document.body.dataset.phase === 'error'")
     text = page.inner_text("#error")
     assert "validation_error" in text and "ttl_s" in text and "HTTP 422" in text, text
     assert shown_map_id(page) == parent_id and page.evaluate("window.fusionPage.state.history.length") == 0
@@ -476,7 +488,7 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     page.fill("#patch-ttl", "")
     page.select_option("#patch-op", "free")
     drag_cells(page, (10, 30), (14, 34))
-    page.wait_for_function("document.body.dataset.phase === 'done'")
+    page.wait_for_function("() => document.body.dataset.phase === 'done'")
     assert "no cell changed" in page.inner_text("#status")
     assert shown_map_id(page) == parent_id and page.is_disabled("#patch-back")
     page.select_option("#patch-op", "block")
@@ -484,7 +496,7 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     page.check("#mode-stop")
     click_cell(page, IN_WALL)
     page.click("#plan")
-    page.wait_for_function("document.body.dataset.phase === 'error'")
+    page.wait_for_function("() => document.body.dataset.phase === 'error'")
     text = page.inner_text("#error")
     assert "goal_occupied" in text and "leg 0" in text and "[32, 20]" in text, text
     page.click("#clear-stops")
@@ -505,5 +517,5 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     assert "lapses at" in page.inner_text("#patch-info")
     assert state["result"]["map_id"] == shown_map_id(page)
     page.check("#show-costs")  # the cost layer of the patched version
-    page.wait_for_function("['shown', 'error'].includes(document.body.dataset.costs)")
+    page.wait_for_function("() => ['shown', 'error'].includes(document.body.dataset.costs)")
     assert page.evaluate("document.body.dataset.costs") == "shown", page.inner_text("#error")
