@@ -119,11 +119,15 @@ def check_head(target: bytes, headers: Iterable[tuple[bytes, bytes]], limits: He
                version: str = "1.1") -> Rejection | None:
     """A parsed head (lower-case header names) against the limits and RFC 9112's framing rules."""
     count, size, framing, hosts = 0, len(target) + 16, set(), 0  # 16: method, version and line ends, roughly
+    codings: list[bytes] = []
     for name, value in headers:
         count += 1
         size += len(name) + len(value) + 4
-        if name == b"content-length" or name == b"transfer-encoding":
+        if name == b"content-length":
             framing.add(name)
+        elif name == b"transfer-encoding":
+            framing.add(name)
+            codings.append(value)
         elif name == b"host":
             hosts += 1
     if count > limits.max_headers:
@@ -134,6 +138,10 @@ def check_head(target: bytes, headers: Iterable[tuple[bytes, bytes]], limits: He
     if len(framing) == 2:
         return bad_request("the request has both Content-Length and Transfer-Encoding; send one of them "
                            "(RFC 9112 6.1)")
+    if codings and [c.strip().lower() for c in b",".join(codings).split(b",")] != [b"chunked"]:
+        # llhttp decodes the chunks of "gzip, chunked" and hands on the gzip bytes as the body; h11 refuses it
+        return bad_request(f"Transfer-Encoding {b', '.join(codings).decode('latin-1')!r} is not supported: "
+                           "send the body as it is, with Content-Length or Transfer-Encoding: chunked alone")
     if version not in ("1.0", "1.1"):  # llhttp parses "HTTP/2.0" and "HTTP/0.9" request lines too
         return bad_request(f"HTTP/{version} is not spoken here: send HTTP/1.1")
     if hosts > 1 or (hosts == 0 and version == "1.1"):  # h11 refuses these itself; llhttp does not

@@ -92,6 +92,16 @@ def test_content_length_with_chunked_is_refused_and_the_pipelined_request_never_
     assert [a[0] for a in responses(data)] == [200, 400] and closed
 
 
+@pytest.mark.parametrize("coding", [b"gzip, chunked", b"gzip", b"chunked, chunked", b"identity"])
+def test_a_transfer_coding_other_than_chunked_is_refused(server: str, coding: bytes) -> None:
+    """llhttp decoded the chunks of "gzip, chunked" and passed the gzip bytes on as the JSON body (a 422 that
+    blamed the JSON); h11 refused it. Both refuse it now, and nothing pipelined behind it runs."""
+    body = b"5\r\nhello\r\n0\r\n\r\n"
+    data, closed = exchange(server, b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                            b"Transfer-Encoding: " + coding + b"\r\n\r\n" + body + HEALTH)
+    assert [a[0] for a in responses(data)] == [400] and closed, data[:300]
+
+
 @pytest.mark.parametrize("name, head", [
     ("60 KB header", b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 60_000 + b"\r\n\r\n"),
     ("100 KB URL", b"GET /healthz?" + b"q" * 100_000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"),
@@ -243,6 +253,9 @@ def test_head_counter_and_check_head_in_process() -> None:
     assert check_head(b"/" * 90, [(b"host", b"a")], limits).status == 431
     both = check_head(b"/", [(b"content-length", b"1"), (b"transfer-encoding", b"chunked")], limits)
     assert both.status == 400 and "Content-Length" in both.message
+    gzip = check_head(b"/", [(b"host", b"a"), (b"transfer-encoding", b"gzip, chunked")], limits)
+    assert gzip.status == 400 and "'gzip, chunked' is not supported" in gzip.message
+    assert check_head(b"/", [(b"host", b"a"), (b"transfer-encoding", b" Chunked")], limits) is None
 
 
 def test_head_counter_counts_exactly_the_head_however_it_is_cut() -> None:
