@@ -12,7 +12,8 @@ the app sees it. Both classes give the same guarantees (tests/service/test_http_
 - **Parsed head** (``check_head``, also for pipelined heads that h11 buffered): at most ``max_headers``
   header lines, at most ``max_bytes`` in all (431); ``Content-Length`` together with ``Transfer-Encoding``
   is refused with 400 (RFC 9112 6.1: such a message may be a smuggling attempt and the connection must be
-  closed after it).
+  closed after it), and so is a transfer coding other than ``chunked`` alone; one Host header in HTTP/1.1, and
+  HTTP/1.0 or 1.1 only.
 
 Every refusal is answered in the service's one error shape (``{"error": {code, message, request_id,
 ...}}``) with ``Connection: close``; the connection then half-closes (FIN after the answer), discards what
