@@ -5,7 +5,10 @@ Design (docs/service.md, "Worker pool"):
   EOF of a dead worker wakes the loop directly. A reply (``protocol.Reply``, small) carries the answers'
   bytes in the same message up to ``protocol.INLINE_BYTES``; past it they follow, read by a thread of the
   pool's own (never the loop, never the default executor that other requests share), so a large answer
-  cannot stall other clients;
+  cannot stall other clients. A task is written without blocking (``MSG_DONTWAIT``); what the pipe cannot
+  take at once (a task larger than the socket buffer, to a worker that is itself writing a large reply) is
+  written by a thread of the pool's own, and the tasks behind it wait their turn in order: the loop never
+  waits for a worker to read, so it always reads the replies a worker waits to write;
 - a request takes an idle worker (preferring one that already holds its map) or waits in a bounded queue;
   past ``backlog`` waiters it fails at once with ``Overloaded`` (503). A waiting task is sent by the pipe
   callback that reads the answer freeing a worker, before anything else runs on the loop: the worker gets
@@ -31,6 +34,8 @@ import multiprocessing
 import os
 import pickle
 import signal
+import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -44,6 +49,12 @@ from .protocol import Answer, MapPayload, Ready, Reply, Task, read_message
 from .store import StoredMap
 
 log = logging.getLogger("service.pool")
+
+
+def _frame(payload: bytes) -> bytes:
+    """``payload`` as ``multiprocessing.Connection.send_bytes`` frames it (what the worker's ``recv`` reads)."""
+    n = len(payload)
+    return (struct.pack("!i", n) if n <= 0x7FFFFFFF else struct.pack("!iQ", -1, n)) + payload
 
 
 class PoolError(Exception):
@@ -100,6 +111,9 @@ class _Slot:
     index: int
     proc: Any = None
     conn: Connection | None = None
+    sock: socket.socket | None = None  # the same pipe, for writes that never block the loop
+    outbox: deque[bytes] = field(default_factory=deque)  # tasks behind one a writer thread is still writing
+    writing: bool = False
     pid: int | None = None
     ready: bool = False
     maps: set[str] = field(default_factory=set)  # cache keys the worker holds
@@ -189,6 +203,7 @@ class WorkerPool:
         self._on_change = on_change or (lambda pool: None)
         self._seq = itertools.count(1)
         self._readers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-reader")
+        self._writers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-writer")
 
     # ---- state, for /readyz, /metrics and the debug endpoint
     @property
@@ -246,6 +261,8 @@ class WorkerPool:
         proc.start()
         child.close()  # only the worker holds its end, so its death reads as EOF here
         slot.proc, slot.conn, slot.pid, slot.ready, slot.cancel = proc, parent, proc.pid, False, cancel
+        slot.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM, fileno=os.dup(parent.fileno()))
+        slot.outbox, slot.writing = deque(), False
         slot.maps, slot.inflight, slot.cache_bytes, slot.cancel_next = set(), deque(), 0, 0
         self._watch(slot, parent)
 
@@ -276,6 +293,7 @@ class WorkerPool:
                 if slot.proc.is_alive():
                     slot.proc.kill()
         self._readers.shutdown(wait=False, cancel_futures=True)
+        self._writers.shutdown(wait=False, cancel_futures=True)
 
     def _detach(self, slot: _Slot) -> None:
         if slot.conn is not None:
@@ -283,6 +301,10 @@ class WorkerPool:
             self._loop.remove_reader(slot.conn.fileno())
             slot.conn.close()
             slot.conn = None
+        if slot.sock is not None:
+            slot.sock.close()
+            slot.sock = None
+        slot.outbox.clear()
 
     # ---- pipe events
     def _on_readable(self, slot: _Slot, conn: Connection) -> None:
@@ -502,13 +524,44 @@ class WorkerPool:
         # nobody may be waiting when a worker dies after a 504: keep asyncio quiet about it
         fut.add_done_callback(lambda f: None if f.cancelled() else f.exception())
         slot.inflight.append(_InFlight(task.seq, task.cache_key, fut, job))
-        try:
-            # plain pickle: a Task is plain data, and ForkingPickler copies its reducer table on every send;
-            # the worker's conn.recv() reads either
-            slot.conn.send_bytes(pickle.dumps(task, pickle.HIGHEST_PROTOCOL))
-        except (BrokenPipeError, OSError):
-            self._on_dead(slot)
+        # plain pickle: a Task is plain data, and ForkingPickler copies its reducer table on every send;
+        # the worker's conn.recv() reads either
+        self._write(slot, _frame(pickle.dumps(task, pickle.HIGHEST_PROTOCOL)))
         return fut
+
+    def _write(self, slot: _Slot, frame: bytes) -> None:
+        """Write ``frame`` to the worker's pipe without blocking the loop: what the pipe does not take at once
+        goes to a writer thread, and frames written meanwhile queue behind it (the worker reads in order)."""
+        if slot.writing:
+            slot.outbox.append(frame)
+            return
+        sock = slot.sock
+        assert sock is not None
+        try:
+            sent = sock.send(frame, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            sent = 0
+        except OSError:
+            self._on_dead(slot)
+            return
+        if sent == len(frame):
+            return
+        assert self._loop is not None
+        slot.writing = True
+        writing = self._loop.run_in_executor(self._writers, sock.sendall, memoryview(frame)[sent:])
+        writing.add_done_callback(lambda f: self._on_written(slot, sock, f))
+
+    def _on_written(self, slot: _Slot, sock: socket.socket, writing: asyncio.Future[None]) -> None:
+        if slot.sock is not sock:  # the worker died (or the pool closed) meanwhile
+            return
+        if writing.cancelled() or writing.exception() is not None:
+            self._on_dead(slot)
+            return
+        slot.writing = False
+        if slot.outbox:
+            frames = b"".join(slot.outbox)
+            slot.outbox.clear()
+            self._write(slot, frames)
 
     async def _wait(self, slot: _Slot, fut: _ReplyFuture, deadline: float) -> tuple[Reply, list[bytes]]:
         assert self._loop is not None

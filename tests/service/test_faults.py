@@ -1,5 +1,6 @@
 """Overload and faults against a real ``fusion-planner serve``: a burst of heavy plans past the backlog,
-deadlines, stalled and slow clients, and a body over the limit cut off while it streams."""
+deadlines, stalled and slow clients, a body over the limit cut off while it streams, and large tasks crossing
+large answers on a worker's pipe."""
 
 from __future__ import annotations
 
@@ -8,8 +9,10 @@ import socket
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from service_testlib import SLOW_QUERY, png, run_server, serpentine, wait_ready, wall_map
@@ -228,3 +231,44 @@ def test_body_over_the_limit_is_refused_while_it_streams(faulty) -> None:
     s.close()
     with httpx.Client(base_url=url, timeout=10) as c:  # and the service is fine
         assert c.post("/v1/maps", files={"file": ("w.png", png(wall_map()))}).status_code in (200, 201)
+
+
+def test_large_tasks_and_large_answers_at_once_never_stall_the_event_loop(tmp_path: Path) -> None:
+    """Found by the session-10 audit: the loop wrote each task to a worker's pipe with a blocking write. A task
+    larger than the socket buffer (a validation of 20000 points, ~440 kB pickled) sent to a worker that was
+    itself writing a large answer (a plan of ~300 kB) blocked the loop in that write, while the worker waited
+    for the loop to read its answer: every request, /healthz and SIGTERM hung for good. One worker holding
+    two tasks (FUSION_WORKER_PIPELINE=2), four clients, each request bounded; /healthz must answer throughout."""
+    free = np.ones((800, 800), dtype=bool)
+    free[100:700, 400] = False  # a wall, so the path bends (key nodes, smoothing)
+    with run_server(tmp_path, workers=1) as (url, _), httpx.Client(base_url=url, timeout=20) as c:
+        map_id = c.post("/v1/maps", files={"file": ("open.png", png(free))}).json()["map_id"]
+        plan = {"map_id": map_id, "start": [2, 2], "goal": [797, 797], "options": {"step_size": 0.1}}
+        first = c.post("/v1/plan", json=plan)
+        assert first.status_code == 200 and len(first.content) > 250_000, (first.status_code, len(first.content))
+        validate = {"map_id": map_id, "path": [[10 + i % 90, 10 + (i // 90) % 90] for i in range(20000)]}
+        assert c.post("/v1/paths/validate", json=validate).status_code == 200
+
+        statuses: list[object] = []
+
+        def client(body: dict, route: str) -> None:
+            with httpx.Client(base_url=url, timeout=20) as own:
+                for _ in range(6):
+                    try:
+                        statuses.append(own.post(route, json=body).status_code)
+                    except httpx.HTTPError as exc:
+                        statuses.append(type(exc).__name__)
+                        return
+
+        threads = [threading.Thread(target=client, args=args, daemon=True)
+                   for args in [(plan, "/v1/plan")] * 2 + [(validate, "/v1/paths/validate")] * 2]
+        for t in threads:
+            t.start()
+        worst = 0.0
+        while any(t.is_alive() for t in threads):
+            t0 = time.monotonic()
+            assert c.get("/healthz", timeout=5).status_code == 200
+            worst = max(worst, time.monotonic() - t0)
+            time.sleep(0.05)
+        assert statuses == [200] * 24, statuses
+        assert worst < 2.0, f"/healthz took {worst:.2f} s while the large tasks and answers crossed"
