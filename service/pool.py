@@ -122,6 +122,7 @@ class _Slot:
     cancel_next: int = 0
     cache_bytes: int = 0
     early_deaths: int = 0  # deaths before warming up, in a row: backs off a crash loop
+    spawn_failures: int = 0  # replacements that could not start (no fd, no memory), in a row: backs off
 
     @property
     def future(self) -> _ReplyFuture | None:
@@ -208,7 +209,8 @@ class WorkerPool:
     # ---- state, for /readyz, /metrics and the debug endpoint
     @property
     def ready(self) -> bool:
-        return self._all_ready is not None and self._all_ready.is_set()
+        """Started, and some worker can take a task now (none while every one of them is being replaced)."""
+        return self._all_ready is not None and self._all_ready.is_set() and any(s.ready for s in self._slots)
 
     @property
     def workers_ready(self) -> int:
@@ -253,16 +255,23 @@ class WorkerPool:
 
     def _spawn(self, slot: _Slot) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
-        # room for every task a worker can hold (a need_map resend may add one) and one more
-        cancel = self._ctx.RawArray("q", self.pipeline + 2)
-        proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
-                                                            cancel, self.hierarchy_after_s),
-                                 name=f"fusion-worker-{slot.index}", daemon=True)
-        proc.start()
+        sock = None
+        try:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM, fileno=os.dup(parent.fileno()))
+            # room for every task a worker can hold (a need_map resend may add one) and one more
+            cancel = self._ctx.RawArray("q", self.pipeline + 2)
+            proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
+                                                                cancel, self.hierarchy_after_s),
+                                     name=f"fusion-worker-{slot.index}", daemon=True)
+            proc.start()
+        except BaseException:  # out of fds or memory: nothing half-made is left open
+            for end in (parent, child, sock):
+                if end is not None:
+                    end.close()
+            raise
         child.close()  # only the worker holds its end, so its death reads as EOF here
         slot.proc, slot.conn, slot.pid, slot.ready, slot.cancel = proc, parent, proc.pid, False, cancel
-        slot.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM, fileno=os.dup(parent.fileno()))
-        slot.outbox, slot.writing = deque(), False
+        slot.sock, slot.outbox, slot.writing = sock, deque(), False
         slot.maps, slot.inflight, slot.cache_bytes, slot.cancel_next = set(), deque(), 0, 0
         self._watch(slot, parent)
 
@@ -384,8 +393,18 @@ class WorkerPool:
         self._on_change(self)
 
     def _respawn(self, slot: _Slot) -> None:
-        if not self._closing and slot.conn is None:
+        if self._closing or slot.conn is not None:
+            return
+        try:
             self._spawn(slot)
+        except OSError as exc:  # no fd (a connection flood), no memory: try again, backing off, never give up
+            assert self._loop is not None
+            slot.spawn_failures += 1
+            delay = min(30.0, 0.25 * 2 ** (slot.spawn_failures - 1))
+            log.error("worker %d could not be started (%s); trying again in %.2f s", slot.index, exc, delay)
+            self._loop.call_later(delay, self._respawn, slot)
+            return
+        slot.spawn_failures = 0
 
     # ---- scheduling
     def _usable(self, slot: _Slot) -> bool:

@@ -246,3 +246,38 @@ def test_a_dead_workers_process_is_reaped_and_its_end_logged(after_s: float, end
         pool._reap_process(proc, 7)
     assert not os.path.exists(f"/proc/{proc.pid}")  # reaped, not a zombie
     assert f"worker 7 (pid {proc.pid}) ended: {ended}" in caplog.text
+
+
+def test_a_replacement_that_cannot_start_is_tried_again_and_readiness_says_so() -> None:
+    """Found by the session-10 audit: with the process out of file descriptors (a connection flood), a dead
+    worker's replacement failed at Pipe() once and was never tried again; with both gone every plan waited
+    30 s for a 504 while /readyz said "ready". Now the replacement is retried (backing off) and /readyz is
+    503 while no worker can take a task."""
+    app = create_app(Settings(workers=1, debug_endpoints=True))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c, workers=1)
+        pool = app.state.fusion.pool
+        real_pipe, failures = pool._ctx.Pipe, []
+
+        def no_fds(*args: object, **kwargs: object) -> object:
+            if len(failures) < 3:
+                failures.append(time.monotonic())
+                raise OSError(24, "Too many open files")
+            return real_pipe(*args, **kwargs)
+
+        pool._ctx.Pipe = no_fds
+        try:
+            pid = c.get("/v1/_debug/workers").json()["pids"][0]
+            os.kill(pid, 9)
+            end = time.monotonic() + 10
+            while len(failures) < 1 and time.monotonic() < end:
+                time.sleep(0.01)
+            r = c.get("/readyz")
+            assert r.status_code == 503 and r.json()["workers_ready"] == 0, r.text
+            wait_ready(c, timeout=30, workers=1)  # tried again past the failures
+        finally:
+            pool._ctx.Pipe = real_pipe
+        assert len(failures) == 3 and failures[2] - failures[0] >= 0.7  # backed off: 0.25 s, then 0.5 s
+        map_id = c.post("/v1/maps", files={"file": ("wall.png", png(serpentine(64)))}).json()["map_id"]
+        assert c.post("/v1/plan", json={"map_id": map_id, "start": [0, 0], "goal": [5, 6]}).status_code == 200
+        assert c.get("/v1/_debug/workers").json()["pids"][0] != pid
