@@ -312,6 +312,7 @@ class _Worker:
         ms = (time.perf_counter() - t0) * 1000
         child = result.grid
         if child.map_id != grid.map_id:  # the cache key is the map id, behind the principal's prefix if any
+            self.preprocess.derived(grid, child)
             key = task.cache_key[:len(task.cache_key) - len(grid.map_id)] + child.map_id
             self.grids[key] = child
             self.grids.move_to_end(key)

@@ -32,6 +32,15 @@ declined, as a table build). Once the landmarks serve its plans and the map has 
 a plan queues the map's costed contraction hierarchy for its multiplier (planner.hierarchy: seconds of CPU,
 small maps only, within the subgoal graph's byte bound); answers then say "costed_hierarchy".
 
+A patched version (live maps, issue 13: the worker that patched it calls :meth:`Preprocessor.derived`) waits
+before its builds as long as its parent's builds took, or, where the parent finished none, as long as
+``BUILD_S_PER_CELL`` (or the dearest build per cell this worker has seen) says they would take: rent before
+buying. A version replaced sooner than its builds would take (a costed Milan patched every second; its builds
+take about 2 s) never pays for them; one whose parent's binary table took a few milliseconds waits that long.
+A queued build whose version a patch replaced, and which no plan read since, is skipped at its turn, so a
+stream of versions never keeps the builder busy for builds that no plan will read. An uploaded map builds
+after its second plan, as before.
+
 What happened reaches ``/metrics`` through each answer's meta timings: :func:`annotate` adds the keys below
 to the worker's reply and :data:`COUNT_KEYS` tells them from the stage timings in the API process (service/metrics.py).
 """
@@ -46,6 +55,9 @@ from typing import Any
 
 #: Plans served by the online search on one prepared map before its table is built.
 BUILD_AFTER_PLANS = 2
+#: What a patched version expects its builds to take, seconds a cell, until a build on this worker says: about
+#: what the costed JPS+ table and landmarks take here (Milan_1_1024: 2.2 s), the dearest of the builds.
+BUILD_S_PER_CELL = 2e-6
 #: Seconds a costed map must have served costed plans before its contraction hierarchy is built (seconds of
 #: background CPU): a map replaced every few seconds (live patches) never pays for one (FUSION_HIERARCHY_AFTER_S).
 HIERARCHY_AFTER_S = 30.0
@@ -77,14 +89,22 @@ class Preprocessor:
     """Counts plans per prepared map and builds tables in one background thread."""
 
     def __init__(self, cache_bytes: int | None = None, build_after: int = BUILD_AFTER_PLANS,
-                 hierarchy_after_s: float = HIERARCHY_AFTER_S) -> None:
-        self.build_after, self.hierarchy_after_s = build_after, hierarchy_after_s
+                 hierarchy_after_s: float = HIERARCHY_AFTER_S, clock: Any = time.monotonic) -> None:
+        self.build_after, self.hierarchy_after_s, self.clock = build_after, hierarchy_after_s, clock
         self.max_table_bytes = None if cache_bytes is None else int(cache_bytes * MAX_TABLE_SHARE)
         self.plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()
         self.costed_plans: weakref.WeakKeyDictionary[Any, int] = weakref.WeakKeyDictionary()  # landmarks
         # when each costed map served its first costed plan, and the maps whose hierarchy was queued
         self.first_costed: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
         self.hierarchy_queued: weakref.WeakSet[Any] = weakref.WeakSet()
+        # per map version (Grid): when it served its first and its latest plan, the seconds its builds took,
+        # how long it serves plans before it queues builds (its parent's builds' seconds), when a patch replaced it
+        self.first_plan: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
+        self.last_plan: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
+        self.build_s: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
+        self.wait_s: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
+        self.replaced_at: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()
+        self.s_per_cell = BUILD_S_PER_CELL  # the dearest build finished here since, per cell
         self.jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.lock = threading.Lock()
         # tables built, build ms, declined; graphs the same; uniform landmark tables the same; hierarchies
@@ -97,6 +117,9 @@ class Preprocessor:
     def after_plan(self, grid: Any, result: Any, key: Any = None) -> None:
         """Note a successful plan; queue its prepared map's table once it has served enough online plans.
         ``key``: the caller's name for ``grid``, handed back by ``take_grown`` once a build on it finished."""
+        now = self.clock()
+        self.last_plan[grid] = now
+        self.first_plan.setdefault(grid, now)
         if result.search_used in ("jps_costed", "astar_costed", "jps_costed_landmarks"):
             self._after_costed_plan(grid, result, key)
             return
@@ -113,12 +136,12 @@ class Preprocessor:
         if self.max_table_bytes is not None and table_nbytes(prepared.passable.shape) > self.max_table_bytes:
             return
         n = self.plans.get(prepared, 0) + 1
+        if n <= 0:  # queued (-1): counted no further until its job ran or was skipped
+            return
         self.plans[prepared] = n
-        if n == self.build_after:
-            self._start()
-            with self.lock:
-                self.pending += 1
-            self.jobs.put((key, weakref.ref(prepared)))  # a map evicted before its turn is skipped
+        if n >= self.build_after and now - self.first_plan[grid] >= self.wait_s.get(grid, 0.0):
+            self.plans[prepared] = -1
+            self._queue(key, grid, weakref.ref(prepared))
 
     def _after_costed_plan(self, grid: Any, result: Any, key: Any) -> None:
         """The landmark counterpart of after_plan: queue the landmark table of a costed plan's prepared map,
@@ -132,29 +155,45 @@ class Preprocessor:
         prepared = grid.prepare(robot_radius=o.robot_radius, inflation_radius=o.inflation_radius,
                                 cost_scaling_factor=o.cost_scaling_factor, allow_unknown=o.allow_unknown,
                                 frame=o.frame)
-        now = time.monotonic()
+        now = self.clock()
         first = self.first_costed.setdefault(prepared, now)
         if result.search_used == "jps_costed_landmarks":  # the plans a hierarchy would serve
             if now - first >= self.hierarchy_after_s and prepared.costed_hierarchy_state == "absent" \
                     and prepared not in self.hierarchy_queued:
                 self.hierarchy_queued.add(prepared)
-                self._start()
-                with self.lock:
-                    self.pending += 1
-                self.jobs.put((key, _CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier),
-                                               hierarchy=True)))
+                self._queue(key, grid, _CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier),
+                                                  hierarchy=True))
             return
         if prepared.landmark_table is not None:
             return
         if self.max_table_bytes is not None and table_nbytes(prepared.passable.shape) > self.max_table_bytes:
             return
         n = self.costed_plans.get(prepared, 0) + 1
+        if n <= 0:  # queued (-1): counted no further until its job ran or was skipped
+            return
         self.costed_plans[prepared] = n
-        if n == self.build_after:
-            self._start()
-            with self.lock:
-                self.pending += 1
-            self.jobs.put((key, _CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier))))
+        if n >= self.build_after and now - self.first_plan[grid] >= self.wait_s.get(grid, 0.0):
+            self.costed_plans[prepared] = -1
+            self._queue(key, grid, _CostedJob(weakref.ref(prepared), float(o.cost_travel_multiplier)))
+
+    def derived(self, parent: Any, child: Any) -> None:
+        """A patch made ``child`` from ``parent``: the child waits as long as the parent's builds took (where
+        the parent has none finished: as long as the dearest build per cell seen here would take on it) before
+        it queues its own, and the parent's queued builds are skipped unless it serves a plan again."""
+        self.replaced_at[parent] = self.clock()
+        built = self.build_s.get(parent)
+        self.wait_s[child] = built if built is not None else self.s_per_cell * child.width * child.height
+
+    def _queue(self, key: Any, grid: Any, job: Any) -> None:
+        self._start()
+        with self.lock:
+            self.pending += 1
+        self.jobs.put((key, weakref.ref(grid), job))  # a map evicted before its turn is skipped
+
+    def _replaced(self, grid: Any) -> bool:
+        """A patch replaced this version and no plan has read it since."""
+        at = self.replaced_at.get(grid)
+        return at is not None and self.last_plan.get(grid, 0.0) <= at
 
     def _start(self) -> None:
         if self.thread is None:
@@ -164,12 +203,18 @@ class Preprocessor:
     def _run(self) -> None:
         _warm_up()  # load the JPS+ kernels here, so no request pays for it when it first reads a table
         while True:
-            key, job = self.jobs.get()
-            prepared = job()
-            if prepared is None:
+            key, grid_ref, job = self.jobs.get()
+            prepared, grid = job(), grid_ref()
+            if prepared is None or grid is None or self._replaced(grid):
+                if prepared is not None:  # a plan on it again counts afresh towards a build
+                    for counts in (self.plans, self.costed_plans):
+                        counts.pop(prepared, None)
+                    self.hierarchy_queued.discard(prepared)
+                del prepared, grid
                 with self.lock:
                     self.pending -= 1
                 continue
+            started = time.perf_counter()
             costed = isinstance(job, _CostedJob)
             if costed and job.hierarchy:
                 seconds = prepared.build_costed_hierarchy(job.multiplier, max_bytes=self._graph_bytes())
@@ -206,7 +251,10 @@ class Preprocessor:
                         self.unreported[6] += 1
                         self.unreported[7] += seconds * 1000.0
                         self.unreported[8] += prepared.landmark_table_state == "declined"
-            del prepared
+            took = time.perf_counter() - started
+            self.build_s[grid] = self.build_s.get(grid, 0.0) + took
+            self.s_per_cell = max(self.s_per_cell, took / (grid.width * grid.height))
+            del prepared, grid
             with self.lock:
                 self.pending -= 1
                 if key is not None:
@@ -237,10 +285,7 @@ class Preprocessor:
         """For tests: wait until the queue is empty and no build runs (polling)."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if not self.pending and all(_settled(p) for p, n in list(self.plans.items()) if n >= self.build_after) \
-                    and all(p.landmark_table is not None for p, n in list(self.costed_plans.items())
-                            if n >= self.build_after) \
-                    and all(p.costed_hierarchy_state != "absent" for p in list(self.hierarchy_queued)):
+            if not self.pending:
                 return True
             time.sleep(0.01)
         return False

@@ -165,3 +165,62 @@ def test_the_default_service_does_not_contract_a_map_in_its_first_seconds(client
         searches.append(r.json()["search_used"])
         time.sleep(0.05)
     assert searches.count("jps_costed_landmarks") == 4 and "costed_hierarchy" not in searches, searches
+
+
+def test_a_patched_version_waits_as_long_as_its_parents_builds_took() -> None:
+    """Found by the session-10 audit: a map patched every 100 ms with 2-3 costed plans a version queued a
+    landmark build for each version; the worker's builder ran on at a full core for minutes after the traffic
+    stopped, and its memory grew to 3.5 GB against a 512 MiB cache bound. A patched version now serves plans
+    for as long as its parent's builds took before it queues its own (a version replaced sooner never pays)."""
+    now = [1000.0]
+    pre = preprocess.Preprocessor(clock=lambda: now[0])
+    grid = planner.load_map(_rooms())
+    for _ in range(2):
+        pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    assert pre.wait_idle(30) and grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5).landmark_table
+    took = pre.build_s[grid]
+    assert took > 0
+    child = planner.patch_grid(grid, [{"op": "block", "rect": [100, 100, 103, 103]}]).grid
+    assert child.map_id != grid.map_id
+    pre.derived(grid, child)
+    prepared = child.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+    for _ in range(3):
+        pre.after_plan(child, planner.plan(child, (5, 5), (150, 110), **COSTED))
+    now[0] += 0.9 * took
+    pre.after_plan(child, planner.plan(child, (5, 5), (150, 110), **COSTED))
+    assert pre.pending == 0 and prepared.landmark_table is None  # younger than its parent's builds took
+    now[0] += 0.2 * took
+    pre.after_plan(child, planner.plan(child, (5, 5), (150, 110), **COSTED))
+    assert pre.wait_idle(30) and prepared.landmark_table is not None
+    grandchild = planner.patch_grid(child, [{"op": "block", "rect": [20, 100, 23, 103]}]).grid
+    pre.derived(child, grandchild)
+    assert pre.wait_s[grandchild] == pytest.approx(pre.build_s[child])
+    # a version whose parent finished no build yet (still building, or never planned on twice) waits as long
+    # as the dearest build per cell seen here would take on it
+    orphan = planner.patch_grid(grandchild, [{"op": "block", "rect": [20, 10, 23, 13]}]).grid
+    pre.derived(grandchild, orphan)
+    assert pre.s_per_cell >= preprocess.BUILD_S_PER_CELL
+    assert pre.wait_s[orphan] == pytest.approx(pre.s_per_cell * 120 * 160)
+
+
+def test_a_queued_build_of_a_version_a_patch_replaced_is_skipped() -> None:
+    """A build still queued when a patch replaces its version, which no plan reads since, is skipped at its
+    turn; a plan on that version afterwards counts afresh towards it."""
+    pre = preprocess.Preprocessor()
+    started: list[bool] = []
+    pre._start = lambda: started.append(True)  # type: ignore[method-assign]  # hold the jobs in the queue
+    grid = planner.load_map(_rooms())
+    prepared = grid.prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+    for _ in range(2):
+        pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    assert started and pre.pending == 1  # queued
+    child = planner.patch_grid(grid, [{"op": "block", "rect": [100, 100, 103, 103]}]).grid
+    pre.derived(grid, child)
+    del pre._start
+    pre._start()
+    assert pre.wait_idle(30) and prepared.landmark_table is None  # skipped: nothing was built
+    assert pre.annotate(__import__("service.protocol").protocol.Ok(run_time_ms=1.0, timings={}),
+                        planner.plan(grid, (5, 5), (150, 110), **COSTED)).timings.get(preprocess.BUILT) is None
+    for _ in range(2):  # the parent serves plans again: it is still in use, so it builds
+        pre.after_plan(grid, planner.plan(grid, (5, 5), (150, 110), **COSTED))
+    assert pre.wait_idle(30) and prepared.landmark_table is not None
