@@ -9,8 +9,10 @@ vocabulary:
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
+import os
 import sys
 from typing import Any
 
@@ -20,6 +22,8 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 log = logging.getLogger("service")
+#: errnos of a request the server could not take for want of fds, disk or memory (503, not the client's fault)
+_OUT_OF_RESOURCES = frozenset({errno.EMFILE, errno.ENFILE, errno.ENOSPC, errno.ENOMEM})
 
 ERROR_STATUS: dict[str, int] = {
     "bad_request": 400,
@@ -179,6 +183,14 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        cause = exc.__cause__
+        if isinstance(cause, OSError) and cause.errno in _OUT_OF_RESOURCES:
+            # FastAPI answers 400 "error parsing the body" when the multipart spool found no fd or disk: the
+            # request was fine, the server was not
+            log.warning("%s %s: could not store the request body: %s", request.method, sent_path(request), cause)
+            return error_response(request, from_code(
+                "overloaded", f"the server could not store the request body now ({os.strerror(cause.errno)}); "
+                "try again", retry_after_s=_retry_after_s(request)))
         code = _HTTP_CODES.get(exc.status_code, "http_error")
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 404:

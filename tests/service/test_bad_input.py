@@ -292,3 +292,22 @@ def test_world_frame_errors_quote_the_metres_sent(client: TestClient) -> None:
         assert f"{name}=1e+" not in err["message"] and f"{name}={sent / 1e-9!r}" not in err["message"], err
     ok = client.post("/v1/plan", json={**body, "options": {"frame": "world", "goal_tolerance": 1e-9}})
     assert ok.status_code == 200, ok.text
+
+
+def test_an_upload_the_server_cannot_spool_is_a_503_not_the_clients_fault(client: TestClient,
+                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """Found by the session-10 audit: with the process out of file descriptors, the multipart parser could not
+    spool an upload and FastAPI answered 400 "There was an error parsing the body", logging nothing: the
+    client was told its request was bad. Now 503 ``overloaded`` with Retry-After, and a log line."""
+    import starlette.formparsers
+
+    class NoFds:
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            raise OSError(24, "Too many open files")
+
+    monkeypatch.setattr(starlette.formparsers, "SpooledTemporaryFile", NoFds)
+    r = client.post("/v1/maps", files={"file": ("wall.png", png(wall_map()), "image/png")})
+    assert r.status_code == 503 and r.json()["error"]["code"] == "overloaded", r.text
+    assert r.headers["retry-after"] == "1" and "Too many open files" in r.json()["error"]["message"]
+    monkeypatch.undo()
+    assert client.post("/v1/maps", files={"file": ("wall.png", png(wall_map()), "image/png")}).status_code in (200, 201)
