@@ -19,6 +19,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 log = logging.getLogger("service")
@@ -135,6 +136,14 @@ def request_id(request: Request) -> str | None:
 def error_response(request: Request, err: ApiError) -> JSONResponse:
     return JSONResponse(error_body(err.code, err.message, request_id(request), **err.details),
                         status_code=err.status, headers=err.headers)
+
+
+def parse_body(model: type, raw: bytes | str, loc: str = "body") -> Any:
+    """``raw`` JSON as the wire ``model``, or the same 422 as FastAPI's own body validation (under ``loc``)."""
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as exc:
+        raise validation_error([{**e, "loc": (loc, *e["loc"])} for e in exc.errors()]) from None
 
 
 def validation_message(errors: list[dict[str, Any]]) -> str:

@@ -187,9 +187,10 @@ async def get_cost_layer(request: Request, map_id: str, state: State, principal:
     by a worker on the map prepared as a plan with these options would prepare it (and cached with it)."""
     from clients.models import PlanOptions
 
-    from .plan import Call, _parse, _run
+    from ..errors import parse_body
+    from .plan import Call, _run
 
-    opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
+    opts = parse_body(PlanOptions, options, "query.options") if options else PlanOptions()
     stored = await get_map(state, map_id, principal=principal)
     from planner.render import render_scale  # 422 naming scale, before any work
 

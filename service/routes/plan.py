@@ -12,7 +12,6 @@ from typing import Any
 import orjson
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
-from pydantic import ValidationError
 from starlette.exceptions import HTTPException
 from starlette.types import Receive, Scope, Send
 
@@ -21,7 +20,7 @@ from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptio
 from ..answer import fewest_grid_cells
 from ..auth import ANONYMOUS
 from ..deps import AppState, Principal, State, get_map
-from ..errors import ApiError, api_error, error_body, from_code, from_planner, request_id, validation_error
+from ..errors import ApiError, api_error, error_body, from_code, from_planner, parse_body, request_id
 from ..http import CLIENT_GONE, ClientGone
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
 from ..protocol import Answer, Failed, Item, Limits, Ok, Op, Task
@@ -288,13 +287,6 @@ def _one(items: list[tuple[Ok, bytes] | ApiError]) -> tuple[Ok, bytes]:
     return item
 
 
-def _parse(model: type, raw: bytes | str, loc: str) -> Any:
-    try:
-        return model.model_validate_json(raw)
-    except ValidationError as exc:  # same 422 shape as FastAPI's own body validation
-        raise validation_error([{**e, "loc": (loc, *e["loc"])} for e in exc.errors()]) from None
-
-
 def _timing(started: float, call: Call, meta: Ok) -> str:
     """Server-Timing: the handler, the pool round trip (queue + IPC + plan), the plan in the worker."""
     return (f"app;dur={(time.perf_counter() - started) * 1000:.3f}, pool;dur={call.pool_ms:.3f}, "
@@ -312,7 +304,7 @@ async def plan_json(app: Any, scope: Scope, body: bytes, receive: Receive, send:
     scope_state = scope["state"]
     call = Call(receive, scope_state.get("request_id"), gone=client_gone(scope))
     try:
-        req = _parse(PlanRequest, body, "body")
+        req = parse_body(PlanRequest, body, "body")
         stored = await get_map(state, req.map_id, principal=scope_state.get("principal") or ANONYMOUS)
         meta, answer = _one(await _run(state, call, scope_state.get("principal") or ANONYMOUS, stored,
                                        [(req.start, req.goal)], req.options, grid_path=req.include_grid_path))
@@ -341,7 +333,7 @@ async def plan(request: Request) -> Response:
     principal = request.scope["state"].get("principal") or ANONYMOUS
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
-        req = _parse(PlanRequest, await request.body(), "body")
+        req = parse_body(PlanRequest, await request.body(), "body")
         stored = await get_map(state, req.map_id, principal=principal)
     elif ctype.startswith("multipart/form-data"):
         try:
@@ -358,7 +350,7 @@ async def plan(request: Request) -> Response:
         if raw is None or not isinstance(raw, str):
             raise ApiError(422, "validation_error", "multipart part 'request' (PlanQuery JSON) is missing",
                            field="request")
-        req = _parse(PlanQuery, raw, "request")
+        req = parse_body(PlanQuery, raw, "request")
         stored, _ = await ingest(state, await upload.read(state.settings.max_upload_bytes + 1), owner=principal,
                                  decoder=request.app.state.map_decoder, part="map", **masks)
     else:
@@ -431,7 +423,7 @@ async def plan_render(request: Request, state: State, principal: Principal, map_
                       scale: int | None = Query(None, ge=1, le=8, description="upscale (default: ~800 px)"),
                       ) -> Response:
     """A GET so a browser can show it: grid path (light blue), key nodes (orange), smoothed path (green)."""
-    opts = _parse(PlanOptions, options, "query.options") if options else PlanOptions()
+    opts = parse_body(PlanOptions, options, "query.options") if options else PlanOptions()
     stored = await get_map(state, map_id, principal=principal)
     query = (_point(start, "start"), _point(goal, "goal"))
     _, png = _one(await _run(state, Call.of(request), principal, stored, [query], opts, op="render", scale=scale))
