@@ -1,4 +1,5 @@
-"""Map decoding (unzipping, the YAML, image and mask decoding, thresholding) in processes of its own.
+"""Map decoding (unzipping, the YAML, image and mask decoding, thresholding), and the parsing of large JSON
+bodies, in processes of its own.
 
 Not in the API process: it imports neither OpenCV nor numba (issue 14), and a decoder that crashes (a codec
 bug, an OOM kill) takes only its own upload with it. Not on the event loop either, and bounded: at most
@@ -101,6 +102,24 @@ def decode_map(data: bytes, yaml: bytes | None, mask: bytes | None, mask_yaml: b
     return StoredMap.from_grid(grid)
 
 
+def decode_validate(raw: bytes) -> tuple[dict[str, Any], Any]:
+    """A ``ValidateRequest`` JSON body (the 422 the route gives for a bad one): its fields but the path, and the
+    path, as a float array where every point has two numbers (else as sent: the planner names what is wrong).
+    A decoder job for a large body: 1 MiB of points takes the parser and the wire model about 0.3 s, which the
+    event loop would spend on it; the array pickles in a fraction of a millisecond."""
+    import numpy as np
+
+    from clients.models import ValidateRequest
+
+    from .errors import parse_body
+
+    body = parse_body(ValidateRequest, raw)
+    path: Any = body.path
+    if path and all(len(point) == 2 for point in path):
+        path = np.asarray(path, dtype=np.float64)
+    return body.model_dump(exclude={"path"}), path
+
+
 class MapDecoder:
     """``processes`` decoding processes (spawned on first use); at most ``processes + backlog`` jobs running
     or waiting."""
@@ -160,7 +179,8 @@ class MapDecoder:
 
     def _overloaded(self) -> ApiError:
         n = self.processes + self.backlog
-        return ApiError(503, "overloaded", f"{n} map uploads are already being decoded or waiting "
+        return ApiError(503, "overloaded", f"{n} map uploads (or large request bodies) are already being "
+                        "decoded or waiting "
                         f"(map_decode_threads={self.processes}, map_decode_backlog={self.backlog}): "
                         f"retry after {self.retry_after_s} s", headers={"Retry-After": str(self.retry_after_s)},
                         limit=n)

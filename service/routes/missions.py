@@ -22,6 +22,7 @@ from fastapi.responses import Response
 
 from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
 
+from ..decoder import decode_validate
 from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError
 from ..protocol import Op
@@ -233,18 +234,30 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
 
 
 # -------------------------------------------------------------------------------------------- validate
-@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS,
+#: A larger validate body is parsed in a decoder process, not on the event loop (64 KiB: about 5000 points)
+IN_LOOP_BODY_BYTES = 64 * 1024
+_VALIDATE_BODY = {"requestBody": {"required": True, "content": {"application/json": {
+    "schema": ValidateRequest.model_json_schema(ref_template="#/components/schemas/{model}")}}}}
+
+
+@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS, openapi_extra=_VALIDATE_BODY,
              summary="Is a path still clear on a map (Nav2 IsPathValid)?")
-async def validate_path(body: ValidateRequest, request: Request, state: State, principal: Principal) -> Response:
+async def validate_path(request: Request, state: State, principal: Principal) -> Response:
     """Every point and every segment between points is checked (the planner's line-of-sight rule), on the
     map prepared for ``robot_radius`` in a worker. Index i in ``invalid_pose_indices``: point i or the
     segment from i to i + 1 is invalid."""
+    ctype = request.headers.get("content-type", "")
+    if ctype and not ctype.startswith("application/json"):
+        raise ApiError(415, "unsupported_media_type", f"content-type {ctype!r} is not supported: send "
+                       "application/json", field="content-type", value=ctype)
+    raw = await request.body()
+    fields, path = decode_validate(raw) if len(raw) <= IN_LOOP_BODY_BYTES else \
+        await request.app.state.map_decoder.run(decode_validate, raw)
     limit = state.settings.max_validate_points
-    if len(body.path) > limit:
-        raise ApiError(422, "validation_error", f"path has {len(body.path)} points, more than "
-                       f"max_validate_points={limit}", field="path", value=len(body.path), limit=limit)
-    stored = await get_map(state, body.map_id, principal=principal)
-    kwargs = body.model_dump(exclude={"map_id", "path"})
+    if len(path) > limit:
+        raise ApiError(422, "validation_error", f"path has {len(path)} points, more than "
+                       f"max_validate_points={limit}", field="path", value=len(path), limit=limit)
+    stored = await get_map(state, fields.pop("map_id"), principal=principal)
     return Response(await run_op(state, request, principal, stored, "validate",
-                                 {"points": body.path, **kwargs, "max_points": limit}),
+                                 {"points": path, **fields, "max_points": limit}),
                     media_type="application/json")

@@ -407,3 +407,54 @@ def test_patches_and_validations_are_not_counted_as_plans(server: httpx.Client, 
     error(server.post("/v1/plan", json={"map_id": map_id, "start": [2, 30], "goal": [52, 6]}), 422, "no_path")
     after = _plan_outcomes(server)
     assert after.get("ok", 0) == before.get("ok", 0) + 1 and after.get("no_path", 0) == before.get("no_path", 0) + 1
+
+
+def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Found by the session-10 audit: 1 MiB of path points took FastAPI's JSON parser and the wire model about
+    0.3 s on the event loop (/healthz waited 246-633 ms behind one such request). A body over
+    IN_LOOP_BODY_BYTES is parsed in a decoder process: here the wire model is blocked in this process, and
+    the large body is still answered, as the same points are in a small body, and its bad input named."""
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    from clients.models import ValidateRequest
+    from service.app import create_app
+    from service.config import Settings
+    from service.routes.missions import IN_LOOP_BODY_BYTES
+
+    app = create_app(Settings(workers=1, request_timeout_s=20))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("rooms.png", png(rooms()))}).json()["map_id"]
+        rng = np.random.default_rng(3)
+        path = np.round(rng.uniform(1, 62, (12000, 2)), 3).tolist()
+        small = {"map_id": map_id, "path": path[:50], "stop_at_first_collision": False}
+        large = {**small, "path": path}
+        assert len(json.dumps(large)) > IN_LOOP_BODY_BYTES > len(json.dumps(small))
+        want_small = ok(c.post("/v1/paths/validate", json=small))
+
+        def not_here(*args: object, **kwargs: object) -> None:
+            raise AssertionError("a large validate body was parsed in the API process")
+
+        decoder, jobs = app.state.map_decoder, []
+        real_run = decoder.run
+
+        async def run(fn, *args):  # noqa: ANN001, ANN202
+            jobs.append(fn.__name__)
+            return await real_run(fn, *args)
+
+        monkeypatch.setattr(decoder, "run", run)
+        monkeypatch.setattr(ValidateRequest, "model_validate_json", classmethod(not_here))
+        got = ok(c.post("/v1/paths/validate", json=large))
+        assert jobs == ["decode_validate"]
+        grid = planner.load_map(rooms())
+        valid, invalid = validate_path(grid, path, stop_at_first_collision=False)
+        assert got == {"is_valid": valid, "invalid_pose_indices": invalid}
+        assert [i for i in got["invalid_pose_indices"] if i < 49] == \
+            [i for i in want_small["invalid_pose_indices"] if i < 49]
+        bad = c.post("/v1/paths/validate", json={**large, "robot_radius": True})  # strict types, in the decoder
+        assert error(bad, 422, "validation_error")["field"] == "robot_radius"
+        odd = c.post("/v1/paths/validate", json={**large, "path": [[1, 1, 1]] * 12000})
+        assert error(odd, 422, "validation_error")["field"] == "path"
+        wrong = c.post("/v1/paths/validate", content=b"x", headers={"content-type": "text/plain"})
+        assert error(wrong, 415, "unsupported_media_type")["field"] == "content-type"
