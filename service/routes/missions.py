@@ -2,21 +2,20 @@
 
 Through poses: the legs are ordinary plan jobs, planned from ``planner.missions.leg_requests`` (leg i from
 goal i-1 as given) and split over the idle workers like a batch, so they run in parallel when the pool has
-more than one worker. They are stitched here, on the JSON the workers encoded, exactly as
+more than one worker. They are stitched on the JSON the workers encoded, exactly as
 ``planner.missions.stitch_legs`` stitches ``PlanResult`` objects: a leg whose start is not where the
 previous leg ended (goal_tolerance moved that goal) is planned again from there, the legs after a failed
 one are dropped, and joint points appear once. This process imports no planner module (no numba, no
-OpenCV), so the few lines of that rule are repeated here; tests/service/test_missions.py holds the answer
-equal to ``planner.plan_through`` on the same map.
+OpenCV), so the few lines of that rule are repeated here and in ``service.legs`` (which parses and joins the
+answers: on the event loop for small ones, in a map decoder process past ``IN_LOOP_ANSWER_BYTES``);
+tests/service/test_missions.py holds the answer equal to ``planner.plan_through`` on the same map.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
-import orjson
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
@@ -25,6 +24,7 @@ from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesRespo
 from ..decoder import decode_validate
 from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError
+from ..legs import leg_ends, stitch_answers
 from ..protocol import Op
 from ..store import StoredMap
 
@@ -96,7 +96,26 @@ def leg_error(err: ApiError, i: int, goal: list[float]) -> ApiError:
                     **details)
 
 
-Outcome = dict[str, Any] | ApiError
+#: Mission answers larger than this (all legs' JSON together) are parsed and joined in a map decoder process
+IN_LOOP_ANSWER_BYTES = 256 * 1024
+
+
+@dataclass(frozen=True)
+class Leg:
+    """A planned leg: its answer's bytes and where it starts and ends (``legs.leg_ends``)."""
+
+    answer: bytes
+    ends: dict[str, Any]
+
+
+Outcome = Leg | ApiError
+
+
+async def off_loop(state: AppState, request: Request, size: int, fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` here when ``size`` bytes are little to parse, else in a map decoder process."""
+    if size <= IN_LOOP_ANSWER_BYTES:
+        return fn(*args)
+    return await request.app.state.map_decoder.run(fn, *args)
 
 
 async def plan_legs(state: AppState, request: Request, principal: str, stored: StoredMap,
@@ -108,7 +127,9 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
     async def plan(queries: list[tuple[Any, Any]]) -> list[Outcome]:
         items = await _run(state, Call.of(request), principal, stored, queries, body.options,
                            grid_path=body.include_grid_path)
-        return [item if isinstance(item, ApiError) else orjson.loads(item[1]) for item in items]
+        blobs = [item[1] for item in items if not isinstance(item, ApiError)]
+        ends = iter(await off_loop(state, request, sum(map(len, blobs)), leg_ends, blobs))
+        return [item if isinstance(item, ApiError) else Leg(item[1], next(ends)) for item in items]
 
     goals = body.goals
     outcomes = await plan(leg_requests(body.start, goals))
@@ -119,102 +140,25 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
             previous = kept[-1]
             if isinstance(previous, ApiError):
                 break
-            if isinstance(outcome, ApiError) or outcome["start"] != previous["goal"]:
-                if previous["goal"] != previous["requested_goal"]:  # goal_tolerance moved the previous goal
-                    outcome = (await plan([(next_start(previous, goals[i - 1], frame), goals[i])]))[0]
+            if isinstance(outcome, ApiError) or outcome.ends["start"] != previous.ends["goal"]:
+                if previous.ends["goal"] != previous.ends["requested_goal"]:  # goal_tolerance moved that goal
+                    outcome = (await plan([(next_start(previous.ends, goals[i - 1], frame), goals[i])]))[0]
         kept.append(outcome)
     return kept
 
 
-def _joint_turn_deg(a: list[float], b: list[float], c: list[float]) -> float:
-    u, v = (b[0] - a[0], b[1] - a[1]), (c[0] - b[0], c[1] - b[1])
-    if (u[0] == 0 and u[1] == 0) or (v[0] == 0 and v[1] == 0):
-        return 0.0
-    return abs(math.degrees(math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])))
-
-
-def _concat(parts: list[list[Any]]) -> list[Any]:
-    """Paths joined without the duplicated joint point (each later part's first point is the previous' last)."""
-    out: list[Any] = []
-    for i, part in enumerate(parts):
-        out.extend(part if i == 0 else part[1:])
-    return out
-
-
-def stitch(outcomes: list[Outcome], goals: list[list[float]], partial: bool) -> dict[str, Any]:
-    """The ThroughPosesResponse of the kept legs (see the module docstring); a failed leg raises its error
-    naming the leg, unless ``partial`` allows it (never leg 0, never a malformed point or a service error)."""
-    answers: list[dict[str, Any]] = []
-    last_reached = -1
+def kept_legs(outcomes: list[Outcome], goals: list[list[float]], partial: bool) -> tuple[list[bytes], int]:
+    """The answers of the legs the mission keeps, and ``last_reached_index`` (-1: all of them); a failed leg
+    raises its error naming the leg, unless ``partial`` allows it (never leg 0, never a malformed point or a
+    service error)."""
+    answers: list[bytes] = []
     for i, outcome in enumerate(outcomes):
         if isinstance(outcome, ApiError):
             if i == 0 or not partial or outcome.code in _CALLER_CODES | _SERVICE_CODES:
                 raise leg_error(outcome, i, goals[i]) from None
-            last_reached = i - 1
-            break
-        answers.append(outcome)
-    first, last = answers[0], answers[-1]
-    waypoints = _concat([a["waypoints"] for a in answers])
-    legs, index = [], 0
-    for i, a in enumerate(answers):
-        start_index = max(index - 1, 0) if i > 0 else 0
-        index += len(a["waypoints"]) - (1 if i > 0 else 0)
-        legs.append({"goal": [float(v) for v in goals[i]], "start_index": start_index, "end_index": index - 1,
-                     "path_length": a["path_length"], "run_time_ms": a["run_time_ms"]})
-    # the turns at the joints, which no leg saw (between the last distinct point before and first after)
-    joints = [_joint_turn_deg(_before(answers[i - 1]["waypoints"]), answers[i]["waypoints"][0],
-                              _after(answers[i]["waypoints"])) for i in range(1, len(answers))]
-    length = sum(a["path_length"] for a in answers)
-    timings: dict[str, float] = {}
-    for a in answers:
-        for k, v in a["timings"].items():
-            timings[k] = timings.get(k, 0.0) + v
-    clearances = [a["min_clearance"] for a in answers if a["min_clearance"] is not None]
-    out: dict[str, Any] = {
-        "map_id": first["map_id"], "start": first["start"], "goal": last["goal"], "waypoints": waypoints,
-        "headings": None if any(a.get("headings") is None for a in answers)
-        else _concat([a["headings"] for a in answers]),
-        "key_nodes": _concat([a["key_nodes"] for a in answers]),
-        "grid_path": None if first["grid_path"] is None else _concat([a["grid_path"] for a in answers]),
-        "path_length": length, "grid_path_length": sum(a["grid_path_length"] for a in answers),
-        "key_path_length": sum(a["key_path_length"] for a in answers),
-        "run_time_ms": sum(a["run_time_ms"] for a in answers), "timings": timings,
-        "expansions": sum(a["expansions"] for a in answers), "apf_fallbacks": sum(a["apf_fallbacks"] for a in answers),
-        "max_turn_deg": max([a["max_turn_deg"] for a in answers] + joints),
-        "min_clearance": min(clearances) if clearances else None,
-        "max_turn_per_px": max([a["max_turn_per_px"] or 0.0 for a in answers] + joints),
-        "path_cost": sum(a["path_cost"] for a in answers),
-        "mean_cost": sum(a["mean_cost"] * a["path_length"] for a in answers) / length if length > 0
-        else first["mean_cost"],
-        "max_cost": max(a["max_cost"] for a in answers),
-        "grid_path_cost": sum(a["grid_path_cost"] for a in answers),
-        "search_used": first["search_used"], "requested_goal": last["requested_goal"],
-        "goal_adjusted": last["goal_adjusted"],  # as requested_goal: the last leg's (each leg: its end cell)
-        "world": None if first["world"] is None else _stitch_world([a["world"] for a in answers]),
-        "cache": "hit" if all(a["cache"] == "hit" for a in answers) else "miss",
-        "legs": legs, "last_reached_index": last_reached,
-    }
-    return out
-
-
-def _before(points: list[list[float]]) -> list[float]:
-    """The last point before the path's end that differs from it (the end itself if none does)."""
-    end = points[-1]
-    return next((p for p in reversed(points) if p != end), end)
-
-
-def _after(points: list[list[float]]) -> list[float]:
-    start = points[0]
-    return next((p for p in points if p != start), start)
-
-
-def _stitch_world(worlds: list[dict[str, Any]]) -> dict[str, Any]:
-    return {"start": worlds[0]["start"], "goal": worlds[-1]["goal"],
-            "waypoints": _concat([w["waypoints"] for w in worlds]),
-            "key_nodes": _concat([w["key_nodes"] for w in worlds]),
-            "path_length": sum(w["path_length"] for w in worlds),
-            "grid_path_length": sum(w["grid_path_length"] for w in worlds),
-            "key_path_length": sum(w["key_path_length"] for w in worlds)}
+            return answers, i - 1
+        answers.append(outcome.answer)
+    return answers, -1
 
 
 @router.post("/plan/through_poses", response_model=ThroughPosesResponse, responses=_ERRORS,
@@ -229,8 +173,9 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
     check_goals(body.goals, state.settings.max_goals)
     stored = await get_map(state, body.map_id, principal=principal)
     outcomes = await plan_legs(state, request, principal, stored, body)
-    answer = stitch(outcomes, body.goals, body.allow_partial_planning)
-    return Response(orjson.dumps(answer), media_type="application/json")
+    answers, last_reached = kept_legs(outcomes, body.goals, body.allow_partial_planning)
+    return Response(await off_loop(state, request, sum(map(len, answers)), stitch_answers, answers, body.goals,
+                                   last_reached), media_type="application/json")
 
 
 # -------------------------------------------------------------------------------------------- validate

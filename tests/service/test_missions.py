@@ -458,3 +458,45 @@ def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.
         assert error(odd, 422, "validation_error")["field"] == "path"
         wrong = c.post("/v1/paths/validate", content=b"x", headers={"content-type": "text/plain"})
         assert error(wrong, 415, "unsupported_media_type")["field"] == "content-type"
+
+
+def test_a_large_mission_answer_is_joined_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Found by the session-10 audit: 64 legs of long smoothed paths answered 7 MB, parsed and joined on the
+    event loop (/healthz waited 305-521 ms). Past IN_LOOP_ANSWER_BYTES the legs' answers are read and joined
+    in a map decoder process: the same answer as joined here, and the library's mission."""
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    from service.app import create_app
+    from service.config import Settings
+    from service.routes import missions
+
+    app = create_app(Settings(workers=2, request_timeout_s=30))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("rooms.png", png(FREE))}).json()["map_id"]
+        start, goals = [2, 30, 0.0], [[20, 10], [60, 30, 1.5], [60, 60], [2, 60, -3.0]] * 7
+        request = {"map_id": map_id, "start": start, "goals": goals, "options": {"step_size": 0.1}}
+        here = c.post("/v1/plan/through_poses", json=request)
+        assert here.status_code == 200 and len(here.content) > missions.IN_LOOP_ANSWER_BYTES, len(here.content)
+        decoder, jobs = app.state.map_decoder, []
+        real_run = decoder.run
+
+        async def run(fn, *args):  # noqa: ANN001, ANN202
+            jobs.append(fn.__name__)
+            return await real_run(fn, *args)
+
+        monkeypatch.setattr(decoder, "run", run)
+        there = c.post("/v1/plan/through_poses", json=request)
+        assert jobs == ["leg_ends", "stitch_answers"]
+        assert there.status_code == 200
+        a, b = here.json(), there.json()
+        for volatile in ("run_time_ms", "timings", "cache"):
+            a.pop(volatile), b.pop(volatile)
+        for leg in a["legs"] + b["legs"]:
+            leg.pop("run_time_ms")
+        assert a == b
+        ref = planner.plan_through(GRID, start, goals, step_size=0.1)
+        assert np.allclose(b["waypoints"], ref.waypoints, atol=1e-3)
+        assert [(leg["start_index"], leg["end_index"]) for leg in b["legs"]] == \
+            [(leg.start_index, leg.end_index) for leg in ref.legs]
