@@ -111,7 +111,7 @@ class Leg:
 Outcome = Leg | ApiError
 
 
-async def off_loop(state: AppState, request: Request, size: int, fn: Any, *args: Any) -> Any:
+async def off_loop(request: Request, size: int, fn: Any, *args: Any) -> Any:
     """``fn(*args)`` here when ``size`` bytes are little to parse, else in a map decoder process."""
     if size <= IN_LOOP_ANSWER_BYTES:
         return fn(*args)
@@ -128,7 +128,7 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
         items = await _run(state, Call.of(request), principal, stored, queries, body.options,
                            grid_path=body.include_grid_path)
         blobs = [item[1] for item in items if not isinstance(item, ApiError)]
-        ends = iter(await off_loop(state, request, sum(map(len, blobs)), leg_ends, blobs))
+        ends = iter(await off_loop(request, sum(map(len, blobs)), leg_ends, blobs))
         return [item if isinstance(item, ApiError) else Leg(item[1], next(ends)) for item in items]
 
     goals = body.goals
@@ -174,7 +174,7 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
     stored = await get_map(state, body.map_id, principal=principal)
     outcomes = await plan_legs(state, request, principal, stored, body)
     answers, last_reached = kept_legs(outcomes, body.goals, body.allow_partial_planning)
-    return Response(await off_loop(state, request, sum(map(len, answers)), stitch_answers, answers, body.goals,
+    return Response(await off_loop(request, sum(map(len, answers)), stitch_answers, answers, body.goals,
                                    last_reached), media_type="application/json")
 
 

@@ -409,6 +409,19 @@ def test_patches_and_validations_are_not_counted_as_plans(server: httpx.Client, 
     assert after.get("ok", 0) == before.get("ok", 0) + 1 and after.get("no_path", 0) == before.get("no_path", 0) + 1
 
 
+def decoder_jobs(app: object, monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """From now on, the names of the jobs ``app`` runs in its map decoder processes, in order."""
+    decoder, jobs = app.state.map_decoder, []  # type: ignore[attr-defined]
+    real_run = decoder.run
+
+    async def run(fn, *args):  # noqa: ANN001, ANN202
+        jobs.append(fn.__name__)
+        return await real_run(fn, *args)
+
+    monkeypatch.setattr(decoder, "run", run)
+    return jobs
+
+
 def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
     """Found by the session-10 audit: 1 MiB of path points took FastAPI's JSON parser and the wire model about
     0.3 s on the event loop (/healthz waited 246-633 ms behind one such request). A body over
@@ -436,14 +449,7 @@ def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.
         def not_here(*args: object, **kwargs: object) -> None:
             raise AssertionError("a large validate body was parsed in the API process")
 
-        decoder, jobs = app.state.map_decoder, []
-        real_run = decoder.run
-
-        async def run(fn, *args):  # noqa: ANN001, ANN202
-            jobs.append(fn.__name__)
-            return await real_run(fn, *args)
-
-        monkeypatch.setattr(decoder, "run", run)
+        jobs = decoder_jobs(app, monkeypatch)
         monkeypatch.setattr(ValidateRequest, "model_validate_json", classmethod(not_here))
         got = ok(c.post("/v1/paths/validate", json=large))
         assert jobs == ["decode_validate"]
@@ -479,14 +485,7 @@ def test_a_large_mission_answer_is_joined_off_the_event_loop(monkeypatch: pytest
         request = {"map_id": map_id, "start": start, "goals": goals, "options": {"step_size": 0.1}}
         here = c.post("/v1/plan/through_poses", json=request)
         assert here.status_code == 200 and len(here.content) > missions.IN_LOOP_ANSWER_BYTES, len(here.content)
-        decoder, jobs = app.state.map_decoder, []
-        real_run = decoder.run
-
-        async def run(fn, *args):  # noqa: ANN001, ANN202
-            jobs.append(fn.__name__)
-            return await real_run(fn, *args)
-
-        monkeypatch.setattr(decoder, "run", run)
+        jobs = decoder_jobs(app, monkeypatch)
         there = c.post("/v1/plan/through_poses", json=request)
         assert jobs == ["leg_ends", "stitch_answers"]
         assert there.status_code == 200
