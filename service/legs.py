@@ -76,7 +76,6 @@ def join(answers: list[dict[str, Any]], goals: list[list[float]], last_reached: 
     return out
 
 
-
 def _joint_turn_deg(a: list[float], b: list[float], c: list[float]) -> float:
     u, v = (b[0] - a[0], b[1] - a[1]), (c[0] - b[0], c[1] - b[1])
     if (u[0] == 0 and u[1] == 0) or (v[0] == 0 and v[1] == 0):
