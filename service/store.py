@@ -363,13 +363,15 @@ class RedisMapStore:
             return item
 
         def fetch():  # type: ignore[no-untyped-def]
-            pipe = self._redis.pipeline()
+            # not MULTI/EXEC: a Redis past its maxmemory refuses every command queued in a transaction,
+            # reads too, and the maps it holds must stay readable by every replica
+            pipe = self._redis.pipeline(transaction=False)
             pipe.get(self.PREFIX + map_id)
             pipe.pttl(self.PREFIX + map_id)
             return pipe.execute()
 
         raw, pttl = self._call(fetch)
-        if raw is None:
+        if raw is None or pttl == -2:  # -2: it expired between the two reads
             return None
         item = self._decode(raw, map_id)
         self.local.put(item, ttl_s=pttl / 1000 if pttl and pttl > 0 else None)

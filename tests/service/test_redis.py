@@ -198,3 +198,24 @@ def test_an_error_redis_answers_fails_that_call_only(redis_server):
         store.get("w" * 32)
     assert "WRONGTYPE" not in str(info.value)  # Redis's own words stay in the log
     assert store.get(item.map_id) == item  # tried at once, not failed fast
+
+
+def test_a_full_redis_refuses_new_maps_and_still_serves_the_ones_it_holds(redis_server):
+    """Found by the session-10 audit: past maxmemory (noeviction) every replica but the uploader's got a 503
+    for every map Redis held, because its GET and PTTL went inside MULTI/EXEC, which Redis then refuses whole.
+    Now reads work while writes get their 503; uploads work again once Redis has room."""
+    store = RedisMapStore(redis_server.url, ttl_s=0, local_bytes=1 << 20)
+    other = RedisMapStore(redis_server.url, ttl_s=0, local_bytes=1 << 20)  # another replica
+    rng = np.random.default_rng(5)
+    held = StoredMap.from_free("e" * 32, rng.random((256, 256)) > 0.3)
+    store.put(held)
+    used = int(store._redis.info("memory")["used_memory"])
+    store._redis.config_set("maxmemory-policy", "noeviction")
+    store._redis.config_set("maxmemory", str(used + 1))
+    try:
+        with pytest.raises(StoreUnavailable):
+            store.put(StoredMap.from_free("f" * 32, rng.random((256, 256)) > 0.3))
+        assert other.get(held.map_id) == held  # read by a replica that must fetch it
+    finally:
+        store._redis.config_set("maxmemory", "0")
+    assert store.put(StoredMap.from_free("f" * 32, rng.random((256, 256)) > 0.3))
