@@ -324,6 +324,8 @@ class RedisMapStore:
         # type) fails that one call: it says nothing of the next ones
         self._unreachable = (redis.ConnectionError, redis.TimeoutError, OSError)
         self._errors = (redis.RedisError,)
+        # what a Redis past its maxmemory (noeviction) answers a write, alone or inside MULTI/EXEC
+        self._full = (redis.exceptions.OutOfMemoryError, redis.exceptions.ExecAbortError)
         self._redis = redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
         self.url, self.ttl_s, self.retry_s = url, ttl_s, retry_s
         self.local = MemoryMapStore(local_bytes)
@@ -430,7 +432,17 @@ class RedisMapStore:
             # stored now (SET NX), or new to this owner (SADD added it): never "another owner had it"
             return bool(out[0] or (owner is not None and out[2]))
 
-        new = self._call(store)
+        def held() -> bool:  # read-only: a full Redis answers it
+            return bool(self._redis.exists(key)) and (owner is None or bool(self._redis.sismember(owners, owner)))
+
+        try:
+            new = self._call(store)
+        except StoreUnavailable as exc:
+            # a full Redis refuses even the SET NX of a map it has: that upload (a single-shot plan sends its
+            # map every time) is known, only its clock is not restarted
+            if not isinstance(exc.__cause__, self._full) or not self._call(held):
+                raise
+            new = False
         self.local.put(item, owner, ttl_s=self.ttl_s or None)
         return new
 

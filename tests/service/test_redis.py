@@ -202,13 +202,16 @@ def test_an_error_redis_answers_fails_that_call_only(redis_server):
 
 def test_a_full_redis_refuses_new_maps_and_still_serves_the_ones_it_holds(redis_server):
     """Found by the session-10 audit: past maxmemory (noeviction) every replica but the uploader's got a 503
-    for every map Redis held, because its GET and PTTL went inside MULTI/EXEC, which Redis then refuses whole.
-    Now reads work while writes get their 503; uploads work again once Redis has room."""
+    for every map Redis held, because its GET and PTTL went inside MULTI/EXEC, which Redis then refuses whole,
+    and uploading a map Redis held was a 503 too. Now reads and such uploads work while writes get their 503;
+    uploads work again once Redis has room."""
     store = RedisMapStore(redis_server.url, ttl_s=0, local_bytes=1 << 20)
     other = RedisMapStore(redis_server.url, ttl_s=0, local_bytes=1 << 20)  # another replica
     rng = np.random.default_rng(5)
     held = StoredMap.from_free("e" * 32, rng.random((256, 256)) > 0.3)
+    owned = StoredMap.from_free("g" * 32, rng.random((256, 256)) > 0.3)
     store.put(held)
+    store.put(owned, owner="alice")
     used = int(store._redis.info("memory")["used_memory"])
     store._redis.config_set("maxmemory-policy", "noeviction")
     store._redis.config_set("maxmemory", str(used + 1))
@@ -216,6 +219,11 @@ def test_a_full_redis_refuses_new_maps_and_still_serves_the_ones_it_holds(redis_
         with pytest.raises(StoreUnavailable):
             store.put(StoredMap.from_free("f" * 32, rng.random((256, 256)) > 0.3))
         assert other.get(held.map_id) == held  # read by a replica that must fetch it
+        assert other.get_owned(owned.map_id, "alice") == owned  # and with API keys (a script)
+        # uploading a map Redis holds again (a single-shot plan sends it every time) is known, not a 503
+        assert other.put(held) is False and other.put(owned, owner="alice") is False
+        with pytest.raises(StoreUnavailable):  # a new owner must be written: refused
+            other.put(owned, owner="bob")
     finally:
         store._redis.config_set("maxmemory", "0")
     assert store.put(StoredMap.from_free("f" * 32, rng.random((256, 256)) > 0.3))
