@@ -102,10 +102,11 @@ IN_LOOP_ANSWER_BYTES = 256 * 1024
 
 @dataclass(frozen=True)
 class Leg:
-    """A planned leg: its answer's bytes and where it starts and ends (``legs.leg_ends``)."""
+    """A planned leg: its answer's bytes and where it starts and ends (``legs.leg_ends``; None where no goal
+    can move, so nothing is planned again and the answers are parsed once, when they are joined)."""
 
     answer: bytes
-    ends: dict[str, Any]
+    ends: dict[str, Any] | None
 
 
 Outcome = Leg | ApiError
@@ -124,12 +125,14 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
     from where the previous one ended, and those after a failure dropped (planner.missions.stitch_legs)."""
     from .plan import Call, _run
 
+    moves = bool(body.options.goal_tolerance)  # only goal_tolerance moves a goal (then ``goal != requested_goal``)
+
     async def plan(queries: list[tuple[Any, Any]]) -> list[Outcome]:
         items = await _run(state, Call.of(request), principal, stored, queries, body.options,
                            grid_path=body.include_grid_path)
         blobs = [item[1] for item in items if not isinstance(item, ApiError)]
-        ends = iter(await off_loop(request, sum(map(len, blobs)), leg_ends, blobs))
-        return [item if isinstance(item, ApiError) else Leg(item[1], next(ends)) for item in items]
+        ends = iter(await off_loop(request, sum(map(len, blobs)), leg_ends, blobs) if moves else [])
+        return [item if isinstance(item, ApiError) else Leg(item[1], next(ends, None)) for item in items]
 
     goals = body.goals
     outcomes = await plan(leg_requests(body.start, goals))
@@ -140,7 +143,7 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
             previous = kept[-1]
             if isinstance(previous, ApiError):
                 break
-            if isinstance(outcome, ApiError) or outcome.ends["start"] != previous.ends["goal"]:
+            if moves and (isinstance(outcome, ApiError) or outcome.ends["start"] != previous.ends["goal"]):
                 if previous.ends["goal"] != previous.ends["requested_goal"]:  # goal_tolerance moved that goal
                     outcome = (await plan([(next_start(previous.ends, goals[i - 1], frame), goals[i])]))[0]
         kept.append(outcome)

@@ -469,7 +469,8 @@ def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.
 def test_a_large_mission_answer_is_joined_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
     """Found by the session-10 audit: 64 legs of long smoothed paths answered 7 MB, parsed and joined on the
     event loop (/healthz waited 305-521 ms). Past IN_LOOP_ANSWER_BYTES the legs' answers are read and joined
-    in a map decoder process: the same answer as joined here, and the library's mission."""
+    in a map decoder process: the same answer as joined here, and the library's mission. The legs' ends are
+    read first only where a goal can move (goal_tolerance), else the answers are parsed once."""
     from fastapi.testclient import TestClient
     from service_testlib import wait_ready
 
@@ -482,20 +483,26 @@ def test_a_large_mission_answer_is_joined_off_the_event_loop(monkeypatch: pytest
         wait_ready(c)
         map_id = c.post("/v1/maps", files={"file": ("rooms.png", png(FREE))}).json()["map_id"]
         start, goals = [2, 30, 0.0], [[20, 10], [60, 30, 1.5], [60, 60], [2, 60, -3.0]] * 7
-        request = {"map_id": map_id, "start": start, "goals": goals, "options": {"step_size": 0.1}}
-        here = c.post("/v1/plan/through_poses", json=request)
+        request = {"map_id": map_id, "start": start, "goals": goals,
+                   "options": {"step_size": 0.1, "goal_tolerance": 1.0}}
+        with monkeypatch.context() as m:
+            m.setattr(missions, "IN_LOOP_ANSWER_BYTES", 1 << 30)  # joined on the loop, as a small answer is
+            here = c.post("/v1/plan/through_poses", json=request)
         assert here.status_code == 200 and len(here.content) > missions.IN_LOOP_ANSWER_BYTES, len(here.content)
         jobs = decoder_jobs(app, monkeypatch)
         there = c.post("/v1/plan/through_poses", json=request)
         assert jobs == ["leg_ends", "stitch_answers"]
         assert there.status_code == 200
+        fixed = c.post("/v1/plan/through_poses", json={**request, "options": {"step_size": 0.1}})
+        assert jobs == ["leg_ends", "stitch_answers", "stitch_answers"]  # no goal can move: parsed once
+        assert fixed.json()["waypoints"] == there.json()["waypoints"]  # none moved here either
         a, b = here.json(), there.json()
         for volatile in ("run_time_ms", "timings", "cache"):
             a.pop(volatile), b.pop(volatile)
         for leg in a["legs"] + b["legs"]:
             leg.pop("run_time_ms")
         assert a == b
-        ref = planner.plan_through(GRID, start, goals, step_size=0.1)
+        ref = planner.plan_through(GRID, start, goals, step_size=0.1, goal_tolerance=1.0)
         assert np.allclose(b["waypoints"], ref.waypoints, atol=1e-3)
         assert [(leg["start_index"], leg["end_index"]) for leg in b["legs"]] == \
             [(leg.start_index, leg.end_index) for leg in ref.legs]
