@@ -31,6 +31,9 @@ services:
       redis:
         condition: service_healthy
     restart: unless-stopped
+    # SIGTERM, then SIGKILL after this: longer than FUSION_SHUTDOWN_GRACE_S (5 s), so the requests still open
+    # at the end of the grace get their 503 shutting_down before the kill
+    stop_grace_period: 10s
 
   redis:
     image: redis:7.4-alpine

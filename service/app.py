@@ -22,7 +22,7 @@ from .config import Settings, get_settings
 from .decoder import MapDecoder
 from .deps import AppState
 from .metrics import Metrics
-from .middleware import RouteTemplates, ServiceMiddleware
+from .middleware import RouteTemplates, ServiceMiddleware, Shutdown
 from .pool import WorkerPool
 from .routes import api, health
 from .routes.plan import plan_json
@@ -75,6 +75,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
                   docs_url=None, redoc_url=None, **_no_native_telemetry())
+    app.state.shutdown = Shutdown()  # set by the server on SIGTERM (service/cli.py)
     errors.install(app)
     app.include_router(api)
     app.include_router(health.router)
@@ -88,7 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        templates=templates, keys=keys, max_json_bytes=settings.max_json_bytes,
                        max_json_depth=settings.max_json_depth, client_timeout_s=settings.client_timeout_s,
                        body_timeout_s=settings.body_timeout_s,
-                       fast_routes={("POST", "/v1/plan"): functools.partial(plan_json, app)})
+                       fast_routes={("POST", "/v1/plan"): functools.partial(plan_json, app)},
+                       shutdown=app.state.shutdown, retry_after_s=settings.retry_after_s)
     return app
 
 

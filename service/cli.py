@@ -7,6 +7,7 @@ exists (it sets ``args.func`` like the commands here); the service never needs i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import sys
@@ -56,17 +57,23 @@ def _run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from .app import create_app
-    from .http import HeadLimits, protocol
+    from .http import HeadLimits, Server, protocol
 
     # slow clients: idle keep-alive connections close after keep_alive_s, a request head must be complete
     # within client_timeout_s (service/http.py), and the body's chunks each within it (the middleware);
     # the head is bounded in bytes and lines, and its framing checked (service/http.py)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level,
-                timeout_graceful_shutdown=5, timeout_keep_alive=settings.keep_alive_s,
-                access_log=settings.access_log, loop=_event_loop(settings.event_loop),
-                http=protocol(settings.client_timeout_s, HeadLimits(settings.max_header_bytes, settings.max_headers),
-                              settings.http_protocol))
-    return 0
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=settings.log_level,
+                            timeout_graceful_shutdown=settings.shutdown_grace_s,
+                            timeout_keep_alive=settings.keep_alive_s, access_log=settings.access_log,
+                            loop=_event_loop(settings.event_loop),
+                            http=protocol(settings.client_timeout_s,
+                                          HeadLimits(settings.max_header_bytes, settings.max_headers),
+                                          settings.http_protocol))
+    server = Server(config, app.state.shutdown)
+    with contextlib.suppress(KeyboardInterrupt):
+        server.run()
+    return 0 if server.started else 3  # uvicorn.run's exit code when the server could not start
 
 
 def _event_loop(name: str) -> str:

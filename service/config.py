@@ -68,6 +68,10 @@ class Settings(BaseSettings):
                                                             "connection closed otherwise)")
     body_timeout_s: float = Field(120.0, gt=0, description="a request body must arrive whole within this many "
                                                            "seconds (408 otherwise), however steadily it trickles")
+    shutdown_grace_s: float = Field(5.0, ge=0, description="on SIGTERM the server stops accepting connections "
+                                                           "and gives the requests it holds this many seconds to "
+                                                           "finish; those still open then are answered 503 "
+                                                           "shutting_down (Retry-After), never dropped")
     max_header_bytes: int = Field(16384, ge=1024, description="largest request head (request line + headers), "
                                                               "bytes (431 past it, also when it arrives at once)")
     max_headers: int = Field(100, ge=8, le=10_000, description="most header lines in one request (431 past it)")

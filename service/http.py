@@ -36,14 +36,19 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import h11
+import uvicorn
 from uvicorn.protocols.http.h11_impl import H11Protocol
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+if TYPE_CHECKING:
+    from .middleware import Shutdown
 
 _END_OF_HEAD = b"\r\n\r\n"
 _REASONS = {400: b"Bad Request", 431: b"Request Header Fields Too Large"}
@@ -431,6 +436,20 @@ def _write_refusal(transport: asyncio.Transport, loop: asyncio.AbstractEventLoop
     if transport.can_write_eof():
         transport.write_eof()
     loop.call_later(linger_s, transport.close)
+
+
+class Server(uvicorn.Server):
+    """uvicorn's server, which tells the app when its graceful shutdown begins (``shutdown.started``): the
+    requests still open when the grace (``timeout_graceful_shutdown``) ends are then answered 503
+    ``shutting_down`` by the middleware, where uvicorn would cancel them into a plain 500."""
+
+    def __init__(self, config: uvicorn.Config, shutdown: Shutdown) -> None:
+        super().__init__(config)
+        self.shutdown_state = shutdown
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        self.shutdown_state.started = True
+        await super().shutdown(sockets)
 
 
 PROTOCOLS: dict[str, type[HeadTimeoutH11Protocol] | type[HeadTimeoutHttpToolsProtocol]] = {

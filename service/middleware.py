@@ -88,6 +88,18 @@ async def _receive_within(receive: Receive, timeout_s: float) -> Message:
 _timeout = getattr(asyncio, "timeout", None)
 
 
+class Shutdown:
+    """Whether the server's graceful shutdown has begun (set by ``service.cli``'s server on SIGTERM). uvicorn
+    cancels the requests still open when the grace ends, and answers a cancelled request with a plain 500:
+    past ``started`` the middleware answers such a request 503 ``shutting_down`` instead, so its client
+    knows to retry it elsewhere."""
+
+    __slots__ = ("started",)
+
+    def __init__(self) -> None:
+        self.started = False
+
+
 class ServiceMiddleware:
     """``max_body_bytes`` caps every body while it streams in; JSON bodies (``application/json``) are also
     capped at ``max_json_bytes``, read whole (they are small) and refused past ``max_json_depth`` before
@@ -102,13 +114,15 @@ class ServiceMiddleware:
     def __init__(self, app: ASGIApp, *, metrics: Metrics, max_body_bytes: int, templates: RouteTemplates,
                  keys: ApiKeys | None = None, max_json_bytes: int | None = None, max_json_depth: int = 32,
                  client_timeout_s: float | None = None, body_timeout_s: float | None = None,
-                 fast_routes: dict[tuple[str, str], FastRoute] | None = None) -> None:
+                 fast_routes: dict[tuple[str, str], FastRoute] | None = None,
+                 shutdown: Shutdown | None = None, retry_after_s: int = 1) -> None:
         self.app, self.metrics, self.max_body_bytes, self.templates = app, metrics, max_body_bytes, templates
         self.keys = keys or ApiKeys([])
         self.max_json_bytes = max_json_bytes or max_body_bytes
         self.max_json_depth, self.client_timeout_s = max_json_depth, client_timeout_s
         self.body_timeout_s = body_timeout_s
         self.fast_routes = fast_routes or {}
+        self.shutdown, self.retry_after_s = shutdown or Shutdown(), retry_after_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -251,6 +265,17 @@ class ServiceMiddleware:
             await self.app(scope, app_receive, send_wrapper)
             if over["flag"] and not status["sent"]:
                 await (too_large() if over["why"] == "large" else stalled())
+        except asyncio.CancelledError:
+            if not self.shutdown.started:
+                raise
+            # the grace of a graceful shutdown ended with this request open: the server is going away, and
+            # the client is told so (and when to retry, elsewhere) instead of reading a plain 500
+            log.warning("shutting down: %s %s (request_id=%s) was still open when shutdown_grace_s ended; "
+                        "answered 503 shutting_down", scope.get("method"), scope.get("path"), rid)
+            if not status["sent"]:
+                await reply(503, "shutting_down", "the service is shutting down and could not finish this "
+                            "request in its shutdown grace (shutdown_grace_s); retry it", extra_headers=[
+                                (b"retry-after", str(self.retry_after_s).encode()), (b"connection", b"close")])
         except Exception:
             if over["flag"]:
                 if not status["sent"]:

@@ -272,3 +272,47 @@ def test_large_tasks_and_large_answers_at_once_never_stall_the_event_loop(tmp_pa
             time.sleep(0.05)
         assert statuses == [200] * 24, statuses
         assert worst < 2.0, f"/healthz took {worst:.2f} s while the large tasks and answers crossed"
+
+
+def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path: Path) -> None:
+    """SIGTERM (``docker stop``): the server stops accepting, the plan in flight finishes with its 200, and
+    the one that cannot finish within FUSION_SHUTDOWN_GRACE_S is answered 503 ``shutting_down`` with
+    Retry-After (found in session 11: uvicorn cancelled it at the end of its grace into a plain-text 500)."""
+    import signal
+
+    grace_s = 3.0
+    with run_server(tmp_path, workers=1, env={"FUSION_SHUTDOWN_GRACE_S": str(grace_s)}) as (url, proc):
+        with httpx.Client(base_url=url, timeout=30) as c:
+            # ~0.75 s on the 2-core machine: in flight at the SIGTERM, well inside the grace
+            short_id = c.post("/v1/maps", files={"file": ("s.png", png(serpentine(1600)))}).json()["map_id"]
+            long_id = c.post("/v1/maps", files={"file": ("l.png", png(serpentine()))}).json()["map_id"]
+        answers: dict[str, tuple[httpx.Response, float]] = {}
+
+        def plan(name: str, body: dict) -> None:
+            r = httpx.post(f"{url}/v1/plan", json=body, timeout=30)
+            answers[name] = (r, time.monotonic())
+
+        threads = [threading.Thread(target=plan, args=("short", {"map_id": short_id, "start": [0, 0],
+                                                                  "goal": [0, 1599], "options": {"search": "astar"}})),
+                   # seconds of work behind the first plan on the one worker: it cannot finish in the grace
+                   threading.Thread(target=plan, args=("long", {"map_id": long_id, **SLOW_QUERY}))]
+        for t in threads:
+            t.start()
+            time.sleep(0.05)
+        time.sleep(0.15)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        for t in threads:
+            t.join(30)
+        proc.wait(grace_s + 15)
+        short, short_at = answers["short"]
+        assert short.status_code == 200 and short.json()["waypoints"], short.text[:300]
+        assert short_at > sent, "the first plan ended before the SIGTERM: nothing was drained"
+        long, long_at = answers["long"]
+        assert long.status_code == 503, long.text[:300]
+        error = long.json()["error"]
+        assert error["code"] == "shutting_down" and "shutdown_grace_s" in error["message"], error
+        assert long.headers["retry-after"] == "1" and long.headers["connection"] == "close"
+        assert grace_s - 0.5 < long_at - sent < grace_s + 5
+    log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
+    assert "Exception in ASGI application" not in log and "shutting_down" in log, log[-2000:]
