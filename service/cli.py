@@ -57,23 +57,46 @@ def _run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from .app import create_app
-    from .http import HeadLimits, Server, protocol
+    from .http import Connections, HeadLimits, Server, max_connections, protocol
 
     # slow clients: idle keep-alive connections close after keep_alive_s, a request head must be complete
     # within client_timeout_s (service/http.py), and the body's chunks each within it (the middleware);
     # the head is bounded in bytes and lines, and its framing checked (service/http.py)
+    open_files = _raise_open_files_limit()
+    connections = Connections(settings.max_connections or max_connections(
+        open_files, settings.workers + settings.map_decode_threads), settings.retry_after_s)
     app = create_app(settings)
+    app.state.connections = connections  # for /metrics
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=settings.log_level,
                             timeout_graceful_shutdown=settings.shutdown_grace_s,
                             timeout_keep_alive=settings.keep_alive_s, access_log=settings.access_log,
                             loop=_event_loop(settings.event_loop),
                             http=protocol(settings.client_timeout_s,
                                           HeadLimits(settings.max_header_bytes, settings.max_headers),
-                                          settings.http_protocol))
+                                          settings.http_protocol, connections))
     server = Server(config, app.state.shutdown)
     with contextlib.suppress(KeyboardInterrupt):
         server.run()
     return 0 if server.started else 3  # uvicorn.run's exit code when the server could not start
+
+
+def _raise_open_files_limit() -> int:
+    """The soft open-files limit raised to the hard one (as Go's runtime does: the soft default of 1024 is
+    for select(), which the service does not use); the limit in force."""
+    import resource
+
+    unlimited = 1 << 20  # what an unlimited hard limit is taken for (the kernel's default nr_open)
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        return unlimited
+    want = unlimited if hard == resource.RLIM_INFINITY else hard
+    if soft < want:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+            soft = want
+        except (ValueError, OSError):
+            pass  # some platforms refuse the hard limit itself: keep the soft one
+    return soft
 
 
 def _event_loop(name: str) -> str:

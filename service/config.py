@@ -68,6 +68,10 @@ class Settings(BaseSettings):
                                                             "connection closed otherwise)")
     body_timeout_s: float = Field(120.0, gt=0, description="a request body must arrive whole within this many "
                                                            "seconds (408 otherwise), however steadily it trickles")
+    max_connections: int = Field(0, ge=0, description="most client connections held at once; past it a new "
+                                                      "one is answered 503 overloaded and closed, so clients "
+                                                      "cannot take the file descriptors the server needs; 0: "
+                                                      "from the open-files limit")
     shutdown_grace_s: float = Field(5.0, ge=0, description="on SIGTERM the server stops accepting connections "
                                                            "and gives the requests it holds this many seconds to "
                                                            "finish; those still open then are answered 503 "

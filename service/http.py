@@ -51,7 +51,11 @@ if TYPE_CHECKING:
     from .middleware import Shutdown
 
 _END_OF_HEAD = b"\r\n\r\n"
-_REASONS = {400: b"Bad Request", 431: b"Request Header Fields Too Large"}
+_REASONS = {400: b"Bad Request", 431: b"Request Header Fields Too Large", 503: b"Service Unavailable"}
+#: how long a connection refused for the connection cap reads and drops what its client sends before it
+#: closes (a close with unread data would reset it before the client reads the 503): short, since the
+#: refused connections are outside the cap and each holds a file descriptor meanwhile
+_REFUSED_LINGER_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -68,13 +72,14 @@ class Rejection:
     code: str
     message: str
     details: dict[str, Any]
+    headers: tuple[tuple[bytes, bytes], ...] = ()
 
     def render(self) -> tuple[list[tuple[bytes, bytes]], bytes]:
         rid = uuid.uuid4().hex
         body = json.dumps({"error": {"code": self.code, "message": self.message, "request_id": rid,
                                      **self.details}}).encode()
         return [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                (b"x-request-id", rid.encode()), (b"connection", b"close")], body
+                (b"x-request-id", rid.encode()), (b"connection", b"close"), *self.headers], body
 
 
 def head_too_large(size: int, limits: HeadLimits, *, complete: bool = True) -> Rejection:
@@ -82,6 +87,43 @@ def head_too_large(size: int, limits: HeadLimits, *, complete: bool = True) -> R
     return Rejection(431, "header_too_large", f"the request head (request line and headers) has {has} bytes, "
                      f"more than max_header_bytes={limits.max_bytes}", {"field": "headers",
                                                                         "limit": limits.max_bytes})
+
+
+class Connections:
+    """The client connections one server holds, and its cap (``FUSION_MAX_CONNECTIONS``): past ``limit`` a
+    new connection is answered 503 ``overloaded`` and closed, so clients can never take the file
+    descriptors the server needs for itself (a replacement worker's pipes, an upload's spool file, Redis)."""
+
+    __slots__ = ("limit", "open", "refused", "retry_after_s")
+
+    def __init__(self, limit: int, retry_after_s: int = 1) -> None:
+        self.limit, self.retry_after_s = limit, retry_after_s
+        self.open = 0
+        self.refused = 0  # since the server started
+
+    def admit(self) -> bool:
+        if self.open >= self.limit:
+            self.refused += 1
+            return False
+        self.open += 1
+        return True
+
+    def release(self) -> None:
+        self.open -= 1
+
+    def rejection(self) -> Rejection:
+        return Rejection(503, "overloaded", f"the server holds {self.open} connections, its limit "
+                         f"(max_connections={self.limit}); retry after {self.retry_after_s} s",
+                         {"field": "max_connections", "limit": self.limit},
+                         ((b"retry-after", str(self.retry_after_s).encode()),))
+
+
+def max_connections(open_files: int, processes: int) -> int:
+    """The automatic cap (``FUSION_MAX_CONNECTIONS=0``) under an open-files limit: what is left once the
+    server keeps 64 descriptors for itself and 8 for each planner worker and map decoder process it runs
+    (pipes, a replacement's while the old one closes), two for each connection (its socket, and the
+    temporary file a large upload spools to)."""
+    return max(8, (open_files - 64 - 8 * processes) // 2)
 
 
 def bad_request(message: str) -> Rejection:
@@ -176,6 +218,7 @@ class _CheckedConnection(h11.Connection):
 class HeadTimeoutH11Protocol(H11Protocol):
     head_timeout_s: float = 15.0
     limits: HeadLimits = HeadLimits()
+    connection_cap: Connections = Connections(1 << 30)  # (uvicorn's ``connections`` is its server's set)
     linger_s: float = 1.0
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -183,11 +226,16 @@ class HeadTimeoutH11Protocol(H11Protocol):
         self.conn = _CheckedConnection(self.limits, self.limits.max_bytes)
         self._counter = HeadCounter(self.limits)
         self._refused = False
+        self._admitted = False
+        self._head_timer: asyncio.TimerHandle | None = None
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
-        self._head_timer: asyncio.TimerHandle | None = self.loop.call_later(self.head_timeout_s,
-                                                                             self._head_timed_out)
+        self._admitted = self.connection_cap.admit()
+        if not self._admitted:
+            self._refuse(self.connection_cap.rejection(), _REFUSED_LINGER_S)
+            return
+        self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
 
     def data_received(self, data: bytes) -> None:
         if self._refused:
@@ -220,11 +268,14 @@ class HeadTimeoutH11Protocol(H11Protocol):
             "the request is not valid HTTP/1.1 (malformed request line, headers or chunked body)")
         self._refuse(rejection)
 
-    def _refuse(self, rejection: Rejection) -> None:
+    def _refuse(self, rejection: Rejection, linger_s: float | None = None) -> None:
         self._refused = True
-        _write_refusal(self.transport, self.loop, rejection, self.linger_s)
+        _write_refusal(self.transport, self.loop, rejection, self.linger_s if linger_s is None else linger_s)
 
     def connection_lost(self, exc: Exception | None) -> None:
+        if self._admitted:
+            self._admitted = False
+            self.connection_cap.release()
         if self._head_timer is not None:
             self._head_timer.cancel()
             self._head_timer = None
@@ -285,12 +336,14 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
 
     head_timeout_s: float = 15.0
     limits: HeadLimits = HeadLimits()
+    connection_cap: Connections = Connections(1 << 30)  # (uvicorn's ``connections`` is its server's set)
     linger_s: float = 1.0
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._counter = HeadCounter(self.limits)
         self._refused = False
+        self._admitted = False
         self._in_head = True
         self._rejection: Rejection | None = None
         self._deferred: Rejection | None = None
@@ -299,6 +352,11 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
+        self._admitted = self.connection_cap.admit()
+        if not self._admitted:
+            self._refused = True
+            _write_refusal(self.transport, self.loop, self.connection_cap.rejection(), _REFUSED_LINGER_S)
+            return
         self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
 
     def data_received(self, data: bytes) -> None:
@@ -377,6 +435,9 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
             _write_refusal(self.transport, self.loop, rejection, self.linger_s)
 
     def connection_lost(self, exc: Exception | None) -> None:
+        if self._admitted:
+            self._admitted = False
+            self.connection_cap.release()
         if self._head_timer is not None:
             self._head_timer.cancel()
             self._head_timer = None
@@ -456,7 +517,10 @@ PROTOCOLS: dict[str, type[HeadTimeoutH11Protocol] | type[HeadTimeoutHttpToolsPro
     "httptools": HeadTimeoutHttpToolsProtocol, "h11": HeadTimeoutH11Protocol}
 
 
-def protocol(head_timeout_s: float, limits: HeadLimits | None = None, kind: str = "httptools") -> type:
-    """The protocol class uvicorn runs (``http=``), with the service's head deadline and limits."""
+def protocol(head_timeout_s: float, limits: HeadLimits | None = None, kind: str = "httptools",
+             connections: Connections | None = None) -> type:
+    """The protocol class uvicorn runs (``http=``), with the service's head deadline, head limits and
+    connection cap."""
     base = PROTOCOLS[kind]
-    return type(base.__name__, (base,), {"head_timeout_s": head_timeout_s, "limits": limits or HeadLimits()})
+    return type(base.__name__, (base,), {"head_timeout_s": head_timeout_s, "limits": limits or HeadLimits(),
+                                         "connection_cap": connections or Connections(1 << 30)})

@@ -96,6 +96,10 @@ class Metrics:
         self.queue_depth = Gauge("fusion_pool_queue_depth", "plans waiting for a free worker", registry=r)
         self.busy = Gauge("fusion_pool_busy_workers", "workers running a task", registry=r)
         self.workers_ready = Gauge("fusion_pool_ready_workers", "workers started and warmed up", registry=r)
+        self.connections_open = Gauge("fusion_connections_open", "client connections the server holds",
+                                      registry=r)
+        self.connections_refused = Gauge("fusion_connections_refused", "connections refused since the start, "
+                                         "past FUSION_MAX_CONNECTIONS (503 overloaded)", registry=r)
         self.restarts = Gauge("fusion_pool_worker_restarts", "workers replaced after dying or being killed",
                                 registry=r)
         self.abandoned = Counter("fusion_pool_abandoned", "plans whose client went away, by where they were: "

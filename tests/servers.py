@@ -4,6 +4,7 @@ Debian's ``redis-server``. Shared by tests/service and tests/clients."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import socket
@@ -40,6 +41,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _limit_files(limits: tuple[int, int]) -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_NOFILE, limits)
+
+
 def _stop(proc: subprocess.Popen) -> None:
     proc.terminate()
     try:
@@ -51,14 +58,17 @@ def _stop(proc: subprocess.Popen) -> None:
 
 @contextlib.contextmanager
 def run_server(log_dir: Path, *, workers: int = 2, env: dict[str, str] | None = None,
-               port: int | None = None) -> Iterator[tuple[str, subprocess.Popen]]:
-    """A real ``fusion-planner serve`` on 127.0.0.1, ready when yielded (url, process); always stopped."""
+               port: int | None = None, open_files: tuple[int, int] | None = None,
+               ) -> Iterator[tuple[str, subprocess.Popen]]:
+    """A real ``fusion-planner serve`` on 127.0.0.1, ready when yielded (url, process); always stopped.
+    ``open_files``: its soft and hard RLIMIT_NOFILE (``ulimit -Sn``, ``ulimit -Hn``)."""
     port = port or free_port()
     log = (log_dir / f"server-{port}.log").open("w+")
     full_env = {**os.environ, "FUSION_DEBUG_ENDPOINTS": "true", "FUSION_REQUEST_TIMEOUT_S": "20", **(env or {})}
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
                              str(port), "--workers", str(workers), "--log-level", "warning"],
-                            stdout=log, stderr=subprocess.STDOUT, env=full_env, cwd=ROOT)
+                            stdout=log, stderr=subprocess.STDOUT, env=full_env, cwd=ROOT,
+                            preexec_fn=None if open_files is None else functools.partial(_limit_files, open_files))
     url = f"http://127.0.0.1:{port}"
     try:
         with httpx.Client(base_url=url, timeout=5) as c:

@@ -42,6 +42,10 @@ async def metrics(request: Request, state: State) -> Response:
                        "'Authorization: Bearer <key>'", field="authorization",
                        headers={"WWW-Authenticate": 'Bearer realm="fusion-planner"'})
     m, pool = state.metrics, state.pool
+    connections = getattr(request.app.state, "connections", None)  # set by ``fusion-planner serve``
+    if connections is not None:
+        m.connections_open.set(connections.open)
+        m.connections_refused.set(connections.refused)
     m.queue_depth.set(pool.queue_depth)
     m.busy.set(pool.busy)
     m.workers_ready.set(pool.workers_ready)

@@ -4,7 +4,10 @@ large answers on a worker's pipe."""
 
 from __future__ import annotations
 
+import json
+import os
 import re
+import signal
 import socket
 import threading
 import time
@@ -278,8 +281,6 @@ def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path
     """SIGTERM (``docker stop``): the server stops accepting, the plan in flight finishes with its 200, and
     the one that cannot finish within FUSION_SHUTDOWN_GRACE_S is answered 503 ``shutting_down`` with
     Retry-After (found in session 11: uvicorn cancelled it at the end of its grace into a plain-text 500)."""
-    import signal
-
     grace_s = 3.0
     with run_server(tmp_path, workers=1, env={"FUSION_SHUTDOWN_GRACE_S": str(grace_s)}) as (url, proc):
         with httpx.Client(base_url=url, timeout=30) as c:
@@ -316,3 +317,118 @@ def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path
         assert grace_s - 0.5 < long_at - sent < grace_s + 5
     log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
     assert "Exception in ASGI application" not in log and "shutting_down" in log, log[-2000:]
+
+
+def _read_response(sock: socket.socket) -> tuple[int, dict[str, str], bytes]:
+    """One HTTP/1.1 response read off a raw socket (Content-Length framing)."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        assert chunk, f"closed before a response: {data!r}"
+        data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    lines = head.decode("latin-1").split("\r\n")
+    headers = {k.strip().lower(): v.strip() for k, v in (line.split(":", 1) for line in lines[1:])}
+    while len(body) < int(headers.get("content-length", 0)):
+        chunk = sock.recv(65536)
+        assert chunk, "closed mid-body"
+        body += chunk
+    return int(lines[0].split()[1]), headers, body
+
+
+def _get(sock: socket.socket, path: str) -> tuple[int, dict[str, str], bytes]:
+    sock.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+    return _read_response(sock)
+
+
+def _answered_at_once(sock: socket.socket) -> bool:
+    """Whether the server spoke first (a refusal) within 0.2 s."""
+    sock.settimeout(0.2)
+    try:
+        return bool(sock.recv(1, socket.MSG_PEEK))
+    except TimeoutError:
+        return False
+    finally:
+        sock.settimeout(10)
+
+
+@pytest.mark.parametrize("kind", ["httptools", "h11"])
+def test_past_max_connections_a_new_connection_is_a_503_and_the_held_ones_serve_on(tmp_path: Path,
+                                                                                   kind: str) -> None:
+    env = {"FUSION_MAX_CONNECTIONS": "4", "FUSION_HTTP_PROTOCOL": kind, "FUSION_CLIENT_TIMEOUT_S": "30",
+           "FUSION_KEEP_ALIVE_S": "30"}
+    with run_server(tmp_path, workers=1, env=env) as (url, _):
+        held = [_connect(url) for _ in range(4)]
+        try:
+            assert _get(held[0], "/healthz")[0] == 200
+            extra = _connect(url)
+            status, headers, body = _read_response(extra)  # answered before it sends anything
+            error = json.loads(body)["error"]
+            assert status == 503 and error["code"] == "overloaded", body
+            assert error["field"] == "max_connections" and error["limit"] == 4
+            assert "max_connections=4" in error["message"]
+            assert headers["retry-after"] == "1" and headers["connection"] == "close"
+            extra.settimeout(5)
+            assert extra.recv(100) == b""  # and closed
+            extra.close()
+            for s in held[1:]:  # the held ones are served as before
+                assert _get(s, "/readyz")[0] == 200
+            held.pop().close()  # a place frees: the next connection is served
+            deadline, status = time.monotonic() + 5, 0
+            while status != 200 and time.monotonic() < deadline:
+                fresh = _connect(url)
+                status = _read_response(fresh)[0] if _answered_at_once(fresh) else _get(fresh, "/healthz")[0]
+                fresh.close()
+            assert status == 200
+            metrics = _get(held[0], "/metrics")[2].decode()
+            assert gauge(metrics, "fusion_connections_refused") >= 1
+            assert 3 <= gauge(metrics, "fusion_connections_open") <= 4
+        finally:
+            for s in held:
+                s.close()
+
+
+def test_a_connection_flood_leaves_the_server_the_descriptors_it_needs(tmp_path: Path) -> None:
+    """At ``ulimit -n 256`` (soft and hard: nothing to raise) 300 idle connections: those past the automatic
+    cap are refused with 503, and the server still has the descriptors to replace a killed worker and to
+    spool a large upload (found in session 11: the flood took every descriptor, so the replacement could not
+    start until the flood ended)."""
+    env = {"FUSION_CLIENT_TIMEOUT_S": "60", "FUSION_KEEP_ALIVE_S": "60", "FUSION_MAP_DECODE_THREADS": "1"}
+    with run_server(tmp_path, workers=1, env=env, open_files=(256, 256)) as (url, _):
+        with httpx.Client(base_url=url, timeout=20, limits=httpx.Limits(max_connections=1)) as c:
+            pid = c.get("/v1/_debug/workers").json()["pids"][0]  # this connection is held from now on
+            flood, refused = [], 0
+            try:
+                for _ in range(300):
+                    flood.append(socket.create_connection(("127.0.0.1", int(url.rsplit(":", 1)[1])), timeout=10))
+                time.sleep(0.5)
+                for s in flood:
+                    if _answered_at_once(s):
+                        refused += 1
+                assert 100 <= refused < 300, refused  # the cap: (256 - 64 - 8 * 2) // 2 = 88 connections
+                os.kill(pid, signal.SIGKILL)
+                deadline = time.monotonic() + 10
+                while time.monotonic() < deadline:
+                    ready = c.get("/readyz")
+                    if ready.status_code == 200 and c.get("/v1/_debug/workers").json()["pids"][0] not in (pid, None):
+                        break
+                    time.sleep(0.1)
+                assert ready.status_code == 200, ready.text
+                # a 2 MB upload is spooled to a temporary file: it needs a descriptor of its own
+                noise = np.random.default_rng(0).random((1500, 1500)) > 0.1
+                up = c.post("/v1/maps", files={"file": ("big.png", png(noise))})
+                assert up.status_code == 201, up.text[:300]
+                assert c.post("/v1/plan", json={"map_id": up.json()["map_id"], "start": [0, 0],
+                                                "goal": [3, 3]}).status_code in (200, 422)
+            finally:
+                for s in flood:
+                    s.close()
+
+
+def test_the_server_raises_its_soft_open_files_limit_to_the_hard_one(tmp_path: Path) -> None:
+    with run_server(tmp_path, workers=1, open_files=(256, 4096)) as (url, proc):
+        limits = Path(f"/proc/{proc.pid}/limits").read_text()
+        soft, hard = re.search(r"^Max open files\s+(\d+)\s+(\d+)", limits, re.M).groups()
+        assert (soft, hard) == ("4096", "4096"), limits
+        with httpx.Client(base_url=url) as c:  # and the cap follows: (4096 - 64 - 8 * 3) // 2
+            assert c.get("/healthz").status_code == 200
