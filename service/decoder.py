@@ -120,6 +120,27 @@ def decode_validate(raw: bytes) -> tuple[dict[str, Any], Any]:
     return body.model_dump(exclude={"path"}), path
 
 
+def decode_patches(raw: bytes) -> tuple[float | None, str, list[dict[str, Any]]]:
+    """A ``PatchRequest`` JSON body (the 422 the route gives for a bad one): its ``ttl_s``, its ``frame``, and
+    its patches as the planner takes them, each shape of points as a float array where every point has two
+    numbers (else as sent: the planner names what is wrong). A decoder job for a large body, as
+    ``decode_validate``: 256 polygons in 1 MiB held the event loop 0.3 s."""
+    import numpy as np
+
+    from clients.models import PatchRequest
+
+    from .errors import parse_body
+
+    body = parse_body(PatchRequest, raw)
+    patches = [p.model_dump(exclude_none=True) for p in body.patches]
+    for patch in patches:
+        for shape in ("cells", "polygon"):
+            points = patch.get(shape)
+            if points and all(len(point) == 2 for point in points):
+                patch[shape] = np.asarray(points, dtype=np.float64)
+    return body.ttl_s, body.frame, patches
+
+
 class MapDecoder:
     """``processes`` decoding processes (spawned on first use); at most ``processes + backlog`` jobs running
     or waiting."""

@@ -62,3 +62,17 @@ async def get_map(state: AppState, map_id: str, *, principal: str) -> StoredMap:
     if stored is None:
         raise map_not_found(map_id)
     return stored
+
+
+#: A larger body of a route that parses its own JSON (validate, patches) is parsed in a decoder process, not on
+#: the event loop: 1 MiB of points takes the parser and the wire model about 0.3 s (64 KiB: about 5000 points)
+IN_LOOP_BODY_BYTES = 64 * 1024
+
+
+async def json_body(request: Request) -> bytes:
+    """The raw body of a route that parses its own JSON (415 for another content type)."""
+    ctype = request.headers.get("content-type", "")
+    if ctype and not ctype.startswith("application/json"):
+        raise ApiError(415, "unsupported_media_type", f"content-type {ctype!r} is not supported: send "
+                       "application/json", field="content-type", value=ctype)
+    return await request.body()

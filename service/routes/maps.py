@@ -14,8 +14,8 @@ from fastapi.responses import JSONResponse, Response
 from clients._png import encode_png
 from clients.models import ErrorResponse, MapInfo, MapList, PatchRequest, PatchResponse
 
-from ..decoder import MapDecoder, decode_map
-from ..deps import AppState, Principal, State, get_map, map_not_found
+from ..decoder import MapDecoder, decode_map, decode_patches
+from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, json_body, map_not_found
 from ..errors import ApiError
 from ..mapfile import check, check_mask, check_size, check_yaml
 from ..store import StoredMap
@@ -203,18 +203,17 @@ async def get_cost_layer(request: Request, map_id: str, state: State, principal:
     return Response(item[1], media_type="image/png")
 
 
-def check_patch_request(body: PatchRequest, max_patches: int, max_ttl_s: float) -> None:
+def check_patch_request(ttl: float | None, patches: list[Any], max_patches: int, max_ttl_s: float) -> None:
     """The request's own bounds, before any work (the shapes are checked by the planner, in the worker)."""
-    ttl = body.ttl_s
     if ttl is not None and not (math.isfinite(ttl) and 0 < ttl <= max_ttl_s):
         raise ApiError(422, "validation_error", f"ttl_s={ttl!r} must be null (no expiry of its own) or seconds in "
                        f"(0, {max_ttl_s:g}] (max_patch_ttl_s)", field="ttl_s", value=repr(ttl), limit=max_ttl_s)
-    if not body.patches:
+    if not patches:
         raise ApiError(422, "validation_error", "patches is empty: give at least one patch", field="patches",
                        value=0)
-    if len(body.patches) > max_patches:
-        raise ApiError(422, "validation_error", f"too many patches: {len(body.patches)} > max_patches="
-                       f"{max_patches} per request", field="patches", value=len(body.patches), limit=max_patches)
+    if len(patches) > max_patches:
+        raise ApiError(422, "validation_error", f"too many patches: {len(patches)} > max_patches="
+                       f"{max_patches} per request", field="patches", value=len(patches), limit=max_patches)
 
 
 def _expires_at(seconds: float | None) -> str | None:
@@ -224,11 +223,15 @@ def _expires_at(seconds: float | None) -> str | None:
     return at.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
+#: the documented body (the route reads it raw, to parse a large one off the event loop)
+_PATCH_BODY = {"requestBody": {"required": True, "content": {"application/json": {
+    "schema": PatchRequest.model_json_schema(ref_template="#/components/schemas/{model}")}}}}
+
+
 @router.post("/{map_id}/patches", response_model=PatchResponse, status_code=201,
              summary="A new map version with obstacle patches (blocked / free cells, rectangles, polygons)",
-             responses={404: {"model": ErrorResponse}, **_ERRORS})
-async def patch_map(map_id: str, body: PatchRequest, request: Request, state: State,
-                    principal: Principal) -> JSONResponse:
+             responses={404: {"model": ErrorResponse}, **_ERRORS}, openapi_extra=_PATCH_BODY)
+async def patch_map(map_id: str, request: Request, state: State, principal: Principal) -> JSONResponse:
     """Only an owner of the map may patch it (with API keys another tenant's id is 404, as everywhere). The
     patches are applied by a worker (``planner.patch_grid``: the distance field and prepared maps the worker
     holds are updated inside the changed window only), the new version is stored (with Redis: for every
@@ -238,19 +241,21 @@ async def patch_map(map_id: str, body: PatchRequest, request: Request, state: St
     from .missions import run_op
 
     s = state.settings
-    check_patch_request(body, s.max_patches, s.max_patch_ttl_s)
+    raw = await json_body(request)
+    ttl_s, frame, patches = decode_patches(raw) if len(raw) <= IN_LOOP_BODY_BYTES else \
+        await request.app.state.map_decoder.run(decode_patches, raw)
+    check_patch_request(ttl_s, patches, s.max_patches, s.max_patch_ttl_s)
     stored = await get_map(state, map_id, principal=principal)
-    kwargs = {"patches": [p.model_dump(exclude_none=True) for p in body.patches], "frame": body.frame,
-              "max_patches": s.max_patches, "max_cells": s.max_patch_cells}
+    kwargs = {"patches": patches, "frame": frame, "max_patches": s.max_patches, "max_cells": s.max_patch_cells}
     raw = await run_op(state, request, principal, stored, "patch", kwargs)
     head, _, encoded = raw.partition(b"\n")
     child = StoredMap.decode(encoded)
     store = state.store
     if child.map_id != stored.map_id:
         if store.remote:
-            await asyncio.to_thread(store.put, child, principal, body.ttl_s)
+            await asyncio.to_thread(store.put, child, principal, ttl_s)
         else:
-            store.put(child, principal, body.ttl_s)
+            store.put(child, principal, ttl_s)
     expires = (await asyncio.to_thread(store.expires_in, child.map_id)) if store.remote else \
         store.expires_in(child.map_id)
     answer = PatchResponse(map_id=child.map_id, parent_map_id=stored.map_id, width=child.width,

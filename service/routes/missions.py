@@ -22,7 +22,7 @@ from fastapi.responses import Response
 from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
 
 from ..decoder import decode_validate
-from ..deps import AppState, Principal, State, get_map
+from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, json_body
 from ..errors import ApiError
 from ..legs import leg_ends, stitch_answers
 from ..protocol import Op
@@ -182,8 +182,7 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
 
 
 # -------------------------------------------------------------------------------------------- validate
-#: A larger validate body is parsed in a decoder process, not on the event loop (64 KiB: about 5000 points)
-IN_LOOP_BODY_BYTES = 64 * 1024
+
 _VALIDATE_BODY = {"requestBody": {"required": True, "content": {"application/json": {
     "schema": ValidateRequest.model_json_schema(ref_template="#/components/schemas/{model}")}}}}
 
@@ -194,11 +193,7 @@ async def validate_path(request: Request, state: State, principal: Principal) ->
     """Every point and every segment between points is checked (the planner's line-of-sight rule), on the
     map prepared for ``robot_radius`` in a worker. Index i in ``invalid_pose_indices``: point i or the
     segment from i to i + 1 is invalid."""
-    ctype = request.headers.get("content-type", "")
-    if ctype and not ctype.startswith("application/json"):
-        raise ApiError(415, "unsupported_media_type", f"content-type {ctype!r} is not supported: send "
-                       "application/json", field="content-type", value=ctype)
-    raw = await request.body()
+    raw = await json_body(request)
     fields, path = decode_validate(raw) if len(raw) <= IN_LOOP_BODY_BYTES else \
         await request.app.state.map_decoder.run(decode_validate, raw)
     limit = state.settings.max_validate_points

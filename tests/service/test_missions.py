@@ -433,7 +433,7 @@ def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.
     from clients.models import ValidateRequest
     from service.app import create_app
     from service.config import Settings
-    from service.routes.missions import IN_LOOP_BODY_BYTES
+    from service.deps import IN_LOOP_BODY_BYTES
 
     app = create_app(Settings(workers=1, request_timeout_s=20))
     with TestClient(app, raise_server_exceptions=False) as c:
@@ -463,6 +463,57 @@ def test_a_large_validate_body_is_parsed_off_the_event_loop(monkeypatch: pytest.
         odd = c.post("/v1/paths/validate", json={**large, "path": [[1, 1, 1]] * 12000})
         assert error(odd, 422, "validation_error")["field"] == "path"
         wrong = c.post("/v1/paths/validate", content=b"x", headers={"content-type": "text/plain"})
+        assert error(wrong, 415, "unsupported_media_type")["field"] == "content-type"
+
+
+def test_a_large_patch_body_is_parsed_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Found in session 11: 256 polygons in a 1 MiB patch body held the event loop about 0.3 s (/healthz
+    waited 299 ms). A body over IN_LOOP_BODY_BYTES is parsed in a decoder process: the wire model blocked in
+    this process, the same patches padded past the threshold make the same version as sent compact (the
+    map id is the content's), and bad input is named as before."""
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    from clients.models import PatchRequest
+    from service.app import create_app
+    from service.config import Settings
+    from service.deps import IN_LOOP_BODY_BYTES
+
+    app = create_app(Settings(workers=1, request_timeout_s=20))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("rooms.png", png(rooms()))}).json()["map_id"]
+        patches = {"patches": [{"op": "block", "polygon": [[3, 40], [9, 41.5], [6, 47]]},
+                               {"op": "block", "cells": [[20, 20], [21, 20]]},
+                               {"op": "free", "rect": [31, 10, 33, 12]}], "ttl_s": 60}
+        compact = json.dumps(patches).encode()
+        padded = compact + b" " * (IN_LOOP_BODY_BYTES + 1)
+        json_ = {"content-type": "application/json"}
+        want = ok(c.post(f"/v1/maps/{map_id}/patches", content=compact, headers=json_), 201)
+
+        def not_here(*args: object, **kwargs: object) -> None:
+            raise AssertionError("a large patch body was parsed in the API process")
+
+        jobs = decoder_jobs(app, monkeypatch)
+        monkeypatch.setattr(PatchRequest, "model_validate_json", classmethod(not_here))
+        got = ok(c.post(f"/v1/maps/{map_id}/patches", content=padded, headers=json_), 201)
+        assert jobs == ["decode_patches"]
+        assert got["map_id"] == want["map_id"] != map_id and got["changed_cells"] == want["changed_cells"] > 0
+        assert got["expires_at"] is not None
+
+        def large(body: dict) -> bytes:
+            return json.dumps(body).encode() + b" " * (IN_LOOP_BODY_BYTES + 1)
+
+        two = {"patches": [{"op": "block", "polygon": [[3, 40], [9, 41.5]]}]}  # the planner's check, in the worker
+        assert error(c.post(f"/v1/maps/{map_id}/patches", content=large(two), headers=json_), 422,
+                     "validation_error")["field"] == "patches[0].polygon"
+        wrong_op = {"patches": [{"op": 5, "cells": [[1, 1]]}]}  # the wire model's, in the decoder
+        assert "op" in error(c.post(f"/v1/maps/{map_id}/patches", content=large(wrong_op), headers=json_), 422,
+                             "validation_error")["field"]
+        far = {**patches, "ttl_s": 1e12}  # the route's own bound
+        assert error(c.post(f"/v1/maps/{map_id}/patches", content=large(far), headers=json_), 422,
+                     "validation_error")["field"] == "ttl_s"
+        wrong = c.post(f"/v1/maps/{map_id}/patches", content=b"x", headers={"content-type": "text/plain"})
         assert error(wrong, 415, "unsupported_media_type")["field"] == "content-type"
 
 
