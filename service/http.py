@@ -14,6 +14,8 @@ the app sees it. Both classes give the same guarantees (tests/service/test_http_
   is refused with 400 (RFC 9112 6.1: such a message may be a smuggling attempt and the connection must be
   closed after it), and so is a transfer coding other than ``chunked`` alone; one Host header in HTTP/1.1, and
   HTTP/1.0 or 1.1 only.
+- **Connection cap** (``Connections``, ``FUSION_MAX_CONNECTIONS``): past it a new connection is answered 503
+  ``overloaded`` as it opens, and closed, so clients cannot take the descriptors the server needs itself.
 
 Every refusal is answered in the service's one error shape (``{"error": {code, message, request_id,
 ...}}``) with ``Connection: close``; the connection then half-closes (FIN after the answer), discards what
@@ -25,6 +27,9 @@ The httptools protocol also puts a ``ClientGone`` in each request's ``scope["ext
 lost, or the body broke the framing), which is what uvicorn's ``http.disconnect`` tells, without a task per
 request waiting on ``receive()`` for it (service/routes/plan.py falls back to that task where the
 extension is missing: h11, test transports).
+
+``Server`` is uvicorn's server, marking when its graceful shutdown begins (for the middleware's 503
+``shutting_down`` at the end of the grace).
 
 ``HeadCounter`` and ``check_head`` know nothing of either parser: each protocol calls ``HeadCounter.feed``
 from ``data_received`` while no head is complete, and ``check_head`` once a head is parsed (h11: in
@@ -354,8 +359,7 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
         super().connection_made(transport)
         self._admitted = self.connection_cap.admit()
         if not self._admitted:
-            self._refused = True
-            _write_refusal(self.transport, self.loop, self.connection_cap.rejection(), _REFUSED_LINGER_S)
+            self._refuse(self.connection_cap.rejection(), _REFUSED_LINGER_S)
             return
         self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
 
@@ -414,14 +418,14 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
             return
         self._refuse(self._rejection or _MALFORMED)
 
-    def _refuse(self, rejection: Rejection) -> None:
+    def _refuse(self, rejection: Rejection, linger_s: float | None = None) -> None:
         self._refused = True
         if self._answers_owed():
             # llhttp parses on past a complete request (h11 waits): the requests before the refused head are
             # answered first, in order, then the refusal (on_response_complete)
             self._deferred = rejection
             return
-        _write_refusal(self.transport, self.loop, rejection, self.linger_s)
+        _write_refusal(self.transport, self.loop, rejection, self.linger_s if linger_s is None else linger_s)
 
     def _answers_owed(self) -> bool:
         return bool(self.pipeline) or (self.cycle is not None and not self.cycle.response_complete)
