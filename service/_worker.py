@@ -20,7 +20,7 @@ from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
 
-from .protocol import Failed, Item, Ok, Ready, Reply, Task, reply_messages
+from .protocol import OUT_OF_MEMORY, Failed, Item, Ok, Ready, Reply, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
@@ -174,16 +174,18 @@ class _Worker:
         if grid is not None:
             self.sizes[key] = size
 
-    def evict(self) -> tuple[list[str], int]:
-        """Trim to ``cache_bytes``: the search workspaces first (cheap to allocate again), then the least
-        recently used maps, the one just used included when it alone is over the bound. Returns the evicted
-        keys and the bytes held after (counted once: summing every map's structures is a cost per task)."""
+    def evict(self, bound: int | None = None) -> tuple[list[str], int]:
+        """Trim to ``bound`` (``cache_bytes``; 0 after running out of memory: everything): the search
+        workspaces first (cheap to allocate again), then the least recently used maps, the one just used
+        included when it alone is over the bound. Returns the evicted keys and the bytes held after (counted
+        once: summing every map's structures is a cost per task)."""
+        bound = self.cache_bytes if bound is None else bound
         held = self.held_bytes()
-        if held <= self.cache_bytes:
+        if held <= bound:
             return [], held
         self.search.release_workspaces()
         evicted = []
-        while self.counted > self.cache_bytes and self.grids:
+        while self.counted > bound and self.grids:
             key, _ = self.grids.popitem(last=False)
             self.counted -= self.sizes.pop(key, 0)
             evicted.append(key)
@@ -393,9 +395,15 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
             return
         try:
             reply, bodies = worker.handle(task)
+        except MemoryError:
+            # not the request's fault, nor a bug: everything cached goes (the pool is told, and sends maps
+            # again), and the client may retry (503 overloaded)
+            reply, bodies = Reply(task.seq, items=[Failed(OUT_OF_MEMORY, "the planner worker ran out of memory "
+                                                          "on this request; it dropped its caches, retry")]), []
+            reply.evicted, reply.cache_bytes = worker.evict(0)
         except Exception:  # a bug, not a bad request: report it, keep serving
             reply, bodies = Reply(task.seq, items=[Failed("internal", "worker error",
                                                           {"traceback": traceback.format_exc()})]), []
-            reply.evicted, reply.cache_bytes = [], worker.held_bytes()
+            reply.evicted, reply.cache_bytes = worker.evict()
         for message in reply_messages(reply, bodies):
             conn.send_bytes(message)

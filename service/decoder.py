@@ -15,8 +15,10 @@ picklable ``(kind, ...)`` tuple, since the service's and the planner's exception
 from __future__ import annotations
 
 import asyncio
+import logging
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -25,6 +27,8 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
 from .errors import ApiError
+
+log = logging.getLogger("service")
 
 T = TypeVar("T")
 
@@ -61,6 +65,19 @@ def _call(fn: Callable[..., T], args: tuple[Any, ...]) -> tuple[str, Any]:
         return "api", (exc.status, exc.code, exc.message, exc.headers, exc.details)
     except PlannerError as exc:
         return "planner", (exc.code, exc.message, exc.details)
+    except Exception as exc:
+        if not _out_of_memory(exc):
+            raise
+        return "memory", str(exc)
+
+
+def _out_of_memory(exc: Exception) -> bool:
+    """Whether ``exc`` says an allocation failed (numpy's MemoryError, OpenCV's StsNoMem): not the upload's
+    fault, so a 503 to retry, not a 500."""
+    if isinstance(exc, MemoryError):
+        return True
+    cv2 = sys.modules.get("cv2")
+    return cv2 is not None and isinstance(exc, cv2.error) and getattr(exc, "code", None) == cv2.Error.StsNoMem
 
 
 def _raise(kind: str, value: Any) -> None:
@@ -180,6 +197,10 @@ class MapDecoder:
         except BrokenProcessPool:
             self._replace(executor)
             raise self._crashed() from None
+        if kind == "memory":
+            log.warning("a map decoder ran out of memory: %s", value)
+            raise ApiError(503, "overloaded", "the map decoder ran out of memory on this request; retry after "
+                           f"{self.retry_after_s} s", headers={"Retry-After": str(self.retry_after_s)})
         if kind != "ok":
             _raise(kind, value)
         return value

@@ -95,7 +95,8 @@ class Ok:
 @dataclass(frozen=True, slots=True)
 class Failed:
     """One query's error, in the planner's vocabulary (code, message, details) or a service code:
-    ``timeout`` (the request deadline), ``cancelled`` (the client went away), ``internal`` (a bug)."""
+    ``timeout`` (the request deadline), ``cancelled`` (the client went away), ``internal`` (a bug),
+    ``out_of_memory`` (the worker could not allocate what the request needed: 503 ``overloaded``)."""
 
     code: str
     message: str
@@ -103,6 +104,8 @@ class Failed:
 
 
 Item = Ok | Failed
+#: ``Failed.code`` of a request the worker ran out of memory on
+OUT_OF_MEMORY = "out_of_memory"
 
 
 @_positional

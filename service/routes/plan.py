@@ -23,7 +23,7 @@ from ..deps import AppState, Principal, State, get_map
 from ..errors import ApiError, api_error, error_body, from_code, from_planner, parse_body, request_id
 from ..http import CLIENT_GONE, ClientGone
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
-from ..protocol import Answer, Failed, Item, Limits, Ok, Op, Task
+from ..protocol import OUT_OF_MEMORY, Answer, Failed, Item, Limits, Ok, Op, Task
 from ..store import StoredMap
 from .maps import check_parts, ingest
 
@@ -274,6 +274,9 @@ def _failed(item: Failed, request_timeout_s: float, rid: str | None) -> ApiError
         return from_code("timeout", f"{item.message} (request_timeout_s={request_timeout_s})")
     if item.code == "cancelled":
         return from_code("client_closed_request", item.message)
+    if item.code == OUT_OF_MEMORY:
+        log.warning("a worker ran out of memory (request_id=%s); it dropped its caches", rid)
+        return from_code("overloaded", item.message)
     if item.code == "internal":
         log.error("worker error (request_id=%s):\n%s", rid, item.details.get("traceback"))
         return from_code("internal", f"internal error in the worker; quote request_id {rid} when reporting it")

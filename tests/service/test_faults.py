@@ -432,3 +432,69 @@ def test_the_server_raises_its_soft_open_files_limit_to_the_hard_one(tmp_path: P
         assert (soft, hard) == ("4096", "4096"), limits
         with httpx.Client(base_url=url) as c:  # and the cap follows: (4096 - 64 - 8 * 3) // 2
             assert c.get("/healthz").status_code == 200
+
+
+def _limit_address_space(pid: int, headroom: int) -> None:
+    """Cap process ``pid``'s address space at what it maps now plus ``headroom`` bytes (prlimit RLIMIT_AS)."""
+    import resource
+
+    size_kb = int(re.search(r"^VmSize:\s+(\d+) kB", Path(f"/proc/{pid}/status").read_text(), re.M).group(1))
+    resource.prlimit(pid, resource.RLIMIT_AS, (size_kb * 1024 + headroom, resource.RLIM_INFINITY))
+
+
+def _unlimit_address_space(pid: int) -> None:
+    import resource
+
+    resource.prlimit(pid, resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+
+
+def test_a_worker_out_of_memory_is_a_503_and_it_serves_on() -> None:
+    """Found by the session-11 audit: a worker whose allocation failed (numpy's MemoryError in the search's
+    workspace) answered 500 internal, kept its caches, and failed every later plan on that map the same way.
+    Now: 503 overloaded with Retry-After, the worker drops its caches, and the same process plans the next
+    request once memory is there again."""
+    app = create_app(Settings(workers=1, request_timeout_s=30, debug_endpoints=True))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        assert c.post("/v1/plan", json={"map_id": c.post("/v1/maps", files={"file": ("w.png", png(wall_map(64)))}
+                                                         ).json()["map_id"], **QUICK}).status_code == 200
+        free = np.ones((3000, 3000), dtype=bool)
+        map_id = c.post("/v1/maps", files={"file": ("open.png", png(free))}).json()["map_id"]
+        pid = c.get("/v1/_debug/workers").json()["pids"][0]
+        far = {"map_id": map_id, "start": [5, 5], "goal": [2990, 2990], "options": {"search": "astar"}}
+        # the map (1 MB packed) arrives; its field (36 MB) and the search's workspaces for 9M cells do not fit
+        _limit_address_space(pid, 16 * 2**20)
+        try:
+            r = c.post("/v1/plan", json=far)
+        finally:
+            _unlimit_address_space(pid)
+        assert r.status_code == 503, r.text[:500]
+        assert r.json()["error"]["code"] == "overloaded" and "memory" in r.json()["error"]["message"]
+        assert r.headers["retry-after"] == "1"
+        again = c.post("/v1/plan", json=far)
+        assert again.status_code == 200, again.text[:300]
+        assert c.get("/v1/_debug/workers").json()["pids"] == [pid]  # the same worker, not a replacement
+
+
+def test_a_map_decoder_out_of_memory_is_a_503_and_it_decodes_on() -> None:
+    """Found by the session-11 audit: OpenCV's failed allocation in a decoder process (cv2.error StsNoMem)
+    was a 500 internal for every upload. Now a 503 overloaded with Retry-After, and uploads work again once
+    memory is there."""
+    app = create_app(Settings(workers=1, map_decode_threads=1))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        body = png(np.random.default_rng(0).random((3000, 3000)) > 0.1)
+        deadline = time.monotonic() + 30
+        while not app.state.map_decoder.pids() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        (pid,) = app.state.map_decoder.pids()
+        _limit_address_space(pid, 4 * 2**20)  # decoding 9M pixels needs more than that
+        try:
+            r = c.post("/v1/maps", files={"file": ("big.png", body)})
+        finally:
+            _unlimit_address_space(pid)
+        assert r.status_code == 503, r.text[:500]
+        assert r.json()["error"]["code"] == "overloaded" and "memory" in r.json()["error"]["message"]
+        assert r.headers["retry-after"] == "1"
+        assert c.post("/v1/maps", files={"file": ("big.png", body)}).status_code == 201
+        assert app.state.map_decoder.pids() == [pid]
