@@ -28,8 +28,9 @@ RUN useradd --create-home --uid 10001 planner \
 COPY --from=build /opt/venv /opt/venv
 USER 10001
 WORKDIR /home/planner
-# Compile the numba kernels now so a new container is ready in seconds (the cache is in the image).
-RUN python -c "import numpy as np, planner; g = planner.load_map(np.ones((16, 16), bool)); planner.plan(g, (0, 0), (15, 15)); planner.plan(g, (0, 0), (15, 15), search='astar', robot_radius=1.0, goal_tolerance=1.0)"
+# Compile every numba kernel a worker loads now (its own warm-up: plans, costmaps, validations, patches and
+# the background builds), so a new container is ready in seconds and compiles nothing (the cache is in the image).
+RUN python -c "from service import _worker; _worker.warm_up()"
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
     CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2)"]

@@ -106,10 +106,9 @@ def warm_kernel_cache() -> None:
     kernel cache (planner sources changed since the last run) each worker would otherwise compile its
     background builder's kernels (service/preprocess.py) during the first measured run, seconds of CPU that
     are no request's."""
-    from service import _worker, preprocess
+    from service import _worker
 
-    _worker._warm_up()
-    preprocess._warm_up()
+    _worker.warm_up()
 
 
 def in_process(data: Path, qs: list) -> tuple[list[float], str]:

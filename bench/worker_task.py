@@ -197,7 +197,7 @@ def replay(data: Path, n: int, rounds: int, with_profile: bool = False, settle_s
     from service.protocol import read_message, reply_messages
 
     print(f"service from {_worker.__file__}")
-    _worker._warm_up()
+    _worker.warm_up()
     worker = _worker._Worker(512 * 2**20, multiprocessing.RawArray("q", [-1] * 4))
     plan_cpu = [0.0]
     real_plan = planner.plan

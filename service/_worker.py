@@ -49,7 +49,7 @@ def _batch_scheduling() -> None:
         pass
 
 
-def _warm_up() -> None:
+def warm_up() -> None:
     """Load (or compile) every numba kernel a request can reach, so the first request is not slow."""
     import numpy as np
 
@@ -78,6 +78,19 @@ def _warm_up() -> None:
         result = planner.plan(g, (2, 12), (22, 12), **kw)
     encode_plan(result, True, False)
     cost_layer_png(layered.prepare(inflation_radius=3.0))
+    # validations and patches (with the field and prepared maps derived, as when a worker holds the parent)
+    path = [(2.0, 12.0), (11.0, 3.0), (22.0, 12.0)]
+    for g, kw in ((grid, {}), (grid, {"robot_radius": 1.0, "max_cost": 200}), (layered, {"max_cost": 100})):
+        planner.validate_path(g, path, stop_at_first_collision=False, **kw)
+    patches = [{"op": "block", "rect": [1, 1, 2, 2]}, {"op": "block", "cells": [[5, 20]]},
+               {"op": "block", "polygon": [[14, 2], [20, 3], [17, 8]]}]
+    planner.patch_grid(grid, patches)
+    planner.patch_grid(layered, [*patches, {"op": "free", "rect": [2, 2, 5, 3], "cost": 60}])
+    # and the background builders' kernels (JPS+ tables, subgoal graphs, landmarks, hierarchies), before the
+    # worker is ready: a request that needs a kernel must not wait for the builder thread compiling its own
+    from .preprocess import warm_up_builders
+
+    warm_up_builders()
 
 
 class _Worker:
@@ -382,7 +395,7 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
          hierarchy_after_s: float = 30.0) -> None:
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
     _batch_scheduling()
-    _warm_up()
+    warm_up()
     worker = _Worker(cache_bytes, cancel, hierarchy_after_s)
     worker.evict()  # the warm-up's workspaces count too
     conn.send(Ready(os.getpid()))

@@ -201,7 +201,6 @@ class Preprocessor:
             self.thread.start()
 
     def _run(self) -> None:
-        _warm_up()  # load the JPS+ kernels here, so no request pays for it when it first reads a table
         while True:
             key, grid_ref, job = self.jobs.get()
             prepared, grid = job(), grid_ref()
@@ -331,7 +330,9 @@ def _settled(prepared: Any) -> bool:
     return table == "ready" or (table == "declined" and prepared.subgoal_graph_state != "absent")
 
 
-def _warm_up() -> None:
+def warm_up_builders() -> None:
+    """Load (or compile) the kernels of every build and of the searches on what they build (the worker's
+    warm-up runs this before it is ready)."""
     import numpy as np
 
     import planner
@@ -348,3 +349,7 @@ def _warm_up() -> None:
     costed = planner.Grid.from_free(maze).prepare(inflation_radius=3.0)
     costed.build_costed_hierarchy(1.0)  # and the costed hierarchy's, build and query
     planner.astar(costed, (0, 0), (7, 7), cost_travel_multiplier=1.0)
+    tabled = planner.Grid.from_free(maze).prepare(inflation_radius=2.0)
+    tabled.build_costed_jump_table()  # kept whatever it is worth: costed JPS on a table, with landmarks
+    tabled.build_landmarks(1.0)
+    planner.astar(tabled, (0, 0), (7, 7), cost_travel_multiplier=1.0)

@@ -36,8 +36,9 @@ def test_dockerfile_shape():
     # dependencies are installed from the metadata before the source is copied in
     deps = DOCKERFILE.index("COPY pyproject.toml")
     assert deps < DOCKERFILE.index('pip install --no-cache-dir "./[redis]"') < DOCKERFILE.index("COPY planner planner")
-    # the kernels are compiled at build time, as the non-root user that will run them
-    assert DOCKERFILE.index("USER 10001") < DOCKERFILE.index("planner.plan(g")
+    # every kernel a worker loads is compiled at build time (the worker's own warm-up), as the non-root user
+    # that will run them
+    assert DOCKERFILE.index("USER 10001") < DOCKERFILE.index("_worker.warm_up()")
 
 
 def test_dockerfile_installs_what_the_readme_installs():

@@ -138,14 +138,19 @@ def test_an_interrupted_search_stops_at_its_next_look_at_the_clock() -> None:
 _WARM_PROBE = r"""
 import json, numpy as np
 from numba.core.registry import CPUDispatcher
-import planner, planner._kernels as k
+import importlib, pkgutil
+import planner
 from service import _worker
 from service.answer import cost_layer_png, encode_plan
 
-def compiled():
-    return {n: len(f.signatures) for n, f in vars(k).items() if isinstance(f, CPUDispatcher)}
+kernels = [importlib.import_module(f"planner.{m.name}") for m in pkgutil.iter_modules(planner.__path__)
+           if m.name.startswith("_")]  # every module of compiled kernels
 
-_worker._warm_up()
+def compiled():
+    return {f"{mod.__name__}.{n}": len(f.signatures) for mod in kernels for n, f in vars(mod).items()
+            if isinstance(f, CPUDispatcher)}
+
+_worker.warm_up()
 before = compiled()
 rng = np.random.default_rng(3)
 free = rng.random((80, 90)) > 0.2
@@ -166,6 +171,21 @@ for g, kw in runs:
     r = planner.plan(g, start, goal, **kw)
     encode_plan(r, True, False)
 cost_layer_png(grid.prepare(inflation_radius=5.0))
+# validations and patches, as a worker runs them (a prepared map cached with the grid)
+path = [(3.0, 40.0), (40.0, 38.0), (86.0, 41.0)]
+for g, kw in ((grid, {}), (grid, dict(robot_radius=2.0, max_cost=180)), (layered, dict(max_cost=90))):
+    planner.validate_path(g, path, stop_at_first_collision=False, **kw)
+planner.patch_grid(grid, [{"op": "block", "polygon": [[10, 10], [30, 12], [20, 25]]},
+                          {"op": "free", "rect": [50, 50, 60, 55]}, {"op": "block", "cells": [[70, 70]]}])
+planner.patch_grid(layered, [{"op": "free", "rect": [10, 10, 20, 20], "cost": 90}])
+# the background builds, and plans on what they built
+p = grid.prepare()
+p.build_jump_table()
+planner.plan(grid, (3, 40), (86, 40))
+costed = grid.prepare(inflation_radius=6.0, cost_scaling_factor=0.4)
+costed.build_costed_jump_table()
+costed.build_landmarks(2.0)
+planner.plan(grid, (3, 40), (86, 40), inflation_radius=6.0, cost_scaling_factor=0.4, cost_travel_multiplier=2.0)
 after = compiled()
 print(json.dumps({n: [before[n], after[n]] for n in after if after[n] != before[n]}))
 """
@@ -173,8 +193,11 @@ print(json.dumps({n: [before[n], after[n]] for n in after if after[n] != before[
 
 def test_warm_up_compiles_the_costed_kernels() -> None:
     """After the worker's warm-up, costed plans (inflation, static cost layers with unknown cells, both
-    searches, world frame, goal tolerance) and the cost layer image compile no numba kernel: the first
-    costed request is not slow. Run in a fresh interpreter, so nothing else warmed it."""
+    searches, world frame, goal tolerance), the cost layer image, validations, patches and the background
+    builds compile no numba kernel in any of the planner's kernel modules: the first such request is not
+    slow, and never waits for the builder thread compiling (found by the session-11 audit: on an empty
+    kernel cache a validation waited 2-5 s behind the builder's warm-up, which held numba's compiler lock).
+    Run in a fresh interpreter, so nothing else warmed it."""
     import json
     import subprocess
     import sys
