@@ -28,9 +28,9 @@ RUN useradd --create-home --uid 10001 planner \
 COPY --from=build /opt/venv /opt/venv
 USER 10001
 WORKDIR /home/planner
-# Compile every numba kernel a worker loads now (its own warm-up: plans, costmaps, validations, patches and
-# the background builds), so a new container is ready in seconds and compiles nothing (the cache is in the image).
-RUN python -c "from service import _worker; _worker.warm_up()"
+# Compile every numba kernel a worker loads now (its warm-up: plans, costmaps, validations, patches; and its
+# builder thread's), so a new container is ready in seconds and compiles nothing (the cache is in the image).
+RUN python -c "from service import _worker, preprocess; _worker.warm_up(); preprocess.warm_up_builders()"
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
     CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2)"]

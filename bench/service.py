@@ -106,9 +106,10 @@ def warm_kernel_cache() -> None:
     kernel cache (planner sources changed since the last run) each worker would otherwise compile its
     background builder's kernels (service/preprocess.py) during the first measured run, seconds of CPU that
     are no request's."""
-    from service import _worker
+    from service import _worker, preprocess
 
     _worker.warm_up()
+    preprocess.warm_up_builders()
 
 
 def in_process(data: Path, qs: list) -> tuple[list[float], str]:

@@ -86,11 +86,10 @@ def warm_up() -> None:
                {"op": "block", "polygon": [[14, 2], [20, 3], [17, 8]]}]
     planner.patch_grid(grid, patches)
     planner.patch_grid(layered, [*patches, {"op": "free", "rect": [2, 2, 5, 3], "cost": 60}])
-    # and the background builders' kernels (JPS+ tables, subgoal graphs, landmarks, hierarchies), before the
-    # worker is ready: a request that needs a kernel must not wait for the builder thread compiling its own
-    from .preprocess import warm_up_builders
-
-    warm_up_builders()
+    # The background builds' kernels (and the searches' on what they build) are loaded by the builder thread
+    # before its first build (preprocess.warm_up_builders): a plan reaches them only through a structure
+    # built after that. A request never compiles, so it never waits on numba's compiler lock while that
+    # thread compiles (an empty kernel cache: about a minute).
 
 
 class _Worker:

@@ -201,6 +201,7 @@ class Preprocessor:
             self.thread.start()
 
     def _run(self) -> None:
+        warm_up_builders()  # before the first build, so no plan on what it builds compiles a kernel
         while True:
             key, grid_ref, job = self.jobs.get()
             prepared, grid = job(), grid_ref()
@@ -331,8 +332,7 @@ def _settled(prepared: Any) -> bool:
 
 
 def warm_up_builders() -> None:
-    """Load (or compile) the kernels of every build and of the searches on what they build (the worker's
-    warm-up runs this before it is ready)."""
+    """Load (or compile) the kernels of every build and of the searches on what they build."""
     import numpy as np
 
     import planner

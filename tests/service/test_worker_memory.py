@@ -178,7 +178,11 @@ for g, kw in ((grid, {}), (grid, dict(robot_radius=2.0, max_cost=180)), (layered
 planner.patch_grid(grid, [{"op": "block", "polygon": [[10, 10], [30, 12], [20, 25]]},
                           {"op": "free", "rect": [50, 50, 60, 55]}, {"op": "block", "cells": [[70, 70]]}])
 planner.patch_grid(layered, [{"op": "free", "rect": [10, 10, 20, 20], "cost": 90}])
-# the background builds, and plans on what they built
+requests = compiled()
+# the background builds, and plans on what they built, after the builder thread's own warm-up
+from service import preprocess
+preprocess.warm_up_builders()
+built = compiled()
 p = grid.prepare()
 p.build_jump_table()
 planner.plan(grid, (3, 40), (86, 40))
@@ -187,24 +191,28 @@ costed.build_costed_jump_table()
 costed.build_landmarks(2.0)
 planner.plan(grid, (3, 40), (86, 40), inflation_radius=6.0, cost_scaling_factor=0.4, cost_travel_multiplier=2.0)
 after = compiled()
-print(json.dumps({n: [before[n], after[n]] for n in after if after[n] != before[n]}))
+print(json.dumps([{n: [before[n], requests[n]] for n in requests if requests[n] != before[n]},
+                  {n: [built[n], after[n]] for n in after if after[n] != built[n]}]))
 """
 
 
 def test_warm_up_compiles_the_costed_kernels() -> None:
     """After the worker's warm-up, costed plans (inflation, static cost layers with unknown cells, both
-    searches, world frame, goal tolerance), the cost layer image, validations, patches and the background
-    builds compile no numba kernel in any of the planner's kernel modules: the first such request is not
-    slow, and never waits for the builder thread compiling (found by the session-11 audit: on an empty
-    kernel cache a validation waited 2-5 s behind the builder's warm-up, which held numba's compiler lock).
-    Run in a fresh interpreter, so nothing else warmed it."""
+    searches, world frame, goal tolerance), the cost layer image, validations and patches compile no numba
+    kernel in any of the planner's kernel modules: the first such request is not slow, and never waits on
+    numba's compiler lock while the builder thread compiles (found by the session-11 audit: on an empty
+    kernel cache a validation waited 2-5 s, once 30 s, behind it). After the builder thread's own warm-up,
+    its builds and the plans on what they built compile nothing either. Run in a fresh interpreter, so
+    nothing else warmed it."""
     import json
     import subprocess
     import sys
 
     out = subprocess.run([sys.executable, "-c", _WARM_PROBE], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == {}, "compiled after the warm-up: " + out.stdout
+    requests, builds = json.loads(out.stdout.strip().splitlines()[-1])
+    assert requests == {}, f"requests compiled after the worker's warm-up: {requests}"
+    assert builds == {}, f"builds compiled after the builder's warm-up: {builds}"
 
 
 def test_costed_prepared_maps_are_counted_and_evicted() -> None:
