@@ -258,6 +258,8 @@ async def patch_map(map_id: str, request: Request, state: State, principal: Prin
             store.put(child, principal, ttl_s)
     expires = (await asyncio.to_thread(store.expires_in, child.map_id)) if store.remote else \
         store.expires_in(child.map_id)
+    if expires == 0 and child.map_id == stored.map_id:  # nothing changed, and the map went while it ran
+        raise map_not_found(map_id)
     answer = PatchResponse(map_id=child.map_id, parent_map_id=stored.map_id, width=child.width,
                            height=child.height, expires_at=_expires_at(expires),
                            changed_cells=int(orjson.loads(head)["changed_cells"]))

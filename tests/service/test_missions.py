@@ -251,6 +251,39 @@ def test_a_patch_ttl_lapses_and_the_parent_stays(server: httpx.Client, map_id: s
     assert same["map_id"] == map_id and same["changed_cells"] == 0
 
 
+def test_a_patch_that_changes_nothing_on_a_map_deleted_meanwhile_is_404(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Found by the session-11 audit: a patch that changed no cell answered 201 with its parent's id, which a
+    DELETE had removed while the worker ran it (planning on that id: 404). Now the patch itself is 404."""
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    from service.app import create_app
+    from service.config import Settings
+    from service.routes import missions
+
+    app = create_app(Settings(workers=1))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        map_id = c.post("/v1/maps", files={"file": ("rooms.png", png(FREE))}).json()["map_id"]
+        real_run_op = missions.run_op
+
+        async def deleted_meanwhile(state, *args, **kwargs):  # noqa: ANN001, ANN202
+            raw = await real_run_op(state, *args, **kwargs)
+            assert state.store.delete(map_id)  # a DELETE that lands while the worker patches
+            return raw
+
+        monkeypatch.setattr(missions, "run_op", deleted_meanwhile)
+        unchanged = {"patches": [{"op": "free", "cells": [[1, 1]]}]}
+        assert error(c.post(f"/v1/maps/{map_id}/patches", json=unchanged), 404, "map_not_found")["field"] == "map_id"
+        error(c.get(f"/v1/maps/{map_id}"), 404, "map_not_found")
+        # a patch that changes cells stores its own version, which planning finds
+        c.post("/v1/maps", files={"file": ("rooms.png", png(FREE))})
+        changed = ok(c.post(f"/v1/maps/{map_id}/patches", json={"patches": [{"op": "block", "cells": [[5, 5]]}]}),
+                     201)
+        assert changed["map_id"] != map_id
+        ok(c.post("/v1/plan", json={"map_id": changed["map_id"], "start": [2, 30], "goal": [20, 30]}))
+
+
 def test_a_failed_patch_changes_nothing(server: httpx.Client, map_id: str) -> None:
     before = maps_of(server)
     bad = [{"op": "block", "rect": [1, 1, 3, 3]}, {"op": "block", "polygon": [[1, 1], [5, 5], [5, 1], [1, 5]]}]
