@@ -224,7 +224,17 @@ def _parse_movingai(data: bytes) -> np.ndarray:
 def _decode_image(data: bytes, threshold: float | None) -> np.ndarray:
     buf = np.frombuffer(data, dtype=np.uint8)
     cv2 = _cv2()
-    gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    try:
+        gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    except cv2.error as exc:  # OpenCV refuses before decoding: its pixel limit, or memory it could not get
+        if exc.code == cv2.Error.StsNoMem:
+            raise MemoryError(f"OpenCV could not allocate the decoded map ({len(data)} bytes)") from None
+        if "CV_IO_MAX_IMAGE_PIXELS" in str(exc):
+            limit = os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", str(1 << 30))
+            raise InvalidMapError(f"the map image has more pixels than the limit (OPENCV_IO_MAX_IMAGE_PIXELS="
+                                  f"{limit}), read from its header", size=len(data), limit=int(limit)) from None
+        raise InvalidMapError(f"could not decode the map image ({len(data)} bytes): OpenCV says "
+                              f"{exc.err or exc}", size=len(data)) from None
     if gray is None or gray.size == 0:
         raise InvalidMapError(f"could not decode the map: not a PNG/JPEG/BMP/PGM image or Moving AI map "
                               f"({len(data)} bytes)", size=len(data))

@@ -84,3 +84,12 @@ def test_an_output_that_cannot_be_written_is_one_line_and_exit_2(tmp_path, capsy
     except SystemExit as exc:
         assert exc.code == 2
     assert "cannot read" in capsys.readouterr().err
+
+
+def test_a_map_over_opencvs_pixel_limit_is_one_line_and_exit_2(tmp_path, capsys):
+    """Found by the session-11 audit: a PGM whose header says 100000x100000 was a cv2.error traceback."""
+    path = tmp_path / "big.pgm"
+    path.write_bytes(b"P5\n100000 100000\n255\n" + bytes(100))
+    assert main([str(path), "--start", "0,0", "--goal", "9,9"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error (invalid_map)") and "OPENCV_IO_MAX_IMAGE_PIXELS" in err and err.count("\n") == 1, err
