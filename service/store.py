@@ -134,6 +134,45 @@ class StoredMap:
         return item
 
 
+@dataclass(frozen=True)
+class MapSummary:
+    """A stored map's metadata (what ``GET /v1/maps`` lists), without its cells."""
+
+    map_id: str
+    width: int
+    height: int
+    free_fraction: float
+    resolution: float | None
+    origin: tuple[float, float, float] | None
+    nbytes: int  # as ``StoredMap.nbytes``
+
+    @classmethod
+    def of(cls, item: StoredMap) -> MapSummary:
+        return cls(item.map_id, item.width, item.height, item.free_fraction, item.resolution, item.origin,
+                   item.nbytes)
+
+    @classmethod
+    def from_head(cls, data: bytes, map_id: str) -> MapSummary | None:
+        """The summary from the start of ``StoredMap.encode``'s bytes (its metadata line); None when the line
+        does not end within ``data``. An UnreadableEntry when it is not the metadata of ``map_id``."""
+        head, newline, _ = data.removeprefix(COSTED).partition(b"\n")
+        if not newline:
+            return None
+        try:
+            meta = json.loads(head)
+            w, h, n = meta["width"], meta["height"], meta.get("costs_bytes", 0)
+            if not all(type(v) is int for v in (w, h, n)) or w < 1 or h < 1 or n < 0 or meta["map_id"] != map_id:
+                raise ValueError(f"width {w!r}, height {h!r}, costs_bytes {n!r}, map {meta['map_id']!r}")
+            origin = meta.get("origin")
+            return cls(map_id, w, h, float(meta["free_fraction"]),
+                       None if meta["resolution"] is None else float(meta["resolution"]),
+                       None if origin is None else (float(origin[0]), float(origin[1]), float(origin[2])),
+                       (w * h + 7) // 8 + n)
+        except (ValueError, TypeError, KeyError, IndexError) as exc:
+            raise UnreadableEntry(f"the stored entry of map {map_id!r} is unreadable ({exc}): it is corrupt or "
+                                  "was written by another version of the service") from None
+
+
 class MapStore(Protocol):
     #: True when ``get``/``put``/``delete`` may wait on the network (the routes then call them in a thread)
     remote: bool
@@ -153,7 +192,7 @@ class MapStore(Protocol):
     def owns(self, map_id: str, owner: str) -> bool: ...
     def expires_in(self, map_id: str) -> float | None: ...  # seconds left; None: no expiry
     def disown(self, map_id: str, owner: str) -> bool: ...  # the map goes with its last owner
-    def owned(self, owner: str, limit: int) -> list[StoredMap]: ...  # newest first
+    def owned(self, owner: str, limit: int) -> list[MapSummary]: ...  # newest first; no cells read
     def status(self) -> dict[str, object]: ...
     @property
     def nbytes(self) -> int: ...
@@ -253,10 +292,10 @@ class MemoryMapStore:
                 self._drop(map_id)
             return True
 
-    def owned(self, owner: str, limit: int) -> list[StoredMap]:
+    def owned(self, owner: str, limit: int) -> list[MapSummary]:
         now = time.monotonic()
         with self._lock:
-            return [item for map_id, (item, expires) in reversed(self._items.items())
+            return [MapSummary.of(item) for map_id, (item, expires) in reversed(self._items.items())
                     if expires > now and owner in self._owners.get(map_id, ())][:limit]
 
     def delete(self, map_id: str) -> bool:
@@ -309,6 +348,14 @@ class RedisMapStore:
     if not raw then return false end
     return {raw, redis.call('PTTL', KEYS[1])}
     """
+    #: the start of an entry ``owned`` reads: its metadata line (a few hundred bytes) fits
+    HEAD_BYTES = 4096
+    _HEAD_OWNED = """
+    if redis.call('SISMEMBER', KEYS[2], ARGV[1]) == 0 then return false end
+    local head = redis.call('GETRANGE', KEYS[1], 0, tonumber(ARGV[2]))
+    if head == '' then return false end
+    return head
+    """
     _DISOWN = """
     local removed = redis.call('SREM', KEYS[2], ARGV[1])
     redis.call('SREM', KEYS[3], ARGV[2])
@@ -330,6 +377,7 @@ class RedisMapStore:
         self.url, self.ttl_s, self.retry_s = url, ttl_s, retry_s
         self.local = MemoryMapStore(local_bytes)
         self._fetch_owned = self._redis.register_script(self._FETCH_OWNED)
+        self._head_owned = self._redis.register_script(self._HEAD_OWNED)
         self._down_until = 0.0
 
     def _call(self, fn, *args):  # type: ignore[no-untyped-def]
@@ -497,15 +545,23 @@ class RedisMapStore:
             self.local.delete(map_id)  # the last owner let go
         return bool(removed or local)
 
-    def owned(self, owner: str, limit: int) -> list[StoredMap]:
+    def owned(self, owner: str, limit: int) -> list[MapSummary]:
+        """Each map's metadata line only (GETRANGE), not its cells, and nothing enters the local LRU: a
+        listing of 1000 large maps read each of them whole (found by the session-11 audit)."""
         ids = sorted(m.decode() if isinstance(m, bytes) else m
                      for m in self._call(self._redis.smembers, self.MAPS_OF + owner))
-        out, stale = [], []
+        out: list[MapSummary] = []
+        stale = []
         for map_id in ids:
             if len(out) >= limit:
                 break
-            item = self.get_owned(map_id, owner)
-            (out.append(item) if item is not None else stale.append(map_id))
+            head = self._call(self._head_owned, [self.PREFIX + map_id, self.OWNERS + map_id],
+                              [owner, self.HEAD_BYTES - 1])
+            summary = None if not head else MapSummary.from_head(head, map_id)
+            if head and summary is None:  # a metadata line longer than HEAD_BYTES: read the entry
+                item = self.get_owned(map_id, owner)
+                summary = None if item is None else MapSummary.of(item)
+            (out.append(summary) if summary is not None else stale.append(map_id))
         if stale:
             self._call(self._redis.srem, self.MAPS_OF + owner, *stale)
         return out

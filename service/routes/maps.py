@@ -18,14 +18,14 @@ from ..decoder import MapDecoder, decode_map, decode_patches
 from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, json_body, map_not_found
 from ..errors import ApiError
 from ..mapfile import check, check_mask, check_size, check_yaml
-from ..store import StoredMap
+from ..store import MapSummary, StoredMap
 
 router = APIRouter(prefix="/maps", tags=["maps"])
 _ERRORS = {400: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 415: {"model": ErrorResponse},
            422: {"model": ErrorResponse}}
 
 
-def info(stored: StoredMap) -> MapInfo:
+def info(stored: StoredMap | MapSummary) -> MapInfo:
     return MapInfo(map_id=stored.map_id, width=stored.width, height=stored.height,
                    free_fraction=stored.free_fraction, resolution=stored.resolution,
                    origin=list(stored.origin) if stored.origin else None, nbytes=stored.nbytes)

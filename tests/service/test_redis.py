@@ -227,3 +227,30 @@ def test_a_full_redis_refuses_new_maps_and_still_serves_the_ones_it_holds(redis_
     finally:
         store._redis.config_set("maxmemory", "0")
     assert store.put(StoredMap.from_free("f" * 32, rng.random((256, 256)) > 0.3))
+
+
+def test_listing_maps_reads_their_metadata_only(redis_server):
+    """Found by the session-11 audit: GET /v1/maps on a replica fetched every listed map whole from Redis
+    (and kept it in its local LRU), ~2 MB each for 4000x4000 maps. The listing now reads each entry's
+    metadata line (GETRANGE) and holds nothing locally; it says what the maps' own metadata says."""
+    one = RedisMapStore(redis_server.url, ttl_s=0, local_bytes=64 << 20)
+    two = RedisMapStore(redis_server.url, ttl_s=0, local_bytes=64 << 20)  # another replica
+    rng = np.random.default_rng(5)
+    items = [StoredMap.from_free(f"{i:032x}", rng.random((600, 700)) > 0.3, resolution=0.05 if i % 2 else None,
+                                 origin=(1.0, -2.0, 0.5) if i % 2 else None,
+                                 costs=rng.integers(0, 255, (600, 700)).astype(np.uint8) if i == 3 else None)
+             for i in range(6)]
+    for item in items:
+        assert one.put(item, "alice")
+    two._redis.config_resetstat()
+    listed = two.owned("alice", 100)
+    assert sorted(m.map_id for m in listed) == [item.map_id for item in items]
+    by_id = {m.map_id: m for m in listed}
+    for item in items:
+        m = by_id[item.map_id]
+        assert (m.width, m.height, m.free_fraction, m.resolution, m.origin, m.nbytes) == \
+            (item.width, item.height, item.free_fraction, item.resolution, item.origin, item.nbytes)
+    assert two.local.nbytes == 0  # nothing was read into the replica's LRU
+    stats = {k: v["calls"] for k, v in two._redis.info("commandstats").items()}
+    assert "cmdstat_get" not in stats and stats["cmdstat_getrange"] == len(items), stats
+    assert two.owned("bob", 100) == [] and len(two.owned("alice", 2)) == 2
