@@ -70,7 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             starting.cancel()
-            app.state.map_decoder.close()
+            await asyncio.to_thread(app.state.map_decoder.close)
             await pool.close()
 
     app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,

@@ -231,5 +231,15 @@ class MapDecoder:
         """The decoder processes running now (for tests and diagnostics)."""
         return [p.pid for p in (getattr(self._executor, "_processes", None) or {}).values()]
 
-    def close(self) -> None:
-        self._executor.shutdown(wait=False, cancel_futures=True)
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop the decoder processes: queued jobs are dropped, a running one gets ``timeout_s`` to end (the
+        executor then frees its queues' semaphores: without waiting, every stop left the resource tracker
+        warning of leaked ones), then its process is ended."""
+        executor = self._executor
+        stopping = threading.Thread(target=executor.shutdown, kwargs={"wait": True, "cancel_futures": True},
+                                    name="decoder-close", daemon=True)
+        stopping.start()
+        stopping.join(timeout_s)
+        if stopping.is_alive():
+            for proc in list((getattr(executor, "_processes", None) or {}).values()):
+                proc.terminate()

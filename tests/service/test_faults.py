@@ -280,7 +280,9 @@ def test_large_tasks_and_large_answers_at_once_never_stall_the_event_loop(tmp_pa
 def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path: Path) -> None:
     """SIGTERM (``docker stop``): the server stops accepting, the plan in flight finishes with its 200, and
     the one that cannot finish within FUSION_SHUTDOWN_GRACE_S is answered 503 ``shutting_down`` with
-    Retry-After (found in session 11: uvicorn cancelled it at the end of its grace into a plain-text 500)."""
+    Retry-After (found in session 11: uvicorn cancelled it at the end of its grace into a plain-text 500);
+    the server then exits without leaving semaphores to the resource tracker (session-11 audit: every stop
+    logged "leaked semaphore objects")."""
     grace_s = 3.0
     with run_server(tmp_path, workers=1, env={"FUSION_SHUTDOWN_GRACE_S": str(grace_s)}) as (url, proc):
         with httpx.Client(base_url=url, timeout=30) as c:
@@ -315,8 +317,11 @@ def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path
         assert error["code"] == "shutting_down" and "shutdown_grace_s" in error["message"], error
         assert long.headers["retry-after"] == "1" and long.headers["connection"] == "close"
         assert grace_s - 0.5 < long_at - sent < grace_s + 5
+    time.sleep(1.0)  # multiprocessing's resource tracker, the server's child, writes its last words after it
     log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
     assert "Exception in ASGI application" not in log and "shutting_down" in log, log[-2000:]
+    # the map decoders stopped cleanly (the executor waited for): no semaphores left to the resource tracker
+    assert "leaked semaphore" not in log, log[-2000:]
 
 
 def _read_response(sock: socket.socket) -> tuple[int, dict[str, str], bytes]:
