@@ -75,7 +75,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
                   docs_url=None, redoc_url=None, **_no_native_telemetry())
-    app.state.shutdown = Shutdown()  # set by the server on SIGTERM (service/cli.py)
+    app.state.shutdown = Shutdown()  # set on SIGTERM by the server (service.http.Server)
     errors.install(app)
     app.include_router(api)
     app.include_router(health.router)

@@ -1,5 +1,6 @@
 """One pure-ASGI middleware for what every request needs: a request id, the body size limit, metrics,
-and the last-resort 500 (logged with its traceback and the request id)."""
+the last-resort 500 (logged with its traceback and the request id), and the 503 for a request still open
+when a graceful shutdown's grace ends."""
 
 from __future__ import annotations
 
@@ -89,7 +90,7 @@ _timeout = getattr(asyncio, "timeout", None)
 
 
 class Shutdown:
-    """Whether the server's graceful shutdown has begun (set by ``service.cli``'s server on SIGTERM). uvicorn
+    """Whether the server's graceful shutdown has begun (set by ``service.http.Server`` on SIGTERM). uvicorn
     cancels the requests still open when the grace ends, and answers a cancelled request with a plain 500:
     past ``started`` the middleware answers such a request 503 ``shutting_down`` instead, so its client
     knows to retry it elsewhere."""
@@ -270,8 +271,9 @@ class ServiceMiddleware:
                 raise
             # the grace of a graceful shutdown ended with this request open: the server is going away, and
             # the client is told so (and when to retry, elsewhere) instead of reading a plain 500
-            log.warning("shutting down: %s %s (request_id=%s) was still open when shutdown_grace_s ended; "
-                        "answered 503 shutting_down", scope.get("method"), scope.get("path"), rid)
+            log.warning("shutting down: %s %s (request_id=%s) was still open when shutdown_grace_s ended; %s",
+                        scope.get("method"), scope.get("path"), rid,
+                        "its answer was cut off" if status["sent"] else "answered 503 shutting_down")
             if not status["sent"]:
                 await reply(503, "shutting_down", "the service is shutting down and could not finish this "
                             "request in its shutdown grace (shutdown_grace_s); retry it", extra_headers=[
