@@ -462,6 +462,10 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
             self.transport.close()
 
 
+#: a response body up to this size goes out in one send with its head
+_ONE_WRITE_BYTES = 256 * 1024
+
+
 class _OneWriteResponse:
     """The transport as one response cycle sees it: the status line and headers wait for the first body
     write and go out with it, one send (and one segment) instead of two. Anything else is the transport's."""
@@ -477,7 +481,11 @@ class _OneWriteResponse:
             self._head = data  # a 100 Continue goes out at once: the client waits for it to send the body
             return
         if self._head:
-            data, self._head = self._head + data, b""
+            if len(data) > _ONE_WRITE_BYTES:  # copying a large body behind its head costs more than a send
+                self._transport.write(self._head)
+            else:
+                data = self._head + data
+            self._head = b""
         self._transport.write(data)
 
     def close(self) -> None:

@@ -380,11 +380,41 @@ async def plan_batch(body: BatchRequest, request: Request, state: State, princip
     stored = await get_map(state, body.map_id, principal=principal)
     items = await _run(state, Call.of(request), principal, stored, [(q.start, q.goal) for q in body.queries],
                        body.options, grid_path=body.include_grid_path)
-    return Response(_batch_envelope(stored.map_id, items, request_id(request)), media_type="application/json")
+    return PartsResponse(_batch_envelope(stored.map_id, items, request_id(request)))
 
 
-def _batch_envelope(map_id: str, items: list[tuple[Ok, bytes] | ApiError], rid: str | None) -> bytes:
-    """The BatchResponse, with each result's bytes spliced in as the worker made them (never parsed)."""
+class PartsResponse(Response):
+    """A JSON answer sent as its parts in order (``Content-Length`` their sum), small parts joined and large
+    ones as they are: a batch's answers (tens of MB) are never copied into one buffer on the event loop
+    (joining 70 MB took it 60 ms, and copying the head in front another 60)."""
+
+    media_type = "application/json"
+
+    def __init__(self, parts: list[bytes]) -> None:
+        super().__init__()
+        self.parts = parts
+        self.headers["content-length"] = str(sum(map(len, parts)))
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        await send({"type": "http.response.start", "status": self.status_code, "headers": self.raw_headers})
+        small: list[bytes] = []
+        for part in self.parts:
+            if len(part) < _LARGE_PART:
+                small.append(part)
+                continue
+            if small:
+                await send({"type": "http.response.body", "body": b"".join(small), "more_body": True})
+                small = []
+            await send({"type": "http.response.body", "body": part, "more_body": True})
+        await send({"type": "http.response.body", "body": b"".join(small), "more_body": False})
+
+
+_LARGE_PART = 64 * 1024
+
+
+def _batch_envelope(map_id: str, items: list[tuple[Ok, bytes] | ApiError], rid: str | None) -> list[bytes]:
+    """The BatchResponse's parts, with each result's bytes spliced in as the worker made them (never
+    parsed)."""
     parts = [b'{"map_id":', orjson.dumps(map_id), b',"items":[']
     failed = 0
     for i, item in enumerate(items):
@@ -397,7 +427,7 @@ def _batch_envelope(map_id: str, items: list[tuple[Ok, bytes] | ApiError], rid: 
         else:
             parts += (b'{"index":', str(i).encode(), b',"result":', item[1], b',"error":null}')
     parts.append(f'],"succeeded":{len(items) - failed},"failed":{failed}}}'.encode())
-    return b"".join(parts)
+    return parts
 
 
 def _point(text: str, name: str) -> tuple[float, ...]:
