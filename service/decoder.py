@@ -123,18 +123,23 @@ def decode_validate(raw: bytes) -> tuple[dict[str, Any], Any]:
     """A ``ValidateRequest`` JSON body (the 422 the route gives for a bad one): its fields but the path, and the
     path, as a float array where every point has two numbers (else as sent: the planner names what is wrong).
     A decoder job for a large body: 1 MiB of points takes the parser and the wire model about 0.3 s, which the
-    event loop would spend on it; the array pickles in a fraction of a millisecond."""
-    import numpy as np
-
+    event loop would spend on it."""
     from clients.models import ValidateRequest
 
     from .errors import parse_body
 
     body = parse_body(ValidateRequest, raw)
-    path: Any = body.path
-    if path and all(len(point) == 2 for point in path):
-        path = np.asarray(path, dtype=np.float64)
-    return body.model_dump(exclude={"path"}), path
+    return body.model_dump(exclude={"path"}), _points(body.path)
+
+
+def _points(points: Any) -> Any:
+    """``[[x, y], ...]`` as a float array (it pickles in a fraction of a millisecond) where every point has two
+    numbers, else as sent: the planner names what is wrong."""
+    import numpy as np
+
+    if points and all(len(point) == 2 for point in points):
+        return np.asarray(points, dtype=np.float64)
+    return points
 
 
 def decode_patches(raw: bytes) -> tuple[float | None, str, list[dict[str, Any]]]:
@@ -142,8 +147,6 @@ def decode_patches(raw: bytes) -> tuple[float | None, str, list[dict[str, Any]]]
     its patches as the planner takes them, each shape of points as a float array where every point has two
     numbers (else as sent: the planner names what is wrong). A decoder job for a large body, as
     ``decode_validate``: 256 polygons in 1 MiB held the event loop 0.3 s."""
-    import numpy as np
-
     from clients.models import PatchRequest
 
     from .errors import parse_body
@@ -152,9 +155,8 @@ def decode_patches(raw: bytes) -> tuple[float | None, str, list[dict[str, Any]]]
     patches = [p.model_dump(exclude_none=True) for p in body.patches]
     for patch in patches:
         for shape in ("cells", "polygon"):
-            points = patch.get(shape)
-            if points and all(len(point) == 2 for point in points):
-                patch[shape] = np.asarray(points, dtype=np.float64)
+            if shape in patch:
+                patch[shape] = _points(patch[shape])
     return body.ttl_s, body.frame, patches
 
 

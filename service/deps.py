@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 
@@ -69,10 +69,19 @@ async def get_map(state: AppState, map_id: str, *, principal: str) -> StoredMap:
 IN_LOOP_BODY_BYTES = 64 * 1024
 
 
-async def json_body(request: Request) -> bytes:
-    """The raw body of a route that parses its own JSON (415 for another content type)."""
+async def off_loop(request: Request, size: int, limit: int, fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` here when its ``size`` bytes are few (at most ``limit``), else in a map decoder process."""
+    if size <= limit:
+        return fn(*args)
+    return await request.app.state.map_decoder.run(fn, *args)
+
+
+async def parsed_body(request: Request, decode: Any) -> Any:
+    """``decode(raw)`` of the JSON body of a route that parses its own (415 for another content type), off the
+    event loop past ``IN_LOOP_BODY_BYTES``."""
     ctype = request.headers.get("content-type", "")
     if ctype and not ctype.startswith("application/json"):
         raise ApiError(415, "unsupported_media_type", f"content-type {ctype!r} is not supported: send "
                        "application/json", field="content-type", value=ctype)
-    return await request.body()
+    raw = await request.body()
+    return await off_loop(request, len(raw), IN_LOOP_BODY_BYTES, decode, raw)

@@ -325,12 +325,6 @@ class _CostedJob:
         return self.ref()
 
 
-def _settled(prepared: Any) -> bool:
-    """Whether a queued map's job is done: its table built, and where it was declined, its graph too."""
-    table = prepared.jump_table_state
-    return table == "ready" or (table == "declined" and prepared.subgoal_graph_state != "absent")
-
-
 def warm_up_builders() -> None:
     """Load (or compile) the kernels of every build and of the searches on what they build."""
     import numpy as np

@@ -15,7 +15,7 @@ from clients._png import encode_png
 from clients.models import ErrorResponse, MapInfo, MapList, PatchRequest, PatchResponse
 
 from ..decoder import MapDecoder, decode_map, decode_patches
-from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, json_body, map_not_found
+from ..deps import AppState, Principal, State, get_map, map_not_found, parsed_body
 from ..errors import ApiError
 from ..mapfile import check, check_mask, check_size, check_yaml
 from ..store import MapSummary, StoredMap
@@ -241,9 +241,7 @@ async def patch_map(map_id: str, request: Request, state: State, principal: Prin
     from .missions import run_op
 
     s = state.settings
-    raw = await json_body(request)
-    ttl_s, frame, patches = decode_patches(raw) if len(raw) <= IN_LOOP_BODY_BYTES else \
-        await request.app.state.map_decoder.run(decode_patches, raw)
+    ttl_s, frame, patches = await parsed_body(request, decode_patches)
     check_patch_request(ttl_s, patches, s.max_patches, s.max_patch_ttl_s)
     stored = await get_map(state, map_id, principal=principal)
     kwargs = {"patches": patches, "frame": frame, "max_patches": s.max_patches, "max_cells": s.max_patch_cells}

@@ -22,7 +22,7 @@ from fastapi.responses import Response
 from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
 
 from ..decoder import decode_validate
-from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, json_body
+from ..deps import AppState, Principal, State, get_map, off_loop, parsed_body
 from ..errors import ApiError
 from ..legs import leg_ends, stitch_answers
 from ..protocol import Op
@@ -112,13 +112,6 @@ class Leg:
 Outcome = Leg | ApiError
 
 
-async def off_loop(request: Request, size: int, fn: Any, *args: Any) -> Any:
-    """``fn(*args)`` here when ``size`` bytes are little to parse, else in a map decoder process."""
-    if size <= IN_LOOP_ANSWER_BYTES:
-        return fn(*args)
-    return await request.app.state.map_decoder.run(fn, *args)
-
-
 async def plan_legs(state: AppState, request: Request, principal: str, stored: StoredMap,
                     body: ThroughPosesRequest) -> list[Outcome]:
     """Every leg planned (in parallel over the idle workers), then the legs after a moved goal planned again
@@ -131,7 +124,8 @@ async def plan_legs(state: AppState, request: Request, principal: str, stored: S
         items = await _run(state, Call.of(request), principal, stored, queries, body.options,
                            grid_path=body.include_grid_path)
         blobs = [item[1] for item in items if not isinstance(item, ApiError)]
-        ends = iter(await off_loop(request, sum(map(len, blobs)), leg_ends, blobs) if moves else [])
+        ends = iter(await off_loop(request, sum(map(len, blobs)), IN_LOOP_ANSWER_BYTES, leg_ends, blobs)
+                    if moves else [])
         return [item if isinstance(item, ApiError) else Leg(item[1], next(ends, None)) for item in items]
 
     goals = body.goals
@@ -177,8 +171,8 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
     stored = await get_map(state, body.map_id, principal=principal)
     outcomes = await plan_legs(state, request, principal, stored, body)
     answers, last_reached = kept_legs(outcomes, body.goals, body.allow_partial_planning)
-    return Response(await off_loop(request, sum(map(len, answers)), stitch_answers, answers, body.goals,
-                                   last_reached), media_type="application/json")
+    return Response(await off_loop(request, sum(map(len, answers)), IN_LOOP_ANSWER_BYTES, stitch_answers, answers,
+                                   body.goals, last_reached), media_type="application/json")
 
 
 # -------------------------------------------------------------------------------------------- validate
@@ -193,9 +187,7 @@ async def validate_path(request: Request, state: State, principal: Principal) ->
     """Every point and every segment between points is checked (the planner's line-of-sight rule), on the
     map prepared for ``robot_radius`` in a worker. Index i in ``invalid_pose_indices``: point i or the
     segment from i to i + 1 is invalid."""
-    raw = await json_body(request)
-    fields, path = decode_validate(raw) if len(raw) <= IN_LOOP_BODY_BYTES else \
-        await request.app.state.map_decoder.run(decode_validate, raw)
+    fields, path = await parsed_body(request, decode_validate)
     limit = state.settings.max_validate_points
     if len(path) > limit:
         raise ApiError(422, "validation_error", f"path has {len(path)} points, more than "
