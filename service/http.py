@@ -203,6 +203,21 @@ def check_head(target: bytes, headers: Iterable[tuple[bytes, bytes]], limits: He
     return None
 
 
+def origin_form(target: bytes) -> bytes:
+    """The request target in origin form (``/path?query``): an absolute-form one (``http://host/path?q``, what
+    a client sends to a proxy; RFC 9112 3.2.2 says a server must accept it) loses its scheme and authority, and
+    an empty path becomes ``/``. llhttp parses it but uvicorn's scope then breaks on an empty path; h11 hands the
+    whole URI on as the path. Anything else is returned as it came."""
+    if target[:1] == b"/" or target[:4].lower() != b"http":
+        return target
+    scheme, sep, rest = target.partition(b"://")
+    if not sep or scheme.lower() not in (b"http", b"https"):
+        return target
+    end = min((i for i in (rest.find(c) for c in b"/?#") if i >= 0), default=len(rest))
+    path = rest[end:].partition(b"#")[0]
+    return path if path[:1] == b"/" else b"/" + path
+
+
 class _CheckedConnection(h11.Connection):
     """h11's connection, with every parsed request head (pipelined ones too) put through ``check_head``."""
 
@@ -217,6 +232,10 @@ class _CheckedConnection(h11.Connection):
             self.rejection = check_head(event.target, event.headers, self.limits, event.http_version.decode())
             if self.rejection is not None:
                 raise h11.RemoteProtocolError(self.rejection.message)  # uvicorn answers via send_400_response
+            target = origin_form(event.target)
+            if target is not event.target:
+                event = h11.Request(method=event.method, target=target, headers=event.headers,
+                                    http_version=event.http_version)
         return event
 
 
@@ -382,6 +401,7 @@ class HeadTimeoutHttpToolsProtocol(HttpToolsProtocol):
         self._rejection = check_head(self.url, self.headers, self.limits, self.parser.get_http_version())
         if self._rejection is not None:
             raise _Refusal(self._rejection.message)  # uvicorn answers via send_400_response
+        self.url = origin_form(self.url)
         self._in_head = False
         self._counter.reset()
         if self._head_timer is not None:

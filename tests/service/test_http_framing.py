@@ -309,3 +309,24 @@ def test_a_response_head_goes_out_with_its_body_in_one_write() -> None:
     t2.write(b"HTTP/1.1 204 No Content\r\n\r\n")
     t2.close()  # a head with nothing after it still goes out before the close
     assert raw2.writes == [b"HTTP/1.1 204 No Content\r\n\r\n"] and raw2.closed
+
+
+@pytest.mark.parametrize("target, route", [
+    (b"http://127.0.0.1/healthz", "healthz"),
+    (b"HTTP://127.0.0.1:9/healthz?verbose=1", "healthz"),  # the scheme is case-insensitive; the authority unused
+    (b"http://127.0.0.1", "page"),  # an empty path is "/" (RFC 9112 3.2.2): the page
+    (b"http://127.0.0.1?x=1", "page"),
+])
+def test_an_absolute_form_target_is_routed_by_its_path_on_both_protocols(server: str, target: bytes,
+                                                                          route: str) -> None:
+    """RFC 9112 3.2.2: a server must accept the absolute form (what a client sends to a proxy). h11 handed the
+    whole URI to the router (a 404 for every route), and with an empty path llhttp's parse broke uvicorn's
+    scope (a 400) (found in session 9)."""
+    data, _ = exchange(server, b"GET " + target + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n" + LAST + b"\r\n")
+    answers = responses(data)
+    assert [a[0] for a in answers] == [200], data[:300]
+    _, headers, body = answers[0]
+    if route == "healthz":
+        assert json.loads(body)["status"] == "ok"
+    else:
+        assert headers["content-type"].startswith("text/html") and b"<html" in body.lower(), data[:300]
