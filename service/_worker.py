@@ -20,7 +20,7 @@ from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
 
-from .protocol import OUT_OF_MEMORY, Failed, Item, Ok, Ready, Reply, Task, reply_messages
+from .protocol import OUT_OF_MEMORY, Failed, Item, Ok, Ready, Reply, Status, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
@@ -28,6 +28,8 @@ _M_MMAP_THRESHOLD = -3
 _MMAP_THRESHOLD = 1 << 20
 #: Distinct option sets whose validated PlanOptions a worker keeps (cleared when full).
 _OPTIONS_CACHE = 256
+# how often an idle worker looks whether a background build finished (to trim its cache and report it)
+_IDLE_REPORT_S = 0.2
 
 
 def _libc() -> Any:
@@ -204,6 +206,15 @@ class _Worker:
         if self.libc is not None:
             self.libc.malloc_trim(0)
         return evicted, self.held_bytes()
+
+    def idle_report(self) -> Status | None:
+        """Between tasks, once background builds finished: trim the cache to its bound (a build grew a map,
+        maybe past it) and what the pool and /metrics must hear (None: nothing happened since the last)."""
+        counts, grown = self.preprocess.take_counts(), bool(self.preprocess.grown)
+        if not counts and not grown:
+            return None
+        evicted, held = self.evict()
+        return Status(evicted, held, counts)
 
     def plan_one(self, grid: Any, start: Any, goal: Any, task: Task, hit: bool,
                  points_left: int | None) -> tuple[Item, bytes | None]:
@@ -400,6 +411,12 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
     conn.send(Ready(os.getpid()))
     while True:
         try:
+            # while background builds run, look up every _IDLE_REPORT_S: one that finished with no task
+            # behind it is reported (and the cache trimmed) now, not with the next task's reply
+            while worker.preprocess.news() and not conn.poll(_IDLE_REPORT_S):
+                status = worker.idle_report()
+                if status is not None:
+                    conn.send(status)
             task = conn.recv()
         except (EOFError, OSError):
             return  # the main process is gone

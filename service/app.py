@@ -57,7 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool = WorkerPool(settings.workers, backlog=settings.backlog, kill_grace_s=settings.kill_grace_s,
                           worker_cache_bytes=settings.worker_cache_bytes, max_pixels=settings.max_map_pixels,
                           start_method=settings.start_method, pipeline=settings.worker_pipeline,
-                          hierarchy_after_s=settings.hierarchy_after_s)
+                          hierarchy_after_s=settings.hierarchy_after_s, on_builds=metrics.observe_preprocess)
         store = make_store(settings.redis_url, ttl_s=settings.map_ttl_s, local_bytes=settings.store_bytes,
                            timeout_s=settings.store_timeout_s)
         app.state.fusion = AppState(settings=settings, store=store, pool=pool, metrics=metrics, keys=keys)

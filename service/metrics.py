@@ -167,9 +167,10 @@ class Metrics:
             if child is None:
                 child = children[stage] = self.stages.labels(stage)
             child.observe(ms / 1000.0)
-        self._observe_preprocess(counts)
+        self.observe_preprocess(counts)
 
-    def _observe_preprocess(self, counts: dict[str, float]) -> None:
+    def observe_preprocess(self, counts: dict[str, float]) -> None:
+        """The preprocessing keys of a reply's timings, or of an idle worker's report (builds only)."""
         if counts.get(p.SERVED_BY_GRAPH):
             self._by_graph.inc()
         elif counts.get(p.SERVED_BY_HIERARCHY):

@@ -45,7 +45,7 @@ from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 from . import _worker
-from .protocol import Answer, MapPayload, Ready, Reply, Task, read_message
+from .protocol import Answer, MapPayload, Ready, Reply, Status, Task, read_message
 from .store import StoredMap
 
 log = logging.getLogger("service.pool")
@@ -189,7 +189,8 @@ class WorkerPool:
 
     def __init__(self, size: int, *, backlog: int, kill_grace_s: float, worker_cache_bytes: int,
                  max_pixels: int, start_method: str = "spawn", pipeline: int = 2, hierarchy_after_s: float = 30.0,
-                 on_change: Callable[[WorkerPool], None] | None = None) -> None:
+                 on_change: Callable[[WorkerPool], None] | None = None,
+                 on_builds: Callable[[dict[str, float]], None] | None = None) -> None:
         self.size, self.backlog, self.kill_grace_s = size, backlog, kill_grace_s
         self.worker_cache_bytes, self.max_pixels, self.pipeline = worker_cache_bytes, max_pixels, max(1, pipeline)
         self.hierarchy_after_s = hierarchy_after_s
@@ -202,6 +203,7 @@ class WorkerPool:
         self.restarts = 0
         self.killed = 0  # workers killed past a deadline or an abandoned request's grace
         self._on_change = on_change or (lambda pool: None)
+        self._on_builds = on_builds or (lambda counts: None)  # builds an idle worker reported (Status)
         self._seq = itertools.count(1)
         self._readers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-reader")
         self._writers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-writer")
@@ -329,6 +331,12 @@ class WorkerPool:
             if self._all_ready is not None and all(s.ready for s in self._slots):
                 self._all_ready.set()
             self._release(slot)
+            return
+        if isinstance(msg, Status):  # between tasks: a background build finished
+            slot.maps.difference_update(msg.evicted)
+            slot.cache_bytes = msg.cache_bytes
+            if msg.counts:
+                self._on_builds(msg.counts)
             return
         reply: Reply = msg
         if inline is not None:

@@ -290,26 +290,37 @@ class Preprocessor:
             time.sleep(0.01)
         return False
 
-    def annotate(self, meta: Any, result: Any) -> Any:
-        """The reply's meta with this plan's search and the builds finished since the last reply, added to its
-        timings (the meta is the plan's own, just made: a copy would cost more than the rest of this)."""
+    def take_counts(self) -> dict[str, float]:
+        """The builds finished since the last call, as the preprocessing keys of a reply's timings (empty: none)."""
         with self.lock:
             built, ms, declined, graphs, graph_ms, graphs_declined, marks, marks_ms, marks_declined, \
                 hierarchies, hierarchy_ms, hierarchies_declined = self.unreported
             self.unreported = [0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0, 0, 0.0, 0]
+        counts: dict[str, float] = {}
+        if built:
+            counts.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
+        if graphs:
+            counts.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
+        if marks:
+            counts.update({MARKS_BUILT: float(marks), MARKS_MS: marks_ms, MARKS_DECLINED: float(marks_declined)})
+        if hierarchies:
+            counts.update({HIER_BUILT: float(hierarchies), HIER_MS: hierarchy_ms,
+                           HIER_DECLINED: float(hierarchies_declined)})
+        return counts
+
+    def news(self) -> bool:
+        """Builds are queued or running, or finished ones are not reported yet (``take_grown``, ``take_counts``)."""
+        with self.lock:
+            return bool(self.pending or self.grown or any(self.unreported))
+
+    def annotate(self, meta: Any, result: Any) -> Any:
+        """The reply's meta with this plan's search and the builds finished since the last reply, added to its
+        timings (the meta is the plan's own, just made: a copy would cost more than the rest of this)."""
         extra = {SERVED_BY_TABLE: 1.0 if result.search_used == "jps+" else 0.0,
                  SERVED_BY_GRAPH: 1.0 if result.search_used == "subgoals" else 0.0,
                  SERVED_BY_HIERARCHY: 1.0 if result.search_used == "costed_hierarchy" else 0.0,
-                 SERVED_BY_LANDMARKS: 1.0 if result.search_used in _LANDMARK_SEARCHES else 0.0}
-        if built:
-            extra.update({BUILT: float(built), BUILD_MS: ms, DECLINED: float(declined)})
-        if graphs:
-            extra.update({GRAPH_BUILT: float(graphs), GRAPH_MS: graph_ms, GRAPH_DECLINED: float(graphs_declined)})
-        if marks:
-            extra.update({MARKS_BUILT: float(marks), MARKS_MS: marks_ms, MARKS_DECLINED: float(marks_declined)})
-        if hierarchies:
-            extra.update({HIER_BUILT: float(hierarchies), HIER_MS: hierarchy_ms,
-                          HIER_DECLINED: float(hierarchies_declined)})
+                 SERVED_BY_LANDMARKS: 1.0 if result.search_used in _LANDMARK_SEARCHES else 0.0,
+                 **self.take_counts()}
         meta.timings.update(extra)
         return meta
 

@@ -160,6 +160,18 @@ class Ready:
     pid: int
 
 
+@_positional
+@dataclass(slots=True)
+class Status:
+    """Sent by an idle worker once a background build finished between tasks: what it evicted to stay within
+    its cache bound (the build grew the map), the bytes it holds, and the builds' counts for /metrics (the
+    preprocessing keys of ``Ok.timings``, service/preprocess.py). Never inside a reply's messages."""
+
+    evicted: list[str]
+    cache_bytes: int
+    counts: dict[str, float]
+
+
 @dataclass(slots=True)
 class Answer:
     """A reply with its byte messages, as the pool returns it: ``bodies[i]`` belongs to the i-th ``Ok``."""

@@ -300,3 +300,68 @@ def test_the_worker_counts_only_the_maps_a_task_used_or_a_build_grew(monkeypatch
     assert set(counted) == {s.map_id}, f"{len(counted)} grids counted for one task on one map"
     monkeypatch.setattr(planner.Grid, "nbytes", real)
     assert worker.held_bytes() == exact()
+
+
+def _plan_task(stored, seq: int = 1):
+    from service.protocol import Limits, MapPayload, Task
+
+    w, h = stored.width, stored.height
+    return Task(seq=seq, op="plan", cache_key=stored.map_id, queries=[((1, 1), (w - 2, h - 2))], options={},
+                deadline=time.monotonic() + 60, limits=Limits(),
+                map=MapPayload(stored.packed, w, h, None, None, None))
+
+
+def test_a_build_that_finishes_between_tasks_is_trimmed_and_reported_then() -> None:
+    """A background build grows its map; one that finishes while no task comes took the worker past its
+    bound until the next task, and its count reached /metrics only with that task's reply (carried over since
+    session 9). Now the idle worker's report (``idle_report``, sent as a ``Status``) trims and tells at once."""
+    from service import preprocess
+    from service._worker import _Worker
+    from service.store import StoredMap
+
+    a, b = StoredMap.from_free("a", rooms(1200, 1000)), StoredMap.from_free("b", rooms(400, 300))
+
+    def fill(worker: _Worker) -> int:
+        worker.handle(_plan_task(a))
+        for _ in range(2):  # the second plan on b queues its JPS+ table
+            reply, _ = worker.handle(_plan_task(b))
+        assert worker.preprocess.wait_idle(60)
+        return reply.cache_bytes
+
+    probe = _Worker(512 * MiB)
+    before = fill(probe)
+    grown = probe.idle_report()
+    assert grown is not None and grown.counts[preprocess.BUILT] == 1 and grown.cache_bytes > before
+    assert probe.idle_report() is None  # reported once
+
+    bound = (before + grown.cache_bytes) // 2  # the build takes the worker past it
+    worker = _Worker(bound)
+    assert fill(worker) <= bound
+    assert worker.held_bytes() > bound  # the finished build took it past its bound
+    status = worker.idle_report()
+    assert status is not None and status.counts[preprocess.BUILT] == 1
+    assert status.cache_bytes <= bound and worker.held_bytes() == status.cache_bytes
+    assert set(status.evicted) | set(worker.grids) == {"a", "b"} and not set(status.evicted) & set(worker.grids)
+
+
+def test_an_idle_workers_finished_build_reaches_metrics_without_another_request(tmp_path) -> None:
+    """Over HTTP, one worker: two plans queue a JPS+ table; with no request after them, /metrics shows the
+    build (and the worker's cache bytes with it) within a few seconds."""
+    with run_server(tmp_path, workers=1) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
+        map_id = c.post("/v1/maps", files={"file": ("r.png", png(rooms(400, 300)))}).json()["map_id"]
+        body = {"map_id": map_id, "start": [1, 1], "goal": [398, 298]}
+        for _ in range(2):
+            assert c.post("/v1/plan", json=body).status_code == 200
+
+        def metric(prefix: str) -> float:
+            lines = [ln for ln in c.get("/metrics").text.splitlines() if ln.startswith(prefix)]
+            return float(lines[0].split()[-1]) if lines else 0.0
+
+        cache = metric('fusion_cache_bytes{cache="worker-0"}')
+        end = time.monotonic() + 20
+        while time.monotonic() < end and metric('fusion_preprocess_builds_total{outcome="kept"}') < 1:
+            time.sleep(0.1)
+        assert metric('fusion_preprocess_builds_total{outcome="kept"}') == 1
+        assert metric("fusion_preprocess_build_seconds_total") > 0
+        assert metric('fusion_cache_bytes{cache="worker-0"}') > cache  # the table is counted
+        assert c.post("/v1/plan", json=body).json()["search_used"] == "jps+"
