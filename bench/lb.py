@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
            "replicas, redis-server and wrk all share the same 2 cores)\n\n")
     md += (f"deploy/nginx.conf rendered for 127.0.0.1 ports (deploy/local.py), replicas sharing one redis-server, "
            f"AR0500SR's 200 .scen queries cycled by wrk through nginx, {CONNECTIONS} connections, "
-           f"{args.duration:g} s after a 1 s warm-up, best of {max(1, args.repeat)} runs. Stopping a replica mid-run (SIGTERM and SIGKILL) loses no "
+           f"{args.duration:g} s after a 1 s warm-up, best of {max(1, args.repeat)} runs. "
+           "Stopping a replica mid-run (SIGTERM and SIGKILL) loses no "
            "request: tests/deploy/test_lb.py.\n\n")
     md += table(["topology", "requests/s", "p50 ms", "p99 ms", "non-2xx + socket errors", "served by each replica",
                  "others, cores"],

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 
 import numpy as np
 
@@ -88,16 +89,16 @@ def main(argv: list[str] | None = None) -> int:
         inc_ms, full_ms, field_inc, field_full, areas = [], [], [], [], []
         for x, y in patch_places(base.free, op, args.patches, rng):
             patch = [{"op": op, "rect": [x, y, x + SIZE - 1, y + SIZE - 1]}]
-            t_inc, result = best_of(args.repeat, lambda: planner.patch_grid(parent, patch))
+            t_inc, result = best_of(args.repeat, partial(planner.patch_grid, parent, patch))
             child_free = result.grid.free
-            t_full, rebuilt = best_of(args.repeat, lambda: full_rebuild(child_free))
+            t_full, rebuilt = best_of(args.repeat, partial(full_rebuild, child_free))
             if not same(result.grid, rebuilt):
                 print(f"MISMATCH at {op} {x},{y}", file=sys.stderr)
                 return 1
             old = parent._field()
             ys, xs = np.nonzero(child_free != parent.free)
-            t_fi, _ = best_of(args.repeat, lambda: derive_field(old, child_free, ys, xs))
-            t_ff, _ = best_of(args.repeat, lambda: padded_distance_field(child_free))
+            t_fi, _ = best_of(args.repeat, partial(derive_field, old, child_free, ys, xs))
+            t_ff, _ = best_of(args.repeat, partial(padded_distance_field, child_free))
             y0, y1, x0, x1 = result.field_window
             inc_ms.append(t_inc)
             full_ms.append(t_full)
@@ -133,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
             "the new cells 0.15, the new id (hash) 0.25, the window search 0.31, the field 0.83 (of which 0.29 "
             "copying the parent's 4 MB field), masks and costs of the three prepared maps 0.67: the child owns "
             "new arrays, so copying them is a floor of about 1 ms whatever the patch. A `block` patch in Milan's "
-            "open squares changes distances up to 150 cells away, hence its larger windows: the patches with the largest "
+            "open squares changes distances up to 150 cells away, hence its larger windows: the patches with the "
+            "largest "
             "windows are the ones below 10x (*smallest speed-up*). The ratio moves with the machine's load: runs "
             "of this benchmark during development gave 7.7x (block, load 3.4) to 16.5x (block, load 8.4) on the "
             "medians.\n")

@@ -126,7 +126,7 @@ def plan_through(map_: Grid | PreparedMap, start: Any, goals: Sequence[Any], *,
     t0 = time.perf_counter()
     outcomes: list[LegOutcome] = []
     leg_start = start
-    for i, goal in enumerate(goals):
+    for goal in goals:
         outcome = _attempt(plan_leg, leg_start, goal)
         outcomes.append(outcome)
         if isinstance(outcome, PlannerError):

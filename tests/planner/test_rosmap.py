@@ -303,7 +303,8 @@ def test_world_frame_errors_quote_the_value_sent(name, sent, resolution):
     assert f"{name}={sent / resolution!r}" not in message
 
 
-@pytest.mark.parametrize("goal_cell, error", [((3, 3), planner.GoalOccupiedError), ((20, 3), planner.GoalOutsideMapError)])
+@pytest.mark.parametrize("goal_cell, error", [((3, 3), planner.GoalOccupiedError),
+                                              ((20, 3), planner.GoalOutsideMapError)])
 def test_world_frame_point_errors_quote_the_metres_sent(goal_cell, error):
     """A start/goal error of a world-frame plan names the metres the caller sent, beside the cell."""
     free = np.ones((8, 8), dtype=bool)

@@ -61,8 +61,7 @@ def replicas(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
         server = RedisServer(tmp_path_factory.mktemp("redis-replicas"))
         server.start()
         try:
-            for pair in _apps(server.url, 2):
-                yield pair
+            yield from _apps(server.url, 2)
         finally:
             server.stop()
 
@@ -172,10 +171,10 @@ def test_a_foreign_id_costs_what_an_unknown_id_costs_with_redis(redis_server: Re
     two = RedisMapStore(redis_server.url, ttl_s=120, local_bytes=256 << 20)
     a, b = principal_of("key-a"), principal_of("key-b")
     rng = np.random.default_rng(11)
-    foreign = [StoredMap.from_free("e%031x" % i, rng.random((1000, 1000)) < 0.7) for i in range(71)]
+    foreign = [StoredMap.from_free(f"e{i:031x}", rng.random((1000, 1000)) < 0.7) for i in range(71)]
     for item in foreign:
         assert one.put(item, a)
-    unknown = ["d%031x" % i for i in range(71)]
+    unknown = [f"d{i:031x}" for i in range(71)]
     state = _probe_state(two)
     _probe(state, foreign[70].map_id, b)  # warm up (the script is loaded once per connection)
     _probe(state, unknown[70], b)
@@ -225,7 +224,7 @@ def test_probing_another_tenants_maps_on_a_second_replica(redis_server: RedisSer
             r = one.post("/v1/maps", files={"file": ("r.png", png(rng.random((2000, 2000)) < 0.7))})
             assert r.status_code == 201, r.text
             ids.append(r.json()["map_id"])
-        unknown = ["c%031x" % i for i in range(30)]
+        unknown = [f"c{i:031x}" for i in range(30)]
         two.get(f"/v1/maps/{unknown[0]}")  # warm up the connection and the script
         foreign_t, unknown_t = [], []
         for map_id, other in zip(ids, unknown):

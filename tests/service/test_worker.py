@@ -13,7 +13,6 @@ import pytest
 from service.protocol import Failed, Limits, MapPayload, Ok, Ready, Reply, Task
 from service.store import StoredMap
 
-
 #: the slow maze's side: plain A* across it takes most of a second here (1200 became too quick for a 0.2 s
 #: deadline once the search got faster)
 SIDE = 2400
