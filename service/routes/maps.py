@@ -15,7 +15,7 @@ from clients._png import encode_png
 from clients.models import ErrorResponse, MapInfo, MapList, PatchRequest, PatchResponse
 
 from ..decoder import MapDecoder, decode_map, decode_patches
-from ..deps import AppState, Principal, State, get_map, map_not_found, parsed_body
+from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, map_not_found, parsed_body
 from ..errors import ApiError
 from ..mapfile import check, check_mask, check_size, check_yaml
 from ..store import MapSummary, StoredMap
@@ -247,7 +247,10 @@ async def patch_map(map_id: str, request: Request, state: State, principal: Prin
     kwargs = {"patches": patches, "frame": frame, "max_patches": s.max_patches, "max_cells": s.max_patch_cells}
     raw = await run_op(state, request, principal, stored, "patch", kwargs)
     head, _, encoded = raw.partition(b"\n")
-    child = StoredMap.decode(encoded)
+    # inflating a large map's cells and cost layer takes milliseconds (a 4000x4000 costed map: 33 ms): not on
+    # the loop (zlib lets go of the GIL)
+    child = StoredMap.decode(encoded) if len(encoded) <= IN_LOOP_BODY_BYTES else \
+        await asyncio.to_thread(StoredMap.decode, encoded)
     store = state.store
     if child.map_id != stored.map_id:
         if store.remote:

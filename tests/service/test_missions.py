@@ -590,3 +590,44 @@ def test_a_large_mission_answer_is_joined_off_the_event_loop(monkeypatch: pytest
         assert np.allclose(b["waypoints"], ref.waypoints, atol=1e-3)
         assert [(leg["start_index"], leg["end_index"]) for leg in b["legs"]] == \
             [(leg.start_index, leg.end_index) for leg in ref.legs]
+
+
+def test_a_large_patched_version_is_decoded_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The new version a patch makes comes back from the worker encoded; decoding a large one (its cells and
+    cost layer inflated and checked) held the event loop 33 ms for a 4000x4000 costed map (9 ms binary). Over
+    IN_LOOP_BODY_BYTES it is decoded in a thread; a small one stays on the loop (a thread costs more)."""
+    import asyncio
+
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    from service.app import create_app
+    from service.config import Settings
+    from service.store import StoredMap
+
+    real = StoredMap.decode.__func__
+    where: list[str] = []
+
+    def spy(cls: type, data: bytes, map_id: str | None = None) -> StoredMap:
+        try:
+            asyncio.get_running_loop()
+            where.append("loop")
+        except RuntimeError:
+            where.append("thread")
+        return real(cls, data, map_id)
+
+    rng = np.random.default_rng(3)
+    large = rng.random((1000, 1000)) >= 0.3  # random cells: their zlib stream is far over 64 KiB
+    app = create_app(Settings(workers=1, request_timeout_s=30))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_ready(c)
+        small_id = c.post("/v1/maps", files={"file": ("rooms.png", png(rooms()))}).json()["map_id"]
+        large_id = c.post("/v1/maps", files={"file": ("random.png", png(large))}).json()["map_id"]
+        monkeypatch.setattr(StoredMap, "decode", classmethod(spy))
+        patch = {"patches": [{"op": "block", "rect": [1, 1, 2, 2]}]}
+        for map_id in (small_id, large_id):
+            child = ok(c.post(f"/v1/maps/{map_id}/patches", json=patch), 201)["map_id"]
+            assert child != map_id
+            stored = ok(c.get(f"/v1/maps/{child}"), 200)  # stored
+            assert stored["width"] == ok(c.get(f"/v1/maps/{map_id}"), 200)["width"]
+        assert where == ["loop", "thread"], where
