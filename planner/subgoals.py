@@ -46,9 +46,10 @@ MIN_CONTRACTION_WORK = 1_000_000
 MAX_CORE_SHARE = 0.05
 #: Keep the graph when the probe's queries take at most this share of online JPS's time on the same queries.
 KEEP_RATIO = 0.7
-#: Queries of the probe (random pairs of one region, fixed seed), and the best of how many runs each.
+#: Queries of the probe (random pairs of one region, fixed seed), and the best of how many runs each (3: on a
+#: loaded 2-core machine a graph at 0.3x online was once declined with 2; a run is about 0.1 ms).
 PROBE_QUERIES = 24
-PROBE_REPEAT = 2
+PROBE_REPEAT = 3
 
 
 @dataclass(frozen=True, eq=False)
