@@ -20,7 +20,7 @@ from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
 
-from .protocol import OUT_OF_MEMORY, Failed, Item, Ok, Ready, Reply, Status, Task, reply_messages
+from .protocol import OUT_OF_MEMORY, Failed, Forget, Item, Ok, Ready, Reply, Status, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
 #: Allocations from this size on get their own mapping, so freeing an evicted map's arrays returns the memory
@@ -215,6 +215,15 @@ class _Worker:
             return None
         evicted, held = self.evict()
         return Status(evicted, held, counts)
+
+    def forget(self, keys: list[str]) -> Status:
+        """Drop the grids of ``keys`` (maps deleted or expired): what was dropped and the bytes held after."""
+        dropped = [key for key in keys if self.grids.pop(key, None) is not None]
+        for key in dropped:
+            self.counted -= self.sizes.pop(key, 0)
+        if dropped and self.libc is not None:
+            self.libc.malloc_trim(0)
+        return Status(dropped, self.held_bytes(), self.preprocess.take_counts())
 
     def plan_one(self, grid: Any, start: Any, goal: Any, task: Task, hit: bool,
                  points_left: int | None) -> tuple[Item, bytes | None]:
@@ -422,6 +431,9 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
             return  # the main process is gone
         if task is None:
             return
+        if type(task) is Forget:
+            conn.send(worker.forget(task.keys))
+            continue
         try:
             reply, bodies = worker.handle(task)
         except MemoryError:

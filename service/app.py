@@ -26,7 +26,7 @@ from .middleware import RouteTemplates, ServiceMiddleware, Shutdown
 from .pool import WorkerPool
 from .routes import api, health
 from .routes.plan import plan_json
-from .store import make_store
+from .store import MapStore, make_store
 from .web import router as web_router
 
 log = logging.getLogger("service")
@@ -66,9 +66,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                            retry_after_s=settings.retry_after_s)
         # Start in the background: /healthz answers at once, /readyz turns ready after the warm-up.
         starting = asyncio.create_task(pool.start())
+        sweeping = asyncio.create_task(_forget_dead_maps(pool, store))
         try:
             yield
         finally:
+            sweeping.cancel()
             starting.cancel()
             await asyncio.to_thread(app.state.map_decoder.close)
             await pool.close()
@@ -92,6 +94,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        fast_routes={("POST", "/v1/plan"): functools.partial(plan_json, app)},
                        shutdown=app.state.shutdown, retry_after_s=settings.retry_after_s)
     return app
+
+
+#: How often the workers are told to drop the maps the store no longer has (expired live-map versions above all)
+DEAD_MAP_SWEEP_S = 2.0
+
+
+async def _forget_dead_maps(pool: WorkerPool, store: MapStore) -> None:
+    """A map the store no longer has (a patched version past its ttl_s, one deleted or evicted) cannot be
+    planned on: the workers drop their copies, which otherwise kept their bytes until the LRU needed them
+    (about 1.1 GB of a replica after the session-10 audit's live-map traffic). In-process looks only: with
+    Redis, a map this replica has not read for long enough to drop it is dropped by its workers too."""
+    while True:
+        await asyncio.sleep(DEAD_MAP_SWEEP_S)
+        for map_id in pool.held_map_ids():
+            if not store.holds(map_id):
+                pool.forget(map_id)
 
 
 def _no_native_telemetry() -> dict[str, object]:

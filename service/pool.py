@@ -45,7 +45,7 @@ from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 from . import _worker
-from .protocol import Answer, MapPayload, Ready, Reply, Status, Task, read_message
+from .protocol import Answer, Forget, MapPayload, Ready, Reply, Status, Task, read_message
 from .store import StoredMap
 
 log = logging.getLogger("service.pool")
@@ -413,6 +413,21 @@ class WorkerPool:
             self._loop.call_later(delay, self._respawn, slot)
             return
         slot.spawn_failures = 0
+
+    def held_map_ids(self) -> set[str]:
+        """The map ids some worker holds (a cache key ends with its map id: ``routes.plan.cache_key``)."""
+        return {key.rpartition("/")[2] for slot in self._slots for key in slot.maps}
+
+    def forget(self, map_id: str, key: str | None = None) -> None:
+        """The workers holding ``key`` (one principal's name of the map; None: every name of ``map_id``) drop
+        it: the map was deleted or expired, and its bytes would otherwise stay until the LRU needs them. A
+        task for it already in a pipe runs first; a later one carries the map again."""
+        for slot in self._slots:
+            names = [k for k in slot.maps if k == key] if key is not None else \
+                [k for k in slot.maps if k == map_id or k.endswith("/" + map_id)]
+            if names and slot.conn is not None:
+                slot.maps.difference_update(names)
+                self._write(slot, _frame(pickle.dumps(Forget(names), pickle.HIGHEST_PROTOCOL)))
 
     # ---- scheduling
     def _usable(self, slot: _Slot) -> bool:

@@ -172,6 +172,14 @@ class Status:
     counts: dict[str, float]
 
 
+@_positional
+@dataclass(frozen=True, slots=True)
+class Forget:
+    """To a worker: drop these cache keys (their map was deleted or expired); it answers with a ``Status``."""
+
+    keys: list[str]
+
+
 @dataclass(slots=True)
 class Answer:
     """A reply with its byte messages, as the pool returns it: ``bodies[i]`` belongs to the i-th ``Ok``."""

@@ -178,6 +178,7 @@ class MapStore(Protocol):
     remote: bool
 
     def peek(self, map_id: str) -> StoredMap | None: ...  # in-process only: never blocks
+    def holds(self, map_id: str) -> bool: ...  # in-process only, and no LRU place taken
     def get(self, map_id: str) -> StoredMap | None: ...
     # True when the map is new to ``owner`` (with no owner: new to the store); never says whether another
     # owner had it (docs/reliability.md, "What a tenant cannot learn")
@@ -406,6 +407,9 @@ class RedisMapStore:
 
     def peek(self, map_id: str) -> StoredMap | None:
         return self.local.get(map_id)
+
+    def holds(self, map_id: str) -> bool:
+        return self.local.holds(map_id)
 
     def get(self, map_id: str) -> StoredMap | None:
         item = self.local.get(map_id)

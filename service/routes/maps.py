@@ -280,4 +280,8 @@ async def delete_map(map_id: str, state: State, principal: Principal) -> Respons
         removed = (await asyncio.to_thread(store.delete, map_id)) if store.remote else store.delete(map_id)
     if not removed:
         raise map_not_found(map_id)
+    from .plan import cache_key
+
+    # the workers drop their copy now (the caller's, with keys: another owner's stays), not when the LRU needs it
+    state.pool.forget(map_id, cache_key(state, principal, map_id) if state.keys.enabled else None)
     return Response(status_code=204)

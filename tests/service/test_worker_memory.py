@@ -365,3 +365,45 @@ def test_an_idle_workers_finished_build_reaches_metrics_without_another_request(
         assert metric("fusion_preprocess_build_seconds_total") > 0
         assert metric('fusion_cache_bytes{cache="worker-0"}') > cache  # the table is counted
         assert c.post("/v1/plan", json=body).json()["search_used"] == "jps+"
+
+
+def test_the_workers_drop_maps_that_expired_or_were_deleted(tmp_path) -> None:
+    """A patched version past its ttl_s, or a deleted map, can never be planned on again, but the workers kept
+    its bytes until their LRU needed the room (carried over since session 10: about 1.1 GB of a replica after
+    live-map traffic). Now an expired version goes within the sweep (app.DEAD_MAP_SWEEP_S) and a deleted map
+    at once: the worker's bytes fall, and the same map uploaded again is a cache miss."""
+    from service.app import DEAD_MAP_SWEEP_S
+
+    with run_server(tmp_path, workers=1) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
+        def cached() -> float:
+            lines = [ln for ln in c.get("/metrics").text.splitlines()
+                     if ln.startswith('fusion_cache_bytes{cache="worker-0"}')]
+            return float(lines[0].split()[-1])
+
+        def falls_below(bound: float, within_s: float) -> bool:
+            end = time.monotonic() + within_s
+            while time.monotonic() < end:
+                if cached() < bound:
+                    return True
+                time.sleep(0.1)
+            return False
+
+        image = png(rooms(1000, 800))
+        parent = c.post("/v1/maps", files={"file": ("p.png", image)}).json()["map_id"]
+        body = {"start": [1, 1], "goal": [998, 798]}
+        assert c.post("/v1/plan", json={"map_id": parent, **body}).json()["cache"] == "miss"
+        with_parent = cached()
+        r = c.post(f"/v1/maps/{parent}/patches", json={"patches": [{"op": "block", "rect": [500, 5, 505, 10]}],
+                                                       "ttl_s": 1})
+        assert r.status_code == 201, r.text
+        child = r.json()["map_id"]
+        assert c.post("/v1/plan", json={"map_id": child, **body}).json()["cache"] == "hit"  # made there
+        with_child = cached()
+        assert with_child > with_parent + 2 * MiB, (with_parent, with_child)
+        assert falls_below(with_child - 2 * MiB, 1 + DEAD_MAP_SWEEP_S + 5), "the expired version stayed"
+        assert c.post("/v1/plan", json={"map_id": child, **body}).status_code == 404
+        before = cached()
+        assert c.delete(f"/v1/maps/{parent}").status_code == 204
+        assert falls_below(before - 2 * MiB, 1.0), "the deleted map stayed"  # at once, not by the sweep
+        assert c.post("/v1/maps", files={"file": ("p.png", image)}).json()["map_id"] == parent
+        assert c.post("/v1/plan", json={"map_id": parent, **body}).json()["cache"] == "miss"
