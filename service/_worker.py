@@ -327,7 +327,7 @@ class _Worker:
     def map_op(self, grid: Any, task: Task) -> tuple[Item, bytes | None]:
         """A patch or a path validation on ``grid`` (issue 13): the planner's call, its error as ``Failed``."""
         try:
-            if task.op == "patch":
+            if task.op in ("patch", "derive"):
                 return self.patch(grid, task)
             return self.validate(grid, task)
         except self.planner.PlannerError as exc:
@@ -352,6 +352,8 @@ class _Worker:
             self.grids.move_to_end(key)
             self.touched.append(key)
             self.adopted.append(key)  # the reply tells the pool, so plans on the child come here without bytes
+        if task.op == "derive":  # the version is stored already: only this worker's copy was wanted
+            return Ok(run_time_ms=ms, timings={"derive": ms, "total": ms}), b""
         head = orjson.dumps({"changed_cells": result.changed_cells, "incremental": result.incremental,
                              "patch_ms": ms})
         return Ok(run_time_ms=ms, timings={"patch": ms, "total": ms}), head + b"\n" + \
@@ -384,7 +386,7 @@ class _Worker:
         grid, hit = self.grid(task)
         if grid is None:
             return Reply(task.seq, need_map=True), []
-        if task.op in ("patch", "validate"):
+        if task.op in ("patch", "derive", "validate"):
             item, body = self.map_op(grid, task)
             del grid
             reply = Reply(task.seq, items=[item], sizes=[] if body is None else [len(body)])

@@ -28,6 +28,7 @@ Design (docs/service.md, "Worker pool"):
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import itertools
 import logging
 import multiprocessing
@@ -45,7 +46,7 @@ from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 from . import _worker
-from .protocol import Answer, Forget, MapPayload, Ready, Reply, Status, Task, read_message
+from .protocol import Answer, Forget, MapPayload, Ok, Ready, Reply, Status, Task, read_message
 from .store import StoredMap
 
 log = logging.getLogger("service.pool")
@@ -132,6 +133,8 @@ class _Slot:
 
 #: How long a worker whose pipe closed may take to exit before it is killed.
 _EXIT_GRACE_S = 5.0
+#: How long a worker may take to derive a live-map version another made (_spread): a few ms, bounded generously.
+_DERIVE_S = 30.0
 
 
 def _reap_process(proc: multiprocessing.process.BaseProcess, index: int) -> None:
@@ -204,6 +207,7 @@ class WorkerPool:
         self.killed = 0  # workers killed past a deadline or an abandoned request's grace
         self._on_change = on_change or (lambda pool: None)
         self._on_builds = on_builds or (lambda counts: None)  # builds an idle worker reported (Status)
+        self._deriving: set[asyncio.Task[None]] = set()  # live-map versions other workers derive (_spread)
         self._seq = itertools.count(1)
         self._readers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-reader")
         self._writers = ThreadPoolExecutor(max_workers=size, thread_name_prefix="fusion-pipe-writer")
@@ -371,6 +375,8 @@ class WorkerPool:
             slot.maps.discard(done.key)
         if not done.future.done():
             done.future.set_result((reply, bodies))
+        if done.job is not None and done.job.task.op == "patch" and reply.held:
+            self._spread(slot, done.job, reply.held)
         self._release(slot)
 
     def _on_dead(self, slot: _Slot) -> None:
@@ -465,6 +471,34 @@ class WorkerPool:
         if best is not None and best.inflight and self.queue_depth >= self.backlog:
             return None  # a task in a pipe waits like one in the queue
         return best
+
+    def _spread(self, origin: _Slot, job: _Job, versions: list[str]) -> None:
+        """A patch made ``versions`` on ``origin``: every other worker holding the parent, with room in its
+        pipe, derives them too (incrementally, a few ms, where the first plan on a version there cost a full
+        distance field: 43-75 ms on Milan_1_1024), so plans on a live map's new version are cache hits on
+        every worker. A busy one gets a version's bytes later, if a plan on it lands there."""
+        assert self._loop is not None
+        for slot in self._slots:
+            if slot is origin or not self._usable(slot) or job.task.cache_key not in slot.maps \
+                    or all(v in slot.maps for v in versions):
+                continue
+            task = dataclasses.replace(job.task, op="derive", map=None)
+            deadline = self._loop.time() + _DERIVE_S
+            fut = self._dispatch(slot, _Job(task, job.stored, deadline, self._loop.create_future()))
+            slot.maps.update(versions)  # on their way: a plan on one sent here after this finds it derived
+            waiting = self._loop.create_task(self._derived(slot, fut, deadline, versions))
+            self._deriving.add(waiting)
+            waiting.add_done_callback(self._deriving.discard)
+
+    async def _derived(self, slot: _Slot, fut: _ReplyFuture, deadline: float, versions: list[str]) -> None:
+        try:
+            reply, _ = await self._wait(slot, fut, deadline)
+        except PoolError:  # it died or overran (then it is killed and replaced, as for any task)
+            return
+        if reply.need_map or not all(isinstance(item, Ok) for item in reply.items):
+            # it no longer held the parent: a plan on the version sent here meanwhile gets need_map, and
+            # is sent again with the bytes
+            slot.maps.difference_update(v for v in versions if v not in reply.held)
 
     def _dispatch(self, slot: _Slot, job: _Job) -> _ReplyFuture:
         assert self._loop is not None

@@ -15,11 +15,12 @@ import pickle
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal, TypeVar
 
-Op = Literal["plan", "render", "costs", "patch", "validate"]
+Op = Literal["plan", "render", "costs", "patch", "derive", "validate"]
 # costs: the prepared map's cost layer as PNG (no query); patch and validate (no query) take their arguments
 # from ``Task.options`` (planner.patch_grid's / planner.validate_path's keywords): a patch answers the new
 # version's ``service.store.StoredMap`` encoding after one JSON line (see _worker.patch), a validation the
-# ValidateResponse JSON
+# ValidateResponse JSON; derive: the same patch, sent by the pool to another worker holding the parent once
+# the first made (and stored) the version, so that worker derives it incrementally too (answers no bytes)
 
 
 _T = TypeVar("_T")

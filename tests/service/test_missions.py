@@ -631,3 +631,36 @@ def test_a_large_patched_version_is_decoded_off_the_event_loop(monkeypatch: pyte
             stored = ok(c.get(f"/v1/maps/{child}"), 200)  # stored
             assert stored["width"] == ok(c.get(f"/v1/maps/{map_id}"), 200)["width"]
         assert where == ["loop", "thread"], where
+
+
+def test_every_worker_holding_the_parent_derives_a_patched_version(tmp_path) -> None:
+    """Found in session 12 (carried over since session 10 as "live-map versions stick to one worker"): a
+    patch's new version was derived only on the worker that ran the patch, so the first plan on it that the
+    other worker served built the whole distance field (43-75 ms on Milan_1_1024, against a few ms for the
+    derivation) and every plan behind it there waited. Now each other worker holding the parent derives it
+    too: two plans at once on the new version, one per worker, are both cache hits with no field time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service_testlib import run_server
+
+    free = rooms()
+    big = np.kron(free, np.ones((12, 12), dtype=bool))  # 720x720: each plan takes long enough to overlap
+    body = {"start": [12, 12], "goal": [700, 700], "options": {"search": "astar"}}
+    with run_server(tmp_path, workers=2) as (url, _), ThreadPoolExecutor(2) as ex:
+        clients = [httpx.Client(base_url=url, timeout=60) for _ in range(2)]
+        parent = clients[0].post("/v1/maps", files={"file": ("big.png", png(big))}).json()["map_id"]
+
+        def both(map_id: str) -> list[dict]:
+            answers = list(ex.map(lambda c: c.post("/v1/plan", json={"map_id": map_id, **body}), clients))
+            assert [a.status_code for a in answers] == [200, 200], [a.text[:200] for a in answers]
+            return [a.json() for a in answers]
+
+        assert sorted(a["cache"] for a in both(parent)) == ["miss", "miss"]  # each worker holds the parent now
+        patch = {"patches": [{"op": "block", "rect": [300, 60, 309, 69]}]}
+        child = ok(clients[0].post(f"/v1/maps/{parent}/patches", json=patch), 201)["map_id"]
+        time.sleep(0.5)  # the other worker's derivation (a few ms)
+        answers = both(child)
+        assert [a["cache"] for a in answers] == ["hit", "hit"], [(a["cache"], a["timings"]) for a in answers]
+        assert all(a["timings"]["field"] == 0.0 for a in answers)
+        for c in clients:
+            c.close()
