@@ -102,9 +102,11 @@ class RetryPolicy:
 
 
 def _json_or_none(response: httpx.Response) -> Any:
+    """The answer's JSON, or None when it is not JSON (a proxy's HTML page, an empty body) or nested past the
+    parser's recursion limit (``json`` raises RecursionError, not ValueError, for that)."""
     try:
         return response.json()
-    except ValueError:  # a proxy's HTML page, an empty body
+    except (ValueError, RecursionError):
         return None
 
 
@@ -559,12 +561,9 @@ class BasePlanner:
     def _raise_for_status(call: Call, response: httpx.Response) -> None:
         if response.status_code in call.ok:
             return
-        try:
-            body = response.json()
-        except ValueError:
-            body = None
         rid = response.headers.get("x-request-id") or call.request_id
-        raise error_from_body(response.status_code, body, request_id=rid, fallback_text=response.text)
+        raise error_from_body(response.status_code, _json_or_none(response), request_id=rid,
+                              fallback_text=response.text)
 
     @staticmethod
     def _parse(call: Call, response: httpx.Response, model: Any) -> Any:
