@@ -563,7 +563,7 @@ class BasePlanner:
             return
         rid = response.headers.get("x-request-id") or call.request_id
         raise error_from_body(response.status_code, _json_or_none(response), request_id=rid,
-                              fallback_text=response.text)
+                              fallback_text=response.text, location=response.headers.get("location"))
 
     @staticmethod
     def _parse(call: Call, response: httpx.Response, model: Any) -> Any:

@@ -233,10 +233,11 @@ _BY_CODE: dict[str, type[APIStatusError]] = {cls.default_code: cls for cls in (
     GoalOccupiedError, NoPathError, BudgetExceededError, InternalServerError, OverloadedError, WorkerCrashedError,
     ShuttingDownError, StoreUnavailableError, PlanTimeoutError)}
 
+# every status of the tree above, so a proxy's own answer of that status (no body, an HTML page) gets its class
 _BY_STATUS: dict[int, type[APIStatusError]] = {
-    400: BadRequestError, 401: UnauthorizedError, 404: NotFoundError, 413: PayloadTooLargeError,
-    415: UnsupportedMediaTypeError, 422: UnprocessableEntityError, 500: InternalServerError,
-    503: ServiceUnavailableError, 504: GatewayTimeoutError}
+    400: BadRequestError, 401: UnauthorizedError, 404: NotFoundError, 405: MethodNotAllowedError,
+    408: RequestTimeoutError, 413: PayloadTooLargeError, 415: UnsupportedMediaTypeError, 422: UnprocessableEntityError,
+    431: HeaderTooLargeError, 500: InternalServerError, 503: ServiceUnavailableError, 504: GatewayTimeoutError}
 
 
 def error_class(code: str | None, status: int | None) -> type[APIStatusError]:
@@ -251,8 +252,9 @@ def error_class(code: str | None, status: int | None) -> type[APIStatusError]:
 
 
 def error_from_body(status: int | None, body: Any, *, request_id: str | None = None,
-                    fallback_text: str = "") -> APIStatusError:
-    """Build the exception for an error answer; ``body`` is the parsed JSON (or None when it was not JSON)."""
+                    fallback_text: str = "", location: str | None = None) -> APIStatusError:
+    """Build the exception for an error answer; ``body`` is the parsed JSON (or None when it was not JSON);
+    ``location``: the answer's Location header (a redirect's target)."""
     err = body.get("error") if isinstance(body, dict) else None
     if isinstance(err, dict) and isinstance(err.get("code"), str):
         details = {k: v for k, v in err.items() if k not in ("code", "message", "request_id")}
@@ -264,6 +266,9 @@ def error_from_body(status: int | None, body: Any, *, request_id: str | None = N
         code = f"http_{status}"
         text = fallback_text.strip().replace("\n", " ")
         message = f"HTTP {status}" + (f": {text[:200]}" if text else "")
+        if location and status is not None and 300 <= status < 400:
+            # not followed: a POST would be resent as a GET, the API key could go to another host
+            message += f" (a redirect to {location[:200]}; the SDK does not follow redirects: use that base URL)"
     cls = error_class(code, status)
     return cls(message, code=code, status=status, request_id=request_id, details=details)
 

@@ -48,7 +48,7 @@ def test_each_code_maps_to_its_class(client: SyncOrAsync, fake: FakeServer, code
 
 
 @pytest.mark.parametrize(("status", "cls"), [(400, E.BadRequestError), (404, E.NotFoundError),
-                                             (405, E.APIStatusError), (409, E.APIStatusError),
+                                             (405, E.MethodNotAllowedError), (409, E.APIStatusError),
                                              (422, E.UnprocessableEntityError), (500, E.InternalServerError),
                                              (502, E.ServerError), (503, E.ServiceUnavailableError),
                                              (504, E.GatewayTimeoutError)])

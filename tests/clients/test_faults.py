@@ -57,3 +57,22 @@ def test_an_error_body_nested_too_deep_is_an_error_not_a_recursion_error(run, st
         _, out = run(srv.url, plan)
     assert isinstance(out, clients.APIStatusError), repr(out)
     assert out.status == status and out.code == f"http_{status}"
+
+
+@pytest.mark.parametrize("status, cls", [(405, clients.MethodNotAllowedError), (408, clients.RequestTimeoutError),
+                                         (431, clients.HeaderTooLargeError), (404, clients.NotFoundError)])
+def test_a_status_without_the_error_shape_maps_to_its_class(run, status: int, cls: type) -> None:
+    """A proxy's own 405/408/431 (no body, or an HTML page) is the class of that status, as the error tree
+    says for a code the SDK does not know."""
+    with raw_server(answer_each(response(status, "<html>refused</html>", {"Content-Type": "text/html"}))) as srv:
+        _, out = run(srv.url, plan)
+    assert type(out) is cls and out.status == status and "refused" in out.message, repr(out)
+
+
+def test_a_redirect_says_where_it_points(run) -> None:
+    """The SDK does not follow redirects (a POST would become a GET, a key could go to another host): the
+    error names the status and the Location to use instead."""
+    with raw_server(answer_each(response(301, "", {"Location": "https://planner.example/v1/plan"}))) as srv:
+        _, out = run(srv.url, plan)
+    assert type(out) is clients.APIStatusError and out.status == 301, repr(out)
+    assert "https://planner.example/v1/plan" in out.message and "redirect" in out.message
