@@ -13,7 +13,7 @@ shared with the service; the SDK needs only httpx, pydantic and numpy. Also here
 """
 
 from ._async import AsyncPlanner
-from ._base import DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT, RetryPolicy, __version__
+from ._base import DEFAULT_MAX_RESPONSE_BYTES, DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT, RetryPolicy, __version__
 from ._png import decode_png, encode_png
 from ._sync import Planner
 from .errors import (
@@ -30,6 +30,7 @@ from .errors import (
     InternalServerError,
     InvalidMapError,
     InvalidRequestError,
+    InvalidResponseError,
     MapNotFoundError,
     MethodNotAllowedError,
     NoPathError,
@@ -57,8 +58,9 @@ from .types import BatchResult, MissionResult, PlanResult
 __all__ = [
     "Planner", "AsyncPlanner", "PlanResult", "MissionResult", "BatchResult", "PatchResponse",
     "ValidateResponse", "MapInfo", "Health", "Readiness", "PlanOptions",
-    "RetryPolicy", "DEFAULT_TIMEOUT", "DEFAULT_MAX_RETRIES", "encode_png", "decode_png", "__version__",
-    "PlannerError", "APIConnectionError", "APITimeoutError", "APIStatusError", "BadRequestError", "InvalidMapError",
+    "RetryPolicy", "DEFAULT_TIMEOUT", "DEFAULT_MAX_RETRIES", "DEFAULT_MAX_RESPONSE_BYTES", "encode_png", "decode_png",
+    "__version__", "PlannerError", "APIConnectionError", "APITimeoutError", "InvalidResponseError", "APIStatusError",
+    "BadRequestError", "InvalidMapError",
     "UnauthorizedError", "NotFoundError", "MapNotFoundError", "PayloadTooLargeError", "UnsupportedMediaTypeError",
     "UnprocessableEntityError", "InvalidRequestError", "PlanningError", "StartOutsideMapError",
     "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError", "NoPathError", "BudgetExceededError",

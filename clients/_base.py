@@ -30,6 +30,7 @@ from .errors import (
     APIConnectionError,
     APITimeoutError,
     InvalidRequestError,
+    InvalidResponseError,
     PlannerError,
     error_from_body,
     is_plan_timeout,
@@ -54,6 +55,13 @@ from .types import BatchResult, MissionResult, PlanResult
 # server's 504 arrives before the client gives up.
 DEFAULT_TIMEOUT = httpx.Timeout(60.0, connect=5.0)
 DEFAULT_MAX_RETRIES = 2
+# The most the SDK reads of an answer it asked for (``max_response_bytes=``): a batch of the service's
+# FUSION_MAX_BATCH_POINTS (1 000 000) points is about 70 MB of JSON, a render of 16 Mpx at most 48 MB. Without a
+# bound, a server (or a proxy) announcing or streaming 500 MB was read into memory whole.
+DEFAULT_MAX_RESPONSE_BYTES = 256 * 2**20
+# What is read of an error answer: the service's error bodies are a few hundred bytes, a proxy's page a few
+# kB; the rest is not needed for the message (the connection is closed instead of drained).
+MAX_ERROR_BODY_BYTES = 64 * 2**10
 __version__ = "0.1.0"
 USER_AGENT = f"fusion-planner-client/{__version__}"
 MAP_ID_RE = re.compile(r"^[0-9a-f]{32}$")
@@ -101,7 +109,75 @@ class RetryPolicy:
         return base * (1 - 0.5 * random.random())
 
 
-def _json_or_none(response: httpx.Response) -> Any:
+@dataclass(frozen=True)
+class Answer:
+    """An answer as read by ``_send`` (its body within the limits): what parsing and error mapping look at."""
+
+    status_code: int
+    headers: httpx.Headers
+    content: bytes
+
+    @property
+    def text(self) -> str:
+        return self.content.decode("utf-8", "replace")
+
+    def json(self) -> Any:
+        return json.loads(self.content)
+
+
+class BodyReader:
+    """Collects an answer's body chunk by chunk (``feed``), within the size limit and the attempt's deadline.
+
+    The deadline makes the read timeout bound the whole answer: httpx's applies to each read, so a server
+    that sent a byte a second (or a body without end) held a call for as long as it liked."""
+
+    def __init__(self, call: Call, response: Answer, max_bytes: int, deadline: float | None,
+                 budget: float | None) -> None:
+        self.call, self.response, self.deadline, self.budget = call, response, deadline, budget
+        self.ok = response.status_code in call.ok
+        self.limit = max_bytes if self.ok else MAX_ERROR_BODY_BYTES
+        self.chunks: list[bytes] = []
+        self.size = 0
+        length = response.headers.get("content-length", "")
+        if self.ok and length.isdigit() and int(length) > self.limit:
+            raise self._too_large(f"announces {int(length)} bytes")
+        self._check_time()
+
+    def feed(self, chunk: bytes) -> bool:
+        """Take a chunk; False when the rest is not needed (an error answer's message is in)."""
+        self.chunks.append(chunk)
+        self.size += len(chunk)
+        if self.size > self.limit:
+            if self.ok:
+                raise self._too_large(f"is over {self.limit} bytes")
+            return False
+        self._check_time()
+        return True
+
+    def answer(self) -> Answer:
+        content = b"".join(self.chunks)
+        return Answer(self.response.status_code, self.response.headers, content[:self.limit])
+
+    def _check_time(self) -> None:
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            # a ReadTimeout, so it is told and (not) retried as any other
+            raise httpx.ReadTimeout(f"the answer was not complete within the read timeout ({self.budget} s)")
+
+    def _too_large(self, what: str) -> InvalidResponseError:
+        return InvalidResponseError(
+            f"{self.call.method} {self.call.path}: the server's answer {what}, more than max_response_bytes "
+            f"({self.limit}); not read", code="response_too_large", status=self.response.status_code,
+            request_id=self.response.headers.get("x-request-id"))
+
+
+def read_budget(timeout: float | httpx.Timeout | None) -> float | None:
+    """The seconds an attempt's whole answer may take: the read timeout (None: no bound)."""
+    if isinstance(timeout, httpx.Timeout):
+        return timeout.read
+    return None if timeout is None else float(timeout)
+
+
+def _json_or_none(response: Answer) -> Any:
     """The answer's JSON, or None when it is not JSON (a proxy's HTML page, an empty body) or nested past the
     parser's recursion limit (``json`` raises RecursionError, not ValueError, for that)."""
     try:
@@ -388,16 +464,20 @@ class BasePlanner:
 
     def __init__(self, url: str, *, api_key: str | None = None, timeout: float | httpx.Timeout | None = NOT_GIVEN,
                  max_retries: int = DEFAULT_MAX_RETRIES, retry: RetryPolicy | None = None,
-                 headers: dict[str, str] | None = None, map_cache_size: int = 256) -> None:
+                 headers: dict[str, str] | None = None, map_cache_size: int = 256,
+                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES) -> None:
         if not isinstance(url, str) or not url.startswith(("http://", "https://")):
             raise ValueError(f"url must start with http:// or https://, got {url!r}")
         if max_retries < 0:
             raise ValueError(f"max_retries must be >= 0, got {max_retries}")
+        if not isinstance(max_response_bytes, int) or max_response_bytes <= 0:
+            raise ValueError(f"max_response_bytes must be a positive int, got {max_response_bytes!r}")
         if api_key is not None and not api_key_fits_a_header(api_key):
             raise ValueError("api_key must be printable ASCII without spaces")
         self.url = url.rstrip("/")
         self.api_key = api_key
         self.timeout = timeout
+        self.max_response_bytes = max_response_bytes
         self.retry = retry if retry is not None else RetryPolicy(max_retries=max_retries)
         self._headers = {"User-Agent": USER_AGENT, "Accept": "application/json", **(headers or {})}
         if api_key:
@@ -411,6 +491,14 @@ class BasePlanner:
 
     def _client_timeout(self) -> float | httpx.Timeout | None:
         return DEFAULT_TIMEOUT if self.timeout is NOT_GIVEN else self.timeout
+
+    def _reader(self, call: Call, response: httpx.Response, started: float,
+                client_timeout: float | httpx.Timeout | None) -> BodyReader:
+        """The reader of one attempt's answer; ``client_timeout``: the http client's own (used when the
+        Planner was given none)."""
+        budget = read_budget(client_timeout if self.timeout is NOT_GIVEN else self.timeout)
+        deadline = None if budget is None else started + budget
+        return BodyReader(call, response, self.max_response_bytes, deadline, budget)
 
     # -- the upload cache ------------------------------------------------------------------------------
     def _cached_id(self, content: MapContent) -> str | None:
@@ -533,7 +621,7 @@ class BasePlanner:
         return Call("GET", "/v1/plan/render", params=params, expect="bytes")
 
     # -- answers ---------------------------------------------------------------------------------------
-    def _should_retry(self, attempt: int, *, response: httpx.Response | None = None,
+    def _should_retry(self, attempt: int, *, response: Answer | None = None,
                       exc: Exception | None = None) -> bool:
         if attempt >= self.retry.max_retries:
             return False
@@ -543,7 +631,7 @@ class BasePlanner:
             return False
         return self.retry.retry_status(response.status_code, _json_or_none(response))
 
-    def _retry_delay(self, attempt: int, response: httpx.Response | None = None) -> float:
+    def _retry_delay(self, attempt: int, response: Answer | None = None) -> float:
         after = parse_retry_after(response.headers.get("retry-after")) if response is not None else None
         return self.retry.delay(attempt, after)
 
@@ -551,14 +639,18 @@ class BasePlanner:
     def _transport_error(call: Call, exc: Exception, attempts: int) -> PlannerError:
         tries = f" after {attempts} attempts" if attempts > 1 else ""
         what = f"{call.method} {call.path}"
+        detail = str(exc) or "no details"  # anyio's timeouts and resets have an empty message
         if isinstance(exc, httpx.TimeoutException):
-            return APITimeoutError(f"{what}: no answer in time{tries} ({type(exc).__name__}: {exc or 'timed out'})",
+            return APITimeoutError(f"{what}: no answer in time{tries} ({type(exc).__name__}: {detail})",
                                    request_id=call.request_id)
-        return APIConnectionError(f"{what}: cannot reach the server{tries} ({type(exc).__name__}: {exc})",
+        if isinstance(exc, httpx.DecodingError):  # the server answered, in a Content-Encoding that is broken
+            return InvalidResponseError(f"{what}: the server's answer cannot be decoded ({detail})",
+                                        request_id=call.request_id)
+        return APIConnectionError(f"{what}: cannot reach the server{tries} ({type(exc).__name__}: {detail})",
                                   request_id=call.request_id)
 
     @staticmethod
-    def _raise_for_status(call: Call, response: httpx.Response) -> None:
+    def _raise_for_status(call: Call, response: Answer) -> None:
         if response.status_code in call.ok:
             return
         rid = response.headers.get("x-request-id") or call.request_id
@@ -566,45 +658,45 @@ class BasePlanner:
                               fallback_text=response.text, location=response.headers.get("location"))
 
     @staticmethod
-    def _parse(call: Call, response: httpx.Response, model: Any) -> Any:
+    def _parse(call: Call, response: Answer, model: Any) -> Any:
         try:
             return model.model_validate_json(response.content)
         except ValidationError as exc:
-            raise PlannerError(f"{call.method} {call.path}: the server's answer does not fit {model.__name__}: "
-                               f"{exc.errors()[0].get('msg')}", code="bad_response", status=response.status_code,
-                               request_id=response.headers.get("x-request-id")) from exc
+            raise InvalidResponseError(f"{call.method} {call.path}: the server's answer does not fit "
+                                       f"{model.__name__}: {exc.errors()[0].get('msg')}", status=response.status_code,
+                                       request_id=response.headers.get("x-request-id")) from exc
 
-    def _plan_result(self, call: Call, response: httpx.Response) -> PlanResult:
+    def _plan_result(self, call: Call, response: Answer) -> PlanResult:
         return PlanResult.from_response(self._parse(call, response, PlanResponse),
                                         response.headers.get("x-request-id"))
 
-    def _mission_result(self, call: Call, response: httpx.Response) -> MissionResult:
+    def _mission_result(self, call: Call, response: Answer) -> MissionResult:
         return MissionResult.from_response(self._parse(call, response, ThroughPosesResponse),
                                            response.headers.get("x-request-id"))
 
-    def _patch_info(self, call: Call, response: httpx.Response) -> PatchResponse:
+    def _patch_info(self, call: Call, response: Answer) -> PatchResponse:
         return self._parse(call, response, PatchResponse)
 
-    def _validation(self, call: Call, response: httpx.Response) -> ValidateResponse:
+    def _validation(self, call: Call, response: Answer) -> ValidateResponse:
         return self._parse(call, response, ValidateResponse)
 
-    def _batch_result(self, call: Call, response: httpx.Response) -> BatchResult:
+    def _batch_result(self, call: Call, response: Answer) -> BatchResult:
         return BatchResult.from_response(self._parse(call, response, BatchResponse),
                                          response.headers.get("x-request-id"))
 
-    def _map_info(self, call: Call, response: httpx.Response) -> MapInfo:
+    def _map_info(self, call: Call, response: Answer) -> MapInfo:
         return self._parse(call, response, MapInfo)
 
-    def _health(self, call: Call, response: httpx.Response) -> Health:
+    def _health(self, call: Call, response: Answer) -> Health:
         return self._parse(call, response, Health)
 
-    def _readiness(self, call: Call, response: httpx.Response) -> Readiness:
+    def _readiness(self, call: Call, response: Answer) -> Readiness:
         return self._parse(call, response, Readiness)
 
     @staticmethod
-    def _png(call: Call, response: httpx.Response) -> bytes:
+    def _png(call: Call, response: Answer) -> bytes:
         if not response.content.startswith(b"\x89PNG"):
-            raise PlannerError(f"{call.method} {call.path}: expected a PNG, got "
-                               f"{response.headers.get('content-type')!r}", code="bad_response",
-                               status=response.status_code, request_id=response.headers.get("x-request-id"))
+            raise InvalidResponseError(f"{call.method} {call.path}: expected a PNG, got "
+                                       f"{response.headers.get('content-type')!r}", status=response.status_code,
+                                       request_id=response.headers.get("x-request-id"))
         return response.content

@@ -8,7 +8,18 @@ from typing import Any, TypeVar
 
 import httpx
 
-from ._base import DEFAULT_MAX_RETRIES, NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
+from ._base import (
+    DEFAULT_MAX_RESPONSE_BYTES,
+    DEFAULT_MAX_RETRIES,
+    NOT_GIVEN,
+    Answer,
+    BasePlanner,
+    Call,
+    MapArg,
+    MapContent,
+    RetryPolicy,
+    resolve_map,
+)
 from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, MapNotFoundError
 from .models import Health, MapInfo, PatchResponse, Readiness, ValidateResponse
 from .types import BatchResult, MissionResult, PlanResult
@@ -32,9 +43,10 @@ class Planner(BasePlanner):
 
     def __init__(self, url: str, *, api_key: str | None = None, timeout: float | httpx.Timeout | None = NOT_GIVEN,
                  max_retries: int = DEFAULT_MAX_RETRIES, http_client: httpx.Client | None = None,
-                 retry: RetryPolicy | None = None, headers: dict[str, str] | None = None) -> None:
+                 retry: RetryPolicy | None = None, headers: dict[str, str] | None = None,
+                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES) -> None:
         super().__init__(url, api_key=api_key, timeout=timeout, max_retries=max_retries, retry=retry,
-                         headers=headers)
+                         headers=headers, max_response_bytes=max_response_bytes)
         self._owns_client = http_client is None
         self._client = http_client if http_client is not None else httpx.Client(timeout=self._client_timeout())
 
@@ -208,11 +220,21 @@ class Planner(BasePlanner):
             self._forget(ref)
             return fn(self._upload(ref).map_id)
 
-    def _send(self, call: Call, *, retry: bool = True) -> httpx.Response:
+    def _attempt(self, call: Call) -> Answer:
+        """One request; its answer read within the size limit and the read timeout (as a whole)."""
+        started = time.monotonic()
+        with self._client.stream(**self._send_kwargs(call)) as response:
+            reader = self._reader(call, response, started, self._client.timeout)
+            for chunk in response.iter_bytes():
+                if not reader.feed(chunk):
+                    break
+            return reader.answer()
+
+    def _send(self, call: Call, *, retry: bool = True) -> Answer:
         attempt = 0
         while True:
             try:
-                response = self._client.request(**self._send_kwargs(call))
+                response = self._attempt(call)
             except httpx.HTTPError as exc:
                 if retry and self._should_retry(attempt, exc=exc):
                     time.sleep(self._retry_delay(attempt))
@@ -221,7 +243,6 @@ class Planner(BasePlanner):
                 raise self._transport_error(call, exc, attempt + 1) from exc
             if retry and self._should_retry(attempt, response=response):
                 delay = self._retry_delay(attempt, response)
-                response.close()
                 time.sleep(delay)
                 attempt += 1
                 continue

@@ -5,6 +5,8 @@ Catch at the level you care about::
     PlannerError                          every error the SDK raises (.code .status .message .request_id .details)
     ├── APIConnectionError                no answer: refused, reset, DNS, ... (after the retries)
     │   └── APITimeoutError               no answer in time (the client's own timeout)
+    ├── InvalidResponseError              bad_response: an answer the SDK cannot use (not the API's shape,
+    │                                     not a PNG, undecodable); response_too_large: over max_response_bytes
     └── APIStatusError                    the server answered with an error body ({"error": {...}})
         ├── BadRequestError               400 bad_request: not valid HTTP/1.1, or a repeated Authorization
         │   └── InvalidMapError               invalid_map: undecodable or empty map
@@ -46,7 +48,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
-    "PlannerError", "APIConnectionError", "APITimeoutError", "APIStatusError",
+    "PlannerError", "APIConnectionError", "APITimeoutError", "InvalidResponseError", "APIStatusError",
     "BadRequestError", "InvalidMapError", "UnauthorizedError", "NotFoundError", "MapNotFoundError",
     "PayloadTooLargeError", "UnsupportedMediaTypeError", "UnprocessableEntityError", "InvalidRequestError",
     "PlanningError", "StartOutsideMapError", "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError",
@@ -98,6 +100,15 @@ class APITimeoutError(APIConnectionError):
     running on the server; the server's own deadline gives ``PlanTimeoutError`` instead."""
 
     default_code = "client_timeout"
+
+
+class InvalidResponseError(PlannerError):
+    """The server answered, but with what the SDK cannot use: a body that is not the API's answer (a proxy's
+    page, truncated or wrong-shaped JSON), not a PNG, an undecodable Content-Encoding (``bad_response``), or
+    a body over ``max_response_bytes`` (``response_too_large``, not read). Not retried; ``status`` is the
+    answer's."""
+
+    default_code = "bad_response"
 
 
 class APIStatusError(PlannerError):

@@ -45,7 +45,7 @@ class Conn:
         while not self.stop.is_set():
             try:
                 data = self.sock.recv(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return False
@@ -113,7 +113,7 @@ class RawServer:
         while not self.stop.is_set():
             try:
                 sock, _ = self.listener.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return

@@ -5,7 +5,6 @@ happened; never a raw Python or httpx error, a hang, an unbounded read or a sile
 from __future__ import annotations
 
 import asyncio
-import time
 import tracemalloc
 import zlib
 from collections.abc import Callable
@@ -16,7 +15,7 @@ import pytest
 import clients
 from clients import AsyncPlanner, Planner, RetryPolicy
 
-from .rawserver import Conn, answer_each, elapsed, error_body, raw_server, response
+from .rawserver import Conn, answer_each, elapsed, raw_server, response
 
 MAP_ID = "0123456789abcdef0123456789abcdef"
 FAST = RetryPolicy(max_retries=2, initial_backoff=0.001, max_backoff=0.002)
@@ -76,3 +75,91 @@ def test_a_redirect_says_where_it_points(run) -> None:
         _, out = run(srv.url, plan)
     assert type(out) is clients.APIStatusError and out.status == 301, repr(out)
     assert "https://planner.example/v1/plan" in out.message and "redirect" in out.message
+
+
+def _stream(head: bytes, chunk: bytes, total: int, pause: float = 0.0) -> Callable[[Conn, bytes], None]:
+    """Send ``head``, then ``chunk`` until ``total`` bytes (or the client goes), ``pause`` s apart."""
+    def reply(conn: Conn, _: bytes) -> None:
+        conn.send(head)
+        sent = 0
+        while sent < total and conn.send(chunk) and (not pause or conn.sleep(pause)):
+            sent += len(chunk)
+        conn.sleep(5)  # then nothing: the client must stop by itself
+    return reply
+
+
+MB = 2**20
+
+
+def _gzip_bomb(mib: int) -> bytes:
+    """A gzip stream of ``mib`` MiB of zeros, ~1 kB a MiB: one MiB compressed after a full flush gives the same
+    bytes each time, so it is repeated (no trailer: nothing should read that far)."""
+    c = zlib.compressobj(9, zlib.DEFLATED, 31)
+    first = c.compress(b"\0" * MB) + c.flush(zlib.Z_FULL_FLUSH)
+    again = c.compress(b"\0" * MB) + c.flush(zlib.Z_FULL_FLUSH)
+    return first + again * (mib - 1)
+
+
+GZIP_1GB = _gzip_bomb(1024)
+HUGE = {
+    # 500 MB announced (and sent): refused from the head, with the default limit
+    "advertised": ({}, _stream(b"HTTP/1.1 200 OK\r\nContent-Length: 524288000\r\n\r\n", b" " * 65536, 500 * MB)),
+    # no length, 64 MB in chunks: refused once 1 MiB is in
+    "chunked": ({"max_response_bytes": MB}, _stream(
+        b"HTTP/1.1 200 OK\r\nTransfer-Encoding: chunked\r\n\r\n", b"10000\r\n" + b" " * 65536 + b"\r\n", 64 * MB)),
+    # 1 MB of gzip inflating to 1 GiB: counted as it inflates
+    "gzip": ({"max_response_bytes": MB}, lambda conn, _: conn.send(
+        b"HTTP/1.1 200 OK\r\nContent-Encoding: gzip\r\nContent-Length: %d\r\n\r\n" % len(GZIP_1GB) + GZIP_1GB)),
+}
+
+
+@pytest.mark.parametrize("kind", HUGE)
+def test_an_answer_over_the_size_limit_is_refused_not_read(run, kind: str) -> None:
+    """An answer over ``max_response_bytes`` (default 256 MiB; a batch of the service's 1 000 000 points is
+    about 70 MB) raises InvalidResponseError naming the limit, without holding more than about one chunk
+    beyond it (httpx inflates a gzip answer a read, 64 KiB, at a time: up to ~64 MB for zeros, twice that
+    while zlib grows its buffer)."""
+    kwargs, reply = HUGE[kind]
+    with raw_server(answer_each(reply)) as srv:
+        tracemalloc.start()
+        try:
+            seconds, out = run(srv.url, plan, **kwargs)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    assert isinstance(out, clients.InvalidResponseError), repr(out)
+    assert out.code == "response_too_large" and out.status == 200
+    assert "max_response_bytes" in out.message, out.message
+    assert seconds < 3, seconds
+    assert peak < (160 * MB if kind == "gzip" else 16 * MB), peak
+
+
+def test_a_huge_error_answer_is_read_only_as_far_as_its_message(run) -> None:
+    """A 503 whose body is 200 MB (a misconfigured proxy): its first 64 KiB make the message, on each of the
+    attempts, and the error is the 503's."""
+    reply = _stream(b"HTTP/1.1 503 X\r\nContent-Length: 209715200\r\n\r\n<html>down", b" " * 65536, 200 * MB)
+    with raw_server(answer_each(reply)) as srv:
+        tracemalloc.start()
+        try:
+            seconds, out = run(srv.url, plan)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        connections = srv.connections
+    assert type(out) is clients.ServiceUnavailableError and "<html>down" in out.message, repr(out)
+    assert connections == 3  # retried twice (FAST), each connection closed after its first 64 KiB
+    assert seconds < 3 and peak < 16 * MB, (seconds, peak)
+
+
+def test_a_trickled_answer_ends_within_the_timeout(run) -> None:
+    """The read timeout bounds the whole answer, not each read: a server that sends its 200 head and then a
+    byte every 20 ms of a 10 kB body (200 s) is an APITimeoutError at the timeout (not retried: the plan may
+    be running)."""
+    reply = _stream(b"HTTP/1.1 200 OK\r\nContent-Length: 10000\r\n\r\n", b" ", 10_000, pause=0.02)
+    with raw_server(answer_each(reply)) as srv:
+        seconds, out = run(srv.url, plan, timeout=1.0)
+        connections = srv.connections
+    assert type(out) is clients.APITimeoutError, repr(out)
+    assert "1.0 s" in out.message and "answer" in out.message, out.message
+    assert 0.9 < seconds < 1.6, seconds
+    assert connections == 1
