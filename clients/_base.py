@@ -457,6 +457,7 @@ class Call:
     expect: str = "json"  # json | bytes | none
     ok: tuple[int, ...] = (200, 201)
     request_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    timeout: Any = NOT_GIVEN  # this call's own (wait_ready's probes: what is left of its time), else the Planner's
 
 
 class BasePlanner:
@@ -496,7 +497,8 @@ class BasePlanner:
                 client_timeout: float | httpx.Timeout | None) -> BodyReader:
         """The reader of one attempt's answer; ``client_timeout``: the http client's own (used when the
         Planner was given none)."""
-        budget = read_budget(client_timeout if self.timeout is NOT_GIVEN else self.timeout)
+        timeout = call.timeout if call.timeout is not NOT_GIVEN else self.timeout
+        budget = read_budget(client_timeout if timeout is NOT_GIVEN else timeout)
         deadline = None if budget is None else started + budget
         return BodyReader(call, response, self.max_response_bytes, deadline, budget)
 
@@ -531,8 +533,9 @@ class BasePlanner:
             kw["params"] = call.params
         if call.files is not None:
             kw["files"] = call.files
-        if self.timeout is not NOT_GIVEN:
-            kw["timeout"] = self.timeout
+        timeout = call.timeout if call.timeout is not NOT_GIVEN else self.timeout
+        if timeout is not NOT_GIVEN:
+            kw["timeout"] = timeout
         return kw
 
     @staticmethod
@@ -630,6 +633,12 @@ class BasePlanner:
         if response is None or response.status_code not in RETRY_STATUSES:
             return False
         return self.retry.retry_status(response.status_code, _json_or_none(response))
+
+    @staticmethod
+    def _not_ready_yet(exc: PlannerError) -> bool:
+        """An error of a readiness probe that means "not up yet": no answer, or a gateway's 502/503/504 (its
+        page is not a Readiness answer either)."""
+        return isinstance(exc, APIConnectionError) or exc.status in RETRY_STATUSES
 
     def _retry_delay(self, attempt: int, response: Answer | None = None) -> float:
         after = parse_retry_after(response.headers.get("retry-after")) if response is not None else None

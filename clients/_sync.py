@@ -20,7 +20,7 @@ from ._base import (
     RetryPolicy,
     resolve_map,
 )
-from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, MapNotFoundError
+from .errors import APITimeoutError, InvalidRequestError, MapNotFoundError, PlannerError
 from .models import Health, MapInfo, PatchResponse, Readiness, ValidateResponse
 from .types import BatchResult, MissionResult, PlanResult
 
@@ -70,21 +70,30 @@ class Planner(BasePlanner):
 
     def ready(self) -> Readiness:
         """``GET /readyz``: ``status`` is ``ready`` once the pool is started and its kernels compiled."""
-        call = Call("GET", "/readyz", ok=(200, 503))
+        return self._ready(NOT_GIVEN)
+
+    def _ready(self, timeout: Any) -> Readiness:
+        call = Call("GET", "/readyz", ok=(200, 503), timeout=timeout)
         return self._readiness(call, self._send(call, retry=False))
 
     def wait_ready(self, timeout: float = 60.0, interval: float = 0.2) -> Readiness:
-        """Poll ``/readyz`` until ready; ``APITimeoutError`` past ``timeout`` seconds."""
+        """Poll ``/readyz`` until ready; ``APITimeoutError`` past ``timeout`` seconds. No answer, or a
+        gateway's 502/503/504 (the service behind it not up yet), is waited through; any other error is raised."""
         deadline = time.monotonic() + timeout
+        last = "no answer"
         while True:
             try:
-                state = self.ready()
+                # each probe gets what is left, so a server that never answers cannot hold it past the timeout
+                state = self._ready(max(deadline - time.monotonic(), 0.01))
                 if state.status == "ready":
                     return state
-            except APIConnectionError:
-                pass
-            if time.monotonic() > deadline:
-                raise APITimeoutError(f"{self.url} was not ready within {timeout} s")
+                last = f"status {state.status}, {state.workers_ready} of {state.workers} workers ready"
+            except PlannerError as exc:
+                if not self._not_ready_yet(exc):
+                    raise
+                last = exc.message
+            if time.monotonic() + interval > deadline:
+                raise APITimeoutError(f"{self.url} was not ready within {timeout} s (last: {last})")
             time.sleep(interval)
 
     def upload_map(self, map: MapArg, *, mask: Any = None, mask_yaml: Any = None) -> MapInfo:

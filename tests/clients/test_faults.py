@@ -15,7 +15,7 @@ import pytest
 import clients
 from clients import AsyncPlanner, Planner, RetryPolicy
 
-from .rawserver import Conn, answer_each, elapsed, raw_server, response
+from .rawserver import Conn, answer_each, elapsed, error_body, raw_server, response
 
 MAP_ID = "0123456789abcdef0123456789abcdef"
 FAST = RetryPolicy(max_retries=2, initial_backoff=0.001, max_backoff=0.002)
@@ -163,3 +163,28 @@ def test_a_trickled_answer_ends_within_the_timeout(run) -> None:
     assert "1.0 s" in out.message and "answer" in out.message, out.message
     assert 0.9 < seconds < 1.6, seconds
     assert connections == 1
+
+
+READY = response(200, {"status": "ready", "workers": 1, "workers_ready": 1})
+
+
+def test_wait_ready_ends_at_its_own_timeout(run) -> None:
+    """``wait_ready(timeout=0.5)`` against a server that accepts and never answers ends at 0.5 s, not at the
+    client's read timeout (5 s here, 60 s by default)."""
+    with raw_server(lambda conn: conn.read_request() and conn.sleep(10)) as srv:
+        seconds, out = run(srv.url, lambda p: p.wait_ready(timeout=0.5, interval=0.05))
+    assert type(out) is clients.APITimeoutError and "not ready within 0.5 s" in out.message, repr(out)
+    assert seconds < 1.2, seconds
+
+
+@pytest.mark.parametrize("status", [502, 503, 504])
+def test_wait_ready_waits_through_a_gateways_errors(run, status: int) -> None:
+    """Behind a load balancer, ``/readyz`` answers the balancer's own 502/503/504 page until the service is
+    up: wait_ready keeps polling (a 404, a wrong URL, is raised at once)."""
+    answers = iter([response(status, "<html>upstream down</html>", {"Content-Type": "text/html"})] * 3)
+    with raw_server(answer_each(lambda conn, _: conn.send(next(answers, READY)))) as srv:
+        _, out = run(srv.url, lambda p: p.wait_ready(timeout=3, interval=0.01))
+    assert isinstance(out, clients.Readiness) and out.status == "ready", repr(out)
+    with raw_server(answer_each(response(404, error_body("not_found")))) as srv:
+        seconds, out = run(srv.url, lambda p: p.wait_ready(timeout=3, interval=0.01))
+    assert type(out) is clients.NotFoundError and seconds < 0.5, (seconds, out)
