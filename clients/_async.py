@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Awaitable, Callable, Iterable, Sequence
 from typing import Any, TypeVar
@@ -27,6 +28,8 @@ from .types import BatchResult, MissionResult, PlanResult
 
 T = TypeVar("T")
 Point = Sequence[int]
+# httpx's default pool, set explicitly: the Planner's own limit on calls in flight (below) is its size
+DEFAULT_LIMITS = httpx.Limits(max_connections=100, max_keepalive_connections=20)
 
 
 class AsyncPlanner(BasePlanner):
@@ -49,7 +52,13 @@ class AsyncPlanner(BasePlanner):
         super().__init__(url, api_key=api_key, timeout=timeout, max_retries=max_retries, retry=retry,
                          headers=headers, max_response_bytes=max_response_bytes)
         self._owns_client = http_client is None
-        self._client = http_client if http_client is not None else httpx.AsyncClient(timeout=self._client_timeout())
+        self._client = http_client if http_client is not None else httpx.AsyncClient(
+            timeout=self._client_timeout(), limits=DEFAULT_LIMITS)
+        # httpcore (1.0.9) keeps a pool slot for good when a request is cancelled (asyncio.wait_for) while it
+        # waits for a connection (encode/httpcore#1093): after 100 such cancellations every call failed with
+        # PoolTimeout. Calls past the pool's size wait here instead, where a cancellation is clean. (A client
+        # passed in is the caller's: keep its calls in flight within its max_connections.)
+        self._slots = asyncio.Semaphore(DEFAULT_LIMITS.max_connections) if http_client is None else None
         self._uploads: dict[str, asyncio.Future[MapInfo]] = {}
 
     # -- life cycle ------------------------------------------------------------------------------------
@@ -260,7 +269,8 @@ class AsyncPlanner(BasePlanner):
         attempt = 0
         while True:
             try:
-                response = await self._attempt(call)
+                async with self._slots if self._slots is not None else contextlib.nullcontext():
+                    response = await self._attempt(call)
             except httpx.HTTPError as exc:
                 if retry and self._should_retry(attempt, exc=exc):
                     await asyncio.sleep(self._retry_delay(attempt))

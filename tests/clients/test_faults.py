@@ -188,3 +188,28 @@ def test_wait_ready_waits_through_a_gateways_errors(run, status: int) -> None:
     with raw_server(answer_each(response(404, error_body("not_found")))) as srv:
         seconds, out = run(srv.url, lambda p: p.wait_ready(timeout=3, interval=0.01))
     assert type(out) is clients.NotFoundError and seconds < 0.5, (seconds, out)
+
+
+def test_async_calls_cancelled_in_crowds_leave_the_pool_usable() -> None:
+    """``asyncio.wait_for`` around AsyncPlanner calls, 120 at once (more than the pool's 100 connections),
+    four times over, against a server that never answers them: the next call still gets a connection.
+    (httpcore 1.0.9 keeps a pool slot for good when a request is cancelled while it waits for a connection,
+    encode/httpcore#1093: 100 such slots and every call failed with PoolTimeout.)"""
+    def reply(conn: Conn, head: bytes) -> None:
+        if b"/healthz" in head.split(b"\r\n")[0]:
+            conn.send(response(200, {"status": "ok"}))
+        else:
+            conn.sleep(5)
+
+    async def go(url: str) -> Any:
+        async with AsyncPlanner(url, timeout=2.0, retry=FAST) as planner:
+            for _ in range(4):
+                calls = [asyncio.wait_for(planner.get_map(MAP_ID), 0.3) for _ in range(120)]
+                outcomes = await asyncio.gather(*calls, return_exceptions=True)
+                assert all(isinstance(o, asyncio.TimeoutError) for o in outcomes)
+            return await asyncio.wait_for(planner.health(), 3)
+
+    with raw_server(answer_each(reply)) as srv:
+        seconds, out = elapsed(lambda: asyncio.run(go(srv.url)))
+    assert isinstance(out, clients.Health), repr(out)
+    assert seconds < 6, seconds
