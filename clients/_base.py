@@ -690,8 +690,16 @@ class BasePlanner:
         return self._parse(call, response, ValidateResponse)
 
     def _batch_result(self, call: Call, response: Answer) -> BatchResult:
-        return BatchResult.from_response(self._parse(call, response, BatchResponse),
-                                         response.headers.get("x-request-id"))
+        answer = self._parse(call, response, BatchResponse)
+        # items[i] is pair i's: an answer without exactly one item per query would hand results to the wrong pairs
+        queries = len(call.json["queries"])
+        indices = sorted(item.index for item in answer.items)
+        if indices != list(range(queries)):
+            raise InvalidResponseError(f"{call.method} {call.path}: the server's answer has items {indices[:10]}"
+                                       f"{'...' if len(indices) > 10 else ''}, not one for each of the {queries} "
+                                       f"queries", status=response.status_code,
+                                       request_id=response.headers.get("x-request-id"))
+        return BatchResult.from_response(answer, response.headers.get("x-request-id"))
 
     def _map_info(self, call: Call, response: Answer) -> MapInfo:
         return self._parse(call, response, MapInfo)

@@ -26,7 +26,7 @@ from typing import Any
 import httpx
 
 from ._sync import Planner
-from .errors import APIConnectionError, APIStatusError, InvalidRequestError, PlannerError
+from .errors import APIConnectionError, APIStatusError, InvalidRequestError, InvalidResponseError, PlannerError
 from .models import PlanOptions, api_key_fits_a_header
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -299,6 +299,9 @@ def _fail(exc: PlannerError) -> int:
         return 1 if exc.status is not None and exc.status >= 500 else 2
     if isinstance(exc, APIConnectionError):
         print(f"error: {exc.message}", file=sys.stderr)
+        return 1
+    if isinstance(exc, InvalidResponseError):  # the server answered what no request of ours asks for: its failure
+        print(f"error: {exc.message} ({exc.code})", file=sys.stderr)
         return 1
     print(f"error: {exc.message} ({exc.code})", file=sys.stderr)  # refused before sending (bad option, file)
     return 2

@@ -213,3 +213,27 @@ def test_async_calls_cancelled_in_crowds_leave_the_pool_usable() -> None:
         seconds, out = elapsed(lambda: asyncio.run(go(srv.url)))
     assert isinstance(out, clients.Health), repr(out)
     assert seconds < 6, seconds
+
+
+@pytest.mark.parametrize("indices", [[0, 2], [0, 1, 1], [0, 1, 2, 3], [1, 2, 3]])
+def test_a_batch_answer_without_one_item_per_query_is_refused(run, indices: list[int]) -> None:
+    """``items[i]`` is pair i's answer: a batch answer whose indices are not exactly 0..n-1 (a missing, a
+    repeated, an extra item) raises InvalidResponseError instead of handing a result to the wrong pair."""
+    item = {"result": None, "error": {"code": "no_path", "message": "no path"}}
+    body = {"map_id": MAP_ID, "items": [{"index": i, **item} for i in indices], "succeeded": 0,
+            "failed": len(indices)}
+    with raw_server(answer_each(response(200, body))) as srv:
+        _, out = run(srv.url, lambda p: p.plan_batch(MAP_ID, [((1, 2), (3, 4))] * 3))
+    assert type(out) is clients.InvalidResponseError and "3 queries" in out.message, repr(out)
+
+
+def test_the_cli_says_a_bad_answer_is_the_servers_failure(capsys: pytest.CaptureFixture) -> None:
+    """A proxy's HTML page where the answer should be: exit 1 (the server failed), one line, not 2 (the
+    request was refused)."""
+    from clients import cli
+
+    with raw_server(answer_each(response(200, "<html>\nportal\n</html>", {"Content-Type": "text/html"}))) as srv:
+        code = cli.main(["validate", "--url", srv.url, MAP_ID, "--path", "1,2;3,4"])
+    err = capsys.readouterr().err
+    assert code == 1, (code, err)
+    assert err.count("\n") == 1 and err.startswith("error: ") and "does not fit" in err, err
