@@ -3,19 +3,33 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Awaitable, Callable, Iterable, Sequence
 from typing import Any, TypeVar
 
 import httpx
 
-from ._base import DEFAULT_MAX_RETRIES, NOT_GIVEN, BasePlanner, Call, MapArg, MapContent, RetryPolicy, resolve_map
-from .errors import APIConnectionError, APITimeoutError, InvalidRequestError, MapNotFoundError
+from ._base import (
+    DEFAULT_MAX_RESPONSE_BYTES,
+    DEFAULT_MAX_RETRIES,
+    NOT_GIVEN,
+    Answer,
+    BasePlanner,
+    Call,
+    MapArg,
+    MapContent,
+    RetryPolicy,
+    resolve_map,
+)
+from .errors import APITimeoutError, InvalidRequestError, MapNotFoundError, PlannerError
 from .models import Health, MapInfo, PatchResponse, Readiness, ValidateResponse
 from .types import BatchResult, MissionResult, PlanResult
 
 T = TypeVar("T")
 Point = Sequence[int]
+# httpx's default pool, set explicitly: the Planner's own limit on calls in flight (below) is its size
+DEFAULT_LIMITS = httpx.Limits(max_connections=100, max_keepalive_connections=20)
 
 
 class AsyncPlanner(BasePlanner):
@@ -33,11 +47,18 @@ class AsyncPlanner(BasePlanner):
 
     def __init__(self, url: str, *, api_key: str | None = None, timeout: float | httpx.Timeout | None = NOT_GIVEN,
                  max_retries: int = DEFAULT_MAX_RETRIES, http_client: httpx.AsyncClient | None = None,
-                 retry: RetryPolicy | None = None, headers: dict[str, str] | None = None) -> None:
+                 retry: RetryPolicy | None = None, headers: dict[str, str] | None = None,
+                 max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES) -> None:
         super().__init__(url, api_key=api_key, timeout=timeout, max_retries=max_retries, retry=retry,
-                         headers=headers)
+                         headers=headers, max_response_bytes=max_response_bytes)
         self._owns_client = http_client is None
-        self._client = http_client if http_client is not None else httpx.AsyncClient(timeout=self._client_timeout())
+        self._client = http_client if http_client is not None else httpx.AsyncClient(
+            timeout=self._client_timeout(), limits=DEFAULT_LIMITS)
+        # httpcore (1.0.9) keeps a pool slot for good when a request is cancelled (asyncio.wait_for) while it
+        # waits for a connection (encode/httpcore#1093): after 100 such cancellations every call failed with
+        # PoolTimeout. Calls past the pool's size wait here instead, where a cancellation is clean. (A client
+        # passed in is the caller's: keep its calls in flight within its max_connections.)
+        self._slots = asyncio.Semaphore(DEFAULT_LIMITS.max_connections) if http_client is None else None
         self._uploads: dict[str, asyncio.Future[MapInfo]] = {}
 
     # -- life cycle ------------------------------------------------------------------------------------
@@ -62,21 +83,30 @@ class AsyncPlanner(BasePlanner):
 
     async def ready(self) -> Readiness:
         """``GET /readyz``: ``status`` is ``ready`` once the pool is started and its kernels compiled."""
-        call = Call("GET", "/readyz", ok=(200, 503))
+        return await self._ready(NOT_GIVEN)
+
+    async def _ready(self, timeout: Any) -> Readiness:
+        call = Call("GET", "/readyz", ok=(200, 503), timeout=timeout)
         return self._readiness(call, await self._send(call, retry=False))
 
     async def wait_ready(self, timeout: float = 60.0, interval: float = 0.2) -> Readiness:
-        """Poll ``/readyz`` until ready; ``APITimeoutError`` past ``timeout`` seconds."""
+        """Poll ``/readyz`` until ready; ``APITimeoutError`` past ``timeout`` seconds. No answer, or a
+        gateway's 502/503/504 (the service behind it not up yet), is waited through; any other error is raised."""
         deadline = time.monotonic() + timeout
+        last = "no answer"
         while True:
             try:
-                state = await self.ready()
+                # each probe gets what is left, so a server that never answers cannot hold it past the timeout
+                state = await self._ready(max(deadline - time.monotonic(), 0.01))
                 if state.status == "ready":
                     return state
-            except APIConnectionError:
-                pass
-            if time.monotonic() > deadline:
-                raise APITimeoutError(f"{self.url} was not ready within {timeout} s")
+                last = f"status {state.status}, {state.workers_ready} of {state.workers} workers ready"
+            except PlannerError as exc:
+                if not self._not_ready_yet(exc):
+                    raise
+                last = exc.message
+            if time.monotonic() + interval > deadline:
+                raise APITimeoutError(f"{self.url} was not ready within {timeout} s (last: {last})")
             await asyncio.sleep(interval)
 
     async def upload_map(self, map: MapArg, *, mask: Any = None, mask_yaml: Any = None) -> MapInfo:
@@ -225,11 +255,22 @@ class AsyncPlanner(BasePlanner):
             self._forget(ref)
             return await fn((await self._upload(ref)).map_id)
 
-    async def _send(self, call: Call, *, retry: bool = True) -> httpx.Response:
+    async def _attempt(self, call: Call) -> Answer:
+        """One request; its answer read within the size limit and the read timeout (as a whole)."""
+        started = time.monotonic()
+        async with self._client.stream(**self._send_kwargs(call)) as response:
+            reader = self._reader(call, response, started, self._client.timeout)
+            async for chunk in response.aiter_bytes():
+                if not reader.feed(chunk):
+                    break
+            return reader.answer()
+
+    async def _send(self, call: Call, *, retry: bool = True) -> Answer:
         attempt = 0
         while True:
             try:
-                response = await self._client.request(**self._send_kwargs(call))
+                async with self._slots if self._slots is not None else contextlib.nullcontext():
+                    response = await self._attempt(call)
             except httpx.HTTPError as exc:
                 if retry and self._should_retry(attempt, exc=exc):
                     await asyncio.sleep(self._retry_delay(attempt))
@@ -238,7 +279,6 @@ class AsyncPlanner(BasePlanner):
                 raise self._transport_error(call, exc, attempt + 1) from exc
             if retry and self._should_retry(attempt, response=response):
                 delay = self._retry_delay(attempt, response)
-                await response.aclose()
                 await asyncio.sleep(delay)
                 attempt += 1
                 continue

@@ -5,6 +5,8 @@ Catch at the level you care about::
     PlannerError                          every error the SDK raises (.code .status .message .request_id .details)
     ├── APIConnectionError                no answer: refused, reset, DNS, ... (after the retries)
     │   └── APITimeoutError               no answer in time (the client's own timeout)
+    ├── InvalidResponseError              bad_response: an answer the SDK cannot use (not the API's shape,
+    │                                     not a PNG, undecodable); response_too_large: over max_response_bytes
     └── APIStatusError                    the server answered with an error body ({"error": {...}})
         ├── BadRequestError               400 bad_request: not valid HTTP/1.1, or a repeated Authorization
         │   └── InvalidMapError               invalid_map: undecodable or empty map
@@ -46,7 +48,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
-    "PlannerError", "APIConnectionError", "APITimeoutError", "APIStatusError",
+    "PlannerError", "APIConnectionError", "APITimeoutError", "InvalidResponseError", "APIStatusError",
     "BadRequestError", "InvalidMapError", "UnauthorizedError", "NotFoundError", "MapNotFoundError",
     "PayloadTooLargeError", "UnsupportedMediaTypeError", "UnprocessableEntityError", "InvalidRequestError",
     "PlanningError", "StartOutsideMapError", "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError",
@@ -98,6 +100,15 @@ class APITimeoutError(APIConnectionError):
     running on the server; the server's own deadline gives ``PlanTimeoutError`` instead."""
 
     default_code = "client_timeout"
+
+
+class InvalidResponseError(PlannerError):
+    """The server answered, but with what the SDK cannot use: a body that is not the API's answer (a proxy's
+    page, truncated or wrong-shaped JSON), not a PNG, an undecodable Content-Encoding (``bad_response``), or
+    a body over ``max_response_bytes`` (``response_too_large``, not read). Not retried; ``status`` is the
+    answer's."""
+
+    default_code = "bad_response"
 
 
 class APIStatusError(PlannerError):
@@ -233,10 +244,11 @@ _BY_CODE: dict[str, type[APIStatusError]] = {cls.default_code: cls for cls in (
     GoalOccupiedError, NoPathError, BudgetExceededError, InternalServerError, OverloadedError, WorkerCrashedError,
     ShuttingDownError, StoreUnavailableError, PlanTimeoutError)}
 
+# every status of the tree above, so a proxy's own answer of that status (no body, an HTML page) gets its class
 _BY_STATUS: dict[int, type[APIStatusError]] = {
-    400: BadRequestError, 401: UnauthorizedError, 404: NotFoundError, 413: PayloadTooLargeError,
-    415: UnsupportedMediaTypeError, 422: UnprocessableEntityError, 500: InternalServerError,
-    503: ServiceUnavailableError, 504: GatewayTimeoutError}
+    400: BadRequestError, 401: UnauthorizedError, 404: NotFoundError, 405: MethodNotAllowedError,
+    408: RequestTimeoutError, 413: PayloadTooLargeError, 415: UnsupportedMediaTypeError, 422: UnprocessableEntityError,
+    431: HeaderTooLargeError, 500: InternalServerError, 503: ServiceUnavailableError, 504: GatewayTimeoutError}
 
 
 def error_class(code: str | None, status: int | None) -> type[APIStatusError]:
@@ -251,8 +263,9 @@ def error_class(code: str | None, status: int | None) -> type[APIStatusError]:
 
 
 def error_from_body(status: int | None, body: Any, *, request_id: str | None = None,
-                    fallback_text: str = "") -> APIStatusError:
-    """Build the exception for an error answer; ``body`` is the parsed JSON (or None when it was not JSON)."""
+                    fallback_text: str = "", location: str | None = None) -> APIStatusError:
+    """Build the exception for an error answer; ``body`` is the parsed JSON (or None when it was not JSON);
+    ``location``: the answer's Location header (a redirect's target)."""
     err = body.get("error") if isinstance(body, dict) else None
     if isinstance(err, dict) and isinstance(err.get("code"), str):
         details = {k: v for k, v in err.items() if k not in ("code", "message", "request_id")}
@@ -264,6 +277,9 @@ def error_from_body(status: int | None, body: Any, *, request_id: str | None = N
         code = f"http_{status}"
         text = fallback_text.strip().replace("\n", " ")
         message = f"HTTP {status}" + (f": {text[:200]}" if text else "")
+        if location and status is not None and 300 <= status < 400:
+            # not followed: a POST would be resent as a GET, the API key could go to another host
+            message += f" (a redirect to {location[:200]}; the SDK does not follow redirects: use that base URL)"
     cls = error_class(code, status)
     return cls(message, code=code, status=status, request_id=request_id, details=details)
 
