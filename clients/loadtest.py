@@ -25,7 +25,8 @@ are counted apart, under ``invalid`` (``sent``, ``by_status``, ``by_code``, ``un
 were not the expected 4xx); ``ok``, ``errors``, ``error_rate`` and the latencies are of the valid ones.
 
 ``results.json``: ``requests`` (sent), ``ok`` (2xx), ``errors`` (by HTTP status, or ``connection_error`` /
-``timeout`` for no answer), ``errors_by_code`` (the server's error codes), ``dropped``, ``scheduled``,
+``timeout`` for no answer, ``bad_response`` for an answer the SDK cannot use), ``errors_by_code`` (the
+server's error codes), ``dropped``, ``scheduled``,
 ``error_rate`` = (errors + dropped) / scheduled, ``throughput_rps`` = ok / (time from the first scheduled
 request to the last answer), ``latency_ms`` (``p50``, ``p90``, ``p99``, ``max``, ``mean``, of ok
 answers), ``latency_ms_all`` (every answered request) and ``settings``. The exit status is 1 when
@@ -55,7 +56,7 @@ import numpy as np
 from ._async import AsyncPlanner
 from ._png import decode_png
 from .cli import parse_api_key, parse_option, parse_url
-from .errors import APIStatusError, APITimeoutError, PlannerError
+from .errors import APIStatusError, APITimeoutError, InvalidResponseError, PlannerError
 
 Query = tuple[tuple[int, int], tuple[int, int]]
 
@@ -205,6 +206,8 @@ class LoadTest:
             s.invalid_codes[exc.code] += 1
         except APITimeoutError:
             status = "timeout"
+        except InvalidResponseError:
+            status = "bad_response"
         except PlannerError:
             status = "connection_error"
         finally:
@@ -231,6 +234,9 @@ class LoadTest:
             s.codes[exc.code] += 1
         except APITimeoutError:
             key = "timeout"
+        except InvalidResponseError as exc:  # it answered, with what is no plan (a proxy's page, say)
+            key = "bad_response"
+            s.codes[exc.code] += 1
         except PlannerError as exc:
             key = "connection_error"
             s.codes[exc.code] += 1

@@ -54,7 +54,8 @@ def test_percentiles() -> None:
     assert loadtest.percentiles([])["p50"] is None
 
 
-def fake_transport(delay: float, fail_every: int = 0) -> tuple[httpx.MockTransport, FakeServer, list[float]]:
+def fake_transport(delay: float, fail_every: int = 0, bad_every: int = 0
+                   ) -> tuple[httpx.MockTransport, FakeServer, list[float]]:
     fake = FakeServer()
     fake.maps["ab" * 16] = b"x"
     sent: list[float] = []
@@ -67,6 +68,8 @@ def fake_transport(delay: float, fail_every: int = 0) -> tuple[httpx.MockTranspo
             body = json.loads(request.content)
             if fail_every and n % fail_every == 0:
                 return httpx.Response(422, json={"error": {"code": "no_path", "message": "no path"}})
+            if bad_every and n % bad_every == 0:  # a proxy's page where the plan should be
+                return httpx.Response(200, text="<html>upstream hiccup</html>", headers={"content-type": "text/html"})
             return httpx.Response(200, json=plan_body(body["map_id"], body["start"], body["goal"]))
         return fake.handler(request)
 
@@ -86,6 +89,16 @@ def test_open_loop_sends_on_schedule(tmp_path: Path) -> None:
     assert abs(float(np.median(gaps)) - 1 / 40) < 0.005  # one every 25 ms, not back to back
     assert sent[-1] - sent[0] == pytest.approx(59 / 40, abs=0.1)
     assert json.loads((tmp_path / "r.json").read_text())["settings"]["rate"] == 40
+
+
+def test_an_answer_that_is_no_plan_is_counted_as_a_bad_response(tmp_path: Path) -> None:
+    """It was counted under connection_error (found by the session-12 SDK audit): the server did answer."""
+    scen = tmp_path / "q.scen"
+    scen.write_text(SCEN_HEADER + scen_line((1, 1), (5, 5)))
+    transport, _, _ = fake_transport(delay=0.002, bad_every=4)
+    res = asyncio.run(loadtest.run(args(scen=scen, rate=40, duration=1.0), stream=io.StringIO(), transport=transport))
+    assert res["requests"] == 40 and res["ok"] == 30
+    assert res["errors"] == {"bad_response": 10} and res["errors_by_code"] == {"bad_response": 10}
 
 
 def test_slow_server_drops_and_latency_counts_from_the_schedule(tmp_path: Path) -> None:
