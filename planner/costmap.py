@@ -241,6 +241,18 @@ class PreparedMap:
             return self.costs
         return self._binary_costs.get(lambda: np.where(self.passable != 0, FREE, LETHAL).astype(np.uint8))
 
+    def inherit_binary_costs(self, parent: PreparedMap, cells: np.ndarray) -> None:
+        """A patched child of ``parent`` (binary) whose mask differs at most at ``cells`` (flat padded
+        indices) takes the parent's cost grid, where it was computed, recomputed there only: what
+        ``padded_costs`` would compute on first use, 2-5 ms on a 1024x1024 map at the first plan on each
+        live-map version, for a copy (0.1 ms)."""
+        inherited = parent._binary_costs.value
+        if self.costs is not None or inherited is None or self._binary_costs.value is not None:
+            return
+        costs = inherited.copy()
+        costs.reshape(-1)[cells] = np.where(self.passable.reshape(-1)[cells] != 0, FREE, LETHAL)
+        self._binary_costs.get(lambda: costs)
+
     def jump_cells(self) -> np.ndarray:
         """uint8 ``[H+2, W+2]`` for the costed jump point search (planner._kernels.jps_costed_run): 0 not
         passable, 1 "open" (the cell and its 8 neighbours passable at cost 0: a jump runs through it), 2 any

@@ -538,7 +538,9 @@ def _patched_prepared(bare: Grid, parent: PreparedMap, cells: np.ndarray, own: n
         near = np.minimum(parent.field.reshape(-1)[cells], field.reshape(-1)[cells]) <= reach
         cells = np.union1d(cells[near], own) if not near.all() else cells
     if len(cells) == 0:
-        return PreparedMap(bare, params, field, parent.passable, parent.costs, parent.costed)
+        child = PreparedMap(bare, params, field, parent.passable, parent.costs, parent.costed)
+        child.inherit_binary_costs(parent, cells)
+        return child
     passable = parent.passable.copy()
     flat = passable.reshape(-1)
     d = field.reshape(-1)[cells]
@@ -560,7 +562,9 @@ def _patched_prepared(bare: Grid, parent: PreparedMap, cells: np.ndarray, own: n
             costed = bool(np.any((costs != 0) & (passable != 0)))
         costs.setflags(write=False)
     passable.setflags(write=False)
-    return PreparedMap(bare, params, field, passable, costs, costed)
+    child = PreparedMap(bare, params, field, passable, costs, costed)
+    child.inherit_binary_costs(parent, cells)
+    return child
 
 
 def _padded_flat(values: np.ndarray, cells: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ def _assert_same_as_full(child: planner.Grid) -> None:
             assert np.array_equal(p.costs, q.costs)
         assert p.costed == q.costed
         assert np.array_equal(p.components(), q.components())
+        assert np.array_equal(p.padded_costs(), q.padded_costs())
 
 
 @st.composite
@@ -60,7 +61,7 @@ def test_incremental_update_equals_full_recomputation(case):
         grid = planner.Grid.from_costs(costs)
     else:
         grid = planner.Grid.from_free(free)
-    grid.prepare()
+    grid.prepare().padded_costs()  # the binary cost grid the metrics read: the child inherits it
     grid.prepare(robot_radius=1.5)
     grid.prepare(robot_radius=1.0, inflation_radius=4.0, allow_unknown=True)
     result = patch_grid(grid, patches)
@@ -70,6 +71,24 @@ def test_incremental_update_equals_full_recomputation(case):
         _assert_same_as_full(result.grid)
     else:
         assert result.grid is grid
+
+
+def test_a_patched_version_inherits_the_binary_cost_grid() -> None:
+    """The metrics read a binary map's cost grid, computed on first use: 2-5 ms at the first plan on every
+    live-map version of a 1024x1024 map (found in session 12). A child of a parent that has it gets it at the
+    patch, recomputed at the changed cells only, equal to the full computation."""
+    free = np.ones((120, 160), dtype=bool)
+    free[30:90, 80] = False
+    grid = planner.Grid.from_free(free)
+    for params in ({}, {"robot_radius": 2.0}):
+        grid.prepare(**params).padded_costs()
+    child = patch_grid(grid, [{"op": "block", "rect": [20, 20, 29, 29]}, {"op": "free", "rect": [80, 40, 80, 50]}]
+                       ).grid
+    for params in ({}, {"robot_radius": 2.0}):
+        prepared = child.prepare(**params)
+        assert prepared._binary_costs.value is not None  # there before any use
+        want = np.where(prepared.passable != 0, 0, 254).astype(np.uint8)
+        assert np.array_equal(prepared.padded_costs(), want)
 
 
 def test_window_is_local_on_a_large_map():
