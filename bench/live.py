@@ -125,8 +125,9 @@ def main(argv: list[str] | None = None) -> int:
             f"every worker holds with its field and JPS+ table). A new version is derived incrementally on every "
             f"worker that holds the map (`service.pool.WorkerPool._spread`); a miss is a plan on a worker without "
             f"it, which builds the distance field. A new version is planned by online JPS until its own JPS+ "
-            f"table is built (in the background, after two plans on it: a version replaced every round never "
-            f"gets one), the unchanged map by its table. Median plan latency, new version / unchanged map: "
+            f"table is built (in the background, once it has served plans for as long as its parent's builds "
+            f"took: a version replaced every round never gets one), the unchanged map by its table. Median plan "
+            f"latency, new version / unchanged map: "
             f"**{ratio:.2f}x**.\n\n" + text
             + "\nSession 12, the two changes that made these figures, each measured with this loop on this "
             "machine: before the versions were derived on every worker, one plan of the four each round was a "
