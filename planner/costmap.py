@@ -241,17 +241,29 @@ class PreparedMap:
             return self.costs
         return self._binary_costs.get(lambda: np.where(self.passable != 0, FREE, LETHAL).astype(np.uint8))
 
-    def inherit_binary_costs(self, parent: PreparedMap, cells: np.ndarray) -> None:
-        """A patched child of ``parent`` (binary) whose mask differs at most at ``cells`` (flat padded
-        indices) takes the parent's cost grid, where it was computed, recomputed there only: what
-        ``padded_costs`` would compute on first use, 2-5 ms on a 1024x1024 map at the first plan on each
-        live-map version, for a copy (0.1 ms)."""
-        inherited = parent._binary_costs.value
-        if self.costs is not None or inherited is None or self._binary_costs.value is not None:
-            return
-        costs = inherited.copy()
-        costs.reshape(-1)[cells] = np.where(self.passable.reshape(-1)[cells] != 0, FREE, LETHAL)
-        self._binary_costs.get(lambda: costs)
+    def inherit_from(self, parent: PreparedMap, cells: np.ndarray) -> None:
+        """A patched child of ``parent`` whose mask and costs differ at most at ``cells`` (flat padded
+        indices) takes the parent's structures computed on first use (the binary cost grid the metrics read,
+        the costed search's jump cells), where the parent has them, recomputed around ``cells`` only: on a
+        1024x1024 map each cost 1-5 ms at the first plan on every live-map version, for a copy (0.1 ms)."""
+        binary = parent._binary_costs.value
+        if binary is not None and self.costs is None and self._binary_costs.value is None:
+            costs = binary.copy()
+            costs.reshape(-1)[cells] = np.where(self.passable.reshape(-1)[cells] != 0, FREE, LETHAL)
+            self._binary_costs.get(lambda: costs)
+        jumps = parent._jump_cells.value
+        if jumps is not None and self.costs is not None and self._jump_cells.value is None:
+            height, width = self.passable.shape
+            around = (np.arange(-1, 2)[:, None] * width + np.arange(-1, 2)[None, :]).ravel()
+            near = np.unique((cells[:, None] + around[None, :]).ravel())
+            ys, xs = np.divmod(near, width)
+            near = near[(ys > 0) & (ys < height - 1) & (xs > 0) & (xs < width - 1)]  # the ring stays 0
+            passable, costs = self.passable.reshape(-1), self.costs.reshape(-1)
+            window = near[:, None] + around[None, :]
+            open_ = ((passable[window] != 0) & (costs[window] == 0)).all(axis=1)
+            cells_out = jumps.copy()
+            cells_out.reshape(-1)[near] = passable[near] * np.uint8(2) - open_.astype(np.uint8)
+            self._jump_cells.get(lambda: cells_out)
 
     def jump_cells(self) -> np.ndarray:
         """uint8 ``[H+2, W+2]`` for the costed jump point search (planner._kernels.jps_costed_run): 0 not

@@ -539,7 +539,7 @@ def _patched_prepared(bare: Grid, parent: PreparedMap, cells: np.ndarray, own: n
         cells = np.union1d(cells[near], own) if not near.all() else cells
     if len(cells) == 0:
         child = PreparedMap(bare, params, field, parent.passable, parent.costs, parent.costed)
-        child.inherit_binary_costs(parent, cells)
+        child.inherit_from(parent, cells)
         return child
     passable = parent.passable.copy()
     flat = passable.reshape(-1)
@@ -563,7 +563,7 @@ def _patched_prepared(bare: Grid, parent: PreparedMap, cells: np.ndarray, own: n
         costs.setflags(write=False)
     passable.setflags(write=False)
     child = PreparedMap(bare, params, field, passable, costs, costed)
-    child.inherit_binary_costs(parent, cells)
+    child.inherit_from(parent, cells)
     return child
 
 

@@ -27,6 +27,8 @@ def _assert_same_as_full(child: planner.Grid) -> None:
         assert p.costed == q.costed
         assert np.array_equal(p.components(), q.components())
         assert np.array_equal(p.padded_costs(), q.padded_costs())
+        if p.costs is not None:
+            assert np.array_equal(p.jump_cells(), q.jump_cells())
 
 
 @st.composite
@@ -63,7 +65,7 @@ def test_incremental_update_equals_full_recomputation(case):
         grid = planner.Grid.from_free(free)
     grid.prepare().padded_costs()  # the binary cost grid the metrics read: the child inherits it
     grid.prepare(robot_radius=1.5)
-    grid.prepare(robot_radius=1.0, inflation_radius=4.0, allow_unknown=True)
+    grid.prepare(robot_radius=1.0, inflation_radius=4.0, allow_unknown=True).jump_cells()  # and these
     result = patch_grid(grid, patches)
     if result.changed_cells:
         assert result.incremental
@@ -73,22 +75,30 @@ def test_incremental_update_equals_full_recomputation(case):
         assert result.grid is grid
 
 
-def test_a_patched_version_inherits_the_binary_cost_grid() -> None:
-    """The metrics read a binary map's cost grid, computed on first use: 2-5 ms at the first plan on every
-    live-map version of a 1024x1024 map (found in session 12). A child of a parent that has it gets it at the
-    patch, recomputed at the changed cells only, equal to the full computation."""
+def test_a_patched_version_inherits_what_its_parent_computed_on_first_use() -> None:
+    """The metrics read a binary map's cost grid and the costed search its jump cells, each computed on first
+    use: 1-5 ms at the first plan on every live-map version of a 1024x1024 map (found in session 12). A child
+    of a parent that has them gets them at the patch, recomputed around the changed cells only, equal to the
+    full computation."""
     free = np.ones((120, 160), dtype=bool)
     free[30:90, 80] = False
     grid = planner.Grid.from_free(free)
-    for params in ({}, {"robot_radius": 2.0}):
-        grid.prepare(**params).padded_costs()
-    child = patch_grid(grid, [{"op": "block", "rect": [20, 20, 29, 29]}, {"op": "free", "rect": [80, 40, 80, 50]}]
-                       ).grid
-    for params in ({}, {"robot_radius": 2.0}):
-        prepared = child.prepare(**params)
-        assert prepared._binary_costs.value is not None  # there before any use
-        want = np.where(prepared.passable != 0, 0, 254).astype(np.uint8)
-        assert np.array_equal(prepared.padded_costs(), want)
+    kinds = ({}, {"robot_radius": 2.0}, {"inflation_radius": 6.0, "cost_scaling_factor": 0.5})
+    for params in kinds:
+        prepared = grid.prepare(**params)
+        prepared.padded_costs()
+        if prepared.costs is not None:
+            prepared.jump_cells()
+    child = patch_grid(grid, [{"op": "block", "rect": [20, 20, 29, 29]}, {"op": "free", "rect": [80, 40, 80, 50]},
+                              {"op": "block", "cells": [[0, 0], [159, 119]]}]).grid  # corners: next to the ring
+    fresh = planner.Grid.from_free(child.free)
+    for params in kinds:
+        prepared, want = child.prepare(**params), fresh.prepare(**params)
+        assert prepared._binary_costs.value is not None or prepared.costs is not None  # there before any use
+        assert np.array_equal(prepared.padded_costs(), want.padded_costs())
+        if prepared.costs is not None:
+            assert prepared._jump_cells.value is not None
+            assert np.array_equal(prepared.jump_cells(), want.jump_cells())
 
 
 def test_window_is_local_on_a_large_map():
