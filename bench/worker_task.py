@@ -99,7 +99,7 @@ def _versions(parent: Any, data: Path, count: int) -> None:
     import numpy as np
 
     import planner
-    from service.protocol import Limits, Task, read_message
+    from service.protocol import Limits, Task
 
     grid = planner.load_map(data / "AR0500SR.map")
     ys, xs = np.nonzero(np.asarray(grid.free))
@@ -115,7 +115,18 @@ def _versions(parent: Any, data: Path, count: int) -> None:
                        deadline=time.monotonic() + 3600, limits=Limits())] * 2
         for t in tasks:
             parent.send_bytes(pickle.dumps(t, pickle.HIGHEST_PROTOCOL))
-            read_message(parent.recv_bytes())
+            _reply(parent)
+
+
+def _reply(conn: Any) -> Any:
+    """The next task's reply from a worker's pipe, past the reports an idle worker sends between tasks when a
+    background build finished (``service.protocol.Status``)."""
+    from service.protocol import Status, read_message
+
+    while True:
+        message, _ = read_message(conn.recv_bytes())
+        if not isinstance(message, Status):
+            return message
 
 
 def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm: int = 400,
@@ -124,7 +135,6 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
     medians of its CPU per task and of that minus the plan time its replies report (ms). ``versions``:
     patched versions of the map cached in the worker first (see ``_versions``)."""
     from service import _worker
-    from service.protocol import read_message
 
     ctx = multiprocessing.get_context("spawn")
     try:  # the pool's pipes (an older checkout: its one duplex socket pair)
@@ -145,7 +155,7 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
         tasks[0].map = payload
         for t in tasks[: min(n, warm)]:  # warm: the map decoded, its field and JPS+ table built
             parent.send_bytes(pickle.dumps(t, pickle.HIGHEST_PROTOCOL))
-            read_message(parent.recv_bytes())
+            _reply(parent)
         if versions:
             _versions(parent, data, versions)
         if not settle:
@@ -163,8 +173,7 @@ def real(data: Path, n: int, rounds: int, window: int, settle: bool = True, warm
             for t in tasks[:window]:
                 parent.send_bytes(pickle.dumps(t, pickle.HIGHEST_PROTOCOL))
             for t in [*tasks[window:], *[None] * window]:
-                reply, _ = read_message(parent.recv_bytes())
-                plan_ms += reply.items[0].run_time_ms
+                plan_ms += _reply(parent).items[0].run_time_ms
                 if t is not None:
                     parent.send_bytes(pickle.dumps(t, pickle.HIGHEST_PROTOCOL))
             cpu_ms = (_cpu_s(proc.pid) - c0) * 1000 / n
