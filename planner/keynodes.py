@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _inputs, _taut
 from . import _kernels as k
-from . import _taut
 from .costmap import PreparedMap, as_prepared
+from .errors import InvalidArgumentError
 from .grid import Grid
 
 #: Refinement passes over the key nodes, and the shortest candidates tried per node and pass.
@@ -40,12 +41,20 @@ def key_nodes(map_: Grid | PreparedMap, path: np.ndarray, *, robot_radius: float
 
     Line of sight is exact between cell centres and blocked by touching a blocked cell, corners included
     (see :func:`line_of_sight`). Returns ``(K, 2)`` ``[x, y]``, int32 cells (float64 points for ``"taut"``
-    off the costed rule); first and last equal the path's.
+    off the costed rule); first and last equal the path's. A ``path`` that is not finite integer cells on the
+    map, all usable (an obstacle, or a cell within the robot radius of one), is an InvalidArgumentError
+    naming ``path[i]``.
     """
     prepared = as_prepared(map_, robot_radius)
-    path = np.ascontiguousarray(path, dtype=np.int32)
-    if path.ndim != 2 or path.shape[1] != 2 or len(path) == 0:
-        raise ValueError(f"path must be a non-empty (N, 2) array of [x, y], got shape {path.shape}")
+    # the kernels index the map with the cells unchecked: a NaN or an off-map cell read outside it (a segfault)
+    path = _inputs.grid_cells(path, "path", prepared.passable)
+    return reduce_path(prepared, path, optimal=optimal, cost_travel_multiplier=cost_travel_multiplier,
+                       method=method)
+
+
+def reduce_path(prepared: PreparedMap, path: np.ndarray, *, optimal: bool = False,
+                cost_travel_multiplier: float = 0.0, method: str = "greedy") -> np.ndarray:
+    """:func:`key_nodes` of a grid path the search returned (C-contiguous int32 usable cells), unchecked."""
     costed = prepared.costed and cost_travel_multiplier > 0
     if len(path) <= 2:
         return path.astype(np.float64) if method == "taut" and not costed else path.copy()
@@ -74,6 +83,9 @@ def line_of_sight(map_: Grid | PreparedMap, a: tuple[float, float], b: tuple[flo
     """
     prepared = as_prepared(map_, robot_radius)
     passable = prepared.passable
+    (a, b) = _inputs.polyline([_pair(a, "a"), _pair(b, "b")], "points")
+    if max(abs(a).max(), abs(b).max()) > 2.0**31:  # far off the map (blocked), and past the kernels' ints
+        return False
     if all(float(v).is_integer() for v in (*a, *b)):
         ax, ay, bx, by = (int(v) for v in prepared.to_padded([a, b]).ravel())
         h, w = passable.shape
@@ -82,3 +94,13 @@ def line_of_sight(map_: Grid | PreparedMap, a: tuple[float, float], b: tuple[flo
         return bool(k.los_cells(passable, ax, ay, bx, by))
     (pa, pb) = prepared.to_padded([a, b])
     return bool(k.segment_clear(passable, pa[0], pa[1], pb[0], pb[1]))
+
+
+def _pair(point: object, name: str) -> object:
+    """``point`` if it is a pair (its numbers are checked with the other one's), else InvalidArgumentError."""
+    try:
+        if len(point) == 2 and not isinstance(point, (str, bytes)):  # type: ignore[arg-type]
+            return point
+    except TypeError:
+        pass
+    raise InvalidArgumentError(f"{name} must be a point [x, y], got {point!r}", field=name, value=repr(point))

@@ -14,7 +14,7 @@ import numpy as np
 from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
-from .keynodes import key_nodes as reduce_to_key_nodes
+from .keynodes import reduce_path as reduce_to_key_nodes
 from .metrics import answer_metrics, path_cost, path_length
 from .options import ADMISSIBLE, PlanOptions
 from .poses import headings_from_tangents, split_pose, yaw_to_pixel_direction
