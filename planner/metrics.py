@@ -7,9 +7,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _inputs
 from . import _kernels as k
 from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .grid import Grid
+from .options import check_number
 
 
 def _points(points: np.ndarray) -> np.ndarray:
@@ -41,13 +43,22 @@ def max_turn_per_px(points: np.ndarray, window: float = 1.0) -> float:
     ``[s, s + window)`` of the path's arc length, divided by ``window``. A sharp corner counts fully in one
     stretch; a curve spreads its turning over its length (a path sampled every ``window`` pixels has one
     vertex per stretch)."""
+    _check_window(window)
     return math.degrees(k.turn_stats(_points(points), float(window))[1]) / window
 
 
 def turn_summary(points: np.ndarray, window: float = 1.0) -> tuple[float, float]:
     """(:func:`max_turn_deg`, :func:`max_turn_per_px`) from one pass over the path."""
+    _check_window(window)
     sharpest, worst = k.turn_stats(_points(points), float(window))
     return math.degrees(sharpest), math.degrees(worst) / window
+
+
+def _check_window(window: float) -> None:
+    """A window of arc length must be positive and finite (0 was a ZeroDivisionError); the default 1.0, what
+    the smoothing passes, skips the check."""
+    if window != 1.0:
+        check_number("window", window, low=0.0, high=1e12, open_low=True)
 
 
 def min_clearance(map_: Grid | PreparedMap, points: np.ndarray) -> float:
@@ -55,7 +66,7 @@ def min_clearance(map_: Grid | PreparedMap, points: np.ndarray) -> float:
     as blocked), sampling the grid's distance field bilinearly at every point (see :func:`path_clearance`
     for the exact value along the whole polyline)."""
     prepared = as_prepared(map_)
-    p = _points(points)
+    p = _inputs.polyline(points, "points", allow_empty=True)  # a NaN is not clipped: the kernel read anywhere
     if len(p) == 0:
         return 0.0
     p = np.clip(p, 0.0, [prepared.width - 1, prepared.height - 1])
@@ -67,7 +78,7 @@ def path_clearance(map_: Grid | PreparedMap, points: np.ndarray) -> float:
     nearest blocked cell centre (pixels; the map edge counts as blocked; keep-out cells of a mask do not).
     Points are clipped to the map."""
     prepared = as_prepared(map_)
-    p = _points(points)
+    p = _inputs.polyline(points, "points", allow_empty=True)  # a NaN is not clipped: the kernel read anywhere
     if len(p) == 0:
         return 0.0
     p = np.clip(p, 0.0, [prepared.width - 1, prepared.height - 1])
@@ -96,8 +107,21 @@ def path_cost(map_: Grid | PreparedMap, points: np.ndarray, cost_travel_multipli
 def cost_stats(map_: Grid | PreparedMap, points: np.ndarray, cost_travel_multiplier: float = 0.0
                ) -> tuple[float, float, float]:
     """(:func:`path_cost`, mean cell cost along the path weighted by length, largest cost of a cell the path
-    runs through). A single point has its cell's cost as mean and max."""
+    runs through). A single point has its cell's cost as mean and max.
+
+    A point off the map lies in the cell at the map's edge nearest it (cost 254, the border); but the points
+    must be finite and at most the map's larger side off it, else an InvalidArgumentError naming
+    ``points[i]``: the cost walk steps through every cell a segment crosses, so a point 1e12 cells away never
+    came back."""
     prepared = as_prepared(map_)
+    p = _inputs.polyline(points, "points", allow_empty=True)
+    _inputs.on_map(p, "points", prepared.width, prepared.height, margin=max(prepared.width, prepared.height))
+    return grid_path_cost_stats(prepared, points if _is_cells(points) else p, cost_travel_multiplier)
+
+
+def grid_path_cost_stats(prepared: PreparedMap, points: np.ndarray, cost_travel_multiplier: float
+                         ) -> tuple[float, float, float]:
+    """:func:`cost_stats` of points known to be on the map (a path the search or the smoothing made), unchecked."""
     if _is_cells(points) and len(points) > 1:
         # a grid path (or key cells) as the search returns it: the same sums without the padded float copy
         return _cost_summary(*k.polyline_cost_cells(prepared.padded_costs(), points), cost_travel_multiplier)

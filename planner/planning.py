@@ -15,11 +15,11 @@ from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
 from .keynodes import reduce_path as reduce_to_key_nodes
-from .metrics import answer_metrics, path_cost, path_length
+from .metrics import answer_metrics, grid_path_cost_stats, path_length
 from .options import ADMISSIBLE, PlanOptions
 from .poses import headings_from_tangents, split_pose, yaw_to_pixel_direction
 from .search import as_cell, astar
-from .smoothing import smooth_apf
+from .smoothing import smooth_key_path
 
 
 @dataclass(frozen=True)
@@ -198,9 +198,10 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     grid_length = path_length(search.path)
     if opts.smoothing == "apf":
         # smoothing must not undo what planning won: never longer (nor costlier) than the grid path
-        budget = path_cost(prepared, search.path, m) if prepared.costed and m > 0 else None
+        budget = grid_path_cost_stats(prepared, search.path, m)[0] if prepared.costed and m > 0 else None
         heading = None if start_yaw is None else yaw_to_pixel_direction(start_yaw, origin_yaw)
-        smooth = smooth_apf(prepared, keys, opts, max_length=grid_length, max_cost=budget, start_heading=heading)
+        smooth = smooth_key_path(prepared, keys, opts, max_length=grid_length, max_cost=budget,
+                                 start_heading=heading)
         waypoints, fallbacks = smooth.waypoints, smooth.fallbacks
     else:
         waypoints, fallbacks = keys.astype(np.float64), 0

@@ -37,9 +37,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _inputs, _taut
 from . import _kernels as k
-from . import _taut
 from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
+from .errors import InvalidArgumentError
 from .grid import Grid
 from .metrics import max_turn_per_px, path_length
 from .options import PlanOptions
@@ -84,8 +85,30 @@ def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOpt
     budgets: on a straight way the length budget leaves no room for a curve); else it falls back as any
     leg does.
     """
+    if options is not None and not isinstance(options, PlanOptions):
+        raise InvalidArgumentError(f"options must be a PlanOptions or None, got {type(options).__name__}",
+                                   field="options", value=repr(options))
     options = options or PlanOptions()
     prepared = as_prepared(map_, options.robot_radius)
+    # the legs' buffers are sized from the key path's chords and the kernels index the field with its points
+    # unchecked: a key node far off the map asked for gigabytes (MemoryError), a NaN came back as a waypoint
+    keys = _inputs.polyline(key_nodes, "key_nodes")
+    _inputs.on_map(keys, "key_nodes", prepared.width, prepared.height, margin=0.5)
+    padded = prepared.to_padded(keys)
+    for i in range(len(keys) - 1):  # the straight way along the key nodes is every leg's fallback: it must be clear
+        if not k.segment_clear(prepared.passable, padded[i, 0], padded[i, 1], padded[i + 1, 0], padded[i + 1, 1]):
+            raise InvalidArgumentError(f"key_nodes[{i}] {keys[i].tolist()} to key_nodes[{i + 1}] "
+                                       f"{keys[i + 1].tolist()} is not in line of sight (planner.line_of_sight): "
+                                       f"the straight way along the key nodes must be clear", field=f"key_nodes[{i}]",
+                                       value=keys[i].tolist())
+    return smooth_key_path(prepared, keys, options, max_length=max_length, max_cost=max_cost,
+                           start_heading=start_heading)
+
+
+def smooth_key_path(prepared: PreparedMap, key_nodes: np.ndarray, options: PlanOptions, *,
+                    max_length: float | None = None, max_cost: float | None = None,
+                    start_heading: tuple[float, float] | None = None) -> SmoothResult:
+    """:func:`smooth_apf` of a key path a plan made (on the map, its segments clear), unchecked."""
     keys = np.asarray(key_nodes, dtype=np.float64)
     if len(keys) < 2:
         return SmoothResult(keys.copy(), 0)

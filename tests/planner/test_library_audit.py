@@ -75,3 +75,75 @@ def test_line_of_sight_far_off_the_map_is_blocked():
     assert not planner.line_of_sight(g, (0.5, 0), (1e300, 5))
     assert not planner.line_of_sight(g, (0.5, 0), (1e18, -1e18))
     assert planner.line_of_sight(g, (0, 0), (5, 3))
+
+
+@pytest.mark.parametrize("call", [
+    lambda g, p: planner.path_cost(g, p, 1.0), lambda g, p: planner.cost_stats(g, p, 1.0),
+])
+@pytest.mark.parametrize(("points", "field"), [
+    ([[0, 0], [1e12, 0]], "points[1]"),       # the cost walk stepped through 1e12 cells: a hang
+    ([[0, 0], [1, 1], [10**8, -10**8]], "points[2]"),
+    ([[0, 0], [np.nan, 1]], "points[1]"),     # nan, silently
+    ([[-31, 0]], "points[0]"),                 # a map's side off it (30x20): 30 cells off is still costed
+])
+def test_path_cost_refuses_points_off_the_map(call, points, field):
+    arr = np.array(points, dtype=np.float64)
+    as_cells = np.isfinite(arr).all() and (arr == np.round(arr)).all() and np.abs(arr).max() < 2**31
+    for dtype in (np.float64, np.int32) if as_cells else (np.float64,):
+        with pytest.raises(InvalidArgumentError) as err:
+            call(_costed(), np.array(points, dtype=dtype))
+        assert err.value.details["field"] == field
+
+
+def test_path_cost_on_the_map_is_unchanged():
+    g = _costed()
+    path = planner.astar(g.prepare(), (0, 0), (29, 19), cost_travel_multiplier=1.0).path
+    assert planner.path_cost(g, path, 1.0) == pytest.approx(planner.path_cost(g, path.astype(float), 1.0))
+    assert planner.cost_stats(g, [[-0.5, -0.5], [29.5, 19.5]])[0] == pytest.approx(np.hypot(30, 20))
+    border = 29.5 * 254  # 29.5 cells of the border's cost, then half a free cell
+    assert planner.cost_stats(g, [[-30, 0], [0, 0]], 1.0) == pytest.approx((30 + border / 252, border / 30, 254))
+    assert planner.cost_stats(g, np.zeros((0, 2))) == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("call", [planner.min_clearance, planner.path_clearance])
+def test_clearance_refuses_nan_points(call):
+    g = _map()
+    with pytest.raises(InvalidArgumentError) as err:  # a NaN is not clipped: it was 1e300 or 1.0, read anywhere
+        call(g, np.array([[0, 0]] + [[np.nan, np.nan]] * 100))
+    assert err.value.details["field"] == "points[1]"
+    assert call(g, np.array([[-100.0, -100.0]])) == pytest.approx(1.0)  # clipped to the map, as documented
+
+
+@pytest.mark.parametrize("window", [0, -1.0, float("nan"), float("inf"), "1"])
+def test_turn_window_must_be_positive(window):
+    path = np.array([[0, 0], [1, 1], [2, 0]], dtype=np.float64)
+    with pytest.raises(InvalidArgumentError) as err:  # 0 was a ZeroDivisionError
+        planner.max_turn_per_px(path, window=window)
+    assert err.value.details["field"] == "window"
+    assert planner.max_turn_per_px(path, window=2.0) > 0
+
+
+@pytest.mark.parametrize(("keys", "field"), [
+    ([[0, 0], [1e9, 1e9], [5, 5]], "key_nodes[1]"),  # its legs' buffers asked for gigabytes: a MemoryError
+    ([[0, 0], [np.nan, np.nan], [5, 5]], "key_nodes[1]"),  # came back as a waypoint
+    ([[9, 8], [12, 8]], "key_nodes[0]"),  # through the wall: the straight fallback went through it
+    ([0, 0, 5, 5], "key_nodes"),  # an IndexError
+    ("ab", "key_nodes"),
+])
+def test_smooth_apf_refuses_key_nodes_it_cannot_follow(keys, field):
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.smooth_apf(_map(), np.array(keys, dtype=np.float64) if keys != "ab" else keys)
+    assert err.value.details["field"] == field
+
+
+def test_smooth_apf_refuses_options_of_another_type():
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.smooth_apf(_map(), np.array([[0.0, 0.0], [5.0, 3.0]]), {"step_size": 1})
+    assert err.value.details["field"] == "options"
+
+
+def test_smooth_apf_of_planned_key_nodes_is_the_plans():
+    g = _map()
+    result = planner.plan(g, (0, 0), (29, 19))
+    smooth = planner.smooth_apf(g, result.key_nodes, max_length=result.grid_path_length)
+    assert np.array_equal(smooth.waypoints, result.waypoints)
