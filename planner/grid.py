@@ -44,6 +44,54 @@ def _costs_id(base_id: str, costs: np.ndarray) -> str:
     return h.hexdigest()
 
 
+#: Most cells a map may have with its one-cell border: the search's node indices and parents are int32.
+MAX_PADDED_CELLS = 2**31 - 1
+
+
+def _cells_array(values: object, name: str) -> np.ndarray:
+    """``values`` as a non-empty 2-D array of numbers or booleans whose padded size fits the search's int32
+    indices, checked before anything its size is copied (a broadcast view can claim 10**10 cells for a few
+    bytes); else InvalidMapError naming ``name``."""
+    arr = np.asarray(values)
+    if arr.ndim != 2 or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise InvalidMapError(f"a map must be a non-empty 2-D grid, got {name} of shape {arr.shape}", field=name,
+                              shape=list(arr.shape))
+    if (arr.shape[0] + 2) * (arr.shape[1] + 2) > MAX_PADDED_CELLS:
+        raise InvalidMapError(f"a map of {arr.shape[1]}x{arr.shape[0]} cells is too large: with its border it "
+                              f"must have at most {MAX_PADDED_CELLS} cells (the search indexes cells with int32)",
+                              field=name, shape=list(arr.shape), limit=MAX_PADDED_CELLS)
+    if arr.dtype.kind not in "biuf":  # objects, strings: their truth value is not occupancy
+        raise InvalidMapError(f"{name} must be an array of booleans or numbers, got dtype {arr.dtype}", field=name,
+                              dtype=str(arr.dtype))
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        y, x = (int(v) for v in np.argwhere(~np.isfinite(arr))[0])
+        raise InvalidMapError(f"{name}[{y}, {x}] is {arr[y, x]!r}: a map's cells must be finite", field=name,
+                              value=repr(arr[y, x]), cell=[x, y])
+    return arr
+
+
+def _georeference(resolution: object, origin: object) -> tuple[float | None, tuple[float, float, float] | None]:
+    """``(resolution, origin)`` checked: a positive finite number of metres per cell (or None) and a pose
+    ``(x, y, yaw)`` of finite numbers (or None); else InvalidMapError naming the field and the value."""
+    def number(v: object) -> bool:
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) \
+            and bool(np.isfinite(v))
+
+    if resolution is not None and not (number(resolution) and resolution > 0):  # type: ignore[operator]
+        raise InvalidMapError(f"resolution must be a positive number of metres per cell, got {resolution!r}",
+                              field="resolution", value=repr(resolution))
+    if origin is None:
+        return None if resolution is None else float(resolution), None  # type: ignore[arg-type]
+    try:
+        pose = tuple(origin)  # type: ignore[call-overload]
+    except TypeError:
+        pose = ()
+    if len(pose) != 3 or not all(number(v) for v in pose):
+        raise InvalidMapError(f"origin must be a pose (x, y, yaw) of finite numbers, got {origin!r}", field="origin",
+                              value=repr(origin))
+    return (None if resolution is None else float(resolution)), tuple(float(v) for v in pose)  # type: ignore
+
+
 class _Derived:
     """Per-map state computed on first use (thread-safe): the distance field, and a small LRU of prepared
     maps by their parameters, so repeated plans with the same options share one."""
@@ -77,13 +125,9 @@ class Grid:
     @classmethod
     def from_free(cls, free: np.ndarray, *, resolution: float | None = None,
                   origin: tuple[float, float, float] | None = None) -> Grid:
+        free = _cells_array(free, "free")
+        resolution, origin = _georeference(resolution, origin)
         free = np.ascontiguousarray(free, dtype=bool)
-        if free.ndim != 2 or free.shape[0] == 0 or free.shape[1] == 0:
-            raise InvalidMapError(f"a map must be a non-empty 2-D grid, got shape {free.shape}",
-                                  shape=list(free.shape))
-        if resolution is not None and not (np.isfinite(resolution) and resolution > 0):
-            raise InvalidMapError(f"resolution must be a positive number of metres per cell, got {resolution!r}",
-                                  field="resolution", value=repr(resolution))
         if resolution is not None and origin is None:
             origin = (0.0, 0.0, 0.0)
         free = free.copy()
@@ -96,8 +140,20 @@ class Grid:
                    resolution: float | None = None, origin: tuple[float, float, float] | None = None) -> Grid:
         """A grid with a static cost layer (uint8 Nav2 costs, see the class docstring). ``obstacles`` (bool)
         are the distance field's sources; by default the lethal cells (254)."""
+        costs = _cells_array(costs, "costs")
+        if costs.dtype.kind in "iuf" and costs.dtype != np.uint8:  # a cast wraps 300 to 44, -1 to 255 (unknown)
+            whole = (costs >= 0) & (costs <= 255)
+            if costs.dtype.kind == "f":
+                whole &= costs == np.round(costs)
+            if not whole.all():
+                y, x = (int(v) for v in np.argwhere(~whole)[0])
+                raise InvalidMapError(f"costs[{y}, {x}] = {costs[y, x]!r} is not a cost: costs are integers 0-255 "
+                                      f"(uint8 Nav2 costs)", field="costs", value=repr(costs[y, x]), cell=[x, y])
         costs = np.ascontiguousarray(costs, dtype=np.uint8)
-        obstacles = costs == LETHAL if obstacles is None else np.asarray(obstacles, dtype=bool)
+        if obstacles is None:
+            obstacles = costs == LETHAL
+        else:
+            obstacles = np.asarray(_cells_array(obstacles, "obstacles"), dtype=bool)
         if obstacles.shape != costs.shape:
             raise InvalidMapError(f"costs {costs.shape} and obstacles {obstacles.shape} differ in shape",
                                   field="costs")

@@ -147,3 +147,63 @@ def test_smooth_apf_of_planned_key_nodes_is_the_plans():
     result = planner.plan(g, (0, 0), (29, 19))
     smooth = planner.smooth_apf(g, result.key_nodes, max_length=result.grid_path_length)
     assert np.array_equal(smooth.waypoints, result.waypoints)
+
+
+@pytest.mark.parametrize(("cells", "field"), [
+    (np.full((3, 3), np.nan), "free"),                           # NaN was free
+    (np.array([[1, "a"], [0, 1]], dtype=object), "free"),        # "a" was free
+    (np.array([["0", "1"], ["1", "1"]]), "free"),
+    (np.broadcast_to(np.ones(1, dtype=bool), (46341, 46341)), "free"),  # int32 node indices overflow
+])
+def test_grid_from_free_refuses_cells_that_are_not_occupancy(cells, field):
+    with pytest.raises(planner.InvalidMapError) as err:
+        planner.Grid.from_free(cells)
+    assert err.value.details["field"] == field
+
+
+def test_a_map_too_large_for_the_search_is_refused_before_it_is_copied():
+    import tracemalloc
+
+    huge = np.broadcast_to(np.ones(1, dtype=bool), (100_000, 100_000))  # 10**10 cells claimed in one byte
+    tracemalloc.start()
+    try:
+        with pytest.raises(planner.InvalidMapError) as err:
+            planner.Grid.from_free(huge)
+        assert tracemalloc.get_traced_memory()[1] < 1 << 20  # it copied 20 GB before
+    finally:
+        tracemalloc.stop()
+    assert err.value.details["shape"] == [100_000, 100_000]
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"resolution": "a"}, "resolution"), ({"resolution": True}, "resolution"),
+    ({"resolution": float("nan")}, "resolution"), ({"resolution": -1.0}, "resolution"),
+    ({"resolution": 0.05, "origin": (1.0, 2.0)}, "origin"),    # accepted; the first world point was a ValueError
+    ({"resolution": 0.05, "origin": "abc"}, "origin"), ({"resolution": 0.05, "origin": (np.nan, 0, 0)}, "origin"),
+    ({"resolution": 0.05, "origin": 5}, "origin"),
+])
+def test_grid_georeference_is_checked(kwargs, field):
+    with pytest.raises(planner.InvalidMapError) as err:
+        planner.Grid.from_free(np.ones((3, 3), dtype=bool), **kwargs)
+    assert err.value.details["field"] == field
+
+
+@pytest.mark.parametrize(("costs", "value"), [
+    (np.full((3, 3), 300.0), "300.0"),    # cast to 44
+    (np.full((3, 3), -1), "-1"),          # cast to 255, unknown
+    (np.full((3, 3), 3.5), "3.5"),
+    (np.full((3, 3), 256, dtype=np.int64), "256"),
+    (np.full((3, 3), np.nan), "nan"),     # cast to 0
+])
+def test_grid_from_costs_refuses_values_that_are_not_costs(costs, value):
+    with pytest.raises(planner.InvalidMapError) as err:
+        planner.Grid.from_costs(costs)
+    assert err.value.details["field"] == "costs"
+    assert value in err.value.message
+
+
+def test_grid_from_costs_takes_costs_of_any_integer_dtype():
+    costs = np.array([[0, 100], [254, 255]], dtype=np.int64)
+    grid = planner.Grid.from_costs(costs.astype(np.float32), obstacles=np.array([[0, 0], [1, 0]], dtype=np.uint8))
+    assert grid.costs.tolist() == costs.tolist() and grid.free.tolist() == [[True, True], [False, True]]
+    assert planner.Grid.from_costs(costs).map_id == planner.Grid.from_costs(costs.astype(np.uint8)).map_id
