@@ -204,7 +204,9 @@ def _leg_error(exc: PlannerError, i: int, goal: Any) -> PlannerError:
 
 
 def _short(value: Any) -> str:
-    text = repr(list(value)) if isinstance(value, (Sequence, np.ndarray)) else repr(value)
+    # a 0-d array is an ndarray without a len(): list() of it was a TypeError in the middle of an error
+    listed = isinstance(value, Sequence) or isinstance(value, np.ndarray) and value.ndim > 0
+    text = repr(list(value)) if listed else repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
@@ -120,9 +121,7 @@ class PlanOptions:
         _choice("preprocess", self.preprocess, PREPROCESS)
         _choice("key_nodes", self.key_nodes, KEY_NODES)
         if self.max_expansions is not None:
-            if isinstance(self.max_expansions, bool) or not isinstance(self.max_expansions, int) \
-                    or self.max_expansions < 1:
-                raise _bad("max_expansions", self.max_expansions, "a positive integer or None")
+            check_budget("max_expansions", self.max_expansions)
         if self.timeout_s is not None:
             _number("timeout_s", self.timeout_s, low=0.0, high=3600.0, open_low=True)
         _number("attractive_gain", self.attractive_gain, low=0.0, high=1e6, open_low=True)
@@ -145,6 +144,9 @@ class PlanOptions:
 
     @classmethod
     def from_kwargs(cls, options: dict[str, Any]) -> PlanOptions:
+        if not isinstance(options, Mapping):
+            raise InvalidArgumentError(f"options must be a mapping of option names to values, got "
+                                       f"{type(options).__name__}", field="options", value=repr(options)[:80])
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - known)
         if unknown:
@@ -159,6 +161,16 @@ class PlanOptions:
 def _bad(name: str, value: Any, expected: str) -> InvalidArgumentError:
     return InvalidArgumentError(f"option {name}={value!r} is invalid: expected {expected}", field=name,
                                 value=value if isinstance(value, (int, float, str, type(None))) else repr(value))
+
+
+#: The largest expansion budget (the search counts expansions in int64; 10**30 was an OverflowError).
+MAX_EXPANSIONS = 2**62
+
+
+def check_budget(name: str, value: Any) -> None:
+    """Raise InvalidArgumentError naming ``name`` unless ``value`` is an integer in [1, MAX_EXPANSIONS]."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_EXPANSIONS:
+        raise _bad(name, value, "a positive integer (at most 2**62) or None")
 
 
 def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:

@@ -133,6 +133,10 @@ _OPTION_NAMES = frozenset(f.name for f in fields(PlanOptions))
 
 
 def _merge(options: PlanOptions | None, overrides: dict[str, Any]) -> PlanOptions:
+    if options is not None and not isinstance(options, PlanOptions):  # a dict was an AttributeError later
+        raise InvalidArgumentError(f"options must be a PlanOptions (or keywords), got {type(options).__name__}; "
+                                   f"PlanOptions.from_kwargs builds one from a dict", field="options",
+                                   value=repr(options)[:80])
     opts = options if options is not None else _DEFAULTS
     if overrides:
         if not _OPTION_NAMES.issuperset(overrides):
@@ -281,11 +285,18 @@ def _lengths_in_cells(opts: PlanOptions, res: float) -> PlanOptions:
             value=sent, unit="m", resolution=res) from None
 
 
+_REAL = (int, float, np.integer, np.floating)
+_BOOL = (bool, np.bool_)
+
+
 def _world_cell(grid: Grid, point: Sequence[float], name: str) -> tuple[int, int]:
     """A world point (metres) to its nearest cell."""
     try:
-        x, y = (float(v) for v in point)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
+        x, y = point  # type: ignore[misc]
+        if not all(isinstance(v, _REAL) and not isinstance(v, _BOOL) for v in (x, y)):
+            raise TypeError  # strict, as for cells: float() took True and "1.5"
+        x, y = float(x), float(y)
+    except (TypeError, ValueError, OverflowError):
         raise InvalidArgumentError(f"{name} must be a pair [x, y] of metres, got {point!r}", field=name,
                                    value=repr(point)) from None
     if not (np.isfinite(x) and np.isfinite(y)):

@@ -36,7 +36,8 @@ def split_pose(pose: Any, name: str) -> tuple[Any, float | None]:
     yaw here: a finite number of radians, else InvalidArgumentError naming ``name``)."""
     if type(pose) in _PAIRS and len(pose) == 2:  # the common case, without the ABC check below
         return pose, None
-    if isinstance(pose, (str, bytes)) or not isinstance(pose, (Sequence, np.ndarray)):
+    if isinstance(pose, (str, bytes)) or not isinstance(pose, (Sequence, np.ndarray)) \
+            or (isinstance(pose, np.ndarray) and pose.ndim != 1):  # a 0-d array has no len(): a TypeError
         return pose, None
     if len(pose) != 3:
         return pose, None

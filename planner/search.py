@@ -27,7 +27,7 @@ from .errors import (
 )
 from .grid import Grid
 from .landmarks import UniformLandmarkTable
-from .options import ADMISSIBLE, HEURISTICS, SEARCHES
+from .options import ADMISSIBLE, HEURISTICS, SEARCHES, check_budget, check_number
 
 if TYPE_CHECKING:
     from .hierarchy import CostedHierarchy
@@ -234,6 +234,8 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
     if search not in SEARCHES:
         raise InvalidArgumentError(f"search={search!r} is not one of {', '.join(SEARCHES)}", field="search",
                                    value=search)
+    if max_expansions is not None or timeout_s is not None or cost_travel_multiplier != 0.0:
+        _check_budgets(max_expansions, timeout_s, cost_travel_multiplier)  # a plan's defaults skip this
     prepared = as_prepared(map_, robot_radius)
     grid, robot_radius = prepared.grid, prepared.robot_radius
     costed = prepared.costed and cost_travel_multiplier > 0
@@ -335,6 +337,17 @@ def astar(map_: Grid | PreparedMap, start: Sequence[float], goal: Sequence[float
             raise BudgetExceededError(f"search stopped after max_expansions={max_expansions} expansions "
                                       f"from [{s[0]}, {s[1]}] to [{g[0]}, {g[1]}]", field="max_expansions",
                                       value=max_expansions, expansions=expansions)
+
+
+def _check_budgets(max_expansions: object, timeout_s: object, cost_travel_multiplier: object) -> None:
+    """astar's numbers, as PlanOptions checks them (a plan passes what is left of its timeout, maybe 0): a
+    string was a TypeError, 10**30 an OverflowError, a NaN timeout no budget at all and a negative multiplier
+    negative edge costs, silently."""
+    if max_expansions is not None:
+        check_budget("max_expansions", max_expansions)
+    if timeout_s is not None:
+        check_number("timeout_s", timeout_s, low=0.0, high=1e9)
+    check_number("cost_travel_multiplier", cost_travel_multiplier, low=0.0, high=1e3)
 
 
 def _hierarchy_search(prepared: PreparedMap, graph: SubgoalGraph, ws: _Workspace, gen: int, s: tuple[int, int],

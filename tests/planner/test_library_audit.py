@@ -207,3 +207,66 @@ def test_grid_from_costs_takes_costs_of_any_integer_dtype():
     grid = planner.Grid.from_costs(costs.astype(np.float32), obstacles=np.array([[0, 0], [1, 0]], dtype=np.uint8))
     assert grid.costs.tolist() == costs.tolist() and grid.free.tolist() == [[True, True], [False, True]]
     assert planner.Grid.from_costs(costs).map_id == planner.Grid.from_costs(costs.astype(np.uint8)).map_id
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"max_expansions": 10**30}, "max_expansions"),   # an OverflowError
+    ({"max_expansions": "5"}, "max_expansions"),      # a TypeError
+    ({"max_expansions": 0}, "max_expansions"),        # a BudgetExceededError before any search
+    ({"timeout_s": "1"}, "timeout_s"),
+    ({"timeout_s": float("nan")}, "timeout_s"),       # no budget at all
+    ({"timeout_s": -1.0}, "timeout_s"),
+    ({"cost_travel_multiplier": -100.0}, "cost_travel_multiplier"),  # negative edge costs
+    ({"cost_travel_multiplier": float("inf")}, "cost_travel_multiplier"),  # a cost of nan
+    ({"cost_travel_multiplier": "x"}, "cost_travel_multiplier"),
+])
+def test_astar_checks_its_budgets_and_multiplier(kwargs, field):
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.astar(_costed().prepare(), (0, 0), (29, 19), **kwargs)
+    assert err.value.details["field"] == field
+
+
+def test_astar_takes_what_a_plan_passes():
+    prepared = _costed().prepare()
+    with pytest.raises(planner.PlannerTimedOutError):  # what is left of a plan's timeout may be 0
+        planner.astar(prepared, (0, 0), (29, 19), timeout_s=0.0)
+    found = planner.astar(prepared, (0, 0), (29, 19), max_expansions=2**62, timeout_s=60, cost_travel_multiplier=1e3)
+    assert found.path[-1].tolist() == [29, 19]
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"max_expansions": 10**30}, "max_expansions"),   # an OverflowError in the search
+    ({"options": "x"}, "options"),                    # an AttributeError
+    ({"options": {"heuristic": "octile"}}, "options"),
+])
+def test_plan_names_a_bad_budget_or_options_object(kwargs, field):
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.plan(_map(), (0, 0), (29, 19), **kwargs)
+    assert err.value.details["field"] == field
+
+
+@pytest.mark.parametrize("options", [None, [("step_size", 1)], "step_size"])
+def test_plan_options_from_kwargs_needs_a_mapping(options):
+    with pytest.raises(InvalidArgumentError) as err:  # None was a TypeError
+        planner.PlanOptions.from_kwargs(options)
+    assert err.value.details["field"] == "options"
+
+
+@pytest.mark.parametrize("point", [np.array(5), np.array([[0, 0]]), np.float64(3.0)])
+def test_a_point_that_is_not_a_pair_is_named(point):
+    for start, goal, field in ((point, (29, 19), "start"), ((0, 0), point, "goal")):
+        with pytest.raises(InvalidArgumentError) as err:  # a 0-d array was a TypeError (len() of unsized object)
+            planner.plan(_map(), start, goal)
+        assert err.value.details["field"] == field
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.plan_through(_map(), (0, 0), [(1, 1), point])
+    assert err.value.details["field"] == "goals[1]"
+
+
+@pytest.mark.parametrize("start", [(True, 0.1), ("1.1", "2.1"), (np.bool_(True), 0.1)])
+def test_world_points_are_numbers_as_pixel_points_are(start):
+    grid = planner.Grid.from_free(np.ones((20, 30), dtype=bool), resolution=0.05)
+    with pytest.raises(InvalidArgumentError) as err:  # float() took True as 1.0 m and "1.1" as 1.1 m
+        planner.plan(grid, start, (1.0, 0.5), frame="world")
+    assert err.value.details["field"] == "start"
+    assert planner.plan(grid, (np.float32(0.1), 0.1), (1, 0.5), frame="world").path_length > 0
