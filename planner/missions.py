@@ -31,8 +31,9 @@ from .costmap import PreparedMap
 from .errors import GoalOutsideMapError, InvalidArgumentError, PlannerError, StartOutsideMapError
 from .grid import Grid
 from .metrics import path_length
-from .planning import PlanResult, plan, plan_prepared
+from .planning import PlanResult, _world_cell, plan, plan_prepared
 from .poses import split_pose
+from .search import as_cell
 
 #: Default bound on the goals of one call (keyword ``max_goals``).
 MAX_GOALS = 64
@@ -144,20 +145,34 @@ def stitch_legs(map_: Grid | PreparedMap, start: Any, goals: Sequence[Any], outc
     goal)`` (default: in this process with ``options``), and the legs after a failed one are dropped."""
     goals = check_goals(goals, max_goals)
     _check_partial(allow_partial_planning)
+    if isinstance(outcomes, (str, bytes)) or not isinstance(outcomes, Sequence):
+        raise InvalidArgumentError(f"stitch_legs: outcomes must be a list, got {type(outcomes).__name__}",
+                                   field="outcomes", value=repr(outcomes)[:80])
     if len(outcomes) != len(goals):
         raise InvalidArgumentError(f"stitch_legs: {len(outcomes)} outcomes for {len(goals)} goals",
                                    field="outcomes", value=len(outcomes))
+    grid = map_.grid if isinstance(map_, PreparedMap) else map_
+    for i, outcome in enumerate(outcomes):
+        if not isinstance(outcome, (PlanResult, PlannerError)) or \
+                isinstance(outcome, PlanResult) and outcome.map_id != grid.map_id:
+            what = f"a plan on map {outcome.map_id}" if isinstance(outcome, PlanResult) else type(outcome).__name__
+            raise InvalidArgumentError(f"stitch_legs: outcomes[{i}] must be a PlanResult on map {grid.map_id} or "
+                                       f"the PlannerError of its leg, got {what}", field=f"outcomes[{i}]")
     replan = replan or _leg_planner(map_, options)
     kept: list[LegOutcome] = []
     for i, (goal, outcome) in enumerate(zip(goals, outcomes)):
-        if i > 0:
-            previous = kept[-1]
-            if isinstance(previous, PlannerError):
-                break
-            if isinstance(outcome, PlannerError) or outcome.start != previous.goal:
-                # planned from the goal as given, but the previous leg ended elsewhere (goal_tolerance)
-                if previous.goal != previous.requested_goal:
-                    outcome = _attempt(replan, _next_start(map_, previous, goals[i - 1], options), goal)
+        previous = kept[-1] if kept else None
+        if isinstance(previous, PlannerError):
+            break
+        leg_start = start if previous is None else _next_start(map_, previous, goals[i - 1], options)
+        if isinstance(outcome, PlanResult):
+            # a leg is kept only if it runs from where the previous one ended (the start for the first) to
+            # its goal: one planned from the goal as given, when goal_tolerance moved it, or one of another
+            # leg altogether (the mission jumped between them) is planned again
+            if outcome.start != _cell(grid, leg_start, options) or outcome.requested_goal != _cell(grid, goal, options):
+                outcome = _attempt(replan, leg_start, goal)
+        elif previous is not None and previous.goal != previous.requested_goal:
+            outcome = _attempt(replan, leg_start, goal)  # it failed from the goal as given, not from where it ended
         kept.append(outcome)
     elapsed = sum(o.run_time_ms for o in kept if isinstance(o, PlanResult))
     return _stitch(map_, goals, kept, allow_partial_planning, options, elapsed)
@@ -192,6 +207,15 @@ def _next_start(map_: Grid | PreparedMap, result: PlanResult, goal: Any, options
     else:
         point = [int(result.goal[0]), int(result.goal[1])]
     return point if yaw is None else [*point, yaw]
+
+
+def _cell(grid: Grid, point: Any, options: dict[str, Any]) -> tuple[int, int] | None:
+    """The cell a plan converts ``point`` (a pose, in the options' frame) to, or None when it cannot."""
+    try:
+        xy, _ = split_pose(point, "point")
+        return _world_cell(grid, xy, "point") if options.get("frame", "pixel") == "world" else as_cell(xy, "point")
+    except PlannerError:
+        return None
 
 
 def _leg_error(exc: PlannerError, i: int, goal: Any) -> PlannerError:

@@ -270,3 +270,37 @@ def test_world_points_are_numbers_as_pixel_points_are(start):
         planner.plan(grid, start, (1.0, 0.5), frame="world")
     assert err.value.details["field"] == "start"
     assert planner.plan(grid, (np.float32(0.1), 0.1), (1, 0.5), frame="world").path_length > 0
+
+
+def test_stitch_legs_keeps_only_legs_that_join_up():
+    g = _map()
+    goals = [(1, 1), (2, 2)]
+    want = planner.plan_through(g, (0, 0), goals)
+    strays = [  # legs of another mission: the stitched path jumped from one to the next
+        [planner.plan(g, (0, 0), (1, 1)), planner.plan(g, (7, 7), (2, 2))],
+        [planner.plan(g, (3, 3), (1, 1)), planner.plan(g, (1, 1), (2, 2))],   # it started at (3, 3)
+        [planner.plan(g, (0, 0), (1, 1)), planner.plan(g, (1, 1), (5, 5))],   # it ended at (5, 5)
+    ]
+    for outcomes in strays:
+        got = planner.stitch_legs(g, (0, 0), goals, outcomes)
+        assert np.array_equal(got.waypoints, want.waypoints)
+        assert got.waypoints[0].tolist() == [0, 0] and got.waypoints[-1].tolist() == [2, 2]
+        assert planner.path_length(got.waypoints) == pytest.approx(got.path_length)
+
+
+@pytest.mark.parametrize(("outcomes", "field"), [
+    (["x", "y"], "outcomes[0]"),   # an AttributeError
+    (None, "outcomes"),            # a TypeError
+    ("ab", "outcomes"),
+])
+def test_stitch_legs_refuses_outcomes_that_are_not_legs(outcomes, field):
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.stitch_legs(_map(), (0, 0), [(1, 1), (2, 2)], outcomes)
+    assert err.value.details["field"] == field
+
+
+def test_stitch_legs_refuses_a_leg_planned_on_another_map():
+    other = planner.plan(_costed(), (0, 0), (1, 1))
+    with pytest.raises(InvalidArgumentError) as err:
+        planner.stitch_legs(_map(), (0, 0), [(1, 1)], [other])
+    assert err.value.details["field"] == "outcomes[0]"
