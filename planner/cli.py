@@ -44,6 +44,8 @@ def parse_points(text: str) -> list[list[float]]:
     text = text.strip()
     if text.startswith(("[", "{")):
         data = json.loads(text)
+        if isinstance(data, dict) and "waypoints" not in data:  # a KeyError traceback, before
+            raise argparse.ArgumentTypeError("a JSON object must be a plan's answer, with its 'waypoints'")
         return data["waypoints"] if isinstance(data, dict) else data
     try:
         return [list(parse_point(p)) for p in text.split(";") if p.strip()]

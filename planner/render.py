@@ -45,10 +45,11 @@ def render_scale(width: int, height: int, scale: int | None, max_pixels: int | N
         raise InvalidArgumentError(f"the map ({width}x{height} = {cells} cells) is larger than the render limit "
                                    f"max_render_pixels={max_pixels} even at scale=1", field="scale", value=1,
                                    limit=max_pixels)
-    s = int(scale)
-    if not 1 <= s <= MAX_SCALE:
+    # an integer, not whatever int() takes: 2.7 drew at 2, "x" and NaN were a ValueError, inf an OverflowError
+    if isinstance(scale, (bool, np.bool_)) or not isinstance(scale, (int, np.integer)) or not 1 <= scale <= MAX_SCALE:
         raise InvalidArgumentError(f"scale={scale!r} must be an integer in [1, {MAX_SCALE}]", field="scale",
-                                   value=scale)
+                                   value=repr(scale))
+    s = int(scale)
     if max_pixels is not None and cells * s * s > max_pixels:
         raise InvalidArgumentError(f"scale={s} would draw {width * s}x{height * s} = {cells * s * s} pixels, more "
                                    f"than max_render_pixels={max_pixels}; use a smaller scale (or leave it out)",
@@ -62,6 +63,11 @@ def render(grid: Grid, result: PlanResult | None = None, *, scale: int | None = 
     :func:`render_scale` for the default and the ``max_pixels`` bound)."""
     import cv2  # here, not at the top: render_scale is checked where OpenCV is not loaded
 
+    from .planning import PlanResult
+
+    if result is not None and not isinstance(result, PlanResult):  # a string was an AttributeError
+        raise InvalidArgumentError(f"result must be a PlanResult or None, got {type(result).__name__}",
+                                   field="result", value=repr(result)[:80])
     s = render_scale(grid.width, grid.height, scale, max_pixels)
     img = np.where(grid.free[..., None], np.uint8(FREE), np.uint8(BLOCKED)).astype(np.uint8)
     img = cv2.resize(img, (grid.width * s, grid.height * s), interpolation=cv2.INTER_NEAREST)

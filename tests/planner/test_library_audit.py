@@ -304,3 +304,38 @@ def test_stitch_legs_refuses_a_leg_planned_on_another_map():
     with pytest.raises(InvalidArgumentError) as err:
         planner.stitch_legs(_map(), (0, 0), [(1, 1)], [other])
     assert err.value.details["field"] == "outcomes[0]"
+
+
+@pytest.mark.parametrize("scale", [0, 9, 2.7, "x", float("nan"), float("inf"), True, None])
+def test_render_scale_must_be_an_integer_in_range(scale):
+    from planner.render import render
+
+    g = _map()
+    if scale is None:
+        assert render(g, planner.plan(g, (0, 0), (29, 19))).shape[2] == 3
+        return
+    with pytest.raises(InvalidArgumentError) as err:  # 2.7 drew at 2; "x", NaN, inf were raw ValueError/Overflow
+        render(g, planner.plan(g, (0, 0), (29, 19)), scale=scale)
+    assert err.value.details["field"] == "scale"
+
+
+def test_render_refuses_a_result_that_is_not_a_plan():
+    from planner.render import render
+
+    with pytest.raises(InvalidArgumentError) as err:  # an AttributeError
+        render(_map(), "x")
+    assert err.value.details["field"] == "result"
+
+
+@pytest.mark.parametrize("path", ["{}", '{"way": [[0, 0]]}'])
+def test_cli_validate_path_of_a_json_object_without_waypoints_is_one_line(tmp_path, capsys, path):
+    import cv2
+
+    from service.cli import main as fusion
+
+    image = tmp_path / "map.png"
+    cv2.imwrite(str(image), np.full((10, 10), 255, dtype=np.uint8))
+    with pytest.raises(SystemExit) as exit_:  # a KeyError traceback
+        fusion(["validate", str(image), "--path", path])
+    assert exit_.value.code == 2
+    assert "waypoints" in capsys.readouterr().err
