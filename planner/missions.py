@@ -31,6 +31,7 @@ from .costmap import PreparedMap
 from .errors import GoalOutsideMapError, InvalidArgumentError, PlannerError, StartOutsideMapError
 from .grid import Grid
 from .metrics import path_length
+from .options import check_limit
 from .planning import PlanResult, _world_cell, plan, plan_prepared
 from .poses import split_pose
 from .search import as_cell
@@ -93,6 +94,7 @@ class MissionResult:
 
 def check_goals(goals: Any, max_goals: int = MAX_GOALS) -> list[Any]:
     """The goals as a list: non-empty, at most ``max_goals``; each goal's yaw is checked (its point later)."""
+    check_limit("max_goals", max_goals)
     if isinstance(goals, (str, bytes)) or not isinstance(goals, (Sequence, np.ndarray)):
         raise InvalidArgumentError(f"goals must be a list of poses [x, y] or [x, y, yaw], got "
                                    f"{type(goals).__name__}", field="goals")

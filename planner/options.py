@@ -173,6 +173,13 @@ def check_budget(name: str, value: Any) -> None:
         raise _bad(name, value, "a positive integer (at most 2**62) or None")
 
 
+def check_limit(name: str, value: Any) -> None:
+    """Raise InvalidArgumentError naming ``name`` unless ``value`` is a non-negative integer (a bound a caller
+    passes, ``max_points`` and the like: a string was a TypeError at its first comparison)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise _bad(name, value, "a non-negative integer")
+
+
 def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise _bad(name, value, "one of " + ", ".join(repr(a) for a in allowed))

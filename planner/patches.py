@@ -58,6 +58,7 @@ import numpy as np
 from .costmap import INSCRIBED, LETHAL, UNKNOWN, PreparedMap, canonical_distances, cost_layer, padded_distance_field
 from .errors import InvalidArgumentError
 from .grid import Grid
+from .options import check_limit
 
 OPS = ("block", "free")
 SHAPES = ("cells", "rect", "polygon")
@@ -147,6 +148,9 @@ def parse_patches(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: st
     if frame not in ("pixel", "world"):
         raise InvalidArgumentError(f"frame={frame!r} is not one of 'pixel', 'world'", field="frame",
                                    value=repr(frame))
+    for name, limit in (("max_patches", max_patches), ("max_cells", max_cells),
+                        ("max_polygon_vertices", max_polygon_vertices)):
+        check_limit(name, limit)
     if frame == "world":
         grid.metres_per_cell()
     if isinstance(patches, (str, bytes, Mapping)) or not isinstance(patches, Sequence):

@@ -426,7 +426,8 @@ def _check_costed_endpoints(prepared: PreparedMap, start: tuple[int, int], goal:
         if not prepared.grid.contains(x, y) or prepared.is_passable(x, y) or not prepared.grid.free[y, x]:
             continue
         c = int(costs[y + 1, x + 1])
-        why = {LETHAL: "a keep-out (lethal) cell", UNKNOWN: "an unknown cell (allow_unknown is false)",
-               INSCRIBED: f"within robot_radius={prepared.robot_radius} of an obstacle"}.get(c, f"a cell of cost {c}")
-        raise occupied(f"{name} [{x}, {y}] is on {why} (map {prepared.width}x{prepared.height})", field=name,
+        why = {LETHAL: "on a keep-out (lethal) cell", UNKNOWN: "on an unknown cell (allow_unknown is false)",
+               INSCRIBED: f"within robot_radius={prepared.robot_radius} of an obstacle (an inscribed cell, 253)"
+               }.get(c, f"on a cell of cost {c}")
+        raise occupied(f"{name} [{x}, {y}] is {why} (map {prepared.width}x{prepared.height})", field=name,
                        value=[x, y], cost=c)

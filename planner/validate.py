@@ -25,7 +25,7 @@ from . import _kernels as k
 from .costmap import INSCRIBED, LETHAL, UNKNOWN, PreparedMap
 from .errors import InvalidArgumentError
 from .grid import Grid
-from .options import check_number
+from .options import check_limit, check_number
 
 #: Default bound on a path's points (keyword ``max_points``).
 MAX_PATH_POINTS = 100_000
@@ -46,6 +46,7 @@ def validate_path(map_: Grid | PreparedMap, points: Any, *, robot_radius: float 
         raise InvalidArgumentError(f"frame={frame!r} is not one of 'pixel', 'world'", field="frame",
                                    value=repr(frame))
     check_number("robot_radius", robot_radius, low=0.0, high=1e6)
+    check_limit("max_points", max_points)
     if isinstance(max_cost, bool) or not isinstance(max_cost, (int, np.integer)) or not 0 <= max_cost <= 255:
         raise InvalidArgumentError(f"max_cost={max_cost!r} must be an integer cost 0-255", field="max_cost",
                                    value=repr(max_cost))

@@ -339,3 +339,26 @@ def test_cli_validate_path_of_a_json_object_without_waypoints_is_one_line(tmp_pa
         fusion(["validate", str(image), "--path", path])
     assert exit_.value.code == 2
     assert "waypoints" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("call", "field"), [
+    (lambda g: planner.validate_path(g, [[0, 0]], max_points="x"), "max_points"),
+    (lambda g: planner.patch_grid(g, [{"op": "block", "cells": [[0, 0]]}], max_patches="x"), "max_patches"),
+    (lambda g: planner.patch_grid(g, [{"op": "block", "cells": [[0, 0]]}], max_cells=None), "max_cells"),
+    (lambda g: planner.patch_grid(g, [{"op": "block", "polygon": [[0, 0], [3, 0], [0, 3]]}],
+                                  max_polygon_vertices=2.5), "max_polygon_vertices"),
+    (lambda g: planner.plan_through(g, (0, 0), [(1, 1)], max_goals="x"), "max_goals"),
+])
+def test_a_limit_that_is_not_a_count_is_named(call, field):
+    with pytest.raises(InvalidArgumentError) as err:  # each was a TypeError at its first comparison
+        call(_map())
+    assert err.value.details["field"] == field
+
+
+def test_an_inscribed_start_says_so_in_words():
+    costs = np.zeros((5, 5), dtype=np.uint8)
+    costs[0, 0] = 253
+    with pytest.raises(planner.StartOccupiedError) as err:
+        planner.plan(planner.Grid.from_costs(costs), (0, 0), (4, 4))
+    assert "is within robot_radius=0.0 of an obstacle" in err.value.message  # it said "is on within"
+    assert err.value.details == {"field": "start", "value": [0, 0], "cost": 253}
