@@ -261,11 +261,14 @@ def _load_binary(source: MapSource, *, threshold: float | None = None, invert: b
     are passable and every other character is blocked (``threshold`` does not apply). A ``.yaml`` path or a
     zip is a ROS map_server map (see :mod:`planner.rosmap`; there its own thresholds apply).
     """
-    if threshold is not None and not (0 <= threshold <= 255):
+    if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.number))
+                                  or not 0 <= threshold <= 255):  # a string was a TypeError
         raise InvalidMapError(f"threshold must be within [0, 255], got {threshold!r}", field="threshold",
-                              value=threshold)
+                              value=repr(threshold))
     if isinstance(source, np.ndarray):
-        free = _from_array(source, threshold)
+        from .grid import _cells_array  # its size, before invert copies a view claiming 10**10 cells
+
+        free = _from_array(_cells_array(source, "map"), threshold)
     else:
         if isinstance(source, (str, os.PathLike)):
             try:

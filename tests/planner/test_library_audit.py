@@ -362,3 +362,13 @@ def test_an_inscribed_start_says_so_in_words():
         planner.plan(planner.Grid.from_costs(costs), (0, 0), (4, 4))
     assert "is within robot_radius=0.0 of an obstacle" in err.value.message  # it said "is on within"
     assert err.value.details == {"field": "start", "value": [0, 0], "cost": 253}
+
+
+def test_load_map_checks_an_arrays_size_before_inverting_it_and_names_a_bad_threshold():
+    huge = np.broadcast_to(np.ones(1, dtype=bool), (100_000, 100_000))
+    with pytest.raises(planner.InvalidMapError) as err:  # ~ copied the 10 GB view before the size was checked
+        planner.load_map(huge, invert=True)
+    assert err.value.details["shape"] == [100_000, 100_000]
+    with pytest.raises(planner.InvalidMapError) as err:  # a TypeError
+        planner.load_map(np.full((3, 3), 200, dtype=np.uint8), threshold="x")
+    assert err.value.details["field"] == "threshold"
