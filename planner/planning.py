@@ -14,12 +14,12 @@ import numpy as np
 from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
-from .keynodes import key_nodes as reduce_to_key_nodes
-from .metrics import answer_metrics, path_cost, path_length
+from .keynodes import reduce_path as reduce_to_key_nodes
+from .metrics import answer_metrics, grid_path_cost_stats, path_length
 from .options import ADMISSIBLE, PlanOptions
 from .poses import headings_from_tangents, split_pose, yaw_to_pixel_direction
 from .search import as_cell, astar
-from .smoothing import smooth_apf
+from .smoothing import smooth_key_path
 
 
 @dataclass(frozen=True)
@@ -133,6 +133,10 @@ _OPTION_NAMES = frozenset(f.name for f in fields(PlanOptions))
 
 
 def _merge(options: PlanOptions | None, overrides: dict[str, Any]) -> PlanOptions:
+    if options is not None and not isinstance(options, PlanOptions):  # a dict was an AttributeError later
+        raise InvalidArgumentError(f"options must be a PlanOptions (or keywords), got {type(options).__name__}; "
+                                   f"PlanOptions.from_kwargs builds one from a dict", field="options",
+                                   value=repr(options)[:80])
     opts = options if options is not None else _DEFAULTS
     if overrides:
         if not _OPTION_NAMES.issuperset(overrides):
@@ -198,9 +202,10 @@ def _run(prepared: PreparedMap, start: Sequence[float], goal: Sequence[float], o
     grid_length = path_length(search.path)
     if opts.smoothing == "apf":
         # smoothing must not undo what planning won: never longer (nor costlier) than the grid path
-        budget = path_cost(prepared, search.path, m) if prepared.costed and m > 0 else None
+        budget = grid_path_cost_stats(prepared, search.path, m)[0] if prepared.costed and m > 0 else None
         heading = None if start_yaw is None else yaw_to_pixel_direction(start_yaw, origin_yaw)
-        smooth = smooth_apf(prepared, keys, opts, max_length=grid_length, max_cost=budget, start_heading=heading)
+        smooth = smooth_key_path(prepared, keys, opts, max_length=grid_length, max_cost=budget,
+                                 start_heading=heading)
         waypoints, fallbacks = smooth.waypoints, smooth.fallbacks
     else:
         waypoints, fallbacks = keys.astype(np.float64), 0
@@ -280,11 +285,18 @@ def _lengths_in_cells(opts: PlanOptions, res: float) -> PlanOptions:
             value=sent, unit="m", resolution=res) from None
 
 
+_REAL = (int, float, np.integer, np.floating)
+_BOOL = (bool, np.bool_)
+
+
 def _world_cell(grid: Grid, point: Sequence[float], name: str) -> tuple[int, int]:
     """A world point (metres) to its nearest cell."""
     try:
-        x, y = (float(v) for v in point)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
+        x, y = point  # type: ignore[misc]
+        if not all(isinstance(v, _REAL) and not isinstance(v, _BOOL) for v in (x, y)):
+            raise TypeError  # strict, as for cells: float() took True and "1.5"
+        x, y = float(x), float(y)
+    except (TypeError, ValueError, OverflowError):
         raise InvalidArgumentError(f"{name} must be a pair [x, y] of metres, got {point!r}", field=name,
                                    value=repr(point)) from None
     if not (np.isfinite(x) and np.isfinite(y)):
