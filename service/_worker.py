@@ -28,7 +28,7 @@ _M_MMAP_THRESHOLD = -3
 _MMAP_THRESHOLD = 1 << 20
 #: Distinct option sets whose validated PlanOptions a worker keeps (cleared when full).
 _OPTIONS_CACHE = 256
-# how often an idle worker looks whether a background build finished (to trim its cache and report it)
+#: How often an idle worker looks whether a background build finished (to trim its cache and report it).
 _IDLE_REPORT_S = 0.2
 
 
@@ -434,7 +434,10 @@ def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None
         if task is None:
             return
         if type(task) is Forget:
-            conn.send(worker.forget(task.keys))
+            try:
+                conn.send(worker.forget(task.keys))
+            except OSError:
+                return  # the main process is gone
             continue
         try:
             reply, bodies = worker.handle(task)

@@ -336,7 +336,7 @@ class WorkerPool:
                 self._all_ready.set()
             self._release(slot)
             return
-        if isinstance(msg, Status):  # between tasks: a background build finished
+        if isinstance(msg, Status):  # between tasks: a background build finished, or a Forget was done
             slot.maps.difference_update(msg.evicted)
             slot.cache_bytes = msg.cache_bytes
             if msg.counts:

@@ -164,9 +164,10 @@ class Ready:
 @_positional
 @dataclass(slots=True)
 class Status:
-    """Sent by an idle worker once a background build finished between tasks: what it evicted to stay within
-    its cache bound (the build grew the map), the bytes it holds, and the builds' counts for /metrics (the
-    preprocessing keys of ``Ok.timings``, service/preprocess.py). Never inside a reply's messages."""
+    """Sent by a worker between tasks, never inside a reply's messages: once a background build finished while
+    it was idle (what it evicted to stay within its cache bound, which the build may have passed), or after a
+    ``Forget`` (what it dropped). With the bytes it holds after, and the builds' counts for /metrics (the
+    preprocessing keys of ``Ok.timings``, service/preprocess.py)."""
 
     evicted: list[str]
     cache_bytes: int
