@@ -7,6 +7,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
+import numpy as np
+
 from .errors import InvalidArgumentError
 
 Heuristic = Literal["euclidean", "octile", "manhattan"]
@@ -112,6 +114,10 @@ class PlanOptions:
     use_final_approach_orientation: bool = False
 
     def __post_init__(self) -> None:
+        for f in fields(self):  # numpy scalars (a value read from an array) as the Python values they hold
+            value = getattr(self, f.name)
+            if isinstance(value, (np.number, np.bool_)):
+                object.__setattr__(self, f.name, value.item())
         _choice("frame", self.frame, FRAMES)
         _number("goal_tolerance", self.goal_tolerance, low=0.0, high=1e6)
         _choice("heuristic", self.heuristic, HEURISTICS)

@@ -372,3 +372,17 @@ def test_load_map_checks_an_arrays_size_before_inverting_it_and_names_a_bad_thre
     with pytest.raises(planner.InvalidMapError) as err:  # a TypeError
         planner.load_map(np.full((3, 3), 200, dtype=np.uint8), threshold="x")
     assert err.value.details["field"] == "threshold"
+
+
+def test_numpy_scalars_are_taken_as_the_python_values_they_hold() -> None:
+    """np.float64 options were taken (a float subclass) and np.int64 ones refused, budgets included (noticed by
+    the session-12 library audit): a value read from an array is now the Python value it holds, whatever its
+    numpy type; a numpy bool is still no number."""
+    opts = planner.PlanOptions(robot_radius=np.int64(2), max_expansions=np.int64(1000), step_size=np.float32(0.5),
+                               allow_unknown=np.True_)
+    assert (opts.robot_radius, opts.max_expansions, opts.step_size, opts.allow_unknown) == (2, 1000, 0.5, True)
+    assert type(opts.robot_radius) is int and type(opts.max_expansions) is int and type(opts.allow_unknown) is bool
+    grid = planner.Grid.from_free(np.ones((10, 10), dtype=bool))
+    assert planner.plan(grid, (0, 0), (9, 9), robot_radius=np.int32(0), max_expansions=np.uint16(500)).waypoints.size
+    with pytest.raises(planner.InvalidArgumentError, match="robot_radius"):
+        planner.PlanOptions(robot_radius=np.True_)
