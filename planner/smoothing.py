@@ -43,7 +43,7 @@ from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
 from .errors import InvalidArgumentError
 from .grid import Grid
 from .metrics import max_turn_per_px, path_length
-from .options import PlanOptions
+from .options import PlanOptions, check_number
 
 #: A leg may take this many times its straight length in steps (plus a constant) before it is given up.
 _ITERATION_FACTOR = 4.0
@@ -101,6 +101,15 @@ def smooth_apf(map_: Grid | PreparedMap, key_nodes: np.ndarray, options: PlanOpt
                                        f"{keys[i + 1].tolist()} is not in line of sight (planner.line_of_sight): "
                                        f"the straight way along the key nodes must be clear", field=f"key_nodes[{i}]",
                                        value=keys[i].tolist())
+    for name, budget in (("max_length", max_length), ("max_cost", max_cost)):
+        if budget is not None:  # a NaN budget was no budget, a negative one refused every leg silently
+            check_number(name, budget, low=0.0, high=float(np.finfo(np.float64).max))
+    if start_heading is not None:
+        heading = _inputs.polyline([start_heading], "start_heading")[0]
+        if not np.hypot(*heading) > 0:
+            raise InvalidArgumentError(f"start_heading {heading.tolist()} has no direction: give [dx, dy] not both 0",
+                                       field="start_heading", value=heading.tolist())
+        start_heading = (float(heading[0]), float(heading[1]))
     return smooth_key_path(prepared, keys, options, max_length=max_length, max_cost=max_cost,
                            start_heading=start_heading)
 

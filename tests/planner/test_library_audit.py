@@ -386,3 +386,19 @@ def test_numpy_scalars_are_taken_as_the_python_values_they_hold() -> None:
     assert planner.plan(grid, (0, 0), (9, 9), robot_radius=np.int32(0), max_expansions=np.uint16(500)).waypoints.size
     with pytest.raises(planner.InvalidArgumentError, match="robot_radius"):
         planner.PlanOptions(robot_radius=np.True_)
+
+
+def test_smooth_apf_checks_its_budgets_and_start_heading() -> None:
+    """Noticed by the session-12 library audit: a NaN budget was no budget, a negative one refused every leg
+    without a word, and a heading of strings or NaN reached the kernels."""
+    grid = planner.Grid.from_free(np.ones((20, 20), dtype=bool))
+    keys = np.array([[1.0, 1.0], [18.0, 1.0], [18.0, 18.0]])
+    for kwargs, field in (({"max_length": float("nan")}, "max_length"), ({"max_cost": -1.0}, "max_cost"),
+                          ({"max_length": "long"}, "max_length"), ({"start_heading": ("a", 1)}, "start_heading"),
+                          ({"start_heading": (float("nan"), 1.0)}, "start_heading"),
+                          ({"start_heading": (0.0, 0.0)}, "start_heading")):
+        with pytest.raises(InvalidArgumentError) as err:
+            planner.smooth_apf(grid, keys, **kwargs)
+        assert field in (err.value.details.get("field") or ""), (kwargs, err.value.details)
+    ok = planner.smooth_apf(grid, keys, max_length=100.0, start_heading=(1, 0))
+    assert np.array_equal(ok.waypoints[0], keys[0]) and np.array_equal(ok.waypoints[-1], keys[-1])
