@@ -655,6 +655,9 @@ class BasePlanner:
         if isinstance(exc, httpx.DecodingError):  # the server answered, in a Content-Encoding that is broken
             return InvalidResponseError(f"{what}: the server's answer cannot be decoded ({detail})",
                                         request_id=call.request_id)
+        if isinstance(exc, httpx.RemoteProtocolError):  # it was reached: what came back is not HTTP, or stopped
+            return APIConnectionError(f"{what}: the server's answer broke off or is not valid HTTP{tries} "
+                                      f"({type(exc).__name__}: {detail})", request_id=call.request_id)
         return APIConnectionError(f"{what}: cannot reach the server{tries} ({type(exc).__name__}: {detail})",
                                   request_id=call.request_id)
 

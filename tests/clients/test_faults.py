@@ -77,6 +77,16 @@ def test_a_redirect_says_where_it_points(run) -> None:
     assert "https://planner.example/v1/plan" in out.message and "redirect" in out.message
 
 
+def test_an_answer_that_is_not_http_is_not_called_unreachable(run) -> None:
+    """A bad status line is a connection error (retried as one), but the server was reached: the message said
+    "cannot reach the server" (noticed by the session-12 SDK audit)."""
+    with raw_server(answer_each(b"HTTP/1.1 2xx Fine\r\n\r\n")) as srv:
+        _, out = run(srv.url, plan)
+    assert type(out) is clients.APIConnectionError, repr(out)
+    assert "not valid HTTP" in out.message and "cannot reach" not in out.message, out.message
+    assert srv.connections == 3  # tried three times (two retries), as any connection error
+
+
 def _stream(head: bytes, chunk: bytes, total: int, pause: float = 0.0) -> Callable[[Conn, bytes], None]:
     """Send ``head``, then ``chunk`` until ``total`` bytes (or the client goes), ``pause`` s apart."""
     def reply(conn: Conn, _: bytes) -> None:
