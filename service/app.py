@@ -104,12 +104,19 @@ async def _forget_dead_maps(pool: WorkerPool, store: MapStore) -> None:
     """A map the store no longer has (a patched version past its ttl_s, one deleted or evicted) cannot be
     planned on: the workers drop their copies, which otherwise kept their bytes until the LRU needed them
     (about 1.1 GB of a replica after the session-10 audit's live-map traffic). In-process looks only: with
-    Redis, a map this replica has not read for long enough to drop it is dropped by its workers too."""
+    Redis, a map this replica has not read for long enough to drop it is dropped by its workers too.
+
+    A map is dropped only when it was dead at the look before too: a patch's reply tells the pool the worker
+    holds the new version before the route has stored it (decoded in a thread when large, put in a thread
+    with Redis), and one look in that window had every worker drop the version a client had just made
+    (found by the session-12 pool audit)."""
+    dead: set[str] = set()
     while True:
         await asyncio.sleep(DEAD_MAP_SWEEP_S)
-        for map_id in pool.held_map_ids():
-            if not store.holds(map_id):
-                pool.forget(map_id)
+        now_dead = {map_id for map_id in pool.held_map_ids() if not store.holds(map_id)}
+        for map_id in now_dead & dead:
+            pool.forget(map_id)
+        dead = now_dead
 
 
 def _no_native_telemetry() -> dict[str, object]:

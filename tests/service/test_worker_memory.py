@@ -407,3 +407,56 @@ def test_the_workers_drop_maps_that_expired_or_were_deleted(tmp_path) -> None:
         assert falls_below(before - 2 * MiB, 1.0), "the deleted map stayed"  # at once, not by the sweep
         assert c.post("/v1/maps", files={"file": ("p.png", image)}).json()["map_id"] == parent
         assert c.post("/v1/plan", json={"map_id": parent, **body}).json()["cache"] == "miss"
+
+
+def test_the_sweep_keeps_a_version_being_stored(monkeypatch) -> None:
+    """Found by the session-12 pool audit: a patch's reply tells the pool the worker holds the new version
+    before the route has stored it (a large version is decoded in a thread first, with Redis it is put in a
+    thread), and a sweep (app._forget_dead_maps) that looked in that window found it nowhere in the store and
+    had every worker drop it: the first plans on the version a client had just made were cache misses, the
+    whole distance field built again. Here the decode waits for the sweep's look at the new version; the
+    version must stay held (a map is dropped only when it is dead at two looks in a row)."""
+    import threading
+
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    import planner
+    from service import app as app_module
+    from service.app import create_app
+    from service.config import Settings
+    from service.deps import IN_LOOP_BODY_BYTES
+    from service.store import MemoryMapStore, StoredMap
+
+    monkeypatch.setattr(app_module, "DEAD_MAP_SWEEP_S", 0.2)
+    free = np.random.default_rng(7).random((800, 800)) > 0.3  # noisy: its encoding is decoded in a thread
+    free[0, :] = True
+    patch = {"op": "block", "rect": [400, 400, 402, 402]}
+    child = planner.patch_grid(planner.Grid.from_free(free), patches=[patch]).grid.map_id
+    looked = threading.Event()
+    holds, decode = MemoryMapStore.holds, StoredMap.decode
+
+    def holds_watched(self: MemoryMapStore, map_id: str) -> bool:
+        if map_id == child:
+            looked.set()
+        return holds(self, map_id)
+
+    def decode_after_a_look(data: bytes, map_id: str | None = None) -> StoredMap:
+        if len(data) > IN_LOOP_BODY_BYTES:  # the patch route decodes it in a thread
+            looked.wait(5)
+        return decode(data, map_id)
+
+    monkeypatch.setattr(MemoryMapStore, "holds", holds_watched)
+    monkeypatch.setattr(StoredMap, "decode", staticmethod(decode_after_a_look))
+    with TestClient(create_app(Settings(workers=1))) as c:
+        wait_ready(c)
+        parent = c.post("/v1/maps", files={"file": ("n.png", png(free))}).json()["map_id"]
+        body = {"start": [0, 0], "goal": [799, 0]}
+        assert c.post("/v1/plan", json={"map_id": parent, **body}).status_code == 200
+        r = c.post(f"/v1/maps/{parent}/patches", json={"patches": [patch]})
+        assert r.status_code == 201 and r.json()["map_id"] == child, r.text
+        assert looked.is_set()  # the sweep looked while the version was on its way to the store
+        time.sleep(0.6)  # more sweeps, the version stored
+        pool = c.app.state.fusion.pool
+        assert child in pool.held_map_ids()
+        assert c.post("/v1/plan", json={"map_id": child, **body}).json()["cache"] == "hit"
