@@ -131,6 +131,10 @@ class _Slot:
         return self.inflight[0].future if self.inflight else None
 
 
+def _is_derive(f: _InFlight) -> bool:
+    return f.job is not None and f.job.task.op == "derive"
+
+
 #: How long a worker whose pipe closed may take to exit before it is killed.
 _EXIT_GRACE_S = 5.0
 #: How long a worker may take to derive a live-map version another made (_spread): a few ms, bounded generously.
@@ -224,9 +228,11 @@ class WorkerPool:
 
     @property
     def queue_depth(self) -> int:
-        """Plans waiting: here for a worker, or in a worker's pipe behind its running task (not cancelled)."""
+        """Plans waiting: here for a worker, or in a worker's pipe behind its running task (not cancelled). A
+        derive (_spread) is the pool's own task, not a client's: it takes no backlog place (the session-12 pool
+        audit: one behind a slow plan had the other worker's plans refused 503 with backlog 1)."""
         queued = sum(not j.sent.done() for j in self._waiters)
-        return queued + sum(not f.future.done() and not self._is_cancelled(s, f.seq)
+        return queued + sum(not f.future.done() and not self._is_cancelled(s, f.seq) and not _is_derive(f)
                             for s in self._slots for f in list(s.inflight)[1:])
 
     @property

@@ -281,3 +281,43 @@ def test_a_replacement_that_cannot_start_is_tried_again_and_readiness_says_so() 
         map_id = c.post("/v1/maps", files={"file": ("wall.png", png(serpentine(64)))}).json()["map_id"]
         assert c.post("/v1/plan", json={"map_id": map_id, "start": [0, 0], "goal": [5, 6]}).status_code == 200
         assert c.get("/v1/_debug/workers").json()["pids"][0] != pid
+
+
+def test_a_derive_waiting_in_a_pipe_takes_no_backlog_place() -> None:
+    """Found by the session-12 pool audit: a derive (pool._spread) that waits in a busy worker's pipe was
+    counted as a plan waiting (``queue_depth``): the gauge said a plan waited when none did, and with a small
+    backlog the other worker's plans were refused 503 overloaded while the only thing waiting was the pool's
+    own derive. Two workers holding a map, backlog 1: one runs a slow plan, the other patches the map (its
+    derive goes into the busy worker's pipe), then runs a slow plan too; a plan on the map then waits in that
+    worker's pipe (its backlog place is free), it is not refused."""
+    settings = Settings(workers=2, backlog=1, worker_pipeline=2, request_timeout_s=6, kill_grace_s=0.5,
+                        debug_endpoints=True)
+    with TestClient(create_app(settings)) as c:
+        wait_ready(c, workers=2)
+        pool = c.app.state.fusion.pool
+        maze = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine()))}).json()["map_id"]
+        parent = c.post("/v1/maps", files={"file": ("p.png", png(np.ones((64, 64), dtype=bool)))}).json()["map_id"]
+        r = c.post("/v1/plan/batch", json={"map_id": parent, "queries": [{"start": [0, 0], "goal": [63, 63]}] * 2})
+        assert r.status_code == 200, r.text[:300]
+        assert all(parent in s.maps for s in pool._slots)  # the batch was split: each worker holds the map
+
+        def busy(n: int) -> None:
+            end = time.monotonic() + 10
+            while sum(c.get("/v1/_debug/workers").json()["busy"]) < n and time.monotonic() < end:
+                time.sleep(0.01)
+
+        slow = [threading.Thread(target=c.post, args=("/v1/plan",), kwargs={"json": {"map_id": maze, **SLOW_QUERY}})
+                for _ in range(2)]
+        slow[0].start()
+        busy(1)
+        r = c.post(f"/v1/maps/{parent}/patches", json={"patches": [{"op": "block", "rect": [5, 5, 6, 6]}]})
+        assert r.status_code == 201, r.text[:300]
+        assert any(len(s.inflight) == 2 for s in pool._slots)  # the derive waits behind the slow plan
+        depth = re.search(r"^fusion_pool_queue_depth (\S+)$", c.get("/metrics").text, re.M)
+        assert depth and float(depth.group(1)) == 0, "a derive counted as a plan waiting"
+        slow[1].start()
+        busy(2)
+        r = c.post("/v1/plan", json={"map_id": parent, "start": [0, 0], "goal": [63, 63]})
+        assert r.status_code != 503, r.text[:300]  # it waited its turn (200, or 504 if the slow plan overran)
+        for t in slow:
+            t.join(20)
