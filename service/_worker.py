@@ -346,9 +346,13 @@ class _Worker:
         ms = (time.perf_counter() - t0) * 1000
         child = result.grid
         if child.map_id != grid.map_id:  # the cache key is the map id, behind the principal's prefix if any
-            self.preprocess.derived(grid, child)
             key = task.cache_key[:len(task.cache_key) - len(grid.map_id)] + child.map_id
-            self.grids[key] = child
+            held = self.grids.get(key)
+            if held is None:
+                self.preprocess.derived(grid, child)
+                self.grids[key] = child
+            else:  # the same cells: the copy held keeps its finished builds (a fresh one threw them away)
+                child = held
             self.grids.move_to_end(key)
             self.touched.append(key)
             self.adopted.append(key)  # the reply tells the pool, so plans on the child come here without bytes

@@ -5,6 +5,7 @@ from /proc, once the plans are done, stays within baseline + store + workers x c
 
 from __future__ import annotations
 
+import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -460,3 +461,47 @@ def test_the_sweep_keeps_a_version_being_stored(monkeypatch) -> None:
         pool = c.app.state.fusion.pool
         assert child in pool.held_map_ids()
         assert c.post("/v1/plan", json={"map_id": child, **body}).json()["cache"] == "hit"
+
+
+def test_the_same_patch_again_keeps_the_versions_builds() -> None:
+    """Found by the session-12 pool audit: a patch (or a derive, pool._spread, sent when the pool's view of a
+    worker is behind) whose version the worker already held put a freshly derived copy in its place, so the
+    version's finished background builds (here its JPS+ table, seconds of builder CPU on a large map) were
+    thrown away and built again; a live map's clients re-sending the same obstacles each made every version
+    lose its tables. The version held stays (its cells are the same: the key is their content's id)."""
+    import planner
+    from service._worker import _Worker
+    from service.protocol import Limits, Task
+    from service.store import StoredMap
+
+    stored = StoredMap.from_grid(planner.Grid.from_free(rooms(400, 300)))
+    worker = _Worker(512 * MiB)
+    offset = [0.0]
+    worker.preprocess.clock = lambda: time.monotonic() + offset[0]
+
+    def patch(seq: int) -> str:
+        task = Task(seq=seq, op="patch", cache_key=stored.map_id, queries=[(None, None)],
+                    options={"patches": [{"op": "block", "rect": [200, 5, 203, 8]}], "frame": "pixel",
+                             "max_patches": 256, "max_cells": 1 << 22},
+                    deadline=time.monotonic() + 60, limits=Limits())
+        reply, _ = worker.handle(task)
+        assert not reply.need_map and reply.held, reply
+        return reply.held[0]
+
+    def plan(key: str, seq: int) -> str:
+        task = _plan_task(stored, seq)
+        task.cache_key, task.map = key, None
+        reply, bodies = worker.handle(task)
+        return json.loads(bodies[0])["search_used"]
+
+    worker.handle(_plan_task(stored))  # the parent is held
+    child = patch(2)
+    plan(child, 3)
+    offset[0] = 3600.0  # past the version's wait for its own builds
+    plan(child, 4)  # the second plan queues its JPS+ table
+    assert worker.preprocess.wait_idle(60)
+    assert plan(child, 5) == "jps+"
+    held = worker.grids[child]
+    assert patch(6) == child
+    assert worker.grids[child] is held
+    assert plan(child, 7) == "jps+", "the version's table was thrown away"
