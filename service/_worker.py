@@ -221,9 +221,12 @@ class _Worker:
         dropped = [key for key in keys if self.grids.pop(key, None) is not None]
         for key in dropped:
             self.counted -= self.sizes.pop(key, 0)
-        if dropped and self.libc is not None:
+        # trimmed as idle_report does: this Status takes the news of a build that finished since the last one
+        # (its counts, the maps it grew), which then no idle report trims (the session-12 pool audit)
+        evicted, held = self.evict()
+        if dropped and not evicted and self.libc is not None:
             self.libc.malloc_trim(0)
-        return Status(dropped, self.held_bytes(), self.preprocess.take_counts())
+        return Status(dropped + evicted, held, self.preprocess.take_counts())
 
     def plan_one(self, grid: Any, start: Any, goal: Any, task: Task, hit: bool,
                  points_left: int | None) -> tuple[Item, bytes | None]:

@@ -166,8 +166,8 @@ class Ready:
 class Status:
     """Sent by a worker between tasks, never inside a reply's messages: once a background build finished while
     it was idle (what it evicted to stay within its cache bound, which the build may have passed), or after a
-    ``Forget`` (what it dropped). With the bytes it holds after, and the builds' counts for /metrics (the
-    preprocessing keys of ``Ok.timings``, service/preprocess.py)."""
+    ``Forget`` (what it dropped, and what it evicted to stay within its bound). With the bytes it holds
+    after, and the builds' counts for /metrics (the preprocessing keys of ``Ok.timings``, service/preprocess.py)."""
 
     evicted: list[str]
     cache_bytes: int

@@ -505,3 +505,37 @@ def test_the_same_patch_again_keeps_the_versions_builds() -> None:
     assert patch(6) == child
     assert worker.grids[child] is held
     assert plan(child, 7) == "jps+", "the version's table was thrown away"
+
+
+def test_a_forget_after_a_build_finished_trims_the_cache_too() -> None:
+    """Found by the session-12 pool audit: a ``Forget`` that reached an idle worker after a background build
+    finished (within the 0.2 s before its idle report, or on a live map whose dead versions the sweep forgets
+    every 2 s) took the build's news for its own ``Status`` without trimming: the worker stayed past its cache
+    bound (and said so in the Status) until its next task. Now a Forget trims as the idle report does."""
+    from service import preprocess
+    from service._worker import _Worker
+    from service.store import StoredMap
+
+    a, b = StoredMap.from_free("a", rooms(1200, 1000)), StoredMap.from_free("b", rooms(400, 300))
+
+    def fill(worker: _Worker) -> int:
+        worker.handle(_plan_task(a))
+        for _ in range(2):  # the second plan on b queues its JPS+ table
+            reply, _ = worker.handle(_plan_task(b))
+        assert worker.preprocess.wait_idle(60)
+        return reply.cache_bytes
+
+    probe = _Worker(512 * MiB)
+    before = fill(probe)
+    grown = probe.idle_report()
+    assert grown is not None and grown.cache_bytes > before
+    bound = (before + grown.cache_bytes) // 2  # the build takes the worker past it
+
+    worker = _Worker(bound)
+    assert fill(worker) <= bound
+    status = worker.forget(["gone"])  # a dead map it does not hold, say
+    assert status.counts[preprocess.BUILT] == 1
+    assert status.cache_bytes <= bound, (status.cache_bytes, bound)
+    assert worker.held_bytes() == status.cache_bytes
+    assert set(status.evicted) | set(worker.grids) == {"a", "b"} and not set(status.evicted) & set(worker.grids)
+    assert worker.idle_report() is None
