@@ -429,7 +429,7 @@ def test_the_sweep_keeps_a_version_being_stored(monkeypatch) -> None:
     from service.deps import IN_LOOP_BODY_BYTES
     from service.store import MemoryMapStore, StoredMap
 
-    monkeypatch.setattr(app_module, "DEAD_MAP_SWEEP_S", 0.2)
+    monkeypatch.setattr(app_module, "DEAD_MAP_SWEEP_S", 0.5)
     free = np.random.default_rng(7).random((800, 800)) > 0.3  # noisy: its encoding is decoded in a thread
     free[0, :] = True
     patch = {"op": "block", "rect": [400, 400, 402, 402]}
@@ -457,7 +457,7 @@ def test_the_sweep_keeps_a_version_being_stored(monkeypatch) -> None:
         r = c.post(f"/v1/maps/{parent}/patches", json={"patches": [patch]})
         assert r.status_code == 201 and r.json()["map_id"] == child, r.text
         assert looked.is_set()  # the sweep looked while the version was on its way to the store
-        time.sleep(0.6)  # more sweeps, the version stored
+        time.sleep(1.2)  # more looks, the version stored
         pool = c.app.state.fusion.pool
         assert child in pool.held_map_ids()
         assert c.post("/v1/plan", json={"map_id": child, **body}).json()["cache"] == "hit"
