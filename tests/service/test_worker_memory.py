@@ -5,6 +5,7 @@ from /proc, once the plans are done, stays within baseline + store + workers x c
 
 from __future__ import annotations
 
+import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -407,3 +408,134 @@ def test_the_workers_drop_maps_that_expired_or_were_deleted(tmp_path) -> None:
         assert falls_below(before - 2 * MiB, 1.0), "the deleted map stayed"  # at once, not by the sweep
         assert c.post("/v1/maps", files={"file": ("p.png", image)}).json()["map_id"] == parent
         assert c.post("/v1/plan", json={"map_id": parent, **body}).json()["cache"] == "miss"
+
+
+def test_the_sweep_keeps_a_version_being_stored(monkeypatch) -> None:
+    """Found by the session-12 pool audit: a patch's reply tells the pool the worker holds the new version
+    before the route has stored it (a large version is decoded in a thread first, with Redis it is put in a
+    thread), and a sweep (app._forget_dead_maps) that looked in that window found it nowhere in the store and
+    had every worker drop it: the first plans on the version a client had just made were cache misses, the
+    whole distance field built again. Here the decode waits for the sweep's look at the new version; the
+    version must stay held (a map is dropped only when it is dead at two looks in a row)."""
+    import threading
+
+    from fastapi.testclient import TestClient
+    from service_testlib import wait_ready
+
+    import planner
+    from service import app as app_module
+    from service.app import create_app
+    from service.config import Settings
+    from service.deps import IN_LOOP_BODY_BYTES
+    from service.store import MemoryMapStore, StoredMap
+
+    monkeypatch.setattr(app_module, "DEAD_MAP_SWEEP_S", 0.5)
+    free = np.random.default_rng(7).random((800, 800)) > 0.3  # noisy: its encoding is decoded in a thread
+    free[0, :] = True
+    patch = {"op": "block", "rect": [400, 400, 402, 402]}
+    child = planner.patch_grid(planner.Grid.from_free(free), patches=[patch]).grid.map_id
+    looked = threading.Event()
+    holds, decode = MemoryMapStore.holds, StoredMap.decode
+
+    def holds_watched(self: MemoryMapStore, map_id: str) -> bool:
+        if map_id == child:
+            looked.set()
+        return holds(self, map_id)
+
+    def decode_after_a_look(data: bytes, map_id: str | None = None) -> StoredMap:
+        if len(data) > IN_LOOP_BODY_BYTES:  # the patch route decodes it in a thread
+            looked.wait(5)
+        return decode(data, map_id)
+
+    monkeypatch.setattr(MemoryMapStore, "holds", holds_watched)
+    monkeypatch.setattr(StoredMap, "decode", staticmethod(decode_after_a_look))
+    with TestClient(create_app(Settings(workers=1))) as c:
+        wait_ready(c)
+        parent = c.post("/v1/maps", files={"file": ("n.png", png(free))}).json()["map_id"]
+        body = {"start": [0, 0], "goal": [799, 0]}
+        assert c.post("/v1/plan", json={"map_id": parent, **body}).status_code == 200
+        r = c.post(f"/v1/maps/{parent}/patches", json={"patches": [patch]})
+        assert r.status_code == 201 and r.json()["map_id"] == child, r.text
+        assert looked.is_set()  # the sweep looked while the version was on its way to the store
+        time.sleep(1.2)  # more looks, the version stored
+        pool = c.app.state.fusion.pool
+        assert child in pool.held_map_ids()
+        assert c.post("/v1/plan", json={"map_id": child, **body}).json()["cache"] == "hit"
+
+
+def test_the_same_patch_again_keeps_the_versions_builds() -> None:
+    """Found by the session-12 pool audit: a patch (or a derive, pool._spread, sent when the pool's view of a
+    worker is behind) whose version the worker already held put a freshly derived copy in its place, so the
+    version's finished background builds (here its JPS+ table, seconds of builder CPU on a large map) were
+    thrown away and built again; a live map's clients re-sending the same obstacles each made every version
+    lose its tables. The version held stays (its cells are the same: the key is their content's id)."""
+    import planner
+    from service._worker import _Worker
+    from service.protocol import Limits, Task
+    from service.store import StoredMap
+
+    stored = StoredMap.from_grid(planner.Grid.from_free(rooms(400, 300)))
+    worker = _Worker(512 * MiB)
+    offset = [0.0]
+    worker.preprocess.clock = lambda: time.monotonic() + offset[0]
+
+    def patch(seq: int) -> str:
+        task = Task(seq=seq, op="patch", cache_key=stored.map_id, queries=[(None, None)],
+                    options={"patches": [{"op": "block", "rect": [200, 5, 203, 8]}], "frame": "pixel",
+                             "max_patches": 256, "max_cells": 1 << 22},
+                    deadline=time.monotonic() + 60, limits=Limits())
+        reply, _ = worker.handle(task)
+        assert not reply.need_map and reply.held, reply
+        return reply.held[0]
+
+    def plan(key: str, seq: int) -> str:
+        task = _plan_task(stored, seq)
+        task.cache_key, task.map = key, None
+        reply, bodies = worker.handle(task)
+        return json.loads(bodies[0])["search_used"]
+
+    worker.handle(_plan_task(stored))  # the parent is held
+    child = patch(2)
+    plan(child, 3)
+    offset[0] = 3600.0  # past the version's wait for its own builds
+    plan(child, 4)  # the second plan queues its JPS+ table
+    assert worker.preprocess.wait_idle(60)
+    assert plan(child, 5) == "jps+"
+    held = worker.grids[child]
+    assert patch(6) == child
+    assert worker.grids[child] is held
+    assert plan(child, 7) == "jps+", "the version's table was thrown away"
+
+
+def test_a_forget_after_a_build_finished_trims_the_cache_too() -> None:
+    """Found by the session-12 pool audit: a ``Forget`` that reached an idle worker after a background build
+    finished (within the 0.2 s before its idle report, or on a live map whose dead versions the sweep forgets
+    every 2 s) took the build's news for its own ``Status`` without trimming: the worker stayed past its cache
+    bound (and said so in the Status) until its next task. Now a Forget trims as the idle report does."""
+    from service import preprocess
+    from service._worker import _Worker
+    from service.store import StoredMap
+
+    a, b = StoredMap.from_free("a", rooms(1200, 1000)), StoredMap.from_free("b", rooms(400, 300))
+
+    def fill(worker: _Worker) -> int:
+        worker.handle(_plan_task(a))
+        for _ in range(2):  # the second plan on b queues its JPS+ table
+            reply, _ = worker.handle(_plan_task(b))
+        assert worker.preprocess.wait_idle(60)
+        return reply.cache_bytes
+
+    probe = _Worker(512 * MiB)
+    before = fill(probe)
+    grown = probe.idle_report()
+    assert grown is not None and grown.cache_bytes > before
+    bound = (before + grown.cache_bytes) // 2  # the build takes the worker past it
+
+    worker = _Worker(bound)
+    assert fill(worker) <= bound
+    status = worker.forget(["gone"])  # a dead map it does not hold, say
+    assert status.counts[preprocess.BUILT] == 1
+    assert status.cache_bytes <= bound, (status.cache_bytes, bound)
+    assert worker.held_bytes() == status.cache_bytes
+    assert set(status.evicted) | set(worker.grids) == {"a", "b"} and not set(status.evicted) & set(worker.grids)
+    assert worker.idle_report() is None
