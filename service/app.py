@@ -113,10 +113,13 @@ async def _forget_dead_maps(pool: WorkerPool, store: MapStore) -> None:
     dead: set[str] = set()
     while True:
         await asyncio.sleep(DEAD_MAP_SWEEP_S)
-        now_dead = {map_id for map_id in pool.held_map_ids() if not store.holds(map_id)}
-        for map_id in now_dead & dead:
-            pool.forget(map_id)
-        dead = now_dead
+        try:
+            now_dead = {map_id for map_id in pool.held_map_ids() if not store.holds(map_id)}
+            for map_id in now_dead & dead:
+                pool.forget(map_id)
+            dead = now_dead
+        except Exception:  # a bug here must not stop the sweep for the server's lifetime, silently
+            log.exception("the dead-map sweep failed; it goes on")
 
 
 def _no_native_telemetry() -> dict[str, object]:
