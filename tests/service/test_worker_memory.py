@@ -312,32 +312,46 @@ def _plan_task(stored, seq: int = 1):
                 map=MapPayload(stored.packed, w, h, None, None, None))
 
 
+def _two_maps() -> tuple:
+    from service.store import StoredMap
+
+    return StoredMap.from_free("a", rooms(1200, 1000)), StoredMap.from_free("b", rooms(400, 300))
+
+
+def _fill(worker, a, b) -> int:
+    """Plan once on ``a`` and twice on ``b`` (the second queues b's JPS+ table), wait for the build: the bytes
+    the last reply reported (before the build)."""
+    worker.handle(_plan_task(a))
+    for _ in range(2):
+        reply, _ = worker.handle(_plan_task(b))
+    assert worker.preprocess.wait_idle(60)
+    return reply.cache_bytes
+
+
+def _probe_build(a, b) -> tuple:
+    """On a worker with room: (bytes before b's build, its idle report after, the worker)."""
+    from service._worker import _Worker
+
+    probe = _Worker(512 * MiB)
+    before = _fill(probe, a, b)
+    return before, probe.idle_report(), probe
+
+
 def test_a_build_that_finishes_between_tasks_is_trimmed_and_reported_then() -> None:
     """A background build grows its map; one that finishes while no task comes took the worker past its
     bound until the next task, and its count reached /metrics only with that task's reply (carried over since
     session 9). Now the idle worker's report (``idle_report``, sent as a ``Status``) trims and tells at once."""
     from service import preprocess
     from service._worker import _Worker
-    from service.store import StoredMap
 
-    a, b = StoredMap.from_free("a", rooms(1200, 1000)), StoredMap.from_free("b", rooms(400, 300))
-
-    def fill(worker: _Worker) -> int:
-        worker.handle(_plan_task(a))
-        for _ in range(2):  # the second plan on b queues its JPS+ table
-            reply, _ = worker.handle(_plan_task(b))
-        assert worker.preprocess.wait_idle(60)
-        return reply.cache_bytes
-
-    probe = _Worker(512 * MiB)
-    before = fill(probe)
-    grown = probe.idle_report()
+    a, b = _two_maps()
+    before, grown, probe = _probe_build(a, b)
     assert grown is not None and grown.counts[preprocess.BUILT] == 1 and grown.cache_bytes > before
     assert probe.idle_report() is None  # reported once
 
     bound = (before + grown.cache_bytes) // 2  # the build takes the worker past it
     worker = _Worker(bound)
-    assert fill(worker) <= bound
+    assert _fill(worker, a, b) <= bound
     assert worker.held_bytes() > bound  # the finished build took it past its bound
     status = worker.idle_report()
     assert status is not None and status.counts[preprocess.BUILT] == 1
@@ -514,25 +528,14 @@ def test_a_forget_after_a_build_finished_trims_the_cache_too() -> None:
     bound (and said so in the Status) until its next task. Now a Forget trims as the idle report does."""
     from service import preprocess
     from service._worker import _Worker
-    from service.store import StoredMap
 
-    a, b = StoredMap.from_free("a", rooms(1200, 1000)), StoredMap.from_free("b", rooms(400, 300))
-
-    def fill(worker: _Worker) -> int:
-        worker.handle(_plan_task(a))
-        for _ in range(2):  # the second plan on b queues its JPS+ table
-            reply, _ = worker.handle(_plan_task(b))
-        assert worker.preprocess.wait_idle(60)
-        return reply.cache_bytes
-
-    probe = _Worker(512 * MiB)
-    before = fill(probe)
-    grown = probe.idle_report()
+    a, b = _two_maps()
+    before, grown, probe = _probe_build(a, b)
     assert grown is not None and grown.cache_bytes > before
     bound = (before + grown.cache_bytes) // 2  # the build takes the worker past it
 
     worker = _Worker(bound)
-    assert fill(worker) <= bound
+    assert _fill(worker, a, b) <= bound
     status = worker.forget(["gone"])  # a dead map it does not hold, say
     assert status.counts[preprocess.BUILT] == 1
     assert status.cache_bytes <= bound, (status.cache_bytes, bound)
