@@ -8,11 +8,18 @@ cells away had a cost walk step through every cell on its way (a hang).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Set
 from typing import Any
 
 import numpy as np
 
 from .errors import InvalidArgumentError
+
+
+def unordered(point: object) -> bool:
+    """Whether ``point`` is a set or a mapping: unpacking one as ``x, y`` gives its elements in hash order,
+    so ``{5, 3}`` would be the point (3, 5)."""
+    return isinstance(point, (Set, Mapping))
 
 
 def polyline(points: Any, name: str, *, allow_empty: bool = False) -> np.ndarray:

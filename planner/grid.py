@@ -82,6 +82,9 @@ def _georeference(resolution: object, origin: object) -> tuple[float | None, tup
                               field="resolution", value=repr(resolution))
     if origin is None:
         return None if resolution is None else float(resolution), None  # type: ignore[arg-type]
+    if resolution is None:  # an origin in metres means nothing without metres per cell: it would be dropped
+        raise InvalidMapError(f"origin {origin!r} needs a resolution (metres per cell)", field="origin",
+                              value=repr(origin))
     try:
         pose = tuple(origin)  # type: ignore[call-overload]
     except TypeError:

@@ -265,6 +265,8 @@ def _load_binary(source: MapSource, *, threshold: float | None = None, invert: b
                                   or not 0 <= threshold <= 255):  # a string was a TypeError
         raise InvalidMapError(f"threshold must be within [0, 255], got {threshold!r}", field="threshold",
                               value=repr(threshold))
+    if not isinstance(invert, (bool, np.bool_)):  # "no" or "false" is a truthy string
+        raise InvalidMapError(f"invert must be True or False, got {invert!r}", field="invert", value=repr(invert))
     if isinstance(source, np.ndarray):
         from .grid import _cells_array  # its size, before invert copies a view claiming 10**10 cells
 

@@ -10,12 +10,20 @@ import numpy as np
 from . import _inputs
 from . import _kernels as k
 from .costmap import MAX_NON_OBSTACLE, PreparedMap, as_prepared
+from .errors import InvalidArgumentError
 from .grid import Grid
 from .options import check_number
 
 
 def _points(points: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    """``points`` as float64 ``(N, 2)``; a point that is not finite is named (its NaN would be the answer)."""
+    arr = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        i = int(np.argmin(finite))
+        raise InvalidArgumentError(f"points[{i}] must be finite numbers, got {arr[i].tolist()}",
+                                   field=f"points[{i}]", value=repr(arr[i].tolist()))
+    return arr
 
 
 def _is_cells(points: object) -> bool:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _inputs
 from .costmap import PREPARE_OPTIONS, CostParams, PreparedMap
 from .errors import InvalidArgumentError, PointError, StartOccupiedError, StartOutsideMapError
 from .grid import Grid
@@ -292,6 +293,8 @@ _BOOL = (bool, np.bool_)
 def _world_cell(grid: Grid, point: Sequence[float], name: str) -> tuple[int, int]:
     """A world point (metres) to its nearest cell."""
     try:
+        if _inputs.unordered(point):
+            raise TypeError
         x, y = point  # type: ignore[misc]
         if not all(isinstance(v, _REAL) and not isinstance(v, _BOOL) for v in (x, y)):
             raise TypeError  # strict, as for cells: float() took True and "1.5"

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import _inputs
 from . import _kernels as k
 from . import _subgoal_kernels as sk
 from .costmap import INSCRIBED, LETHAL, UNKNOWN, PreparedMap, as_prepared
@@ -160,6 +161,8 @@ def set_interrupt(check: Callable[[], bool] | None) -> None:
 def as_cell(point: Sequence[float], name: str) -> tuple[int, int]:
     """Validate a user point: two finite integer-valued numbers."""
     try:
+        if _inputs.unordered(point):
+            raise TypeError
         x, y = point  # type: ignore[misc]
     except (TypeError, ValueError):
         raise InvalidArgumentError(f"{name} must be a pair [x, y], got {point!r}", field=name,

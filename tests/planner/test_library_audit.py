@@ -402,3 +402,47 @@ def test_smooth_apf_checks_its_budgets_and_start_heading() -> None:
         assert field in (err.value.details.get("field") or ""), (kwargs, err.value.details)
     ok = planner.smooth_apf(grid, keys, max_length=100.0, start_heading=(1, 0))
     assert np.array_equal(ok.waypoints[0], keys[0]) and np.array_equal(ok.waypoints[-1], keys[-1])
+
+
+@pytest.mark.parametrize("point", [{5, 3}, frozenset({7, 2}), {"x": 5, "y": 3}])
+def test_a_set_or_mapping_is_not_a_point(point):
+    """Noticed by the session-12 library audit: ``x, y = {5, 3}`` unpacks in hash order, so the set was the
+    point (3, 5), silently; a dict gave its keys."""
+    grid = planner.Grid.from_free(np.ones((20, 30), dtype=bool), resolution=0.5)
+    for frame in ("pixel", "world"):
+        with pytest.raises(InvalidArgumentError) as err:
+            planner.plan(grid, point, (1, 1), frame=frame)
+        assert err.value.details["field"] == "start"
+        with pytest.raises(InvalidArgumentError) as err:
+            planner.plan(grid, (1, 1), point, frame=frame)
+        assert err.value.details["field"] == "goal"
+
+
+@pytest.mark.parametrize("invert", ["yes", "no", 1, None])
+def test_load_map_invert_must_be_a_bool(invert):
+    """Noticed by the session-12 library audit: ``invert="no"`` is a truthy string and inverted the map."""
+    with pytest.raises(planner.InvalidMapError) as err:
+        planner.load_map(np.full((3, 3), 200, dtype=np.uint8), invert=invert)
+    assert err.value.details == {"field": "invert", "value": repr(invert)}
+    assert not planner.load_map(np.full((3, 3), 200, dtype=np.uint8), invert=np.True_).free.any()
+
+
+@pytest.mark.parametrize("call", [planner.path_length, planner.max_turn_deg, planner.max_turn_per_px])
+def test_path_metrics_name_a_point_that_is_not_finite(call):
+    """Noticed by the session-12 library audit: a NaN point made the length or turn NaN, without a word."""
+    with pytest.raises(InvalidArgumentError) as err:
+        call(np.array([[0.0, 0.0], [1.0, float("nan")], [2.0, 2.0]]))
+    assert err.value.details["field"] == "points[1]"
+    assert call(np.array([[0.0, 0.0], [3.0, 4.0]])) == pytest.approx(5.0 if call is planner.path_length else 0.0)
+
+
+def test_an_origin_needs_a_resolution():
+    """Noticed by the session-12 library audit: an origin without a resolution was kept (in the map id too)
+    and meant nothing: the map had no world frame."""
+    with pytest.raises(planner.InvalidMapError) as err:
+        planner.Grid.from_free(np.ones((4, 4), dtype=bool), origin=(1.0, 2.0, 0.0))
+    assert err.value.details["field"] == "origin"
+    with pytest.raises(planner.InvalidMapError):
+        planner.Grid.from_costs(np.zeros((4, 4), dtype=np.uint8), origin=(1.0, 2.0, 0.0))
+    assert planner.Grid.from_free(np.ones((4, 4), dtype=bool), resolution=0.1, origin=(1.0, 2.0, 0.0)).origin \
+        == (1.0, 2.0, 0.0)
