@@ -47,6 +47,7 @@ from .errors import (
     StartOccupiedError,
     StartOutsideMapError,
     StoreUnavailableError,
+    TooManyRequestsError,
     UnauthorizedError,
     UnprocessableEntityError,
     UnsupportedMediaTypeError,
@@ -66,5 +67,5 @@ __all__ = [
     "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError", "NoPathError", "BudgetExceededError",
     "ServerError", "InternalServerError", "ServiceUnavailableError", "OverloadedError", "StoreUnavailableError",
     "GatewayTimeoutError", "PlanTimeoutError", "MethodNotAllowedError", "RequestTimeoutError", "HeaderTooLargeError",
-    "ClientClosedRequestError", "WorkerCrashedError", "ShuttingDownError",
+    "TooManyRequestsError", "ClientClosedRequestError", "WorkerCrashedError", "ShuttingDownError",
 ]

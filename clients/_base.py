@@ -65,9 +65,10 @@ MAX_ERROR_BODY_BYTES = 64 * 2**10
 __version__ = "0.1.0"
 USER_AGENT = f"fusion-planner-client/{__version__}"
 MAP_ID_RE = re.compile(r"^[0-9a-f]{32}$")
-# 502/503: a replica restarting or overloaded; 504: a gateway that gave up waiting. Not our own 504
-# ``timeout``: the plan ran out of its deadline and would run out again (errors.is_plan_timeout).
-RETRY_STATUSES = frozenset({502, 503, 504})
+# 429: a gateway's rate limit (the service sends none); 502/503: a replica restarting or overloaded; 504: a
+# gateway that gave up waiting. Not our own 504 ``timeout``: the plan ran out of its deadline and would run
+# out again (errors.is_plan_timeout).
+RETRY_STATUSES = frozenset({429, 502, 503, 504})
 # Errors where the request cannot have been planned twice in a harmful way: every call of the API is
 # idempotent (planning is pure, uploads are keyed by content), so a dropped connection is retried too.
 RETRY_EXCEPTIONS: tuple[type[Exception], ...] = (httpx.NetworkError, httpx.RemoteProtocolError,

@@ -18,6 +18,7 @@ Catch at the level you care about::
         ├── PayloadTooLargeError          413 payload_too_large: bytes or pixels over the limits
         ├── UnsupportedMediaTypeError     415 unsupported_media_type
         ├── HeaderTooLargeError           431 header_too_large: request head over the byte or line limit
+        ├── TooManyRequestsError          429 too_many_requests: a gateway's rate limit (retried)
         ├── ClientClosedRequestError      499 client_closed_request (logged by the server; rarely read)
         ├── UnprocessableEntityError      422
         │   ├── InvalidRequestError           validation_error: the request does not fit the schema
@@ -54,8 +55,8 @@ __all__ = [
     "PlanningError", "StartOutsideMapError", "GoalOutsideMapError", "StartOccupiedError", "GoalOccupiedError",
     "NoPathError", "BudgetExceededError", "ServerError", "InternalServerError", "ServiceUnavailableError",
     "OverloadedError", "StoreUnavailableError", "GatewayTimeoutError", "PlanTimeoutError",
-    "MethodNotAllowedError", "RequestTimeoutError", "HeaderTooLargeError", "ClientClosedRequestError",
-    "WorkerCrashedError", "ShuttingDownError",
+    "MethodNotAllowedError", "RequestTimeoutError", "HeaderTooLargeError", "TooManyRequestsError",
+    "ClientClosedRequestError", "WorkerCrashedError", "ShuttingDownError",
     "error_class", "error_from_body", "is_plan_timeout",
 ]
 
@@ -149,6 +150,13 @@ class HeaderTooLargeError(APIStatusError):
     default_code = "header_too_large"
 
 
+class TooManyRequestsError(APIStatusError):
+    """429: the service sends none; a gateway in front of it that limits request rates does (retried, after
+    its ``Retry-After``)."""
+
+    default_code = "too_many_requests"
+
+
 class ClientClosedRequestError(APIStatusError):
     default_code = "client_closed_request"
 
@@ -239,7 +247,7 @@ class PlanTimeoutError(GatewayTimeoutError):
 
 _BY_CODE: dict[str, type[APIStatusError]] = {cls.default_code: cls for cls in (
     BadRequestError, InvalidMapError, UnauthorizedError, NotFoundError, MapNotFoundError, MethodNotAllowedError,
-    RequestTimeoutError, PayloadTooLargeError, UnsupportedMediaTypeError, HeaderTooLargeError,
+    RequestTimeoutError, PayloadTooLargeError, UnsupportedMediaTypeError, HeaderTooLargeError, TooManyRequestsError,
     ClientClosedRequestError, InvalidRequestError, StartOutsideMapError, GoalOutsideMapError, StartOccupiedError,
     GoalOccupiedError, NoPathError, BudgetExceededError, InternalServerError, OverloadedError, WorkerCrashedError,
     ShuttingDownError, StoreUnavailableError, PlanTimeoutError)}
@@ -248,7 +256,8 @@ _BY_CODE: dict[str, type[APIStatusError]] = {cls.default_code: cls for cls in (
 _BY_STATUS: dict[int, type[APIStatusError]] = {
     400: BadRequestError, 401: UnauthorizedError, 404: NotFoundError, 405: MethodNotAllowedError,
     408: RequestTimeoutError, 413: PayloadTooLargeError, 415: UnsupportedMediaTypeError, 422: UnprocessableEntityError,
-    431: HeaderTooLargeError, 500: InternalServerError, 503: ServiceUnavailableError, 504: GatewayTimeoutError}
+    429: TooManyRequestsError, 431: HeaderTooLargeError, 500: InternalServerError, 503: ServiceUnavailableError,
+    504: GatewayTimeoutError}
 
 
 def error_class(code: str | None, status: int | None) -> type[APIStatusError]:

@@ -88,7 +88,38 @@ def test_retry_policy_tells_the_504s_apart() -> None:
     assert policy.retry_status(504, None) and policy.retry_status(504, {"error": {"code": "gateway_timeout"}})
     assert not policy.retry_status(504, {"error": {"code": "timeout", "message": "deadline"}})
     assert policy.retry_status(502) and policy.retry_status(503, {"error": {"code": "timeout"}})
+    assert policy.retry_status(429)
     assert not any(policy.retry_status(s) for s in (400, 404, 422, 500, 501))
+
+
+GATEWAY_429 = [  # a rate-limiting gateway (nginx limit_req, an API gateway): the service sends no 429
+    lambda: httpx.Response(429, text="<html><head><title>429 Too Many Requests</title></head></html>",
+                           headers={"Content-Type": "text/html", "Retry-After": "1"}),
+    lambda: httpx.Response(429, json={"message": "Too Many Requests"}),
+]
+
+
+@pytest.mark.parametrize("make", GATEWAY_429, ids=["html-retry-after", "foreign-json"])
+def test_a_gateways_429_is_retried_after_its_retry_after(kind: str, fake: FakeServer, make) -> None:
+    """Noticed by the session-12 SDK audit: a 429 was raised at once as a bare APIStatusError, where every
+    client of a rate limit waits its Retry-After and tries again."""
+    client = SyncOrAsync.make(kind, fake)
+    fake.queue("POST", "/v1/plan", make())
+    t = time.monotonic()
+    assert client.plan(MAP_ID, (1, 2), (3, 4)).map_id == MAP_ID
+    waited = time.monotonic() - t
+    client.close()
+    assert fake.count("POST", "/v1/plan") == 2
+    if "Retry-After" in make().headers:
+        assert 1.0 <= waited < 1.5, waited
+
+
+def test_429_gives_up_as_too_many_requests(client: SyncOrAsync, fake: FakeServer) -> None:
+    fake.queue("POST", "/v1/plan", *[httpx.Response(429, headers={"Retry-After": "0"})] * 3)
+    with pytest.raises(errors.TooManyRequestsError) as info:
+        client.plan(MAP_ID, (1, 2), (3, 4))
+    assert info.value.status == 429 and info.value.code == "http_429"  # a proxy's answer without our error shape
+    assert fake.count("POST", "/v1/plan") == 3
 
 
 def test_503_gives_up_after_max_retries(client: SyncOrAsync, fake: FakeServer) -> None:
