@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 Point = tuple[int, int]
 FloatPoint = tuple[float, float]
@@ -158,13 +158,15 @@ class PlanResponse(BaseModel):
     map_id: str
     start: Point
     goal: Point
-    waypoints: list[FloatPoint] = Field(description="the final path; first and last are start and goal")
+    waypoints: list[FloatPoint] = Field(min_length=1, description="the final path; first and last are start and "
+                                                                  "goal")
     headings: list[float] | None = Field(None, description="one yaw per waypoint, radians in (-pi, pi], world "
                                                           "convention (counter-clockwise from +x, y up): the "
                                                           "path's tangent; the last is the goal's yaw when one "
                                                           "was given (unless use_final_approach_orientation)")
-    key_nodes: list[FloatPoint] = Field(description="the key-node path: points at obstacle corners with the "
-                                                    "default key_nodes='taut', cell centres otherwise")
+    key_nodes: list[FloatPoint] = Field(min_length=1, description="the key-node path: points at obstacle "
+                                                                  "corners with the default key_nodes='taut', "
+                                                                  "cell centres otherwise")
     grid_path: list[Point] | None = Field(None, description="only when include_grid_path is true")
     path_length: float
     grid_path_length: float
@@ -207,6 +209,12 @@ class PlanResponse(BaseModel):
     world: WorldPath | None = Field(None, description="the path in metres, when the map has a resolution")
     cache: Literal["hit", "miss"] = Field(description="hit: the map and its distance field were already "
                                                       "in the worker that planned")
+
+    @model_validator(mode="after")
+    def _one_heading_per_waypoint(self) -> PlanResponse:
+        if self.headings is not None and len(self.headings) != len(self.waypoints):
+            raise ValueError(f"{len(self.headings)} headings for {len(self.waypoints)} waypoints")
+        return self
 
 
 class ErrorDetail(BaseModel):

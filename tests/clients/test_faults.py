@@ -16,6 +16,7 @@ import clients
 from clients import AsyncPlanner, Planner, RetryPolicy
 
 from .rawserver import Conn, answer_each, elapsed, error_body, raw_server, response
+from .support import plan_body
 
 MAP_ID = "0123456789abcdef0123456789abcdef"
 FAST = RetryPolicy(max_retries=2, initial_backoff=0.001, max_backoff=0.002)
@@ -235,6 +236,20 @@ def test_a_batch_answer_without_one_item_per_query_is_refused(run, indices: list
     with raw_server(answer_each(response(200, body))) as srv:
         _, out = run(srv.url, lambda p: p.plan_batch(MAP_ID, [((1, 2), (3, 4))] * 3))
     assert type(out) is clients.InvalidResponseError and "3 queries" in out.message, repr(out)
+
+
+@pytest.mark.parametrize("change", [{"waypoints": []}, {"key_nodes": []}, {"headings": [0.0, 1.0]}],
+                         ids=["no-waypoints", "no-key-nodes", "headings-short"])
+def test_a_plan_answer_without_a_path_is_refused(run, change: dict[str, Any]) -> None:
+    """A 200 plan must hold a path: no waypoints, no key nodes, or not one heading per waypoint is
+    InvalidResponseError (noticed by the session-12 SDK audit: an empty path came back as a PlanResult)."""
+    body = {**plan_body(MAP_ID, [1, 2], [3, 4]), **change}
+    with raw_server(answer_each(response(200, body))) as srv:
+        _, out = run(srv.url, lambda p: p.plan(MAP_ID, (1, 2), (3, 4)))
+    assert type(out) is clients.InvalidResponseError and "does not fit PlanResponse" in out.message, repr(out)
+    with raw_server(answer_each(response(200, plan_body(MAP_ID, [1, 2], [3, 4])))) as srv:
+        _, out = run(srv.url, lambda p: p.plan(MAP_ID, (1, 2), (3, 4)))
+    assert len(out.waypoints) == 3, repr(out)
 
 
 def test_the_cli_says_a_bad_answer_is_the_servers_failure(capsys: pytest.CaptureFixture) -> None:
