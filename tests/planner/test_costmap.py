@@ -169,6 +169,30 @@ def test_costed_search_is_optimal_on_movingai(movingai, params, multiplier):
     assert checked >= 3
 
 
+def test_a_paused_costed_search_finds_the_same_minimum_cost(movingai, monkeypatch):
+    """Costed JPS expands a successor whose f is no more than its parent's at once, from a small stack; a
+    pause (the interrupt and clock check every _CLOCK_CHUNK expansions, as in the service) puts that stack
+    back into the heap. Paused every 5 expansions, with and without landmarks: the same minimum cost."""
+    from planner import search as search_module
+
+    prepared = planner.load_map(movingai / "AR0500SR.map").prepare(inflation_radius=5.0, cost_scaling_factor=0.5)
+    pairs = [(s, g) for s, g, _ in read_scen(movingai / "AR0500SR.map.scen")[::25]]
+    for landmarks in (False, True):
+        if landmarks:
+            prepared.build_landmarks(2.0)
+        whole = [planner.astar(prepared, s, g, cost_travel_multiplier=2.0) for s, g in pairs]
+        monkeypatch.setattr(search_module, "_CLOCK_CHUNK", 5)
+        search_module.set_interrupt(lambda: False)
+        try:
+            paused = [planner.astar(prepared, s, g, cost_travel_multiplier=2.0) for s, g in pairs]
+        finally:
+            search_module.set_interrupt(None)
+            monkeypatch.undo()
+        assert [r.method for r in whole] == [r.method for r in paused]
+        assert [r.cost for r in paused] == pytest.approx([r.cost for r in whole], rel=1e-12)
+        assert all(edge_cost_sum(prepared, r.path, 2.0) == pytest.approx(r.cost, rel=1e-12) for r in paused)
+
+
 def test_costed_path_moves_away_from_walls():
     free = np.ones((30, 80), dtype=bool)
     free[:, 0] = free[:, -1] = True
