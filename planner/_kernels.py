@@ -330,6 +330,40 @@ def _sign(v):
 NO_JUMP_TABLE = np.empty((8, 0), dtype=np.int16)
 
 
+# Lookahead (Stern et al. 2010, "A* with lookahead", depth 0): JPS expands a successor whose f is no more
+# than its parent's at once, from a small stack, instead of through the heap. The heap's minimum is at least
+# the parent's f, so with a consistent bound no cheaper path to it can appear later; a jump point on a run
+# towards the goal over open cells (g grows as the bound falls) is the common case. The same lengths and
+# costs; 0.7x the search on random clutter, 0.8-0.9x on mazes and costed maps (docs/benchmarks.md).
+#: how many successors wait on the stack, and the relative slack of "no more than the parent's f" (a
+#: diagonal step moves g and the bound by sqrt 2 each, rounded apart by an ulp or two)
+_NOW = 256
+_TIE = 1e-12
+
+
+@njit(**_JIT)
+def _now_or_later(node, f, h, f_parent, goal, stamp, closed_mark, now_n, now_f, now_h, top, hf, hh, hn, heap_size):
+    """Queue successor ``node``: on the stack, stamped closed, when its f is no more than its parent's (the goal
+    always goes through the heap, where it is recognised), else on the heap. Returns (heap size, stack top)."""
+    if f <= f_parent * (1.0 + _TIE) and node != goal and top < now_n.shape[0]:
+        stamp[node] = closed_mark
+        now_n[top] = node
+        now_f[top] = f
+        now_h[top] = h
+        return heap_size, top + 1
+    return _heap_push(hf, hh, hn, heap_size, f, h, node), top
+
+
+@njit(**_JIT)
+def _stack_to_heap(now_n, now_f, now_h, top, stamp, open_mark, hf, hh, hn, heap_size):
+    """Before a pause: the stack's nodes back on the heap, open (each expansion adds at most 7 to the two, so
+    the capacity check before it leaves room)."""
+    for i in range(top):
+        stamp[now_n[i]] = open_mark
+        heap_size = _heap_push(hf, hh, hn, heap_size, now_f[i], now_h[i], now_n[i])
+    return heap_size
+
+
 @njit(**_JIT)
 def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, hn, heap_size, max_expansions,
             distances, goal_row, active):
@@ -344,7 +378,10 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
     (int64). Quantised, that bound is admissible but consistent only to a sixteenth, so a closed jump point
     reached more cheaply is opened again (as :func:`astar_run` does): the first expansion of the goal stays
     a shortest path. With ``active`` empty
-    nothing changes, bit for bit."""
+    nothing changes, bit for bit.
+
+    A successor whose f is no more than its parent's is expanded at once (the lookahead above: a small stack
+    before the heap, put back into the heap before a pause)."""
     width = passable.shape[1]
     flat = passable.ravel()
     use_table = jumps.shape[1] > 0
@@ -364,18 +401,27 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
     capacity = hf.shape[0]
     dirs_x = np.empty(8, dtype=np.int64)
     dirs_y = np.empty(8, dtype=np.int64)
+    now_n = np.empty(_NOW, dtype=np.int64)
+    now_f = np.empty(_NOW, dtype=np.float64)
+    now_h = np.empty(_NOW, dtype=np.float64)
+    top = 0
     expansions = 0
-    while heap_size > 0:
-        if expansions >= max_expansions:
-            return PAUSED, heap_size, expansions
-        if heap_size + 8 > capacity:
-            return HEAP_FULL, heap_size, expansions
-        node, heap_size = _heap_pop(hf, hh, hn, heap_size)
-        if stamp[node] == closed_mark:
-            continue
-        stamp[node] = closed_mark
-        if node == goal:
-            return FOUND, heap_size, expansions
+    while heap_size > 0 or top > 0:
+        if expansions >= max_expansions or heap_size + top + 8 > capacity:
+            heap_size = _stack_to_heap(now_n, now_f, now_h, top, stamp, open_mark, hf, hh, hn, heap_size)
+            return (PAUSED if expansions >= max_expansions else HEAP_FULL), heap_size, expansions
+        if top > 0:
+            top -= 1
+            node = now_n[top]
+            f_node = now_f[top]
+        else:
+            f_node = hf[0]
+            node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+            if stamp[node] == closed_mark:
+                continue
+            stamp[node] = closed_mark
+            if node == goal:
+                return FOUND, heap_size, expansions
         expansions += 1
         x = node % width
         y = node // width
@@ -450,7 +496,8 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
             h = _heuristic(jp, goal_x, goal_y, width, kind)
             if use_landmarks:
                 h = max(h, _uniform_landmark_bound(distances, jp, goal_row, active))
-            heap_size = _heap_push(hf, hh, hn, heap_size, ng + h, h, jp)
+            heap_size, top = _now_or_later(jp, ng + h, h, f_node, goal, stamp, closed_mark, now_n, now_f, now_h, top,
+                                           hf, hh, hn, heap_size)
     return NO_PATH, 0, expansions
 
 
@@ -493,12 +540,6 @@ def _jump_open(cells, width, c, dx, dy, goal):
     return _scan_open(cells, c, dx if dx != 0 else dy * width, goal)
 
 
-#: jps_costed_run: how many successors wait to be expanded at once, and the relative slack of "f no more
-#: than the parent's" (a diagonal step's g and bound move by sqrt 2 each, rounded apart by an ulp or two)
-_NOW = 256
-_TIE = 1e-12
-
-
 @njit(**_JIT)
 def jps_costed_run(cells, jumps, costs, multiplier, start, goal, kind, g, parent, stamp, gen, hf, hh, hn,
                    heap_size, max_expansions, landmarks, landmark_goal, active, landmark_scale):
@@ -508,11 +549,7 @@ def jps_costed_run(cells, jumps, costs, multiplier, start, goal, kind, g, parent
     ``cells`` (every scan one look-up: the same successors) or :data:`NO_JUMP_TABLE`. The landmark arguments
     are astar_run's (ALT; a closed jump point reached more cheaply is then opened again).
 
-    A successor whose f is no more than its parent's (within :data:`_TIE`: a diagonal run towards the goal
-    over open cells, where g grows as the bound falls) is expanded at once from a small stack instead of
-    through the heap (Stern et al. 2010, "A* with lookahead", depth 0): the heap's minimum is at least the
-    parent's f, so no cheaper path to it can appear later (with a consistent bound). 20 % off Milan_1_1024's
-    costed search; the same minimum cost. Before a pause the stack goes back into the heap."""
+    With the lookahead of :func:`jps_run` (:func:`_now_or_later`)."""
     width = cells.shape[1]
     flat = cells.ravel()
     cflat = costs.ravel()
@@ -541,18 +578,14 @@ def jps_costed_run(cells, jumps, costs, multiplier, start, goal, kind, g, parent
     expansions = 0
     while heap_size > 0 or top > 0:
         if expansions >= max_expansions or heap_size + top + 8 > capacity:
-            for i in range(top):  # each expansion adds at most 7 to heap and stack: they fit
-                stamp[now_n[i]] = open_mark
-                heap_size = _heap_push(hf, hh, hn, heap_size, now_f[i], now_h[i], now_n[i])
+            heap_size = _stack_to_heap(now_n, now_f, now_h, top, stamp, open_mark, hf, hh, hn, heap_size)
             return (PAUSED if expansions >= max_expansions else HEAP_FULL), heap_size, expansions
         if top > 0:
             top -= 1
             node = now_n[top]
             f_node = now_f[top]
-            h_node = now_h[top]
         else:
             f_node = hf[0]
-            h_node = hh[0]
             node, heap_size = _heap_pop(hf, hh, hn, heap_size)
             if stamp[node] == closed_mark:
                 continue
@@ -613,15 +646,8 @@ def jps_costed_run(cells, jumps, costs, multiplier, start, goal, kind, g, parent
             h = _heuristic(jp, goal_x, goal_y, width, kind)
             if use_landmarks:
                 h = max(h, _landmark_bound(landmarks, jp, landmark_goal, active, landmark_scale))
-            f = ng + h
-            if f <= f_node * (1.0 + _TIE) and h < h_node and jp != goal and top < _NOW:
-                stamp[jp] = closed_mark
-                now_n[top] = jp
-                now_f[top] = f
-                now_h[top] = h
-                top += 1
-            else:
-                heap_size = _heap_push(hf, hh, hn, heap_size, f, h, jp)
+            heap_size, top = _now_or_later(jp, ng + h, h, f_node, goal, stamp, closed_mark, now_n, now_f, now_h, top,
+                                           hf, hh, hn, heap_size)
     return NO_PATH, 0, expansions
 
 

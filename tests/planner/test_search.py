@@ -183,3 +183,29 @@ def test_huge_points_are_outside(point):
     g = grid(["..."])
     with pytest.raises(planner.StartOutsideMapError, match="outside the map"):
         planner.plan(g, point, (2, 0))
+
+
+def test_a_paused_jps_search_finds_the_same_shortest_length(movingai, monkeypatch):
+    """JPS expands a jump point whose f is no more than its parent's at once, from a small stack; a pause
+    (the interrupt and clock check every _CLOCK_CHUNK expansions, as in the service) puts that stack back
+    into the heap. Paused every 5 expansions on random clutter, online and with the uniform landmarks: the
+    same lengths as unpaused, and the .scen optimum."""
+    from planner import search as search_module
+    from tests.conftest import read_scen
+
+    prepared = planner.load_map(movingai / "random512-20-0.map").prepare()
+    queries = read_scen(movingai / "random512-20-0.map.scen")[::40]
+    for landmarks in (False, True):
+        if landmarks:
+            prepared.build_uniform_landmarks(keep="always")
+        whole = [planner.astar(prepared, s, g) for s, g, _ in queries]
+        monkeypatch.setattr(search_module, "_CLOCK_CHUNK", 5)
+        search_module.set_interrupt(lambda: False)
+        try:
+            paused = [planner.astar(prepared, s, g) for s, g, _ in queries]
+        finally:
+            search_module.set_interrupt(None)
+            monkeypatch.undo()
+        assert {r.method for r in paused} == {"jps_landmarks" if landmarks else "jps"}
+        assert [r.cost for r in paused] == pytest.approx([r.cost for r in whole], rel=1e-12)
+        assert [r.cost for r in paused] == pytest.approx([opt for _, _, opt in queries], rel=1e-9)
