@@ -6,10 +6,14 @@ download is not used); they are skipped only when that binary or the ``playwrigh
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import re
 import shutil
+import socket
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -108,27 +112,48 @@ needs_browser = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
+def playwright() -> Iterator[Any]:
+    with sync_playwright() as p:
+        yield p
+
+
+@contextlib.contextmanager
+def launch(playwright: Any) -> Iterator[Any]:
     """Headless Chromium with a fresh profile directory, closed (and the profile removed) at the end."""
     profile = tempfile.mkdtemp(prefix="fusion-page-chromium-")
     try:
-        with sync_playwright() as p:
-            context = p.chromium.launch_persistent_context(profile, executable_path=str(CHROMIUM), headless=True,
-                                                           args=ARGS, viewport={"width": 1280, "height": 860})
-            try:
-                yield context
-            finally:
-                context.close()
+        context = playwright.chromium.launch_persistent_context(profile, executable_path=str(CHROMIUM),
+                                                                headless=True, args=ARGS,
+                                                                viewport={"width": 1280, "height": 860})
+        try:
+            yield context
+        finally:
+            context.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def browser(playwright: Any) -> Iterator[Any]:
+    with launch(playwright) as context:
+        yield context
+
+
+def watch(page: Any) -> list[str]:
+    """What the page must never do: throw (``pageerror``) or log an error to the console. Chromium's own line
+    for every answer that is not a 2xx ("Failed to load resource") is the network's, not the page's."""
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.on("console", lambda msg: errors.append(f"console: {msg.text}") if msg.type == "error" and
+            not msg.text.startswith("Failed to load resource") else None)
+    return errors
 
 
 @pytest.fixture
 def page(browser: Any, server: str) -> Iterator[Any]:
     page = browser.new_page()
     page.set_default_timeout(20_000)
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    errors = watch(page)
     # the page must work under its own Content-Security-Policy: any refusal is a failure
     page.add_init_script("window.__refused = []; document.addEventListener('securitypolicyviolation', "
                          "e => window.__refused.push(e.violatedDirective + ' ' + e.blockedURI));")
@@ -519,3 +544,120 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     page.check("#show-costs")  # the cost layer of the patched version
     page.wait_for_function("() => ['shown', 'error'].includes(document.body.dataset.costs)")
     assert page.evaluate("document.body.dataset.costs") == "shown", page.inner_text("#error")
+
+
+# ---- a misbehaving server, a careless user (found by the session-13 page audit) ------------------------
+
+
+def phase_after(page: Any, *phases: str) -> str:
+    page.wait_for_function("(phases) => phases.includes(document.body.dataset.phase)", arg=list(phases))
+    return page.evaluate("document.body.dataset.phase")
+
+
+def error_text(page: Any) -> str:
+    assert page.is_visible("#error")
+    return page.inner_text("#error")
+
+
+def plans_again(page: Any) -> None:
+    """The page still works: the real service plans the points on show."""
+    assert not page.is_disabled("#plan")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "done", page.inner_text("#error")
+    assert page.is_hidden("#error") and count_pixels(page, GREEN) > 0
+
+
+def fulfil(route: Any, answer: dict[str, Any]) -> None:
+    """A route handler answering ``answer`` (``Route.fulfill``'s arguments) in the service's place."""
+    route.fulfill(**answer)
+
+
+@contextlib.contextmanager
+def cut_off_server(answer: bytes) -> Iterator[str]:
+    """A server on 127.0.0.1 that answers every request with ``answer`` (a head promising more than it sends)
+    and closes the connection: an answer cut off mid-way. Yields its URL; stopped at exit."""
+    listener = socket.create_server(("127.0.0.1", 0))
+    listener.settimeout(0.1)
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except TimeoutError:
+                continue
+            with conn:
+                conn.settimeout(2)
+                conn.recv(65536)
+                conn.sendall(answer)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{listener.getsockname()[1]}"
+    finally:
+        stop.set()
+        thread.join(5)
+        listener.close()
+
+
+@needs_browser
+def test_answers_cut_off_or_not_the_services_name_the_request(page: Any) -> None:
+    """A 200 whose JSON is cut off, a proxy's HTML page with a 200, a connection that breaks mid-answer and a
+    map image that does not decode are each a ``bad_response`` error naming the request (they were the
+    browser's own words: "Unterminated string in JSON at position 14", "Failed to fetch", "The source image
+    could not be decoded."); the page then plans as before."""
+    fakes = {"cut JSON": {"status": 200, "content_type": "application/json", "body": '{"map_id": "ab'},
+             "a proxy's page": {"status": 200, "content_type": "text/html", "body": "<html>Sign in</html>"}}
+    for what, answer in fakes.items():
+        page.route("**/v1/plan", functools.partial(fulfil, answer=answer))
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error", what
+        text = error_text(page)
+        assert "POST v1/plan" in text and "not JSON" in text and "bad_response" in text, (what, text)
+        page.unroute("**/v1/plan")
+    head = b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n"
+    with cut_off_server(head + b'{"map_id": "a') as url:
+        page.route("**/v1/plan", lambda route: route.continue_(url=url + "/v1/plan"))
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert "POST v1/plan" in text and "broke off" in text and "bad_response" in text, text
+        page.unroute("**/v1/plan")
+    plans_again(page)
+    page.route("**/image", lambda route: route.fulfill(status=200, content_type="image/png", body=b"\x89PNG..."))
+    page.click("#load-example")
+    assert phase_after(page, "ready", "error") == "error"
+    text = error_text(page)
+    assert re.search(r"GET v1/maps/[0-9a-f]+/image could not be decoded", text) and "bad_response" in text, text
+    page.unroute("**/image")
+    page.click("#load-example")
+    assert phase_after(page, "ready", "error") == "ready"
+    plans_again(page)
+
+
+@needs_browser
+def test_an_answer_that_never_comes_times_out_and_the_page_recovers(playwright: Any, server: str) -> None:
+    """A plan the service (or a proxy) never answers: after 60 s the page says so, naming the request, and
+    Plan works again (it stayed "Planning…" with Plan disabled for ever). Playwright's clock moves the page's
+    time on, in a browser of its own (the clock stays installed in its context)."""
+    with launch(playwright) as context:
+        page = context.new_page()
+        page.set_default_timeout(20_000)
+        errors = watch(page)
+        page.clock.install()
+        page.goto(server + "/")
+        assert phase_after(page, "ready") == "ready"
+        page.route("**/v1/plan", lambda route: None)  # held: no answer, ever
+        page.click("#plan")
+        assert phase_after(page, "planning") == "planning"
+        page.clock.run_for(59_000)
+        assert page.evaluate("document.body.dataset.phase") == "planning" and page.is_disabled("#plan")
+        page.clock.run_for(2_000)
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert "POST v1/plan" in text and "60 s" in text and "code timeout" in text, text
+        page.unroute("**/v1/plan")
+        plans_again(page)
+        assert not errors, errors
+

@@ -72,36 +72,81 @@
     return Object.assign({}, init || {}, { headers: headers });
   }
 
-  async function request(url, init, retried) {
-    let response;
+  // How long the page waits for a whole answer before it says so and lets go: the service answers a plan
+  // within FUSION_REQUEST_TIMEOUT_S (30 s by default, a 504 past it) and reads an upload for at most
+  // FUSION_BODY_TIMEOUT_S (120 s); past these, the service or a proxy in front of it is stuck.
+  const ANSWER_TIMEOUT_MS = 60000;
+  const UPLOAD_TIMEOUT_MS = 130000;
+
+  // One exchange with the service, its body read as ``read`` ("json" or "blob"). Every failure is an
+  // ApiProblem that names the request: no answer in time, none at all, one cut off or not the service's.
+  async function request(url, init, read, timeoutMs, retried) {
+    const name = ((init && init.method) || "GET") + " " + url.split("?")[0];
+    const limit = timeoutMs || ANSWER_TIMEOUT_MS;
+    const abort = new AbortController();
+    const timer = setTimeout(() => abort.abort(), limit);
+    const timedOut = () => new ApiProblem("No whole answer to " + name + " in " + limit / 1000 + " s: the " +
+                                          "service or a proxy in front of it is stuck. Try again.", "timeout");
     try {
-      response = await fetch(url, withKey(init));
-    } catch (exc) {
-      throw new ApiProblem("Could not reach the service (" + (exc && exc.message ? exc.message : exc) + ").",
-                           "network_error");
-    }
-    if (response.status === 401 && !retried) {
-      const key = window.prompt("This service needs an API key:");
-      if (key) {
-        window.sessionStorage.setItem(KEY_ITEM, key.trim());
-        return request(url, init, true);
+      let response;
+      try {
+        response = await fetch(url, Object.assign({}, withKey(init), { signal: abort.signal }));
+      } catch (exc) {
+        if (abort.signal.aborted) throw timedOut();
+        throw new ApiProblem("Could not reach the service (" + (exc && exc.message ? exc.message : exc) + ").",
+                             "network_error");
       }
+      if (response.status === 401 && !retried) {
+        const key = window.prompt("This service needs an API key:");
+        if (key) {
+          window.sessionStorage.setItem(KEY_ITEM, key.trim());
+          return request(url, init, read, timeoutMs, true);
+        }
+      }
+      const requestId = response.headers.get("X-Request-ID");
+      if (response.ok) {
+        try {
+          return await (read === "blob" ? response.blob() : response.json());
+        } catch (exc) {
+          if (abort.signal.aborted) throw timedOut();
+          throw new ApiProblem("The answer to " + name + " (HTTP " + response.status + ") could not be read: " +
+                               (exc instanceof SyntaxError ? "it is not JSON (cut off, or not the service's own)"
+                                 : "the connection broke off in the middle") + ".", "bad_response",
+                               response.status, requestId);
+        }
+      }
+      let body = null;
+      try {
+        body = await response.json();
+      } catch (_) {
+        if (abort.signal.aborted) throw timedOut();
+        /* not JSON: a proxy's error page, say */
+      }
+      const err = body && body.error;
+      if (err && typeof err.message === "string") {
+        throw new ApiProblem(err.message, err.code, response.status, err.request_id || requestId);
+      }
+      throw new ApiProblem("The service answered " + name + " with HTTP " + response.status + " " +
+                           (response.statusText || "") + " without an error message.",
+                           "http_" + response.status, response.status, requestId);
+    } finally {
+      clearTimeout(timer);
     }
-    if (response.ok) return response;
-    let body = null;
-    try {
-      body = await response.json();
-    } catch (_) { /* not JSON: a proxy's error page, say */ }
-    const err = body && body.error;
-    if (err && typeof err.message === "string") {
-      throw new ApiProblem(err.message, err.code, response.status, err.request_id);
-    }
-    throw new ApiProblem("The service answered HTTP " + response.status + " " + (response.statusText || "") +
-                         " without an error message.", "http_" + response.status, response.status);
   }
 
   async function getJson(url) {
-    return (await request(url)).json();
+    return request(url, undefined, "json");
+  }
+
+  // An image from the service (a map's occupancy, a cost layer), decoded for the canvas.
+  async function getImage(url) {
+    const blob = await request(url, undefined, "blob");
+    try {
+      return await decodeImage(blob);
+    } catch (exc) {
+      throw new ApiProblem("The image the service answered to GET " + url.split("?")[0] + " could not be " +
+                           "decoded (" + (blob.type || "no type") + ", " + blob.size + " bytes).", "bad_response");
+    }
   }
 
   // ---- messages ------------------------------------------------------------------------------------
@@ -176,7 +221,7 @@
     clearError();
     setStatus("Loading " + entry.name + "…", "loading");
     try {
-      const blob = await (await request(entry.url)).blob();
+      const blob = await request(entry.url, undefined, "blob");
       const fileName = entry.url.split("/").pop() + (blob.type === "image/png" ? ".png" : ".map");
       await useMap(blob, fileName, seq);
       if (seq !== state.loadSeq) return;
@@ -209,7 +254,7 @@
   async function useMap(blob, fileName, seq) {
     const form = new FormData();
     form.append("file", blob, fileName);
-    const info = await (await request("v1/maps", { method: "POST", body: form })).json();
+    const info = await request("v1/maps", { method: "POST", body: form }, "json", UPLOAD_TIMEOUT_MS);
     const map = await fetchMap(info);
     if (seq !== state.loadSeq) return;
     state.result = null;
@@ -224,8 +269,7 @@
 
   // The occupancy of a map as the service sees it (GET v1/maps/{id}/image), ready to draw.
   async function fetchMap(info) {
-    const png = await (await request("v1/maps/" + encodeURIComponent(info.map_id) + "/image")).blob();
-    const image = await decodeImage(png);
+    const image = await getImage("v1/maps/" + encodeURIComponent(info.map_id) + "/image");
     return { info, image, free: occupancy(image, info.width, info.height) };
   }
 
@@ -812,9 +856,8 @@
     document.body.dataset.costs = "loading";
     try {
       const query = Object.keys(options).length ? "?options=" + encodeURIComponent(JSON.stringify(options)) : "";
-      const blob = await (await request("v1/maps/" + encodeURIComponent(state.map.info.map_id) +
-                                        "/costs.png" + query)).blob();
-      const image = await decodeImage(blob);
+      const image = await getImage("v1/maps/" + encodeURIComponent(state.map.info.map_id) + "/costs.png" +
+                                   query);
       if (seq !== state.costSeq) return;
       state.costs = { key, image };
       document.body.dataset.costs = "shown";
@@ -837,10 +880,8 @@
   }
 
   async function postJson(url, body) {
-    const response = await request(url, {
-      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
-    });
-    return response.json();
+    return request(url, { method: "POST", headers: { "Content-Type": "application/json" },
+                          body: JSON.stringify(body) }, "json");
   }
 
   // One plan (POST v1/plan), or with stops one path through them (POST v1/plan/through_poses).
