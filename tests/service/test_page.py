@@ -661,3 +661,25 @@ def test_an_answer_that_never_comes_times_out_and_the_page_recovers(playwright: 
         plans_again(page)
         assert not errors, errors
 
+
+@needs_browser
+def test_a_503_says_when_to_try_again_and_a_gateways_error_names_the_request(page: Any) -> None:
+    """The service's 503 (in its error shape) and a proxy's bare 503 carry Retry-After: the page says when to
+    try again (it said neither); a gateway's 504 without a body names the request; then the page plans."""
+    overloaded = {"error": {"code": "overloaded", "message": "all 2 workers are busy and 8 plans are waiting "
+                            "(backlog=8)", "request_id": "f" * 32}}
+    answers = [({"status": 503, "headers": {"Retry-After": "7"}, "json": overloaded},
+                ["Overloaded: all 2 workers are busy", "try again in 7 s", "code overloaded · HTTP 503"]),
+               ({"status": 503, "headers": {"Retry-After": "3"}, "content_type": "text/html",
+                 "body": "<h1>Service Unavailable</h1>"}, ["POST v1/plan with HTTP 503", "try again in 3 s"]),
+               ({"status": 504, "body": ""}, ["POST v1/plan with HTTP 504", "code http_504"])]
+    for answer, said in answers:
+        page.route("**/v1/plan", functools.partial(fulfil, answer=answer))
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert all(bit in text for bit in said), (said, text)
+        page.unroute("**/v1/plan")
+    assert "try again" not in text  # only where the answer says when
+    plans_again(page)
+

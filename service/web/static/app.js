@@ -122,12 +122,15 @@
         if (abort.signal.aborted) throw timedOut();
         /* not JSON: a proxy's error page, say */
       }
+      // a 503 says when to come back (Retry-After): say it too
+      const retry = response.headers.get("Retry-After");
+      const later = retry && /^\d+$/.test(retry) ? "; try again in " + retry + " s" : "";
       const err = body && body.error;
       if (err && typeof err.message === "string") {
-        throw new ApiProblem(err.message, err.code, response.status, err.request_id || requestId);
+        throw new ApiProblem(err.message + later, err.code, response.status, err.request_id || requestId);
       }
       throw new ApiProblem("The service answered " + name + " with HTTP " + response.status + " " +
-                           (response.statusText || "") + " without an error message.",
+                           (response.statusText || "") + " without an error message" + later + ".",
                            "http_" + response.status, response.status, requestId);
     } finally {
       clearTimeout(timer);
