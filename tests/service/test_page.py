@@ -683,3 +683,33 @@ def test_a_503_says_when_to_try_again_and_a_gateways_error_names_the_request(pag
     assert "try again" not in text  # only where the answer says when
     plans_again(page)
 
+
+@needs_browser
+def test_an_api_key_no_header_can_carry_is_refused_and_not_kept(page: Any) -> None:
+    """After a 401 the page asks for the key: one with a character no HTTP header carries ("ключ") is refused
+    with a message saying why and is not kept (it was kept for the tab, and every request after it failed,
+    examples and reloads too, as "Could not reach the service"); the next 401 asks again, and a good key
+    goes out as a Bearer token."""
+    typed = ["ключ", "good-key"]
+    page.on("dialog", lambda dialog: dialog.accept(typed.pop(0)))
+    sent: list[str | None] = []
+
+    def guard(route: Any) -> None:  # the service with FUSION_API_KEYS=good-key in front of the real one
+        key = route.request.headers.get("authorization")
+        sent.append(key)
+        if key == "Bearer good-key":
+            route.continue_()
+        else:
+            route.fulfill(status=401, headers={"WWW-Authenticate": "Bearer"}, json={"error": {
+                "code": "unauthorized", "message": "this route needs an API key", "request_id": "e" * 32}})
+
+    page.route("**/v1/**", guard)
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error"
+    text = error_text(page)
+    assert "not printable ASCII" in text and "not kept" in text and "invalid_api_key" in text, text
+    assert page.evaluate("window.sessionStorage.length") == 0
+    plans_again(page)  # asked again: the good key, then the plan through it
+    assert sent == [None, None, "Bearer good-key"] and not typed
+    page.unroute("**/v1/**")
+

@@ -96,13 +96,7 @@
         throw new ApiProblem("Could not reach the service (" + (exc && exc.message ? exc.message : exc) + ").",
                              "network_error");
       }
-      if (response.status === 401 && !retried) {
-        const key = window.prompt("This service needs an API key:");
-        if (key) {
-          window.sessionStorage.setItem(KEY_ITEM, key.trim());
-          return request(url, init, read, timeoutMs, true);
-        }
-      }
+      if (response.status === 401 && !retried && askKey()) return request(url, init, read, timeoutMs, true);
       const requestId = response.headers.get("X-Request-ID");
       if (response.ok) {
         try {
@@ -135,6 +129,20 @@
     } finally {
       clearTimeout(timer);
     }
+  }
+
+  // After a 401: ask for the key; keep it only if an HTTP header can carry it (printable ASCII, no space, as
+  // the service's keys are), since a key that breaks every request would stay for the whole tab.
+  function askKey() {
+    const typed = window.prompt("This service needs an API key:");
+    if (!typed || !typed.trim()) return false;
+    const key = typed.trim();
+    if (!/^[\x21-\x7e]+$/.test(key)) {
+      throw new ApiProblem("The API key typed has a character that is not printable ASCII or is a space, so no " +
+                           "HTTP header can carry it; it was not kept. Type the key again.", "invalid_api_key");
+    }
+    window.sessionStorage.setItem(KEY_ITEM, key);
+    return true;
   }
 
   async function getJson(url) {
