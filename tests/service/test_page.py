@@ -713,3 +713,31 @@ def test_an_api_key_no_header_can_carry_is_refused_and_not_kept(page: Any) -> No
     assert sent == [None, None, "Bearer good-key"] and not typed
     page.unroute("**/v1/**")
 
+
+@needs_browser
+def test_an_answer_for_points_let_go_of_is_not_drawn(page: Any, tmp_path: Path) -> None:
+    """Plan, and while the answer is on its way click a new start (which starts over) or Clear: the late
+    answer is dropped, not drawn over the new points as "Planned" (it was: a path from the old start, the
+    panel filled, the new start without a goal); Enter in a field while a plan is in flight sends nothing."""
+    upload(page, tmp_path)
+    for let_go in (lambda: click_cell(page, (20, 40)), lambda: page.click("#clear-points")):
+        page.click("#clear-points")
+        click_cell(page, START)
+        click_cell(page, GOAL)
+        held: list[Any] = []
+        page.route("**/v1/plan", held.append)
+        page.click("#plan")
+        assert phase_after(page, "planning") == "planning"
+        page.press("#goal-x", "Enter")  # a double submission: Plan is disabled, the form sends nothing
+        let_go()
+        status = page.inner_text("#status")
+        assert len(held) == 1
+        held[0].continue_()
+        page.wait_for_function("() => !document.getElementById('plan').disabled")
+        page.unroute("**/v1/plan")
+        assert page.evaluate("window.fusionPage.state.result") is None
+        assert page.is_hidden("#result-body") and count_pixels(page, GREEN) == 0
+        assert page.inner_text("#status") == status and page.evaluate("document.body.dataset.phase") == "ready"
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    plans_again(page)

@@ -45,6 +45,7 @@
     patch: null,      // the last patch's answer {map_id, parent_map_id, width, height, expires_at}
     validation: null, // {map_id, path, is_valid, invalid_pose_indices}: the previous path checked on a new map
     busy: false,      // a patch, validation and replan are in flight
+    planSeq: 0,       // the latest plan wins, and starting over drops the answer of one still in flight
   };
   // read-only view for debugging and the browser tests (the page never reads it back)
   window.fusionPage = { state };
@@ -268,13 +269,10 @@
     const info = await request("v1/maps", { method: "POST", body: form }, "json", UPLOAD_TIMEOUT_MS);
     const map = await fetchMap(info);
     if (seq !== state.loadSeq) return;
-    state.result = null;
-    state.validation = null;
+    dropResult();
     state.history = [];
     state.patch = null;
     state.corner = state.dragTo = null;
-    showResult(null);
-    showValidation();
     showMap(map);
   }
 
@@ -547,10 +545,7 @@
     }
     clearError();
     if (!state.start || state.goal) {
-      state.result = null;
-      state.validation = null;
-      showResult(null);
-      showValidation();
+      dropResult();
       setStops([]);
       setPoints(cell, null);
       setStatus("Start " + fmtPoint(cell) + ": now click the goal.", "ready");
@@ -940,13 +935,15 @@
       ? { map_id: mapId, start, goals: state.stops.map((p) => p.slice()).concat([goalPose]), options,
           allow_partial_planning: els.allowPartial.checked }
       : { map_id: mapId, start, goal: goalPose, options, include_grid_path: true };
+    const seq = ++state.planSeq;
     els.plan.disabled = true;
     setStatus((how && how.what ? how.what + ": planning" : "Planning") +
               (through ? " through " + state.stops.length + " stop" + (state.stops.length > 1 ? "s" : "") : "") +
               " on map " + mapId.slice(0, 12) + "…", "planning");
     try {
       const result = await postJson(url, body);
-      if (state.map.info.map_id !== mapId) return;  // the map changed meanwhile: that map's plan follows
+      // the map changed meanwhile (that map's plan follows), or the user started over
+      if (seq !== state.planSeq || state.map.info.map_id !== mapId) return;
       state.result = result;
       showResult(state.result);
       if (els.showCosts.checked) await updateCosts();  // the options may have changed the layer
@@ -956,7 +953,7 @@
                 " in " + result.run_time_ms.toFixed(1) + " ms" +
                 (partial ? "; partial: reached goals[" + result.last_reached_index + "] only" : "") + ".", "done");
     } catch (err) {
-      if (state.map.info.map_id !== mapId) return;
+      if (seq !== state.planSeq || state.map.info.map_id !== mapId) return;
       state.result = null;
       showResult(null);
       showError(err);
@@ -964,6 +961,16 @@
       els.plan.disabled = state.busy;
       draw();
     }
+  }
+
+  // No result (and no checked old path) on show, and none from a plan still in flight: it is for points,
+  // stops or a map the user has let go of.
+  function dropResult() {
+    state.planSeq++;
+    state.result = null;
+    state.validation = null;
+    showResult(null);
+    showValidation();
   }
 
   // ---- result panel --------------------------------------------------------------------------------
@@ -1048,10 +1055,7 @@
   els.loadExample.addEventListener("click", loadExample);
   els.upload.addEventListener("change", uploadFile);
   els.clear.addEventListener("click", () => {
-    state.result = null;
-    state.validation = null;
-    showResult(null);
-    showValidation();
+    dropResult();
     setPoints(null, null);
     clearError();
     setStatus("", "ready");
