@@ -741,3 +741,21 @@ def test_an_answer_for_points_let_go_of_is_not_drawn(page: Any, tmp_path: Path) 
     click_cell(page, START)
     click_cell(page, GOAL)
     plans_again(page)
+
+
+@needs_browser
+def test_a_goal_heading_outside_its_field_is_refused_naming_it(page: Any) -> None:
+    """A heading of 1e308° overflowed to Infinity radians, which JSON sends as null: the service answered
+    "body.goal.2: Input should be a valid number (got None)", naming neither the field nor the value typed.
+    Outside the field's [-360, 360] the page names both and sends nothing; -360 plans."""
+    for typed in ("1e308", "-1e308", "400"):
+        page.fill("#goal-yaw", typed)
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert "Goal heading" in text and f"{typed} is not in [-360, 360]" in text and "invalid_input" in text, text
+        assert "body.goal" not in text and "HTTP" not in text, text  # refused in the page, not sent
+    page.fill("#goal-yaw", "-360")
+    with page.expect_request("**/v1/plan") as sent:
+        plans_again(page)
+    assert sent.value.post_data_json["goal"][2] == pytest.approx(-2 * math.pi)

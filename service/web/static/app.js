@@ -876,13 +876,15 @@
     draw();
   }
 
-  // The goal's yaw in radians from the heading field (degrees): null when empty, undefined when not a number.
+  // The goal's yaw in radians from the heading field (degrees): null when empty, undefined when not a number
+  // or outside the field's [-360, 360] (a huge one, 1e308, overflows to Infinity in radians, which JSON
+  // sends as null).
   function goalYaw() {
     const el = els.goalYaw;
     if (el.validity && el.validity.badInput) return undefined;
     if (el.value === "") return null;
     const deg = Number(el.value);
-    return Number.isFinite(deg) ? deg * Math.PI / 180 : undefined;
+    return Number.isFinite(deg) && Math.abs(deg) <= 360 ? deg * Math.PI / 180 : undefined;
   }
 
   async function postJson(url, body) {
@@ -917,7 +919,8 @@
     }
     const yaw = goalYaw();
     if (yaw === undefined) {
-      showError(new ApiProblem(labelOf(els.goalYaw) + ": not a number; correct it or leave it empty.",
+      const bad = els.goalYaw.validity.badInput ? "not a number" : els.goalYaw.value + " is not in [-360, 360] °";
+      showError(new ApiProblem(labelOf(els.goalYaw) + ": " + bad + "; correct it or leave it empty.",
                                "invalid_input"));
       return;
     }
