@@ -48,11 +48,15 @@ def _manifest() -> dict[str, dict[str, Any]]:
     return {e["name"]: e for e in json.loads((_EXAMPLES / "examples.json").read_text(encoding="utf-8"))}
 
 
+# HEAD as well as GET (RFC 9110 9.1: a server supports both), so a monitor's or a link checker's HEAD finds the
+# page and its files; left out of the OpenAPI document, whose operations are one per route
+@router.head("/", include_in_schema=False)
 @router.get("/", response_class=HTMLResponse, summary="The interactive planning page")
 async def page() -> HTMLResponse:
     return HTMLResponse((_STATIC / "index.html").read_text(encoding="utf-8"), headers=_PAGE_HEADERS)
 
 
+@router.head("/ui/static/{name}", include_in_schema=False)
 @router.get("/ui/static/{name}", response_class=Response, summary="The page's script and style sheet",
             responses=_404)
 async def asset(name: str) -> Response:
@@ -68,6 +72,7 @@ async def examples() -> list[dict[str, Any]]:
              "goal": e["goal"]} for e in _manifest().values()]
 
 
+@router.head("/ui/examples/{name}", include_in_schema=False)
 @router.get("/ui/examples/{name}", response_class=Response, summary="One bundled example map file",
             responses={200: {"content": {"image/png": {}, "text/plain": {}}}, **_404})
 async def example(name: str) -> Response:

@@ -67,6 +67,19 @@ def test_page_and_assets_are_local(server: str) -> None:
         assert missing.status_code == 404 and missing.json()["error"]["code"] == "not_found"
 
 
+@pytest.mark.parametrize("url", ["/", "/ui/static/app.js", "/ui/static/app.css", "/ui/examples/maze"])
+def test_the_page_and_its_files_answer_head_as_get(server: str, url: str) -> None:
+    """HEAD answers what GET does without the body, with the same type, length and policy headers (found by
+    the session-13 page audit: a monitor's or a link checker's HEAD got 405 on the page and its files); an
+    unknown file is the same 404 either way."""
+    with httpx.Client(base_url=server, timeout=10) as c:
+        get, head = c.get(url), c.head(url)
+        assert head.status_code == 200 and head.content == b"", url
+        for name in ("content-type", "content-length", "content-security-policy", "x-content-type-options",
+                     "x-frame-options", "cache-control"):
+            assert head.headers.get(name) == get.headers.get(name), (url, name)
+        assert c.head("/ui/static/secret.py").status_code == c.get("/ui/static/secret.py").status_code == 404
+
 def test_examples_are_listed_and_plan(server: str) -> None:
     with httpx.Client(base_url=server, timeout=20) as c:
         listed = c.get("/ui/examples").json()
