@@ -772,3 +772,27 @@ def test_a_goal_heading_outside_its_field_is_refused_naming_it(page: Any) -> Non
     with page.expect_request("**/v1/plan") as sent:
         plans_again(page)
     assert sent.value.post_data_json["goal"][2] == pytest.approx(-2 * math.pi)
+
+
+@needs_browser
+def test_a_typed_point_that_is_not_a_cell_is_named(page: Any) -> None:
+    """A start or goal field holding 2.5 or a number too big to read (1e999) is refused naming the field and
+    the value (the page said "Set a start and a goal first", as if none were typed); both fields empty
+    still asks for the points; a whole number off the map is the service's own error."""
+    for field, typed, said in (("#start-x", "2.5", "Start x: 2.5 is not a whole number"),
+                               ("#goal-y", "1e999", "Goal y: not a finite number")):
+        page.fill(field, "")
+        page.type(field, typed)
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert said in text and "invalid_input" in text and "first" not in text, text
+        page.fill(field, "20")
+    page.fill("#goal-x", "")
+    page.fill("#goal-y", "")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error" and "missing_point" in error_text(page)
+    page.fill("#goal-x", "9999")
+    page.fill("#goal-y", "20")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error" and "goal_outside_map" in error_text(page)

@@ -797,6 +797,19 @@
     return [x, y];
   }
 
+  // Why a point's x and y fields are not a cell, naming the field and the value (null when they are one, or
+  // empty): "Start x: 2.5 is not a whole number".
+  function pointProblem(ex, ey) {
+    for (const el of [ex, ey]) {
+      const name = $(el.getAttribute("aria-describedby")).textContent + " " + labelOf(el);
+      if (el.validity && el.validity.badInput) return name + ": not a finite number";
+      if (el.value !== "" && !Number.isInteger(Number(el.value))) {
+        return name + ": " + el.value + " is not a whole number";
+      }
+    }
+    return null;
+  }
+
   function onPointInput() {
     const start = pointFromInputs(els.startX, els.startY);
     const goal = pointFromInputs(els.goalX, els.goalY);
@@ -901,6 +914,11 @@
     clearError();
     if (!state.map) {
       showError(new ApiProblem("Load an example map or upload one first.", "no_map"));
+      return;
+    }
+    const problem = pointProblem(els.startX, els.startY) || pointProblem(els.goalX, els.goalY);
+    if (problem) {
+      showError(new ApiProblem(problem + "; type the cell's column and row, or click the map.", "invalid_input"));
       return;
     }
     const start = pointFromInputs(els.startX, els.startY);
