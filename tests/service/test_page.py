@@ -796,3 +796,19 @@ def test_a_typed_point_that_is_not_a_cell_is_named(page: Any) -> None:
     page.fill("#goal-y", "20")
     page.click("#plan")
     assert phase_after(page, "done", "error") == "error" and "goal_outside_map" in error_text(page)
+
+
+@needs_browser
+def test_the_keyboard_cursor_starts_afresh_on_a_new_map(page: Any, tmp_path: Path) -> None:
+    """The cursor moved on the 240x160 example, then a 64x64 map uploaded: Enter on the focused map set the
+    start at the old cursor, [140, 30], off the new map (and the cursor line read some other cell as free).
+    Now it starts at the new map's centre, as on a first map."""
+    page.focus("#map")
+    for key in ["Shift+ArrowRight"] * 12 + ["Shift+ArrowDown"]:
+        page.keyboard.press(key)
+    assert page.evaluate("window.fusionPage.state.cursor") == [140, 30]
+    upload(page, tmp_path)
+    page.focus("#map")
+    page.keyboard.press("Enter")
+    assert [page.input_value(s) for s in ("#start-x", "#start-y")] == ["32", "32"]
+    assert page.inner_text("#cursor") == "x 32, y 32 · blocked"  # (32, 32) is in wall_map's wall

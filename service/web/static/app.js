@@ -272,7 +272,8 @@
     dropResult();
     state.history = [];
     state.patch = null;
-    state.corner = state.dragTo = null;
+    // a keyboard cursor or patch corner on the last map may be off this one
+    state.corner = state.dragTo = state.cursor = null;
     showMap(map);
   }
 
