@@ -812,3 +812,34 @@ def test_the_keyboard_cursor_starts_afresh_on_a_new_map(page: Any, tmp_path: Pat
     page.keyboard.press("Enter")
     assert [page.input_value(s) for s in ("#start-x", "#start-y")] == ["32", "32"]
     assert page.inner_text("#cursor") == "x 32, y 32 · blocked"  # (32, 32) is in wall_map's wall
+
+
+@needs_browser
+def test_a_patched_version_that_lapsed_is_said_to_have_lapsed(page: Any, tmp_path: Path) -> None:
+    """A patch whose ttl_s (1e-9 s) ends before the page fetches the new version, and a plan on a version
+    that has lapsed since: the page says the version lapsed and what to do, where it showed the API's
+    "map_id '...' is not known (upload it with POST /v1/maps ...)" about an id the user never saw."""
+    upload(page, tmp_path)
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    plan_and_wait(page)
+    parent_id = shown_map_id(page)
+    page.fill("#patch-ttl", "1e-9")
+    page.check("#mode-patch")
+    drag_cells(page, (10, 30), (14, 34))
+    assert phase_after(page, "done", "error") == "error"
+    text = error_text(page)
+    assert "lapsed at" in text and "before the page could show it" in text and "map_not_found" in text, text
+    assert "upload it" not in text and shown_map_id(page) == parent_id and page.is_disabled("#patch-back")
+    page.fill("#patch-ttl", "1.5")  # long enough for the page's own replan on it, on a loaded machine too
+    drag_cells(page, (10, 30), (14, 34))
+    assert phase_after(page, "done", "error") == "done", page.inner_text("#error")
+    child_id = shown_map_id(page)
+    assert child_id != parent_id
+    page.wait_for_function("() => Date.now() > Date.parse(window.fusionPage.state.patch.expires_at) + 100")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error"
+    text = error_text(page)
+    assert f"version {child_id} lapsed at" in text and "Back returns" in text and "upload it" not in text, text
+    page.click("#patch-back")
+    assert phase_after(page, "done", "error") == "done" and shown_map_id(page) == parent_id

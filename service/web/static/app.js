@@ -664,8 +664,12 @@
         draw();
         return;
       }
-      const info = await getJson("v1/maps/" + encodeURIComponent(answer.map_id));
-      const map = await fetchMap(info);
+      let map;
+      try {
+        map = await fetchMap(await getJson("v1/maps/" + encodeURIComponent(answer.map_id)));
+      } catch (err) {
+        throw lapsed(err, answer, "before the page could show it; the map is as it was");
+      }
       if (seq !== state.loadSeq) return;
       state.history.push(parent);
       state.patch = Object.assign({ rect, op }, answer);
@@ -677,6 +681,14 @@
     } finally {
       setBusy(false);
     }
+  }
+
+  // A patched version past its ttl_s answers map_not_found, with the API's advice to upload the map, which
+  // the page cannot take: say that it lapsed instead.
+  function lapsed(err, patch, then) {
+    if (!(err instanceof ApiProblem) || err.code !== "map_not_found" || !patch || !patch.expires_at) return err;
+    return new ApiProblem("The patched version " + patch.map_id + " lapsed at " + patch.expires_at +
+                          " (Lapses after) " + then + ".", err.code, err.status, err.requestId);
   }
 
   // Back to the map before the last patch: its id is still valid.
@@ -978,7 +990,8 @@
       if (seq !== state.planSeq || state.map.info.map_id !== mapId) return;
       state.result = null;
       showResult(null);
-      showError(err);
+      const patch = state.patch && state.patch.map_id === mapId ? state.patch : null;
+      showError(lapsed(err, patch, "and the service has forgotten it: Back returns to the map before the patch"));
     } finally {
       els.plan.disabled = state.busy;
       draw();
