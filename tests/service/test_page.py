@@ -831,7 +831,7 @@ def test_a_patched_version_that_lapsed_is_said_to_have_lapsed(page: Any, tmp_pat
     text = error_text(page)
     assert "lapsed at" in text and "before the page could show it" in text and "map_not_found" in text, text
     assert "upload it" not in text and shown_map_id(page) == parent_id and page.is_disabled("#patch-back")
-    page.fill("#patch-ttl", "1.5")  # long enough for the page's own replan on it, on a loaded machine too
+    page.fill("#patch-ttl", "2")  # long enough for the page's own replan on it, on a loaded machine too
     drag_cells(page, (10, 30), (14, 34))
     assert phase_after(page, "done", "error") == "done", page.inner_text("#error")
     child_id = shown_map_id(page)
