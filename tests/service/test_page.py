@@ -6,10 +6,14 @@ download is not used); they are skipped only when that binary or the ``playwrigh
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import re
 import shutil
+import socket
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -63,6 +67,19 @@ def test_page_and_assets_are_local(server: str) -> None:
         assert missing.status_code == 404 and missing.json()["error"]["code"] == "not_found"
 
 
+@pytest.mark.parametrize("url", ["/", "/ui/static/app.js", "/ui/static/app.css", "/ui/examples/maze"])
+def test_the_page_and_its_files_answer_head_as_get(server: str, url: str) -> None:
+    """HEAD answers what GET does without the body, with the same type, length and policy headers (found by
+    the session-13 page audit: a monitor's or a link checker's HEAD got 405 on the page and its files); an
+    unknown file is the same 404 either way."""
+    with httpx.Client(base_url=server, timeout=10) as c:
+        get, head = c.get(url), c.head(url)
+        assert head.status_code == 200 and head.content == b"", url
+        for name in ("content-type", "content-length", "content-security-policy", "x-content-type-options",
+                     "x-frame-options", "cache-control"):
+            assert head.headers.get(name) == get.headers.get(name), (url, name)
+        assert c.head("/ui/static/secret.py").status_code == c.get("/ui/static/secret.py").status_code == 404
+
 def test_examples_are_listed_and_plan(server: str) -> None:
     with httpx.Client(base_url=server, timeout=20) as c:
         listed = c.get("/ui/examples").json()
@@ -108,27 +125,48 @@ needs_browser = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
+def playwright() -> Iterator[Any]:
+    with sync_playwright() as p:
+        yield p
+
+
+@contextlib.contextmanager
+def launch(playwright: Any) -> Iterator[Any]:
     """Headless Chromium with a fresh profile directory, closed (and the profile removed) at the end."""
     profile = tempfile.mkdtemp(prefix="fusion-page-chromium-")
     try:
-        with sync_playwright() as p:
-            context = p.chromium.launch_persistent_context(profile, executable_path=str(CHROMIUM), headless=True,
-                                                           args=ARGS, viewport={"width": 1280, "height": 860})
-            try:
-                yield context
-            finally:
-                context.close()
+        context = playwright.chromium.launch_persistent_context(profile, executable_path=str(CHROMIUM),
+                                                                headless=True, args=ARGS,
+                                                                viewport={"width": 1280, "height": 860})
+        try:
+            yield context
+        finally:
+            context.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def browser(playwright: Any) -> Iterator[Any]:
+    with launch(playwright) as context:
+        yield context
+
+
+def watch(page: Any) -> list[str]:
+    """What the page must never do: throw (``pageerror``) or log an error to the console. Chromium's own line
+    for every answer that is not a 2xx ("Failed to load resource") is the network's, not the page's."""
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.on("console", lambda msg: errors.append(f"console: {msg.text}") if msg.type == "error" and
+            not msg.text.startswith("Failed to load resource") else None)
+    return errors
 
 
 @pytest.fixture
 def page(browser: Any, server: str) -> Iterator[Any]:
     page = browser.new_page()
     page.set_default_timeout(20_000)
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    errors = watch(page)
     # the page must work under its own Content-Security-Policy: any refusal is a failure
     page.add_init_script("window.__refused = []; document.addEventListener('securitypolicyviolation', "
                          "e => window.__refused.push(e.violatedDirective + ' ' + e.blockedURI));")
@@ -519,3 +557,289 @@ def test_patch_and_mission_errors_are_the_apis_and_change_nothing(page: Any, tmp
     page.check("#show-costs")  # the cost layer of the patched version
     page.wait_for_function("() => ['shown', 'error'].includes(document.body.dataset.costs)")
     assert page.evaluate("document.body.dataset.costs") == "shown", page.inner_text("#error")
+
+
+# ---- a misbehaving server, a careless user (found by the session-13 page audit) ------------------------
+
+
+def phase_after(page: Any, *phases: str) -> str:
+    page.wait_for_function("(phases) => phases.includes(document.body.dataset.phase)", arg=list(phases))
+    return page.evaluate("document.body.dataset.phase")
+
+
+def error_text(page: Any) -> str:
+    assert page.is_visible("#error")
+    return page.inner_text("#error")
+
+
+def plans_again(page: Any) -> None:
+    """The page still works: the real service plans the points on show."""
+    assert not page.is_disabled("#plan")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "done", page.inner_text("#error")
+    assert page.is_hidden("#error") and count_pixels(page, GREEN) > 0
+
+
+def fulfil(route: Any, answer: dict[str, Any]) -> None:
+    """A route handler answering ``answer`` (``Route.fulfill``'s arguments) in the service's place."""
+    route.fulfill(**answer)
+
+
+@contextlib.contextmanager
+def cut_off_server(answer: bytes) -> Iterator[str]:
+    """A server on 127.0.0.1 that answers every request with ``answer`` (a head promising more than it sends)
+    and closes the connection: an answer cut off mid-way. Yields its URL; stopped at exit."""
+    listener = socket.create_server(("127.0.0.1", 0))
+    listener.settimeout(0.1)
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except TimeoutError:
+                continue
+            with conn:
+                conn.settimeout(2)
+                conn.recv(65536)
+                conn.sendall(answer)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{listener.getsockname()[1]}"
+    finally:
+        stop.set()
+        thread.join(5)
+        listener.close()
+
+
+@needs_browser
+def test_answers_cut_off_or_not_the_services_name_the_request(page: Any) -> None:
+    """A 200 whose JSON is cut off, a proxy's HTML page with a 200, a connection that breaks mid-answer and a
+    map image that does not decode are each a ``bad_response`` error naming the request (they were the
+    browser's own words: "Unterminated string in JSON at position 14", "Failed to fetch", "The source image
+    could not be decoded."); the page then plans as before."""
+    fakes = {"cut JSON": {"status": 200, "content_type": "application/json", "body": '{"map_id": "ab'},
+             "a proxy's page": {"status": 200, "content_type": "text/html", "body": "<html>Sign in</html>"}}
+    for what, answer in fakes.items():
+        page.route("**/v1/plan", functools.partial(fulfil, answer=answer))
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error", what
+        text = error_text(page)
+        assert "POST v1/plan" in text and "not JSON" in text and "bad_response" in text, (what, text)
+        page.unroute("**/v1/plan")
+    head = b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n"
+    with cut_off_server(head + b'{"map_id": "a') as url:
+        page.route("**/v1/plan", lambda route: route.continue_(url=url + "/v1/plan"))
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert "POST v1/plan" in text and "broke off" in text and "bad_response" in text, text
+        page.unroute("**/v1/plan")
+    plans_again(page)
+    page.route("**/image", lambda route: route.fulfill(status=200, content_type="image/png", body=b"\x89PNG..."))
+    page.click("#load-example")
+    assert phase_after(page, "ready", "error") == "error"
+    text = error_text(page)
+    assert re.search(r"GET v1/maps/[0-9a-f]+/image could not be decoded", text) and "bad_response" in text, text
+    page.unroute("**/image")
+    page.click("#load-example")
+    assert phase_after(page, "ready", "error") == "ready"
+    plans_again(page)
+
+
+@needs_browser
+def test_an_answer_that_never_comes_times_out_and_the_page_recovers(playwright: Any, server: str) -> None:
+    """A plan the service (or a proxy) never answers: after 60 s the page says so, naming the request, and
+    Plan works again (it stayed "Planning…" with Plan disabled for ever). Playwright's clock moves the page's
+    time on, in a browser of its own (the clock stays installed in its context)."""
+    with launch(playwright) as context:
+        page = context.new_page()
+        page.set_default_timeout(20_000)
+        errors = watch(page)
+        page.clock.install()
+        page.goto(server + "/")
+        assert phase_after(page, "ready") == "ready"
+        page.route("**/v1/plan", lambda route: None)  # held: no answer, ever
+        page.click("#plan")
+        assert phase_after(page, "planning") == "planning"
+        page.clock.run_for(59_000)
+        assert page.evaluate("document.body.dataset.phase") == "planning" and page.is_disabled("#plan")
+        page.clock.run_for(2_000)
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert "POST v1/plan" in text and "60 s" in text and "code timeout" in text, text
+        page.unroute("**/v1/plan")
+        plans_again(page)
+        assert not errors, errors
+
+
+@needs_browser
+def test_a_503_says_when_to_try_again_and_a_gateways_error_names_the_request(page: Any) -> None:
+    """The service's 503 (in its error shape) and a proxy's bare 503 carry Retry-After: the page says when to
+    try again (it said neither); a gateway's 504 without a body names the request; then the page plans."""
+    overloaded = {"error": {"code": "overloaded", "message": "all 2 workers are busy and 8 plans are waiting "
+                            "(backlog=8)", "request_id": "f" * 32}}
+    answers = [({"status": 503, "headers": {"Retry-After": "7"}, "json": overloaded},
+                ["Overloaded: all 2 workers are busy", "try again in 7 s", "code overloaded · HTTP 503"]),
+               ({"status": 503, "headers": {"Retry-After": "3"}, "content_type": "text/html",
+                 "body": "<h1>Service Unavailable</h1>"}, ["POST v1/plan with HTTP 503", "try again in 3 s"]),
+               ({"status": 504, "body": ""}, ["POST v1/plan with HTTP 504", "code http_504"])]
+    for answer, said in answers:
+        page.route("**/v1/plan", functools.partial(fulfil, answer=answer))
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert all(bit in text for bit in said), (said, text)
+        page.unroute("**/v1/plan")
+    assert "try again" not in text  # only where the answer says when
+    plans_again(page)
+
+
+@needs_browser
+def test_an_api_key_no_header_can_carry_is_refused_and_not_kept(page: Any) -> None:
+    """After a 401 the page asks for the key: one with a character no HTTP header carries ("ключ") is refused
+    with a message saying why and is not kept (it was kept for the tab, and every request after it failed,
+    examples and reloads too, as "Could not reach the service"); the next 401 asks again, and a good key
+    goes out as a Bearer token."""
+    typed = ["ключ", "good-key"]
+    page.on("dialog", lambda dialog: dialog.accept(typed.pop(0)))
+    sent: list[str | None] = []
+
+    def guard(route: Any) -> None:  # the service with FUSION_API_KEYS=good-key in front of the real one
+        key = route.request.headers.get("authorization")
+        sent.append(key)
+        if key == "Bearer good-key":
+            route.continue_()
+        else:
+            route.fulfill(status=401, headers={"WWW-Authenticate": "Bearer"}, json={"error": {
+                "code": "unauthorized", "message": "this route needs an API key", "request_id": "e" * 32}})
+
+    page.route("**/v1/**", guard)
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error"
+    text = error_text(page)
+    assert "not printable ASCII" in text and "not kept" in text and "invalid_api_key" in text, text
+    assert page.evaluate("window.sessionStorage.length") == 0
+    plans_again(page)  # asked again: the good key, then the plan through it
+    assert sent == [None, None, "Bearer good-key"] and not typed
+    page.unroute("**/v1/**")
+
+
+@needs_browser
+def test_an_answer_for_points_let_go_of_is_not_drawn(page: Any, tmp_path: Path) -> None:
+    """Plan, and while the answer is on its way click a new start (which starts over) or Clear: the late
+    answer is dropped, not drawn over the new points as "Planned" (it was: a path from the old start, the
+    panel filled, the new start without a goal); Enter in a field while a plan is in flight sends nothing."""
+    upload(page, tmp_path)
+    for let_go in (lambda: click_cell(page, (20, 40)), lambda: page.click("#clear-points")):
+        page.click("#clear-points")
+        click_cell(page, START)
+        click_cell(page, GOAL)
+        held: list[Any] = []
+        page.route("**/v1/plan", held.append)
+        page.click("#plan")
+        assert phase_after(page, "planning") == "planning"
+        page.press("#goal-x", "Enter")  # a double submission: Plan is disabled, the form sends nothing
+        let_go()
+        status = page.inner_text("#status")
+        assert len(held) == 1
+        held[0].continue_()
+        page.wait_for_function("() => !document.getElementById('plan').disabled")
+        page.unroute("**/v1/plan")
+        assert page.evaluate("window.fusionPage.state.result") is None
+        assert page.is_hidden("#result-body") and count_pixels(page, GREEN) == 0
+        assert page.inner_text("#status") == status and page.evaluate("document.body.dataset.phase") == "ready"
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    plans_again(page)
+
+
+@needs_browser
+def test_a_goal_heading_outside_its_field_is_refused_naming_it(page: Any) -> None:
+    """A heading of 1e308° overflowed to Infinity radians, which JSON sends as null: the service answered
+    "body.goal.2: Input should be a valid number (got None)", naming neither the field nor the value typed.
+    Outside the field's [-360, 360] the page names both and sends nothing; -360 plans."""
+    for typed in ("1e308", "-1e308", "400"):
+        page.fill("#goal-yaw", typed)
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert "Goal heading" in text and f"{typed} is not in [-360, 360]" in text and "invalid_input" in text, text
+        assert "body.goal" not in text and "HTTP" not in text, text  # refused in the page, not sent
+    page.fill("#goal-yaw", "-360")
+    with page.expect_request("**/v1/plan") as sent:
+        plans_again(page)
+    assert sent.value.post_data_json["goal"][2] == pytest.approx(-2 * math.pi)
+
+
+@needs_browser
+def test_a_typed_point_that_is_not_a_cell_is_named(page: Any) -> None:
+    """A start or goal field holding 2.5 or a number too big to read (1e999) is refused naming the field and
+    the value (the page said "Set a start and a goal first", as if none were typed); both fields empty
+    still asks for the points; a whole number off the map is the service's own error."""
+    for field, typed, said in (("#start-x", "2.5", "Start x: 2.5 is not a whole number"),
+                               ("#goal-y", "1e999", "Goal y: not a finite number")):
+        page.fill(field, "")
+        page.type(field, typed)
+        page.click("#plan")
+        assert phase_after(page, "done", "error") == "error"
+        text = error_text(page)
+        assert said in text and "invalid_input" in text and "first" not in text, text
+        page.fill(field, "20")
+    page.fill("#goal-x", "")
+    page.fill("#goal-y", "")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error" and "missing_point" in error_text(page)
+    page.fill("#goal-x", "9999")
+    page.fill("#goal-y", "20")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error" and "goal_outside_map" in error_text(page)
+
+
+@needs_browser
+def test_the_keyboard_cursor_starts_afresh_on_a_new_map(page: Any, tmp_path: Path) -> None:
+    """The cursor moved on the 240x160 example, then a 64x64 map uploaded: Enter on the focused map set the
+    start at the old cursor, [140, 30], off the new map (and the cursor line read some other cell as free).
+    Now it starts at the new map's centre, as on a first map."""
+    page.focus("#map")
+    for key in ["Shift+ArrowRight"] * 12 + ["Shift+ArrowDown"]:
+        page.keyboard.press(key)
+    assert page.evaluate("window.fusionPage.state.cursor") == [140, 30]
+    upload(page, tmp_path)
+    page.focus("#map")
+    page.keyboard.press("Enter")
+    assert [page.input_value(s) for s in ("#start-x", "#start-y")] == ["32", "32"]
+    assert page.inner_text("#cursor") == "x 32, y 32 · blocked"  # (32, 32) is in wall_map's wall
+
+
+@needs_browser
+def test_a_patched_version_that_lapsed_is_said_to_have_lapsed(page: Any, tmp_path: Path) -> None:
+    """A patch whose ttl_s (1e-9 s) ends before the page fetches the new version, and a plan on a version
+    that has lapsed since: the page says the version lapsed and what to do, where it showed the API's
+    "map_id '...' is not known (upload it with POST /v1/maps ...)" about an id the user never saw."""
+    upload(page, tmp_path)
+    click_cell(page, START)
+    click_cell(page, GOAL)
+    plan_and_wait(page)
+    parent_id = shown_map_id(page)
+    page.fill("#patch-ttl", "1e-9")
+    page.check("#mode-patch")
+    drag_cells(page, (10, 30), (14, 34))
+    assert phase_after(page, "done", "error") == "error"
+    text = error_text(page)
+    assert "lapsed at" in text and "before the page could show it" in text and "map_not_found" in text, text
+    assert "upload it" not in text and shown_map_id(page) == parent_id and page.is_disabled("#patch-back")
+    page.fill("#patch-ttl", "2")  # long enough for the page's own replan on it, on a loaded machine too
+    drag_cells(page, (10, 30), (14, 34))
+    assert phase_after(page, "done", "error") == "done", page.inner_text("#error")
+    child_id = shown_map_id(page)
+    assert child_id != parent_id
+    page.wait_for_function("() => Date.now() > Date.parse(window.fusionPage.state.patch.expires_at) + 100")
+    page.click("#plan")
+    assert phase_after(page, "done", "error") == "error"
+    text = error_text(page)
+    assert f"version {child_id} lapsed at" in text and "Back returns" in text and "upload it" not in text, text
+    page.click("#patch-back")
+    assert phase_after(page, "done", "error") == "done" and shown_map_id(page) == parent_id

@@ -45,6 +45,7 @@
     patch: null,      // the last patch's answer {map_id, parent_map_id, width, height, expires_at}
     validation: null, // {map_id, path, is_valid, invalid_pose_indices}: the previous path checked on a new map
     busy: false,      // a patch, validation and replan are in flight
+    planSeq: 0,       // the latest plan wins, and starting over drops the answer of one still in flight
   };
   // read-only view for debugging and the browser tests (the page never reads it back)
   window.fusionPage = { state };
@@ -72,36 +73,92 @@
     return Object.assign({}, init || {}, { headers: headers });
   }
 
-  async function request(url, init, retried) {
-    let response;
+  // How long the page waits for a whole answer before it says so and lets go: the service answers a plan
+  // within FUSION_REQUEST_TIMEOUT_S (30 s by default, a 504 past it) and reads an upload for at most
+  // FUSION_BODY_TIMEOUT_S (120 s); past these, the service or a proxy in front of it is stuck.
+  const ANSWER_TIMEOUT_MS = 60000;
+  const UPLOAD_TIMEOUT_MS = 130000;
+
+  // One exchange with the service, its body read as ``read`` ("json" or "blob"). Every failure is an
+  // ApiProblem that names the request: no answer in time, none at all, one cut off or not the service's.
+  async function request(url, init, read, timeoutMs, retried) {
+    const name = ((init && init.method) || "GET") + " " + url.split("?")[0];
+    const limit = timeoutMs || ANSWER_TIMEOUT_MS;
+    const abort = new AbortController();
+    const timer = setTimeout(() => abort.abort(), limit);
+    const timedOut = () => new ApiProblem("No whole answer to " + name + " in " + limit / 1000 + " s: the " +
+                                          "service or a proxy in front of it is stuck. Try again.", "timeout");
     try {
-      response = await fetch(url, withKey(init));
-    } catch (exc) {
-      throw new ApiProblem("Could not reach the service (" + (exc && exc.message ? exc.message : exc) + ").",
-                           "network_error");
-    }
-    if (response.status === 401 && !retried) {
-      const key = window.prompt("This service needs an API key:");
-      if (key) {
-        window.sessionStorage.setItem(KEY_ITEM, key.trim());
-        return request(url, init, true);
+      let response;
+      try {
+        response = await fetch(url, Object.assign({}, withKey(init), { signal: abort.signal }));
+      } catch (exc) {
+        if (abort.signal.aborted) throw timedOut();
+        throw new ApiProblem("Could not reach the service (" + (exc && exc.message ? exc.message : exc) + ").",
+                             "network_error");
       }
+      if (response.status === 401 && !retried && askKey()) return request(url, init, read, timeoutMs, true);
+      const requestId = response.headers.get("X-Request-ID");
+      if (response.ok) {
+        try {
+          return await (read === "blob" ? response.blob() : response.json());
+        } catch (exc) {
+          if (abort.signal.aborted) throw timedOut();
+          throw new ApiProblem("The answer to " + name + " (HTTP " + response.status + ") could not be read: " +
+                               (exc instanceof SyntaxError ? "it is not JSON (cut off, or not the service's own)"
+                                 : "the connection broke off in the middle") + ".", "bad_response",
+                               response.status, requestId);
+        }
+      }
+      let body = null;
+      try {
+        body = await response.json();
+      } catch (_) {
+        if (abort.signal.aborted) throw timedOut();
+        /* not JSON: a proxy's error page, say */
+      }
+      // a 503 says when to come back (Retry-After): say it too
+      const retry = response.headers.get("Retry-After");
+      const later = retry && /^\d+$/.test(retry) ? "; try again in " + retry + " s" : "";
+      const err = body && body.error;
+      if (err && typeof err.message === "string") {
+        throw new ApiProblem(err.message + later, err.code, response.status, err.request_id || requestId);
+      }
+      throw new ApiProblem("The service answered " + name + " with HTTP " + response.status + " " +
+                           (response.statusText || "") + " without an error message" + later + ".",
+                           "http_" + response.status, response.status, requestId);
+    } finally {
+      clearTimeout(timer);
     }
-    if (response.ok) return response;
-    let body = null;
-    try {
-      body = await response.json();
-    } catch (_) { /* not JSON: a proxy's error page, say */ }
-    const err = body && body.error;
-    if (err && typeof err.message === "string") {
-      throw new ApiProblem(err.message, err.code, response.status, err.request_id);
+  }
+
+  // After a 401: ask for the key; keep it only if an HTTP header can carry it (printable ASCII, no space, as
+  // the service's keys are), since a key that breaks every request would stay for the whole tab.
+  function askKey() {
+    const typed = window.prompt("This service needs an API key:");
+    if (!typed || !typed.trim()) return false;
+    const key = typed.trim();
+    if (!/^[\x21-\x7e]+$/.test(key)) {
+      throw new ApiProblem("The API key typed has a character that is not printable ASCII or is a space, so no " +
+                           "HTTP header can carry it; it was not kept. Type the key again.", "invalid_api_key");
     }
-    throw new ApiProblem("The service answered HTTP " + response.status + " " + (response.statusText || "") +
-                         " without an error message.", "http_" + response.status, response.status);
+    window.sessionStorage.setItem(KEY_ITEM, key);
+    return true;
   }
 
   async function getJson(url) {
-    return (await request(url)).json();
+    return request(url, undefined, "json");
+  }
+
+  // An image from the service (a map's occupancy, a cost layer), decoded for the canvas.
+  async function getImage(url) {
+    const blob = await request(url, undefined, "blob");
+    try {
+      return await decodeImage(blob);
+    } catch (exc) {
+      throw new ApiProblem("The image the service answered to GET " + url.split("?")[0] + " could not be " +
+                           "decoded (" + (blob.type || "no type") + ", " + blob.size + " bytes).", "bad_response");
+    }
   }
 
   // ---- messages ------------------------------------------------------------------------------------
@@ -176,7 +233,7 @@
     clearError();
     setStatus("Loading " + entry.name + "…", "loading");
     try {
-      const blob = await (await request(entry.url)).blob();
+      const blob = await request(entry.url, undefined, "blob");
       const fileName = entry.url.split("/").pop() + (blob.type === "image/png" ? ".png" : ".map");
       await useMap(blob, fileName, seq);
       if (seq !== state.loadSeq) return;
@@ -209,23 +266,20 @@
   async function useMap(blob, fileName, seq) {
     const form = new FormData();
     form.append("file", blob, fileName);
-    const info = await (await request("v1/maps", { method: "POST", body: form })).json();
+    const info = await request("v1/maps", { method: "POST", body: form }, "json", UPLOAD_TIMEOUT_MS);
     const map = await fetchMap(info);
     if (seq !== state.loadSeq) return;
-    state.result = null;
-    state.validation = null;
+    dropResult();
     state.history = [];
     state.patch = null;
-    state.corner = state.dragTo = null;
-    showResult(null);
-    showValidation();
+    // a keyboard cursor or patch corner on the last map may be off this one
+    state.corner = state.dragTo = state.cursor = null;
     showMap(map);
   }
 
   // The occupancy of a map as the service sees it (GET v1/maps/{id}/image), ready to draw.
   async function fetchMap(info) {
-    const png = await (await request("v1/maps/" + encodeURIComponent(info.map_id) + "/image")).blob();
-    const image = await decodeImage(png);
+    const image = await getImage("v1/maps/" + encodeURIComponent(info.map_id) + "/image");
     return { info, image, free: occupancy(image, info.width, info.height) };
   }
 
@@ -492,10 +546,7 @@
     }
     clearError();
     if (!state.start || state.goal) {
-      state.result = null;
-      state.validation = null;
-      showResult(null);
-      showValidation();
+      dropResult();
       setStops([]);
       setPoints(cell, null);
       setStatus("Start " + fmtPoint(cell) + ": now click the goal.", "ready");
@@ -613,8 +664,12 @@
         draw();
         return;
       }
-      const info = await getJson("v1/maps/" + encodeURIComponent(answer.map_id));
-      const map = await fetchMap(info);
+      let map;
+      try {
+        map = await fetchMap(await getJson("v1/maps/" + encodeURIComponent(answer.map_id)));
+      } catch (err) {
+        throw lapsed(err, answer, "before the page could show it; the map is as it was");
+      }
       if (seq !== state.loadSeq) return;
       state.history.push(parent);
       state.patch = Object.assign({ rect, op }, answer);
@@ -626,6 +681,14 @@
     } finally {
       setBusy(false);
     }
+  }
+
+  // A patched version past its ttl_s answers map_not_found, with the API's advice to upload the map, which
+  // the page cannot take: say that it lapsed instead.
+  function lapsed(err, patch, then) {
+    if (!(err instanceof ApiProblem) || err.code !== "map_not_found" || !patch || !patch.expires_at) return err;
+    return new ApiProblem("The patched version " + patch.map_id + " lapsed at " + patch.expires_at +
+                          " (Lapses after) " + then + ".", err.code, err.status, err.requestId);
   }
 
   // Back to the map before the last patch: its id is still valid.
@@ -747,6 +810,19 @@
     return [x, y];
   }
 
+  // Why a point's x and y fields are not a cell, naming the field and the value (null when they are one, or
+  // empty): "Start x: 2.5 is not a whole number".
+  function pointProblem(ex, ey) {
+    for (const el of [ex, ey]) {
+      const name = $(el.getAttribute("aria-describedby")).textContent + " " + labelOf(el);
+      if (el.validity && el.validity.badInput) return name + ": not a finite number";
+      if (el.value !== "" && !Number.isInteger(Number(el.value))) {
+        return name + ": " + el.value + " is not a whole number";
+      }
+    }
+    return null;
+  }
+
   function onPointInput() {
     const start = pointFromInputs(els.startX, els.startY);
     const goal = pointFromInputs(els.goalX, els.goalY);
@@ -812,9 +888,8 @@
     document.body.dataset.costs = "loading";
     try {
       const query = Object.keys(options).length ? "?options=" + encodeURIComponent(JSON.stringify(options)) : "";
-      const blob = await (await request("v1/maps/" + encodeURIComponent(state.map.info.map_id) +
-                                        "/costs.png" + query)).blob();
-      const image = await decodeImage(blob);
+      const image = await getImage("v1/maps/" + encodeURIComponent(state.map.info.map_id) + "/costs.png" +
+                                   query);
       if (seq !== state.costSeq) return;
       state.costs = { key, image };
       document.body.dataset.costs = "shown";
@@ -827,20 +902,20 @@
     draw();
   }
 
-  // The goal's yaw in radians from the heading field (degrees): null when empty, undefined when not a number.
+  // The goal's yaw in radians from the heading field (degrees): null when empty, undefined when not a number
+  // or outside the field's [-360, 360] (a huge one, 1e308, overflows to Infinity in radians, which JSON
+  // sends as null).
   function goalYaw() {
     const el = els.goalYaw;
     if (el.validity && el.validity.badInput) return undefined;
     if (el.value === "") return null;
     const deg = Number(el.value);
-    return Number.isFinite(deg) ? deg * Math.PI / 180 : undefined;
+    return Number.isFinite(deg) && Math.abs(deg) <= 360 ? deg * Math.PI / 180 : undefined;
   }
 
   async function postJson(url, body) {
-    const response = await request(url, {
-      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
-    });
-    return response.json();
+    return request(url, { method: "POST", headers: { "Content-Type": "application/json" },
+                          body: JSON.stringify(body) }, "json");
   }
 
   // One plan (POST v1/plan), or with stops one path through them (POST v1/plan/through_poses).
@@ -852,6 +927,11 @@
     clearError();
     if (!state.map) {
       showError(new ApiProblem("Load an example map or upload one first.", "no_map"));
+      return;
+    }
+    const problem = pointProblem(els.startX, els.startY) || pointProblem(els.goalX, els.goalY);
+    if (problem) {
+      showError(new ApiProblem(problem + "; type the cell's column and row, or click the map.", "invalid_input"));
       return;
     }
     const start = pointFromInputs(els.startX, els.startY);
@@ -870,7 +950,8 @@
     }
     const yaw = goalYaw();
     if (yaw === undefined) {
-      showError(new ApiProblem(labelOf(els.goalYaw) + ": not a number; correct it or leave it empty.",
+      const bad = els.goalYaw.validity.badInput ? "not a number" : els.goalYaw.value + " is not in [-360, 360] °";
+      showError(new ApiProblem(labelOf(els.goalYaw) + ": " + bad + "; correct it or leave it empty.",
                                "invalid_input"));
       return;
     }
@@ -888,13 +969,15 @@
       ? { map_id: mapId, start, goals: state.stops.map((p) => p.slice()).concat([goalPose]), options,
           allow_partial_planning: els.allowPartial.checked }
       : { map_id: mapId, start, goal: goalPose, options, include_grid_path: true };
+    const seq = ++state.planSeq;
     els.plan.disabled = true;
     setStatus((how && how.what ? how.what + ": planning" : "Planning") +
               (through ? " through " + state.stops.length + " stop" + (state.stops.length > 1 ? "s" : "") : "") +
               " on map " + mapId.slice(0, 12) + "…", "planning");
     try {
       const result = await postJson(url, body);
-      if (state.map.info.map_id !== mapId) return;  // the map changed meanwhile: that map's plan follows
+      // the map changed meanwhile (that map's plan follows), or the user started over
+      if (seq !== state.planSeq || state.map.info.map_id !== mapId) return;
       state.result = result;
       showResult(state.result);
       if (els.showCosts.checked) await updateCosts();  // the options may have changed the layer
@@ -904,14 +987,25 @@
                 " in " + result.run_time_ms.toFixed(1) + " ms" +
                 (partial ? "; partial: reached goals[" + result.last_reached_index + "] only" : "") + ".", "done");
     } catch (err) {
-      if (state.map.info.map_id !== mapId) return;
+      if (seq !== state.planSeq || state.map.info.map_id !== mapId) return;
       state.result = null;
       showResult(null);
-      showError(err);
+      const patch = state.patch && state.patch.map_id === mapId ? state.patch : null;
+      showError(lapsed(err, patch, "and the service has forgotten it: Back returns to the map before the patch"));
     } finally {
       els.plan.disabled = state.busy;
       draw();
     }
+  }
+
+  // No result (and no checked old path) on show, and none from a plan still in flight: it is for points,
+  // stops or a map the user has let go of.
+  function dropResult() {
+    state.planSeq++;
+    state.result = null;
+    state.validation = null;
+    showResult(null);
+    showValidation();
   }
 
   // ---- result panel --------------------------------------------------------------------------------
@@ -996,10 +1090,7 @@
   els.loadExample.addEventListener("click", loadExample);
   els.upload.addEventListener("change", uploadFile);
   els.clear.addEventListener("click", () => {
-    state.result = null;
-    state.validation = null;
-    showResult(null);
-    showValidation();
+    dropResult();
     setPoints(null, null);
     clearError();
     setStatus("", "ready");
