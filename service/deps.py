@@ -76,6 +76,26 @@ async def off_loop(request: Request, size: int, limit: int, fn: Any, *args: Any)
     return await request.app.state.map_decoder.run(fn, *args)
 
 
+def json_body(model: Any) -> dict[str, Any]:
+    """``openapi_extra`` documenting the JSON body ``model`` of a route that reads its body itself (no body
+    parameter, so FastAPI puts none of its models in ``components``): the schema with its nested models
+    written out in place. pydantic's ``$defs`` referenced as ``#/components/schemas/Patch`` left the patch
+    body a dangling reference, and schemathesis sent that route no body at all (the session-13 audit)."""
+    schema = model.model_json_schema(ref_template="{model}")
+    defs = schema.pop("$defs", {})
+
+    def inline(node: Any) -> Any:
+        if isinstance(node, dict):
+            if "$ref" in node:
+                return inline(defs[node["$ref"]])  # the wire models nest without cycles
+            return {k: inline(v) for k, v in node.items()}
+        if isinstance(node, list):
+            return [inline(v) for v in node]
+        return node
+
+    return {"requestBody": {"required": True, "content": {"application/json": {"schema": inline(schema)}}}}
+
+
 async def parsed_body(request: Request, decode: Any) -> Any:
     """``decode(raw)`` of the JSON body of a route that parses its own (415 for another content type), off the
     event loop past ``IN_LOOP_BODY_BYTES``."""

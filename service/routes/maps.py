@@ -15,7 +15,7 @@ from clients._png import encode_png
 from clients.models import ErrorResponse, MapInfo, MapList, PatchRequest, PatchResponse
 
 from ..decoder import MapDecoder, decode_map, decode_patches
-from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, map_not_found, parsed_body
+from ..deps import IN_LOOP_BODY_BYTES, AppState, Principal, State, get_map, json_body, map_not_found, parsed_body
 from ..errors import ApiError
 from ..mapfile import check, check_mask, check_size, check_yaml
 from ..store import MapSummary, StoredMap
@@ -223,14 +223,11 @@ def _expires_at(seconds: float | None) -> str | None:
     return at.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
-#: the documented body (the route reads it raw, to parse a large one off the event loop)
-_PATCH_BODY = {"requestBody": {"required": True, "content": {"application/json": {
-    "schema": PatchRequest.model_json_schema(ref_template="#/components/schemas/{model}")}}}}
-
-
 @router.post("/{map_id}/patches", response_model=PatchResponse, status_code=201,
              summary="A new map version with obstacle patches (blocked / free cells, rectangles, polygons)",
-             responses={404: {"model": ErrorResponse}, **_ERRORS}, openapi_extra=_PATCH_BODY)
+             # a worker op as a plan is: overloaded / store_unavailable / worker_crashed (503), timeout (504)
+             responses={code: {"model": ErrorResponse} for code in (400, 404, 413, 415, 422, 500, 503, 504)},
+             openapi_extra=json_body(PatchRequest))  # the route reads the body raw (a large one off the loop)
 async def patch_map(map_id: str, request: Request, state: State, principal: Principal) -> JSONResponse:
     """Only an owner of the map may patch it (with API keys another tenant's id is 404, as everywhere). The
     patches are applied by a worker (``planner.patch_grid``: the distance field and prepared maps the worker

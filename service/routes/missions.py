@@ -22,7 +22,7 @@ from fastapi.responses import Response
 from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
 
 from ..decoder import decode_validate
-from ..deps import AppState, Principal, State, get_map, off_loop, parsed_body
+from ..deps import AppState, Principal, State, get_map, json_body, off_loop, parsed_body
 from ..errors import ApiError
 from ..legs import leg_ends, stitch_answers
 from ..protocol import Op
@@ -176,13 +176,8 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
 
 
 # -------------------------------------------------------------------------------------------- validate
-
-_VALIDATE_BODY = {"requestBody": {"required": True, "content": {"application/json": {
-    "schema": ValidateRequest.model_json_schema(ref_template="#/components/schemas/{model}")}}}}
-
-
-@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS, openapi_extra=_VALIDATE_BODY,
-             summary="Is a path still clear on a map (Nav2 IsPathValid)?")
+@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS,
+             openapi_extra=json_body(ValidateRequest), summary="Is a path still clear on a map (Nav2 IsPathValid)?")
 async def validate_path(request: Request, state: State, principal: Principal) -> Response:
     """Every point and every segment between points is checked (the planner's line-of-sight rule), on the
     map prepared for ``robot_radius`` in a worker. Index i in ``invalid_pose_indices``: point i or the

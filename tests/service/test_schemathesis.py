@@ -28,3 +28,24 @@ CHECKS = [checks.not_a_server_error, checks.status_code_conformance, checks.cont
 def test_api_conforms_to_its_schema(case, server: str) -> None:
     case.call_and_validate(base_url=server, checks=CHECKS, timeout=30)
 
+
+
+def _refs(node: object) -> set[str]:
+    if isinstance(node, dict):
+        return {node["$ref"]} if "$ref" in node else {r for v in node.values() for r in _refs(v)}
+    if isinstance(node, list):
+        return {r for v in node for r in _refs(v)}
+    return set()
+
+
+def test_every_reference_resolves_and_the_routes_reading_their_own_body_document_it() -> None:
+    """Found by the session-13 routes audit: the patch route (which reads its body raw) documented it with a
+    reference to ``#/components/schemas/Patch``, which nothing put in ``components``, so schemathesis sent
+    that route no body at all; and it did not document the 503 / 504 a worker op answers."""
+    doc = create_app(Settings()).openapi()
+    known = {f"#/components/schemas/{name}" for name in doc["components"]["schemas"]}
+    assert _refs(doc) <= known, _refs(doc) - known
+    for path in ("/v1/maps/{map_id}/patches", "/v1/paths/validate"):
+        assert [body.media_type for body in schema[path]["POST"].body] == ["application/json"], path
+    responses = doc["paths"]["/v1/maps/{map_id}/patches"]["post"]["responses"]
+    assert {"201", "404", "422", "503", "504"} <= set(responses), sorted(responses)
