@@ -262,10 +262,16 @@ def _stitch(map_: Grid | PreparedMap, goals: Sequence[Any], outcomes: Sequence[L
         legs.append(Leg(tuple(float(v) for v in goals[i]), start_index, index - 1, float(result.path_length),
                         float(result.run_time_ms)))
     waypoints = np.concatenate(points)
+    all_headings = np.concatenate(headings)
+    for i, result in enumerate(results[1:], 1):
+        # a leg that does not move (its goal is where the previous one ended: a turn on the spot) keeps no
+        # point of its own; the joint is its goal too and takes its yaw, else a mission's last yaw was lost
+        if len(result.waypoints) == 1 and split_pose(goals[i], f"goals[{i}]")[1] is not None:
+            all_headings[legs[i].end_index] = result.headings[0]
     length = path_length(waypoints)
     world = grid.cell_to_world(waypoints) if grid.resolution is not None else None
     return MissionResult(
-        map_id=grid.map_id, waypoints=waypoints, headings=np.concatenate(headings), path_length=length,
+        map_id=grid.map_id, waypoints=waypoints, headings=all_headings, path_length=length,
         legs=legs, last_reached_index=last_reached, run_time_ms=elapsed_ms, results=results,
         waypoints_world=world, path_length_m=None if world is None else length * grid.resolution)
 

@@ -51,8 +51,7 @@ def join(answers: list[dict[str, Any]], goals: list[list[float]], last_reached: 
     clearances = [a["min_clearance"] for a in answers if a["min_clearance"] is not None]
     out: dict[str, Any] = {
         "map_id": first["map_id"], "start": first["start"], "goal": last["goal"], "waypoints": waypoints,
-        "headings": None if any(a.get("headings") is None for a in answers)
-        else _concat([a["headings"] for a in answers]),
+        "headings": _headings(answers, goals, legs),
         "key_nodes": _concat([a["key_nodes"] for a in answers]),
         "grid_path": None if first["grid_path"] is None else _concat([a["grid_path"] for a in answers]),
         "path_length": length, "grid_path_length": sum(a["grid_path_length"] for a in answers),
@@ -74,6 +73,19 @@ def join(answers: list[dict[str, Any]], goals: list[list[float]], last_reached: 
         "legs": legs, "last_reached_index": last_reached,
     }
     return out
+
+
+def _headings(answers: list[dict[str, Any]], goals: list[list[float]],
+              legs: list[dict[str, Any]]) -> list[float] | None:
+    """The legs' headings joined; a later leg of one point (it does not move: a turn on the spot) gives the
+    joint, which is its goal too, its goal's yaw (planner.missions._stitch)."""
+    if any(a.get("headings") is None for a in answers):
+        return None
+    headings = _concat([a["headings"] for a in answers])
+    for i in range(1, len(answers)):
+        if len(answers[i]["waypoints"]) == 1 and len(goals[i]) == 3:
+            headings[legs[i]["end_index"]] = answers[i]["headings"][0]
+    return headings
 
 
 def _joint_turn_deg(a: list[float], b: list[float], c: list[float]) -> float:

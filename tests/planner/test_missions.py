@@ -43,6 +43,24 @@ def test_one_path_through_the_goals_without_duplicated_joints():
     assert d["last_reached_index"] == -1 and d["legs"][1]["goal"] == [55.0, 35.0, 1.0]
 
 
+def test_a_goal_on_the_spot_of_the_previous_one_keeps_its_yaw():
+    """A turn on the spot (found by the session-13 routes-audit audit): a goal at the cell the previous leg
+    ended on, with another yaw, adds no point, and the mission ended with the previous goal's yaw (or the
+    path's tangent) instead of its own, where a single plan to a pose ends with the pose's yaw."""
+    grid = _map()
+    for goals in ([(20, 5), (20, 5, 1.5)], [(20, 5, 0.7), (20, 5, 1.5)], [(20, 5, 0.7), (20, 5, 1.5), (20, 5, -2.0)]):
+        mission = plan_through(grid, (5, 20), goals)
+        assert mission.headings[-1] == pytest.approx(goals[-1][2]), goals
+        assert [leg.end_index for leg in mission.legs] == [len(mission.waypoints) - 1] * len(goals)
+        stitched = stitch_legs(grid, (5, 20), goals, _independently(grid, (5, 20), goals))
+        assert np.array_equal(stitched.headings, mission.headings)
+    # a goal without a yaw there keeps the arrival's heading; one that moves on keeps the joint's
+    mission = plan_through(grid, (5, 20), [(20, 5, 0.7), (20, 5)])
+    assert mission.headings[-1] == pytest.approx(0.7)
+    mission = plan_through(grid, (5, 20), [(20, 5), (20, 5, 1.5), (20, 15)])
+    assert mission.headings[mission.legs[1].end_index] == pytest.approx(1.5)
+
+
 def test_a_leg_without_a_path_names_the_leg_or_gives_a_partial_plan():
     grid = _map()
     goals = [(20, 5), (52, 2), (5, 35)]

@@ -155,6 +155,18 @@ def test_a_leg_whose_goal_moved_is_planned_again_from_where_it_ended(server: htt
     assert joint != [32.0, 20.0] and joint == [float(v) for v in ref.results[0].goal]
 
 
+def test_a_goal_on_the_spot_of_the_previous_one_keeps_its_yaw(server: httpx.Client, map_id: str) -> None:
+    """A turn on the spot at the end of a mission ends with its goal's yaw, as planner.plan_through (found by
+    the session-13 routes-audit audit: the zero-length leg's one point was dropped as a joint, and the
+    mission's last heading was the previous goal's yaw)."""
+    start, goals = [2, 30, 0.0], [[10, 30, 0.7], [10, 30, 1.5]]
+    body = ok(server.post("/v1/plan/through_poses", json={"map_id": map_id, "start": start, "goals": goals}))
+    ref = planner.plan_through(GRID, start, goals)
+    assert body["headings"][-1] == pytest.approx(1.5)
+    assert np.allclose(body["headings"], ref.headings, atol=1e-6)
+    assert [leg["end_index"] for leg in body["legs"]] == [len(body["waypoints"]) - 1] * 2
+
+
 def test_a_leg_without_a_path_names_the_leg_or_is_partial(server: httpx.Client, map_id: str) -> None:
     goals = [[20, 10], [52, 6], [60, 60]]  # goal 1 is inside the closed box
     req = {"map_id": map_id, "start": [2, 30], "goals": goals}
