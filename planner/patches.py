@@ -7,7 +7,10 @@ with a static cost on a map with a cost layer) over one shape, in pixel cells or
     {"op": ..., "rect": [x0, y0, x1, y1]}                   an inclusive rectangle of cells
     {"op": ..., "polygon": [[x, y], ...], "cost": 120}      a simple polygon (>= 3 vertices, not self-intersecting)
 
-(a patch's own ``"frame": "world"`` overrides the call's ``frame`` for it).
+(a patch's own ``"frame": "world"`` overrides the call's ``frame`` for it). A world ``rect`` is
+``[x0, y0, x1, y1]`` in metres, its sides along the world's axes: on a map whose origin has a yaw (its cells
+turned in the world) that is a turned rectangle of cells, and it covers the cells a polygon of its four
+corners covers.
 
 A polygon covers the cells whose **centre lies inside it or on its boundary** (a closed polygon; a cell
 ``(x, y)`` is centred at point ``(x, y)``), so the rasterisation is deterministic and does not depend on the
@@ -264,6 +267,12 @@ def _parse_rect(grid: Grid, value: Any, name: str, frame: str, _vertices: int, r
         raise InvalidArgumentError(f"{name} must be [x0, y0, x1, y1] (inclusive "
                                    f"{'cells' if frame == 'pixel' else 'corners in metres'})", field=name,
                                    value=_short(value))
+    if frame == "world" and grid.origin is not None and grid.origin[2] != 0.0:
+        # the map's cells are turned in the world: a world rectangle is a turned one in cells (its two corners'
+        # cells spanned a box that could be one row thin), so it covers what it would as a polygon
+        (wx0, wy0), (wx1, wy1) = arr.reshape(2, 2)
+        corners = [[wx0, wy0], [wx1, wy0], [wx1, wy1], [wx0, wy1]]
+        return _covered(grid, _to_pixels(grid, np.array(corners), frame, name), name, arr.tolist(), room)
     corners = np.rint(_to_pixels(grid, arr.reshape(2, 2), frame, name))
     (x0, y0), (x1, y1) = corners
     if frame == "pixel" and (x0 > x1 or y0 > y1):
@@ -299,6 +308,14 @@ def _parse_polygon(grid: Grid, value: Any, name: str, frame: str, max_vertices: 
     problem = polygon_problem(pts)
     if problem:
         raise InvalidArgumentError(f"{name}: {problem}", field=name, value=_short(value))
+    return _covered(grid, pts, name, value, room)
+
+
+def _covered(grid: Grid, pts: np.ndarray, name: str, value: Any, room: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cells whose centre lies inside or on the polygon ``pts`` (pixels), which must lie on the map."""
+    lo, hi = -0.5, np.array([grid.width - 0.5, grid.height - 0.5])
+    if np.any((pts < lo) | (pts > hi)):
+        raise _outside(name, value, grid)
     x0, y0 = np.ceil(pts.min(axis=0) - 1e-9).astype(int)
     x1, y1 = np.floor(pts.max(axis=0) + 1e-9).astype(int)
     x0, y0 = max(x0, 0), max(y0, 0)

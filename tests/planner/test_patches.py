@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -204,6 +206,25 @@ def test_world_frame_rect():
     with pytest.raises(planner.InvalidArgumentError) as err:
         apply_patches(grid, [{"op": "block", "cells": [[0, 0]], "frame": "map"}])
     assert err.value.details["field"] == "patches[0].frame"
+
+
+def test_a_world_rect_on_a_map_turned_by_its_origin_yaw_covers_the_turned_rectangle():
+    """Found by the session-13 routes-audit audit: on a ROS map whose origin has a yaw, a world-frame rect took
+    the box between its two corners' cells, which is not the rectangle: at pi/4 a 1 m square (20 cells a side)
+    blocked one row of 29 cells, and plans went through the rest of it."""
+    grid = planner.Grid.from_free(np.ones((64, 64), dtype=bool), resolution=0.05, origin=(1.0, -2.0, math.pi / 4))
+    (cx, cy), = grid.cell_to_world([[32, 32]])
+    x0, y0, x1, y1 = cx - 0.5, cy - 0.5, cx + 0.5, cy + 0.5
+    child = apply_patches(grid, [{"op": "block", "rect": [x0, y0, x1, y1]}], frame="world")
+    polygon = apply_patches(grid, [{"op": "block", "polygon": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]}],
+                            frame="world")
+    assert child.map_id == polygon.map_id
+    assert 380 <= np.count_nonzero(~child.free) <= 440  # about 20 x 20 cells
+    inside = grid.world_to_cell([[cx + 0.4, cy + 0.4], [cx - 0.4, cy + 0.4], [cx, cy - 0.45]])
+    assert not child.free[np.rint(inside[:, 1]).astype(int), np.rint(inside[:, 0]).astype(int)].any()
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(grid, [{"op": "block", "rect": [x0, y0, x1 + 5, y1]}], frame="world")
+    assert err.value.details["field"] == "patches[0].rect" and "outside the map" in err.value.message
 
 
 def test_a_chain_of_patches_on_a_larger_map_stays_exact():
