@@ -331,7 +331,9 @@ _SHAPE_PARSERS = {"cells": _parse_cells, "rect": _parse_rect, "polygon": _parse_
 
 
 def _short(value: Any) -> str:
-    text = repr(value)
+    # as the caller sent it: the service hands the planner its points as a float array, whose repr
+    # ("array([[1., 1.],\n ...") read as nobody's input
+    text = repr(value.tolist() if isinstance(value, np.ndarray) else value)
     return text if len(text) <= 80 else text[:77] + "..."
 
 

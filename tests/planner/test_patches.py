@@ -181,6 +181,18 @@ def test_bad_patches_name_the_field_and_change_nothing(patches, field, words):
     assert grid.free.all()
 
 
+def test_a_bad_shape_given_as_an_array_is_quoted_as_a_list():
+    """The service hands the planner its points as float arrays: the error's value quoted the array's repr,
+    ``"array([[1., 1.],\n       [5., 1.], ..."`` (found by the session-13 routes-audit audit)."""
+    grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
+    for patch, value in (({"op": "block", "polygon": np.array([[1.0, 1.0], [5.0, 1.0], [3.0, 1.0]])},
+                          "[[1.0, 1.0], [5.0, 1.0], [3.0, 1.0]]"),
+                         ({"op": "block", "cells": np.array([[1.0, np.inf]])}, "[[1.0, inf]]")):
+        with pytest.raises(planner.InvalidArgumentError) as err:
+            apply_patches(grid, [patch])
+        assert err.value.details["value"] == value
+
+
 def test_limits_are_keyword_arguments():
     grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
     with pytest.raises(planner.InvalidArgumentError, match="too many patches"):
