@@ -29,6 +29,8 @@ from .options import check_limit, check_number
 
 #: Default bound on a path's points (keyword ``max_points``).
 MAX_PATH_POINTS = 100_000
+#: The largest robot radius in cells (planner.costmap.CostParams' bound)
+_MAX_RADIUS_CELLS = 1e6
 
 
 def validate_path(map_: Grid | PreparedMap, points: Any, *, robot_radius: float = 0.0, max_cost: int = LETHAL,
@@ -45,7 +47,7 @@ def validate_path(map_: Grid | PreparedMap, points: Any, *, robot_radius: float 
     if frame not in ("pixel", "world"):
         raise InvalidArgumentError(f"frame={frame!r} is not one of 'pixel', 'world'", field="frame",
                                    value=repr(frame))
-    check_number("robot_radius", robot_radius, low=0.0, high=1e6)
+    check_number("robot_radius", robot_radius, low=0.0, high=_MAX_RADIUS_CELLS)
     check_limit("max_points", max_points)
     if isinstance(max_cost, bool) or not isinstance(max_cost, (int, np.integer)) or not 0 <= max_cost <= 255:
         raise InvalidArgumentError(f"max_cost={max_cost!r} must be an integer cost 0-255", field="max_cost",
@@ -66,6 +68,11 @@ def validate_path(map_: Grid | PreparedMap, points: Any, *, robot_radius: float 
         scale = grid.metres_per_cell()
         pts = grid.world_to_cell(pts, "path")
     radius = robot_radius / scale
+    if radius > _MAX_RADIUS_CELLS:  # say so in the metres sent, not the cells they made (as planner.plan does)
+        raise InvalidArgumentError(
+            f"robot_radius={robot_radius!r} m (frame 'world') is too large for this map: at its resolution of "
+            f"{scale!r} m per cell that is {radius:.6g} cells, more than {_MAX_RADIUS_CELLS:g}", field="robot_radius",
+            value=robot_radius, unit="m", resolution=scale)
     lookahead = math.inf if max_lookahead_distance < 0 else max_lookahead_distance / scale
     prepared = map_ if isinstance(map_, PreparedMap) else grid.prepare(robot_radius=radius)
     n = len(pts)

@@ -74,6 +74,16 @@ def test_world_frame():
                          robot_radius=0.25) == (True, [])
 
 
+def test_a_world_radius_too_large_in_cells_quotes_the_metres_sent():
+    """Found by the session-13 routes-audit audit: 1e5 m at 0.05 m a cell was refused as
+    "option robot_radius=2000000.0 is invalid", a value the caller never sent (planner.plan quotes metres)."""
+    grid = planner.Grid.from_free(np.ones((10, 10), dtype=bool), resolution=0.05)
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        validate_path(grid, grid.cell_to_world(np.array([[1, 2], [1, 8]])), frame="world", robot_radius=1e5)
+    assert err.value.details == {"field": "robot_radius", "value": 1e5, "unit": "m", "resolution": 0.05}
+    assert "robot_radius=100000.0 m" in err.value.message and "2e+06 cells" in err.value.message
+
+
 @pytest.mark.parametrize("kwargs, field", [
     ({"points": []}, "path"), ({"points": [[0, 0, 0]]}, "path"), ({"points": [[0, float("nan")]]}, "path[0]"),
     ({"max_cost": 300}, "max_cost"), ({"max_cost": "high"}, "max_cost"), ({"robot_radius": -1}, "robot_radius"),
