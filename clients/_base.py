@@ -407,14 +407,36 @@ def pose(value: Any, name: str, options: dict[str, Any] | None = None) -> list[A
 
 
 def _model_args(model: Any, body: dict[str, Any], what: str) -> dict[str, Any]:
-    """``body`` checked against a wire model before sending: InvalidRequestError naming the field."""
+    """``body`` checked against a wire model before sending: InvalidRequestError naming the field. A NaN or an
+    infinity (which the models' plain floats let through) is named too: JSON has no such numbers, and httpx's
+    encoder raised a bare ValueError, "Out of range float values are not JSON compliant", naming nothing."""
     try:
-        return model.model_validate(_plain(body)).model_dump(exclude_none=True, mode="json")
+        out = model.model_validate(_plain(body)).model_dump(exclude_none=True, mode="json")
     except ValidationError as exc:
         first = exc.errors()[0]
         loc = ".".join(str(p) for p in first.get("loc", ())) or what
         raise InvalidRequestError(f"{what} {loc}: {first.get('msg')} (got {first.get('input')!r})",
                                   details={"field": loc, "errors": exc.errors(include_url=False)}) from exc
+    found = _non_finite(out, ())
+    if found is not None:
+        loc, value = ".".join(map(str, found[0])), found[1]
+        raise InvalidRequestError(f"{what} {loc}: must be a finite number (got {value!r})",
+                                  details={"field": loc, "value": repr(value)})
+    return out
+
+
+def _non_finite(value: Any, loc: tuple[Any, ...]) -> tuple[tuple[Any, ...], float] | None:
+    """Where the first NaN or infinity in a JSON-like ``value`` is, and it (None if there is none)."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (loc, value)
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        if type(item) is float and math.isfinite(item):  # the common case (a path's numbers), without a call
+            continue
+        found = _non_finite(item, (*loc, key))
+        if found is not None:
+            return found
+    return None
 
 
 def _plain(value: Any) -> Any:

@@ -113,6 +113,27 @@ def test_numpy_numbers_and_tuples_go_as_json_and_a_flag_for_a_number_does_not(cl
     assert len(fake.calls) == sent
 
 
+def test_a_number_json_cannot_carry_is_named_before_sending(client: SyncOrAsync, fake: FakeServer) -> None:
+    """Found by the session-13 routes-audit audit: a NaN or an infinity in a patch or a validation (plain
+    floats in the wire models) reached httpx's encoder, a bare ValueError "Out of range float values are not
+    JSON compliant" naming nothing; now the SDK's error naming the field and the value, nothing sent."""
+    nan, inf = float("nan"), float("inf")
+    for call, field in (
+            (lambda: client.patch_map(MAP_ID, [{"op": "block", "rect": [1, 2, 3, 4]}], ttl_s=nan), "ttl_s"),
+            (lambda: client.patch_map(MAP_ID, [{"op": "block", "rect": [1, 2, inf, 4]}]), "patches.0.rect.2"),
+            (lambda: client.patch_map(MAP_ID, [{"op": "free", "cells": [[1, 2]]},
+                                               {"op": "block", "polygon": [[0, 0], [4, 0], [0, -inf]]}]),
+             "patches.1.polygon.2.1"),
+            (lambda: client.validate_path(MAP_ID, [[1, 2], [3, nan]]), "path.1.1"),
+            (lambda: client.validate_path(MAP_ID, [[1, 2]], robot_radius=inf), "robot_radius"),
+            (lambda: client.validate_path(MAP_ID, [[1, 2]], max_lookahead_distance=nan), "max_lookahead_distance")):
+        with pytest.raises(E.InvalidRequestError) as info:
+            call()
+        assert info.value.details["field"] == field and field in info.value.message
+        assert info.value.details["value"] in ("nan", "inf", "-inf")
+    assert fake.calls == []
+
+
 def test_error_tree_is_exported() -> None:
     for name in clients.errors.__all__:
         if name[0].isupper():
