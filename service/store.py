@@ -8,6 +8,7 @@ expiry), so maps this replica already has keep working while Redis is down.
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import threading
@@ -211,6 +212,10 @@ class MemoryMapStore:
         self._owners: dict[str, set[str]] = {}
         self._bytes = 0
         self._lock = threading.Lock()  # routes decode in threads
+        # (expiry, map_id) of the entries with a TTL, soonest first: an expired version is dropped before the LRU
+        # evicts anything, and is not counted (it kept its bytes and its place until a lookup of its own id,
+        # so a live map's dead versions pushed uploaded maps out and /metrics counted them)
+        self._expiries: list[tuple[float, str]] = []
 
     def get(self, map_id: str) -> StoredMap | None:
         with self._lock:
@@ -240,9 +245,23 @@ class MemoryMapStore:
         self._items.move_to_end(map_id)
         return entry[0]
 
+    def _drop_expired(self) -> None:
+        now = time.monotonic()
+        while self._expiries and self._expiries[0][0] <= now:
+            _, map_id = heapq.heappop(self._expiries)
+            entry = self._items.get(map_id)
+            if entry is not None and entry[1] <= now:  # not put again since with a longer life
+                self._drop(map_id)
+
     def put(self, item: StoredMap, owner: str | None = None, ttl_s: float | None = None) -> bool:
         expires = time.monotonic() + ttl_s if ttl_s else float("inf")
         with self._lock:
+            self._drop_expired()
+            if expires != float("inf"):
+                if len(self._expiries) > 2 * len(self._items) + 64:  # evicted and deleted ones: not kept for days
+                    self._expiries = [(e, m) for m, (_, e) in self._items.items() if e != float("inf")]
+                    heapq.heapify(self._expiries)
+                heapq.heappush(self._expiries, (expires, item.map_id))
             entry = self._items.get(item.map_id)
             if entry is not None and entry[1] > time.monotonic():
                 self._items[item.map_id] = (entry[0], max(entry[1], expires))
@@ -316,10 +335,14 @@ class MemoryMapStore:
 
     @property
     def nbytes(self) -> int:
-        return self._bytes
+        with self._lock:
+            self._drop_expired()
+            return self._bytes
 
     def __len__(self) -> int:
-        return len(self._items)
+        with self._lock:
+            self._drop_expired()
+            return len(self._items)
 
 
 class RedisMapStore:

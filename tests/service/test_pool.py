@@ -108,6 +108,28 @@ def test_store_is_a_byte_bounded_lru() -> None:
     assert store.delete("m1") and not store.delete("m1")
 
 
+def test_expired_versions_make_room_before_the_lru_evicts_and_are_not_counted() -> None:
+    """Found by the session-13 routes-audit audit: an expired version kept its bytes and its LRU place until a
+    lookup of its own id, so a live map patched with a short ttl_s filled the store with dead versions,
+    which pushed out an upload nobody had used for a while (404 for its owner), and /metrics counted them."""
+    def item(i: int) -> StoredMap:
+        return StoredMap.from_free(f"m{i}", np.ones((80, 100), bool))  # 1000 bytes packed
+
+    store = MemoryMapStore(max_bytes=3500)
+    assert store.put(item(0))  # an upload, no TTL of its own
+    for i in range(1, 8):  # a live map's versions, each expired before the next arrives
+        assert store.put(item(i), ttl_s=0.05)
+        time.sleep(0.08)
+    assert store.get("m0") is not None
+    assert len(store) == 1 and store.nbytes == 1000  # the dead versions are not counted
+    assert store.put(item(8), ttl_s=0.05) and not store.put(item(8), ttl_s=60)  # a longer life is kept
+    time.sleep(0.08)
+    assert len(store) == 2 and store.get("m8") is not None
+    for i in range(9, 400):  # evicted versions leave no expiry behind for their TTL's length
+        store.put(item(i), ttl_s=3600)
+    assert len(store._expiries) <= 2 * len(store) + 65
+
+
 def test_models_import_only_pydantic_and_the_stdlib() -> None:
     """clients/models.py is shared by the service and the SDK: it must not import the project or its stack."""
     tree = ast.parse((ROOT / "clients" / "models.py").read_text())
