@@ -314,6 +314,19 @@ class LegInfo(BaseModel):
 class ThroughPosesResponse(PlanResponse):
     """The usual plan fields for the whole path (no duplicated joint points), plus its legs."""
 
+    # its own example: PlanResponse's has no legs, which this schema requires
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "map_id": "3f1c9a0e5b7d4c2a8e6f1b0d9c8a7e6f", "start": [25, 25], "goal": [60, 300],
+        "waypoints": [[25.0, 25.0], [180.0, 280.0], [60.0, 300.0]], "headings": [0.0, -1.0, 1.57],
+        "key_nodes": [[25, 25], [180, 280], [60, 300]], "grid_path": None, "path_length": 419.7,
+        "grid_path_length": 425.2, "key_path_length": 418.1, "run_time_ms": 6.3,
+        "timings": {"field": 0.0, "astar": 4.6, "keynodes": 0.3, "smoothing": 1.4, "total": 6.3},
+        "expansions": 1850, "apf_fallbacks": 0, "max_turn_deg": 120.5, "min_clearance": 1.0, "cache": "hit",
+        "legs": [{"goal": [180.0, 280.0], "start_index": 0, "end_index": 1, "path_length": 298.1, "run_time_ms": 4.2},
+                 {"goal": [60.0, 300.0, 1.57], "start_index": 1, "end_index": 2, "path_length": 121.6,
+                  "run_time_ms": 2.1}],
+        "last_reached_index": -1}]})
+
     legs: list[LegInfo]
     last_reached_index: int = Field(description="-1 when every goal was reached; else (allow_partial_planning) "
                                                 "the index of the last goal reached")

@@ -49,3 +49,32 @@ def test_every_reference_resolves_and_the_routes_reading_their_own_body_document
         assert [body.media_type for body in schema[path]["POST"].body] == ["application/json"], path
     responses = doc["paths"]["/v1/maps/{map_id}/patches"]["post"]["responses"]
     assert {"201", "404", "422", "503", "504"} <= set(responses), sorted(responses)
+
+
+def test_every_example_in_the_document_fits_its_schema() -> None:
+    """Found by the session-13 routes-audit audit: ThroughPosesResponse inherited PlanResponse's example,
+    which has no ``legs`` or ``last_reached_index`` (both required), so /docs showed an answer the route
+    never gives."""
+    import jsonschema_rs
+
+    doc = create_app(Settings()).openapi()
+    components = doc["components"]["schemas"]
+
+    def resolved(node: object) -> object:
+        if isinstance(node, dict):
+            if "$ref" in node:
+                return resolved(components[node["$ref"].rsplit("/", 1)[1]])
+            return {k: resolved(v) for k, v in node.items()}
+        return [resolved(v) for v in node] if isinstance(node, list) else node
+
+    schemas = list(components.items()) + [
+        (f"{path} {content}", media["schema"]) for path, ops in doc["paths"].items() for op in ops.values()
+        for content, media in op.get("requestBody", {}).get("content", {}).items()]
+    checked = 0
+    for name, node in schemas:
+        full = resolved(node)
+        for example in full.get("examples", []):
+            errors = [e.message for e in jsonschema_rs.validator_for(full).iter_errors(example)]
+            assert not errors, (name, errors)
+            checked += 1
+    assert checked >= 10
