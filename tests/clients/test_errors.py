@@ -158,6 +158,22 @@ def test_client_cli_refuses_what_cannot_be_sent_in_one_line(flag: str, value: st
     assert info.value.code == 2 and words in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("argv, field", [
+    (["patch", MAP_ID, "--block", "1,1,2,2", "--ttl", "nan"], "ttl_s"),
+    (["validate", MAP_ID, "--path", "[[1, 2], [3, NaN]]"], "path.1.1"),
+    (["validate", MAP_ID, "--path", "1,2;3,4", "--robot-radius", "inf"], "robot_radius"),
+])
+def test_client_cli_names_a_number_json_cannot_carry_in_one_line(argv: list[str], field: str,
+                                                                capsys: pytest.CaptureFixture) -> None:
+    """Found by the session-13 routes-audit audit: a traceback ending in httpx's "ValueError: Out of range float
+    values are not JSON compliant", exit 1; nothing is sent (the URL has no server)."""
+    from clients.cli import main
+
+    assert main([*argv, "--url", "http://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and field in err and "Traceback" not in err, err
+
+
 def test_the_sdk_refuses_a_key_a_header_cannot_carry() -> None:
     with pytest.raises(ValueError, match="printable ASCII"):
         clients.Planner("http://127.0.0.1:9", api_key="ключ")
