@@ -24,8 +24,14 @@ def _points(a: np.ndarray, decimals: int | None = None) -> np.ndarray:
 
 
 def _headings(headings: np.ndarray | None) -> np.ndarray | None:
-    """One yaw per waypoint (radians, 6 decimals: a microradian), or None from a result without them."""
-    return None if headings is None else np.ascontiguousarray(headings, dtype=np.float64).round(6)
+    """One yaw per waypoint (radians, 6 decimals: a microradian), or None from a result without them. Still in
+    (-pi, pi] as documented: rounded, pi itself (due west) became 3.141593 > pi and a yaw just above -pi
+    -3.141593 <= -pi; both are answered as pi, the same direction within a microradian."""
+    if headings is None:
+        return None
+    out = np.ascontiguousarray(headings, dtype=np.float64).round(6)
+    out[(out > math.pi) | (out <= -math.pi)] = math.pi
+    return out
 
 
 def answer_points(result: Any, include_grid_path: bool) -> int:
