@@ -20,6 +20,7 @@ from ._base import (
     MapArg,
     MapContent,
     RetryPolicy,
+    map_path,
     resolve_map,
 )
 from .errors import APITimeoutError, InvalidRequestError, MapNotFoundError, PlannerError
@@ -136,17 +137,17 @@ class AsyncPlanner(BasePlanner):
 
     async def get_map(self, map_id: str) -> MapInfo:
         """``GET /v1/maps/{map_id}``."""
-        call = Call("GET", f"/v1/maps/{map_id}")
+        call = Call("GET", map_path(map_id))
         return self._map_info(call, await self._send(call))
 
     async def map_image(self, map_id: str) -> bytes:
         """``GET /v1/maps/{map_id}/image``: the occupancy as the server holds it, PNG (white = free)."""
-        call = Call("GET", f"/v1/maps/{map_id}/image", expect="bytes")
+        call = Call("GET", map_path(map_id, "/image"), expect="bytes")
         return self._png(call, await self._send(call))
 
     async def delete_map(self, map_id: str) -> None:
         """``DELETE /v1/maps/{map_id}``."""
-        await self._send(Call("DELETE", f"/v1/maps/{map_id}", expect="none", ok=(204,)))
+        await self._send(Call("DELETE", map_path(map_id), expect="none", ok=(204,)))
 
     async def plan(self, map: MapArg, start: Point, goal: Point, *, include_grid_path: bool = False,
                    **options: Any) -> PlanResult:

@@ -14,6 +14,7 @@ import random
 import re
 import threading
 import time
+import urllib.parse
 import uuid
 import zipfile
 from collections import OrderedDict
@@ -352,6 +353,19 @@ def _ros_zip(path: str) -> bytes:
     return buf.getvalue()
 
 
+def map_path(map_id: Any, tail: str = "") -> str:
+    """``/v1/maps/{map_id}{tail}`` with the id as one path segment: percent-encoded, so that an id holding
+    ``/``, ``..``, ``?`` or ``#`` names a map the server does not know (404 ``map_not_found``) instead of
+    another route or map (``delete_map(f"{a}/../{b}")`` deleted ``b``); an empty one is refused here."""
+    if not isinstance(map_id, str) or not map_id:
+        raise InvalidRequestError(f"map_id must be a non-empty string, got {map_id!r}",
+                                  details={"field": "map_id", "value": repr(map_id)})
+    segment = urllib.parse.quote(map_id, safe="")
+    if segment in (".", ".."):  # dot segments are removed from a URL's path, encoded or not by quote()
+        segment = segment.replace(".", "%2E")
+    return f"/v1/maps/{segment}{tail}"
+
+
 def world_point(value: Any, name: str) -> list[float]:
     """``(x, y)`` in metres: two finite numbers."""
     try:
@@ -573,7 +587,7 @@ class BasePlanner:
         opts = plan_options(options)
         if opts:
             params["options"] = json.dumps(opts, separators=(",", ":"))
-        return Call("GET", f"/v1/maps/{map_id}/costs.png", params=params, expect="bytes")
+        return Call("GET", map_path(map_id, "/costs.png"), params=params, expect="bytes")
 
     @staticmethod
     def _plan_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], include_grid_path: bool) -> Call:
@@ -627,7 +641,7 @@ class BasePlanner:
         if not body["patches"]:
             raise InvalidRequestError("patches is empty: give at least one patch", details={"field": "patches"})
         body["ttl_s"] = ttl_s  # null is meaningful (no TTL of its own)
-        return Call("POST", f"/v1/maps/{map_id}/patches", json=body)
+        return Call("POST", map_path(map_id, "/patches"), json=body)
 
     @staticmethod
     def _validate_call(map_id: str, path: Any, checks: dict[str, Any]) -> Call:

@@ -18,6 +18,7 @@ from ._base import (
     MapArg,
     MapContent,
     RetryPolicy,
+    map_path,
     resolve_map,
 )
 from .errors import APITimeoutError, InvalidRequestError, MapNotFoundError, PlannerError
@@ -123,17 +124,17 @@ class Planner(BasePlanner):
 
     def get_map(self, map_id: str) -> MapInfo:
         """``GET /v1/maps/{map_id}``."""
-        call = Call("GET", f"/v1/maps/{map_id}")
+        call = Call("GET", map_path(map_id))
         return self._map_info(call, self._send(call))
 
     def map_image(self, map_id: str) -> bytes:
         """``GET /v1/maps/{map_id}/image``: the occupancy as the server holds it, PNG (white = free)."""
-        call = Call("GET", f"/v1/maps/{map_id}/image", expect="bytes")
+        call = Call("GET", map_path(map_id, "/image"), expect="bytes")
         return self._png(call, self._send(call))
 
     def delete_map(self, map_id: str) -> None:
         """``DELETE /v1/maps/{map_id}``."""
-        self._send(Call("DELETE", f"/v1/maps/{map_id}", expect="none", ok=(204,)))
+        self._send(Call("DELETE", map_path(map_id), expect="none", ok=(204,)))
 
     def plan(self, map: MapArg, start: Point, goal: Point, *, include_grid_path: bool = False,
              **options: Any) -> PlanResult:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import urllib.parse
+
 import httpx
 import pytest
 
@@ -132,6 +134,29 @@ def test_a_number_json_cannot_carry_is_named_before_sending(client: SyncOrAsync,
         assert info.value.details["field"] == field and field in info.value.message
         assert info.value.details["value"] in ("nan", "inf", "-inf")
     assert fake.calls == []
+
+
+def test_a_map_id_is_one_path_segment(client: SyncOrAsync, fake: FakeServer) -> None:
+    """Found by the session-13 routes-audit audit: ids went into the URL as they were, so httpx resolved their
+    dot segments and read ``?`` / ``#`` as the query and fragment: ``delete_map(f"{a}/../{b}")`` deleted ``b``,
+    and a patch of ``f"{a}?x"`` was a 405 about another route. Each id is now one percent-encoded segment (the
+    server answers 404 for an id it does not know), and an empty one is refused before sending."""
+    other = "b" * 32
+    for map_id in (f"{MAP_ID}/../{other}", f"{MAP_ID}?x=1", f"{MAP_ID}#frag", "..", "."):
+        fake.calls.clear()
+        for call in (client.delete_map, client.get_map, client.map_image,
+                     lambda m: client.patch_map(m, [{"op": "block", "rect": [1, 1, 2, 2]}]),
+                     lambda m: client.cost_layer(m)):
+            with pytest.raises(E.PlannerError):
+                call(map_id)
+        assert len(fake.calls) == 5, map_id
+        for request in fake.calls:
+            segment = request.url.raw_path.split(b"?")[0].split(b"/")[3]
+            assert urllib.parse.unquote(segment.decode()) == map_id, request.url.raw_path
+            assert request.url.query in (b"", b"scale=1")  # the cost layer's own
+    with pytest.raises(E.InvalidRequestError, match="map_id"):
+        client.delete_map("")
+    assert len(fake.calls) == 5
 
 
 def test_error_tree_is_exported() -> None:
