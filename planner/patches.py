@@ -320,8 +320,11 @@ def _covered(grid: Grid, pts: np.ndarray, name: str, value: Any, room: int) -> t
     x1, y1 = np.floor(pts.max(axis=0) + 1e-9).astype(int)
     x0, y0 = max(x0, 0), max(y0, 0)
     x1, y1 = min(x1, grid.width - 1), min(y1, grid.height - 1)
-    if (x1 - x0 + 1) * (y1 - y0 + 1) > room:
-        raise _too_many_cells(name, int((x1 - x0 + 1) * (y1 - y0 + 1)), room)
+    box = int((x1 - x0 + 1) * (y1 - y0 + 1))
+    if box > room:  # rasterised over its bounding box (the cells it covers are known only after)
+        raise InvalidArgumentError(f"{name}: its bounding box spans {box} cells, more than the {room} left of "
+                                   f"max_cells (a shape is rasterised over its bounding box: split a long thin "
+                                   f"one into shorter pieces)", field=name, value=box, limit=room)
     ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
     inside = cells_in_polygon(pts, xs.astype(np.float64), ys.astype(np.float64))
     return ys[inside], xs[inside]

@@ -204,6 +204,18 @@ def test_limits_are_keyword_arguments():
         apply_patches(grid, [{"op": "block", "polygon": [[0, 0], [3, 0], [3, 3], [0, 3]]}], max_polygon_vertices=3)
 
 
+def test_a_polygon_past_max_cells_by_its_bounding_box_says_so():
+    """Found by the session-13 routes-audit audit: a thin diagonal polygon covering about 200 cells was refused
+    as "the patches cover 10000 cells", its bounding box's count, which it does not cover."""
+    grid = planner.Grid.from_free(np.ones((100, 100), dtype=bool))
+    thin = [[0, 0], [99, 98], [99, 99], [0, 1]]
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(grid, [{"op": "block", "polygon": thin}], max_cells=1000)
+    assert "bounding box spans 10000 cells" in err.value.message and "cover" not in err.value.message
+    assert err.value.details["field"] == "patches[0].polygon"
+    assert np.count_nonzero(~apply_patches(grid, [{"op": "block", "polygon": thin}]).free) < 1000
+
+
 def test_world_frame_rect():
     grid = planner.Grid.from_free(np.ones((10, 10), dtype=bool), resolution=0.5)
     # cell (x, y) is centred at world ((x + 0.5) * 0.5, (10 - 0.5 - y) * 0.5)
