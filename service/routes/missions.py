@@ -92,8 +92,10 @@ def leg_error(err: ApiError, i: int, goal: list[float]) -> ApiError:
     if details.get("field") in names:
         details["field"] = names[details["field"]]
     shown = repr([v if not float(v).is_integer() else int(v) for v in goal])
-    return ApiError(err.status, err.code, f"leg {i} (to goals[{i}] {shown}): {err.message}", headers=err.headers,
-                    **details)
+    message = f"leg {i} (to goals[{i}] {shown}): {err.message}"
+    if details.get("field") == "points":  # the bound is worded for a batch: say the legs share it
+        message += "; the legs of a mission share max_batch_points as a batch's queries do: send fewer goals"
+    return ApiError(err.status, err.code, message, headers=err.headers, **details)
 
 
 #: Mission answers larger than this (all legs' JSON together) are parsed and joined in a map decoder process

@@ -209,6 +209,19 @@ def test_too_many_goals_names_the_setting(tmp_path) -> None:
         assert len(ok(c.post("/v1/plan/through_poses", json=req))["legs"]) == 3  # one worker: in turn
 
 
+def test_the_legs_past_max_batch_points_name_the_mission(tmp_path) -> None:
+    """Found by the session-13 routes-audit audit: the legs of a mission share FUSION_MAX_BATCH_POINTS (they
+    are planned as a batch), and the leg past it said "send fewer queries per batch" to a mission, which has
+    none; undocumented for missions too."""
+    with run_server(tmp_path, workers=1, env={"FUSION_MAX_BATCH_POINTS": "200"}) as (url, _), \
+            httpx.Client(base_url=url, timeout=30) as c:
+        mid = ok(c.post("/v1/maps", files={"file": ("m.png", png(FREE), "image/png")}), 201)["map_id"]
+        req = {"map_id": mid, "start": [2, 30], "goals": [[60, 30], [2, 30], [60, 30], [2, 30]]}
+        err = error(c.post("/v1/plan/through_poses", json=req), 422, "validation_error")
+        assert err["field"] == "points" and err["limit"] == 200 and err["leg"] >= 1
+        assert "legs of a mission share max_batch_points" in err["message"] and "send fewer goals" in err["message"]
+
+
 # -------------------------------------------------------------------------------- patches and validation
 def maps_of(c: httpx.Client, **kw) -> list[str]:
     return sorted(m["map_id"] for m in ok(c.get("/v1/maps", **kw))["maps"])
