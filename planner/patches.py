@@ -188,8 +188,10 @@ def parse_patches(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: st
         if own_frame not in ("pixel", "world"):
             raise InvalidArgumentError(f"{name}.frame={own_frame!r} is not one of 'pixel', 'world'",
                                        field=f"{name}.frame", value=repr(own_frame))
-        if own_frame == "world":
-            grid.metres_per_cell()  # a map without a resolution has no world frame: say so, naming frame
+        if own_frame == "world" and grid.resolution is None:  # no world frame: name this patch's own frame
+            raise InvalidArgumentError(f"{name}.frame='world': this map has no resolution, so it has no world "
+                                       f"frame: give the patch in pixels or load a map with a resolution (a ROS "
+                                       f"map YAML)", field=f"{name}.frame", value="world")
         shape = given[0]
         ys, xs = _SHAPE_PARSERS[shape](grid, patch[shape], f"{name}.{shape}", own_frame, max_polygon_vertices,
                                        max_cells - total)

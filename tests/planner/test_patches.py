@@ -230,6 +230,13 @@ def test_world_frame_rect():
     with pytest.raises(planner.InvalidArgumentError) as err:
         apply_patches(grid, [{"op": "block", "cells": [[0, 0]], "frame": "map"}])
     assert err.value.details["field"] == "patches[0].frame"
+    # a patch's own world frame on a map without one names that patch (found by the session-13 routes-audit
+    # audit: it named the call's frame, "pixel" here, as the culprit)
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(planner.Grid.from_free(np.ones((4, 4), dtype=bool)),
+                      [{"op": "block", "cells": [[0, 0]]}, {"op": "block", "cells": [[0, 0]], "frame": "world"}])
+    assert err.value.details == {"field": "patches[1].frame", "value": "world"}
+    assert "no resolution" in err.value.message
 
 
 def test_a_world_rect_on_a_map_turned_by_its_origin_yaw_covers_the_turned_rectangle():
