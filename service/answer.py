@@ -26,12 +26,14 @@ def _points(a: np.ndarray, decimals: int | None = None) -> np.ndarray:
 def _headings(headings: np.ndarray | None) -> np.ndarray | None:
     """One yaw per waypoint (radians, 6 decimals: a microradian), or None from a result without them. Still in
     (-pi, pi] as documented: rounded, pi itself (due west) became 3.141593 > pi and a yaw just above -pi
-    -3.141593 <= -pi; both are answered as pi, the same direction within a microradian."""
+    -3.141593 <= -pi; they are answered as +-3.141592, within a microradian of the library's yaw."""
     if headings is None:
         return None
-    out = np.ascontiguousarray(headings, dtype=np.float64).round(6)
-    out[(out > math.pi) | (out <= -math.pi)] = math.pi
-    return out
+    return np.clip(np.ascontiguousarray(headings, dtype=np.float64).round(6), -_PI_6, _PI_6)
+
+
+#: pi rounded down to 6 decimals: the largest heading answered, and minus it the smallest
+_PI_6 = math.floor(math.pi * 1e6) / 1e6
 
 
 def answer_points(result: Any, include_grid_path: bool) -> int:

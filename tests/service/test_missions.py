@@ -74,13 +74,15 @@ def test_the_worker_encodes_headings_in_the_plan_response() -> None:
 
 def test_encoded_headings_stay_in_minus_pi_pi() -> None:
     """Found by the session-13 routes-audit audit: rounded to 6 decimals, due west (pi) was answered as
-    3.141593 > pi and a goal yaw of -3.14159265 as -3.141593 <= -pi, outside the documented (-pi, pi]."""
+    3.141593 > pi and a goal yaw of -3.14159265 as -3.141593 <= -pi, outside the documented (-pi, pi]; they
+    stay within a microradian of the library's."""
     for goal in ((2, 40), (2, 40, -3.14159265), (2, 40, 3.1415926535)):
         result = planner.plan(GRID, (20, 40), goal)
         body, _ = encode_plan(result, False, hit=False)
         headings = PlanResponse.model_validate_json(body).headings
         assert headings is not None and all(-math.pi < h <= math.pi for h in headings), (goal, headings[-3:])
-        assert headings[0] == pytest.approx(math.pi, abs=1e-6) and headings[-1] == pytest.approx(math.pi, abs=1e-6)
+        assert np.allclose(headings, result.headings, atol=1e-6)
+        assert headings[0] == pytest.approx(math.pi, abs=1e-6)
 
 
 def test_plan_with_yaws_answers_headings(server: httpx.Client, map_id: str) -> None:
