@@ -96,12 +96,20 @@ def json_body(model: Any) -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": {"application/json": {"schema": inline(schema)}}}}
 
 
+async def require_json(request: Request) -> None:
+    """415 unless the body is declared JSON, none included. Without the header the middleware takes the body
+    for an upload (FUSION_MAX_UPLOAD_BYTES, no FUSION_MAX_JSON_BYTES): validate and patches parsed 32 MiB of
+    it, and batch and through_poses said "body: Input should be a valid dictionary" of a JSON body sent as
+    text/plain (found by the session-13 routes-audit audit). As the JSON plan route answers."""
+    ctype = request.headers.get("content-type", "")
+    if not ctype.startswith("application/json"):
+        raise ApiError(415, "unsupported_media_type", f"content-type {ctype or '(none)'!r} is not supported: send "
+                       "application/json", field="content-type", value=ctype)
+
+
 async def parsed_body(request: Request, decode: Any) -> Any:
     """``decode(raw)`` of the JSON body of a route that parses its own (415 for another content type), off the
     event loop past ``IN_LOOP_BODY_BYTES``."""
-    ctype = request.headers.get("content-type", "")
-    if ctype and not ctype.startswith("application/json"):
-        raise ApiError(415, "unsupported_media_type", f"content-type {ctype!r} is not supported: send "
-                       "application/json", field="content-type", value=ctype)
+    await require_json(request)
     raw = await request.body()
     return await off_loop(request, len(raw), IN_LOOP_BODY_BYTES, decode, raw)

@@ -16,13 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import Response
 
 from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
 
 from ..decoder import decode_validate
-from ..deps import AppState, Principal, State, get_map, json_body, off_loop, parsed_body
+from ..deps import AppState, Principal, State, get_map, json_body, off_loop, parsed_body, require_json
 from ..errors import ApiError
 from ..legs import leg_ends, stitch_answers
 from ..protocol import Op
@@ -161,7 +161,8 @@ def kept_legs(outcomes: list[Outcome], goals: list[list[float]], partial: bool) 
 
 
 @router.post("/plan/through_poses", response_model=ThroughPosesResponse, responses=_ERRORS,
-             summary="Plan one path through ordered goal poses (Nav2 ComputePathThroughPoses)")
+             summary="Plan one path through ordered goal poses (Nav2 ComputePathThroughPoses)",
+             dependencies=[Depends(require_json)])
 async def plan_through_poses(body: ThroughPosesRequest, request: Request, state: State,
                              principal: Principal) -> Response:
     """Each leg starts where the previous ended (with the previous goal's yaw); the answer is one path

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import orjson
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 from starlette.types import Receive, Scope, Send
@@ -19,7 +19,7 @@ from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptio
 
 from ..answer import fewest_grid_cells
 from ..auth import ANONYMOUS
-from ..deps import AppState, Principal, State, get_map
+from ..deps import AppState, Principal, State, get_map, require_json
 from ..errors import ApiError, api_error, error_body, from_code, from_planner, parse_body, request_id
 from ..http import CLIENT_GONE, ClientGone
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
@@ -367,7 +367,8 @@ async def plan(request: Request) -> Response:
     return response
 
 
-@router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map")
+@router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map",
+             dependencies=[Depends(require_json)])
 async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> Response:
     """The queries are split over the idle workers (in order, one deadline); each item gets its result or its
     error.

@@ -211,6 +211,28 @@ def test_too_many_goals_names_the_setting(tmp_path) -> None:
         assert len(ok(c.post("/v1/plan/through_poses", json=req))["legs"]) == 3  # one worker: in turn
 
 
+def test_a_body_not_declared_json_is_a_415_naming_the_content_type(server: httpx.Client, map_id: str) -> None:
+    """Found by the session-13 routes-audit audit: without a Content-Type the middleware took the body for an
+    upload (its 32 MiB bound, not max_json_bytes), so a 3.6 MB validation was parsed where the same body as
+    JSON was a 413 at once; and batch / through_poses said "body: Input should be a valid dictionary" of a
+    JSON body sent as text/plain. All four now answer as the JSON plan route: 415 naming the content type."""
+    bodies = {"/v1/plan/batch": {"map_id": map_id, "queries": [{"start": [2, 30], "goal": [10, 30]}]},
+              "/v1/plan/through_poses": {"map_id": map_id, "start": [2, 30], "goals": [[10, 30]]},
+              "/v1/paths/validate": {"map_id": map_id, "path": [[2, 30], [10, 30]]},
+              f"/v1/maps/{map_id}/patches": {"patches": [{"op": "block", "cells": [[1, 1]]}]}}
+    for path, body in bodies.items():
+        raw = json.dumps(body).encode()
+        for headers in ({}, {"content-type": "text/plain"}, {"content-type": "application/x-www-form-urlencoded"}):
+            r = server.post(path, content=raw, headers=headers)
+            err = error(r, 415, "unsupported_media_type")
+            assert err["field"] == "content-type" and err["value"] == headers.get("content-type", ""), (path, err)
+        assert server.post(path, content=raw, headers={"content-type": "application/json"}).status_code in (200, 201)
+    big = json.dumps({"map_id": map_id, "path": [[2, 30]] * 200_000}).encode()  # past max_json_bytes
+    assert error(server.post("/v1/paths/validate", content=big), 415, "unsupported_media_type")
+    assert error(server.post("/v1/paths/validate", content=big, headers={"content-type": "application/json"}), 413,
+                 "payload_too_large")
+
+
 def test_the_legs_past_max_batch_points_name_the_mission(tmp_path) -> None:
     """Found by the session-13 routes-audit audit: the legs of a mission share FUSION_MAX_BATCH_POINTS (they
     are planned as a batch), and the leg past it said "send fewer queries per batch" to a mission, which has
