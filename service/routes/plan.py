@@ -185,8 +185,8 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
             raise  # we are cancelled ourselves (shutdown), not our client gone
         if hasattr(me, "uncancel"):  # Python 3.11+: the cancellation is handled, the 499 is this task's answer
             me.uncancel()
-        if plans:
-            state.metrics.plans.labels("cancelled").inc()
+        if plans:  # each of its plans (a batch's queries, a mission's legs), as ok plans are counted
+            state.metrics.plans.labels("cancelled").inc(len(queries))
         raise ApiError(499, "client_closed_request", "the client closed the connection before the answer; "
                        "the plan was dropped or stopped") from None
     except PoolError as exc:
@@ -196,7 +196,7 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
             if op in ("plan", "render"):
                 _refuse_bad_options(kwargs)  # a bad request is a 422 under load too, not a 503 to retry
         elif outcome is not None and plans:
-            state.metrics.plans.labels(outcome).inc()
+            state.metrics.plans.labels(outcome).inc(len(queries))
         err = api_error(exc, retry_after_s=s.retry_after_s)
         assert err is not None
         if err.code == "timeout":

@@ -117,6 +117,32 @@ def test_abandoned_plans_free_their_places_and_stop(tmp_path) -> None:
               f"after 6 clients hung up")
 
 
+def test_an_abandoned_batch_or_mission_counts_each_of_its_plans(tmp_path) -> None:
+    """Found by the session-13 routes-audit audit: fusion_plans_total counts a batch's queries and a mission's
+    legs one by one when they are planned, but a batch or mission whose client left counted one cancelled
+    plan (a mission of 4 legs: 1)."""
+    with run_server(tmp_path, workers=2, env=ENV) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
+        slow_map = c.post("/v1/maps", files={"file": ("enclosed.png", png(enclosed_goal()))}).json()["map_id"]
+        goal = [SIDE - 1, SIDE - 1]
+        options = {"search": "astar", "smoothing": "none"}
+        bodies = {"/v1/plan/batch": {"map_id": slow_map, "queries": [{"start": [0, 0], "goal": goal}] * 4,
+                                     "options": options},
+                  "/v1/plan/through_poses": {"map_id": slow_map, "start": [0, 0], "goals": [goal, [0, 0], goal],
+                                             "options": options}}
+        cancelled = 0.0
+        for path, body in bodies.items():
+            host, port = url.removeprefix("http://").split(":")
+            data = json.dumps(body).encode()
+            with socket.create_connection((host, int(port)), timeout=10) as s:
+                s.sendall(b"POST %s HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                          b"Content-Length: %d\r\n\r\n%s" % (path.encode(), len(data), data))
+                assert until(c, lambda text: metric(text, "fusion_pool_busy_workers") == 2)
+            cancelled += len(body.get("queries", body.get("goals")))
+            want = cancelled
+            assert until(c, lambda text, want=want: metric(text, "fusion_plans_total", outcome="cancelled") == want)
+            assert until(c, lambda text: metric(text, "fusion_pool_busy_workers") == 0)
+
+
 @pytest.mark.parametrize("http", ["httptools", "h11"])
 def test_the_backlog_place_of_a_queued_plan_is_freed_at_once(tmp_path, http: str) -> None:
     """One worker busy, backlog 1: the waiting plan's client hangs up, and the next plan queues (not 503).
