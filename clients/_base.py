@@ -14,6 +14,7 @@ import random
 import re
 import threading
 import time
+import urllib.parse
 import uuid
 import zipfile
 from collections import OrderedDict
@@ -353,6 +354,19 @@ def _ros_zip(path: str) -> bytes:
     return buf.getvalue()
 
 
+def map_path(map_id: Any, tail: str = "") -> str:
+    """``/v1/maps/{map_id}{tail}`` with the id as one path segment: percent-encoded, so that an id holding
+    ``/``, ``..``, ``?`` or ``#`` names a map the server does not know (404 ``map_not_found``) instead of
+    another route or map (``delete_map(f"{a}/../{b}")`` deleted ``b``); an empty one is refused here."""
+    if not isinstance(map_id, str) or not map_id:
+        raise InvalidRequestError(f"map_id must be a non-empty string, got {map_id!r}",
+                                  details={"field": "map_id", "value": repr(map_id)})
+    segment = urllib.parse.quote(map_id, safe="")
+    if segment in (".", ".."):  # dot segments are removed from a URL's path, encoded or not by quote()
+        segment = segment.replace(".", "%2E")
+    return f"/v1/maps/{segment}{tail}"
+
+
 def world_point(value: Any, name: str) -> list[float]:
     """``(x, y)`` in metres: two finite numbers."""
     try:
@@ -408,14 +422,36 @@ def pose(value: Any, name: str, options: dict[str, Any] | None = None) -> list[A
 
 
 def _model_args(model: Any, body: dict[str, Any], what: str) -> dict[str, Any]:
-    """``body`` checked against a wire model before sending: InvalidRequestError naming the field."""
+    """``body`` checked against a wire model before sending: InvalidRequestError naming the field. A NaN or an
+    infinity (which the models' plain floats let through) is named too: JSON has no such numbers, and httpx's
+    encoder raised a bare ValueError, "Out of range float values are not JSON compliant", naming nothing."""
     try:
-        return model.model_validate(_plain(body)).model_dump(exclude_none=True, mode="json")
+        out = model.model_validate(_plain(body)).model_dump(exclude_none=True, mode="json")
     except ValidationError as exc:
         first = exc.errors()[0]
         loc = ".".join(str(p) for p in first.get("loc", ())) or what
         raise InvalidRequestError(f"{what} {loc}: {first.get('msg')} (got {first.get('input')!r})",
                                   details={"field": loc, "errors": exc.errors(include_url=False)}) from exc
+    found = _non_finite(out, ())
+    if found is not None:
+        loc, value = ".".join(map(str, found[0])), found[1]
+        raise InvalidRequestError(f"{what} {loc}: must be a finite number (got {value!r})",
+                                  details={"field": loc, "value": repr(value)})
+    return out
+
+
+def _non_finite(value: Any, loc: tuple[Any, ...]) -> tuple[tuple[Any, ...], float] | None:
+    """Where the first NaN or infinity in a JSON-like ``value`` is, and it (None if there is none)."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (loc, value)
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        if type(item) is float and math.isfinite(item):  # the common case (a path's numbers), without a call
+            continue
+        found = _non_finite(item, (*loc, key))
+        if found is not None:
+            return found
+    return None
 
 
 def _plain(value: Any) -> Any:
@@ -552,7 +588,7 @@ class BasePlanner:
         opts = plan_options(options)
         if opts:
             params["options"] = json.dumps(opts, separators=(",", ":"))
-        return Call("GET", f"/v1/maps/{map_id}/costs.png", params=params, expect="bytes")
+        return Call("GET", map_path(map_id, "/costs.png"), params=params, expect="bytes")
 
     @staticmethod
     def _plan_call(map_id: str, start: Any, goal: Any, options: dict[str, Any], include_grid_path: bool) -> Call:
@@ -606,7 +642,7 @@ class BasePlanner:
         if not body["patches"]:
             raise InvalidRequestError("patches is empty: give at least one patch", details={"field": "patches"})
         body["ttl_s"] = ttl_s  # null is meaningful (no TTL of its own)
-        return Call("POST", f"/v1/maps/{map_id}/patches", json=body)
+        return Call("POST", map_path(map_id, "/patches"), json=body)
 
     @staticmethod
     def _validate_call(map_id: str, path: Any, checks: dict[str, Any]) -> Call:

@@ -7,7 +7,10 @@ with a static cost on a map with a cost layer) over one shape, in pixel cells or
     {"op": ..., "rect": [x0, y0, x1, y1]}                   an inclusive rectangle of cells
     {"op": ..., "polygon": [[x, y], ...], "cost": 120}      a simple polygon (>= 3 vertices, not self-intersecting)
 
-(a patch's own ``"frame": "world"`` overrides the call's ``frame`` for it).
+(a patch's own ``"frame": "world"`` overrides the call's ``frame`` for it). A world ``rect`` is
+``[x0, y0, x1, y1]`` in metres, its sides along the world's axes: on a map whose origin has a yaw (its cells
+turned in the world) that is a turned rectangle of cells, and it covers the cells a polygon of its four
+corners covers.
 
 A polygon covers the cells whose **centre lies inside it or on its boundary** (a closed polygon; a cell
 ``(x, y)`` is centred at point ``(x, y)``), so the rasterisation is deterministic and does not depend on the
@@ -185,8 +188,10 @@ def parse_patches(grid: Grid, patches: Sequence[Mapping[str, Any]], *, frame: st
         if own_frame not in ("pixel", "world"):
             raise InvalidArgumentError(f"{name}.frame={own_frame!r} is not one of 'pixel', 'world'",
                                        field=f"{name}.frame", value=repr(own_frame))
-        if own_frame == "world":
-            grid.metres_per_cell()  # a map without a resolution has no world frame: say so, naming frame
+        if own_frame == "world" and grid.resolution is None:  # no world frame: name this patch's own frame
+            raise InvalidArgumentError(f"{name}.frame='world': this map has no resolution, so it has no world "
+                                       f"frame: give the patch in pixels or load a map with a resolution (a ROS "
+                                       f"map YAML)", field=f"{name}.frame", value="world")
         shape = given[0]
         ys, xs = _SHAPE_PARSERS[shape](grid, patch[shape], f"{name}.{shape}", own_frame, max_polygon_vertices,
                                        max_cells - total)
@@ -264,6 +269,12 @@ def _parse_rect(grid: Grid, value: Any, name: str, frame: str, _vertices: int, r
         raise InvalidArgumentError(f"{name} must be [x0, y0, x1, y1] (inclusive "
                                    f"{'cells' if frame == 'pixel' else 'corners in metres'})", field=name,
                                    value=_short(value))
+    if frame == "world" and grid.origin is not None and grid.origin[2] != 0.0:
+        # the map's cells are turned in the world: a world rectangle is a turned one in cells (its two corners'
+        # cells spanned a box that could be one row thin), so it covers what it would as a polygon
+        (wx0, wy0), (wx1, wy1) = arr.reshape(2, 2)
+        corners = [[wx0, wy0], [wx1, wy0], [wx1, wy1], [wx0, wy1]]
+        return _covered(grid, _to_pixels(grid, np.array(corners), frame, name), name, arr.tolist(), room)
     corners = np.rint(_to_pixels(grid, arr.reshape(2, 2), frame, name))
     (x0, y0), (x1, y1) = corners
     if frame == "pixel" and (x0 > x1 or y0 > y1):
@@ -299,12 +310,23 @@ def _parse_polygon(grid: Grid, value: Any, name: str, frame: str, max_vertices: 
     problem = polygon_problem(pts)
     if problem:
         raise InvalidArgumentError(f"{name}: {problem}", field=name, value=_short(value))
+    return _covered(grid, pts, name, value, room)
+
+
+def _covered(grid: Grid, pts: np.ndarray, name: str, value: Any, room: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cells whose centre lies inside or on the polygon ``pts`` (pixels), which must lie on the map."""
+    lo, hi = -0.5, np.array([grid.width - 0.5, grid.height - 0.5])
+    if np.any((pts < lo) | (pts > hi)):
+        raise _outside(name, value, grid)
     x0, y0 = np.ceil(pts.min(axis=0) - 1e-9).astype(int)
     x1, y1 = np.floor(pts.max(axis=0) + 1e-9).astype(int)
     x0, y0 = max(x0, 0), max(y0, 0)
     x1, y1 = min(x1, grid.width - 1), min(y1, grid.height - 1)
-    if (x1 - x0 + 1) * (y1 - y0 + 1) > room:
-        raise _too_many_cells(name, int((x1 - x0 + 1) * (y1 - y0 + 1)), room)
+    box = int((x1 - x0 + 1) * (y1 - y0 + 1))
+    if box > room:  # rasterised over its bounding box (the cells it covers are known only after)
+        raise InvalidArgumentError(f"{name}: its bounding box spans {box} cells, more than the {room} left of "
+                                   f"max_cells (a shape is rasterised over its bounding box: split a long thin "
+                                   f"one into shorter pieces)", field=name, value=box, limit=room)
     ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
     inside = cells_in_polygon(pts, xs.astype(np.float64), ys.astype(np.float64))
     return ys[inside], xs[inside]
@@ -314,7 +336,9 @@ _SHAPE_PARSERS = {"cells": _parse_cells, "rect": _parse_rect, "polygon": _parse_
 
 
 def _short(value: Any) -> str:
-    text = repr(value)
+    # as the caller sent it: the service hands the planner its points as a float array, whose repr
+    # ("array([[1., 1.],\n ...") read as nobody's input
+    text = repr(value.tolist() if isinstance(value, np.ndarray) else value)
     return text if len(text) <= 80 else text[:77] + "..."
 
 

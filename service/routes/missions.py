@@ -16,13 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import Response
 
 from clients.models import ErrorResponse, ThroughPosesRequest, ThroughPosesResponse, ValidateRequest, ValidateResponse
 
 from ..decoder import decode_validate
-from ..deps import AppState, Principal, State, get_map, off_loop, parsed_body
+from ..deps import AppState, Principal, State, get_map, json_body, off_loop, parsed_body, require_json
 from ..errors import ApiError
 from ..legs import leg_ends, stitch_answers
 from ..protocol import Op
@@ -92,8 +92,10 @@ def leg_error(err: ApiError, i: int, goal: list[float]) -> ApiError:
     if details.get("field") in names:
         details["field"] = names[details["field"]]
     shown = repr([v if not float(v).is_integer() else int(v) for v in goal])
-    return ApiError(err.status, err.code, f"leg {i} (to goals[{i}] {shown}): {err.message}", headers=err.headers,
-                    **details)
+    message = f"leg {i} (to goals[{i}] {shown}): {err.message}"
+    if details.get("field") == "points":  # the bound is worded for a batch: say the legs share it
+        message += "; the legs of a mission share max_batch_points as a batch's queries do: send fewer goals"
+    return ApiError(err.status, err.code, message, headers=err.headers, **details)
 
 
 #: Mission answers larger than this (all legs' JSON together) are parsed and joined in a map decoder process
@@ -159,7 +161,8 @@ def kept_legs(outcomes: list[Outcome], goals: list[list[float]], partial: bool) 
 
 
 @router.post("/plan/through_poses", response_model=ThroughPosesResponse, responses=_ERRORS,
-             summary="Plan one path through ordered goal poses (Nav2 ComputePathThroughPoses)")
+             summary="Plan one path through ordered goal poses (Nav2 ComputePathThroughPoses)",
+             dependencies=[Depends(require_json)])
 async def plan_through_poses(body: ThroughPosesRequest, request: Request, state: State,
                              principal: Principal) -> Response:
     """Each leg starts where the previous ended (with the previous goal's yaw); the answer is one path
@@ -176,13 +179,8 @@ async def plan_through_poses(body: ThroughPosesRequest, request: Request, state:
 
 
 # -------------------------------------------------------------------------------------------- validate
-
-_VALIDATE_BODY = {"requestBody": {"required": True, "content": {"application/json": {
-    "schema": ValidateRequest.model_json_schema(ref_template="#/components/schemas/{model}")}}}}
-
-
-@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS, openapi_extra=_VALIDATE_BODY,
-             summary="Is a path still clear on a map (Nav2 IsPathValid)?")
+@router.post("/paths/validate", response_model=ValidateResponse, responses=_ERRORS,
+             openapi_extra=json_body(ValidateRequest), summary="Is a path still clear on a map (Nav2 IsPathValid)?")
 async def validate_path(request: Request, state: State, principal: Principal) -> Response:
     """Every point and every segment between points is checked (the planner's line-of-sight rule), on the
     map prepared for ``robot_radius`` in a worker. Index i in ``invalid_pose_indices``: point i or the

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import orjson
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 from starlette.types import Receive, Scope, Send
@@ -19,7 +19,7 @@ from clients.models import BatchRequest, BatchResponse, ErrorResponse, PlanOptio
 
 from ..answer import fewest_grid_cells
 from ..auth import ANONYMOUS
-from ..deps import AppState, Principal, State, get_map
+from ..deps import AppState, Principal, State, get_map, require_json
 from ..errors import ApiError, api_error, error_body, from_code, from_planner, parse_body, request_id
 from ..http import CLIENT_GONE, ClientGone
 from ..pool import DeadlineExceeded, Overloaded, PoolError, WorkerCrashed
@@ -185,8 +185,8 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
             raise  # we are cancelled ourselves (shutdown), not our client gone
         if hasattr(me, "uncancel"):  # Python 3.11+: the cancellation is handled, the 499 is this task's answer
             me.uncancel()
-        if plans:
-            state.metrics.plans.labels("cancelled").inc()
+        if plans:  # each of its plans (a batch's queries, a mission's legs), as ok plans are counted
+            state.metrics.plans.labels("cancelled").inc(len(queries))
         raise ApiError(499, "client_closed_request", "the client closed the connection before the answer; "
                        "the plan was dropped or stopped") from None
     except PoolError as exc:
@@ -196,7 +196,7 @@ async def _run(state: AppState, call: Call, principal: str, stored: StoredMap,
             if op in ("plan", "render"):
                 _refuse_bad_options(kwargs)  # a bad request is a 422 under load too, not a 503 to retry
         elif outcome is not None and plans:
-            state.metrics.plans.labels(outcome).inc()
+            state.metrics.plans.labels(outcome).inc(len(queries))
         err = api_error(exc, retry_after_s=s.retry_after_s)
         assert err is not None
         if err.code == "timeout":
@@ -367,7 +367,8 @@ async def plan(request: Request) -> Response:
     return response
 
 
-@router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map")
+@router.post("/batch", response_model=BatchResponse, responses=_ERRORS, summary="Plan many pairs on one map",
+             dependencies=[Depends(require_json)])
 async def plan_batch(body: BatchRequest, request: Request, state: State, principal: Principal) -> Response:
     """The queries are split over the idle workers (in order, one deadline); each item gets its result or its
     error.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import urllib.parse
+
 import httpx
 import pytest
 
@@ -113,6 +115,50 @@ def test_numpy_numbers_and_tuples_go_as_json_and_a_flag_for_a_number_does_not(cl
     assert len(fake.calls) == sent
 
 
+def test_a_number_json_cannot_carry_is_named_before_sending(client: SyncOrAsync, fake: FakeServer) -> None:
+    """Found by the session-13 routes-audit audit: a NaN or an infinity in a patch or a validation (plain
+    floats in the wire models) reached httpx's encoder, a bare ValueError "Out of range float values are not
+    JSON compliant" naming nothing; now the SDK's error naming the field and the value, nothing sent."""
+    nan, inf = float("nan"), float("inf")
+    for call, field in (
+            (lambda: client.patch_map(MAP_ID, [{"op": "block", "rect": [1, 2, 3, 4]}], ttl_s=nan), "ttl_s"),
+            (lambda: client.patch_map(MAP_ID, [{"op": "block", "rect": [1, 2, inf, 4]}]), "patches.0.rect.2"),
+            (lambda: client.patch_map(MAP_ID, [{"op": "free", "cells": [[1, 2]]},
+                                               {"op": "block", "polygon": [[0, 0], [4, 0], [0, -inf]]}]),
+             "patches.1.polygon.2.1"),
+            (lambda: client.validate_path(MAP_ID, [[1, 2], [3, nan]]), "path.1.1"),
+            (lambda: client.validate_path(MAP_ID, [[1, 2]], robot_radius=inf), "robot_radius"),
+            (lambda: client.validate_path(MAP_ID, [[1, 2]], max_lookahead_distance=nan), "max_lookahead_distance")):
+        with pytest.raises(E.InvalidRequestError) as info:
+            call()
+        assert info.value.details["field"] == field and field in info.value.message
+        assert info.value.details["value"] in ("nan", "inf", "-inf")
+    assert fake.calls == []
+
+
+def test_a_map_id_is_one_path_segment(client: SyncOrAsync, fake: FakeServer) -> None:
+    """Found by the session-13 routes-audit audit: ids went into the URL as they were, so httpx resolved their
+    dot segments and read ``?`` / ``#`` as the query and fragment: ``delete_map(f"{a}/../{b}")`` deleted ``b``,
+    and a patch of ``f"{a}?x"`` was a 405 about another route. Each id is now one percent-encoded segment (the
+    server answers 404 for an id it does not know), and an empty one is refused before sending."""
+    other = "b" * 32
+    for map_id in (f"{MAP_ID}/../{other}", f"{MAP_ID}?x=1", f"{MAP_ID}#frag", "..", "."):
+        fake.calls.clear()
+        for call in (client.delete_map, client.get_map, client.map_image,
+                     lambda m: client.patch_map(m, [{"op": "block", "rect": [1, 1, 2, 2]}]),
+                     lambda m: client.cost_layer(m)):
+            with pytest.raises(E.PlannerError):
+                call(map_id)
+        assert len(fake.calls) == 5, map_id
+        for request in fake.calls:
+            segment = request.url.raw_path.split(b"?")[0].split(b"/")[3]
+            assert urllib.parse.unquote(segment.decode()) == map_id, request.url.raw_path
+            assert request.url.query in (b"", b"scale=1")  # the cost layer's own
+    with pytest.raises(E.InvalidRequestError, match="map_id"):
+        client.delete_map("")
+    assert len(fake.calls) == 5
+
+
 def test_error_tree_is_exported() -> None:
     for name in clients.errors.__all__:
         if name[0].isupper():
@@ -135,6 +181,22 @@ def test_client_cli_refuses_what_cannot_be_sent_in_one_line(flag: str, value: st
         main(["plan", MAP_ID, "--start", "1,1", "--goal", "5,5", flag, value])
     err = capsys.readouterr().err
     assert info.value.code == 2 and words in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["patch", MAP_ID, "--block", "1,1,2,2", "--ttl", "nan"], "ttl_s"),
+    (["validate", MAP_ID, "--path", "[[1, 2], [3, NaN]]"], "path.1.1"),
+    (["validate", MAP_ID, "--path", "1,2;3,4", "--robot-radius", "inf"], "robot_radius"),
+])
+def test_client_cli_names_a_number_json_cannot_carry_in_one_line(argv: list[str], field: str,
+                                                                capsys: pytest.CaptureFixture) -> None:
+    """Found by the session-13 routes-audit audit: a traceback ending in httpx's "ValueError: Out of range float
+    values are not JSON compliant", exit 1; nothing is sent (the URL has no server)."""
+    from clients.cli import main
+
+    assert main([*argv, "--url", "http://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and field in err and "Traceback" not in err, err
 
 
 def test_the_sdk_refuses_a_key_a_header_cannot_carry() -> None:

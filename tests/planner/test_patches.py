@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -179,6 +181,18 @@ def test_bad_patches_name_the_field_and_change_nothing(patches, field, words):
     assert grid.free.all()
 
 
+def test_a_bad_shape_given_as_an_array_is_quoted_as_a_list():
+    """The service hands the planner its points as float arrays: the error's value quoted the array's repr,
+    ``"array([[1., 1.],\n       [5., 1.], ..."`` (found by the session-13 routes-audit audit)."""
+    grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
+    for patch, value in (({"op": "block", "polygon": np.array([[1.0, 1.0], [5.0, 1.0], [3.0, 1.0]])},
+                          "[[1.0, 1.0], [5.0, 1.0], [3.0, 1.0]]"),
+                         ({"op": "block", "cells": np.array([[1.0, np.inf]])}, "[[1.0, inf]]")):
+        with pytest.raises(planner.InvalidArgumentError) as err:
+            apply_patches(grid, [patch])
+        assert err.value.details["value"] == value
+
+
 def test_limits_are_keyword_arguments():
     grid = planner.Grid.from_free(np.ones((8, 8), dtype=bool))
     with pytest.raises(planner.InvalidArgumentError, match="too many patches"):
@@ -188,6 +202,18 @@ def test_limits_are_keyword_arguments():
     assert err.value.details["field"] == "patches[0].rect"
     with pytest.raises(planner.InvalidArgumentError, match="more than 3"):
         apply_patches(grid, [{"op": "block", "polygon": [[0, 0], [3, 0], [3, 3], [0, 3]]}], max_polygon_vertices=3)
+
+
+def test_a_polygon_past_max_cells_by_its_bounding_box_says_so():
+    """Found by the session-13 routes-audit audit: a thin diagonal polygon covering about 200 cells was refused
+    as "the patches cover 10000 cells", its bounding box's count, which it does not cover."""
+    grid = planner.Grid.from_free(np.ones((100, 100), dtype=bool))
+    thin = [[0, 0], [99, 98], [99, 99], [0, 1]]
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(grid, [{"op": "block", "polygon": thin}], max_cells=1000)
+    assert "bounding box spans 10000 cells" in err.value.message and "cover" not in err.value.message
+    assert err.value.details["field"] == "patches[0].polygon"
+    assert np.count_nonzero(~apply_patches(grid, [{"op": "block", "polygon": thin}]).free) < 1000
 
 
 def test_world_frame_rect():
@@ -204,6 +230,32 @@ def test_world_frame_rect():
     with pytest.raises(planner.InvalidArgumentError) as err:
         apply_patches(grid, [{"op": "block", "cells": [[0, 0]], "frame": "map"}])
     assert err.value.details["field"] == "patches[0].frame"
+    # a patch's own world frame on a map without one names that patch (found by the session-13 routes-audit
+    # audit: it named the call's frame, "pixel" here, as the culprit)
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(planner.Grid.from_free(np.ones((4, 4), dtype=bool)),
+                      [{"op": "block", "cells": [[0, 0]]}, {"op": "block", "cells": [[0, 0]], "frame": "world"}])
+    assert err.value.details == {"field": "patches[1].frame", "value": "world"}
+    assert "no resolution" in err.value.message
+
+
+def test_a_world_rect_on_a_map_turned_by_its_origin_yaw_covers_the_turned_rectangle():
+    """Found by the session-13 routes-audit audit: on a ROS map whose origin has a yaw, a world-frame rect took
+    the box between its two corners' cells, which is not the rectangle: at pi/4 a 1 m square (20 cells a side)
+    blocked one row of 29 cells, and plans went through the rest of it."""
+    grid = planner.Grid.from_free(np.ones((64, 64), dtype=bool), resolution=0.05, origin=(1.0, -2.0, math.pi / 4))
+    (cx, cy), = grid.cell_to_world([[32, 32]])
+    x0, y0, x1, y1 = cx - 0.5, cy - 0.5, cx + 0.5, cy + 0.5
+    child = apply_patches(grid, [{"op": "block", "rect": [x0, y0, x1, y1]}], frame="world")
+    polygon = apply_patches(grid, [{"op": "block", "polygon": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]}],
+                            frame="world")
+    assert child.map_id == polygon.map_id
+    assert 380 <= np.count_nonzero(~child.free) <= 440  # about 20 x 20 cells
+    inside = grid.world_to_cell([[cx + 0.4, cy + 0.4], [cx - 0.4, cy + 0.4], [cx, cy - 0.45]])
+    assert not child.free[np.rint(inside[:, 1]).astype(int), np.rint(inside[:, 0]).astype(int)].any()
+    with pytest.raises(planner.InvalidArgumentError) as err:
+        apply_patches(grid, [{"op": "block", "rect": [x0, y0, x1 + 5, y1]}], frame="world")
+    assert err.value.details["field"] == "patches[0].rect" and "outside the map" in err.value.message
 
 
 def test_a_chain_of_patches_on_a_larger_map_stays_exact():

@@ -72,6 +72,19 @@ def test_the_worker_encodes_headings_in_the_plan_response() -> None:
     assert np.allclose(model.headings, result.headings, atol=1e-6)
 
 
+def test_encoded_headings_stay_in_minus_pi_pi() -> None:
+    """Found by the session-13 routes-audit audit: rounded to 6 decimals, due west (pi) was answered as
+    3.141593 > pi and a goal yaw of -3.14159265 as -3.141593 <= -pi, outside the documented (-pi, pi]; they
+    stay within a microradian of the library's."""
+    for goal in ((2, 40), (2, 40, -3.14159265), (2, 40, 3.1415926535)):
+        result = planner.plan(GRID, (20, 40), goal)
+        body, _ = encode_plan(result, False, hit=False)
+        headings = PlanResponse.model_validate_json(body).headings
+        assert headings is not None and all(-math.pi < h <= math.pi for h in headings), (goal, headings[-3:])
+        assert np.allclose(headings, result.headings, atol=1e-6)
+        assert headings[0] == pytest.approx(math.pi, abs=1e-6)
+
+
 def test_plan_with_yaws_answers_headings(server: httpx.Client, map_id: str) -> None:
     body = ok(server.post("/v1/plan", json={"map_id": map_id, "start": [2, 30, 0.5], "goal": [60, 30, -1.0]}))
     ref = planner.plan(GRID, (2, 30, 0.5), (60, 30, -1.0))
@@ -155,6 +168,18 @@ def test_a_leg_whose_goal_moved_is_planned_again_from_where_it_ended(server: htt
     assert joint != [32.0, 20.0] and joint == [float(v) for v in ref.results[0].goal]
 
 
+def test_a_goal_on_the_spot_of_the_previous_one_keeps_its_yaw(server: httpx.Client, map_id: str) -> None:
+    """A turn on the spot at the end of a mission ends with its goal's yaw, as planner.plan_through (found by
+    the session-13 routes-audit audit: the zero-length leg's one point was dropped as a joint, and the
+    mission's last heading was the previous goal's yaw)."""
+    start, goals = [2, 30, 0.0], [[10, 30, 0.7], [10, 30, 1.5]]
+    body = ok(server.post("/v1/plan/through_poses", json={"map_id": map_id, "start": start, "goals": goals}))
+    ref = planner.plan_through(GRID, start, goals)
+    assert body["headings"][-1] == pytest.approx(1.5)
+    assert np.allclose(body["headings"], ref.headings, atol=1e-6)
+    assert [leg["end_index"] for leg in body["legs"]] == [len(body["waypoints"]) - 1] * 2
+
+
 def test_a_leg_without_a_path_names_the_leg_or_is_partial(server: httpx.Client, map_id: str) -> None:
     goals = [[20, 10], [52, 6], [60, 60]]  # goal 1 is inside the closed box
     req = {"map_id": map_id, "start": [2, 30], "goals": goals}
@@ -184,6 +209,41 @@ def test_too_many_goals_names_the_setting(tmp_path) -> None:
         assert err["field"] == "goals" and err["limit"] == 3 and "max_goals=3" in err["message"]
         req["goals"] = req["goals"][:3]
         assert len(ok(c.post("/v1/plan/through_poses", json=req))["legs"]) == 3  # one worker: in turn
+
+
+def test_a_body_not_declared_json_is_a_415_naming_the_content_type(server: httpx.Client, map_id: str) -> None:
+    """Found by the session-13 routes-audit audit: without a Content-Type the middleware took the body for an
+    upload (its 32 MiB bound, not max_json_bytes), so a 3.6 MB validation was parsed where the same body as
+    JSON was a 413 at once; and batch / through_poses said "body: Input should be a valid dictionary" of a
+    JSON body sent as text/plain. All four now answer as the JSON plan route: 415 naming the content type."""
+    bodies = {"/v1/plan/batch": {"map_id": map_id, "queries": [{"start": [2, 30], "goal": [10, 30]}]},
+              "/v1/plan/through_poses": {"map_id": map_id, "start": [2, 30], "goals": [[10, 30]]},
+              "/v1/paths/validate": {"map_id": map_id, "path": [[2, 30], [10, 30]]},
+              f"/v1/maps/{map_id}/patches": {"patches": [{"op": "block", "cells": [[1, 1]]}]}}
+    for path, body in bodies.items():
+        raw = json.dumps(body).encode()
+        for headers in ({}, {"content-type": "text/plain"}, {"content-type": "application/x-www-form-urlencoded"}):
+            r = server.post(path, content=raw, headers=headers)
+            err = error(r, 415, "unsupported_media_type")
+            assert err["field"] == "content-type" and err["value"] == headers.get("content-type", ""), (path, err)
+        assert server.post(path, content=raw, headers={"content-type": "application/json"}).status_code in (200, 201)
+    big = json.dumps({"map_id": map_id, "path": [[2, 30]] * 200_000}).encode()  # past max_json_bytes
+    assert error(server.post("/v1/paths/validate", content=big), 415, "unsupported_media_type")
+    assert error(server.post("/v1/paths/validate", content=big, headers={"content-type": "application/json"}), 413,
+                 "payload_too_large")
+
+
+def test_the_legs_past_max_batch_points_name_the_mission(tmp_path) -> None:
+    """Found by the session-13 routes-audit audit: the legs of a mission share FUSION_MAX_BATCH_POINTS (they
+    are planned as a batch), and the leg past it said "send fewer queries per batch" to a mission, which has
+    none; undocumented for missions too."""
+    with run_server(tmp_path, workers=1, env={"FUSION_MAX_BATCH_POINTS": "200"}) as (url, _), \
+            httpx.Client(base_url=url, timeout=30) as c:
+        mid = ok(c.post("/v1/maps", files={"file": ("m.png", png(FREE), "image/png")}), 201)["map_id"]
+        req = {"map_id": mid, "start": [2, 30], "goals": [[60, 30], [2, 30], [60, 30], [2, 30]]}
+        err = error(c.post("/v1/plan/through_poses", json=req), 422, "validation_error")
+        assert err["field"] == "points" and err["limit"] == 200 and err["leg"] >= 1
+        assert "legs of a mission share max_batch_points" in err["message"] and "send fewer goals" in err["message"]
 
 
 # -------------------------------------------------------------------------------- patches and validation
