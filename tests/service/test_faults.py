@@ -286,8 +286,10 @@ def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path
     grace_s = 3.0
     with run_server(tmp_path, workers=1, env={"FUSION_SHUTDOWN_GRACE_S": str(grace_s)}) as (url, proc):
         with httpx.Client(base_url=url, timeout=30) as c:
-            # ~0.75 s on the 2-core machine: in flight at the SIGTERM, well inside the grace
-            short_id = c.post("/v1/maps", files={"file": ("s.png", png(serpentine(1600)))}).json()["map_id"]
+            # ~1 s on the 2-core machine (its key nodes): in flight at the SIGTERM 0.25 s after it was sent,
+            # well inside the grace (an octile A* on serpentine(1600) took 0.75 s in 2026-12-16 and 0.2-0.3 s
+            # on 2026-12-24: it ended before the signal)
+            short_id = c.post("/v1/maps", files={"file": ("s.png", png(serpentine(1400)))}).json()["map_id"]
             long_id = c.post("/v1/maps", files={"file": ("l.png", png(serpentine()))}).json()["map_id"]
         answers: dict[str, tuple[httpx.Response, float]] = {}
 
@@ -295,8 +297,8 @@ def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path
             r = httpx.post(f"{url}/v1/plan", json=body, timeout=30)
             answers[name] = (r, time.monotonic())
 
-        threads = [threading.Thread(target=plan, args=("short", {"map_id": short_id, "start": [0, 0],
-                                                                  "goal": [0, 1599], "options": {"search": "astar"}})),
+        short_query = {"map_id": short_id, "start": [0, 0], "goal": [0, 1399], "options": SLOW_QUERY["options"]}
+        threads = [threading.Thread(target=plan, args=("short", short_query)),
                    # seconds of work behind the first plan on the one worker: it cannot finish in the grace
                    threading.Thread(target=plan, args=("long", {"map_id": long_id, **SLOW_QUERY}))]
         for t in threads:
