@@ -17,9 +17,9 @@ from service_testlib import png, run_server, wall_map
 ENV = {"FUSION_BACKLOG": "4", "FUSION_REQUEST_TIMEOUT_S": "60", "FUSION_KILL_GRACE_S": "10"}
 
 
-#: the slow map's side: plain A* takes about 2 s to expand its 5.8 M free cells here (2000 became too quick
-#: for the test to tell a stopped plan from a finished one once the search got faster)
-SIDE = 2400
+#: the slow map's side: plain A* takes about 2 s to expand its 7.8 M free cells here (2000, then 2400, became
+#: too quick for the test to tell a stopped plan from a finished one as the search and the machines got faster)
+SIDE = 2800
 
 
 def enclosed_goal(n: int = SIDE) -> np.ndarray:
