@@ -641,7 +641,9 @@ def test_a_large_mission_answer_is_joined_off_the_event_loop(monkeypatch: pytest
         assert jobs == ["leg_ends", "stitch_answers", "stitch_answers"]  # no goal can move: parsed once
         assert fixed.json()["waypoints"] == there.json()["waypoints"]  # none moved here either
         a, b = here.json(), there.json()
-        for volatile in ("run_time_ms", "timings", "cache"):
+        # search_used too: the map's JPS+ table, queued by the first mission's plans, may be ready for the
+        # second (the same paths; the likely cause of one failure under load, session 13)
+        for volatile in ("run_time_ms", "timings", "cache", "search_used"):
             a.pop(volatile), b.pop(volatile)
         for leg in a["legs"] + b["legs"]:
             leg.pop("run_time_ms")
