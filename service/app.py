@@ -75,8 +75,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await asyncio.to_thread(app.state.map_decoder.close)
             await pool.close()
 
+    # no trailing-slash redirects: Starlette's Location is built from the request's Host header (any host a
+    # client names) and re-sends a POST's body; a path with a stray slash is a 404 that names the right one
     app = FastAPI(title="fusion-planner", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
-                  docs_url=None, redoc_url=None, **_no_native_telemetry())
+                  docs_url=None, redoc_url=None, redirect_slashes=False, **_no_native_telemetry())
     app.state.shutdown = Shutdown()  # set on SIGTERM by the server (service.http.Server)
     errors.install(app)
     app.include_router(api)

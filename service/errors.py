@@ -21,6 +21,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 log = logging.getLogger("service")
 #: errnos of a request the server could not take for want of fds, disk or memory (503, not the client's fault)
@@ -204,9 +205,18 @@ def install(app: FastAPI) -> None:
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 404:
             message = f"no route {request.method} {sent_path(request)}"
+            path = request.scope.get("path", "")
+            if len(path) > 1 and path.endswith("/") and _routed(request, path.rstrip("/")):
+                message += f" (without the trailing slash: {path.rstrip('/')})"
         elif exc.status_code == 405:
             message = f"method {request.method} not allowed on {sent_path(request)}"
         return error_response(request, ApiError(exc.status_code, code, message, headers=exc.headers))
+
+
+def _routed(request: Request, path: str) -> bool:
+    """Whether one of the app's routes matches ``path`` (whatever the method)."""
+    scope = {**request.scope, "path": path}
+    return any(route.matches(scope)[0] != Match.NONE for route in request.app.router.routes)
 
 
 def sent_path(request: Request) -> str:

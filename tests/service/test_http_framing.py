@@ -330,3 +330,19 @@ def test_an_absolute_form_target_is_routed_by_its_path_on_both_protocols(server:
         assert json.loads(body)["status"] == "ok"
     else:
         assert headers["content-type"].startswith("text/html") and b"<html" in body.lower(), data[:300]
+
+
+@pytest.mark.parametrize("target", [b"/healthz/", b"/openapi.json/", b"/ui/static/app.js/"])
+def test_a_trailing_slash_is_a_404_naming_the_route_not_a_redirect_to_the_host_header(server: str,
+                                                                                      target: bytes) -> None:
+    """Found in session 13 (noticed by the page audit): Starlette redirected a path with a trailing slash to
+    an absolute URL built from the request's Host header (``Location: http://evil.example/healthz``, a 307
+    that re-sends a POST's body). Now a 404 in the error shape naming the path without the slash."""
+    for method in (b"GET", b"POST"):
+        data, _ = exchange(server, method + b" " + target + b" HTTP/1.1\r\nHost: evil.example\r\n"
+                           b"Content-Length: 0\r\n" + LAST + b"\r\n")
+        (status, headers, body), = responses(data)
+        assert status == 404 and "location" not in headers, data[:300]
+        error = json.loads(body)["error"]
+        assert error["code"] == "not_found" and f"without the trailing slash: {target.decode()[:-1]}" in \
+            error["message"], error
