@@ -20,6 +20,7 @@ from collections import OrderedDict
 from multiprocessing.connection import Connection
 from typing import Any
 
+from . import children
 from .protocol import OUT_OF_MEMORY, Failed, Forget, Item, Ok, Ready, Reply, Status, Task, reply_messages
 
 _M_MMAP_THRESHOLD = -3
@@ -421,6 +422,7 @@ class _Worker:
 
 def main(conn: Connection, cache_bytes: int, max_pixels: int, cancel: Any = None,
          hierarchy_after_s: float = 30.0) -> None:
+    children.leave_to_the_server(*children.STOP)  # the server drains, then stops its workers
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
     _batch_scheduling()
     warm_up()

@@ -18,14 +18,16 @@ import asyncio
 import logging
 import multiprocessing
 import os
+import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
+from . import children
 from .errors import ApiError
 
 log = logging.getLogger("service")
@@ -37,6 +39,9 @@ def _init_decoder(max_pixels: int) -> None:
     """In each decoder process, before any job: OpenCV reads its decode limit from the environment once;
     and the process ends when its server does (a ProcessPoolExecutor child of a SIGKILLed server would
     otherwise wait for jobs forever: the planner workers notice their pipe's EOF, these do not)."""
+    # a Ctrl-C is the server's, which stops its decoders; SIGTERM is not ignored: ProcessPoolExecutor ends the
+    # other processes of a broken pool with it, and joins them
+    children.leave_to_the_server(signal.SIGINT)
     os.environ["OPENCV_IO_MAX_IMAGE_PIXELS"] = str(max_pixels)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), name="decoder-parent-watch",
                      daemon=True).start()
@@ -169,7 +174,7 @@ class MapDecoder:
         self.max_pixels = max_pixels or int(os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", 0) or (1 << 30))
         self._lock = threading.Lock()
         self._executor = self._new_executor()
-        self._executor.submit(_warm)  # spawns the first decoder process now, not on the first upload
+        self._submit(self._executor, _warm)  # spawns the first decoder process now, not on the first upload
         self.replaced = 0  # executors replaced after a decoder process died
         # released when a job ends or is cancelled before it started, not when its awaiting request goes away
         self._slots = threading.BoundedSemaphore(processes + backlog)
@@ -179,13 +184,18 @@ class MapDecoder:
         return ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_decoder, initargs=(self.max_pixels,))
 
+    @staticmethod
+    def _submit(executor: ProcessPoolExecutor, fn: Callable[..., Any], *args: object) -> Future[Any]:
+        with children.starting():  # a submit may start a decoder process (service/children.py)
+            return executor.submit(fn, *args)
+
     async def run(self, fn: Callable[..., T], *args: object) -> T:
         """``fn(*args)`` in a decoder process (``fn`` a module-level function, its arguments picklable)."""
         if not self._slots.acquire(blocking=False):
             raise self._overloaded()
         executor = self._executor
         try:
-            future = executor.submit(_call, fn, args)
+            future = self._submit(executor, _call, fn, args)
         except BrokenProcessPool:
             self._slots.release()
             self._replace(executor)
@@ -212,7 +222,7 @@ class MapDecoder:
         with self._lock:
             if self._executor is broken:
                 self._executor = self._new_executor()
-                self._executor.submit(_warm)
+                self._submit(self._executor, _warm)
                 self.replaced += 1
         broken.shutdown(wait=False, cancel_futures=True)
 

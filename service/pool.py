@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
-from . import _worker
+from . import _worker, children
 from .protocol import Answer, Forget, MapPayload, Ok, Ready, Reply, Status, Task, read_message
 from .store import StoredMap
 
@@ -275,7 +275,8 @@ class WorkerPool:
             proc = self._ctx.Process(target=_worker.main, args=(child, self.worker_cache_bytes, self.max_pixels,
                                                                 cancel, self.hierarchy_after_s),
                                      name=f"fusion-worker-{slot.index}", daemon=True)
-            proc.start()
+            with children.starting():  # a stop signal to the group is the server's (service/children.py)
+                proc.start()
         except BaseException:  # out of fds or memory: nothing half-made is left open
             for end in (parent, child, sock):
                 if end is not None:
@@ -307,7 +308,7 @@ class WorkerPool:
                     f.future.set_exception(PoolClosed("the service is shutting down"))
             slot.inflight.clear()
             if slot.proc is not None and slot.proc.is_alive():
-                slot.proc.terminate()
+                slot.proc.kill()  # a worker ignores SIGTERM (service/children.py); it holds nothing to save
         for slot in self._slots:
             if slot.proc is not None:
                 await asyncio.to_thread(slot.proc.join, 2.0)

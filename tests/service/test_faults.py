@@ -324,6 +324,51 @@ def test_sigterm_drains_what_fits_in_the_grace_and_answers_the_rest_503(tmp_path
     assert "leaked semaphore" not in log, log[-2000:]
 
 
+def _group_alive(pgid: int) -> list[int]:
+    """The processes of a process group that have not exited (zombies count as gone)."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            alive.append(int(stat.parent.name))
+    return alive
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "group-sigterm"])
+def test_a_stop_signal_to_the_whole_process_group_stops_the_server_alone(tmp_path: Path,
+                                                                         sig: signal.Signals) -> None:
+    """Ctrl-C in a terminal sends SIGINT to the whole foreground process group, and systemd (KillMode
+    control-group) its SIGTERM to every process of the unit: the server drains as on its own SIGTERM (the
+    plan in flight answered 200), stops its workers and decoders itself, and exits 0 with nothing else in
+    the group left running (found by the session-13 cli-audit: every worker and decoder printed a
+    KeyboardInterrupt traceback or died by the SIGTERM, the pool logged them dead and started
+    replacements during the shutdown, and the plan in flight was lost)."""
+    with run_server(tmp_path, workers=2, new_session=True) as (url, proc):
+        with httpx.Client(base_url=url, timeout=30) as c:
+            # ~0.75 s on the 2-core machine: in flight at the signal, well inside the 5 s grace
+            map_id = c.post("/v1/maps", files={"file": ("s.png", png(serpentine(1600)))}).json()["map_id"]
+        answer: list[httpx.Response] = []
+        body = {"map_id": map_id, "start": [0, 0], "goal": [0, 1599], "options": {"search": "astar"}}
+        thread = threading.Thread(target=lambda: answer.append(httpx.post(f"{url}/v1/plan", json=body, timeout=30)))
+        thread.start()
+        time.sleep(0.2)
+        os.killpg(proc.pid, sig)
+        thread.join(30)
+        assert proc.wait(20) == (0 if sig == signal.SIGINT else -signal.SIGTERM)  # uvicorn re-raises SIGTERM
+        assert answer and answer[0].status_code == 200, answer[0].text[:300] if answer else "no answer"
+        end = time.monotonic() + 5
+        while _group_alive(proc.pid) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not _group_alive(proc.pid)
+    log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
+    for said in ("Traceback", "KeyboardInterrupt", "replacement", "died"):
+        assert said not in log, log[-3000:]
+
+
 def _read_response(sock: socket.socket) -> tuple[int, dict[str, str], bytes]:
     """One HTTP/1.1 response read off a raw socket (Content-Length framing)."""
     data = b""
