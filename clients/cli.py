@@ -25,6 +25,7 @@ from typing import Any
 
 import httpx
 
+from ._shell import run_command
 from ._sync import Planner
 from .errors import APIConnectionError, APIStatusError, InvalidRequestError, InvalidResponseError, PlannerError
 from .models import PlanOptions, api_key_fits_a_header
@@ -425,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] not in (["client"], ["-h"], ["--help"]):
         argv = ["client", *argv]  # `python -m clients.cli plan ...` is `... client plan ...`
     args = parser.parse_args(argv)
-    return args.func(args)
+    return run_command(lambda: args.func(args), "python -m clients.cli")
 
 
 if __name__ == "__main__":

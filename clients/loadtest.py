@@ -55,6 +55,7 @@ import numpy as np
 
 from ._async import AsyncPlanner
 from ._png import decode_png
+from ._shell import run_command
 from .cli import parse_api_key, parse_option, parse_url
 from .errors import APIStatusError, APITimeoutError, InvalidResponseError, PlannerError
 
@@ -443,14 +444,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_command(lambda: _main(args), "loadtest")
+
+
+def _main(args: argparse.Namespace) -> int:
     try:
         results = asyncio.run(run(args))
     except (PlannerError, ValueError, OSError) as exc:
         print(f"loadtest: cannot run: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("\nloadtest: interrupted", file=sys.stderr)
-        return 130
     print(summary(results))
     if args.out:
         print(f"results   {args.out}")

@@ -7,7 +7,6 @@ exists (it sets ``args.func`` like the commands here); the service never needs i
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.util
 import os
 import sys
@@ -75,9 +74,14 @@ def _run_serve(args: argparse.Namespace) -> int:
                                           HeadLimits(settings.max_header_bytes, settings.max_headers),
                                           settings.http_protocol, connections))
     server = Server(config, app.state.shutdown)
-    with contextlib.suppress(KeyboardInterrupt):
+    interrupted = False
+    try:
         server.run()
-    return 0 if server.started else 3  # uvicorn.run's exit code when the server could not start
+    except KeyboardInterrupt:  # uvicorn raises again the Ctrl-C it shut down on, or one came before it started
+        interrupted = True
+    if server.started:
+        return 0
+    return 130 if interrupted else 3  # 3: uvicorn.run's exit code when the server could not start
 
 
 def _raise_open_files_limit() -> int:
@@ -165,6 +169,15 @@ def _limit_image_decoding() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        from clients._shell import run_command  # the SDK's imports take half a second: a Ctrl-C in them too
+    except KeyboardInterrupt:
+        print("\nfusion-planner: interrupted", file=sys.stderr)
+        return 130
+    return run_command(lambda: _main(argv), "fusion-planner")
+
+
+def _main(argv: list[str] | None) -> int:
     if (sys.argv[1:] if argv is None else argv)[:1] == ["serve"]:
         _limit_image_decoding()
     parser = argparse.ArgumentParser(prog="fusion-planner", description="Path planning service and tools.")

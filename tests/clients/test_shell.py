@@ -1,0 +1,111 @@
+"""What the shell does to ``fusion-planner``'s commands (clients/_shell.py): a reader that goes away
+(``| head``), an output on a full disk, a Ctrl-C. Each ends the command with its status and at most one
+line, never a traceback. Real processes, as a shell runs them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+FUSION = [sys.executable, "-m", "service.cli"]
+
+
+@pytest.fixture
+def open_map(tmp_path: Path) -> Path:
+    path = tmp_path / "open.png"
+    cv2.imwrite(str(path), np.full((40, 50), 255, np.uint8))
+    return path
+
+
+def _commands(map_path: Path) -> dict[str, list[str]]:
+    return {"plan": ["plan", str(map_path), "--start", "1,1", "--goal", "30,30", "--json"],
+            "validate": ["validate", str(map_path), "--path", "1,1;30,30"]}
+
+
+@pytest.mark.parametrize("name", ["plan", "validate"])
+def test_a_reader_that_went_away_ends_the_command_quietly(open_map: Path, name: str) -> None:
+    """``fusion-planner ... | head -1``: the reader is gone before the answer is written; exit 141 (128 +
+    SIGPIPE, as the shell reports a tool the pipe ended) and nothing on stderr (found by the session-13
+    cli-audit: a BrokenPipeError traceback, exit 1)."""
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        proc = subprocess.run([*FUSION, *_commands(open_map)[name]], stdout=write, stderr=subprocess.PIPE,
+                              cwd=ROOT, timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 141 and proc.stderr == b"", proc.stderr.decode()[-2000:]
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+@pytest.mark.parametrize("name", ["plan", "validate"])
+def test_an_output_on_a_full_disk_is_one_line_and_exit_2(open_map: Path, name: str) -> None:
+    """stdout on a full disk (``/dev/full``): one line naming why, exit 2, as for an ``--out`` that cannot
+    be written (found by the session-13 cli-audit: an OSError traceback, exit 1)."""
+    with open("/dev/full", "wb") as full:
+        proc = subprocess.run([*FUSION, *_commands(open_map)[name]], stdout=full, stderr=subprocess.PIPE,
+                              cwd=ROOT, timeout=120, text=True)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stderr == "fusion-planner: error: cannot write the output: No space left on device\n"
+
+
+def _serpentine(n: int = 2000, pitch: int = 4) -> np.ndarray:
+    """Walls with alternating gaps: the path from (0, 0) to (0, n - 1) zigzags through every corridor."""
+    img = np.full((n, n), 255, np.uint8)
+    for i, row in enumerate(range(pitch - 1, n - 1, pitch)):
+        img[row, :] = 0
+        img[row, -1 if i % 2 == 0 else 0] = 255
+    return img
+
+
+def _wait_for_module(pid: int, name: str, timeout_s: float = 60.0) -> None:
+    """Until process ``pid`` has loaded a shared library whose path holds ``name``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if name in Path(f"/proc/{pid}/maps").read_text():
+            return
+        time.sleep(0.02)
+    raise TimeoutError(f"{name} was not loaded in {timeout_s} s")
+
+
+def _interrupt(args: list[str], loaded: str) -> subprocess.CompletedProcess:
+    """``fusion-planner args``, Ctrl-C'd (SIGINT to its process group, as a terminal sends it) once it has
+    loaded ``loaded``."""
+    proc = subprocess.Popen([*FUSION, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True,
+                            start_new_session=True)
+    try:
+        _wait_for_module(proc.pid, loaded)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def test_a_ctrl_c_while_planning_is_exit_130_and_one_line(tmp_path: Path) -> None:
+    """Ctrl-C during ``fusion-planner plan`` (a second-long plan, its map loaded): exit 130 (128 + SIGINT),
+    one line (found by the session-13 cli-audit: a KeyboardInterrupt traceback)."""
+    path = tmp_path / "serpentine.png"
+    cv2.imwrite(str(path), _serpentine())
+    done = _interrupt(["plan", str(path), "--start", "0,0", "--goal", "0,1999", "--search", "astar"], "cv2")
+    assert done.returncode == 130 and done.stderr == "\nfusion-planner: interrupted\n", done.stderr[-2000:]
+
+
+def test_a_ctrl_c_while_the_server_starts_is_a_clean_exit() -> None:
+    """Ctrl-C while ``fusion-planner serve`` starts (imports, spawning its workers): exit 130, or 0 once
+    uvicorn has it, and no traceback (found by the session-13 cli-audit: a KeyboardInterrupt traceback, or
+    exit 3, "could not start", with a RuntimeWarning of a coroutine never awaited)."""
+    done = _interrupt(["serve", "--host", "127.0.0.1", "--port", "0", "--workers", "1"], "cv2")
+    assert done.returncode in (0, 130), done.stderr[-2000:]
+    assert "Traceback" not in done.stderr and "Warning" not in done.stderr, done.stderr[-2000:]
