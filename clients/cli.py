@@ -74,12 +74,16 @@ def parse_json_arg(text: str) -> Any:
         return json.loads(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected JSON: {exc}") from None
+    except RecursionError:  # a traceback, before
+        raise argparse.ArgumentTypeError("expected JSON: it is nested too deeply") from None
 
 
 def parse_path(text: str) -> list[list[float]]:
     """``X,Y;X,Y;...``, a JSON list of points, or ``@FILE`` holding one (or a plan's JSON: its waypoints)."""
     if text.startswith("@") or text.strip().startswith(("[", "{")):
         data = parse_json_arg(text)
+        if isinstance(data, dict) and "waypoints" not in data:  # a KeyError traceback, before
+            raise argparse.ArgumentTypeError("a JSON object must be a plan's answer, with its 'waypoints'")
         return data["waypoints"] if isinstance(data, dict) else data
     return [list(parse_point(p)) for p in text.split(";") if p.strip()]
 
@@ -93,6 +97,8 @@ def parse_option(text: str) -> tuple[str, Any]:
         return key.strip().replace("-", "_"), json.loads(value)
     except ValueError:
         return key.strip().replace("-", "_"), value
+    except RecursionError:  # a traceback, before
+        raise argparse.ArgumentTypeError(f"the value of {key.strip()!r} is nested too deeply") from None
 
 
 def _choices(name: str) -> list[str]:

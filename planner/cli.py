@@ -43,7 +43,7 @@ def parse_points(text: str) -> list[list[float]]:
         text = _read_arg(text[1:])
     text = text.strip()
     if text.startswith(("[", "{")):
-        data = json.loads(text)
+        data = _json(text, "a JSON list of points")
         if isinstance(data, dict) and "waypoints" not in data:  # a KeyError traceback, before
             raise argparse.ArgumentTypeError("a JSON object must be a plan's answer, with its 'waypoints'")
         return data["waypoints"] if isinstance(data, dict) else data
@@ -51,6 +51,17 @@ def parse_points(text: str) -> list[list[float]]:
         return [list(parse_point(p)) for p in text.split(";") if p.strip()]
     except argparse.ArgumentTypeError as exc:
         raise argparse.ArgumentTypeError(f"expected X,Y;X,Y;... or a JSON list of points: {exc}") from None
+
+
+def _json(text: str, what: str) -> Any:
+    """``text`` parsed, or an argument error saying why (nested past the parser's recursion limit too: a
+    RecursionError traceback, before)."""
+    try:
+        return json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected {what}: {exc}") from None
+    except RecursionError:
+        raise argparse.ArgumentTypeError(f"expected {what}: it is nested too deeply") from None
 
 
 def _read_arg(path: str) -> str:
@@ -74,10 +85,7 @@ def parse_patches(text: str) -> list:
     """A JSON list of patches (``[{"op": "block", "rect": [x0, y0, x1, y1]}, ...]``) or ``@FILE`` holding one."""
     if text.startswith("@"):
         text = _read_arg(text[1:])
-    try:
-        return json.loads(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a JSON list of patches: {exc}") from None
+    return _json(text, "a JSON list of patches")
 
 
 def add_plan_arguments(p: argparse.ArgumentParser) -> None:

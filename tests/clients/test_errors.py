@@ -137,6 +137,26 @@ def test_client_cli_refuses_what_cannot_be_sent_in_one_line(flag: str, value: st
     assert info.value.code == 2 and words in err and "Traceback" not in err
 
 
+def test_client_cli_json_arguments_that_cannot_be_used_are_one_line(tmp_path, capsys: pytest.CaptureFixture) -> None:
+    """JSON nested 100 000 deep in ``--path @FILE``, ``--patches @FILE`` or an ``-o`` value, and a ``--path``
+    object that is not a plan's answer: argparse's one line and exit 2 (found by the session-13 cli-audit: a
+    RecursionError traceback; a KeyError traceback for ``--path '{}'``, which the library CLI had mended)."""
+    from clients.cli import main
+
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    for argv, words in ((["validate", MAP_ID, "--path", f"@{deep}"], "--path: expected JSON: it is nested too deeply"),
+                        (["patch", MAP_ID, "--patches", f"@{deep}"], "--patches: expected JSON: it is nested too "
+                         "deeply"),
+                        (["plan", MAP_ID, "--start", "1,1", "--goal", "5,5", "-o", "a=" + "[" * 50_000 + "]" * 50_000],
+                         "the value of 'a' is nested too deeply"),
+                        (["validate", MAP_ID, "--path", "{}"], "a JSON object must be a plan's answer")):
+        with pytest.raises(SystemExit) as info:
+            main([*argv, "--url", "http://127.0.0.1:9"])
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and words in err and "Traceback" not in err, err[-2000:]
+
+
 def test_the_sdk_refuses_a_key_a_header_cannot_carry() -> None:
     with pytest.raises(ValueError, match="printable ASCII"):
         clients.Planner("http://127.0.0.1:9", api_key="ключ")

@@ -1,5 +1,6 @@
 import cv2
 import numpy as np
+import pytest
 
 from planner.cli import main
 
@@ -93,3 +94,25 @@ def test_a_map_over_opencvs_pixel_limit_is_one_line_and_exit_2(tmp_path, capsys)
     assert main([str(path), "--start", "0,0", "--goal", "9,9"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error (invalid_map)") and "OPENCV_IO_MAX_IMAGE_PIXELS" in err and err.count("\n") == 1, err
+
+
+def test_a_json_argument_nested_too_deeply_or_not_points_is_one_line_and_exit_2(tmp_path, capsys):
+    """``--path @FILE`` / ``--patches @FILE`` holding JSON nested 100 000 deep: argparse's one line and exit 2
+    (found by the session-13 cli-audit: a RecursionError traceback); JSON that does not parse names why (it
+    said only "invalid parse_points value")."""
+    from service.cli import main as fusion
+
+    path = tmp_path / "map.png"
+    cv2.imwrite(str(path), np.full((10, 10), 255, dtype=np.uint8))
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    for argv, words in ((["validate", str(path), "--path", f"@{deep}"], "--path: expected a JSON list of points: "
+                         "it is nested too deeply"),
+                        (["patch", str(path), "--patches", f"@{deep}", "--out", str(tmp_path / "p.png")],
+                         "--patches: expected a JSON list of patches: it is nested too deeply"),
+                        (["validate", str(path), "--path", "[1,"], "--path: expected a JSON list of points: "
+                         "Expecting value")):
+        with pytest.raises(SystemExit) as info:
+            fusion(argv)
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and words in err and "Traceback" not in err, err[-2000:]
