@@ -41,6 +41,7 @@ import argparse
 import asyncio
 import json
 import math
+import os
 import random
 import sys
 import time
@@ -338,9 +339,9 @@ def summary(results: dict[str, Any]) -> str:
 
 
 async def run(args: argparse.Namespace, *, stream: TextIO = sys.stderr,
-              transport: httpx.AsyncBaseTransport | None = None) -> dict[str, Any]:
-    """Upload the map, pick the queries, run the load, return the results (also written to ``args.out``).
-    ``transport`` replaces the network (tests)."""
+              transport: httpx.AsyncBaseTransport | None = None, write_out: bool = True) -> dict[str, Any]:
+    """Upload the map, pick the queries, run the load, return the results (also written to ``args.out``
+    when ``write_out``). ``transport`` replaces the network (tests)."""
     options = dict(args.option or [])
     limits = httpx.Limits(max_connections=args.concurrency, max_keepalive_connections=args.concurrency)
     timeout = httpx.Timeout(args.timeout, connect=min(5.0, args.timeout))
@@ -392,9 +393,26 @@ async def run(args: argparse.Namespace, *, stream: TextIO = sys.stderr,
             "timeout": args.timeout, "max_error_rate": args.max_error_rate, "options": options,
             "seed": args.seed, "api_key": bool(args.api_key), "invalid_fraction": args.invalid_fraction},
     }
-    if args.out:
-        Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
+    if args.out and write_out:
+        write_results(Path(args.out), results)
     return results
+
+
+def write_results(path: Path, results: dict[str, Any]) -> None:
+    path.write_text(json.dumps(results, indent=2) + "\n")
+
+
+def output_file(text: str) -> Path:
+    """A file the results can be written to, checked before the run (not found out after it)."""
+    path = Path(text)
+    folder = path.parent
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder: name the results file")
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r}: the folder {str(folder)!r} does not exist")
+    if not os.access(path if path.exists() else folder, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be written (permission denied)")
+    return path
 
 
 def positive(kind: type) -> Any:
@@ -438,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace this fraction of the requests by invalid ones that must get a 4xx (default 0)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="live progress line (default: when stderr is a terminal)")
-    p.add_argument("--out", type=Path, help="write the results as JSON here")
+    p.add_argument("--out", type=output_file, help="write the results as JSON here")
     return p
 
 
@@ -449,12 +467,17 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     try:
-        results = asyncio.run(run(args))
+        results = asyncio.run(run(args, write_out=False))
     except (PlannerError, ValueError, OSError) as exc:
         print(f"loadtest: cannot run: {exc}", file=sys.stderr)
         return 2
     print(summary(results))
     if args.out:
+        try:  # after the summary: a run's numbers are not lost to a full disk
+            write_results(args.out, results)
+        except OSError as exc:
+            print(f"loadtest: cannot write the results to {str(args.out)!r}: {exc.strerror}", file=sys.stderr)
+            return 2
         print(f"results   {args.out}")
     if results["error_rate"] > args.max_error_rate:
         print(f"loadtest: error rate {results['error_rate']:.2%} is above --max-error-rate "

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from clients import loadtest
+from clients._png import encode_png
 
 from .support import FakeServer, plan_body
 
@@ -201,3 +202,29 @@ def test_arguments_that_cannot_make_a_bounded_run_are_refused(args: list[str], w
     with pytest.raises(SystemExit) as info:
         loadtest.main(argv)
     assert info.value.code == 2 and words in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("where, words", [("missing/r.json", "does not exist"), (".", "is a folder")])
+def test_an_out_that_cannot_be_written_is_refused_before_the_run(where: str, words: str, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture) -> None:
+    """``--out`` into a missing folder or onto a folder is refused before anything is sent (found by the
+    session-13 cli-audit: the run went its whole --duration, then said "cannot run" and printed nothing of
+    it)."""
+    with pytest.raises(SystemExit) as info:
+        loadtest.main(["--url", "http://127.0.0.1:9", "--map", "x", "--duration", "1", "--out", str(tmp_path / where)])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "--out" in err and words in err, err
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_results_that_cannot_be_written_after_the_run_keep_its_summary(server: str, tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture) -> None:
+    """The results file fails only after the run (a full disk): the summary is printed, then one line, exit 2
+    (found by the session-13 cli-audit: "cannot run" and the run's numbers lost)."""
+    map_file = tmp_path / "open.png"
+    map_file.write_bytes(encode_png(np.full((20, 20), 255, np.uint8)))
+    code = loadtest.main(["--url", server, "--map", str(map_file), "--rate", "10", "--duration", "0.3",
+                          "--pairs", "5", "--out", "/dev/full"])
+    printed = capsys.readouterr()
+    assert code == 2 and "throughput" in printed.out and "latency" in printed.out, printed
+    assert printed.err == "loadtest: cannot write the results to '/dev/full': No space left on device\n"
