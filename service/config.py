@@ -11,6 +11,16 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from clients.models import api_key_fits_a_header
 
+# Upper bounds where a larger value would pass here and then fail at a request or while starting:
+#: a century, "forever" for a TTL (a datetime past the year 9999 overflows; Redis refuses an EX past 2**63 ms)
+_CENTURY_S = 100 * 365 * 86400
+#: planner.grid.MAX_PADDED_CELLS: no larger map can be planned (and OpenCV aborts the process on a pixel
+#: limit past 2**64, read from OPENCV_IO_MAX_IMAGE_PIXELS)
+_MAX_MAP_PIXELS = 2**31 - 1
+#: a body of more than this cannot be read in one call (starlette asks for max_upload_bytes + 1 bytes)
+_MAX_UPLOAD_BYTES = 2**40
+LOG_LEVELS = ("critical", "error", "warning", "info", "debug", "trace")  # uvicorn's
+
 
 class Settings(BaseSettings):
     """Every field is also the environment variable ``FUSION_<NAME>`` (docs/service.md has the table)."""
@@ -28,9 +38,11 @@ class Settings(BaseSettings):
     kill_grace_s: float = Field(2.0, ge=0, description="a worker still busy this long after a deadline is "
                                                        "killed and replaced")
     retry_after_s: int = Field(1, ge=0, description="Retry-After seconds sent with 503")
-    max_upload_bytes: int = Field(32 * 2**20, ge=1, description="largest request body / map file in bytes")
-    max_map_pixels: int = Field(16_000_000, ge=1, description="largest map (width x height), checked from "
-                                                              "the image header before decoding")
+    max_upload_bytes: int = Field(32 * 2**20, ge=1, le=_MAX_UPLOAD_BYTES,
+                                  description="largest request body / map file in bytes")
+    max_map_pixels: int = Field(16_000_000, ge=1, le=_MAX_MAP_PIXELS,
+                                description="largest map (width x height), checked from the image header before "
+                                            "decoding")
     map_decode_threads: int = Field(2, ge=1, le=64, description="processes that decode uploaded maps (unzip, YAML, "
                                                                  "image), apart from every other request's")
     map_decode_backlog: int = Field(8, ge=0, description="uploads that may wait for a decoding process before 503 "
@@ -51,8 +63,8 @@ class Settings(BaseSettings):
     max_patches: int = Field(256, ge=1, description="most patches in one POST /v1/maps/{map_id}/patches")
     max_patch_cells: int = Field(4_194_304, ge=1, description="most cells all the patches of one request cover "
                                                               "together")
-    max_patch_ttl_s: float = Field(7 * 86400.0, gt=0, description="largest ttl_s of a patched map version, "
-                                                                  "seconds")
+    max_patch_ttl_s: float = Field(7 * 86400.0, gt=0, le=_CENTURY_S,
+                                   description="largest ttl_s of a patched map version, seconds")
     max_validate_points: int = Field(100_000, ge=2, description="most points in one POST /v1/paths/validate")
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated API keys; when set, /v1 needs "
@@ -83,9 +95,10 @@ class Settings(BaseSettings):
                                                             "Redis, the local LRU in front of it")
     redis_url: str | None = Field(None, description="share uploaded maps between replicas through this Redis "
                                                     "(e.g. redis://redis:6379/0); unset: in-memory store")
-    map_ttl_s: int = Field(86400, ge=0, description="with Redis: seconds an uploaded map lives (0: forever); "
-                                                    "uploading it again restarts the clock")
-    store_timeout_s: float = Field(0.5, gt=0, description="with Redis: connect/read timeout per call")
+    map_ttl_s: int = Field(86400, ge=0, le=_CENTURY_S,
+                           description="with Redis: seconds an uploaded map lives (0: forever); uploading it again "
+                                       "restarts the clock")
+    store_timeout_s: float = Field(0.5, gt=0, le=3600, description="with Redis: connect/read timeout per call")
     worker_cache_bytes: int = Field(512 * 2**20, ge=1, description="per-worker LRU of decoded maps and "
                                                                    "distance fields, bytes")
     hierarchy_after_s: float = Field(30.0, ge=0, description="a costed map gets its contraction hierarchy "
@@ -94,7 +107,7 @@ class Settings(BaseSettings):
                                                              "replaced every few seconds never pay for one")
     start_method: Literal["spawn", "forkserver"] = Field("spawn", description="multiprocessing start method")
     debug_endpoints: bool = Field(False, description="expose GET /v1/_debug/workers (worker pids), for tests")
-    log_level: str = Field("info", description="uvicorn/service log level")
+    log_level: str = Field("info", description="uvicorn/service log level: " + ", ".join(LOG_LEVELS))
     http_protocol: Literal["httptools", "h11"] = Field("httptools", description="HTTP/1.1 parser: httptools "
                                                        "(llhttp, fast) or h11 (pure Python); both keep the "
                                                        "head deadline and limits")
@@ -102,6 +115,13 @@ class Settings(BaseSettings):
                                                      "(uvloop falls back to asyncio where it is not installed)")
     access_log: bool = Field(False, description="log one line per request (uvicorn's access log); off by "
                                                 "default: /metrics counts requests by route and status")
+
+    @field_validator("log_level")
+    @classmethod
+    def _known_level(cls, level: str) -> str:
+        if level.lower() not in LOG_LEVELS:  # uvicorn's KeyError traceback, once everything else had started
+            raise ValueError(f"not a log level: use one of {', '.join(LOG_LEVELS)}")
+        return level.lower()
 
     @field_validator("api_keys", mode="before")
     @classmethod

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import subprocess
+import sys
 
 import httpx
 import pytest
@@ -56,6 +59,40 @@ def test_settings_that_cannot_work_stop_the_service_with_one_line(env: str, valu
     if value.strip(" ,"):
         assert value not in message  # keys and URLs (which may hold a password) are not echoed
     assert "\n" not in message
+
+
+@pytest.mark.parametrize("env, value, words", [
+    # each passed here and failed later: uvicorn's KeyError traceback once the pool had started; OpenCV
+    # aborting the process (std::out_of_range from OPENCV_IO_MAX_IMAGE_PIXELS); a 500 for every upload
+    # (starlette reads max_upload_bytes + 1 in one call) or patch with a ttl_s (an expiry past the year 9999);
+    # a 503 for every upload (Redis refuses the EX) and a 500 for every Redis call, /readyz too (a socket
+    # timeout past time_t)
+    ("FUSION_LOG_LEVEL", "verbose", "not a log level: use one of critical, error, warning, info, debug, trace"),
+    ("FUSION_MAX_MAP_PIXELS", str(10**30), "less than or equal to 2147483647"),
+    ("FUSION_MAX_UPLOAD_BYTES", str(10**30), "less than or equal to 1099511627776"),
+    ("FUSION_MAX_PATCH_TTL_S", "1e12", "less than or equal to 3153600000"),
+    ("FUSION_MAX_PATCH_TTL_S", "inf", "less than or equal to 3153600000"),
+    ("FUSION_MAP_TTL_S", str(10**17), "less than or equal to 3153600000"),
+    ("FUSION_STORE_TIMEOUT_S", "1e308", "less than or equal to 3600"),
+])
+def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str, value: str, words: str) -> None:
+    """(found by the session-13 cli-audit) A real ``fusion-planner serve``: OpenCV's abort would end a test
+    process, and a server that starts must be stopped."""
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", "0"],
+                            env={**os.environ, env: value}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1 and out == "", err[-2000:]
+    assert err.startswith(f"fusion-planner serve: {env}={value!r}") and words in err and err.count("\n") == 1, err
+
+
+def test_a_log_level_is_read_in_any_case(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FUSION_LOG_LEVEL", "DEBUG")
+    assert Settings().log_level == "debug"
 
 
 def test_key_checks() -> None:
