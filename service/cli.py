@@ -33,8 +33,11 @@ def _settings(**overrides: Any) -> Any:
     """The service's settings, or an exit with one line per bad one (naming its variable and flag)."""
     from pydantic import ValidationError
 
-    from .config import Settings
+    from .config import Settings, unknown_variables
 
+    unknown = unknown_variables(os.environ)
+    if unknown:
+        raise SystemExit("\n".join(f"fusion-planner serve: {line}" for line in unknown))
     try:
         return Settings(**overrides)
     except ValidationError as exc:
@@ -53,6 +56,9 @@ def _run_serve(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in vars(args).items()
                  if k in Settings.model_fields and v is not None}
     settings = _settings(**overrides)
+    if os.environ.get("FUSION_API_KEY") and not settings.api_keys:
+        print("fusion-planner serve: FUSION_API_KEY is the client's (the key the SDK and CLI send); the service's "
+              "keys are FUSION_API_KEYS, unset: serving without access control", file=sys.stderr)
     import uvicorn
 
     from .app import create_app

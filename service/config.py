@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import difflib
 import os
+from collections.abc import Mapping
 from functools import lru_cache
 from typing import Annotated, Literal
 
@@ -154,6 +156,27 @@ class Settings(BaseSettings):
         if url and not url.startswith(("redis://", "rediss://", "unix://")):  # (not quoted: it may hold a password)
             raise ValueError("not a Redis URL (redis://host:port/db, rediss://..., unix:///path)")
         return url or None
+
+
+#: FUSION_* variables that are not the service's: the SDK's and CLI's (docs/clients.md) and the tests' and
+#: benchmarks'; the service ignores them
+OTHER_VARIABLES = frozenset({"FUSION_URL", "FUSION_API_KEY", "FUSION_MOVINGAI", "FUSION_NAV2", "FUSION_SOAK_S",
+                             "FUSION_SOAK_OUT"})
+
+
+def unknown_variables(environ: Mapping[str, str]) -> list[str]:
+    """A line for each FUSION_* variable that is neither a setting nor one of :data:`OTHER_VARIABLES`, naming
+    the setting it is nearest to (a misspelt one was ignored, silently: FUSION_WORKER=1 served with a worker
+    per core). Values are not repeated: a misspelt FUSION_API_KEYS holds keys."""
+    settings = sorted(f"FUSION_{name.upper()}" for name in Settings.model_fields)
+    lines = []
+    for name in sorted(environ):
+        upper = name.upper()  # the settings are read in any case
+        if upper.startswith("FUSION_") and upper not in settings and upper not in OTHER_VARIABLES:
+            near = difflib.get_close_matches(upper[7:], [s[7:] for s in settings], n=1)  # past the prefix
+            lines.append(f"{name} is not a setting" + (f": did you mean FUSION_{near[0]}?" if near else
+                                                       " (README.md lists them)"))
+    return lines
 
 
 def _check_key(key: str, name: str) -> None:

@@ -90,6 +90,48 @@ def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str,
     assert err.startswith(f"fusion-planner serve: {env}={value!r}") and words in err and err.count("\n") == 1, err
 
 
+def _serve(env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", "0",
+                             "--workers", "1"], env={**os.environ, **env}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("env, line", [
+    ({"FUSION_WORKER": "1"}, "FUSION_WORKER is not a setting: did you mean FUSION_WORKERS?"),
+    ({"FUSION_REQUEST_TIMEOUT": "5"},
+     "FUSION_REQUEST_TIMEOUT is not a setting: did you mean FUSION_REQUEST_TIMEOUT_S?"),
+    ({"FUSION_APIKEYS": "secret-key"}, "FUSION_APIKEYS is not a setting: did you mean FUSION_API_KEYS?"),
+    ({"fusion_metric_key": "k"}, "fusion_metric_key is not a setting: did you mean FUSION_METRICS_KEY?"),
+    ({"FUSION_ZZZ": "1"}, "FUSION_ZZZ is not a setting (README.md lists them)"),
+])
+def test_a_variable_that_is_no_setting_stops_the_service_with_one_line(env: dict[str, str], line: str) -> None:
+    """A misspelt setting was ignored, silently (found by the session-13 cli-audit: FUSION_APIKEYS=... served
+    every tenant without access control, FUSION_WORKER=1 a worker per core); the value is not repeated."""
+    proc = _serve(env)
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1 and out == "" and err == f"fusion-planner serve: {line}\n", err[-2000:]
+
+
+def test_the_clients_variables_are_ignored_and_a_client_key_alone_is_warned_about() -> None:
+    """FUSION_URL / FUSION_API_KEY are the SDK's (a shell may hold them for both); FUSION_API_KEY without
+    FUSION_API_KEYS starts the service with a line saying it serves without access control."""
+    proc = _serve({"FUSION_URL": "http://127.0.0.1:1", "FUSION_API_KEY": "client-key", "FUSION_MOVINGAI": "/x"})
+    try:
+        assert proc.stderr is not None
+        first = proc.stderr.readline()
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert first.startswith("fusion-planner serve: FUSION_API_KEY is the client's"), first
+    assert "without access control" in first
+    assert "client-key" not in first
+
+
 def test_a_log_level_is_read_in_any_case(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("FUSION_LOG_LEVEL", "DEBUG")
     assert Settings().log_level == "debug"
