@@ -89,3 +89,21 @@ def test_nginx_accepts_its_config(tmp_path):
                          capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     assert "syntax is ok" in out.stderr
+
+
+def _nginx_size(text: str) -> int:
+    """An nginx size (``33619968``, ``32k``, ``32m``, ``1g``) in bytes."""
+    m = re.fullmatch(r"(\d+)([kKmMgG]?)", text)
+    assert m, text
+    return int(m[1]) * {"": 1, "k": 2**10, "m": 2**20, "g": 2**30}[m[2].lower()]
+
+
+def test_nginx_takes_every_body_the_service_takes():
+    """A map file of up to FUSION_MAX_UPLOAD_BYTES in its multipart body reaches the service (found by the
+    session-13 cli-audit: client_max_body_size 32m, the map file's own limit, had nginx answer a 32 MiB - 10 B
+    map, which the service takes, with its HTML 413)."""
+    from service.app import _BODY_SLACK
+
+    conf = (ROOT / "deploy" / "nginx.conf").read_text()
+    (size,) = re.findall(r"^\s*client_max_body_size (\S+);", conf, re.M)
+    assert _nginx_size(size) >= Settings().max_upload_bytes + _BODY_SLACK
