@@ -118,6 +118,14 @@ class Settings(BaseSettings):
     access_log: bool = Field(False, description="log one line per request (uvicorn's access log); off by "
                                                 "default: /metrics counts requests by route and status")
 
+    @field_validator("host")
+    @classmethod
+    def _an_address(cls, host: str) -> str:
+        if not host.strip():  # an unset shell variable: uvicorn would listen on every interface, IPv4 and IPv6
+            raise ValueError("it is empty, which would listen on every interface: give the address to listen on "
+                             "(0.0.0.0 for every IPv4 one)")
+        return host
+
     @field_validator("log_level")
     @classmethod
     def _known_level(cls, level: str) -> str:

@@ -74,6 +74,9 @@ def test_settings_that_cannot_work_stop_the_service_with_one_line(env: str, valu
     ("FUSION_MAX_PATCH_TTL_S", "inf", "less than or equal to 3153600000"),
     ("FUSION_MAP_TTL_S", str(10**17), "less than or equal to 3153600000"),
     ("FUSION_STORE_TIMEOUT_S", "1e308", "less than or equal to 3600"),
+    # an unset shell variable (FUSION_HOST=$BIND) listened on every interface, IPv4 and IPv6
+    ("FUSION_HOST", "", "it is empty, which would listen on every interface"),
+    ("FUSION_HOST", " ", "it is empty, which would listen on every interface"),
 ])
 def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str, value: str, words: str) -> None:
     """(found by the session-13 cli-audit) A real ``fusion-planner serve``: OpenCV's abort would end a test
