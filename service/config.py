@@ -138,9 +138,9 @@ class Settings(BaseSettings):
     def _split_keys(cls, value: object) -> object:
         if isinstance(value, str):  # FUSION_API_KEYS=key1,key2
             keys = [k.strip() for k in value.split(",") if k.strip()]
-            if value.strip() and not keys:  # " , " would have switched access control off, silently
-                raise ValueError("it holds no key, only commas and spaces: set keys, or unset it to serve "
-                                 "without access control")
+            if not keys:  # "", " , " (an unset shell variable, a slip) would switch access control off, silently
+                raise ValueError("it holds no key" + (", only commas and spaces" if value.strip() else "") +
+                                 ": set keys, or unset it to serve without access control")
             return keys
         return value
 
@@ -161,9 +161,11 @@ class Settings(BaseSettings):
     @field_validator("redis_url")
     @classmethod
     def _redis_scheme(cls, url: str | None) -> str | None:
+        if url is not None and not url.strip():  # an unset shell variable: each replica on its own store, silently
+            raise ValueError("it is empty: give the Redis URL, or unset it for the in-memory store")
         if url and not url.startswith(("redis://", "rediss://", "unix://")):  # (not quoted: it may hold a password)
             raise ValueError("not a Redis URL (redis://host:port/db, rediss://..., unix:///path)")
-        return url or None
+        return url
 
 
 #: FUSION_* variables that are not the service's: the SDK's and CLI's (docs/clients.md) and the tests' and

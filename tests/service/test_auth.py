@@ -77,6 +77,10 @@ def test_settings_that_cannot_work_stop_the_service_with_one_line(env: str, valu
     # an unset shell variable (FUSION_HOST=$BIND) listened on every interface, IPv4 and IPv6
     ("FUSION_HOST", "", "it is empty, which would listen on every interface"),
     ("FUSION_HOST", " ", "it is empty, which would listen on every interface"),
+    # so did an empty FUSION_API_KEYS switch access control off, and an empty Redis URL put each replica on a
+    # store of its own
+    ("FUSION_API_KEYS", "", "it holds no key: set keys, or unset it"),
+    ("FUSION_REDIS_URL", "", "it is empty: give the Redis URL, or unset it"),
 ])
 def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str, value: str, words: str) -> None:
     """(found by the session-13 cli-audit) A real ``fusion-planner serve``: OpenCV's abort would end a test
@@ -90,7 +94,7 @@ def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str,
             proc.kill()
             proc.communicate()
     assert proc.returncode == 1 and out == "", err[-2000:]
-    assert err.startswith(f"fusion-planner serve: {env}={value!r}") and words in err and err.count("\n") == 1, err
+    assert err.startswith(f"fusion-planner serve: {env}") and words in err and err.count("\n") == 1, err
 
 
 def _serve(env: dict[str, str]) -> subprocess.Popen:
