@@ -120,8 +120,15 @@ def parse_url(text: str) -> str:
     except (httpx.InvalidURL, TypeError, ValueError) as exc:
         raise argparse.ArgumentTypeError(f"{text!r} is not a URL: {exc}") from None
     if url.scheme not in ("http", "https") or not url.host:
-        raise argparse.ArgumentTypeError(f"expected http://HOST:PORT or https://..., got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected http://HOST:PORT or https://..., got {text!r}"
+                                         + _from_env("FUSION_URL", text))
     return text
+
+
+def _from_env(name: str, text: str) -> str:
+    """Where a bad default came from: a flag not given takes its variable's value, which argparse's message
+    would blame on the flag alone."""
+    return f" (from {name})" if name in os.environ and os.environ[name] == text else ""
 
 
 def parse_timeout(text: str) -> float:
@@ -136,7 +143,9 @@ def parse_timeout(text: str) -> float:
 
 def parse_api_key(text: str) -> str:
     if not api_key_fits_a_header(text):
-        raise argparse.ArgumentTypeError("the key must be printable ASCII without spaces (it goes in a header)")
+        what = ("the key is empty" if not text else
+                "the key must be printable ASCII without spaces (it goes in a header)")
+        raise argparse.ArgumentTypeError(what + _from_env("FUSION_API_KEY", text))  # (the key is not repeated)
     return text
 
 

@@ -157,6 +157,26 @@ def test_client_cli_json_arguments_that_cannot_be_used_are_one_line(tmp_path, ca
         assert info.value.code == 2 and words in err and "Traceback" not in err, err[-2000:]
 
 
+@pytest.mark.parametrize("env, value, words", [
+    ("FUSION_API_KEY", "", "argument --api-key: the key is empty (from FUSION_API_KEY)"),
+    ("FUSION_API_KEY", "ключ", "printable ASCII without spaces (it goes in a header) (from FUSION_API_KEY)"),
+    ("FUSION_URL", "", "argument --url: expected http://HOST:PORT or https://..., got '' (from FUSION_URL)"),
+])
+def test_a_bad_default_from_the_environment_is_named(env: str, value: str, words: str,
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture) -> None:
+    """A flag not given takes its variable's value: the message names the variable (found by the session-13
+    cli-audit: an empty FUSION_API_KEY, a CI secret left unset, was "argument --api-key: the key must be
+    printable ASCII" with no --api-key on the command line)."""
+    from clients.cli import main
+
+    monkeypatch.setenv(env, value)
+    with pytest.raises(SystemExit) as info:
+        main(["upload", MAP_ID])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and words in err and "Traceback" not in err, err
+
+
 def test_the_sdk_refuses_a_key_a_header_cannot_carry() -> None:
     with pytest.raises(ValueError, match="printable ASCII"):
         clients.Planner("http://127.0.0.1:9", api_key="ключ")
