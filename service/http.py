@@ -543,6 +543,8 @@ class Server(uvicorn.Server):
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
         self.shutdown_state.started = True
         await super().shutdown(sockets)
+        if self.force_exit:  # a second Ctrl-C: uvicorn skips the app's shutdown, whose task asyncio.run then
+            await self.lifespan.shutdown()  # cancels, logged as a traceback; it stops the workers, promptly
 
 
 PROTOCOLS: dict[str, type[HeadTimeoutH11Protocol] | type[HeadTimeoutHttpToolsProtocol]] = {

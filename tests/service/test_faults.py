@@ -369,6 +369,35 @@ def test_a_stop_signal_to_the_whole_process_group_stops_the_server_alone(tmp_pat
         assert said not in log, log[-3000:]
 
 
+def test_a_second_ctrl_c_quits_at_once_and_still_stops_the_workers(tmp_path: Path) -> None:
+    """Ctrl-C twice (uvicorn's force quit) during the drain of a plan of seconds: the open plan is answered 503,
+    the server exits 0 at once, its workers stopped by the app's shutdown, no traceback (found by the session-13
+    cli-audit: uvicorn skipped the app's shutdown, asyncio.run cancelled it, and the log had a KeyboardInterrupt
+    / CancelledError traceback)."""
+    with run_server(tmp_path, workers=1, new_session=True) as (url, proc):
+        with httpx.Client(base_url=url, timeout=30) as c:
+            map_id = c.post("/v1/maps", files={"file": ("l.png", png(serpentine()))}).json()["map_id"]
+        answer: list[httpx.Response] = []
+        body = {"map_id": map_id, **SLOW_QUERY}
+        thread = threading.Thread(target=lambda: answer.append(httpx.post(f"{url}/v1/plan", json=body, timeout=30)))
+        thread.start()
+        time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(0.3)
+        sent = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(20) == 0
+        assert time.monotonic() - sent < 5
+        thread.join(30)
+        assert answer and answer[0].status_code == 503, answer[0].text[:300] if answer else "no answer"
+        end = time.monotonic() + 5
+        while _group_alive(proc.pid) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not _group_alive(proc.pid)
+    log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
+    assert "Traceback" not in log and "Error" not in log, log[-3000:]
+
+
 def _read_response(sock: socket.socket) -> tuple[int, dict[str, str], bytes]:
     """One HTTP/1.1 response read off a raw socket (Content-Length framing)."""
     data = b""
