@@ -223,6 +223,13 @@ class MapContent:
         return MapContent(key, self.filename, self._data, parts)
 
 
+def _sendable(filename: str) -> str:
+    """A file's name as a multipart part can carry it (UTF-8): bytes of a name that are not UTF-8 (Python's
+    surrogates) become U+FFFD, where httpx raised UnicodeEncodeError out of the upload. The service reads the
+    content, never the name."""
+    return filename.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+
+
 def _digest(*parts: bytes) -> str:
     h = hashlib.blake2b(digest_size=20)
     for p in parts:
@@ -540,9 +547,9 @@ class BasePlanner:
 
     @staticmethod
     def _upload_call(content: MapContent) -> Call:
-        files = {"file": (content.filename, content.data(), "application/octet-stream")}
+        files = {"file": (_sendable(content.filename), content.data(), "application/octet-stream")}
         for name, filename, data in content.parts:
-            files[name] = (filename, data, "application/octet-stream")
+            files[name] = (_sendable(filename), data, "application/octet-stream")
         return Call("POST", "/v1/maps", files=files)
 
     @staticmethod

@@ -228,3 +228,18 @@ def test_async_concurrent_first_plans_share_one_upload(fake: FakeServer) -> None
     client.close()
     assert len({r.map_id for r in results}) == 1
     assert fake.count("POST", "/v1/maps") == 1 and fake.count("POST", "/v1/plan") == 5
+
+
+def test_a_file_whose_name_is_not_utf8_uploads(client: SyncOrAsync, fake: FakeServer, tmp_path) -> None:
+    """A map (and a mask) at a path whose name holds bytes that are not UTF-8 (Python's surrogates): uploaded,
+    the name sent with U+FFFD in their place (found by the session-13 cli-audit: httpx raised
+    UnicodeEncodeError out of the upload, a traceback from `fusion-planner client plan`)."""
+    import os
+
+    name = os.fsdecode(b"bad\xffname.png")
+    path = tmp_path / name
+    path.write_bytes(encode_png(grid()))
+    client.upload_map(path, mask=path)
+    sent = next(r for r in fake.calls if r.url.path == "/v1/maps")
+    assert uploaded_file(sent) == path.read_bytes()
+    assert sent.content.count('filename="bad\ufffdname.png"'.encode()) == 2
