@@ -43,7 +43,10 @@ def _settings(**overrides: Any) -> Any:
     except ValidationError as exc:
         lines = []
         for e in exc.errors(include_url=False):
-            name = str(e["loc"][0]) if e["loc"] else "?"
+            if not e["loc"]:  # a check of several settings together: its message names them
+                lines.append(f"fusion-planner serve: {e['msg'].removeprefix('Value error, ')}")
+                continue
+            name = str(e["loc"][0])
             shown = "" if name in _SECRETS else f"={e.get('input')!r}"
             flag = f" (--{name.removesuffix('_s').replace('_', '-')})" if name in overrides else ""
             lines.append(f"fusion-planner serve: FUSION_{name.upper()}{flag}{shown}: {e['msg']}")

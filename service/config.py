@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from functools import lru_cache
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from clients.models import api_key_fits_a_header
@@ -117,6 +117,14 @@ class Settings(BaseSettings):
                                                      "(uvloop falls back to asyncio where it is not installed)")
     access_log: bool = Field(False, description="log one line per request (uvicorn's access log); off by "
                                                 "default: /metrics counts requests by route and status")
+
+    @model_validator(mode="after")
+    def _metrics_key_without_keys(self) -> Settings:
+        if self.metrics_require_key and not self.api_keys and self.metrics_key is None:
+            # /metrics stayed open, silently: there is no tenant key to ask for
+            raise ValueError("FUSION_METRICS_REQUIRE_KEY=true needs FUSION_API_KEYS (it asks for a tenant's key); "
+                             "for an operator's key alone set FUSION_METRICS_KEY")
+        return self
 
     @field_validator("host")
     @classmethod

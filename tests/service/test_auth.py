@@ -81,6 +81,8 @@ def test_settings_that_cannot_work_stop_the_service_with_one_line(env: str, valu
     # store of its own
     ("FUSION_API_KEYS", "", "it holds no key: set keys, or unset it"),
     ("FUSION_REDIS_URL", "", "it is empty: give the Redis URL, or unset it"),
+    # /metrics stayed open, silently: no tenant key to ask for
+    ("FUSION_METRICS_REQUIRE_KEY", "true", "FUSION_METRICS_REQUIRE_KEY=true needs FUSION_API_KEYS"),
 ])
 def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str, value: str, words: str) -> None:
     """(found by the session-13 cli-audit) A real ``fusion-planner serve``: OpenCV's abort would end a test
