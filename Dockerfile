@@ -18,10 +18,14 @@ COPY clients clients
 RUN pip install --no-cache-dir --no-deps --force-reinstall .
 
 FROM python:3.11-slim
+# the address and port as settings, not flags (a flag overrides its variable: `docker run -e FUSION_PORT=9000`
+# would still listen on 8000)
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
-    NUMBA_CACHE_DIR=/var/cache/numba
+    NUMBA_CACHE_DIR=/var/cache/numba \
+    FUSION_HOST=0.0.0.0 \
+    FUSION_PORT=8000
 RUN useradd --create-home --uid 10001 planner \
     && mkdir -p /var/cache/numba \
     && chown planner:planner /var/cache/numba
@@ -33,5 +37,5 @@ WORKDIR /home/planner
 RUN python -c "from service import _worker, preprocess; _worker.warm_up(); preprocess.warm_up_builders()"
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
-    CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2)"]
-CMD ["fusion-planner", "serve", "--host", "0.0.0.0", "--port", "8000"]
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ['FUSION_PORT'] + '/healthz', timeout=2)"]
+CMD ["fusion-planner", "serve"]

@@ -107,3 +107,20 @@ def test_nginx_takes_every_body_the_service_takes():
     conf = (ROOT / "deploy" / "nginx.conf").read_text()
     (size,) = re.findall(r"^\s*client_max_body_size (\S+);", conf, re.M)
     assert _nginx_size(size) >= Settings().max_upload_bytes + _BODY_SLACK
+
+
+def test_the_image_listens_where_its_settings_say():
+    """The image's address and port are FUSION_HOST / FUSION_PORT, which `docker run -e` can change, and its
+    health check asks that port (found by the session-13 cli-audit: `serve --host 0.0.0.0 --port 8000` in CMD
+    overrode them, so `-e FUSION_PORT=9000` still listened on 8000, silently)."""
+    import json
+
+    (cmd,) = re.findall(r"^CMD (\[.*\])$", DOCKERFILE, re.M)
+    argv = json.loads(cmd)
+    assert argv[:2] == ["fusion-planner", "serve"] and not {"--host", "--port"} & set(argv), argv
+    env = dict(re.findall(r"\b(FUSION_[A-Z_]+)=(\S+)", DOCKERFILE))
+    assert env["FUSION_HOST"] == "0.0.0.0" and re.search(rf"^EXPOSE {env['FUSION_PORT']}$", DOCKERFILE, re.M)
+    health = DOCKERFILE[DOCKERFILE.index("HEALTHCHECK"):DOCKERFILE.index("\nCMD ")]
+    assert "os.environ['FUSION_PORT']" in health and ":8000" not in health
+    known = {f"FUSION_{name.upper()}" for name in Settings.model_fields}
+    assert set(env) <= known, set(env) - known
