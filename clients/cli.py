@@ -131,13 +131,19 @@ def _from_env(name: str, text: str) -> str:
     return f" (from {name})" if name in os.environ and os.environ[name] == text else ""
 
 
+#: the longest --timeout: a day is no bound in practice, and a socket timeout past about 9e9 s overflows
+#: (an OverflowError traceback at the connect)
+MAX_TIMEOUT_S = 86400.0
+
+
 def parse_timeout(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    if not math.isfinite(value) or not 0 < value <= MAX_TIMEOUT_S:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, at most {MAX_TIMEOUT_S:g} (a "
+                                         f"day), got {text!r}")
     return value
 
 

@@ -125,6 +125,7 @@ def test_error_tree_is_exported() -> None:
 @pytest.mark.parametrize("flag, value, words", [
     ("--url", "notaurl", "expected http://"), ("--url", "http://[::1", "is not a URL"),
     ("--timeout", "-1", "positive number"), ("--timeout", "0", "positive number"),
+    ("--timeout", "1e300", "at most 86400"),  # an OverflowError traceback at the connect (session-13 cli-audit)
     ("--api-key", "ключ", "printable ASCII"),  # it raised UnicodeEncodeError in the header
 ])
 def test_client_cli_refuses_what_cannot_be_sent_in_one_line(flag: str, value: str, words: str,
