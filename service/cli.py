@@ -56,6 +56,8 @@ def _settings(**overrides: Any) -> Any:
 def _run_serve(args: argparse.Namespace) -> int:
     from .config import Settings
 
+    _open_closed_streams()
+
     overrides = {k: v for k, v in vars(args).items()
                  if k in Settings.model_fields and v is not None}
     settings = _settings(**overrides)
@@ -91,6 +93,14 @@ def _run_serve(args: argparse.Namespace) -> int:
     if server.started:
         return 0
     return 130 if interrupted else 3  # 3: uvicorn.run's exit code when the server could not start
+
+
+def _open_closed_streams() -> None:
+    """A server started with stdout or stderr closed (``>&-``, a bare init script) logs to /dev/null there:
+    uvicorn's log setup asks the stream ``isatty()`` and raised AttributeError on None, so it never started."""
+    for name in ("stdout", "stderr"):
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(os.devnull, "w"))  # for the life of the process
 
 
 def _raise_open_files_limit() -> int:

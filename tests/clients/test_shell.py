@@ -109,3 +109,33 @@ def test_a_ctrl_c_while_the_server_starts_is_a_clean_exit() -> None:
     done = _interrupt(["serve", "--host", "127.0.0.1", "--port", "0", "--workers", "1"], "cv2")
     assert done.returncode in (0, 130), done.stderr[-2000:]
     assert "Traceback" not in done.stderr and "Warning" not in done.stderr, done.stderr[-2000:]
+
+
+def test_a_server_started_with_stdout_and_stderr_closed_serves(tmp_path: Path) -> None:
+    """``fusion-planner serve >&- 2>&-`` (a bare init script): it serves, its logs going nowhere (found by the
+    session-13 cli-audit: uvicorn's log setup asked ``sys.stdout.isatty()`` of None and the server never
+    started, ValueError "Unable to configure formatter 'default'")."""
+    import socket
+
+    import httpx
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([*FUSION, "serve", "--host", "127.0.0.1", "--port", str(port), "--workers", "1"],
+                            cwd=ROOT, stdin=subprocess.DEVNULL, close_fds=True,
+                            preexec_fn=lambda: (os.close(1), os.close(2)))
+    try:
+        end, status = time.monotonic() + 60, None
+        while proc.poll() is None and time.monotonic() < end:
+            try:
+                status = httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code
+                if status == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        assert status == 200, f"not ready (exit code {proc.poll()})"
+    finally:
+        proc.terminate()
+        proc.wait(20)
