@@ -157,7 +157,12 @@ def main() -> None:
     ap.add_argument("--listen", type=int, default=8080)
     ap.add_argument("--prefix", type=Path, default=Path("/tmp/fusion-lb"))
     args = ap.parse_args()
-    print(render(args.upstreams, args.listen, args.prefix))
+    if not 1 <= args.listen <= 65535:
+        ap.error(f"--listen: a port is 1-65535, got {args.listen}")
+    try:
+        print(render(args.upstreams, args.listen, args.prefix))
+    except ValueError as exc:  # a bad upstream: one line, not a traceback
+        ap.error(str(exc))
 
 
 if __name__ == "__main__":

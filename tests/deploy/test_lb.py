@@ -10,6 +10,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -89,6 +90,16 @@ def _plans(lb: local.Nginx, answered_at_least: int = 0) -> list[local.LogEntry]:
         if sum(e.status != CLIENT_CLOSED for e in plans) >= answered_at_least or time.monotonic() > deadline:
             return plans
         time.sleep(0.05)
+
+
+@pytest.mark.parametrize("args, words", [(["notanaddress"], "upstreams must be 127.0.0.1:PORT"),
+                                         (["127.0.0.1:8001", "--listen", "99999"], "a port is 1-65535")])
+def test_the_render_command_refuses_what_nginx_cannot_use_in_one_line(args: list[str], words: str) -> None:
+    """(found by the session-13 cli-audit: a ValueError traceback for the address, and port 99999 rendered
+    into a config nginx refuses)"""
+    out = subprocess.run([sys.executable, str(Path(local.__file__)), *args], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 2 and words in out.stderr and "Traceback" not in out.stderr, out.stderr
 
 
 def test_render_for_local_ports(tmp_path: Path) -> None:
