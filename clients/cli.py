@@ -25,6 +25,7 @@ from typing import Any
 
 import httpx
 
+from ._shell import run_command
 from ._sync import Planner
 from .errors import APIConnectionError, APIStatusError, InvalidRequestError, InvalidResponseError, PlannerError
 from .models import PlanOptions, api_key_fits_a_header
@@ -73,12 +74,16 @@ def parse_json_arg(text: str) -> Any:
         return json.loads(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected JSON: {exc}") from None
+    except RecursionError:  # a traceback, before
+        raise argparse.ArgumentTypeError("expected JSON: it is nested too deeply") from None
 
 
 def parse_path(text: str) -> list[list[float]]:
     """``X,Y;X,Y;...``, a JSON list of points, or ``@FILE`` holding one (or a plan's JSON: its waypoints)."""
     if text.startswith("@") or text.strip().startswith(("[", "{")):
         data = parse_json_arg(text)
+        if isinstance(data, dict) and "waypoints" not in data:  # a KeyError traceback, before
+            raise argparse.ArgumentTypeError("a JSON object must be a plan's answer, with its 'waypoints'")
         return data["waypoints"] if isinstance(data, dict) else data
     return [list(parse_point(p)) for p in text.split(";") if p.strip()]
 
@@ -92,6 +97,8 @@ def parse_option(text: str) -> tuple[str, Any]:
         return key.strip().replace("-", "_"), json.loads(value)
     except ValueError:
         return key.strip().replace("-", "_"), value
+    except RecursionError:  # a traceback, before
+        raise argparse.ArgumentTypeError(f"the value of {key.strip()!r} is nested too deeply") from None
 
 
 def _choices(name: str) -> list[str]:
@@ -113,8 +120,20 @@ def parse_url(text: str) -> str:
     except (httpx.InvalidURL, TypeError, ValueError) as exc:
         raise argparse.ArgumentTypeError(f"{text!r} is not a URL: {exc}") from None
     if url.scheme not in ("http", "https") or not url.host:
-        raise argparse.ArgumentTypeError(f"expected http://HOST:PORT or https://..., got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected http://HOST:PORT or https://..., got {text!r}"
+                                         + _from_env("FUSION_URL", text))
     return text
+
+
+def _from_env(name: str, text: str) -> str:
+    """Where a bad default came from: a flag not given takes its variable's value, which argparse's message
+    would blame on the flag alone."""
+    return f" (from {name})" if name in os.environ and os.environ[name] == text else ""
+
+
+#: the longest --timeout: a day is no bound in practice, and a socket timeout past about 9e9 s overflows
+#: (an OverflowError traceback at the connect)
+MAX_TIMEOUT_S = 86400.0
 
 
 def parse_timeout(text: str) -> float:
@@ -122,14 +141,17 @@ def parse_timeout(text: str) -> float:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    if not math.isfinite(value) or not 0 < value <= MAX_TIMEOUT_S:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, at most {MAX_TIMEOUT_S:g} (a "
+                                         f"day), got {text!r}")
     return value
 
 
 def parse_api_key(text: str) -> str:
     if not api_key_fits_a_header(text):
-        raise argparse.ArgumentTypeError("the key must be printable ASCII without spaces (it goes in a header)")
+        what = ("the key is empty" if not text else
+                "the key must be printable ASCII without spaces (it goes in a header)")
+        raise argparse.ArgumentTypeError(what + _from_env("FUSION_API_KEY", text))  # (the key is not repeated)
     return text
 
 
@@ -425,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] not in (["client"], ["-h"], ["--help"]):
         argv = ["client", *argv]  # `python -m clients.cli plan ...` is `... client plan ...`
     args = parser.parse_args(argv)
-    return args.func(args)
+    return run_command(lambda: args.func(args), "python -m clients.cli")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ exists (it sets ``args.func`` like the commands here); the service never needs i
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.util
 import os
 import sys
@@ -34,14 +33,20 @@ def _settings(**overrides: Any) -> Any:
     """The service's settings, or an exit with one line per bad one (naming its variable and flag)."""
     from pydantic import ValidationError
 
-    from .config import Settings
+    from .config import Settings, unknown_variables
 
+    unknown = unknown_variables(os.environ)
+    if unknown:
+        raise SystemExit("\n".join(f"fusion-planner serve: {line}" for line in unknown))
     try:
         return Settings(**overrides)
     except ValidationError as exc:
         lines = []
         for e in exc.errors(include_url=False):
-            name = str(e["loc"][0]) if e["loc"] else "?"
+            if not e["loc"]:  # a check of several settings together: its message names them
+                lines.append(f"fusion-planner serve: {e['msg'].removeprefix('Value error, ')}")
+                continue
+            name = str(e["loc"][0])
             shown = "" if name in _SECRETS else f"={e.get('input')!r}"
             flag = f" (--{name.removesuffix('_s').replace('_', '-')})" if name in overrides else ""
             lines.append(f"fusion-planner serve: FUSION_{name.upper()}{flag}{shown}: {e['msg']}")
@@ -51,9 +56,14 @@ def _settings(**overrides: Any) -> Any:
 def _run_serve(args: argparse.Namespace) -> int:
     from .config import Settings
 
+    _open_closed_streams()
+
     overrides = {k: v for k, v in vars(args).items()
                  if k in Settings.model_fields and v is not None}
     settings = _settings(**overrides)
+    if os.environ.get("FUSION_API_KEY") and not settings.api_keys:
+        print("fusion-planner serve: FUSION_API_KEY is the client's (the key the SDK and CLI send); the service's "
+              "keys are FUSION_API_KEYS, unset: serving without access control", file=sys.stderr)
     import uvicorn
 
     from .app import create_app
@@ -75,9 +85,22 @@ def _run_serve(args: argparse.Namespace) -> int:
                                           HeadLimits(settings.max_header_bytes, settings.max_headers),
                                           settings.http_protocol, connections))
     server = Server(config, app.state.shutdown)
-    with contextlib.suppress(KeyboardInterrupt):
+    interrupted = False
+    try:
         server.run()
-    return 0 if server.started else 3  # uvicorn.run's exit code when the server could not start
+    except KeyboardInterrupt:  # uvicorn raises again the Ctrl-C it shut down on, or one came before it started
+        interrupted = True
+    if server.started:
+        return 0
+    return 130 if interrupted else 3  # 3: uvicorn.run's exit code when the server could not start
+
+
+def _open_closed_streams() -> None:
+    """A server started with stdout or stderr closed (``>&-``, a bare init script) logs to /dev/null there:
+    uvicorn's log setup asks the stream ``isatty()`` and raised AttributeError on None, so it never started."""
+    for name in ("stdout", "stderr"):
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(os.devnull, "w"))  # for the life of the process
 
 
 def _raise_open_files_limit() -> int:
@@ -165,6 +188,15 @@ def _limit_image_decoding() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        from clients._shell import run_command  # the SDK's imports take half a second: a Ctrl-C in them too
+    except KeyboardInterrupt:
+        print("\nfusion-planner: interrupted", file=sys.stderr)
+        return 130
+    return run_command(lambda: _main(argv), "fusion-planner")
+
+
+def _main(argv: list[str] | None) -> int:
     if (sys.argv[1:] if argv is None else argv)[:1] == ["serve"]:
         _limit_image_decoding()
     parser = argparse.ArgumentParser(prog="fusion-planner", description="Path planning service and tools.")

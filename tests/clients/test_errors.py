@@ -171,6 +171,7 @@ def test_error_tree_is_exported() -> None:
 @pytest.mark.parametrize("flag, value, words", [
     ("--url", "notaurl", "expected http://"), ("--url", "http://[::1", "is not a URL"),
     ("--timeout", "-1", "positive number"), ("--timeout", "0", "positive number"),
+    ("--timeout", "1e300", "at most 86400"),  # an OverflowError traceback at the connect (session-13 cli-audit)
     ("--api-key", "ключ", "printable ASCII"),  # it raised UnicodeEncodeError in the header
 ])
 def test_client_cli_refuses_what_cannot_be_sent_in_one_line(flag: str, value: str, words: str,
@@ -197,6 +198,46 @@ def test_client_cli_names_a_number_json_cannot_carry_in_one_line(argv: list[str]
     assert main([*argv, "--url", "http://127.0.0.1:9"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and field in err and "Traceback" not in err, err
+
+
+def test_client_cli_json_arguments_that_cannot_be_used_are_one_line(tmp_path, capsys: pytest.CaptureFixture) -> None:
+    """JSON nested 100 000 deep in ``--path @FILE``, ``--patches @FILE`` or an ``-o`` value, and a ``--path``
+    object that is not a plan's answer: argparse's one line and exit 2 (found by the session-13 cli-audit: a
+    RecursionError traceback; a KeyError traceback for ``--path '{}'``, which the library CLI had mended)."""
+    from clients.cli import main
+
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    for argv, words in ((["validate", MAP_ID, "--path", f"@{deep}"], "--path: expected JSON: it is nested too deeply"),
+                        (["patch", MAP_ID, "--patches", f"@{deep}"], "--patches: expected JSON: it is nested too "
+                         "deeply"),
+                        (["plan", MAP_ID, "--start", "1,1", "--goal", "5,5", "-o", "a=" + "[" * 50_000 + "]" * 50_000],
+                         "the value of 'a' is nested too deeply"),
+                        (["validate", MAP_ID, "--path", "{}"], "a JSON object must be a plan's answer")):
+        with pytest.raises(SystemExit) as info:
+            main([*argv, "--url", "http://127.0.0.1:9"])
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and words in err and "Traceback" not in err, err[-2000:]
+
+
+@pytest.mark.parametrize("env, value, words", [
+    ("FUSION_API_KEY", "", "argument --api-key: the key is empty (from FUSION_API_KEY)"),
+    ("FUSION_API_KEY", "ключ", "printable ASCII without spaces (it goes in a header) (from FUSION_API_KEY)"),
+    ("FUSION_URL", "", "argument --url: expected http://HOST:PORT or https://..., got '' (from FUSION_URL)"),
+])
+def test_a_bad_default_from_the_environment_is_named(env: str, value: str, words: str,
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture) -> None:
+    """A flag not given takes its variable's value: the message names the variable (found by the session-13
+    cli-audit: an empty FUSION_API_KEY, a CI secret left unset, was "argument --api-key: the key must be
+    printable ASCII" with no --api-key on the command line)."""
+    from clients.cli import main
+
+    monkeypatch.setenv(env, value)
+    with pytest.raises(SystemExit) as info:
+        main(["upload", MAP_ID])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and words in err and "Traceback" not in err, err
 
 
 def test_the_sdk_refuses_a_key_a_header_cannot_carry() -> None:

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import subprocess
+import sys
 
 import httpx
 import pytest
@@ -56,6 +59,91 @@ def test_settings_that_cannot_work_stop_the_service_with_one_line(env: str, valu
     if value.strip(" ,"):
         assert value not in message  # keys and URLs (which may hold a password) are not echoed
     assert "\n" not in message
+
+
+@pytest.mark.parametrize("env, value, words", [
+    # each passed here and failed later: uvicorn's KeyError traceback once the pool had started; OpenCV
+    # aborting the process (std::out_of_range from OPENCV_IO_MAX_IMAGE_PIXELS); a 500 for every upload
+    # (starlette reads max_upload_bytes + 1 in one call) or patch with a ttl_s (an expiry past the year 9999);
+    # a 503 for every upload (Redis refuses the EX) and a 500 for every Redis call, /readyz too (a socket
+    # timeout past time_t)
+    ("FUSION_LOG_LEVEL", "verbose", "not a log level: use one of critical, error, warning, info, debug, trace"),
+    ("FUSION_MAX_MAP_PIXELS", str(10**30), "less than or equal to 2147483647"),
+    ("FUSION_MAX_UPLOAD_BYTES", str(10**30), "less than or equal to 1099511627776"),
+    ("FUSION_MAX_PATCH_TTL_S", "1e12", "less than or equal to 3153600000"),
+    ("FUSION_MAX_PATCH_TTL_S", "inf", "less than or equal to 3153600000"),
+    ("FUSION_MAP_TTL_S", str(10**17), "less than or equal to 3153600000"),
+    ("FUSION_STORE_TIMEOUT_S", "1e308", "less than or equal to 3600"),
+    # an unset shell variable (FUSION_HOST=$BIND) listened on every interface, IPv4 and IPv6
+    ("FUSION_HOST", "", "it is empty, which would listen on every interface"),
+    ("FUSION_HOST", " ", "it is empty, which would listen on every interface"),
+    # so did an empty FUSION_API_KEYS switch access control off, and an empty Redis URL put each replica on a
+    # store of its own
+    ("FUSION_API_KEYS", "", "it holds no key: set keys, or unset it"),
+    ("FUSION_REDIS_URL", "", "it is empty: give the Redis URL, or unset it"),
+    # /metrics stayed open, silently: no tenant key to ask for
+    ("FUSION_METRICS_REQUIRE_KEY", "true", "FUSION_METRICS_REQUIRE_KEY=true needs FUSION_API_KEYS"),
+])
+def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str, value: str, words: str) -> None:
+    """(found by the session-13 cli-audit) A real ``fusion-planner serve``: OpenCV's abort would end a test
+    process, and a server that starts must be stopped."""
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", "0"],
+                            env={**os.environ, env: value}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1 and out == "", err[-2000:]
+    assert err.startswith(f"fusion-planner serve: {env}") and words in err and err.count("\n") == 1, err
+
+
+def _serve(env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", "0",
+                             "--workers", "1"], env={**os.environ, **env}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("env, line", [
+    ({"FUSION_WORKER": "1"}, "FUSION_WORKER is not a setting: did you mean FUSION_WORKERS?"),
+    ({"FUSION_REQUEST_TIMEOUT": "5"},
+     "FUSION_REQUEST_TIMEOUT is not a setting: did you mean FUSION_REQUEST_TIMEOUT_S?"),
+    ({"FUSION_APIKEYS": "secret-key"}, "FUSION_APIKEYS is not a setting: did you mean FUSION_API_KEYS?"),
+    ({"fusion_metric_key": "k"}, "fusion_metric_key is not a setting: did you mean FUSION_METRICS_KEY?"),
+    ({"FUSION_ZZZ": "1"}, "FUSION_ZZZ is not a setting (README.md lists them)"),
+])
+def test_a_variable_that_is_no_setting_stops_the_service_with_one_line(env: dict[str, str], line: str) -> None:
+    """A misspelt setting was ignored, silently (found by the session-13 cli-audit: FUSION_APIKEYS=... served
+    every tenant without access control, FUSION_WORKER=1 a worker per core); the value is not repeated."""
+    proc = _serve(env)
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1 and out == "" and err == f"fusion-planner serve: {line}\n", err[-2000:]
+
+
+def test_the_clients_variables_are_ignored_and_a_client_key_alone_is_warned_about() -> None:
+    """FUSION_URL / FUSION_API_KEY are the SDK's (a shell may hold them for both); FUSION_API_KEY without
+    FUSION_API_KEYS starts the service with a line saying it serves without access control."""
+    proc = _serve({"FUSION_URL": "http://127.0.0.1:1", "FUSION_API_KEY": "client-key", "FUSION_MOVINGAI": "/x"})
+    try:
+        assert proc.stderr is not None
+        first = proc.stderr.readline()
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert first.startswith("fusion-planner serve: FUSION_API_KEY is the client's"), first
+    assert "without access control" in first
+    assert "client-key" not in first
+
+
+def test_a_log_level_is_read_in_any_case(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FUSION_LOG_LEVEL", "DEBUG")
+    assert Settings().log_level == "debug"
 
 
 def test_key_checks() -> None:
