@@ -95,10 +95,15 @@ def test_deadline_is_504_and_the_same_worker_serves_on() -> None:
     app = create_app(Settings(workers=1, request_timeout_s=0.3, kill_grace_s=3.0, debug_endpoints=True))
     with TestClient(app, raise_server_exceptions=False) as c:
         wait_ready(c)
-        map_id = c.post("/v1/maps", files={"file": ("maze.png", png(serpentine(2000)))}).json()["map_id"]
+        # an open map whose goal corner is walled in: plain A* expands its 4 M free cells (over a second) and
+        # finds no path, so the whole plan is search (an octile A* on serpentine(2000), 0.2-0.4 s on the
+        # machine of 2026-12-24, sometimes ended inside the deadline)
+        free = np.ones((2000, 2000), dtype=bool)
+        free[1994, 1994:] = free[1994:, 1994] = False
+        map_id = c.post("/v1/maps", files={"file": ("enclosed.png", png(free))}).json()["map_id"]
         before = c.get("/v1/_debug/workers").json()
         t0 = time.monotonic()
-        r = c.post("/v1/plan", json={"map_id": map_id, "start": [0, 0], "goal": [0, 1999],
+        r = c.post("/v1/plan", json={"map_id": map_id, "start": [0, 0], "goal": [1999, 1999],
                                      "options": {"search": "astar", "heuristic": "octile"}})
         assert r.status_code == 504 and r.json()["error"]["code"] == "timeout", r.text[:300]
         assert time.monotonic() - t0 < 2.5
