@@ -77,13 +77,21 @@ def _wait_for_module(pid: int, name: str, timeout_s: float = 60.0) -> None:
     raise TimeoutError(f"{name} was not loaded in {timeout_s} s")
 
 
-def _interrupt(args: list[str], loaded: str) -> subprocess.CompletedProcess:
-    """``fusion-planner args``, Ctrl-C'd (SIGINT to its process group, as a terminal sends it) once it has
-    loaded ``loaded``."""
+#: how a Ctrl-C'd command may end: exit 130, or killed by SIGINT (-2 here, 130 in a shell, the convention a
+#: shell itself asks of tools). Seen 2 times in 20 for a Ctrl-C during cv2's import, after the one line:
+#: CPython kills itself so at exit when its "unhandled Ctrl-C" flag was set, which (likely) a Ctrl-C passing
+#: through C code that ran Python does even when the KeyboardInterrupt is caught later.
+CTRL_C_ENDS = (130, -signal.SIGINT)
+
+
+def _interrupt(args: list[str], loaded: str, after_s: float = 0.0) -> subprocess.CompletedProcess:
+    """``fusion-planner args``, Ctrl-C'd (SIGINT to its process group, as a terminal sends it) ``after_s``
+    after it has loaded ``loaded``."""
     proc = subprocess.Popen([*FUSION, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, text=True,
                             start_new_session=True)
     try:
         _wait_for_module(proc.pid, loaded)
+        time.sleep(after_s)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
@@ -94,12 +102,14 @@ def _interrupt(args: list[str], loaded: str) -> subprocess.CompletedProcess:
 
 
 def test_a_ctrl_c_while_planning_is_exit_130_and_one_line(tmp_path: Path) -> None:
-    """Ctrl-C during ``fusion-planner plan`` (a second-long plan, its map loaded): exit 130 (128 + SIGINT),
-    one line (found by the session-13 cli-audit: a KeyboardInterrupt traceback)."""
+    """Ctrl-C during ``fusion-planner plan`` (a plan of several seconds, 1 s after OpenCV loaded): exit 130
+    (128 + SIGINT) or killed by SIGINT (CTRL_C_ENDS), one line (found by the session-13 cli-audit: a
+    KeyboardInterrupt traceback)."""
     path = tmp_path / "serpentine.png"
     cv2.imwrite(str(path), _serpentine())
-    done = _interrupt(["plan", str(path), "--start", "0,0", "--goal", "0,1999", "--search", "astar"], "cv2")
-    assert done.returncode == 130 and done.stderr == "\nfusion-planner: interrupted\n", done.stderr[-2000:]
+    done = _interrupt(["plan", str(path), "--start", "0,0", "--goal", "0,1999", "--search", "astar",
+                       "--heuristic", "manhattan"], "cv2", after_s=1.0)
+    assert done.returncode in CTRL_C_ENDS and done.stderr == "\nfusion-planner: interrupted\n", done.stderr[-2000:]
 
 
 def test_a_ctrl_c_while_the_server_starts_is_a_clean_exit() -> None:
@@ -107,7 +117,7 @@ def test_a_ctrl_c_while_the_server_starts_is_a_clean_exit() -> None:
     uvicorn has it, and no traceback (found by the session-13 cli-audit: a KeyboardInterrupt traceback, or
     exit 3, "could not start", with a RuntimeWarning of a coroutine never awaited)."""
     done = _interrupt(["serve", "--host", "127.0.0.1", "--port", "0", "--workers", "1"], "cv2")
-    assert done.returncode in (0, 130), done.stderr[-2000:]
+    assert done.returncode in (0, *CTRL_C_ENDS), done.stderr[-2000:]
     assert "Traceback" not in done.stderr and "Warning" not in done.stderr, done.stderr[-2000:]
 
 
