@@ -334,7 +334,8 @@ NO_JUMP_TABLE = np.empty((8, 0), dtype=np.int16)
 # than its parent's at once, from a small stack, instead of through the heap. The heap's minimum is at least
 # the parent's f, so with a consistent bound no cheaper path to it can appear later; a jump point on a run
 # towards the goal over open cells (g grows as the bound falls) is the common case. The same lengths and
-# costs; 0.7x the search on random clutter, 0.8-0.9x on mazes and costed maps (docs/benchmarks.md).
+# costs; 0.7x the search on random clutter, 0.8-0.9x on mazes and costed maps (docs/benchmarks.md, "the jump
+# point searches' lookahead").
 #: how many successors wait on the stack, and the relative slack of "no more than the parent's f" (a
 #: diagonal step moves g and the bound by sqrt 2 each, rounded apart by an ulp or two)
 _NOW = 256
