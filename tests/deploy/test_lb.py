@@ -119,6 +119,33 @@ def test_render_for_local_ports(tmp_path: Path) -> None:
         assert out.returncode == 0, out.stderr
 
 
+def test_a_clients_request_id_goes_through_nginx(stack: Stack) -> None:
+    """The SDK sends one X-Request-ID for a call and its retries: the replica logs and answers that id, not one
+    of nginx's; without one (or with one the service does not take) the answer still carries an id (noticed by
+    the session-13 CLI audit: nginx replaced every client's id with its own $request_id)."""
+    with httpx.Client(base_url=stack.lb.url, timeout=10) as c:
+        assert c.get("/healthz", headers={"X-Request-ID": "robot-7.call-42"}).headers["x-request-id"] == \
+            "robot-7.call-42"
+        for headers in ({}, {"X-Request-ID": "not an id!"}):
+            rid = c.get("/healthz", headers=headers).headers["x-request-id"]
+            assert len(rid) == 32 and rid != "not an id!", rid
+
+
+def test_nginx_drops_idle_upstream_connections_before_the_replicas_do(tmp_path: Path) -> None:
+    """nginx's upstream keepalive_timeout is below the replicas' FUSION_KEEP_ALIVE_S, so nginx never reuses a
+    connection a replica is closing (a 502, or a retry, in the race). Noticed by the session-13 CLI audit:
+    nginx's default 60 s against the service's 5 s."""
+    import re
+
+    from service.config import Settings
+
+    conf = local.render(["127.0.0.1:8001"], 18080, tmp_path)
+    upstream = re.search(r"upstream planner \{(.*?)\}", conf, re.S)
+    assert upstream is not None
+    timeout = re.search(r"keepalive_timeout (\d+)s;", upstream.group(1))
+    assert timeout is not None and float(timeout.group(1)) < Settings.model_fields["keep_alive_s"].default
+
+
 def test_both_replicas_serve_through_nginx(stack: Stack) -> None:
     result = _wrk.run_wrk(stack.lb.url, stack.script, connections=CONNECTIONS, duration_s=2)
     assert result.requests > 20 and result.non_2xx == 0 and result.socket_errors == 0, result
