@@ -356,6 +356,20 @@ def _now_or_later(node, f, h, f_parent, goal, stamp, closed_mark, now_n, now_f, 
 
 
 @njit(**_JIT)
+def _next_node(now_n, now_f, top, hf, hh, hn, heap_size, stamp, closed_mark):
+    """The next node to expand, stamped closed: the stack's top, else the heap's (-1 for a node popped again
+    after it was closed). Returns (node, its f, stack top, heap size)."""
+    if top > 0:
+        return now_n[top - 1], now_f[top - 1], top - 1, heap_size
+    f = hf[0]
+    node, heap_size = _heap_pop(hf, hh, hn, heap_size)
+    if stamp[node] == closed_mark:
+        return -1, f, top, heap_size
+    stamp[node] = closed_mark
+    return node, f, top, heap_size
+
+
+@njit(**_JIT)
 def _stack_to_heap(now_n, now_f, now_h, top, stamp, open_mark, hf, hh, hn, heap_size):
     """Before a pause: the stack's nodes back on the heap, open (each expansion adds at most 7 to the two, so
     the capacity check before it leaves room)."""
@@ -411,18 +425,11 @@ def jps_run(passable, jumps, start, goal, kind, g, parent, stamp, gen, hf, hh, h
         if expansions >= max_expansions or heap_size + top + 8 > capacity:
             heap_size = _stack_to_heap(now_n, now_f, now_h, top, stamp, open_mark, hf, hh, hn, heap_size)
             return (PAUSED if expansions >= max_expansions else HEAP_FULL), heap_size, expansions
-        if top > 0:
-            top -= 1
-            node = now_n[top]
-            f_node = now_f[top]
-        else:
-            f_node = hf[0]
-            node, heap_size = _heap_pop(hf, hh, hn, heap_size)
-            if stamp[node] == closed_mark:
-                continue
-            stamp[node] = closed_mark
-            if node == goal:
-                return FOUND, heap_size, expansions
+        node, f_node, top, heap_size = _next_node(now_n, now_f, top, hf, hh, hn, heap_size, stamp, closed_mark)
+        if node == -1:
+            continue
+        if node == goal:
+            return FOUND, heap_size, expansions
         expansions += 1
         x = node % width
         y = node // width
@@ -581,18 +588,11 @@ def jps_costed_run(cells, jumps, costs, multiplier, start, goal, kind, g, parent
         if expansions >= max_expansions or heap_size + top + 8 > capacity:
             heap_size = _stack_to_heap(now_n, now_f, now_h, top, stamp, open_mark, hf, hh, hn, heap_size)
             return (PAUSED if expansions >= max_expansions else HEAP_FULL), heap_size, expansions
-        if top > 0:
-            top -= 1
-            node = now_n[top]
-            f_node = now_f[top]
-        else:
-            f_node = hf[0]
-            node, heap_size = _heap_pop(hf, hh, hn, heap_size)
-            if stamp[node] == closed_mark:
-                continue
-            stamp[node] = closed_mark
-            if node == goal:
-                return FOUND, heap_size, expansions
+        node, f_node, top, heap_size = _next_node(now_n, now_f, top, hf, hh, hn, heap_size, stamp, closed_mark)
+        if node == -1:
+            continue
+        if node == goal:
+            return FOUND, heap_size, expansions
         expansions += 1
         x = node % width
         y = node // width
