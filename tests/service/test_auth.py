@@ -87,15 +87,8 @@ def test_settings_that_cannot_work_stop_the_service_with_one_line(env: str, valu
 def test_settings_that_would_fail_later_stop_the_service_with_one_line(env: str, value: str, words: str) -> None:
     """(found by the session-13 cli-audit) A real ``fusion-planner serve``: OpenCV's abort would end a test
     process, and a server that starts must be stopped."""
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", "0"],
-                            env={**os.environ, env: value}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 1 and out == "", err[-2000:]
+    returncode, out, err = _refused({env: value})
+    assert returncode == 1 and out == "", err[-2000:]
     assert err.startswith(f"fusion-planner serve: {env}") and words in err and err.count("\n") == 1, err
 
 
@@ -103,6 +96,19 @@ def _serve(env: dict[str, str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", "0",
                              "--workers", "1"], env={**os.environ, **env}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+
+
+def _refused(env: dict[str, str]) -> tuple[int, str, str]:
+    """``fusion-planner serve`` with ``env``, expected to stop at start: (exit status, stdout, stderr); one that
+    started after all is killed at the 30 s timeout."""
+    proc = _serve(env)
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, out, err
 
 
 @pytest.mark.parametrize("env, line", [
@@ -116,14 +122,8 @@ def _serve(env: dict[str, str]) -> subprocess.Popen:
 def test_a_variable_that_is_no_setting_stops_the_service_with_one_line(env: dict[str, str], line: str) -> None:
     """A misspelt setting was ignored, silently (found by the session-13 cli-audit: FUSION_APIKEYS=... served
     every tenant without access control, FUSION_WORKER=1 a worker per core); the value is not repeated."""
-    proc = _serve(env)
-    try:
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 1 and out == "" and err == f"fusion-planner serve: {line}\n", err[-2000:]
+    returncode, out, err = _refused(env)
+    assert returncode == 1 and out == "" and err == f"fusion-planner serve: {line}\n", err[-2000:]
 
 
 def test_the_clients_variables_are_ignored_and_a_client_key_alone_is_warned_about() -> None:

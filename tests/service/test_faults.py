@@ -345,6 +345,22 @@ def _group_alive(pgid: int) -> list[int]:
     return alive
 
 
+def _group_alive_after(pgid: int, timeout_s: float) -> list[int]:
+    """The processes of group ``pgid`` still alive once they are all gone or ``timeout_s`` has passed."""
+    end = time.monotonic() + timeout_s
+    while _group_alive(pgid) and time.monotonic() < end:
+        time.sleep(0.1)
+    return _group_alive(pgid)
+
+
+def _plan_in_background(url: str, body: dict) -> tuple[threading.Thread, list[httpx.Response]]:
+    """POST /v1/plan ``body`` from a started thread; the list gets its answer."""
+    answer: list[httpx.Response] = []
+    thread = threading.Thread(target=lambda: answer.append(httpx.post(f"{url}/v1/plan", json=body, timeout=30)))
+    thread.start()
+    return thread, answer
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "group-sigterm"])
 def test_a_stop_signal_to_the_whole_process_group_stops_the_server_alone(tmp_path: Path,
                                                                          sig: signal.Signals) -> None:
@@ -356,21 +372,16 @@ def test_a_stop_signal_to_the_whole_process_group_stops_the_server_alone(tmp_pat
     replacements during the shutdown, and the plan in flight was lost)."""
     with run_server(tmp_path, workers=2, new_session=True) as (url, proc):
         with httpx.Client(base_url=url, timeout=30) as c:
-            # ~0.75 s on the 2-core machine: in flight at the signal, well inside the 5 s grace
-            map_id = c.post("/v1/maps", files={"file": ("s.png", png(serpentine(1600)))}).json()["map_id"]
-        answer: list[httpx.Response] = []
-        body = {"map_id": map_id, "start": [0, 0], "goal": [0, 1599], "options": {"search": "astar"}}
-        thread = threading.Thread(target=lambda: answer.append(httpx.post(f"{url}/v1/plan", json=body, timeout=30)))
-        thread.start()
+            # ~1 s (as the drain test's first plan): in flight at the signal, well inside the 5 s grace
+            map_id = c.post("/v1/maps", files={"file": ("s.png", png(serpentine(1400)))}).json()["map_id"]
+        thread, answer = _plan_in_background(url, {"map_id": map_id, "start": [0, 0], "goal": [0, 1399],
+                                                   "options": SLOW_QUERY["options"]})
         time.sleep(0.2)
         os.killpg(proc.pid, sig)
         thread.join(30)
         assert proc.wait(20) == (0 if sig == signal.SIGINT else -signal.SIGTERM)  # uvicorn re-raises SIGTERM
         assert answer and answer[0].status_code == 200, answer[0].text[:300] if answer else "no answer"
-        end = time.monotonic() + 5
-        while _group_alive(proc.pid) and time.monotonic() < end:
-            time.sleep(0.1)
-        assert not _group_alive(proc.pid)
+        assert not _group_alive_after(proc.pid, 5.0)
     log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
     for said in ("Traceback", "KeyboardInterrupt", "replacement", "died"):
         assert said not in log, log[-3000:]
@@ -384,10 +395,7 @@ def test_a_second_ctrl_c_quits_at_once_and_still_stops_the_workers(tmp_path: Pat
     with run_server(tmp_path, workers=1, new_session=True) as (url, proc):
         with httpx.Client(base_url=url, timeout=30) as c:
             map_id = c.post("/v1/maps", files={"file": ("l.png", png(serpentine()))}).json()["map_id"]
-        answer: list[httpx.Response] = []
-        body = {"map_id": map_id, **SLOW_QUERY}
-        thread = threading.Thread(target=lambda: answer.append(httpx.post(f"{url}/v1/plan", json=body, timeout=30)))
-        thread.start()
+        thread, answer = _plan_in_background(url, {"map_id": map_id, **SLOW_QUERY})
         time.sleep(0.3)
         os.killpg(proc.pid, signal.SIGINT)
         time.sleep(0.3)
@@ -397,10 +405,7 @@ def test_a_second_ctrl_c_quits_at_once_and_still_stops_the_workers(tmp_path: Pat
         assert time.monotonic() - sent < 5
         thread.join(30)
         assert answer and answer[0].status_code == 503, answer[0].text[:300] if answer else "no answer"
-        end = time.monotonic() + 5
-        while _group_alive(proc.pid) and time.monotonic() < end:
-            time.sleep(0.1)
-        assert not _group_alive(proc.pid)
+        assert not _group_alive_after(proc.pid, 5.0)
     log = (tmp_path / f"server-{url.rsplit(':', 1)[1]}.log").read_text()
     assert "Traceback" not in log and "Error" not in log, log[-3000:]
 
